@@ -1,0 +1,33 @@
+# Two commands do all the set-up on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+FMU    := fmus/InjectionUnit.fmu
+
+.PHONY: demo test fmu bench clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $@
+
+# The exporter itself decides whether the FMU is stale (it records a hash of
+# the Modelica sources and of the exporter in the FMU), so always ask it.
+fmu: $(STAMP)
+	$(BIN)/ilc build-fmu
+
+demo: fmu
+	$(BIN)/ilc run campaigns/paper.yaml
+
+test: fmu
+	$(BIN)/python -m pytest
+
+bench: fmu
+	$(BIN)/python bench/run.py
+
+clean:
+	rm -rf fmus/*.fmu build runs .pytest_cache

@@ -1,0 +1,41 @@
+"""The exceptions the workbench raises on purpose.
+
+Every message names the object (file, key, variable), what was expected,
+what was found and, where there is one, a fix.  The CLI prints the message
+in one line and exits 1; the traceback only with ``--debug``.
+"""
+
+
+class IlcError(Exception):
+    """Base class of every error the workbench raises deliberately."""
+
+
+class ModelicaError(IlcError, ValueError):
+    """The Modelica source cannot be turned into an FMU (syntax, structure, subset)."""
+
+
+class FmuError(IlcError, RuntimeError):
+    """An FMU cannot be loaded, mapped or stepped."""
+
+
+class CampaignError(IlcError, ValueError):
+    """A campaign file is invalid.  ``problems`` lists every problem found."""
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        self.problems = list(problems)
+        n = len(self.problems)
+        head = f"{source}: {n} problem{'s' if n != 1 else ''}"
+        super().__init__("\n".join([head] + [f"  * {p}" for p in self.problems]))
+
+
+class TrialError(IlcError, RuntimeError):
+    """A trial could not be completed (integration failure, NaN)."""
+
+
+class DivergenceError(IlcError, RuntimeError):
+    """Learning diverged; everything computed so far is kept on disk."""
+
+
+class RunError(IlcError, RuntimeError):
+    """A run directory is missing, incomplete or inconsistent."""

@@ -1,0 +1,14 @@
+"""Unit conversion factors between SI (inside) and engineering units (edges).
+
+Multiply an SI value by ``TO_ENG[q]`` to get engineering units; divide to go
+back.  Only the quantities the ILC cost and the plots use appear here;
+campaign files are parsed with pint (:mod:`ilc.campaign`).
+"""
+
+MM = 1e-3           # m per mm
+BAR = 1e5           # Pa per bar
+RPM = 1.0 / 60.0    # (rev/s) per (rev/min)
+
+#: engineering unit of each signal role, and the factor SI -> engineering
+ENG_UNIT = {"x": "mm", "p": "bar", "u": "1/min", "n": "1/min"}
+TO_ENG = {"x": 1.0 / MM, "p": 1.0 / BAR, "u": 1.0 / RPM, "n": 1.0 / RPM}
