@@ -1,0 +1,147 @@
+"""Modelica source → pymoca model (implicit DAE in casadi MX).
+
+A *source* is either one ``.mo`` file or a package directory laid out as in
+the Modelica Standard Library (``package.mo`` + ``package.order``, one class
+per file, sub-packages in sub-folders).  Every ``.mo`` file is parsed on its
+own, so a syntax error names its file and line, and the parsed trees are
+merged through their ``within`` clauses.
+
+pymoca 0.12 needs a few shims to work with casadi 3.8 (installed once, by
+:func:`_install_pymoca_shims`; they only *add* names casadi lacks):
+
+* ``MX.__div__``: pymoca maps ``/`` to it; casadi 3.8 only has ``__truediv__``;
+* ``noEvent``, ``smooth``, ``homotopy``, ``atan2``: pymoca calls a Modelica
+  built-in ``f(a)`` / ``f(a, b)`` as the MX method ``a.f()`` / ``a.f(b)``
+  when one exists, so registering them as methods is enough;
+* ``semiLinear`` has three arguments, so it goes through pymoca's function
+  lookup: it is added as a Modelica function to the tree;
+* user functions: pymoca names the casadi Function after the dotted
+  Modelica name (``Pkg.f``), which casadi rejects; names are sanitised on
+  the flattened tree before code generation.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import casadi as ca
+
+from ilc.errors import ModelicaError
+
+from .subset import check_subset
+
+#: pymoca options: scalarise arrays and expand to plain MX so that the DAE
+#: is a flat list of scalar residuals (design note, "pymoca").
+PYMOCA_OPTIONS = {"expand_vectors": True, "expand_mx": True, "check_balanced": True}
+
+_SEMILINEAR = """
+function semiLinear "Modelica built-in semiLinear(x, k_pos, k_neg), as a function"
+  input Real x;
+  input Real k_pos;
+  input Real k_neg;
+  output Real y;
+algorithm
+  y := if x >= 0 then k_pos*x else k_neg*x;
+end semiLinear;
+"""
+
+
+def _install_pymoca_shims() -> None:
+    """Add the MX methods pymoca 0.12 expects; idempotent, never overrides."""
+    shims = {
+        "__div__": ca.MX.__truediv__,
+        "noEvent": lambda self: self,
+        # smooth(order, expr): pymoca calls order.smooth(expr)
+        "smooth": lambda self, expr: expr,
+        # homotopy(actual, simplified): the FMU always uses the actual model
+        "homotopy": lambda self, simplified: self,
+        "atan2": lambda self, other: ca.atan2(self, other),
+    }
+    for name, fn in shims.items():
+        if not hasattr(ca.MX, name):
+            setattr(ca.MX, name, fn)
+
+
+def source_files(source: Path) -> list[Path]:
+    """The Modelica files of ``source`` (a ``.mo`` file or a package directory), sorted."""
+    source = Path(source)
+    if source.is_file():
+        if source.suffix != ".mo":
+            raise ModelicaError(f"{source}: expected a .mo file or a package directory, "
+                                f"found a '{source.suffix}' file")
+        return [source]
+    if not source.is_dir():
+        raise ModelicaError(f"{source}: no such Modelica file or package directory")
+    files = sorted(p for p in source.rglob("*.mo") if p.is_file())
+    if not files:
+        raise ModelicaError(f"{source}: the directory holds no .mo files")
+    return files
+
+
+def _parse_file(path: Path):
+    from pymoca import parser  # slow import (ANTLR), only when building
+
+    text = path.read_text(encoding="utf-8")
+    try:
+        return parser.parse(text)
+    except parser.ModelicaSyntaxError as exc:
+        line, col = exc.lineno, (exc.offset or 0)
+        shown = text.splitlines()[line - 1].strip() if line and line <= len(text.splitlines()) else ""
+        raise ModelicaError(f"{path}:{line}:{col}: Modelica syntax error: {exc.msg} "
+                            f"(in: {shown!r})") from exc
+
+
+def load_tree(source: Path):
+    """Parse every file of ``source`` and merge them into one pymoca AST tree."""
+    _install_pymoca_shims()
+    from pymoca import parser
+
+    files = source_files(source)
+    check_subset(files)
+    tree = None
+    for path in files:
+        parsed = _parse_file(path)
+        tree = parsed if tree is None else (tree.extend(parsed) or tree)
+    tree.extend(parser.parse(_SEMILINEAR))
+    return tree
+
+
+def generate(source: Path, model_name: str):
+    """The pymoca casadi model of ``model_name`` in ``source``.
+
+    Any failure inside pymoca becomes a :class:`ModelicaError` naming the
+    model, since pymoca raises bare exceptions and ``KeyError`` for an
+    unknown class.
+    """
+    from pymoca import ast
+    from pymoca.backends.casadi.generator import Generator
+    from pymoca.backends.casadi._options import _merge_default_options
+    from pymoca.backends.casadi.generator import GeneratorWalker
+    from pymoca.tree import ModelicaError as PymocaError
+    from pymoca.tree import flatten
+
+    tree = load_tree(Path(source))
+    options = _merge_default_options(dict(PYMOCA_OPTIONS))
+    # pymoca logs "not balanced" as a warning; we check structure ourselves.
+    logging.getLogger("pymoca").setLevel(logging.ERROR)
+    try:
+        flat = flatten(tree, ast.ComponentRef.from_string(model_name))
+    except PymocaError as exc:
+        raise ModelicaError(f"{source}: cannot flatten model '{model_name}': {exc} "
+                            f"(give the full dotted name, e.g. Package.Model)") from exc
+    except Exception as exc:  # pymoca raises bare Exception; re-raise it as ours
+        raise ModelicaError(f"{source}: pymoca cannot flatten '{model_name}': "
+                            f"{type(exc).__name__}: {exc}") from exc
+    for cls in flat.classes.values():
+        if cls.type == "function":
+            cls.name = cls.name.replace(".", "_")
+    try:
+        gen = Generator(flat, model_name, options)
+        GeneratorWalker().walk(gen, flat)
+        model = gen.model
+        model.simplify(options)
+    except Exception as exc:  # pymoca raises bare Exception/AssertionError
+        raise ModelicaError(f"{source}: pymoca cannot translate '{model_name}': "
+                            f"{type(exc).__name__}: {exc}") from exc
+    return model

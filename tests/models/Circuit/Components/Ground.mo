@@ -1,0 +1,6 @@
+within Circuit.Components;
+model Ground "Zero potential"
+  Circuit.Interfaces.Pin p;
+equation
+  p.v = 0;
+end Ground;

@@ -1,0 +1,3 @@
+within Circuit;
+package Components "Electrical components"
+end Components;

@@ -1,0 +1,3 @@
+within Circuit;
+package Interfaces "Connectors and partial models"
+end Interfaces;
