@@ -1,0 +1,550 @@
+"""The run directory: every completed cycle of a campaign run, on disk.
+
+A campaign run repeats: run a trial (cycle ``j = 1..J``), compute its summary
+row, compute the next feedforward.  :class:`RunStore` stores each cycle as it
+completes, so that a killed run keeps every completed cycle and can resume::
+
+    runs/<campaign>/<YYYYmmdd-HHMMSS>/
+      campaign.yaml               resolved campaign (SI), written at creation
+      meta.json                   ilc version, git commit (or null), FMU sha256(s),
+                                  python/numpy/fmpy versions, started (ISO), host
+      summary.csv                 one row per completed cycle (the commit marker)
+      cycles/cycle_0001.parquet   that cycle's trajectories, N+1 rows
+      feedforward/u_ff_0002.npy   u_ff of cycle j+1, saved after cycle j
+      figures/*.png               written by :mod:`ilc.plots`
+      report.html, report.md      written by :mod:`ilc.report`
+
+If two runs of one campaign start within the same second, the second folder
+gets a suffix (``20250101-120000-2``).
+
+Cycle files
+-----------
+``cycles/cycle_<jjjj>.parquet`` has ``N+1`` rows (``k = 0..N``) and the
+columns ``t, w_x, w_p, x, p, u_ff, u_r, u`` followed by the trial's extras,
+all in SI.  Each field carries its unit in the Arrow field metadata
+(``b"unit"``).  The inputs ``u_ff, u_r, u`` have ``N`` values and are NaN on
+the last row: ``u(k)`` is held over ``[t_k, t_{k+1})`` (see :mod:`ilc`), so
+there is no input after the last sample.  ``k_switch``, ``k_end``,
+``status``, ``message``, ``N`` and the extras' names are kept as JSON in the
+schema metadata under ``b"ilc.trial"``, so :meth:`RunStore.load_cycle` gives
+back the :class:`~ilc.trial.TrialResult` bit for bit.
+
+Commit protocol
+---------------
+:meth:`RunStore.write_cycle` writes, in this order, the cycle's parquet, the
+next feedforward, and ``summary.csv`` rewritten with the new row.  Every file
+is written to a temporary file in its own directory (``.<name>.<random>.tmp``),
+fsynced and moved into place with :func:`os.replace`, so each file is either
+the old or the new version, never a mix.  ``summary.csv`` is the commit
+marker: a cycle counts only once its row is there.  A crash before that
+leaves, at most, an uncommitted parquet and ``.npy`` (and perhaps a stray
+temporary file) that nothing reads and that the resumed run overwrites.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import hashlib
+import io
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+
+from . import __version__
+from .errors import RunError
+from .trial import TrialResult
+
+CAMPAIGN_FILE = "campaign.yaml"
+META_FILE = "meta.json"
+SUMMARY_FILE = "summary.csv"
+CYCLES_DIR = "cycles"
+FEEDFORWARD_DIR = "feedforward"
+FIGURES_DIR = "figures"
+
+#: the summary columns the runner fills, in file order; a row may carry more
+SUMMARY_COLUMNS = (
+    "cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "t_switch",
+    "learned", "linearised", "wall_s", "status",
+)
+
+#: trajectory columns of a cycle file and their SI units
+OUTPUT_COLUMNS = {"t": "s", "w_x": "m", "w_p": "Pa", "x": "m", "p": "Pa"}
+INPUT_COLUMNS = {"u_ff": "1/s", "u_r": "1/s", "u": "1/s"}
+#: SI unit of extras whose name says what they are (n: motor speed)
+_EXTRA_UNITS = {"n": "1/s"}
+
+_TRIAL_META_KEY = b"ilc.trial"
+_FORMAT_VERSION = 1
+
+
+# --------------------------------------------------------------------------
+# atomic file writes
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in ``directory`` durable (POSIX; a no-op where unsupported)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
+    """Write ``path`` atomically: ``write(f)`` fills a temporary binary file in
+    the same directory, which is fsynced and then moved over ``path``.
+
+    Readers see either the previous file or the complete new one.  If
+    ``write`` raises, the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    """:func:`atomic_write` of a byte string."""
+    return atomic_write(path, lambda f: f.write(data))
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    """:func:`atomic_write` of a UTF-8 text."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+# --------------------------------------------------------------------------
+# provenance
+
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file (e.g. an FMU) for ``meta.json``."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _git_commit() -> str | None:
+    """The commit of the tree ``ilc`` is imported from, or None outside git."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+            capture_output=True, text=True, timeout=10, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def environment_meta(fmu_paths: Iterable[Path] = ()) -> dict:
+    """The provenance ``meta.json`` records: ilc version, git commit (or None),
+    sha256 of each FMU (by file name), python/numpy/fmpy versions, start time
+    (ISO 8601, local time with offset) and host."""
+    try:
+        import fmpy
+        fmpy_version = fmpy.__version__
+    except ImportError:
+        fmpy_version = None
+    return {
+        "ilc_version": __version__,
+        "git_commit": _git_commit(),
+        "fmu_sha256": {Path(p).name: sha256_file(Path(p)) for p in fmu_paths},
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "fmpy": fmpy_version,
+        "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "host": socket.gethostname(),
+    }
+
+
+def _plain(obj: Any) -> Any:
+    """``obj`` with numpy values, tuples and paths turned into YAML/JSON types."""
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+# --------------------------------------------------------------------------
+# summary.csv text <-> values
+
+def _csv_cell(value: Any) -> str:
+    """One summary value as CSV text; floats in shortest round-trip form."""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "True" if value else "False"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return "" if math.isnan(v) else repr(v)
+    return str(value)
+
+
+def _cycle_name(j: int) -> str:
+    return f"cycle_{j:04d}.parquet"
+
+
+def _feedforward_name(j: int) -> str:
+    return f"u_ff_{j:04d}.npy"
+
+
+def _check_cycle_number(j: Any) -> int:
+    if isinstance(j, (bool, np.bool_)) or not isinstance(j, (int, np.integer)) or j < 1:
+        raise RunError(f"cycle number: expected an integer >= 1, got {j!r}")
+    return int(j)
+
+
+# --------------------------------------------------------------------------
+# TrialResult <-> Arrow table
+
+def _trial_table(j: int, trial: TrialResult) -> pa.Table:
+    n = trial.N
+    columns, fields = [], []
+
+    def add(name: str, values: np.ndarray, unit: str) -> None:
+        fields.append(pa.field(name, pa.from_numpy_dtype(values.dtype),
+                               metadata={b"unit": unit.encode()}))
+        columns.append(pa.array(values))
+
+    for name, unit in OUTPUT_COLUMNS.items():
+        a = np.asarray(getattr(trial, name))
+        if a.shape != (n + 1,):
+            raise RunError(f"cycle {j}: trial.{name} has shape {a.shape}, expected "
+                           f"({n + 1},) (N+1 outputs for N = {n} inputs)")
+        add(name, a, unit)
+    for name, unit in INPUT_COLUMNS.items():
+        a = np.asarray(getattr(trial, name))
+        if a.shape != (n,):
+            raise RunError(f"cycle {j}: trial.{name} has shape {a.shape}, expected ({n},)")
+        if not np.issubdtype(a.dtype, np.floating):
+            raise RunError(f"cycle {j}: trial.{name} has dtype {a.dtype}, expected a float "
+                           "array (the last row is stored as NaN)")
+        add(name, np.append(a, np.array(np.nan, dtype=a.dtype)), unit)
+    reserved = set(OUTPUT_COLUMNS) | set(INPUT_COLUMNS)
+    for name, values in trial.extras.items():
+        a = np.asarray(values)
+        if name in reserved:
+            raise RunError(f"cycle {j}: extra {name!r} clashes with a trajectory column; "
+                           "rename it")
+        if a.shape != (n + 1,):
+            raise RunError(f"cycle {j}: extra {name!r} has shape {a.shape}, expected ({n + 1},)")
+        add(name, a, _EXTRA_UNITS.get(name, "SI"))
+
+    info = {
+        "format": _FORMAT_VERSION, "cycle": j, "N": n,
+        "k_switch": None if trial.k_switch is None else int(trial.k_switch),
+        "k_end": int(trial.k_end), "status": trial.status, "message": trial.message,
+        "extras": list(trial.extras),
+    }
+    schema = pa.schema(fields, metadata={_TRIAL_META_KEY: json.dumps(info).encode()})
+    return pa.Table.from_arrays(columns, schema=schema)
+
+
+def _table_trial(table: pa.Table, source: Path) -> TrialResult:
+    meta = table.schema.metadata or {}
+    if _TRIAL_META_KEY not in meta:
+        raise RunError(f"{source}: no {_TRIAL_META_KEY.decode()!r} schema metadata; "
+                       "not a cycle file written by ilc.store")
+    info = json.loads(meta[_TRIAL_META_KEY])
+    n = info["N"]
+
+    def col(name: str) -> np.ndarray:
+        # a writable copy, not a read-only view into Arrow memory
+        return np.array(table.column(name).to_numpy(), copy=True)
+
+    return TrialResult(
+        **{name: col(name) for name in OUTPUT_COLUMNS},
+        **{name: col(name)[:n] for name in INPUT_COLUMNS},
+        k_switch=info["k_switch"],
+        extras={name: col(name) for name in info["extras"]},
+        status=info["status"], message=info["message"], k_end=info["k_end"],
+    )
+
+
+# --------------------------------------------------------------------------
+
+class RunStore:
+    """One run directory (see the module docstring for the layout).
+
+    Create one with :meth:`create`, reopen one with :meth:`open`.  Nothing is
+    cached: every query reads the disk, so a report may be drawn from a run
+    that another process is still writing.
+    """
+
+    def __init__(self, path: Path, resolved: dict, meta: dict):
+        self.path = Path(path)
+        self.resolved = resolved
+        self.meta = meta
+
+    def __repr__(self) -> str:
+        return f"RunStore({str(self.path)!r})"
+
+    # -- creation -----------------------------------------------------------
+
+    @classmethod
+    def create(cls, root: Path, name: str, resolved: dict, meta: dict,
+               run_dir: Path | None = None) -> "RunStore":
+        """Create a run directory and write ``campaign.yaml`` and ``meta.json``.
+
+        ``run_dir`` defaults to ``root/name/<YYYYmmdd-HHMMSS>``.  ``meta`` is
+        completed with :func:`environment_meta` for the keys it lacks (pass
+        ``fmu_sha256`` yourself, e.g. ``{"fmu_sha256": {f.name: sha256_file(f)}}``),
+        and ``campaign`` is set to ``name``.  An existing non-empty
+        ``run_dir`` is a :class:`RunError`: a new run never mixes with an old one.
+        """
+        if run_dir is None:
+            stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+            base = Path(root) / name / stamp
+            run_dir, i = base, 1
+            while run_dir.exists() and any(run_dir.iterdir()):
+                i += 1
+                run_dir = base.with_name(f"{stamp}-{i}")
+        run_dir = Path(run_dir)
+        if run_dir.exists():
+            if not run_dir.is_dir():
+                raise RunError(f"{run_dir}: exists and is not a directory; choose another run directory")
+            if any(run_dir.iterdir()):
+                raise RunError(f"{run_dir}: directory exists and is not empty; a new run needs "
+                               "an empty or new directory (to continue a run, open it instead)")
+        for sub in (CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
+            (run_dir / sub).mkdir(parents=True, exist_ok=True)
+        resolved = _plain(resolved)
+        meta = _plain({**environment_meta(), **dict(meta), "campaign": name})
+        atomic_write_text(run_dir / CAMPAIGN_FILE,
+                          yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True))
+        # meta.json last: with it, the directory is a run directory
+        atomic_write_text(run_dir / META_FILE, json.dumps(meta, indent=2) + "\n")
+        return cls(run_dir, resolved, meta)
+
+    @classmethod
+    def open(cls, path: Path) -> "RunStore":
+        """Open an existing run directory; a :class:`RunError` names what is missing."""
+        path = Path(path)
+        if not path.is_dir():
+            raise RunError(f"{path}: not a run directory: "
+                           f"{'no such directory' if not path.exists() else 'not a directory'}")
+        missing = [f for f in (CAMPAIGN_FILE, META_FILE) if not (path / f).is_file()]
+        if missing:
+            raise RunError(f"{path}: not a run directory: missing {', '.join(missing)} "
+                           "(run directories are made by `ilc run`, under runs/<campaign>/<time>/)")
+        try:
+            resolved = yaml.safe_load((path / CAMPAIGN_FILE).read_text(encoding="utf-8")) or {}
+            meta = json.loads((path / META_FILE).read_text(encoding="utf-8"))
+        except (yaml.YAMLError, json.JSONDecodeError) as exc:
+            raise RunError(f"{path}: cannot parse the run's {CAMPAIGN_FILE}/{META_FILE}: {exc}") from exc
+        store = cls(path, resolved, meta)
+        n = store.completed_cycles()
+        lost = [j for j in range(1, n + 1) if not store._cycle_path(j).is_file()]
+        if lost:
+            raise RunError(f"{path}: {SUMMARY_FILE} lists {n} completed cycles but "
+                           f"{', '.join(str(store._cycle_path(j).relative_to(path)) for j in lost)} "
+                           "missing; the run directory was altered by hand")
+        return store
+
+    # -- paths --------------------------------------------------------------
+
+    @property
+    def name(self) -> str:
+        """The campaign name (as given to :meth:`create`)."""
+        return str(self.meta.get("campaign") or self.resolved.get("name") or self.path.parent.name)
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.path / FIGURES_DIR
+
+    def _cycle_path(self, j: int) -> Path:
+        return self.path / CYCLES_DIR / _cycle_name(j)
+
+    def _feedforward_path(self, j: int) -> Path:
+        return self.path / FEEDFORWARD_DIR / _feedforward_name(j)
+
+    def _inside(self, name: str | Path) -> Path:
+        rel = Path(name)
+        if rel.is_absolute() or ".." in rel.parts or not rel.parts:
+            raise RunError(f"{self.path}: {str(name)!r} is not a relative path inside the run directory")
+        return self.path / rel
+
+    # -- summary ------------------------------------------------------------
+
+    def _rows(self) -> tuple[list[str], list[dict[str, str]]]:
+        """summary.csv as text cells: (header, rows).  Validates cycle = 1..n."""
+        path = self.path / SUMMARY_FILE
+        if not path.is_file():
+            return list(SUMMARY_COLUMNS), []
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            header = list(reader.fieldnames or SUMMARY_COLUMNS)
+        for i, row in enumerate(rows, start=1):
+            if row.get("cycle") != str(i):
+                raise RunError(f"{path}: row {i} has cycle {row.get('cycle')!r}, expected {i}; "
+                               "the summary is not a consecutive record of cycles 1..n")
+        return header, rows
+
+    def completed_cycles(self) -> int:
+        """The number of committed cycles: the rows of ``summary.csv``."""
+        return len(self._rows()[1])
+
+    def summary(self) -> pd.DataFrame:
+        """``summary.csv`` as a DataFrame, one row per completed cycle.
+
+        ``cycle`` is int64, ``k_switch`` nullable Int64 (<NA> without a
+        switch), ``learned`` and ``linearised`` nullable booleans.
+        """
+        path = self.path / SUMMARY_FILE
+        if self.completed_cycles() == 0:
+            return pd.DataFrame({c: pd.Series(dtype=float) for c in SUMMARY_COLUMNS})
+        df = pd.read_csv(path)
+        df["cycle"] = df["cycle"].astype("int64")
+        if "k_switch" in df:
+            df["k_switch"] = df["k_switch"].astype("Int64")
+        for c in ("learned", "linearised"):
+            if c in df:
+                df[c] = df[c].map({True: True, False: False, "True": True, "False": False}
+                                  ).astype("boolean")
+        return df
+
+    # -- cycles -------------------------------------------------------------
+
+    def write_cycle(self, j: int, trial: TrialResult, row: Mapping[str, Any],
+                    u_ff_next: np.ndarray | None) -> None:
+        """Store cycle ``j``: its trajectories, the feedforward for cycle
+        ``j+1`` (``None``: none computed, e.g. the last cycle) and its summary
+        row, in that order, each atomically; the summary row commits the cycle.
+
+        ``j`` must be the next cycle, ``completed_cycles() + 1``: rewriting a
+        completed cycle would truncate the run and is a :class:`RunError`.
+        """
+        j = _check_cycle_number(j)
+        header, rows = self._rows()
+        done = len(rows)
+        if j <= done:
+            raise RunError(f"{self.path}: cycle {j} is already completed (cycles 1..{done} are "
+                           f"stored); writing it again would truncate the run. Resume at cycle "
+                           f"{done + 1}, or start a new run directory")
+        if j != done + 1:
+            raise RunError(f"{self.path}: cannot store cycle {j}: the next cycle is {done + 1} "
+                           "(cycles are stored in order, without gaps)")
+        row = dict(row)
+        if "cycle" in row and row["cycle"] != j:
+            raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
+        row["cycle"] = j
+
+        table = _trial_table(j, trial)
+        atomic_write(self._cycle_path(j), lambda f: pq.write_table(table, f))
+        if u_ff_next is not None:
+            u_next = np.asarray(u_ff_next)
+            if u_next.shape != (trial.N,):
+                raise RunError(f"{self.path}: cycle {j}: next feedforward has shape "
+                               f"{u_next.shape}, expected ({trial.N},)")
+            atomic_write(self._feedforward_path(j + 1),
+                         lambda f: np.save(f, u_next, allow_pickle=False))
+
+        header = header + [k for k in row if k not in header]
+        rows.append({k: _csv_cell(v) for k, v in row.items()})
+        buf = io.StringIO(newline="")
+        writer = csv.DictWriter(buf, fieldnames=header, restval="", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue())
+
+    def _require_completed(self, j: int, what: str) -> None:
+        done = self.completed_cycles()
+        if j > done:
+            raise RunError(f"{self.path}: {what}: cycle {j} is not completed "
+                           f"(completed: {done})")
+
+    def load_cycle(self, j: int) -> TrialResult:
+        """The :class:`~ilc.trial.TrialResult` of completed cycle ``j``, exactly as stored."""
+        j = _check_cycle_number(j)
+        self._require_completed(j, "cannot load the cycle")
+        path = self._cycle_path(j)
+        try:
+            table = pq.read_table(path)
+        except (OSError, pa.ArrowException) as exc:
+            raise RunError(f"{path}: cannot read cycle {j}: {exc}") from exc
+        return _table_trial(table, path)
+
+    def load_feedforward(self, j: int) -> np.ndarray:
+        """The feedforward ``u_ff`` (SI, shape ``(N,)``) used in cycle ``j``.
+
+        Cycle 1's comes from ``cycles/cycle_0001.parquet``; for ``j > 1`` it is
+        ``feedforward/u_ff_<j>.npy``, saved after cycle ``j-1`` (so ``j`` may
+        be ``completed_cycles() + 1``: the cycle a resumed run starts with).
+        If that file is absent but cycle ``j`` is completed, its stored u_ff.
+        """
+        j = _check_cycle_number(j)
+        if j == 1:
+            self._require_completed(1, "the feedforward of cycle 1 is stored with cycle 1")
+            return self.load_cycle(1).u_ff
+        done = self.completed_cycles()
+        if j - 1 > done:
+            raise RunError(f"{self.path}: no feedforward for cycle {j}: it is computed after "
+                           f"cycle {j - 1}, which is not completed (completed: {done})")
+        path = self._feedforward_path(j)
+        if path.is_file():
+            return np.load(path, allow_pickle=False)
+        if j <= done:
+            return self.load_cycle(j).u_ff
+        raise RunError(f"{path}: missing: cycle {j - 1} was stored without a next feedforward")
+
+    # -- helpers for others ---------------------------------------------------
+
+    def write_json(self, name: str | Path, obj: Any) -> Path:
+        """Write ``obj`` as JSON to ``name`` (relative to the run directory), atomically."""
+        return atomic_write_text(self._inside(name), json.dumps(_plain(obj), indent=2) + "\n")
+
+    def read_json(self, name: str | Path) -> Any:
+        """Read a JSON file written by :meth:`write_json`."""
+        path = self._inside(name)
+        if not path.is_file():
+            raise RunError(f"{path}: missing")
+        return json.loads(path.read_text(encoding="utf-8"))
+
+    def write_text(self, name: str | Path, text: str) -> Path:
+        """Write ``text`` (UTF-8) to ``name`` (relative to the run directory), atomically."""
+        return atomic_write_text(self._inside(name), text)
+
+    def write_bytes(self, name: str | Path, data: bytes) -> Path:
+        """Write ``data`` to ``name`` (relative to the run directory), atomically."""
+        return atomic_write_bytes(self._inside(name), data)
