@@ -1,0 +1,3 @@
+within InjectionMoulding;
+package Examples "Small demonstrations of the injection unit"
+end Examples;
