@@ -36,7 +36,7 @@ _COMMENT_OR_STRING = re.compile(r'//[^\n]*|/\*.*?\*/|"(?:\\.|[^"\\])*"', re.DOTA
 # (pattern, construct, fix); patterns run on blanked text, so words inside
 # comments and descriptions never match.
 _UNSUPPORTED = [
-    (r"\bwhen\b", "when-clause", "the FMU has no events; write the behaviour as a smooth equation"),
+    (r"(?<!end )\bwhen\b", "when-clause", "the FMU has no events; write the behaviour as a smooth equation"),
     (r"\bpre\s*\(", "pre()", "the FMU has no discrete states"),
     (r"\breinit\s*\(", "reinit()", "the FMU has no events"),
     (r"\bedge\s*\(", "edge()", "the FMU has no discrete states"),

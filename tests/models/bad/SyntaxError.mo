@@ -1,0 +1,5 @@
+model SyntaxError
+  Real x(start = 1);
+equation
+  der(x) = -x
+end SyntaxError;
