@@ -50,3 +50,81 @@ class TrialResult:
     @property
     def ok(self) -> bool:
         return self.status == OK
+
+
+@dataclass(frozen=True)
+class Noise:
+    """White measurement noise on the measured ``x`` and ``p`` (standard deviations, SI)."""
+
+    sigma_x: float = 0.0
+    sigma_p: float = 0.0
+    seed: int = 0
+
+    def rng(self, cycle: int) -> np.random.Generator:
+        # one independent stream per cycle, so a resumed run draws the same noise
+        return np.random.default_rng([self.seed, cycle])
+
+
+def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray,
+              u_ff: np.ndarray, parameters: Mapping[str, float] | None = None,
+              noise: Noise | None = None, cycle: int = 0,
+              force_switch: int | None = None) -> TrialResult:
+    """Run one cycle of ``N = len(u_ff)`` samples in closed loop.
+
+    At each sample ``k`` the outputs are measured (plus noise), the
+    controller computes ``u_r(k)`` in its current mode, ``u(k) = limit(u_ff(k)
+    + u_r(k))`` is held over the sample.  The mode switches at the first
+    ``k`` with measured ``p(k) >= sp``, or exactly at ``force_switch`` when
+    given (the reference linearisation fixes the mode schedule that way).
+
+    A failing integration or a non-finite state ends the trial early with
+    ``status`` and a message naming the sample and time; outputs from there
+    on are NaN.  It never raises for the plant's numerical failures.
+    """
+    from ilc.controller import POSITION, PRESSURE
+    from ilc.errors import FmuError
+
+    N = len(u_ff)
+    if not (len(t) == len(w_x) == len(w_p) == N + 1):
+        raise ValueError(f"run_trial: references need N+1 = {N + 1} samples, "
+                         f"got t {len(t)}, w_x {len(w_x)}, w_p {len(w_p)}")
+    plant.reset(parameters)
+    nrec = len(plant.record_names)
+    x = np.full(N + 1, np.nan); p = np.full(N + 1, np.nan)
+    xt = np.full(N + 1, np.nan); pt = np.full(N + 1, np.nan)
+    rec = np.full((N + 1, nrec), np.nan)
+    u_r = np.full(N, np.nan); u = np.full(N, np.nan)
+    rng = noise.rng(cycle) if noise is not None and (noise.sigma_x or noise.sigma_p) else None
+    mode, k_switch = POSITION, None
+    status, message, k_end = OK, "", N
+    for k in range(N + 1):
+        y = plant.measure()
+        xt[k], pt[k] = y
+        if nrec:
+            rec[k] = plant.record()
+        if not np.all(np.isfinite(y)):
+            status, k_end = NOT_FINITE, k
+            message = f"outputs not finite at sample {k} (t = {t[k]:.4f} s): x = {y[0]}, p = {y[1]}"
+            xt[k] = pt[k] = np.nan
+            break
+        if rng is not None:
+            y = y + rng.normal(0.0, 1.0, 2) * (noise.sigma_x, noise.sigma_p)
+        x[k], p[k] = y
+        if k == N:
+            break
+        if mode == POSITION and (k == force_switch if force_switch is not None else y[1] >= controller.sp):
+            mode, k_switch = PRESSURE, k
+        u_r[k] = controller.feedback(mode, w_x[k], w_p[k], y[0], y[1])
+        u[k] = controller.limit(u_ff[k] + u_r[k])
+        try:
+            plant.step(u[k])
+        except FmuError as exc:
+            status, k_end = (NOT_FINITE if "not finite" in str(exc) else INTEGRATION_FAILED), k
+            message = f"integration failed in sample {k} (t = {t[k]:.4f} s to {t[k] + plant.T_a:.4f} s): {exc}"
+            break
+    extras = {name: rec[:, i] for i, name in enumerate(plant.record_names)}
+    if rng is not None:
+        extras["x_true"], extras["p_true"] = xt, pt
+    return TrialResult(t=np.asarray(t, float), w_x=np.asarray(w_x, float), w_p=np.asarray(w_p, float),
+                       x=x, p=p, u_ff=np.asarray(u_ff, float).copy(), u_r=u_r, u=u, k_switch=k_switch,
+                       extras=extras, status=status, message=message, k_end=k_end)

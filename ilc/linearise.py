@@ -1,0 +1,180 @@
+"""Linearisation of the closed loop G_w along a trajectory (paper, section 3.1, eq. 2 and 9).
+
+The ILC needs how the outputs ``x`` and ``p`` of the *closed* loop (plant
+with the feedback controller inside, its mode fixed as it was along the
+nominal trajectory) respond to the feedforward ``u_ff``.  Along a nominal
+trial with states ``z_k`` and applied inputs ``u_k`` the sampled plant is
+``z_{k+1} = F(z_k, u_k)``, ``y_k = g(z_k)``, and the controller adds
+``u_k = limit(u_ff,k + K_k (w_k - y_k))``.  Perturbing,
+
+    δz_{k+1} = (F_z + F_u σ_k G_k C_k) δz_k + F_u σ_k δu_ff,k,   δy_k = C_k δz_k
+
+with ``F_z, F_u`` the one-sample Jacobians, ``C_k = dg/dz``, ``G_k`` the
+controller's ``du_r/dy`` in its mode at ``k`` (``(-K_px, 0)`` or
+``(0, -K_pp)``) and ``σ_k`` 1 where the limit was inactive, 0 where it
+clipped.  That is a :class:`ilc.lifted.TimeVaryingModel`; its lifted
+matrices are ``M_s,x`` and ``M_s,p``.
+
+Three sources of the same Jacobians, which must agree (tests check):
+
+* ``fast``: per sample, perturb each state and the input and integrate one
+  sample with the plant's own integrator: ``(n + 1)`` one-sample
+  integrations per sample (``2n + 2`` central), i.e. a few trials in all.
+  Perturbation sizes are ``rel_step`` times each state's magnitude along the
+  trajectory (the FMU's nominal where that is zero).
+* ``directional``: the exact derivative of the RK4 sample map from the FMU's
+  directional derivatives (RK4 applied to the variational equation).
+* ``reference``: perturb ``u_ff`` at each sample ``l`` and simulate the rest
+  of the trial with the mode schedule fixed: one column of the lifted matrix
+  per simulation, ``N^2/2`` samples in all.  Slow; for tests on small ``N``.
+  It returns the lifted matrices directly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ilc.controller import POSITION, PRESSURE
+from ilc.lifted import TimeVaryingModel
+from ilc.plant import Plant
+from ilc.trial import TrialResult
+
+METHODS = ("fast", "directional", "reference")
+
+
+def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndarray:
+    """Re-simulate the trial's applied inputs to recover its states ``z_0..z_N`` (N+1, n).
+
+    The plant is deterministic, so this reproduces the trial exactly; it keeps
+    the linearisation a function of a stored trial, not of a live simulation.
+    """
+    if not trial.ok:
+        raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+    plant.reset(parameters)
+    Z = np.empty((trial.N + 1, plant.n_states))
+    Z[0] = plant.z
+    for k in range(trial.N):
+        plant.step(trial.u[k])
+        Z[k + 1] = plant.z
+    return Z
+
+
+def _modes(trial: TrialResult) -> np.ndarray:
+    modes = np.full(trial.N + 1, POSITION)
+    if trial.k_switch is not None:
+        modes[trial.k_switch:] = PRESSURE
+    return modes
+
+
+def _unsaturated(trial: TrialResult) -> np.ndarray:
+    """σ_k: 1 where the applied input equals u_ff + u_r (the limit was not active)."""
+    raw = trial.u_ff + trial.u_r
+    return (np.abs(trial.u - raw) <= 1e-12 * np.maximum(1.0, np.abs(raw))).astype(float)
+
+
+def _steps(Z: np.ndarray, plant: Plant, rel_step: float) -> np.ndarray:
+    scale = np.abs(Z).max(axis=0)
+    try:
+        nominal = np.abs(plant._fmi.nominals())
+    except Exception:  # not all FMUs implement nominals; 1 is FMI's default
+        nominal = np.ones(plant.n_states)
+    scale = np.where(scale > 0, scale, nominal)
+    return rel_step * scale
+
+
+def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
+              central: bool = False, rel_step: float = 1e-6, parameters=None):
+    """The closed loop's time-varying linear model along ``trial``.
+
+    Returns a :class:`TimeVaryingModel` with outputs ``("x", "p")`` (SI) for
+    ``fast`` and ``directional``; for ``reference`` a dict of lifted
+    matrices ``{"x": M_s,x, "p": M_s,p}`` (SI), see the module docstring.
+    """
+    if method not in METHODS:
+        raise ValueError(f"linearisation method: expected one of {', '.join(METHODS)}, found {method!r}")
+    Z = nominal_states(plant, trial, parameters)
+    if method == "reference":
+        return _reference(plant, controller, trial, Z, rel_step)
+    N, n = trial.N, plant.n_states
+    T_a = plant.T_a
+    t = trial.t
+    A = np.empty((N, n, n)); B = np.empty((N, n)); C = np.empty((N + 1, 2, n))
+    modes, sigma = _modes(trial), _unsaturated(trial)
+    if method == "fast":
+        dz = _steps(Z, plant, rel_step)
+        du = rel_step * max(np.abs(trial.u).max(), 1e-3)
+        for k in range(N + 1):
+            C[k] = _output_jacobian(plant, Z[k], t[k], dz, central)
+            if k == N:
+                break
+            Fz, Fu = _sample_jacobian(plant, t[k], Z[k], trial.u[k], dz, du, central)
+            A[k], B[k] = Fz, Fu
+    else:
+        if not plant.provides_directional:
+            raise ValueError(f"{plant.fmu_path.name} provides no directional derivatives; "
+                             "use linearisation method 'fast'")
+        if plant.integrator.method != "rk4":
+            raise ValueError("directional linearisation differentiates the RK4 sample map; "
+                             "set the integrator to rk4")
+        for k in range(N + 1):
+            _, _, C[k] = plant.jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
+            if k == N:
+                break
+            _, A[k], B[k] = plant.rk4_sample_sensitivity(t[k], Z[k], trial.u[k])
+    # close the loop: δu = σ (δu_ff + G_k C_k δz)
+    for k in range(N):
+        G = np.array(controller.gain_row(modes[k]))
+        A[k] = A[k] + sigma[k] * np.outer(B[k], G @ C[k])
+        B[k] = sigma[k] * B[k]
+    return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
+
+
+def _sample_jacobian(plant, t, z, u, dz, du, central):
+    n = len(z)
+    Fz = np.empty((n, n))
+    if central:
+        for i in range(n):
+            e = np.zeros(n); e[i] = dz[i]
+            Fz[:, i] = (plant.sample(t, z + e, u) - plant.sample(t, z - e, u)) / (2 * dz[i])
+        Fu = (plant.sample(t, z, u + du) - plant.sample(t, z, u - du)) / (2 * du)
+    else:
+        f0 = plant.sample(t, z, u)
+        for i in range(n):
+            e = np.zeros(n); e[i] = dz[i]
+            Fz[:, i] = (plant.sample(t, z + e, u) - f0) / dz[i]
+        Fu = (plant.sample(t, z, u + du) - f0) / du
+    return Fz, Fu
+
+
+def _output_jacobian(plant, z, t, dz, central):
+    n = len(z)
+    Cz = np.empty((2, n))
+    y0 = None if central else plant.outputs_at(z, 0.0, t)
+    for i in range(n):
+        e = np.zeros(n); e[i] = dz[i]
+        if central:
+            Cz[:, i] = (plant.outputs_at(z + e, 0.0, t) - plant.outputs_at(z - e, 0.0, t)) / (2 * dz[i])
+        else:
+            Cz[:, i] = (plant.outputs_at(z + e, 0.0, t) - y0) / dz[i]
+    return Cz
+
+
+def _reference(plant, controller, trial, Z, rel_step):
+    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l."""
+    N = trial.N
+    modes = _modes(trial)
+    Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
+    du = rel_step * max(np.abs(trial.u).max(), 1e-3)
+    M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
+    for l in range(N):
+        z = Z[l].copy()
+        y = Y[l]
+        for k in range(l, N):
+            G = np.array(controller.gain_row(modes[k]))
+            # the P controller is linear: its output moves by G (y - y_nom)
+            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
+            z = plant.sample(trial.t[k], z, u)
+            y = plant.outputs_at(z, 0.0, trial.t[k + 1])
+            d = (y - Y[k + 1]) / du
+            M["x"][k, l], M["p"][k, l] = d
+    return M

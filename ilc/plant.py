@@ -1,0 +1,633 @@
+"""A model-exchange FMU driven sample by sample: the plant of a trial.
+
+Two layers, as in FMPy: :class:`_Fmi` binds the handful of FMI C functions we
+need (for FMI 2.0 and 3.0) and calls them directly through ctypes with
+preallocated buffers (fmpy's Python wrappers allocate on every call, which
+dominates a 1 ms-sample loop); :class:`Plant` is the narrow stepping interface
+everything else uses:
+
+* ``reset(parameters)``: re-initialise at ``t = 0`` with the given parameters;
+* ``save()`` / ``restore(state)``: the exact plant state;
+* ``step(u)``: hold the input ``u`` over one sample ``T_a`` and integrate;
+* ``measure()``: the mapped outputs ``[x, p]`` now; ``record()``: the extras;
+* ``derivatives(z, u)``, ``jacobian(z, u)``: the model's right-hand side and
+  its Jacobian, used by the linearisation.
+
+Keep it that narrow: a compiled stepping kernel and a worker-process proxy
+will implement the same methods.
+
+Everything crossing this interface is SI.  The FMU's own units are handled
+here: each mapped variable has a ``scale`` with ``SI = FMU * scale``, taken
+from the role mapping, or else from the unit definitions the FMU declares.
+
+Integration: ``rk4`` holds the input and takes ``substeps`` classical
+Runge-Kutta steps per sample (deterministic, cheap, and smooth in the initial
+state, which the finite-perturbation linearisation needs); ``cvode`` uses
+fmpy's CVode (BDF), re-initialised at every sample because the input jumps
+there.  The fixed step is checked against the model's stiffness by
+:meth:`Plant.check_stiffness` (see the RK4 trap in the export design note).
+
+Limitations, by design: state events (event indicators) are not located;
+models are expected to be smooth, as ours is.  Time and step events the FMU
+requests after a completed integrator step are handled.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import difflib
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ilc.errors import FmuError
+
+#: real stability interval of classical RK4 on the negative real axis
+RK4_STABILITY = 2.785
+
+
+@dataclass(frozen=True)
+class VarSpec:
+    """An FMU variable bound to a role: ``SI value = FMU value * scale``."""
+
+    name: str
+    scale: float | None = None  # None: from the FMU's unit definition, else 1
+
+
+@dataclass(frozen=True)
+class Integrator:
+    """How one sample is integrated."""
+
+    method: str = "rk4"      # "rk4" | "cvode"
+    substeps: int = 4        # rk4: steps per sample
+    rtol: float = 1e-6       # cvode: relative tolerance
+
+    def __post_init__(self):
+        if self.method not in ("rk4", "cvode"):
+            raise ValueError(f"integrator.method: expected 'rk4' or 'cvode', found {self.method!r}")
+        if self.substeps < 1:
+            raise ValueError(f"integrator.substeps: expected >= 1, found {self.substeps}")
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """The complete state of the plant at one instant.
+
+    ``(t, z)`` is complete for an FMU without discrete states, which is what
+    the linearisation saves thousands of times; ``fmu_state`` is an opaque
+    FMU snapshot, taken only when asked for and offered by the FMU.
+    """
+
+    t: float
+    z: np.ndarray
+    fmu_state: object | None = field(default=None, compare=False)
+
+
+def closest_names(name: str, candidates: Sequence[str], n: int = 3) -> list[str]:
+    """The ``n`` names in ``candidates`` closest to ``name`` (for error messages)."""
+    return difflib.get_close_matches(name, list(candidates), n=n, cutoff=0.3)
+
+
+def unknown_variable_message(what: str, name: str, fmu: str, candidates: Sequence[str]) -> str:
+    near = closest_names(name, candidates)
+    hint = f"; closest: {', '.join(near)}" if near else ""
+    return f"{what} {name!r} is not a variable of {fmu}{hint}"
+
+
+def read_model_description(fmu_path: Path):
+    """fmpy's model description, with our errors for missing or non-ME FMUs."""
+    from fmpy import read_model_description as _read
+
+    fmu_path = Path(fmu_path)
+    if not fmu_path.exists():
+        raise FmuError(f"{fmu_path}: no such FMU file")
+    try:
+        md = _read(str(fmu_path), validate=False)
+    except Exception as exc:  # fmpy raises plain exceptions for broken zips/XML
+        raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
+    if md.modelExchange is None:
+        kinds = [k for k in ("coSimulation", "scheduledExecution") if getattr(md, k, None)]
+        raise FmuError(
+            f"{fmu_path}: the FMU offers no model exchange (only {', '.join(kinds) or 'nothing'}); "
+            "the workbench integrates the model itself at the controller's sample time, "
+            "so it needs a model-exchange FMU: re-export it with model exchange enabled"
+        )
+    return md
+
+
+def _unit_scale(md, variable) -> float:
+    """Factor from the variable's declared unit to SI, or 1 if it declares none."""
+    unit = getattr(variable, "unit", None) or (
+        variable.declaredType.unit if getattr(variable, "declaredType", None) else None
+    )
+    if not unit:
+        return 1.0
+    for u in md.unitDefinitions or []:
+        if u.name == unit and u.baseUnit is not None:
+            if getattr(u.baseUnit, "offset", 0.0):
+                raise FmuError(
+                    f"unit {unit!r} of {variable.name!r} has an offset to SI; "
+                    "map the variable with an explicit unit in the campaign instead"
+                )
+            return float(u.baseUnit.factor)
+    return 1.0
+
+
+def _model_exchange_flags(fmu_path: Path) -> dict[str, bool]:
+    """The boolean capability flags of <ModelExchange>, read from the XML.
+
+    fmpy 0.3.32 does not keep FMI 3.0's ``providesDirectionalDerivatives``
+    (plural), so read the attributes ourselves, for both versions.
+    """
+    import zipfile
+    import xml.etree.ElementTree as ET
+
+    with zipfile.ZipFile(fmu_path) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    me = root.find("ModelExchange")
+    if me is None:
+        return {}
+    return {k: v in ("true", "1") for k, v in me.attrib.items() if v in ("true", "false", "1", "0")}
+
+
+class _Fmi:
+    """The FMI functions the plant needs, bound once, called with raw ctypes.
+
+    ``fmu`` is fmpy's FMU2Model/FMU3Model (it loads the library and keeps the
+    ctypes prototypes); we call ``fmu._functions[...]`` directly and check the
+    status ourselves, so the hot loop allocates nothing.
+    """
+
+    def __init__(self, fmu, version: str, n: int):
+        self.fmu = fmu
+        self.v3 = version.startswith("3")
+        f = fmu._functions
+        p = "fmi3" if self.v3 else "fmi2"
+        self._set_time = f[p + "SetTime"]
+        self._set_x = f[p + "SetContinuousStates"]
+        self._get_x = f[p + "GetContinuousStates"]
+        self._get_dx = f[p + ("GetContinuousStateDerivatives" if self.v3 else "GetDerivatives")]
+        self._get_nom = f[p + "GetNominalsOfContinuousStates"]
+        self._set_real = f[p + ("SetFloat64" if self.v3 else "SetReal")]
+        self._get_real = f[p + ("GetFloat64" if self.v3 else "GetReal")]
+        self._dirder = f.get(p + "GetDirectionalDerivative")
+        self.inst = fmu.component
+        self.n = n
+        self.xbuf = (ctypes.c_double * max(n, 1))()
+        self.dxbuf = (ctypes.c_double * max(n, 1))()
+        self.xview = np.ctypeslib.as_array(self.xbuf)[:n]
+        self.dxview = np.ctypeslib.as_array(self.dxbuf)[:n]
+        self.vr_t = ctypes.c_uint32 if self.v3 else ctypes.c_uint
+        self.one = ctypes.c_double()
+        self.onevr = self.vr_t()
+
+    def _check(self, status: int, what: str):
+        if status > 1:  # 0 OK, 1 warning; discard/error/fatal are failures
+            raise FmuError(f"{what} failed with FMI status {status}")
+
+    def set_time(self, t: float):
+        self._check(self._set_time(self.inst, ctypes.c_double(t)), "SetTime")
+
+    def set_states(self, z: np.ndarray):
+        self.xview[:] = z
+        self._check(self._set_x(self.inst, self.xbuf, self.n), "SetContinuousStates")
+
+    def get_states(self) -> np.ndarray:
+        self._check(self._get_x(self.inst, self.xbuf, self.n), "GetContinuousStates")
+        return self.xview.copy()
+
+    def derivatives(self) -> np.ndarray:
+        self._check(self._get_dx(self.inst, self.dxbuf, self.n), "GetDerivatives")
+        return self.dxview.copy()
+
+    def nominals(self) -> np.ndarray:
+        self._check(self._get_nom(self.inst, self.xbuf, self.n), "GetNominalsOfContinuousStates")
+        return self.xview.copy()
+
+    def set_real(self, vr: int, value: float):
+        self.onevr.value = vr
+        self.one.value = value
+        self._check(self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one), 1)
+                    if self.v3 else
+                    self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one)),
+                    f"Set real (vr {vr})")
+
+    def get_reals(self, vrs, out) -> None:
+        """Fill the ctypes double array ``out`` with the values of ``vrs`` (a ctypes uint array)."""
+        n = len(vrs)
+        status = (self._get_real(self.inst, vrs, n, out, n) if self.v3
+                  else self._get_real(self.inst, vrs, n, out))
+        self._check(status, "Get real")
+
+    def directional(self, unknowns, knowns, seed, out) -> None:
+        if self._dirder is None:
+            raise FmuError("the FMU does not provide directional derivatives")
+        nu, nk = len(unknowns), len(knowns)
+        if self.v3:
+            status = self._dirder(self.inst, unknowns, nu, knowns, nk, seed, nk, out, nu)
+        else:
+            status = self._dirder(self.inst, unknowns, nu, knowns, nk, seed, out)
+        self._check(status, "GetDirectionalDerivative")
+
+
+class Plant:
+    """A model-exchange FMU stepped at the controller's sample time.
+
+    Parameters
+    ----------
+    fmu_path
+        An FMI 2.0 or 3.0 FMU with model exchange.
+    roles
+        ``{"u": VarSpec, "x": VarSpec, "p": VarSpec}``: the input and the two
+        controlled outputs.
+    T_a
+        Sample time in s; the input is held over each sample.
+    record
+        Further variables to read at each sample (name -> VarSpec).
+    integrator
+        :class:`Integrator`.
+
+    The FMU is extracted and instantiated once; :meth:`reset` re-initialises
+    it for each trial.  Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
+                 record: Mapping[str, VarSpec] | None = None,
+                 integrator: Integrator = Integrator()):
+        self.fmu_path = Path(fmu_path)
+        self.T_a = float(T_a)
+        self.integrator = integrator
+        md = read_model_description(self.fmu_path)
+        self.model_description = md
+        self.fmi_version = md.fmiVersion
+        self._vars = {v.name: v for v in md.modelVariables}
+        missing = [r for r in ("u", "x", "p") if r not in roles]
+        if missing:
+            raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
+        self.roles = {r: self._bind(f"role {r}", s) for r, s in roles.items()}
+        self.record_names = tuple((record or {}).keys())
+        self._record = [self._bind(f"recorded variable {k}", s) for k, s in (record or {}).items()]
+        self.n_states = md.numberOfContinuousStates
+        self.state_names = self._state_names(md)
+        flags = _model_exchange_flags(self.fmu_path)
+        self.provides_directional = flags.get("providesDirectionalDerivatives",
+                                              flags.get("providesDirectionalDerivative", False))
+        self.can_save_fmu_state = flags.get("canGetAndSetFMUState", flags.get("canGetAndSetFMUstate", False))
+        self._unzipdir = tempfile.mkdtemp(prefix="ilc-fmu-")
+        self._fmu = None
+        self._open()
+        self._param_vrs: dict[str, tuple[int, float]] = {}
+        self._initialised = False
+        self._cvode = None
+
+    # -- construction -------------------------------------------------------
+
+    def _bind(self, what: str, spec: VarSpec) -> tuple[int, float, str]:
+        v = self._vars.get(spec.name)
+        if v is None:
+            raise FmuError(unknown_variable_message(what, spec.name, self.fmu_path.name, self._vars))
+        if v.type not in ("Real", "Float64", "Float32"):
+            raise FmuError(f"{what} {spec.name!r} of {self.fmu_path.name} is {v.type}, expected a real")
+        scale = spec.scale if spec.scale is not None else _unit_scale(self.model_description, v)
+        return (v.valueReference, float(scale), spec.name)
+
+    @staticmethod
+    def _state_names(md) -> tuple[str, ...]:
+        names = []
+        for d in md.derivatives:
+            state = d.variable.derivative
+            names.append(state.name if state is not None else d.variable.name)
+        return tuple(names)
+
+    def _open(self):
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Model
+        from fmpy.fmi3 import FMU3Model
+
+        md = self.model_description
+        extract(str(self.fmu_path), self._unzipdir)
+        common = dict(guid=md.guid, unzipDirectory=self._unzipdir,
+                      modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
+        if md.fmiVersion.startswith("3"):
+            self._fmu = FMU3Model(**common)
+            self._fmu.instantiate()
+        elif md.fmiVersion.startswith("2"):
+            self._fmu = FMU2Model(**common)
+            self._fmu.instantiate()
+        else:
+            raise FmuError(f"{self.fmu_path}: FMI {md.fmiVersion} is not supported (2.0 or 3.0)")
+        self._fmi = _Fmi(self._fmu, md.fmiVersion, self.n_states)
+        vrt = self._fmi.vr_t
+        self._meas_vrs = (vrt * 2)(self.roles["x"][0], self.roles["p"][0])
+        self._meas_buf = (ctypes.c_double * 2)()
+        self._meas_scale = np.array([self.roles["x"][1], self.roles["p"][1]])
+        nrec = max(len(self._record), 1)
+        self._rec_vrs = (vrt * nrec)(*[r[0] for r in self._record])
+        self._rec_buf = (ctypes.c_double * nrec)()
+        self._rec_scale = np.array([r[1] for r in self._record]) if self._record else np.zeros(0)
+
+    def close(self):
+        if self._fmu is not None:
+            try:
+                if self._initialised:
+                    self._fmu.terminate()
+                self._fmu.freeInstance()
+            except Exception:  # already broken: freeing is best effort
+                pass
+            self._fmu = None
+        shutil.rmtree(self._unzipdir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        self.close()
+
+    # -- lifecycle ----------------------------------------------------------
+
+    def parameter_names(self) -> list[str]:
+        return [v.name for v in self.model_description.modelVariables if v.causality == "parameter"]
+
+    def reset(self, parameters: Mapping[str, float] | None = None) -> PlantState:
+        """Re-initialise at ``t = 0`` with ``parameters`` (SI, by FMU name) set first."""
+        fmu = self._fmu
+        if self._initialised:
+            fmu.reset()
+        self._initialised = False
+        params = dict(parameters or {})
+        for name, value in params.items():
+            vr, scale = self._parameter(name)
+            self._fmi.set_real(vr, float(value) / scale)
+        if self._fmi.v3:
+            fmu.enterInitializationMode(startTime=0.0)
+            fmu.exitInitializationMode()
+            self._event_iteration()
+            fmu.enterContinuousTimeMode()
+        else:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            self._event_iteration()
+            fmu.enterContinuousTimeMode()
+        self._initialised = True
+        self._t = 0.0
+        self._u_last = 0.0
+        self._z = self._fmi.get_states()
+        self._z0 = self._z.copy()
+        self._cvode = None
+        if not np.all(np.isfinite(self._z)):
+            raise FmuError(f"{self.fmu_path.name}: the initial state is not finite: {self._z}")
+        return self.save()
+
+    def _parameter(self, name: str) -> tuple[int, float]:
+        hit = self._param_vrs.get(name)
+        if hit is None:
+            v = self._vars.get(name)
+            if v is None:
+                raise FmuError(unknown_variable_message("parameter", name, self.fmu_path.name,
+                                                        self.parameter_names()))
+            if v.causality not in ("parameter", "input") and v.variability not in ("tunable", "fixed"):
+                raise FmuError(f"{name!r} of {self.fmu_path.name} is a {v.causality} "
+                               f"{v.variability} variable, not a parameter")
+            hit = (v.valueReference, _unit_scale(self.model_description, v))
+            self._param_vrs[name] = hit
+        return hit
+
+    def _event_iteration(self):
+        fmu = self._fmu
+        if self._fmi.v3:
+            for _ in range(100):
+                r = fmu.updateDiscreteStates()
+                if not r[0]:  # discreteStatesNeedUpdate
+                    return
+        else:
+            for _ in range(100):
+                info = fmu.newDiscreteStates()
+                if not info.newDiscreteStatesNeeded:
+                    return
+        raise FmuError(f"{self.fmu_path.name}: event iteration did not converge in 100 passes")
+
+    # -- state ----------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    @property
+    def z(self) -> np.ndarray:
+        return self._z.copy()
+
+    @property
+    def z0(self) -> np.ndarray:
+        """The initial state after the last reset."""
+        return self._z0.copy()
+
+    def save(self, full: bool = False) -> PlantState:
+        """The current state; ``full`` also snapshots the FMU if it can."""
+        snap = None
+        if full and self.can_save_fmu_state:
+            snap = self._fmu.getFMUState() if self._fmi.v3 else self._fmu.getFMUstate()
+        return PlantState(self._t, self._z.copy(), snap)
+
+    def restore(self, state: PlantState) -> None:
+        if state.fmu_state is not None:
+            if self._fmi.v3:
+                self._fmu.setFMUState(state.fmu_state)
+            else:
+                self._fmu.setFMUstate(state.fmu_state)
+        self._t = float(state.t)
+        self._z = np.array(state.z, dtype=float)
+        self._cvode = None
+
+    # -- model functions ------------------------------------------------------
+
+    def _set(self, t: float, z: np.ndarray, u: float):
+        f = self._fmi
+        f.set_time(t)
+        f.set_states(z)
+        f.set_real(self.roles["u"][0], u / self.roles["u"][1])
+
+    def derivatives(self, z: np.ndarray, u: float, t: float | None = None) -> np.ndarray:
+        """dz/dt of the model at state ``z`` and input ``u`` (SI)."""
+        self._set(self._t if t is None else t, z, u)
+        return self._fmi.derivatives()
+
+    def outputs_at(self, z: np.ndarray, u: float = 0.0, t: float | None = None) -> np.ndarray:
+        """``[x, p]`` (SI) at state ``z``."""
+        self._set(self._t if t is None else t, z, u)
+        self._fmi.get_reals(self._meas_vrs, self._meas_buf)
+        return np.array(self._meas_buf[:]) * self._meas_scale
+
+    def measure(self) -> np.ndarray:
+        """``[x, p]`` (SI) at the current state."""
+        return self.outputs_at(self._z, self._u_last)
+
+    def record(self) -> np.ndarray:
+        """The recorded extras (SI) at the current state, after :meth:`measure`."""
+        if not self._record:
+            return np.zeros(0)
+        self._fmi.get_reals(self._rec_vrs, self._rec_buf)
+        return np.array(self._rec_buf[: len(self._record)]) * self._rec_scale
+
+    def jacobian(self, z: np.ndarray, u: float, t: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(df/dz, df/du, dy/dz)`` from the FMU's directional derivatives (SI)."""
+        if not self.provides_directional:
+            raise FmuError(f"{self.fmu_path.name} does not provide directional derivatives")
+        n = self.n_states
+        self._set(self._t if t is None else t, z, u)
+        md = self.model_description
+        vrt = self._fmi.vr_t
+        state_vrs = [d.variable.derivative.valueReference for d in md.derivatives]
+        der_vrs = [d.variable.valueReference for d in md.derivatives]
+        knowns = (vrt * (n + 1))(*state_vrs, self.roles["u"][0])
+        unknowns = (vrt * (n + 2))(*der_vrs, self.roles["x"][0], self.roles["p"][0])
+        out = (ctypes.c_double * (n + 2))()
+        J = np.empty((n + 2, n + 1))
+        for i in range(n + 1):
+            seed = (ctypes.c_double * (n + 1))()
+            seed[i] = 1.0
+            self._fmi.directional(unknowns, knowns, seed, out)
+            J[:, i] = out[:]
+        u_scale = self.roles["u"][1]
+        J[:, n] /= u_scale
+        J[n:, :] *= self._meas_scale[:, None]
+        return J[:n, :n], J[:n, n], J[n:, :n]
+
+    # -- stepping -------------------------------------------------------------
+
+    def step(self, u: float) -> None:
+        """Hold ``u`` (SI) over one sample and integrate; raises FmuError on failure."""
+        self._u_last = u
+        if self.integrator.method == "rk4":
+            self._z = self.rk4_sample(self._t, self._z, u)
+        else:
+            self._z = self._cvode_sample(u)
+        self._t += self.T_a
+        if not np.all(np.isfinite(self._z)):
+            raise FmuError(f"state not finite after the sample ending at t = {self._t:.6g} s")
+
+    def rk4_sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
+        """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held."""
+        m = self.integrator.substeps
+        h = self.T_a / m
+        f = self._fmi
+        uvr, us = self.roles["u"][0], self.roles["u"][1]
+        f.set_real(uvr, u / us)
+        z = np.array(z, dtype=float)
+        for i in range(m):
+            ti = t + i * h
+            f.set_time(ti); f.set_states(z); k1 = f.derivatives()
+            f.set_time(ti + h / 2); f.set_states(z + h / 2 * k1); k2 = f.derivatives()
+            f.set_states(z + h / 2 * k2); k3 = f.derivatives()
+            f.set_time(ti + h); f.set_states(z + h * k3); k4 = f.derivatives()
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return z
+
+    def rk4_sample_sensitivity(self, t: float, z: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One RK4 sample and its exact Jacobian w.r.t. ``(z, u)`` from directional derivatives.
+
+        RK4 applied to the variational equation gives the derivative of the
+        RK4 map itself, so this agrees with finite perturbation of
+        :meth:`rk4_sample` up to the perturbation error.
+        """
+        n = self.n_states
+        m = self.integrator.substeps
+        h = self.T_a / m
+        z = np.array(z, dtype=float)
+        S = np.hstack([np.eye(n), np.zeros((n, 1))])  # dz/d(z0, u)
+        E = np.zeros((1, n + 1)); E[0, n] = 1.0        # du/d(z0, u)
+
+        def stage(ts, zs, Ss):
+            A, B, _ = self.jacobian(zs, u, ts)
+            return self.derivatives(zs, u, ts), A @ Ss + np.outer(B, E)
+
+        for i in range(m):
+            ti = t + i * h
+            k1, K1 = stage(ti, z, S)
+            k2, K2 = stage(ti + h / 2, z + h / 2 * k1, S + h / 2 * K1)
+            k3, K3 = stage(ti + h / 2, z + h / 2 * k2, S + h / 2 * K2)
+            k4, K4 = stage(ti + h, z + h * k3, S + h * K3)
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            S = S + h / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
+        return z, S[:, :n], S[:, n]
+
+    def _cvode_sample(self, u: float) -> np.ndarray:
+        from fmpy.sundials import CVodeSolver
+
+        f = self._fmi
+        f.set_real(self.roles["u"][0], u / self.roles["u"][1])
+        f.set_time(self._t)
+        f.set_states(self._z)
+        n = self.n_states
+        if self._cvode is None:
+            self._cvode = CVodeSolver(
+                nx=n, nz=0,
+                get_x=lambda x, nx: f._check(f._get_x(f.inst, x, nx), "GetContinuousStates"),
+                set_x=lambda x, nx: f._check(f._set_x(f.inst, x, nx), "SetContinuousStates"),
+                get_dx=lambda dx, nx: f._check(f._get_dx(f.inst, dx, nx), "GetDerivatives"),
+                get_z=lambda z, nz: None,
+                get_nominals=lambda x, nx: f._check(f._get_nom(f.inst, x, nx), "GetNominals"),
+                set_time=lambda t: f.set_time(t),
+                input=None, startTime=self._t, maxStep=self.T_a,
+                relativeTolerance=self.integrator.rtol, maxNumSteps=5000)
+        else:
+            # the input jumps at the sample: restart the multistep method here
+            self._cvode.reset(self._t)
+        try:
+            self._cvode.step(self._t, self._t + self.T_a)
+        except RuntimeError as exc:
+            raise FmuError(f"CVode failed in the sample starting at t = {self._t:.6g} s: {exc}") from exc
+        return f.get_states()
+
+    def sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
+        """The one-sample map ``z(k+1) = F(z(k), u(k))`` from an arbitrary state, without moving the plant."""
+        if self.integrator.method == "rk4":
+            return self.rk4_sample(t, z, u)
+        saved = self.save()
+        self.restore(PlantState(t, np.array(z, dtype=float)))
+        self._z = self._cvode_sample(u)
+        out = self._z.copy()
+        self.restore(saved)
+        return out
+
+    # -- checks -----------------------------------------------------------------
+
+    def spectral_radius(self, z: np.ndarray, u: float, t: float = 0.0) -> float:
+        """Largest |eigenvalue| of df/dz at ``(z, u)``, by finite differences."""
+        n = self.n_states
+        f0 = self.derivatives(z, u, t)
+        A = np.empty((n, n))
+        scale = np.maximum(np.abs(z), 1e-3 * (np.abs(z).max() + 1e-12))
+        for i in range(n):
+            dz = np.zeros(n); dz[i] = 1e-6 * scale[i] if scale[i] > 0 else 1e-9
+            A[:, i] = (self.derivatives(z + dz, u, t) - f0) / dz[i]
+        return float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0
+
+    def check_stiffness(self, states: np.ndarray, inputs: np.ndarray, times: np.ndarray) -> float:
+        """Check the RK4 step against the stiffest eigenvalue along a trajectory.
+
+        Returns ``max |lambda| * h``; raises :class:`FmuError` with the number
+        of substeps needed when it exceeds RK4's stability interval.
+        """
+        if self.integrator.method != "rk4" or self.n_states == 0:
+            return 0.0
+        h = self.T_a / self.integrator.substeps
+        worst, t_worst = 0.0, 0.0
+        for z, u, t in zip(states, inputs, times):
+            r = self.spectral_radius(z, u, t) * h
+            if r > worst:
+                worst, t_worst = r, t
+        if worst > 0.9 * RK4_STABILITY:
+            need = int(np.ceil(worst / (0.5 * RK4_STABILITY) * self.integrator.substeps))
+            raise FmuError(
+                f"{self.fmu_path.name}: RK4 with {self.integrator.substeps} substeps per sample is "
+                f"near or past its stability limit: |lambda|*h = {worst:.2f} at t = {t_worst:.3f} s "
+                f"(limit {RK4_STABILITY}); use substeps >= {need} or integrator method cvode")
+        return worst
