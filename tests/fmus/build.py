@@ -281,33 +281,39 @@ def _zip_fmu(fmu_path: Path, xml: str, so_file: Path, name: str) -> Path:
     return fmu_path
 
 
-def _build(out_dir: Path, n: int, q: int, name: str, kind: str) -> Path:
+def _build(out_dir: Path, n: int, q: int, name: str, kind: str, library: Path | None) -> Path:
     _check_dims(n, q)
     _check_name(name)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     xml = model_description_xml(n, q, name=name, kind=kind)
+    if library is not None:
+        return _zip_fmu(out_dir / f"{name}.fmu", xml, Path(library), name)
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         so_file = compile_linear(Path(tmp) / f"{name}.so")
         return _zip_fmu(out_dir / f"{name}.fmu", xml, so_file, name)
 
 
-def build_linear_fmi2(out_dir: Path, n: int, q: int, name: str = "Linear") -> Path:
+def build_linear_fmi2(out_dir: Path, n: int, q: int, name: str = "Linear", *,
+                      library: Path | None = None) -> Path:
     """Build <out_dir>/<name>.fmu, an FMI 2.0 Model Exchange FMU of an (n, q) LTI system.
 
     The FMU contains modelDescription.xml, binaries/linux64/<name>.so and
     sources/linear.c.  Set the system with ``linear_start_values``.
+    library: an already compiled linear.c (see ``compile_linear``) to package
+    instead of compiling again; the binary is the same for every n, q, name.
     """
-    return _build(out_dir, n, q, name, "ModelExchange")
+    return _build(out_dir, n, q, name, "ModelExchange", library)
 
 
-def build_cosim_only_fmu(out_dir: Path, n: int = 2, q: int = 1, name: str = "LinearCS") -> Path:
+def build_cosim_only_fmu(out_dir: Path, n: int = 2, q: int = 1, name: str = "LinearCS", *,
+                         library: Path | None = None) -> Path:
     """Build <out_dir>/<name>.fmu: the same binary, described as Co-Simulation only.
 
     It has no <ModelExchange> element; the binary's fmi2DoStep integrates with
     fixed-step RK4 (sub-steps <= 1 ms), should anyone simulate it.
     """
-    return _build(out_dir, n, q, name, "CoSimulation")
+    return _build(out_dir, n, q, name, "CoSimulation", library)
 
 
 # ------------------------------------------------------------ start values
