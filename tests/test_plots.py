@@ -1,0 +1,155 @@
+"""ilc.plots: the learning-rate fit and the figures, on a synthetic run (no FMU)."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from ilc import plots
+from ilc.errors import RunError
+from ilc.plots import fit_rate
+from ilc.units import BAR, MM
+from .test_store import RATE, synthetic_run, synthetic_trial
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC and data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return synthetic_run(tmp_path_factory.mktemp("runs"), cycles=50)
+
+
+# -- fit_rate ---------------------------------------------------------------
+
+@pytest.mark.parametrize("r", [0.6, 0.8, 0.97])
+def test_fit_rate_exact_geometric(r):
+    J = 3.0 * r ** np.arange(60)
+    rate, first, last = fit_rate(J)
+    # the fit of exact log-linear data is exact up to rounding of 60 logs
+    assert rate == pytest.approx(r, abs=1e-12)
+    assert first == 2
+    # the first cycle with J <= 2 J_min: r**(j-60) <= 2
+    assert last == 60 - int(np.floor(np.log(2) / np.log(1 / r)))
+
+
+def test_fit_rate_stops_at_the_floor():
+    """Learning reaches a floor (noise): only the decreasing part is fitted."""
+    J = np.concatenate([10.0 * 0.7 ** np.arange(20), np.full(30, 10.0 * 0.7 ** 19)])
+    J[25] *= 1.5     # a bump on the floor must not matter
+    rate, first, last = fit_rate(J)
+    assert rate == pytest.approx(0.7, abs=1e-12)
+    assert (first, last) == (2, 19)    # cycle 19 = 0.7**-1 J_min; 0.7**-2 = 2.04 > 2
+
+
+def test_fit_rate_skips_unusable_cycles():
+    J = 5.0 * 0.9 ** np.arange(30)
+    J[4], J[7] = np.nan, 0.0
+    assert fit_rate(J)[0] == pytest.approx(0.9, abs=1e-12)
+
+
+def test_fit_rate_diverging_and_degenerate():
+    rate, first, last = fit_rate(1.1 ** np.arange(10))
+    assert rate == pytest.approx(1.1, abs=1e-12) and (first, last) == (2, 10)
+    assert np.isnan(fit_rate(np.array([1.0]))[0])
+    assert np.isnan(fit_rate(np.array([]))[0])
+
+
+# -- figures ---------------------------------------------------------------
+
+def test_plot_all_writes_pngs(run):
+    paths = plots.plot_all(run)
+    assert [p.name for p in paths] == ["tracking.png", "transition.png", "sse.png",
+                                       "feedforward.png"]
+    for p in paths:
+        assert p.parent == run.figures_dir
+        width, height = png_size(p)
+        assert width >= 800 and height >= 500
+        assert p.stat().st_size > 20_000      # a real plot, not an empty canvas
+    assert not list(run.figures_dir.glob(".*.tmp"))
+
+
+def test_tracking_figure_data(run):
+    fig = plots.figure_tracking(run)
+    ax_x, ax_p, ax_ex, ax_ep = fig.axes
+    lines = {(ax, ln.get_label()): ln for ax in fig.axes for ln in ax.get_lines()}
+    assert {lab for (ax, lab) in lines if ax is ax_x} >= {"cycle 1", "cycle 10", "cycle 45",
+                                                          "cycle 50", "w_x"}
+    trial = synthetic_trial(10)
+    ks = trial.k_switch
+    # before the switch: samples 0..k_switch, in mm
+    t, x = lines[(ax_x, "cycle 10")].get_data()
+    np.testing.assert_array_equal(t, trial.t[: ks + 1])
+    np.testing.assert_allclose(x, trial.x[: ks + 1] / MM, rtol=1e-15)
+    _, e_x = lines[(ax_ex, "e_x cycle 10")].get_data()
+    np.testing.assert_allclose(e_x, (trial.w_x - trial.x)[: ks + 1] / MM, rtol=1e-12, atol=1e-12)
+    # after the switch: samples k_switch..N, in bar
+    t, p = lines[(ax_p, "cycle 10")].get_data()
+    np.testing.assert_array_equal(t, trial.t[ks:])
+    np.testing.assert_allclose(p, trial.p[ks:] / BAR, rtol=1e-15)
+    _, e_p = lines[(ax_ep, "e_p cycle 10")].get_data()
+    np.testing.assert_allclose(e_p, (trial.w_p - trial.p)[ks:] / BAR, rtol=1e-12, atol=1e-12)
+    # the switch is a circle at (t_switch, x(k_switch))
+    circles = [ln for ln in ax_x.get_lines() if ln.get_marker() == "o"]
+    assert any(ln.get_xdata()[0] == trial.t[ks] and ln.get_ydata()[0] == x[-1] for ln in circles)
+    assert "Ram position before the switch" == ax_x.get_title()
+    assert ax_p.get_ylabel() == "p [bar]" and ax_ex.get_ylabel() == "e_x [mm]"
+
+
+def test_tracking_chosen_cycles_and_errors(run):
+    fig = plots.figure_tracking(run, cycles=[3, 2])
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines() if not ln.get_label().startswith("_")]
+    assert labels == ["cycle 2", "cycle 3", "w_x"]
+    with pytest.raises(RunError, match=r"cannot plot cycle\(s\) \[51\]: completed cycles are 1\.\.50"):
+        plots.figure_tracking(run, cycles=[1, 51])
+
+
+def test_default_cycles_of_a_short_run(tmp_path):
+    store = synthetic_run(tmp_path, cycles=5)
+    assert plots.choose_cycles(store) == [1, 5]
+    empty = synthetic_run(tmp_path / "empty", cycles=0)
+    with pytest.raises(RunError, match="no completed cycles; nothing to plot"):
+        plots.plot_all(empty)
+
+
+def test_sse_figure_data_and_rate(run):
+    fig = plots.figure_sse(run)
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"
+    labels = [ln.get_label() for ln in ax.get_lines()]
+    # J scales with the error squared: RATE**2 per cycle
+    assert f"J_ex: x{RATE ** 2:.3f} per cycle (fit over cycles 2-49)" in labels
+    assert any(lab.startswith("J_ep: x0.640") for lab in labels)
+    marks = [ln for ln in ax.get_lines() if ln.get_label() == "not learned from"]
+    assert len(marks) == 1 and list(marks[0].get_xdata()) == [12]
+    J = run.summary()["J_ex"].to_numpy()
+    j_line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("J_ex"))
+    np.testing.assert_array_equal(j_line.get_ydata(), J)
+
+
+def test_transition_window(run):
+    trial = synthetic_trial(1)
+    fig = plots.figure_transition(run, cycles=[1], window=0.05)
+    ax = fig.axes[0]
+    t, _ = next(ln for ln in ax.get_lines() if ln.get_label() == "cycle 1").get_data()
+    t_s = trial.t[trial.k_switch]
+    assert t.min() >= t_s - 0.05 - 1e-12 and t.max() <= t_s + 0.05 + 1e-12
+    sp = next(ln for ln in ax.get_lines() if ln.get_label().startswith("sp ="))
+    assert sp.get_ydata()[0] == pytest.approx(77.0)
+    with pytest.raises(RunError, match="window: expected > 0 s"):
+        plots.figure_transition(run, window=0)
+
+
+def test_feedforward_in_rpm(run):
+    fig = plots.figure_feedforward(run, cycles=[2])
+    ax = fig.axes[0]
+    line = next(ln for ln in ax.get_lines() if ln.get_label() == "u_ff cycle 2")
+    np.testing.assert_allclose(line.get_ydata()[:-1], synthetic_trial(2).u_ff * 60, rtol=1e-15)
+    assert ax.get_ylabel() == "u [1/min]"
