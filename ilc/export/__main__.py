@@ -25,8 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", help="output .fmu path")
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
     args = parser.parse_args(argv)
-    up_to_date = fmu_source_hash(args.out) == source_hash(args.package_dir, args.model)
     try:
+        up_to_date = fmu_source_hash(args.out) == source_hash(args.package_dir, args.model)
         path = build_fmu(args.package_dir, args.model, args.out, force=args.force)
     except ModelicaError as exc:
         print(f"error: {exc}", file=sys.stderr)

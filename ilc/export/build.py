@@ -94,12 +94,15 @@ def build_fmu(package_dir: str | os.PathLike, model_name: str, out_path: str | o
     digest = source_hash(package_dir, model_name)
     if not force and out_path.is_file() and fmu_source_hash(out_path) == digest:
         return out_path
-    ode = to_explicit(generate(package_dir, model_name))
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="ilc-fmu-", dir=out_path.parent) as tmp:
-        build = Path(tmp) / "build"
-        build.mkdir()
-        fmu = write_fmu(ode, model_name, build, Path(tmp) / out_path.name, digest,
-                        f"{model_name} from {package_dir.resolve().name}")
-        os.replace(fmu, out_path)
+    try:
+        ode = to_explicit(generate(package_dir, model_name))
+        with tempfile.TemporaryDirectory(prefix="ilc-fmu-", dir=out_path.parent) as tmp:
+            build = Path(tmp) / "build"
+            build.mkdir()
+            fmu = write_fmu(ode, model_name, build, Path(tmp) / out_path.name, digest,
+                            f"{model_name} from {package_dir.resolve().name}")
+            os.replace(fmu, out_path)
+    except RuntimeError as exc:  # casadi reports everything as RuntimeError
+        raise ModelicaError(f"{package_dir}: casadi failed on model '{model_name}': {exc}") from exc
     return out_path

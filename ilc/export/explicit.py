@@ -67,11 +67,12 @@ def _is_given(value) -> bool:
     return not isinstance(value, _DefaultValue)
 
 
-def _scalar(value, what: str) -> float:
-    if isinstance(value, (ca.MX, ca.DM, ca.SX)):
-        value = ca.DM(ca.evalf(value)) if not isinstance(value, ca.DM) else value
-        return float(value)
-    return float(value)
+def _scalar(value, name: str) -> float:
+    """A numeric attribute as float; an expression in variables is refused by name."""
+    try:
+        return float(ca.evalf(value)) if isinstance(value, (ca.MX, ca.SX)) else float(value)
+    except RuntimeError as exc:  # evalf on an expression with free symbols
+        raise ModelicaError(f"attribute of '{name}' is {value}, expected a number here") from exc
 
 
 def _mx_symbols(model) -> list[ca.MX]:
@@ -238,7 +239,8 @@ def _block_order(sp: ca.Sparsity, blocks: list[tuple[list[int], list[int]]]) -> 
     return order
 
 
-def _carry_over_lost_starts(model, sym, x_names, x0, x_given, alg_exprs, p_names, p0) -> None:
+def _carry_over_lost_starts(model, sym, x_names, x0, x_given, alg_exprs, p_names, p0,
+                            number) -> None:
     """Move a ``start`` written on a variable that did not become a state onto the state.
 
     pymoca picks the variable under ``der()`` as the state; a start written
@@ -257,7 +259,7 @@ def _carry_over_lost_starts(model, sym, x_names, x0, x_given, alg_exprs, p_names
             continue
         name = v.symbol.name()
         e = alg_exprs[name]
-        start = _scalar(v.start, name) if _is_given(v.start) else 0.0
+        start = number(v.start, name) if _is_given(v.start) else 0.0
         deps = [i for i, n in enumerate(x_names) if ca.depends_on(e, sym[n])]
         if len(deps) == 1 and not x_given[deps[0]] and not ca.depends_on(e, varying):
             xi = sym[x_names[deps[0]]]
@@ -352,7 +354,7 @@ def to_explicit(model) -> ExplicitOde:
 
     x0 = [number(v.start, v.symbol.name()) for v in model.states]
     x_given = [_is_given(v.start) or bool(v.fixed) for v in model.states]
-    _carry_over_lost_starts(model, sym, x_names, x0, x_given, alg, p_names, p0)
+    _carry_over_lost_starts(model, sym, x_names, x0, x_given, alg, p_names, p0, number)
     u0 = [number(v.start, v.symbol.name()) for v in model.inputs]
 
     return ExplicitOde(

@@ -99,11 +99,10 @@ def load_tree(source: Path):
 
     files = source_files(source)
     check_subset(files)
-    tree = None
+    # Merge through each file's `within` clause, as pymoca's own loader does.
+    tree = parser.parse(_SEMILINEAR)
     for path in files:
-        parsed = _parse_file(path)
-        tree = parsed if tree is None else (tree.extend(parsed) or tree)
-    tree.extend(parser.parse(_SEMILINEAR))
+        tree.extend(_parse_file(path))
     return tree
 
 
