@@ -11,7 +11,7 @@ model InjectionUnit "Injection unit of a displacement-controlled injection-mould
   output Real p_cav(unit = "Pa", displayUnit = "bar") = mould.p_cav "Cavity pressure";
   output Real V_fill(unit = "m3", displayUnit = "cm3") = mould.V_fill "Melt volume that has entered the cavity";
   Components.ServoDrive drive(K_sy = 4.16, V_max = 10, T_0 = 0.02, T_1 = 0.03,
-    n_max = 41.6, n_eps = 0.1, u = u) "Frequency inverter and servo motor";
+    n_max = 41.6, n_eps = 0.1, n_cmd = u) "Frequency inverter and servo motor";
   Components.Pump pump(V_g = 50.6e-6, G_p = 9.3e-12, n = drive.n, p = chamber.p_A)
     "Constant displacement pump";
   Components.ReliefValve relief(p_crack = 250e5, G = 1e-9, dp_open = 5e5, p = chamber.p_A)

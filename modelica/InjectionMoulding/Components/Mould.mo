@@ -13,7 +13,8 @@ model Mould "Nozzle, runner and cavity: power-law melt flow, filling resistance,
   input Units.Pressure p_melt "Melt pressure in front of the screw";
   Units.Pressure dp "Pressure drop from the screw chamber to the cavity";
   Units.VolumeFlowRate Q_nozzle "Melt flow through the nozzle into the cavity";
-  Units.Volume V_fill(start = 0, fixed = true) "Melt volume that has entered the cavity (at zero pressure)";
+  Units.Fraction phi(start = 0, fixed = true) "Melt volume that has entered the cavity relative to V_cav (above 1 when over-packed)";
+  Units.Volume V_fill "Melt volume that has entered the cavity (at zero pressure)";
   Units.Volume V_over "Melt volume beyond the cavity volume, compressed in the full cavity";
   Units.Volume V_front "Cavity volume behind the flow front, min(V_fill, V_cav)";
   Units.Pressure p_cav "Cavity pressure (at the gate)";
@@ -22,7 +23,12 @@ equation
   // Power law Q ~ dp^(1/n) through a reference point, regularised to a linear
   // law for |dp| << dp_reg (finite zero-shear viscosity).
   Q_nozzle = open*Q_ref*(dp/dp_ref)*((dp^2 + dp_reg^2)/dp_ref^2)^((1/n_flow - 1)/2);
-  der(V_fill) = Q_nozzle;
+  // The state is the relative fill phi, of order 1, rather than V_fill (order
+  // 1e-5 m3): integrators scale absolute tolerances with the nominal value,
+  // which the FMU reports as 1, so V_fill as a state would be integrated to
+  // a tolerance of the order of the smoothing width dV_full.
+  der(phi) = Q_nozzle/V_cav;
+  V_fill = phi*V_cav;
   // Smooth positive part of V_fill - V_cav (exponentially zero while filling).
   V_over = (V_fill - V_cav)*(1 + tanh((V_fill - V_cav)/dV_full))/2;
   V_front = V_fill - V_over;
