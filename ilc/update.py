@@ -1,0 +1,518 @@
+r"""The norm-optimal ILC update (paper, eqs. 3-14).
+
+After trial ``j`` the errors of the shifted outputs (see :mod:`ilc.lifted`)
+
+.. math::
+
+    e_x = w_x(1..N) - x_j(1..N), \qquad e_p = w_p(1..N) - p_j(1..N)
+
+and the applied feedforward :math:`u = u_j(0..N-1)` are known.  With the
+lifted matrices :math:`M_x, M_p` of the linearised closed loop the next
+trial's errors are predicted as :math:`e_x - M_x g` and :math:`e_p - M_p g`
+(eqs. 9, 10 with :math:`\eta = 1`), and the learning step :math:`g`
+minimises the next-iteration cost (eq. 11)
+
+.. math::
+
+    J(g) = (e_x - M_x g)^T Q_x (e_x - M_x g)
+         + (e_p - M_p g)^T Q_p (e_p - M_p g)
+         + (M_\Delta (u + g))^T Q_u (M_\Delta (u + g)),
+
+    Q_x = q_x \operatorname{diag}(r), \quad
+    Q_p = q_p \operatorname{diag}(s), \quad
+    Q_u = q_u I,
+
+where :math:`M_\Delta` is eq. (5): ones on the diagonal, -1 on the
+sub-diagonal, so :math:`(M_\Delta u)(0) = u(0)` and
+:math:`(M_\Delta u)(k) = u(k) - u(k-1)`.  Entry ``i`` of ``r`` and ``s``
+weights sample ``i+1`` (:func:`phase_weights`).  Setting the gradient to
+zero (eq. 12) gives
+
+.. math::
+
+    H g = M_x^T Q_x e_x + M_p^T Q_p e_p - q_u M_\Delta^T M_\Delta u, \qquad
+    H = M_x^T Q_x M_x + M_p^T Q_p M_p + q_u M_\Delta^T M_\Delta,
+
+i.e. :math:`g = M_1 e_x + M_2 e_p - M_3 M_\Delta u` with :math:`M_1, M_2,
+M_3` of eq. (14), and the new feedforward :math:`u_{j+1} = u_j + \eta g`
+(eq. 10).
+
+Two solvers compute the same :math:`g`:
+
+* :class:`LiftedSolver` forms :math:`H` (``N x N``) once and factorises it
+  once (Cholesky); each step is then :math:`O(N^2)`.  Memory :math:`O(N^2)`.
+* :class:`RiccatiSolver` never forms an ``N x N`` matrix: it solves the same
+  problem as a time-varying LQ tracking problem (backward Riccati recursion
+  plus forward pass, Amann, Owens & Rogers 1996), :math:`O(N n^3)` time and
+  :math:`O(N n^2)` memory.
+
+Both take all signals in one consistent set of units; to evaluate the cost
+in the paper's engineering units (mm, bar, 1/min) build them from
+:meth:`ilc.lifted.TimeVaryingModel.scaled` and pass scaled errors and inputs.
+
+References
+----------
+N. Amann, D. H. Owens, E. Rogers, "Iterative learning control for discrete-time
+systems with exponential rate of convergence", IEE Proc. Control Theory
+Appl. 143(2), 1996.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg.blas import dsyrk
+from scipy.linalg.lapack import dpocon
+
+from .lifted import TimeVaryingModel, lifted_matrices
+
+__all__ = [
+    "phase_weights",
+    "Weights",
+    "PredictedErrors",
+    "LiftedSolver",
+    "RiccatiSolver",
+    "delta_matrix",
+]
+
+
+# --------------------------------------------------------------------------- weights
+
+
+def phase_weights(N: int, k_switch: int, width: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    r"""Phase weights ``r`` (position) and ``s`` (pressure) of eq. (8), optionally smoothed.
+
+    Entry ``i`` belongs to output sample ``i+1`` (the shifted outputs).  With
+    ``width == 0`` this is eq. (8): ``r = 1`` for samples ``< k_switch``,
+    ``0`` from ``k_switch`` on.  With ``width > 0`` the step is replaced by a
+    raised cosine of ``width`` samples centred on the step (between samples
+    ``k_switch - 1`` and ``k_switch``), the "filtering of the weighting
+    matrices" the paper asks for:
+
+    .. math::
+
+        r(k) = \tfrac12 \bigl(1 + \cos(\pi\,\mathrm{clip}(\tfrac{k - (k_{sw} - 1/2)}{width} + \tfrac12, 0, 1))\bigr).
+
+    ``r`` is non-increasing, ``s = 1 - r`` and ``r + s == 1`` holds exactly
+    in floating point.
+
+    Parameters
+    ----------
+    N : int
+        Number of samples (length of ``r`` and ``s``).
+    k_switch : int
+        Sample of the switch to pressure control, ``0 <= k_switch <= N+1``
+        (``<= 1``: pressure weighted throughout; ``N+1``: position throughout).
+    width : float
+        Transition length in samples, ``>= 0``.
+    """
+    problems = []
+    N_ok = isinstance(N, (int, np.integer)) and N >= 1
+    if not N_ok:
+        problems.append(f"N must be an integer >= 1, got {N!r}")
+    if not (isinstance(k_switch, (int, np.integer)) and 0 <= k_switch <= (N + 1 if N_ok else k_switch)):
+        upper = f" = 0..{N + 1}" if N_ok else ""
+        problems.append(f"k_switch must be an integer sample in 0..N+1{upper}, got {k_switch!r}")
+    if not (isinstance(width, (int, float, np.integer, np.floating)) and np.isfinite(width) and width >= 0):
+        problems.append(f"width must be a finite number of samples >= 0, got {width!r}")
+    if problems:
+        raise ValueError("phase_weights: " + "; ".join(problems))
+
+    k = np.arange(1, N + 1, dtype=float)        # output samples 1..N
+    centre = k_switch - 0.5
+    if width == 0:
+        r = (k < centre).astype(float)
+    else:
+        t = np.clip((k - centre) / width + 0.5, 0.0, 1.0)
+        r = 0.5 * (1.0 + np.cos(np.pi * t))
+    # r + s == 1 exactly: take the larger of the two as computed and the other as
+    # 1 - larger, which is exact (Sterbenz) because larger is in [0.5, 1].
+    s = 1.0 - r
+    small_r = r < 0.5
+    r[small_r] = 1.0 - s[small_r]
+    return r, s
+
+
+@dataclass(frozen=True, eq=False)
+class Weights:
+    r"""Weights of the cost (eqs. 7, 8) and the learning gain (eq. 10).
+
+    Attributes
+    ----------
+    q_x : float
+        Weight of the position error, ``>= 0`` (per (unit of x)^2).
+    q_p : float
+        Weight of the pressure error, ``>= 0``.
+    q_u : float
+        Weight of the input change :math:`\Delta u`, ``> 0`` (makes the
+        minimisation well posed).
+    eta : float
+        Learning gain, ``0 < eta <= 1``.
+    r, s : (N,) arrays
+        Phase weights over the shifted outputs (entry ``i`` is sample
+        ``i+1``), each in ``[0, 1]``; see :func:`phase_weights` and
+        :meth:`phased`.
+    """
+
+    q_x: float
+    q_p: float
+    q_u: float
+    eta: float
+    r: np.ndarray
+    s: np.ndarray
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("q_x", "q_p"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                problems.append(f"{name}: must be >= 0, got {v!r}")
+        if not (np.isfinite(self.q_u) and self.q_u > 0):
+            problems.append(f"q_u: must be > 0 (it keeps the minimisation well posed), got {self.q_u!r}")
+        if not (np.isfinite(self.eta) and 0 < self.eta <= 1):
+            problems.append(f"eta: must satisfy 0 < eta <= 1, got {self.eta!r}")
+        r = np.asarray(self.r, dtype=float)
+        s = np.asarray(self.s, dtype=float)
+        for name, a in (("r", r), ("s", s)):
+            if a.ndim != 1 or a.size == 0:
+                problems.append(f"{name}: expected a non-empty 1-D array over samples 1..N, got shape {a.shape}")
+            elif not np.all((a >= 0) & (a <= 1)):
+                problems.append(f"{name}: entries must lie in [0, 1] (NaN not allowed)")
+        if r.ndim == 1 and s.ndim == 1 and r.shape != s.shape:
+            problems.append(f"r, s: must have the same length, got {r.size} and {s.size}")
+        if problems:
+            raise ValueError(f"Weights: {len(problems)} problem{'s' if len(problems) != 1 else ''}: "
+                             + "; ".join(problems))
+        for name, a in (("r", r), ("s", s)):
+            a = a.copy()
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        for name in ("q_x", "q_p", "q_u", "eta"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def phased(cls, q_x: float, q_p: float, q_u: float, eta: float,
+               N: int, k_switch: int, width: float = 0.0) -> Weights:
+        """Weights with ``r, s = phase_weights(N, k_switch, width)``."""
+        r, s = phase_weights(N, k_switch, width)
+        return cls(q_x=q_x, q_p=q_p, q_u=q_u, eta=eta, r=r, s=s)
+
+    @property
+    def N(self) -> int:
+        return self.r.size
+
+    @property
+    def w_x(self) -> np.ndarray:
+        """Diagonal of :math:`Q_x = q_x \\operatorname{diag}(r)`."""
+        return self.q_x * self.r
+
+    @property
+    def w_p(self) -> np.ndarray:
+        """Diagonal of :math:`Q_p = q_p \\operatorname{diag}(s)`."""
+        return self.q_p * self.s
+
+
+def delta_matrix(N: int) -> np.ndarray:
+    """:math:`M_\\Delta` of eq. (5): 1 on the diagonal, -1 on the sub-diagonal (``N x N``)."""
+    return np.eye(N) - np.eye(N, k=-1)
+
+
+def _delta(u: np.ndarray) -> np.ndarray:
+    """:math:`M_\\Delta u` without the matrix: ``[u(0), u(1)-u(0), ...]``."""
+    return np.diff(u, prepend=0.0)
+
+
+def _delta_T_delta(v: np.ndarray) -> np.ndarray:
+    """:math:`M_\\Delta^T M_\\Delta v` (tridiagonal: 2, ..., 2, 1 on the diagonal, -1 off it)."""
+    d = _delta(v)
+    out = d.copy()
+    out[:-1] -= d[1:]
+    return out
+
+
+class PredictedErrors(NamedTuple):
+    """The model's prediction of the next trial's shifted-output errors."""
+
+    e_x: np.ndarray  #: (N,) w_x(1..N) - x_{j+1}(1..N)
+    e_p: np.ndarray  #: (N,) w_p(1..N) - p_{j+1}(1..N)
+
+
+def _check_signals(N: int, who: str, **signals: np.ndarray) -> list[np.ndarray]:
+    out = []
+    for name, a in signals.items():
+        a = np.asarray(a, dtype=float)
+        if a.shape != (N,):
+            raise ValueError(f"{who}: {name} must have shape (N,) = ({N},) (samples 1..N for errors, "
+                             f"0..N-1 for inputs), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{who}: {name} contains NaN or inf")
+        out.append(a)
+    return out
+
+
+def _cost(w: Weights, u: np.ndarray, g: np.ndarray, eps_x: np.ndarray, eps_p: np.ndarray) -> float:
+    """J of the module docstring, given the predicted errors ``eps = e - M g``."""
+    d = _delta(u + g)
+    return float(w.w_x @ eps_x**2 + w.w_p @ eps_p**2 + w.q_u * (d @ d))
+
+
+# --------------------------------------------------------------------------- lifted
+
+
+class LiftedSolver:
+    r"""The update of eqs. (13), (14) with the lifted matrices: one Cholesky factorisation, no inverse.
+
+    Builds :math:`H = M_x^T Q_x M_x + M_p^T Q_p M_p + q_u M_\Delta^T M_\Delta`
+    once (:math:`O(N^3)`) and factorises it once; :meth:`step` then solves
+    :math:`H g = M_x^T Q_x e_x + M_p^T Q_p e_p - q_u M_\Delta^T M_\Delta u`
+    in :math:`O(N^2)`.  See the module docstring for the cost.
+
+    Parameters
+    ----------
+    Mx, Mp : (N, N) arrays
+        Lifted matrices ``u(0..N-1) -> x(1..N)``, ``-> p(1..N)``
+        (:func:`ilc.lifted.lifted_matrices`).
+    weights : Weights
+        With ``weights.N == N``.
+    """
+
+    def __init__(self, Mx: np.ndarray, Mp: np.ndarray, weights: Weights):
+        Mx = np.asarray(Mx, dtype=float)
+        Mp = np.asarray(Mp, dtype=float)
+        N = weights.N
+        for name, M in (("Mx", Mx), ("Mp", Mp)):
+            if M.shape != (N, N):
+                raise ValueError(f"LiftedSolver: {name} must be (N, N) = ({N}, {N}) to match the "
+                                 f"weights, got {M.shape}")
+        self.Mx, self.Mp, self.weights = Mx, Mp, weights
+        # H = Sx^T Sx + Sp^T Sp + q_u MD^T MD with S = sqrt(Q) M.  dsyrk forms only
+        # the upper triangle (half the flops of a matmul); a C-ordered S is the
+        # Fortran-ordered S^T, so asking for (S^T)(S^T)^T avoids a copy.
+        H = np.zeros((N, N), order="F")
+        for M, w in ((Mx, weights.w_x), (Mp, weights.w_p)):
+            if np.any(w):
+                S = np.ascontiguousarray(np.sqrt(w)[:, None] * M)
+                H = dsyrk(1.0, S.T, beta=1.0, c=H, trans=0, lower=0, overwrite_c=1)
+                del S
+        i = np.arange(N)
+        H[i, i] += weights.q_u * np.r_[np.full(N - 1, 2.0), 1.0]
+        H[i[:-1], i[1:]] -= weights.q_u
+        # upper triangle complete: 1-norm for the condition estimate needs the full matrix
+        H = np.triu(H)
+        H += np.triu(H, 1).T
+        self._anorm = float(np.abs(H).sum(axis=0).max())
+        self._chol = scipy.linalg.cho_factor(H, lower=False, overwrite_a=True, check_finite=False)
+        self._cond: float | None = None
+
+    @classmethod
+    def from_model(cls, model: TimeVaryingModel, weights: Weights,
+                   outputs: tuple[str, str] = ("x", "p")) -> LiftedSolver:
+        """Build from a time-varying model via :func:`ilc.lifted.lifted_matrices`."""
+        ix, ip = model.output(outputs[0]), model.output(outputs[1])   # fail before the O(N^2) work
+        M = lifted_matrices(model)
+        return cls(M[model.outputs[ix]], M[model.outputs[ip]], weights)
+
+    @property
+    def N(self) -> int:
+        return self.weights.N
+
+    @property
+    def condition_number(self) -> float:
+        """1-norm condition number estimate of :math:`H` (LAPACK ``dpocon``, :math:`O(N^2)`).
+
+        Expect the lifted ``g`` to carry a relative error of about
+        ``condition_number * 1e-16``.
+        """
+        if self._cond is None:
+            rcond, info = dpocon(self._chol[0], self._anorm, uplo="L" if self._chol[1] else "U")
+            if info != 0:
+                raise RuntimeError(f"LiftedSolver: LAPACK dpocon failed with info = {info}")
+            self._cond = np.inf if rcond == 0 else 1.0 / rcond
+        return self._cond
+
+    def rhs(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Right-hand side of the normal equations, :math:`M_x^T Q_x e_x + M_p^T Q_p e_p - q_u M_\\Delta^T M_\\Delta u`."""
+        w = self.weights
+        return self.Mx.T @ (w.w_x * e_x) + self.Mp.T @ (w.w_p * e_p) - w.q_u * _delta_T_delta(u)
+
+    def step(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The minimiser ``g`` of ``J`` (eq. 13) for the last trial's errors and input."""
+        e_x, e_p, u = _check_signals(self.N, "LiftedSolver.step", e_x=e_x, e_p=e_p, u=u)
+        return scipy.linalg.cho_solve(self._chol, self.rhs(e_x, e_p, u), check_finite=False)
+
+    def update(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The next trial's feedforward ``u + eta g`` (eq. 10)."""
+        return np.asarray(u, dtype=float) + self.weights.eta * self.step(e_x, e_p, u)
+
+    def predicted_errors(self, e_x: np.ndarray, e_p: np.ndarray, g: np.ndarray) -> PredictedErrors:
+        """``e - M g``: the errors the model predicts after adding ``g`` to the input."""
+        e_x, e_p, g = _check_signals(self.N, "LiftedSolver.predicted_errors", e_x=e_x, e_p=e_p, g=g)
+        return PredictedErrors(e_x - self.Mx @ g, e_p - self.Mp @ g)
+
+    def cost(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray, g: np.ndarray) -> float:
+        """``J(g)`` of the module docstring (``g = 0``: the cost of the last trial itself)."""
+        e_x, e_p, u, g = _check_signals(self.N, "LiftedSolver.cost", e_x=e_x, e_p=e_p, u=u, g=g)
+        eps = self.predicted_errors(e_x, e_p, g)
+        return _cost(self.weights, u, g, eps.e_x, eps.e_p)
+
+
+# --------------------------------------------------------------------------- Riccati
+
+
+class RiccatiSolver:
+    r"""The same minimiser as :class:`LiftedSolver`, in :math:`O(N)` time and memory.
+
+    No ``N x N`` matrix is formed.  The cost ``J(g)`` of the module docstring
+    is a linear-quadratic tracking problem on the time-varying state space
+    (Amann, Owens & Rogers 1996).  The state is augmented with the previous
+    total input, so that the :math:`\Delta u` penalty is a stage cost:
+
+    .. math::
+
+        \xi(k) = \begin{bmatrix} \delta z(k) \\ v(k) \end{bmatrix}, \quad
+        \xi(k+1) = \underbrace{\begin{bmatrix} A_k & 0 \\ 0 & 0 \end{bmatrix}}_{\bar A_k} \xi(k)
+                 + \underbrace{\begin{bmatrix} B_k \\ 1 \end{bmatrix}}_{\bar B_k} g(k)
+                 + \underbrace{\begin{bmatrix} 0 \\ u(k) \end{bmatrix}}_{c_k},
+        \quad \xi(0) = 0,
+
+    where :math:`\delta z` is the state change caused by ``g`` (so
+    :math:`x_{j+1}(k) = x_j(k) + C_{x,k} \delta z(k)`) and
+    :math:`v(k) = u(k-1) + g(k-1)`, :math:`v(0) = 0`, which makes the first
+    difference :math:`u(0) + g(0)` as in eqs. (4), (5).  With
+    :math:`\bar C_m = [C_{x,m}\ 0;\ C_{p,m}\ 0]`, :math:`W_m =
+    \operatorname{diag}(q_x r_{m-1}, q_p s_{m-1})` and :math:`\bar e_m =
+    (e_x[m-1], e_p[m-1])`:
+
+    .. math::
+
+        J = \sum_{m=1}^{N} (\bar e_m - \bar C_m \xi(m))^T W_m (\bar e_m - \bar C_m \xi(m))
+          + \sum_{k=0}^{N-1} q_u \bigl(u(k) + g(k) - v(k)\bigr)^2 .
+
+    The cost-to-go is :math:`V_k(\xi) = \xi^T P_k \xi - 2 p_k^T \xi +
+    \text{const}`.  The Riccati part (:math:`P_k`, the feedback gain
+    :math:`K_k`) does not depend on the data and is computed once, in the
+    constructor; :meth:`step` runs the backward recursion of the affine
+    (tracking) term :math:`p_k` and the forward pass
+    :math:`g(k) = \kappa_k - K_k \xi(k)`.
+
+    Agreement with :class:`LiftedSolver`: the two differ only by rounding,
+    and the lifted solution's rounding error is about
+    ``LiftedSolver.condition_number * 1e-16`` relative.  Where that condition
+    number exceeds about 1e7 (small ``q_u`` with long ``N``, or a
+    near-singular weighted lifted matrix) agreement to 1e-8 is not possible
+    and the lifted solution is the less accurate one; the tests state the
+    condition number with each comparison.
+
+    Parameters
+    ----------
+    model : TimeVaryingModel
+        The linearised closed loop, in the units of the errors and inputs.
+    weights : Weights
+        With ``weights.N == model.N``.
+    outputs : (str, str)
+        Names of the position and pressure outputs in ``model``.
+    """
+
+    def __init__(self, model: TimeVaryingModel, weights: Weights,
+                 outputs: tuple[str, str] = ("x", "p")):
+        if weights.N != model.N:
+            raise ValueError(f"RiccatiSolver: weights are for N = {weights.N} samples, the model "
+                             f"has N = {model.N}")
+        N, n = model.N, model.n
+        ix, ip = model.output(outputs[0]), model.output(outputs[1])
+        self.model, self.weights, self.outputs = model, weights, tuple(outputs)
+        q_u = weights.q_u
+        m = n + 1
+
+        Abar = np.zeros((N, m, m))
+        Abar[:, :n, :n] = model.A
+        Bbar = np.empty((N, m))
+        Bbar[:, :n] = model.B
+        Bbar[:, n] = 1.0
+        # Cbar[m] for output samples m = 0..N (row 0 unused: y(0) is not in the cost)
+        Cbar = np.zeros((N + 1, 2, m))
+        Cbar[:, 0, :n] = model.C[:, ix]
+        Cbar[:, 1, :n] = model.C[:, ip]
+        W = np.zeros((N + 1, 2))
+        W[1:, 0] = weights.w_x
+        W[1:, 1] = weights.w_p
+        e_v = np.zeros(m)
+        e_v[n] = 1.0
+
+        K = np.empty((N, m))          # g(k) = kappa(k) - K[k] @ xi(k)
+        Qgg = np.empty(N)             # q_u + Bbar^T P_{k+1} Bbar
+        Pc = np.empty((N, m))         # last column of P_{k+1}: carries c_k = u(k) e_v
+        Phi = np.empty((N, m, m))     # (Abar - Bbar K)^T: propagates p backwards
+
+        P = Cbar[N].T @ (W[N][:, None] * Cbar[N])
+        for k in range(N - 1, -1, -1):
+            A_k, B_k = Abar[k], Bbar[k]
+            PB = P @ B_k
+            Qgg[k] = q_u + B_k @ PB
+            Qxg = A_k.T @ PB - q_u * e_v
+            K[k] = Qxg / Qgg[k]
+            Pc[k] = P[:, n]
+            Phi[k] = A_k.T - np.outer(K[k], B_k)
+            P = A_k.T @ P @ A_k - np.outer(Qxg, K[k])
+            P[n, n] += q_u
+            if k >= 1:
+                P += Cbar[k].T @ (W[k][:, None] * Cbar[k])
+            P = 0.5 * (P + P.T)       # keep symmetric against rounding drift
+
+        self._Abar, self._Bbar, self._Cbar, self._W = Abar, Bbar, Cbar, W
+        self._K, self._Qgg, self._Pc, self._Phi, self._e_v = K, Qgg, Pc, Phi, e_v
+
+    @property
+    def N(self) -> int:
+        return self.model.N
+
+    def step(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The minimiser ``g`` of ``J`` (eq. 13), by the affine backward and the forward pass."""
+        e_x, e_p, u = _check_signals(self.N, "RiccatiSolver.step", e_x=e_x, e_p=e_p, u=u)
+        N, q_u = self.N, self.weights.q_u
+        Abar, Bbar, K, Qgg, Pc, Phi, e_v = (self._Abar, self._Bbar, self._K, self._Qgg,
+                                            self._Pc, self._Phi, self._e_v)
+        # Cbar_m^T W_m ebar_m for m = 1..N, all at once
+        ebar = np.zeros((N + 1, 2))
+        ebar[1:, 0], ebar[1:, 1] = e_x, e_p
+        CtWe = np.einsum("mij,mi->mj", self._Cbar, self._W * ebar)
+
+        kappa = np.empty(N)
+        p = CtWe[N]
+        for k in range(N - 1, -1, -1):
+            w = p - u[k] * Pc[k]
+            kappa[k] = (Bbar[k] @ w - q_u * u[k]) / Qgg[k]
+            p = Phi[k] @ w + (q_u * u[k]) * (e_v + K[k]) + CtWe[k]   # CtWe[0] = 0
+
+        g = np.empty(N)
+        xi = np.zeros(e_v.size)
+        for k in range(N):
+            g[k] = kappa[k] - K[k] @ xi
+            xi = Abar[k] @ xi + Bbar[k] * g[k]
+            xi[-1] += u[k]
+        return g
+
+    def update(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The next trial's feedforward ``u + eta g`` (eq. 10)."""
+        return np.asarray(u, dtype=float) + self.weights.eta * self.step(e_x, e_p, u)
+
+    def predicted_errors(self, e_x: np.ndarray, e_p: np.ndarray, g: np.ndarray) -> PredictedErrors:
+        """``e - M g`` by simulating the model with input ``g`` (no lifted matrix)."""
+        e_x, e_p, g = _check_signals(self.N, "RiccatiSolver.predicted_errors", e_x=e_x, e_p=e_p, g=g)
+        A, B, C = self.model.A, self.model.B, self.model.C
+        ix, ip = (self.model.output(o) for o in self.outputs)
+        dy = np.empty((self.N, 2))
+        z = np.zeros(self.model.n)
+        for k in range(self.N):
+            z = A[k] @ z + B[k] * g[k]
+            dy[k] = C[k + 1][[ix, ip]] @ z
+        return PredictedErrors(e_x - dy[:, 0], e_p - dy[:, 1])
+
+    def cost(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray, g: np.ndarray) -> float:
+        """``J(g)`` of the module docstring (``g = 0``: the cost of the last trial itself)."""
+        e_x, e_p, u, g = _check_signals(self.N, "RiccatiSolver.cost", e_x=e_x, e_p=e_p, u=u, g=g)
+        eps = self.predicted_errors(e_x, e_p, g)
+        return _cost(self.weights, u, g, eps.e_x, eps.e_p)
