@@ -362,3 +362,36 @@ def plot_all(store: RunStore) -> list[Path]:
     """Every figure with its defaults: tracking, transition, SSE, feedforward."""
     return [plot_tracking(store), plot_transition(store), plot_sse(store),
             plot_feedforward(store)]
+
+
+# --------------------------------------------------------------------------
+# several runs
+
+def figure_sse_overlay(stores: Sequence[RunStore], labels: Sequence[str]) -> Figure:
+    """``J_ex`` (left) and ``J_ep`` (right) per cycle of several runs, log axes,
+    one colour per run, labelled with ``labels``."""
+    if len(stores) != len(labels):
+        raise ValueError("figure_sse_overlay: one label per run")
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10"]
+    fig = _new_figure(13, 5.5)
+    axes = fig.subplots(1, 2, sharex=True)
+    for i, (store, label) in enumerate(zip(stores, labels)):
+        df = store.summary()
+        for ax, name in zip(axes, ("J_ex", "J_ep")):
+            if df.empty or name not in df:
+                continue
+            J = df[name].to_numpy(dtype=float)
+            shown = np.where(np.isfinite(J) & (J > 0), J, np.nan)
+            r = fit_rate(J)[0]
+            rate = f" (x{r:.3f}/cycle)" if np.isfinite(r) else ""
+            ax.plot(df["cycle"], shown, marker=".", color=cmap(i % 10), label=label + rate)
+    for ax, name, unit in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2")):
+        ax.set_yscale("log")
+        ax.set(xlabel="cycle j", ylabel=f"{name} [{unit}]", title=f"{name} per cycle")
+        ax.grid(True, which="both", alpha=0.3)
+        if ax.get_lines():
+            ax.legend(loc="best", fontsize="small")
+    fig.suptitle("Sums of squared errors of several runs (paper, Figure 7)")
+    return fig

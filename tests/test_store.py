@@ -31,7 +31,7 @@ RESOLVED = {
     "name": "synthetic",
     "description": "Ramp and staircase, errors decaying by 0.8 per cycle.",
     "plant": {"fmu": "fmus/InjectionUnit.fmu", "T_a": T_A},
-    "switch": {"sp": SP},
+    "switch": {"sp": SP, "filter_s": 0.005},
     "controller": {"K_px": 90.0, "K_pp": 10.0},
     "ilc": {"q_x": 1.0, "q_p": 0.1, "q_u": 1e-6, "eta": 0.15, "cycles": 30},
 }

@@ -1,0 +1,137 @@
+"""ilc.report: the run report and the comparison of runs, on synthetic runs (no FMU)."""
+
+from __future__ import annotations
+
+import base64
+import re
+
+import pytest
+
+from ilc.errors import RunError
+from ilc.report import compare, first_within_tolerance, write_report
+from ilc.store import RunStore
+from .test_plots import PNG_MAGIC
+from .test_store import RESOLVED, synthetic_run
+
+#: any reference to a resource the page would fetch
+EXTERNAL = re.compile(r"""(src|href)\s*=\s*["']?\s*(https?:|//)|url\(\s*["']?(https?:|//)|@import""",
+                      re.IGNORECASE)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return synthetic_run(tmp_path_factory.mktemp("runs"), cycles=50)
+
+
+@pytest.fixture(scope="module")
+def report(run):
+    return write_report(run)
+
+
+def expected_first_within(df) -> int:
+    """Independent of ilc.report: scan the rows in order."""
+    for _, rec in df.iterrows():
+        if rec["e_x_max"] <= 0.1 and rec["e_p_max"] <= 1.0:
+            return int(rec["cycle"])
+    raise AssertionError("the synthetic run should reach the tolerance")
+
+
+def test_report_files(run, report):
+    md, page = report
+    assert (md, page) == (run.path / "report.md", run.path / "report.html")
+    assert {p.name for p in run.figures_dir.glob("*.png")} == {
+        "tracking.png", "transition.png", "sse.png", "feedforward.png"}
+
+
+def test_html_is_self_contained(report):
+    text = report[1].read_text()
+    assert text.startswith("<!DOCTYPE html>") and "<style>" in text
+    assert not EXTERNAL.search(text)
+    assert "http://" not in text and "https://" not in text
+    images = re.findall(r'<img [^>]*src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
+    assert len(images) == 4
+    for data in images:
+        assert base64.b64decode(data)[:8] == PNG_MAGIC
+
+
+def test_markdown_lists_the_table_values(run, report):
+    md = report[0].read_text()
+    df = run.summary()
+    for c in (1, 10, 45, 50):
+        rec = df.loc[df["cycle"] == c].iloc[0]
+        cells = [str(c)] + [f"{rec[k]:.4g}" for k in ("J_ex", "J_ep", "e_x_max", "e_p_max")]
+        assert "| " + " | ".join(cells) + " | ok |" in md, c
+    assert "| 2 | " not in md           # only the first, 10th, 45th and last cycles
+    hit = expected_first_within(df)
+    assert f"e_p_max <= 1 bar: cycle {hit}." in md
+    assert "| J_ex | 0.64 | 2-49 |" in md           # RATE**2, fitted over cycles 2..49
+    assert "Cycles not learned from: 12." in md
+    assert "](figures/sse.png)" in md
+
+
+def test_markdown_shows_campaign_and_meta(run, report):
+    md = report[0].read_text()
+    assert md.startswith("# ILC run: synthetic")
+    assert RESOLVED["description"] in md
+    assert "| FMU sha256 | InjectionUnit.fmu: " + "ab" * 32 + " |" in md
+    assert "| ilc version | 0.1.0 |" in md
+    # sp is stored in Pa and shown in bar; the others as they are
+    for row in ("| sp | 77 bar | switch.sp |", "| K_px | 90 | controller.K_px |",
+                "| q_u | 1e-06 | ilc.q_u |", "| eta | 0.15 | ilc.eta |", "| cycles | 30 | ilc.cycles |"):
+        assert row in md, row
+
+
+def test_report_tolerates_a_sparse_campaign(tmp_path):
+    store = RunStore.create(tmp_path, "bare", {"ilc": {"eta": 0.5}}, {"fmu_sha256": {}})
+    md, page = write_report(store)
+    text = md.read_text()
+    assert "| eta | 0.5 | ilc.eta |" in text and "| sp | not set |  |" in text
+    assert "No cycle has completed yet." in text
+    assert "<img" not in page.read_text()
+
+
+def test_tolerance_not_reached(tmp_path):
+    store = synthetic_run(tmp_path, cycles=8, rate=0.95)
+    assert first_within_tolerance(store.summary()) is None
+    assert "e_p_max <= 1 bar: not reached." in write_report(store)[0].read_text()
+
+
+def test_compare(tmp_path, run):
+    slow = synthetic_run(tmp_path / "b", cycles=20, rate=0.9, name="slower")
+    page = compare([run.path, slow.path], tmp_path / "cmp")
+    assert page == tmp_path / "cmp" / "compare.html"
+    text = page.read_text()
+    assert not EXTERNAL.search(text)
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 1
+    md = (tmp_path / "cmp" / "compare.md").read_text()
+    final = slow.summary().iloc[-1]
+    row = (f"| slower / {slow.path.name} | 20 | {final['J_ex']:.4g} | {final['J_ep']:.4g} | "
+           f"{final['e_x_max']:.4g} | {final['e_p_max']:.4g} | 0.81 | 0.81 | not reached |")
+    assert row in md
+    assert f"| synthetic / {run.path.name} | 50 |" in md
+    assert (tmp_path / "cmp" / "compare_sse.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_compare_figure_labels(tmp_path, run):
+    from ilc.plots import figure_sse_overlay
+
+    fig = figure_sse_overlay([run, run], ["a", "b"])
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+    assert labels == ["a (x0.640/cycle)", "b (x0.640/cycle)"]
+    assert fig.axes[0].get_yscale() == "log" == fig.axes[1].get_yscale()
+
+
+def test_compare_to_a_named_file_and_errors(tmp_path, run):
+    page = compare([run.path], tmp_path / "out" / "mine.html")
+    assert page.is_file() and (tmp_path / "out" / "mine.md").is_file()
+    assert (tmp_path / "out" / "mine_sse.png").is_file()
+    with pytest.raises(RunError, match="compare: no run directories given"):
+        compare([], tmp_path)
+    with pytest.raises(RunError, match="not a run directory"):
+        compare([tmp_path / "out"], tmp_path / "x")
+
+
+def test_other_settings_are_listed_once(report):
+    md = report[0].read_text()
+    assert "| switch.filter_s | 0.005 |" in md
+    assert "\n| switch.sp |" not in md        # already in the key table, in bar
