@@ -233,6 +233,22 @@ def _delta_T_delta(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def _sym_norm1_from_upper(H: np.ndarray, block: int = 512) -> float:
+    """1-norm of the symmetric matrix whose upper triangle is that of ``H``.
+
+    Column ``j`` of the full matrix is column ``j`` of the upper triangle
+    plus row ``j`` of its strict part; summed in row blocks so that no
+    ``N x N`` temporary is made (at N = 16000 that is 2 GB).
+    """
+    N = H.shape[0]
+    col = np.zeros(N)
+    for i in range(0, N, block):
+        U = np.abs(np.triu(H[i:i + block], k=i))     # rows i.., columns >= row
+        col += U.sum(axis=0)
+        col[i:i + block] += U.sum(axis=1) - np.diagonal(U, offset=i)
+    return float(col.max())
+
+
 class PredictedErrors(NamedTuple):
     """The model's prediction of the next trial's shifted-output errors."""
 
@@ -300,10 +316,7 @@ class LiftedSolver:
         i = np.arange(N)
         H[i, i] += weights.q_u * np.r_[np.full(N - 1, 2.0), 1.0]
         H[i[:-1], i[1:]] -= weights.q_u
-        # upper triangle complete: 1-norm for the condition estimate needs the full matrix
-        H = np.triu(H)
-        H += np.triu(H, 1).T
-        self._anorm = float(np.abs(H).sum(axis=0).max())
+        self._anorm = _sym_norm1_from_upper(H)
         self._chol = scipy.linalg.cho_factor(H, lower=False, overwrite_a=True, check_finite=False)
         self._cond: float | None = None
 

@@ -196,13 +196,17 @@ def test_lifted_step_equals_stacked_least_squares(random_problem):
     assert _rel(g, M1 @ e_x + M2 @ e_p - M3 @ D @ u) <= tol, f"cond(H) = {cond:.3g}"
 
 
-def test_condition_number_estimate(random_problem):
-    _, M, w, *_ = random_problem
-    solver = LiftedSolver(M["x"], M["p"], w)
-    exact = np.linalg.cond(_hessian(M["x"], M["p"], w), 1)
-    # dpocon is an estimate of the 1-norm condition number; LAPACK's estimator is
-    # a lower bound, usually within a factor of 3 (Higham 2002, ch. 15)
-    assert exact / 3 <= solver.condition_number <= exact * (1 + 1e-8)
+@pytest.mark.parametrize("N", [60, 700])   # 700: more than one 512-row block of the norm
+def test_condition_number_estimate(N):
+    rng = np.random.default_rng(N)
+    Mx = np.tril(rng.standard_normal((N, N))) + 5 * np.eye(N)
+    Mp = np.tril(rng.standard_normal((N, N))) + 5 * np.eye(N)
+    w = Weights.phased(1.0, 2.0, 1e-3, 1.0, N, N // 3, 20)
+    solver = LiftedSolver(Mx, Mp, w)
+    exact = np.linalg.cond(_hessian(Mx, Mp, w), 1)
+    # dpocon: exact ||H||_1 times a lower-bound estimate of ||H^-1||_1, in
+    # practice within a factor of 3 (Higham 2002, ch. 15); above exact means a wrong norm
+    assert exact / 3 <= solver.condition_number <= exact * (1 + 1e-10), (solver.condition_number, exact)
 
 
 def test_predicted_errors_and_cost(random_problem):
