@@ -33,10 +33,12 @@ E_P_TOL_BAR = 1.0
 #: cycles listed in the report's table (those that exist, and the last)
 TABLE_CYCLES = (1, 10, 45)
 
-#: the key settings: (symbol, unit shown, SI -> shown factor)
+#: the key settings: (symbol, unit shown, SI -> shown factor).  The resolved
+#: campaign is SI; the ILC weights are already in the paper's scaling.
 KEY_SETTINGS = (
     ("sp", "bar", TO_ENG["p"]),
-    ("K_px", "", 1.0), ("K_pp", "", 1.0),
+    ("K_px", "1/min/mm", TO_ENG["u"] / TO_ENG["x"]),
+    ("K_pp", "1/min/bar", TO_ENG["u"] / TO_ENG["p"]),
     ("q_x", "", 1.0), ("q_p", "", 1.0), ("q_u", "", 1.0),
     ("eta", "", 1.0), ("cycles", "", 1.0),
 )

@@ -53,7 +53,6 @@ import os
 import platform
 import socket
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping

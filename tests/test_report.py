@@ -75,8 +75,9 @@ def test_markdown_shows_campaign_and_meta(run, report):
     assert RESOLVED["description"] in md
     assert "| FMU sha256 | InjectionUnit.fmu: " + "ab" * 32 + " |" in md
     assert "| ilc version | 0.1.0 |" in md
-    # sp is stored in Pa and shown in bar; the others as they are
-    for row in ("| sp | 77 bar | switch.sp |", "| K_px | 90 | controller.K_px |",
+    # sp and the gains are stored in SI and shown in the paper's units
+    for row in ("| sp | 77 bar | switch.sp |", "| K_px | 90 1/min/mm | controller.K_px |",
+                "| K_pp | 10 1/min/bar | controller.K_pp |",
                 "| q_u | 1e-06 | ilc.q_u |", "| eta | 0.15 | ilc.eta |", "| cycles | 30 | ilc.cycles |"):
         assert row in md, row
 

@@ -32,7 +32,7 @@ RESOLVED = {
     "description": "Ramp and staircase, errors decaying by 0.8 per cycle.",
     "plant": {"fmu": "fmus/InjectionUnit.fmu", "T_a": T_A},
     "switch": {"sp": SP, "filter_s": 0.005},
-    "controller": {"K_px": 90.0, "K_pp": 10.0},
+    "controller": {"K_px": 90 * RPM / MM, "K_pp": 10 * RPM / BAR},    # SI: (1/s)/m, (1/s)/Pa
     "ilc": {"q_x": 1.0, "q_p": 0.1, "q_u": 1e-6, "eta": 0.15, "cycles": 30},
 }
 
