@@ -1,0 +1,18 @@
+# A "machine" that differs from the learning model: the plant's melt is
+# stiffer and its nozzle more restrictive than the technical part's nominal
+# values (campaigns/moulds/technical_part.yaml: K_melt 1.5 GPa, Q_ref 50 cm^3/s),
+# while the ILC linearises the nominal model; the measurements are noisy.
+name: machine
+description: Section 5 against a perturbed plant (K_melt +20 %, Q_ref -20 %) with measurement noise
+extends: paper.yaml
+
+plant:
+  parameters:
+    mould.K_melt: 1.8 GPa         # +20 % of 1.5 GPa
+    mould.Q_ref: 40 cm^3/s        # -20 % of 50 cm^3/s
+
+model:
+  parameters: {}                  # the mould's nominal values
+
+disturbances:
+  - {kind: noise, x: 0.005 mm, p: 0.2 bar, seed: 1}

@@ -1,0 +1,55 @@
+# Section 5 of the paper: the simulation study on the technical part.
+# Every quantity carries its unit; the ILC weights are bare numbers in the
+# paper's scaling (errors in mm and bar, feedforward in 1/min).
+name: paper
+description: Section 5 of the paper
+
+plant:
+  fmu: default                    # fmus/InjectionUnit.fmu (make fmu)
+  roles:
+    u: u
+    x: x
+    p: p
+  record: [n, p_melt, p_cav, V_fill]
+  parameters: {}
+  integrator: {method: rk4, substeps: 4}
+
+mould: technical_part             # campaigns/moulds/technical_part.yaml
+
+trajectories:
+  T_a: 1 ms
+  duration: 4 s
+  x:                              # ram position: a ramp of 55 mm/s (Figure 2)
+    start: 0 mm
+    segments:
+      - {ramp: 55 mm/s, until: 4 s}
+  p:                              # hydraulic pressure: a staircase (Figure 2)
+    start: 0 bar
+    steps:
+      - {t: 1.45 s, value: 96 bar}
+      - {t: 2.4 s, value: 80 bar}
+      - {t: 3.2 s, value: 64 bar}
+    rise: 0 ms
+
+switch:
+  sp: 77 bar                      # 80 % of the pressure level after the switch
+  cost: auto
+
+controller:
+  K_px: 90 1/min/mm
+  K_pp: 10 1/min/bar
+  u_min: -2496 1/min
+  u_max: 2496 1/min
+
+ilc:
+  q_x: 1
+  q_p: 0.1
+  q_u: 1.0e-6
+  eta: 0.15
+  transition: 20 ms
+  cycles: 100
+  relinearise: 0
+  solver: lifted
+  linearisation: {method: fast, central: false, rel_step: 1.0e-6}
+  reject: null
+  divergence: 10
