@@ -62,6 +62,8 @@ from .errors import CampaignError
 ROOT = Path(__file__).resolve().parents[1]
 #: the FMU that ``plant.fmu: default`` means
 DEFAULT_FMU = ROOT / "fmus" / "InjectionUnit.fmu"
+#: where a mould name is looked up when there is no ``moulds/`` folder beside the campaign file
+PROJECT_MOULDS = ROOT / "campaigns" / "moulds"
 
 #: the one unit registry of the workbench; never mutated after creation
 UREG = pint.UnitRegistry()
@@ -624,13 +626,13 @@ class RawCampaign(_Raw):
     description: str = ""
     """Free text."""
     extends: str | None = None
-    """A campaign file this one is based on, relative to this file; deep-merged (mappings merge, lists and scalars replace); chains allowed."""
+    """A campaign file this one is based on, relative to this file; deep-merged (mappings merge, lists and scalars replace; a reference that changes form to or from a CSV table replaces); chains allowed."""
     plant: RawPlant = RawPlant()
     """The simulated machine."""
     model: RawModel | None = None
     """The ILC's own model for linearisation, each key defaulting to the plant's; absent = the plant."""
     mould: MouldField = "technical_part"
-    """Name of ``campaigns/moulds/<name>.yaml`` (beside the campaign file), or inline ``{name, parameters}``; its parameters apply to plant and model."""
+    """Name of ``moulds/<name>.yaml`` beside the campaign file (else the project's ``campaigns/moulds/``), or inline ``{name, parameters}``; its parameters apply to plant and model."""
     trajectories: RawTrajectories
     """Sample time, cycle length, references (required)."""
     switch: RawSwitch = RawSwitch()
@@ -1064,10 +1066,13 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
 def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = ()) -> Any:
     """Deep-merge ``over`` into ``base``: mappings merge, lists and scalars replace.
 
+    A reference that changes form (a CSV table over a staircase or segments,
+    or back) replaces the other: their keys do not mix.
+
     ``locs`` (the locations of ``base``) is updated in place, so that every
     path keeps the location of the file that defined its value.
     """
-    if isinstance(base, dict) and isinstance(over, dict):
+    if isinstance(base, dict) and isinstance(over, dict) and ("csv" in base) == ("csv" in over):
         out = dict(base)
         for key, value in over.items():
             p = prefix + (key,)
@@ -1275,7 +1280,10 @@ class _Resolver:
         return str(DEFAULT_FMU) if fmu == "default" else str((self.base_dir(at) / fmu).resolve())
 
     def mould_file(self, name: str) -> Path:
-        return (self.base_dir(("mould",)) / "moulds" / f"{name}.yaml").resolve()
+        """``moulds/<name>.yaml`` beside the file that named it, else the project's ``campaigns/moulds/``."""
+        here = (self.base_dir(("mould",)) / "moulds" / f"{name}.yaml").resolve()
+        project = PROJECT_MOULDS / f"{name}.yaml"
+        return here if here.is_file() or not project.is_file() else project
 
     # -- sections ---------------------------------------------------------
     def validate_sections(self) -> None:
@@ -1340,7 +1348,7 @@ class _Resolver:
         if isinstance(raw, str):
             path = self.mould_file(raw)
             if not path.is_file():
-                here = sorted(q.stem for q in path.parent.glob("*.yaml")) if path.parent.is_dir() else []
+                here = sorted({q.stem for d in (path.parent, PROJECT_MOULDS) if d.is_dir() for q in d.glob("*.yaml")})
                 close = difflib.get_close_matches(raw, here, n=3)
                 hint = (f" (did you mean {', '.join(map(repr, close))}?)" if close
                         else f" (available: {', '.join(here)})" if here else "")
@@ -1457,6 +1465,7 @@ class _Resolver:
         ok, steps = True, []
         rise = quantity_to_si(raw.rise, "time")
         prev: float | None = None
+        rise_reported = False
         for i, step in enumerate(raw.steps):
             t = quantity_to_si(step.t, "time")
             if not 0.0 <= t < duration:
@@ -1467,7 +1476,8 @@ class _Resolver:
                 self.p.add(base + (i, "t"), f"expected a time after the previous step's ({prev:g} s), "
                            f"found {_show(step.t)}")
                 ok = False
-            elif prev is not None and rise > t - prev:
+            elif prev is not None and rise > t - prev and not rise_reported:
+                rise_reported = True
                 self.p.add(("trajectories", "p", "rise"),
                            f"expected a rise no longer than the gap between steps "
                            f"({t - prev:g} s before steps[{i}]), found {_show(raw.rise)}")
