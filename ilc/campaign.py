@@ -1750,10 +1750,9 @@ def _type_label(tp: Any) -> str:
         return "auto | time [SI: s]"
     if _check_cycle in funcs:
         return "cycle number or 'a-b' range"
-    base = _unwrap(tp)
-    if base is not tp:
-        return _type_label(base) if not get_args(tp)[1:] else _type_label_plain(base, tp)
-    return _type_label_plain(base, tp)
+    bounds = "".join(f", {op} {getattr(m, attr)}" for m in meta for attr, op in
+                     (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")) if hasattr(m, attr))
+    return _type_label_plain(_unwrap(tp), tp) + bounds
 
 
 def _type_label_plain(base: Any, tp: Any) -> str:
@@ -1785,6 +1784,8 @@ def _default_text(field) -> str:
     if field.is_required():
         return "required"
     value = field.get_default(call_default_factory=True)
+    if isinstance(value, BaseModel) and type(value) is not RawVariable:
+        return "see its keys"
 
     def plain(v: Any) -> Any:
         if isinstance(v, RawVariable) and v.unit is None:
