@@ -69,13 +69,11 @@ PROJECT_MOULDS = ROOT / "campaigns" / "moulds"
 UREG = pint.UnitRegistry()
 
 __all__ = [
-    "Campaign",
-    "RawCampaign",
-    "describe_schema",
-    "load_campaign",
-    "validate_campaign",
-    "DEFAULT_FMU",
-    "UREG",
+    "load_campaign", "validate_campaign", "describe_schema",
+    "Campaign", "PlantSpec", "Roles", "FmuVariable", "Integrator", "Mould", "Trajectories",
+    "Piecewise", "Segment", "Staircase", "Step", "Table", "Switch", "Controller", "IlcSettings",
+    "Linearisation", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
+    "RawCampaign", "quantity_to_si", "unit_scale", "DEFAULT_FMU", "UREG",
 ]
 
 
