@@ -23,13 +23,14 @@ trajectories:
     start: 0 mm
     segments:
       - {ramp: 55 mm/s, until: 4 s}
+    smooth: 50 ms                 # reach 55 mm/s with 1.1 m/s^2, not in zero time
   p:                              # hydraulic pressure: a staircase (Figure 2)
-    start: 0 bar
+    start: 77 bar                 # = sp: the reference is continuous at the switch
     steps:
-      - {t: 1.45 s, value: 96 bar}
+      - {t: 1.38 s, value: 96 bar}   # the cavity is full (switch-over position 74.4 mm)
       - {t: 2.4 s, value: 80 bar}
       - {t: 3.2 s, value: 64 bar}
-    rise: 0 ms
+    rise: 80 ms                   # a pressure cannot jump: each step ramps over 80 ms
 
 switch:
   sp: 77 bar                      # 80 % of the pressure level after the switch
@@ -48,8 +49,8 @@ ilc:
   eta: 0.15
   transition: 20 ms
   cycles: 100
-  relinearise: 0
-  solver: lifted
+  relinearise: 5                  # the plant is nonlinear: follow the learned trajectory
+  solver: riccati                 # same minimiser as the lifted solution (to 1e-8), O(N)
   linearisation: {method: fast, central: false, rel_step: 1.0e-6}
   reject: null
   divergence: 10

@@ -424,6 +424,8 @@ class RawPiecewise(_Raw):
     """Value at t = 0."""
     segments: list[RawSegment]
     """Segments in time order: ``{ramp: <rate>, until: <t>}``, ``{hold: true, until: <t>}``, ``{to: <value>, until: <t>}``; the last must reach the cycle's duration."""
+    smooth: NonNegativeTime = "0 ms"
+    """Width of a causal moving average applied to the piecewise-linear reference: every corner becomes a constant-acceleration blend of this duration (a ramp from rest then reaches its rate after ``smooth`` with acceleration rate/smooth) and the reference lags the sharp one by ``smooth/2``. A sharp ramp from rest asks for infinite acceleration, which no drive delivers; 0 keeps the corners."""
 
 
 class RawStep(_Raw):
@@ -750,6 +752,8 @@ class Piecewise(_Resolved):
     """Value at t = 0, m."""
     segments: tuple[Segment, ...]
     """Segments in time order."""
+    smooth: float = 0.0
+    """Width of the corner-rounding moving average, s."""
 
 
 class Step(_Resolved):
@@ -1456,7 +1460,8 @@ class _Resolver:
                        f"expected the segments to cover the cycle (until >= duration = {duration:g} s), "
                        f"found the last one ending at {prev:g} s")
             ok = False
-        return Piecewise(start=quantity_to_si(raw.start, "length"), segments=tuple(out)) if ok else None
+        return (Piecewise(start=quantity_to_si(raw.start, "length"), segments=tuple(out),
+                          smooth=quantity_to_si(raw.smooth, "time")) if ok else None)
 
     def staircase(self, raw: RawStaircase, duration: float) -> Staircase | None:
         base = ("trajectories", "p", "steps")

@@ -83,16 +83,22 @@ def _steps(Z: np.ndarray, plant: Plant, rel_step: float) -> np.ndarray:
 
 
 def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
-              central: bool = False, rel_step: float = 1e-6, parameters=None):
+              central: bool = False, rel_step: float = 1e-6, parameters=None,
+              check_stiffness: bool = False):
     """The closed loop's time-varying linear model along ``trial``.
 
     Returns a :class:`TimeVaryingModel` with outputs ``("x", "p")`` (SI) for
     ``fast`` and ``directional``; for ``reference`` a dict of lifted
     matrices ``{"x": M_s,x, "p": M_s,p}`` (SI), see the module docstring.
+    ``check_stiffness`` first checks the plant's fixed step against the
+    stiffest eigenvalue along the trajectory (:meth:`Plant.check_stiffness`).
     """
     if method not in METHODS:
         raise ValueError(f"linearisation method: expected one of {', '.join(METHODS)}, found {method!r}")
     Z = nominal_states(plant, trial, parameters)
+    if check_stiffness:  # the fixed step must be stable along this trajectory (raises if not)
+        every = max(1, trial.N // 80)
+        plant.check_stiffness(Z[:-1:every], trial.u[::every], trial.t[:-1:every])
     if method == "reference":
         return _reference(plant, controller, trial, Z, rel_step)
     N, n = trial.N, plant.n_states

@@ -331,7 +331,7 @@ class Plant:
         self._rec_scale = np.array([r[1] for r in self._record]) if self._record else np.zeros(0)
 
     def close(self):
-        if self._fmu is not None:
+        if getattr(self, "_fmu", None) is not None:
             try:
                 if self._initialised:
                     self._fmu.terminate()
@@ -339,7 +339,8 @@ class Plant:
             except Exception:  # already broken: freeing is best effort
                 pass
             self._fmu = None
-        shutil.rmtree(self._unzipdir, ignore_errors=True)
+        if getattr(self, "_unzipdir", None):
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
 
     def __enter__(self):
         return self
@@ -409,8 +410,8 @@ class Plant:
                     return
         else:
             for _ in range(100):
-                info = fmu.newDiscreteStates()
-                if not info.newDiscreteStatesNeeded:
+                # fmpy's FMU2Model returns the fmi2EventInfo fields as a tuple
+                if not fmu.newDiscreteStates()[0]:
                     return
         raise FmuError(f"{self.fmu_path.name}: event iteration did not converge in 100 passes")
 
@@ -599,15 +600,14 @@ class Plant:
 
     # -- checks -----------------------------------------------------------------
 
-    def spectral_radius(self, z: np.ndarray, u: float, t: float = 0.0) -> float:
-        """Largest |eigenvalue| of df/dz at ``(z, u)``, by finite differences."""
+    def spectral_radius(self, z: np.ndarray, u: float, t: float, dz: np.ndarray) -> float:
+        """Largest |eigenvalue| of df/dz at ``(z, u)``, by forward differences of size ``dz``."""
         n = self.n_states
         f0 = self.derivatives(z, u, t)
         A = np.empty((n, n))
-        scale = np.maximum(np.abs(z), 1e-3 * (np.abs(z).max() + 1e-12))
         for i in range(n):
-            dz = np.zeros(n); dz[i] = 1e-6 * scale[i] if scale[i] > 0 else 1e-9
-            A[:, i] = (self.derivatives(z + dz, u, t) - f0) / dz[i]
+            e = np.zeros(n); e[i] = dz[i]
+            A[:, i] = (self.derivatives(z + e, u, t) - f0) / dz[i]
         return float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0
 
     def check_stiffness(self, states: np.ndarray, inputs: np.ndarray, times: np.ndarray) -> float:
@@ -619,9 +619,13 @@ class Plant:
         if self.integrator.method != "rk4" or self.n_states == 0:
             return 0.0
         h = self.T_a / self.integrator.substeps
+        states = np.asarray(states, dtype=float)
+        # per-state perturbation: each state's own magnitude along the trajectory
+        scale = np.abs(states).max(axis=0)
+        dz = 1e-6 * np.where(scale > 0, scale, 1.0)
         worst, t_worst = 0.0, 0.0
         for z, u, t in zip(states, inputs, times):
-            r = self.spectral_radius(z, u, t) * h
+            r = self.spectral_radius(z, u, t, dz) * h
             if r > worst:
                 worst, t_worst = r, t
         if worst > 0.9 * RK4_STABILITY:

@@ -6,7 +6,9 @@ A cycle of ``N`` samples has outputs at ``t_k = k*T_a`` for ``k = 0..N``
 * A piecewise reference starts at ``start`` at t = 0; each segment runs from
   the previous one's ``until`` (or 0) to its own: ``ramp`` rises at its rate,
   ``hold`` stays, ``to`` moves linearly to its value.  It is evaluated as the
-  piecewise-linear function through the segments' end points.
+  piecewise-linear function through the segments' end points, then, with
+  ``smooth > 0``, averaged causally over that width so each corner becomes a
+  constant-acceleration blend (a real drive cannot jump in speed).
 * A staircase is ``start`` before its first step and a step's ``value`` from
   the first sample with ``t_k >= t`` on; with ``rise > 0`` each step is a
   linear ramp from the previous value over ``[t, t + rise]``.
@@ -68,7 +70,25 @@ def _piecewise(ref: Piecewise, t: np.ndarray) -> np.ndarray:
             end = start_v
         times.append(seg.until)
         values.append(end)
-    return np.interp(t, times, values)
+    w = np.interp(t, times, values)
+    return _smooth(w, t, ref.smooth)
+
+
+def _smooth(w: np.ndarray, t: np.ndarray, width: float) -> np.ndarray:
+    """Causal moving average of ``w`` over ``width`` seconds, with ``w(t<0) = w(0)``.
+
+    Averaging a piecewise-linear signal over a window turns each corner into
+    a parabola: a constant-acceleration blend of duration ``width``.
+    """
+    if width <= 0 or len(t) < 2:
+        return w
+    T_a = t[1] - t[0]
+    m = max(1, int(round(width / T_a)))
+    padded = np.concatenate([np.full(m, w[0]), w])
+    c = np.cumsum(padded)
+    # mean of the m+1 samples k-m..k (inclusive), so width 0 samples is the identity
+    out = (c[m:] - np.concatenate([[0.0], c[:-m - 1]])) / (m + 1)
+    return out
 
 
 def _staircase(ref: Staircase, t: np.ndarray, T_a: float) -> np.ndarray:

@@ -1,0 +1,179 @@
+"""The ``ilc`` command line: a thin layer over the library.
+
+Exit codes: 0 ok, 1 an error the workbench detected (one red line, the
+traceback only with ``--debug``), 2 a usage error.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import click
+
+from ilc.errors import IlcError
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_PACKAGE = ROOT / "modelica" / "InjectionMoulding"
+DEFAULT_MODEL = "InjectionMoulding.InjectionUnit"
+DEFAULT_FMU = ROOT / "fmus" / "InjectionUnit.fmu"
+
+
+def _errors(fn):
+    """Turn the workbench's own errors into one red message and exit code 1."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        ctx = click.get_current_context()
+        try:
+            return fn(*args, **kwargs)
+        except (IlcError, FileNotFoundError) as exc:
+            if ctx.find_root().params.get("debug"):
+                raise
+            click.secho(f"error: {exc}", fg="red", err=True)
+            sys.exit(1)
+        except KeyboardInterrupt:
+            click.secho("interrupted: completed cycles are kept on disk; continue with "
+                        "`ilc run --resume DIR`", fg="yellow", err=True)
+            sys.exit(130)
+
+    return wrapper
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--debug", is_flag=True, help="Show tracebacks for errors.")
+def cli(debug: bool):
+    """Norm-optimal iterative learning control for injection-moulding machines.
+
+    \b
+    Examples:
+      ilc build-fmu                         # modelica/ -> fmus/InjectionUnit.fmu
+      ilc validate campaigns/paper.yaml     # check a campaign and its FMU
+      ilc run campaigns/paper.yaml          # run it; prints where the report is
+      ilc run campaigns/paper.yaml --cycles 5 --out /tmp/try
+      ilc run --resume runs/paper/20261213-101500
+      ilc plot runs/paper/20261213-101500
+      ilc compare runs/paper/A runs/machine/B
+    """
+
+
+@cli.command("build-fmu")
+@click.option("--package", "package_dir", type=click.Path(path_type=Path), default=DEFAULT_PACKAGE,
+              show_default=True, help="Modelica package directory (or a single .mo file).")
+@click.option("--model", default=DEFAULT_MODEL, show_default=True, help="Fully qualified model name.")
+@click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_FMU, show_default=True,
+              help="FMU to write.")
+@click.option("--force", is_flag=True, help="Rebuild even if the sources are unchanged.")
+@_errors
+def build_fmu_cmd(package_dir: Path, model: str, out: Path, force: bool):
+    """Build a model-exchange FMU from Modelica (only if the sources changed).
+
+    \b
+    Example:
+      ilc build-fmu --model InjectionMoulding.Moulds.ThinWall --out fmus/ThinWall.fmu
+    """
+    from ilc.export import build_fmu, fmu_source_hash, source_hash
+
+    before = fmu_source_hash(out) if out.exists() else None
+    path = build_fmu(package_dir, model, out, force=force)
+    state = "up to date" if (before is not None and before == source_hash(package_dir, model)
+                             and not force) else "built"
+    click.echo(f"{path} ({state})")
+
+
+@cli.command()
+@click.argument("campaign", type=click.Path(path_type=Path))
+@click.option("--no-fmu", is_flag=True, help="Check the file only, not the FMU's variables.")
+@_errors
+def validate(campaign: Path, no_fmu: bool):
+    """Check a campaign file and, unless --no-fmu, its FMU mapping; list every problem."""
+    from ilc.campaign import validate_campaign
+
+    problems = validate_campaign(campaign, check_fmu=not no_fmu)
+    if problems:
+        click.secho(f"{campaign}: {len(problems)} problem{'s' if len(problems) != 1 else ''}",
+                    fg="red", err=True)
+        for p in problems:
+            click.echo(f"  * {p}", err=True)
+        sys.exit(1)
+    click.secho(f"{campaign}: ok", fg="green")
+
+
+@cli.command()
+@click.argument("campaign", type=click.Path(path_type=Path), required=False)
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Run directory (default runs/<campaign>/<timestamp>/).")
+@click.option("--cycles", type=click.IntRange(min=1), default=None, help="Override ilc.cycles.")
+@click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
+              help="Continue an interrupted run in this directory.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+@_errors
+def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, quiet: bool):
+    """Run a campaign: cycles of trial + learning update, then figures and a report.
+
+    \b
+    Examples:
+      ilc run campaigns/paper.yaml
+      ilc run campaigns/frozen_sprue.yaml --cycles 60
+      ilc run --resume runs/paper/20261213-101500
+    """
+    from ilc.runner import resume as resume_run, run_campaign_file
+
+    if (campaign is None) == (resume_dir is None):
+        raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
+    if resume_dir is not None:
+        result = resume_run(resume_dir, cycles=cycles, progress=not quiet)
+    else:
+        result = run_campaign_file(campaign, out=out, cycles=cycles, progress=not quiet)
+    click.echo(f"report: {result.report_html}")
+    if result.stopped:  # diverged or a trial failed: the report shows what was computed
+        click.secho(f"error: {result.stopped}", fg="red", err=True)
+        sys.exit(1)
+
+
+@cli.command()
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@_errors
+def plot(run_dir: Path):
+    """(Re)draw the figures of a run directory."""
+    from ilc.plots import plot_all
+    from ilc.store import RunStore
+
+    for p in plot_all(RunStore.open(run_dir)):
+        click.echo(str(p))
+
+
+@cli.command()
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@_errors
+def report(run_dir: Path):
+    """(Re)write report.html and report.md of a run directory."""
+    from ilc.plots import plot_all
+    from ilc.report import write_report
+    from ilc.store import RunStore
+
+    store = RunStore.open(run_dir)
+    plot_all(store)
+    for p in write_report(store):
+        click.echo(str(p))
+
+
+@cli.command()
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=Path("runs/compare"), show_default=True,
+              help="Folder for the comparison figure and table.")
+@_errors
+def compare(run_dirs: tuple[Path, ...], out: Path):
+    """Overlay the cost curves of several runs, with a table of final errors."""
+    from ilc.report import compare as compare_runs
+
+    click.echo(str(compare_runs(list(run_dirs), out)))
+
+
+def main():
+    cli(prog_name="ilc")
+
+
+if __name__ == "__main__":
+    main()
