@@ -411,13 +411,17 @@ class RiccatiSolver:
     (tracking) term :math:`p_k` and the forward pass
     :math:`g(k) = \kappa_k - K_k \xi(k)`.
 
-    Agreement with :class:`LiftedSolver`: the two differ only by rounding,
-    and the lifted solution's rounding error is about
-    ``LiftedSolver.condition_number * 1e-16`` relative.  Where that condition
-    number exceeds about 1e7 (small ``q_u`` with long ``N``, or a
-    near-singular weighted lifted matrix) agreement to 1e-8 is not possible
-    and the lifted solution is the less accurate one; the tests state the
-    condition number with each comparison.
+    Agreement with :class:`LiftedSolver`: the two differ only by rounding.
+    The lifted solution's forward error is bounded by about
+    ``LiftedSolver.condition_number * eps`` (eps = 2.2e-16), which exceeds
+    1e-8 once the condition number passes about 4.5e7 (small ``q_u``, long
+    ``N``, slow poles).  Observed differences are 1e-3 to 1e-2 of that
+    bound: 1e-8 held in every test case (condition numbers up to 8e10) but
+    not in a random sweep at 2e11 (3e-8).  Against a long-double reference
+    the error is the lifted solver's (it rounds :math:`H`, squaring the
+    condition of the weighted least-squares problem); this solver stayed
+    about 50 times closer.  The tests use ``max(1e-8, cond * eps)`` and
+    report the condition number.
 
     Parameters
     ----------

@@ -41,7 +41,7 @@ def _random_model(rng, N, n, radius=0.95, variation=0.02):
 
 
 def _msd_model(N, T_a=2e-3):
-    """ZOH mass-spring-damper; outputs: position "x" and spring force/scale as "p"."""
+    """ZOH mass-spring-damper; outputs: position "x" and (spring + damper force)/10 as "p"."""
     m, c, k = 2.0, 3.0, 400.0
     Ac = np.array([[0.0, 1.0], [-k / m, -c / m]])
     Bc = np.array([[0.0], [1.0 / m]])
