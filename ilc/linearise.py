@@ -113,7 +113,7 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
             C[k] = _output_jacobian(plant, Z[k], t[k], dz, central)
             if k == N:
                 break
-            Fz, Fu = _sample_jacobian(plant, t[k], Z[k], trial.u[k], dz, du, central)
+            Fz, Fu = plant.sample_jacobian(t[k], Z[k], trial.u[k], dz, du, central)
             A[k], B[k] = Fz, Fu
     else:
         if not plant.provides_directional:
@@ -133,23 +133,6 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
         A[k] = A[k] + sigma[k] * np.outer(B[k], G @ C[k])
         B[k] = sigma[k] * B[k]
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
-
-
-def _sample_jacobian(plant, t, z, u, dz, du, central):
-    n = len(z)
-    Fz = np.empty((n, n))
-    if central:
-        for i in range(n):
-            e = np.zeros(n); e[i] = dz[i]
-            Fz[:, i] = (plant.sample(t, z + e, u) - plant.sample(t, z - e, u)) / (2 * dz[i])
-        Fu = (plant.sample(t, z, u + du) - plant.sample(t, z, u - du)) / (2 * du)
-    else:
-        f0 = plant.sample(t, z, u)
-        for i in range(n):
-            e = np.zeros(n); e[i] = dz[i]
-            Fz[:, i] = (plant.sample(t, z + e, u) - f0) / dz[i]
-        Fu = (plant.sample(t, z, u + du) - f0) / du
-    return Fz, Fu
 
 
 def _output_jacobian(plant, z, t, dz, central):

@@ -250,6 +250,9 @@ class Plant:
         Further variables to read at each sample (name -> VarSpec).
     integrator
         :class:`Integrator`.
+    compiled
+        Use the compiled kernel (:mod:`ilc.kernel`) for RK4: ``None`` (default)
+        when it can be built, ``False`` for the Python reference path.
 
     The FMU is extracted and instantiated once; :meth:`reset` re-initialises
     it for each trial.  Use as a context manager, or call :meth:`close`.
@@ -257,7 +260,7 @@ class Plant:
 
     def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
                  record: Mapping[str, VarSpec] | None = None,
-                 integrator: Integrator = Integrator()):
+                 integrator: Integrator = Integrator(), compiled: bool | None = None):
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
         self.integrator = integrator
@@ -280,6 +283,11 @@ class Plant:
         self._unzipdir = tempfile.mkdtemp(prefix="ilc-fmu-")
         self._fmu = None
         self._open()
+        self._kernel = None
+        if integrator.method == "rk4" and compiled is not False:
+            self._kernel = self._bind_kernel()
+            if compiled and self._kernel is None:
+                raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
         self._param_vrs: dict[str, tuple[int, float]] = {}
         self._initialised = False
         self._cvode = None
@@ -329,6 +337,39 @@ class Plant:
         self._rec_vrs = (vrt * nrec)(*[r[0] for r in self._record])
         self._rec_buf = (ctypes.c_double * nrec)()
         self._rec_scale = np.array([r[1] for r in self._record]) if self._record else np.zeros(0)
+
+    def _bind_kernel(self):
+        """Fill kernel.c's plant struct with this FMU's C functions and our buffers."""
+        from ilc import kernel
+
+        lib = kernel.load()
+        if lib is None:
+            return None
+        f, p = self._fmi, kernel.PlantStruct()
+        addr = lambda fn: ctypes.cast(fn, ctypes.c_void_p).value  # noqa: E731
+        p.v3, p.inst = int(f.v3), f.inst
+        p.set_time, p.set_x, p.get_dx = addr(f._set_time), addr(f._set_x), addr(f._get_dx)
+        p.set_real, p.get_real = addr(f._set_real), addr(f._get_real)
+        p.n = self.n_states
+        p.u_vr, p.u_scale = self.roles["u"][0], self.roles["u"][1]
+        p.y_vr[0], p.y_vr[1] = self.roles["x"][0], self.roles["p"][0]
+        p.y_scale[0], p.y_scale[1] = self.roles["x"][1], self.roles["p"][1]
+        self._k_rec_vr = np.array([r[0] for r in self._record] or [0], dtype=np.uintc)
+        self._k_rec_scale = np.array([r[1] for r in self._record] or [1.0])
+        p.nrec = len(self._record)
+        p.rec_vr = self._k_rec_vr.ctypes.data_as(kernel.c_uint_p)
+        p.rec_scale = kernel.ptr(self._k_rec_scale)
+        p.substeps, p.T_a = self.integrator.substeps, self.T_a
+        self._k_work = np.zeros(6 * max(self.n_states, 1))
+        p.work = kernel.ptr(self._k_work)
+        self._k_struct = p
+        self._k_ref = ctypes.byref(p)
+        return lib
+
+    @property
+    def compiled(self) -> bool:
+        """Whether RK4 samples and trials run in the compiled kernel."""
+        return self._kernel is not None
 
     def close(self):
         if getattr(self, "_fmu", None) is not None:
@@ -516,6 +557,15 @@ class Plant:
 
     def rk4_sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
         """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held."""
+        if self._kernel is not None:
+            from ilc.kernel import ptr
+
+            z0 = np.ascontiguousarray(z, dtype=float)
+            out = np.empty(self.n_states)
+            status = self._kernel.ilc_rk4_sample(self._k_ref, t, ptr(z0), u, ptr(out))
+            if status == 1:
+                raise FmuError(f"an FMI call failed in the sample starting at t = {t:.6g} s")
+            return out  # a non-finite state is reported by the caller
         m = self.integrator.substeps
         h = self.T_a / m
         f = self._fmi
@@ -586,6 +636,68 @@ class Plant:
         except RuntimeError as exc:
             raise FmuError(f"CVode failed in the sample starting at t = {self._t:.6g} s: {exc}") from exc
         return f.get_states()
+
+    def sample_jacobian(self, t: float, z: np.ndarray, u: float, dz: np.ndarray, du: float,
+                        central: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(dF/dz, dF/du)`` of the one-sample map by finite perturbation of sizes ``dz``, ``du``."""
+        n = self.n_states
+        if self._kernel is not None:
+            from ilc.kernel import ptr
+
+            Fz, Fu, scratch = np.empty((n, n)), np.empty(n), np.empty(2 * n)
+            z0, d = np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(dz, dtype=float)
+            status = self._kernel.ilc_sample_jacobian(self._k_ref, t, ptr(z0), u, ptr(d), du,
+                                                       int(central), ptr(Fz), ptr(Fu), ptr(scratch))
+            if status:
+                raise FmuError(f"perturbed sample at t = {t:.6g} s failed (status {status})")
+            return Fz, Fu
+        Fz = np.empty((n, n))
+        if central:
+            for i in range(n):
+                e = np.zeros(n); e[i] = dz[i]
+                Fz[:, i] = (self.sample(t, z + e, u) - self.sample(t, z - e, u)) / (2 * dz[i])
+            Fu = (self.sample(t, z, u + du) - self.sample(t, z, u - du)) / (2 * du)
+        else:
+            f0 = self.sample(t, z, u)
+            for i in range(n):
+                e = np.zeros(n); e[i] = dz[i]
+                Fz[:, i] = (self.sample(t, z + e, u) - f0) / dz[i]
+            Fu = (self.sample(t, z, u + du) - f0) / du
+        return Fz, Fu
+
+    def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None) -> dict:
+        """A whole closed-loop trial in the compiled kernel, from the current state.
+
+        The same loop as :func:`ilc.trial.run_trial` (which calls this when
+        :attr:`compiled`); ``noise`` is an (N+1, 2) array added to the
+        measured ``x, p``.  Returns the arrays and how the trial ended.
+        """
+        from ilc import kernel
+
+        if self._kernel is None:
+            raise FmuError("closed_loop needs the compiled kernel")
+        N = len(u_ff)
+        nan = lambda *shape: np.full(shape, np.nan)  # noqa: E731
+        out = dict(x=nan(N + 1), p=nan(N + 1), x_true=nan(N + 1), p_true=nan(N + 1),
+                   rec=nan(N + 1, max(len(self._record), 1)), u_r=nan(N), u=nan(N))
+        c = kernel.ControllerStruct(controller.K_px, controller.K_pp, controller.sp,
+                                    controller.u_min, controller.u_max)
+        args = [np.ascontiguousarray(a, dtype=float) for a in (t, w_x, w_p, u_ff)]
+        nz = None if noise is None else np.ascontiguousarray(noise, dtype=float)
+        z = np.ascontiguousarray(self._z, dtype=float).copy()
+        ks, ke = ctypes.c_long(), ctypes.c_long()
+        status = self._kernel.ilc_trial(
+            self._k_ref, ctypes.byref(c), N, *[kernel.ptr(a) for a in args],
+            kernel.ptr(nz) if nz is not None else None,
+            -1 if force_switch is None else int(force_switch), kernel.ptr(z),
+            kernel.ptr(out["x"]), kernel.ptr(out["p"]), kernel.ptr(out["x_true"]), kernel.ptr(out["p_true"]),
+            kernel.ptr(out["rec"]), kernel.ptr(out["u_r"]), kernel.ptr(out["u"]),
+            ctypes.byref(ks), ctypes.byref(ke))
+        k_end = int(ke.value)
+        self._t = float(t[min(k_end, N)])
+        self._z = z
+        out.update(status=status, k_switch=None if ks.value < 0 else int(ks.value), k_end=k_end)
+        return out
 
     def sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
         """The one-sample map ``z(k+1) = F(z(k), u(k))`` from an arbitrary state, without moving the plant."""

@@ -81,34 +81,66 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
     ``status`` and a message naming the sample and time; outputs from there
     on are NaN.  It never raises for the plant's numerical failures.
     """
-    from ilc.controller import POSITION, PRESSURE
-    from ilc.errors import FmuError
-
     N = len(u_ff)
     if not (len(t) == len(w_x) == len(w_p) == N + 1):
         raise ValueError(f"run_trial: references need N+1 = {N + 1} samples, "
                          f"got t {len(t)}, w_x {len(w_x)}, w_p {len(w_p)}")
     plant.reset(parameters)
     nrec = len(plant.record_names)
+    draw = noise is not None and (noise.sigma_x or noise.sigma_p)
+    eps = noise.rng(cycle).normal(0.0, 1.0, (N + 1, 2)) * (noise.sigma_x, noise.sigma_p) if draw else None
+    if getattr(plant, "compiled", False):
+        out = plant.closed_loop(controller, t, w_x, w_p, u_ff, eps, force_switch)
+        x, p, xt, pt, u_r, u = (out[k] for k in ("x", "p", "x_true", "p_true", "u_r", "u"))
+        rec, k_switch, k_end = out["rec"][:, :nrec], out["k_switch"], out["k_end"]
+        status, message = _kernel_status(out["status"], k_end, t, N, plant.T_a)
+    else:
+        x, p, xt, pt, rec, u_r, u, k_switch, k_end, status, message = _python_loop(
+            plant, controller, t, w_x, w_p, u_ff, eps, force_switch)
+    extras = {name: rec[:, i] for i, name in enumerate(plant.record_names)}
+    if eps is not None:
+        extras["x_true"], extras["p_true"] = xt, pt
+    return TrialResult(t=np.asarray(t, float), w_x=np.asarray(w_x, float), w_p=np.asarray(w_p, float),
+                       x=x, p=p, u_ff=np.asarray(u_ff, float).copy(), u_r=u_r, u=u, k_switch=k_switch,
+                       extras=extras, status=status, message=message, k_end=k_end)
+
+
+def _kernel_status(code: int, k_end: int, t, N: int, T_a: float) -> tuple[str, str]:
+    """The kernel's status code as the trial's status and message (as the Python loop words them)."""
+    from ilc.kernel import FMI_ERROR, OK as K_OK
+
+    if code == K_OK:
+        return OK, ""
+    where = f"sample {k_end} (t = {t[min(k_end, N)]:.4f} s to {t[min(k_end, N)] + T_a:.4f} s)"
+    if code == FMI_ERROR:
+        return INTEGRATION_FAILED, f"integration failed in {where}: an FMI call returned an error"
+    return NOT_FINITE, f"the state or the outputs became non-finite in {where}"
+
+
+def _python_loop(plant, controller, t, w_x, w_p, u_ff, eps, force_switch):
+    """The reference implementation of the closed loop (the kernel does the same in C)."""
+    from ilc.controller import POSITION, PRESSURE
+    from ilc.errors import FmuError
+
+    N = len(u_ff)
+    nrec = len(plant.record_names)
     x = np.full(N + 1, np.nan); p = np.full(N + 1, np.nan)
     xt = np.full(N + 1, np.nan); pt = np.full(N + 1, np.nan)
     rec = np.full((N + 1, nrec), np.nan)
     u_r = np.full(N, np.nan); u = np.full(N, np.nan)
-    rng = noise.rng(cycle) if noise is not None and (noise.sigma_x or noise.sigma_p) else None
     mode, k_switch = POSITION, None
     status, message, k_end = OK, "", N
     for k in range(N + 1):
         y = plant.measure()
+        if not np.all(np.isfinite(y)):
+            status, k_end = NOT_FINITE, k
+            message = f"the state or the outputs became non-finite in sample {k} (t = {t[k]:.4f} s)"
+            break
         xt[k], pt[k] = y
         if nrec:
             rec[k] = plant.record()
-        if not np.all(np.isfinite(y)):
-            status, k_end = NOT_FINITE, k
-            message = f"outputs not finite at sample {k} (t = {t[k]:.4f} s): x = {y[0]}, p = {y[1]}"
-            xt[k] = pt[k] = np.nan
-            break
-        if rng is not None:
-            y = y + rng.normal(0.0, 1.0, 2) * (noise.sigma_x, noise.sigma_p)
+        if eps is not None:
+            y = y + eps[k]
         x[k], p[k] = y
         if k == N:
             break
@@ -119,12 +151,10 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
         try:
             plant.step(u[k])
         except FmuError as exc:
-            status, k_end = (NOT_FINITE if "not finite" in str(exc) else INTEGRATION_FAILED), k
-            message = f"integration failed in sample {k} (t = {t[k]:.4f} s to {t[k] + plant.T_a:.4f} s): {exc}"
+            nonfinite = "not finite" in str(exc)
+            status, k_end = (NOT_FINITE if nonfinite else INTEGRATION_FAILED), k
+            message = (f"the state or the outputs became non-finite in sample {k} "
+                       f"(t = {t[k]:.4f} s to {t[k] + plant.T_a:.4f} s)" if nonfinite else
+                       f"integration failed in sample {k} (t = {t[k]:.4f} s to {t[k] + plant.T_a:.4f} s): {exc}")
             break
-    extras = {name: rec[:, i] for i, name in enumerate(plant.record_names)}
-    if rng is not None:
-        extras["x_true"], extras["p_true"] = xt, pt
-    return TrialResult(t=np.asarray(t, float), w_x=np.asarray(w_x, float), w_p=np.asarray(w_p, float),
-                       x=x, p=p, u_ff=np.asarray(u_ff, float).copy(), u_r=u_r, u=u, k_switch=k_switch,
-                       extras=extras, status=status, message=message, k_end=k_end)
+    return x, p, xt, pt, rec, u_r, u, k_switch, k_end, status, message

@@ -1,0 +1,107 @@
+"""The compiled stepping kernel (``kernel.c``): built with gcc on first use, loaded with ctypes.
+
+It runs RK4 samples, one-sample Jacobians and whole closed-loop trials
+against the FMU's own C functions, which removes Python from the inner loop
+(about 50 ctypes calls and as many small numpy operations per sample).  The
+shared library is cached under ``$XDG_CACHE_HOME/ilc`` (default
+``~/.cache/ilc``) by the hash of its source, so an edit rebuilds it.  Where
+no C compiler is found, :func:`load` returns ``None`` and the plant falls back
+to its Python implementation, which is the reference the tests compare with.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("kernel.c")
+
+c_double_p = ctypes.POINTER(ctypes.c_double)
+c_uint_p = ctypes.POINTER(ctypes.c_uint)
+c_long_p = ctypes.POINTER(ctypes.c_long)
+
+
+class PlantStruct(ctypes.Structure):
+    """Mirror of ``ilc_plant`` in kernel.c."""
+
+    _fields_ = [
+        ("v3", ctypes.c_int),
+        ("inst", ctypes.c_void_p),
+        ("set_time", ctypes.c_void_p), ("set_x", ctypes.c_void_p), ("get_dx", ctypes.c_void_p),
+        ("set_real", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
+        ("n", ctypes.c_size_t),
+        ("u_vr", ctypes.c_uint), ("u_scale", ctypes.c_double),
+        ("y_vr", ctypes.c_uint * 2), ("y_scale", ctypes.c_double * 2),
+        ("nrec", ctypes.c_size_t), ("rec_vr", c_uint_p), ("rec_scale", c_double_p),
+        ("substeps", ctypes.c_int), ("T_a", ctypes.c_double),
+        ("work", c_double_p),
+    ]
+
+
+class ControllerStruct(ctypes.Structure):
+    """Mirror of ``ilc_controller`` in kernel.c."""
+
+    _fields_ = [("K_px", ctypes.c_double), ("K_pp", ctypes.c_double), ("sp", ctypes.c_double),
+                ("u_min", ctypes.c_double), ("u_max", ctypes.c_double)]
+
+
+#: kernel.c's status codes
+OK, FMI_ERROR, NOT_FINITE = 0, 1, 2
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ilc"
+
+
+def _build(target: Path) -> None:
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if cc is None:
+        raise OSError("no C compiler (gcc or cc) on PATH")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        subprocess.run([cc, "-O3", "-shared", "-fPIC", "-o", tmp, str(SOURCE), "-lm"],
+                       check=True, capture_output=True, text=True)
+        os.replace(tmp, target)  # atomic: a concurrent process sees the old file or the new one
+    except subprocess.CalledProcessError as exc:
+        raise OSError(f"compiling {SOURCE.name} failed: {exc.stderr.strip()}") from exc
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+@lru_cache(maxsize=1)
+def load():
+    """The kernel library with its prototypes set, or ``None`` if it cannot be built."""
+    digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
+    target = _cache_dir() / f"kernel-{digest}.so"
+    try:
+        if not target.exists():
+            _build(target)
+        lib = ctypes.CDLL(str(target))
+    except OSError:
+        return None
+    P = ctypes.POINTER(PlantStruct)
+    lib.ilc_rk4_sample.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p]
+    lib.ilc_sample_jacobian.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p,
+                                        ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p]
+    lib.ilc_trial.argtypes = [P, ctypes.POINTER(ControllerStruct), ctypes.c_size_t, c_double_p,
+                              c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
+                              c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
+                              c_double_p, c_double_p, c_long_p, c_long_p]
+    for f in (lib.ilc_rk4_sample, lib.ilc_sample_jacobian, lib.ilc_trial):
+        f.restype = ctypes.c_int
+    return lib
+
+
+def ptr(a) -> c_double_p:
+    """A double pointer to a C-contiguous float64 numpy array (the caller keeps it alive)."""
+    return a.ctypes.data_as(c_double_p)
