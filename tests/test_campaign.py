@@ -79,13 +79,14 @@ def test_paper_resolves_to_si():
     ilc = c.ilc
     assert (ilc.q_x, ilc.q_p, ilc.q_u, ilc.eta) == (1.0, 0.1, 1e-6, 0.15)  # bare, the paper's scaling
     assert ilc.transition == pytest.approx(0.02, rel=REL)
-    assert (ilc.cycles, ilc.relinearise, ilc.solver, ilc.reject, ilc.divergence) == (100, 0, "lifted", None, 10.0)
+    assert (ilc.cycles, ilc.relinearise, ilc.solver, ilc.reject, ilc.divergence) == (100, 5, "riccati", None, 10.0)
     assert ilc.linearisation.model_dump() == {"method": "fast", "central": False, "rel_step": 1e-6}
     assert tr.x.kind == "piecewise" and tr.x.start == 0.0
     assert [(s.kind, s.rate, s.until) for s in tr.x.segments] == [("ramp", pytest.approx(0.055), 4.0)]
-    assert tr.p.kind == "staircase" and tr.p.rise == 0.0
+    assert tr.x.smooth == pytest.approx(0.05)
+    assert tr.p.kind == "staircase" and tr.p.rise == pytest.approx(0.08) and tr.p.start == pytest.approx(77e5)
     assert [(s.t, s.value) for s in tr.p.steps] == [
-        (pytest.approx(1.45), pytest.approx(96e5)), (pytest.approx(2.4), pytest.approx(80e5)),
+        (pytest.approx(1.38), pytest.approx(96e5)), (pytest.approx(2.4), pytest.approx(80e5)),
         (pytest.approx(3.2), pytest.approx(64e5))]
     assert c.disturbances == ()
 
@@ -170,12 +171,36 @@ def test_paper_references():
     assert (r.N, r.T_a) == (4000, pytest.approx(1e-3))
     assert r.t.shape == r.w_x.shape == r.w_p.shape == (4001,)
     assert r.t[-1] == pytest.approx(4.0)
-    # the ramp: 55 mm/s from 0 mm, so w_x(t) = 0.055 t exactly (up to float rounding)
-    np.testing.assert_allclose(np.diff(r.w_x) / r.T_a, 0.055, rtol=1e-9)
-    np.testing.assert_allclose(r.w_x, 0.055 * r.t, rtol=0, atol=1e-15)
-    # the staircase: 0 before 1.45 s, then 96, 80, 64 bar from the sample of each step
-    expected = {0: 0, 1449: 0, 1450: 96e5, 2399: 96e5, 2400: 80e5, 3199: 80e5, 3200: 64e5, 4000: 64e5}
-    assert {k: r.w_p[k] for k in expected} == expected
+    # the ramp: 55 mm/s from 0 mm, its start rounded over 50 ms (moving average of
+    # 51 samples): from then on w_x(t) = 0.055 (t - 0.025) exactly, up to rounding
+    assert r.w_x[0] == 0.0
+    late = r.t >= 0.05
+    np.testing.assert_allclose(r.w_x[late], 0.055 * (r.t[late] - 0.025), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.diff(r.w_x)[60:] / r.T_a, 0.055, rtol=1e-9)
+    # the staircase: sp = 77 bar up to 1.38 s, then 80 ms linear rises to 96, 80, 64 bar
+    expected = {0: 77e5, 1380: 77e5, 1420: 86.5e5, 1460: 96e5, 2399: 96e5, 2440: 88e5,
+                2480: 80e5, 3199: 80e5, 3280: 64e5, 4000: 64e5}
+    assert {k: r.w_p[k] for k in expected} == pytest.approx(expected, rel=1e-12)
+
+
+def test_smooth_start_is_a_constant_acceleration_blend(tmp_path):
+    path = on_paper(tmp_path, """
+        trajectories:
+          x:
+            start: 10 mm
+            segments:
+              - {hold: true, until: 1 s}
+              - {ramp: 60 mm/s, until: 4 s}
+            smooth: 100 ms
+    """)
+    r = references(load_campaign(path))
+    a = np.diff(r.w_x, 2) / r.T_a ** 2           # acceleration, m/s^2
+    blend = (r.t[1:-1] > 1.0 + 2e-3) & (r.t[1:-1] < 1.1 - 2e-3)
+    # a moving average of m+1 = 101 samples turns the corner into a parabola with
+    # acceleration rate / ((m+1) T_a) = 0.06 / 0.101 m/s^2 (exact up to rounding)
+    np.testing.assert_allclose(a[blend], 0.06 / 0.101, rtol=1e-6)
+    assert np.all(np.abs(a[r.t[1:-1] < 0.99]) < 1e-9)  # at rest before the corner
+    assert r.w_x[0] == pytest.approx(0.010)
 
 
 def test_staircase_rise_and_step_between_samples(tmp_path):
@@ -211,7 +236,8 @@ def test_piecewise_ramp_hold_to(tmp_path):
               - {ramp: 100 mm/s, until: 4 ms}   # 1 mm -> 1.4 mm
               - {hold: true, until: 6 ms}
               - {to: 0.4 mm, until: 10 ms}      # down 1 mm in 4 ms
-          p: {steps: []}
+            smooth: 0 ms                        # the sharp corners themselves
+          p: {start: 0 bar, steps: []}
     """)
     r = references(load_campaign(path))
     expected_mm = [1.0, 1.1, 1.2, 1.3, 1.4, 1.4, 1.4, 1.15, 0.9, 0.65, 0.4]
