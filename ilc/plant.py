@@ -263,7 +263,7 @@ class Plant:
                  integrator: Integrator = Integrator(), compiled: bool | None = None):
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
-        self.integrator = integrator
+        self._integrator = integrator
         md = read_model_description(self.fmu_path)
         self.model_description = md
         self.fmi_version = md.fmiVersion
@@ -367,6 +367,11 @@ class Plant:
         return lib
 
     @property
+    def integrator(self) -> Integrator:
+        """How a sample is integrated; fixed for the plant's life (the kernel holds a copy)."""
+        return self._integrator
+
+    @property
     def compiled(self) -> bool:
         """Whether RK4 samples and trials run in the compiled kernel."""
         return self._kernel is not None
@@ -419,7 +424,7 @@ class Plant:
             self._event_iteration()
             fmu.enterContinuousTimeMode()
         self._initialised = True
-        self._t = 0.0
+        self._t, self._k = 0.0, 0
         self._u_last = 0.0
         self._z = self._fmi.get_states()
         self._z0 = self._z.copy()
@@ -485,6 +490,7 @@ class Plant:
             else:
                 self._fmu.setFMUstate(state.fmu_state)
         self._t = float(state.t)
+        self._k = int(round(self._t / self.T_a))
         self._z = np.array(state.z, dtype=float)
         self._cvode = None
 
@@ -551,7 +557,9 @@ class Plant:
             self._z = self.rk4_sample(self._t, self._z, u)
         else:
             self._z = self._cvode_sample(u)
-        self._t += self.T_a
+        # time on the sample grid t_k = k T_a (accumulating T_a would drift off it)
+        self._k += 1
+        self._t = self._k * self.T_a
         if not np.all(np.isfinite(self._z)):
             raise FmuError(f"state not finite after the sample ending at t = {self._t:.6g} s")
 
@@ -694,7 +702,8 @@ class Plant:
             kernel.ptr(out["rec"]), kernel.ptr(out["u_r"]), kernel.ptr(out["u"]),
             ctypes.byref(ks), ctypes.byref(ke))
         k_end = int(ke.value)
-        self._t = float(t[min(k_end, N)])
+        self._k += min(k_end, N)
+        self._t = self._k * self.T_a
         self._z = z
         out.update(status=status, k_switch=None if ks.value < 0 else int(ks.value), k_end=k_end)
         return out

@@ -1,0 +1,81 @@
+"""Linearisation of the closed loop G_w: fast, directional and reference methods.
+
+On a linear plant the closed loop with the switched P controller is exactly
+    z(k+1) = (A_d + B_d G_k C) z(k) + B_d u_ff(k),  y(k) = C z(k),
+with G_k = (-K_px, 0) before the switch and (0, -K_pp) after it (the ZOH
+discretisation A_d, B_d from scipy), so its lifted matrices are known.
+"""
+
+import numpy as np
+import pytest
+from scipy.signal import cont2discrete
+
+from ilc.campaign import load_campaign
+from ilc.controller import SwitchedController
+from ilc.lifted import TimeVaryingModel, lifted_matrices
+from ilc.linearise import linearise
+from ilc.plant import Plant, VarSpec
+from ilc.reference import references
+from ilc.runner import open_plant
+from ilc.trial import run_trial
+
+M, K, D = 2.0, 8.0, 1.6
+A = np.array([[0.0, 1.0], [-K / M, -D / M]])
+B = np.array([0.0, 1.0 / M])
+T_A, N = 0.01, 120
+
+
+@pytest.fixture(scope="module")
+def msd_loop(msd_fmi3):
+    plant = Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A)
+    ctl = SwitchedController(K_px=3.0, K_pp=0.5, sp=0.4, u_min=-100, u_max=100)
+    t = np.arange(N + 1) * T_A
+    trial = run_trial(plant, ctl, t, 0.3 * t, np.full(N + 1, 0.2), np.full(N, 4.0))
+    assert trial.ok and 10 < trial.k_switch < N - 10   # the mode changes within the trial
+    Ad, Bd, *_ = cont2discrete((A, B[:, None], np.eye(2), np.zeros((2, 1))), T_A)
+    G = [np.array(ctl.gain_row(0 if k < trial.k_switch else 1)) for k in range(N)]
+    exact = TimeVaryingModel(A=np.array([Ad + np.outer(Bd[:, 0], g) for g in G]),
+                             B=np.tile(Bd[:, 0], (N, 1)), C=np.tile(np.eye(2), (N + 1, 1, 1)),
+                             outputs=("x", "p"), T_a=T_A)
+    yield plant, ctl, trial, lifted_matrices(exact)
+    plant.close()
+
+
+# Linear plant: differences have no truncation error, only rounding, eps/rel_step
+# ~ 1e-10 per one-step Jacobian, grown to ~3e-8 (measured) through 120 products;
+# directional derivatives differentiate the RK4 map exactly, which differs from the
+# exact ZOH map by ~1e-11; the reference method rounds eps*|y|/du over whole
+# trials (~2e-7 measured).  Tolerances are ~4-6x the measured errors.
+@pytest.mark.parametrize("method, central, tol", [
+    ("fast", False, 1e-7), ("fast", True, 1e-7), ("directional", False, 1e-10), ("reference", False, 1e-6)])
+def test_closed_loop_lifted_matrices_are_exact(msd_loop, method, central, tol):
+    plant, ctl, trial, exact = msd_loop
+    lin = linearise(plant, ctl, trial, method=method, central=central)
+    M = lin if method == "reference" else lifted_matrices(lin)
+    for y in ("x", "p"):
+        scale = np.abs(exact[y]).max()
+        np.testing.assert_allclose(M[y], exact[y], rtol=0, atol=tol * scale)
+        assert np.all(np.abs(np.diag(M[y])) > 0) or y == "x"  # u(k) acts on v(k+1) at once
+    assert np.allclose(np.triu(M["x"], 1), 0.0)               # causal: lower triangular
+
+
+def test_injection_unit_methods_agree(injection_fmu):
+    """Fast, central, directional and reference agree on the nonlinear plant (0.4 s of injection)."""
+    c = load_campaign("campaigns/paper.yaml", overrides={
+        "trajectories": {"duration": "0.4 s", "p": {"start": "77 bar", "steps": []}}})
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp,
+                             c.controller.u_min, c.controller.u_max)
+    with open_plant(c.plant, ref.T_a) as plant:
+        trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.full(ref.N, 3.0), c.plant.parameters)
+        got = {}
+        for method, central in (("fast", False), ("fast", True), ("directional", False), ("reference", False)):
+            lin = linearise(plant, ctl, trial, method=method, central=central, parameters=c.plant.parameters,
+                            check_stiffness=method == "fast" and not central)
+            got[(method, central)] = lin if method == "reference" else lifted_matrices(lin)
+    base = got[("directional", False)]
+    for key, M in got.items():
+        for y in ("x", "p"):
+            scale = np.abs(base[y]).max()
+            # forward differences of a nonlinear map at rel_step 1e-6: ~1e-6 relative
+            np.testing.assert_allclose(M[y], base[y], rtol=0, atol=2e-5 * scale, err_msg=f"{key} {y}")
