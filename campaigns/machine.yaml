@@ -15,4 +15,4 @@ model:
   parameters: {}                  # the mould's nominal values
 
 disturbances:
-  - {kind: noise, x: 0.005 mm, p: 0.2 bar, seed: 1}
+  - {kind: noise, x: 0.02 mm, p: 0.3 bar, seed: 1}   # sensor noise: the floor sits ~2 decades up

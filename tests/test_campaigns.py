@@ -1,0 +1,149 @@
+"""The shipped campaigns reproduce the paper (sections 5 and 6), through the runner.
+
+These are the acceptance tests of the workbench: real FMU, real files, the
+same code path as ``ilc run``.  One paper run of 60 cycles is shared by the
+tests that read it.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ilc.campaign import load_campaign
+from ilc.plots import fit_rate
+from ilc.report import first_within_tolerance
+from ilc.runner import run_campaign, run_campaign_file
+from ilc.store import RunStore
+
+ROOT = Path(__file__).resolve().parents[1]
+CAMPAIGNS = ROOT / "campaigns"
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory, injection_fmu):
+    out = tmp_path_factory.mktemp("paper") / "run"
+    return run_campaign_file(CAMPAIGNS / "paper.yaml", out=out, cycles=60, progress=False)
+
+
+def test_paper_reaches_the_papers_errors_by_cycle_45(paper_run):
+    df = paper_run.summary
+    assert not paper_run.stopped
+    first = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
+    assert first is not None and first <= 45, f"first cycle within 0.1 mm / 1 bar: {first}"
+    row45 = df[df.cycle == 45].iloc[0]
+    assert row45.e_x_max <= 0.1 and row45.e_p_max <= 1.0
+    # "from then on the ILC runs stably": no cycle after it leaves the tolerance by 2x
+    later = df[df.cycle >= first]
+    assert (later.e_x_max <= 0.2).all() and (later.e_p_max <= 2.0).all()
+
+
+def test_paper_costs_fall_roughly_exponentially(paper_run):
+    df = paper_run.summary
+    for col in ("J_ex", "J_ep"):
+        J = df[col].to_numpy()
+        rate, a, b = fit_rate(J)
+        assert rate < 0.9, f"{col}: fitted rate {rate:.3f} per cycle"
+        # roughly exponential: log J is close to its straight-line fit over the fitted range
+        k = np.arange(a, b + 1)
+        logJ = np.log(J[a - 1:b])
+        resid = logJ - np.polyval(np.polyfit(k, logJ, 1), k)
+        assert np.std(resid) < 0.25 * (logJ.max() - logJ.min()), f"{col} is far from exponential"
+
+
+def test_twenty_trials_reduce_both_phase_errors_tenfold(paper_run):
+    # the engine's acceptance (section 5 settings): the cost of each phase (eq. 19)
+    df = paper_run.summary.set_index("cycle")
+    assert df.loc[20, "J_ex"] <= df.loc[1, "J_ex"] / 10
+    assert df.loc[20, "J_ep"] <= df.loc[1, "J_ep"] / 10
+
+
+def test_run_directory_has_everything(paper_run):
+    d = paper_run.run_dir
+    for name in ("campaign.yaml", "meta.json", "summary.csv", "report.html", "report.md",
+                 "figures/tracking.png", "figures/sse.png", "cycles/cycle_0060.parquet",
+                 "feedforward/u_ff_0061.npy"):
+        assert (d / name).is_file(), name
+    csv = pd.read_csv(d / "summary.csv")
+    assert {"cycle", "J_ex", "J_ep", "e_x_max", "e_p_max"} <= set(csv.columns)
+    assert len(csv) == 60
+    html = (d / "report.html").read_text()
+    assert "data:image/png;base64," in html and "http://" not in html and "https://" not in html
+
+
+def test_frozen_sprue_recovers_within_15_cycles(tmp_path, injection_fmu):
+    res = run_campaign_file(CAMPAIGNS / "frozen_sprue.yaml", out=tmp_path / "run", cycles=62,
+                            progress=False)
+    assert not res.stopped
+    df = res.summary.set_index("cycle")
+    J = df.J_ex + df.J_ep
+    assert J[45] > 100 * J[44], "the blocked nozzle must show as a jump in cycle 45"
+    assert not df.loc[45, "learned"]
+    recovered = [j for j in range(46, 61) if J[j] <= 2 * J[44]]
+    assert recovered and recovered[0] <= 60, f"J after the blockage: {J[46:61].tolist()}"
+    assert (J[46:] <= 10 * J[44]).all()   # no divergence afterwards
+
+
+def test_machine_converges_above_the_simulations_floor(paper_run, tmp_path, injection_fmu):
+    res = run_campaign_file(CAMPAIGNS / "machine.yaml", out=tmp_path / "run", cycles=60, progress=False)
+    assert not res.stopped
+    m, s = res.summary, paper_run.summary
+    J_m, J_s = (m.J_ex + m.J_ep).to_numpy(), (s.J_ex + s.J_ep).to_numpy()
+    assert J_m[-1] < J_m[0] / 100                       # it converges
+    assert J_m[-5:].mean() > 10 * J_s[-5:].mean()        # its floor sits well above the simulation's
+
+
+def _rows(store_dir):
+    df = pd.read_csv(store_dir / "summary.csv")
+    return df.drop(columns=["wall_s"])
+
+
+def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_fmu):
+    args = ["--cycles", "13"]
+    campaign = CAMPAIGNS / "paper.yaml"
+    full = tmp_path / "full"
+    run_campaign_file(campaign, out=full, cycles=13, progress=False)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(killed),
+                             "--quiet", *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # kill it hard once 7 cycles are on disk (past a re-linearisation)
+        if (killed / "summary.csv").exists() and len(pd.read_csv(killed / "summary.csv")) >= 7:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(pd.read_csv(killed / "summary.csv"))
+    assert 7 <= done < 13, "the process was not interrupted mid-run"
+    r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", "--resume", str(killed), "--quiet"],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    pd.testing.assert_frame_equal(_rows(killed), _rows(full))
+    a, b = RunStore.open(full), RunStore.open(killed)
+    for j in (1, done, done + 1, 13):
+        ta, tb = a.load_cycle(j), b.load_cycle(j)
+        np.testing.assert_array_equal(ta.x, tb.x)
+        np.testing.assert_array_equal(ta.u_ff, tb.u_ff)
+    np.testing.assert_array_equal(a.load_feedforward(14), b.load_feedforward(14))
+
+
+def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
+    # the learning model believes the pump 5x smaller than it is, and eta = 1:
+    # every update overshoots fivefold, so the cost grows geometrically
+    path = tmp_path / "bad.yaml"
+    path.write_text(f"name: diverge\nextends: {CAMPAIGNS / 'paper.yaml'}\n"
+                    "model:\n  parameters: {pump.V_g: 10.12 cm^3}\n"
+                    "ilc: {eta: 1.0, cycles: 12, relinearise: 0}\n")
+    res = run_campaign_file(path, out=tmp_path / "run", progress=False)
+    assert "learning diverged at cycle" in res.stopped and str(tmp_path / "run") in res.stopped
+    n = len(res.summary)
+    assert 2 <= n < 12
+    assert RunStore.open(tmp_path / "run").completed_cycles() == n
+    assert (tmp_path / "run" / "report.html").exists()   # what was computed is reported
