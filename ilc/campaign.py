@@ -57,6 +57,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from .errors import CampaignError
+from .plant import closest_names
 
 #: repository root (the parent of the ``ilc`` package)
 ROOT = Path(__file__).resolve().parents[1]
@@ -1697,7 +1698,7 @@ def _check_fmus(r: _Resolver) -> None:
             v = variables.get(name)
             if v is None:
                 pool = parameters if what == "parameter" and parameters else list(variables)
-                close = difflib.get_close_matches(name, pool, n=3)
+                close = closest_names(name, pool)
                 hint = f"; closest: {', '.join(close)}" if close else ""
                 noun = "a parameter" if what == "parameter" else "a variable"
                 r.p.add(at, f"expected {noun} of {shown}, found {name!r}, which it does not have{hint}")

@@ -118,7 +118,7 @@ def test_machine_perturbs_the_plant_only():
     assert c.model.fmu == c.plant.fmu and c.model.roles == c.plant.roles
     (noise,) = c.disturbances
     assert (noise.kind, noise.x, noise.p, noise.seed, noise.cycles) == (
-        "noise", pytest.approx(5e-6, rel=REL), pytest.approx(0.2e5, rel=REL), 1, None)
+        "noise", pytest.approx(2e-5, rel=REL), pytest.approx(0.3e5, rel=REL), 1, None)
     # everything else is the paper's
     assert c.trajectories == load_campaign(PAPER).trajectories
     assert c.sources[:2] == (str(CAMPAIGNS / "machine.yaml"), str(PAPER))
