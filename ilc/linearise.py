@@ -51,6 +51,8 @@ def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndar
     if not trial.ok:
         raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
     plant.reset(parameters)
+    if plant.compiled:
+        return plant.nominal(trial.t, plant.z, trial.u)
     Z = np.empty((trial.N + 1, plant.n_states))
     Z[0] = plant.z
     for k in range(trial.N):
@@ -106,7 +108,11 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     t = trial.t
     A = np.empty((N, n, n)); B = np.empty((N, n)); C = np.empty((N + 1, 2, n))
     modes, sigma = _modes(trial), _unsaturated(trial)
-    if method == "fast":
+    if method == "fast" and plant.compiled:
+        dz = _steps(Z, plant, rel_step)
+        du = rel_step * max(np.abs(trial.u).max(), 1e-3)
+        A, B, C = plant.jacobians(t, Z, trial.u, dz, du, central)
+    elif method == "fast":
         dz = _steps(Z, plant, rel_step)
         du = rel_step * max(np.abs(trial.u).max(), 1e-3)
         for k in range(N + 1):
@@ -128,10 +134,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
                 break
             _, A[k], B[k] = plant.rk4_sample_sensitivity(t[k], Z[k], trial.u[k])
     # close the loop: δu = σ (δu_ff + G_k C_k δz)
-    for k in range(N):
-        G = np.array(controller.gain_row(modes[k]))
-        A[k] = A[k] + sigma[k] * np.outer(B[k], G @ C[k])
-        B[k] = sigma[k] * B[k]
+    G = np.array([controller.gain_row(POSITION), controller.gain_row(PRESSURE)])[modes[:N]]  # (N, 2)
+    GC = np.einsum("kj,kjn->kn", G, C[:N])
+    A = A + sigma[:, None, None] * B[:, :, None] * GC[:, None, :]
+    B = sigma[:, None] * B
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
 
 

@@ -673,6 +673,36 @@ class Plant:
             Fu = (self.sample(t, z, u + du) - f0) / du
         return Fz, Fu
 
+    def nominal(self, t: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """States ``z_0..z_N`` (N+1, n) of the sample map driven by ``u`` from ``z0``, in the kernel."""
+        from ilc.kernel import ptr
+
+        N, n = len(u), self.n_states
+        Z = np.empty((N + 1, n))
+        tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
+        status = self._kernel.ilc_nominal(self._k_ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+        if status:
+            raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
+        return Z
+
+    def jacobians(self, t, Z, u, dz, du: float, central: bool = False):
+        """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``, in the kernel.
+
+        The same differences as :meth:`sample_jacobian` and finite differences
+        of :meth:`outputs_at`, for every sample in one call.
+        """
+        from ilc.kernel import ptr
+
+        N, n = len(u), self.n_states
+        A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
+        args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
+        scratch = np.empty(2 * n + 4)
+        status = self._kernel.ilc_jacobians(self._k_ref, N, *[ptr(a) for a in args], du, int(central),
+                                            ptr(A), ptr(B), ptr(C), ptr(scratch))
+        if status:
+            raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
+        return A, B, C
+
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None) -> dict:
         """A whole closed-loop trial in the compiled kernel, from the current state.
 

@@ -97,7 +97,10 @@ def load():
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
                               c_double_p, c_double_p, c_long_p, c_long_p]
-    for f in (lib.ilc_rk4_sample, lib.ilc_sample_jacobian, lib.ilc_trial):
+    lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
+    lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
+                                  ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p]
+    for f in (lib.ilc_rk4_sample, lib.ilc_sample_jacobian, lib.ilc_trial, lib.ilc_nominal, lib.ilc_jacobians):
         f.restype = ctypes.c_int
     return lib
 

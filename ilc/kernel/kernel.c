@@ -122,7 +122,7 @@ static int measure(const ilc_plant *p, double t, const double *z, double *y, dou
     CHECK(((set_x_t)p->set_x)(p->inst, z, p->n));
     CHECK(get_reals(p, p->y_vr, 2, y));
     y[0] *= p->y_scale[0]; y[1] *= p->y_scale[1];
-    if (p->nrec) {
+    if (p->nrec && rec) {
         CHECK(get_reals(p, p->rec_vr, p->nrec, rec));
         for (i = 0; i < p->nrec; i++) rec[i] *= p->rec_scale[i];
     }
@@ -159,6 +159,52 @@ int ilc_trial(const ilc_plant *p, const ilc_controller *c, size_t N, const doubl
             u[k] = v < c->u_min ? c->u_min : (v > c->u_max ? c->u_max : v);
         }
         if ((st = ilc_rk4_sample(p, t[k], z, u[k], z))) { *k_end = (long)k; return st; }
+    }
+    return ILC_OK;
+}
+
+/* The nominal states of a trial: z(0) = z0, z(k+1) = F(z(k), u(k)); Z is (N+1) x n. */
+int ilc_nominal(const ilc_plant *p, size_t N, const double *t, const double *z0, const double *u,
+                double *Z) {
+    size_t k, n = p->n;
+    int st;
+    memcpy(Z, z0, n * sizeof(double));
+    for (k = 0; k < N; k++)
+        if ((st = ilc_rk4_sample(p, t[k], Z + k * n, u[k], Z + (k + 1) * n))) return st;
+    return ILC_OK;
+}
+
+/* Per-sample Jacobians along nominal states Z (as ilc.linearise does it sample by
+ * sample): A (N x n x n), B (N x n) of the sample map, C (N+1 x 2 x n) of the
+ * outputs [x, p], by forward or central differences of sizes dz, du.
+ * `scratch` holds 2 n + 4 doubles. */
+int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z, const double *u,
+                  const double *dz, double du, int central,
+                  double *A, double *B, double *C, double *scratch) {
+    size_t k, i, n = p->n;
+    int st;
+    double *zp = scratch, *y0 = scratch + 2 * n, *y1 = y0 + 2;
+    for (k = 0; k <= N; k++) {
+        const double *z = Z + k * n;
+        double *Ck = C + k * 2 * n;
+        memcpy(zp, z, n * sizeof(double));
+        if (!central && (st = measure(p, t[k], zp, y0, NULL))) return st;
+        for (i = 0; i < n; i++) {
+            double d = dz[i], yp[2];
+            zp[i] = z[i] + d;
+            if ((st = measure(p, t[k], zp, yp, NULL))) return st;
+            if (central) {
+                zp[i] = z[i] - d;
+                if ((st = measure(p, t[k], zp, y1, NULL))) return st;
+                Ck[i] = (yp[0] - y1[0]) / (2 * d); Ck[n + i] = (yp[1] - y1[1]) / (2 * d);
+            } else {
+                Ck[i] = (yp[0] - y0[0]) / d; Ck[n + i] = (yp[1] - y0[1]) / d;
+            }
+            zp[i] = z[i];
+        }
+        if (k == N) break;
+        if ((st = ilc_sample_jacobian(p, t[k], z, u[k], dz, du, central,
+                                      A + k * n * n, B + k * n, zp))) return st;
     }
     return ILC_OK;
 }
