@@ -507,7 +507,7 @@ class RawSwitch(_Raw):
     sp: PositivePressure = "77 bar"
     """Switching point: pressure control from the first sample with p >= sp (paper, section 5: 80 % of the pressure after the switch)."""
     cost: Annotated[Union[str, float], BeforeValidator(_check_cost)] = "auto"
-    """Where the cost's weights switch phase (eq. 8): ``auto`` = the linearised trial's switch sample, or a time like ``1.45 s``."""
+    """Where the cost's weights switch phase (eq. 8): ``auto`` = the sample at which the reference w_x reaches the ram position where the linearised trial switched (the switch-over position; the trial's own switch time lags while the ram lags the ramp), or a time like ``1.38 s``."""
 
 
 class RawController(_Raw):
@@ -549,10 +549,10 @@ class RawIlc(_Raw):
     """Width of the smoothing of the phase weights at the switch."""
     cycles: int = Field(100, ge=1)
     """Number of cycles (trials) to run."""
-    relinearise: int = Field(0, ge=0)
-    """0 = linearise once (after cycle 1); k > 0 = every k cycles."""
-    solver: Literal["lifted", "riccati"] = "lifted"
-    """``lifted``: dense lifted solve; ``riccati``: backward Riccati recursion."""
+    relinearise: int = Field(5, ge=0)
+    """0 = linearise once (after cycle 1); k > 0 = every k cycles, along the latest learned cycle (the plant is nonlinear: the paper linearises along the desired trajectory, which the learned trials approach)."""
+    solver: Literal["lifted", "riccati"] = "riccati"
+    """``lifted``: the lifted solve of eqs. 13-14 (Cholesky of an N x N matrix, O(N^3)); ``riccati``: the same minimiser by a backward Riccati recursion, O(N) (equal to 1e-8 relative or cond(H)*eps)."""
     linearisation: RawLinearisation = RawLinearisation()
     """``{method, central, rel_step}``."""
     reject: float | None = Field(None, gt=1)
