@@ -362,6 +362,8 @@ class RawPlant(_Raw):
     """FMU parameter → quantity with unit (e.g. ``mould.K_melt: 1.8 GPa``); dimensionless may be bare. Overrides the mould's."""
     integrator: RawIntegrator = RawIntegrator()
     """``{method: rk4, substeps: 4}`` or ``{method: cvode, rtol: 1e-6}``."""
+    isolate: bool = False
+    """Run the FMU in a worker process, so that a crashing (vendor) FMU ends the trial with a message instead of taking the campaign down."""
 
 
 class RawModel(_Raw):
@@ -377,6 +379,8 @@ class RawModel(_Raw):
     """As plant.parameters (over the mould's), replacing the plant's; absent = the plant's. ``{}`` = the mould's nominal values."""
     integrator: RawIntegrator | None = None
     """As plant.integrator; absent = the plant's."""
+    isolate: bool | None = None
+    """As plant.isolate; absent = the plant's."""
 
 
 class RawMould(_Raw):
@@ -716,6 +720,8 @@ class PlantSpec(_Resolved):
     """FMU parameter → SI value, the mould's merged under this section's own."""
     integrator: Integrator
     """Integrator settings."""
+    isolate: bool = False
+    """Whether the FMU runs in a worker process."""
 
 
 class Mould(_Resolved):
@@ -1385,7 +1391,7 @@ class _Resolver:
 
     def spec(self, fmu: tuple[str, KeyPath], roles: tuple[RawRoles, KeyPath],
              record: tuple[list[RawVariable], KeyPath], parameters: dict[str, float],
-             integrator: RawIntegrator) -> PlantSpec | None:
+             integrator: RawIntegrator, isolate: bool = False) -> PlantSpec | None:
         """A plant or model; each part comes with the key path it was written at."""
         r = {role: self.variable(getattr(roles[0], role), ROLE_KINDS[role], roles[1] + (role,))
              for role in ROLE_KINDS}
@@ -1393,12 +1399,13 @@ class _Resolver:
         if any(v is None for v in r.values()) or any(v is None for v in rec):
             return None
         return PlantSpec(fmu=self.fmu_path(*fmu), roles=Roles(**r), record=tuple(rec),
-                         parameters=parameters, integrator=Integrator(**integrator.model_dump()))
+                         parameters=parameters, integrator=Integrator(**integrator.model_dump()),
+                         isolate=isolate)
 
     def plant(self, raw: RawPlant, mould: Mould) -> PlantSpec | None:
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in raw.parameters.items()}
         return self.spec((raw.fmu, ("plant", "fmu")), (raw.roles, ("plant", "roles")),
-                         (raw.record, ("plant", "record")), params, raw.integrator)
+                         (raw.record, ("plant", "record")), params, raw.integrator, raw.isolate)
 
     def model(self, raw: RawModel | None, plant: RawPlant, mould: Mould) -> PlantSpec | None:
         raw = raw or RawModel()
@@ -1409,7 +1416,8 @@ class _Resolver:
 
         params, _ = pick("parameters")
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in params.items()}
-        return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0])
+        return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
+                         pick("isolate")[0])
 
     def trajectories(self, raw: RawTrajectories) -> Trajectories | None:
         T_a, duration = quantity_to_si(raw.T_a, "time"), quantity_to_si(raw.duration, "time")

@@ -76,11 +76,7 @@ def _unsaturated(trial: TrialResult) -> np.ndarray:
 
 def _steps(Z: np.ndarray, plant: Plant, rel_step: float) -> np.ndarray:
     scale = np.abs(Z).max(axis=0)
-    try:
-        nominal = np.abs(plant._fmi.nominals())
-    except Exception:  # not all FMUs implement nominals; 1 is FMI's default
-        nominal = np.ones(plant.n_states)
-    scale = np.where(scale > 0, scale, nominal)
+    scale = np.where(scale > 0, scale, plant.nominals())
     return rel_step * scale
 
 

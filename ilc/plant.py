@@ -517,6 +517,13 @@ class Plant:
         """``[x, p]`` (SI) at the current state."""
         return self.outputs_at(self._z, self._u_last)
 
+    def nominals(self) -> np.ndarray:
+        """The FMU's nominal magnitudes of the continuous states (1 where it gives none)."""
+        try:
+            return np.abs(self._fmi.nominals())
+        except FmuError:  # not all FMUs implement it; 1 is FMI's default
+            return np.ones(self.n_states)
+
     def record(self) -> np.ndarray:
         """The recorded extras (SI) at the current state, after :meth:`measure`."""
         if not self._record:

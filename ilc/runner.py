@@ -93,11 +93,15 @@ def cycle_metrics(trial: TrialResult, weights: Weights) -> CycleMetrics:
     )
 
 
-def open_plant(spec: PlantSpec, T_a: float) -> Plant:
+def open_plant(spec: PlantSpec, T_a: float):
+    """The plant of ``spec``: in this process, or in a worker process if ``spec.isolate``."""
+    from ilc.worker import IsolatedPlant
+
     roles = {r: VarSpec(getattr(spec.roles, r).name, getattr(spec.roles, r).scale) for r in ("u", "x", "p")}
     record = {v.name: VarSpec(v.name, v.scale) for v in spec.record}
     integ = Integrator(spec.integrator.method, spec.integrator.substeps, spec.integrator.rtol)
-    return Plant(spec.fmu, roles, T_a, record=record, integrator=integ)
+    cls = IsolatedPlant if spec.isolate else Plant
+    return cls(spec.fmu, roles, T_a, record=record, integrator=integ)
 
 
 def plant_parameters(campaign: Campaign, cycle: int) -> dict[str, float]:
@@ -193,7 +197,8 @@ def run_campaign(campaign: Campaign, store: RunStore, progress: bool = True) -> 
     # a learning model that differs from the machine only in parameters shares its FMU instance
     model = plant if (campaign.model.fmu == campaign.plant.fmu and
                       campaign.model.integrator == campaign.plant.integrator and
-                      campaign.model.roles == campaign.plant.roles) else open_plant(campaign.model, ref.T_a)
+                      campaign.model.roles == campaign.plant.roles and
+                      campaign.model.isolate == campaign.plant.isolate) else open_plant(campaign.model, ref.T_a)
     learner = _Learner(campaign, ref, model, ctl)
     stopped = ""
     try:

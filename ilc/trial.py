@@ -85,18 +85,26 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
     if not (len(t) == len(w_x) == len(w_p) == N + 1):
         raise ValueError(f"run_trial: references need N+1 = {N + 1} samples, "
                          f"got t {len(t)}, w_x {len(w_x)}, w_p {len(w_p)}")
-    plant.reset(parameters)
+    from ilc.errors import FmuError
+
     nrec = len(plant.record_names)
     draw = noise is not None and (noise.sigma_x or noise.sigma_p)
     eps = noise.rng(cycle).normal(0.0, 1.0, (N + 1, 2)) * (noise.sigma_x, noise.sigma_p) if draw else None
-    if getattr(plant, "compiled", False):
-        out = plant.closed_loop(controller, t, w_x, w_p, u_ff, eps, force_switch)
-        x, p, xt, pt, u_r, u = (out[k] for k in ("x", "p", "x_true", "p_true", "u_r", "u"))
-        rec, k_switch, k_end = out["rec"][:, :nrec], out["k_switch"], out["k_end"]
-        status, message = _kernel_status(out["status"], k_end, t, N, plant.T_a)
-    else:
-        x, p, xt, pt, rec, u_r, u, k_switch, k_end, status, message = _python_loop(
-            plant, controller, t, w_x, w_p, u_ff, eps, force_switch)
+    try:
+        plant.reset(parameters)
+        if getattr(plant, "compiled", False):
+            out = plant.closed_loop(controller, t, w_x, w_p, u_ff, eps, force_switch)
+            x, p, xt, pt, u_r, u = (out[k] for k in ("x", "p", "x_true", "p_true", "u_r", "u"))
+            rec, k_switch, k_end = out["rec"][:, :nrec], out["k_switch"], out["k_end"]
+            status, message = _kernel_status(out["status"], k_end, t, N, plant.T_a)
+        else:
+            x, p, xt, pt, rec, u_r, u, k_switch, k_end, status, message = _python_loop(
+                plant, controller, t, w_x, w_p, u_ff, eps, force_switch)
+    except FmuError as exc:  # the FMU failed outside a sample (reset), or its worker process died
+        nan = np.full(N + 1, np.nan)
+        x, p, xt, pt, rec = nan, nan.copy(), nan.copy(), nan.copy(), np.full((N + 1, nrec), np.nan)
+        u_r, u, k_switch, k_end = np.full(N, np.nan), np.full(N, np.nan), None, 0
+        status, message = INTEGRATION_FAILED, f"the plant failed: {exc}"
     extras = {name: rec[:, i] for i, name in enumerate(plant.record_names)}
     if eps is not None:
         extras["x_true"], extras["p_true"] = xt, pt
