@@ -45,3 +45,40 @@ def test_a_crashing_fmu_ends_the_trial_and_the_worker_restarts(linear_fmi2_fmu):
 def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
     with pytest.raises(FmuError, match="role x 'nope' is not a variable"):
         IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope")}, T_A)
+
+
+def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):
+    """A vendor FMU (FMI 2.0, its own names) swapped in by YAML, isolated; it crashes in cycle 3."""
+    from ilc.runner import run_campaign_file
+    from ilc.store import RunStore
+
+    fmu = linear_fmi2_fmu(n=2, q=2)
+    system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
+    params = "\n".join(f"    {k}: {v}" for k, v in system.items())
+    campaign = tmp_path / "vendor.yaml"
+    campaign.write_text(f"""
+name: vendor
+mould: {{name: none, parameters: {{}}}}
+plant:
+  fmu: {fmu}
+  roles: {{u: u, x: y1, p: y2}}
+  record: []
+  isolate: true
+  parameters:
+{params}
+trajectories:
+  T_a: 10 ms
+  duration: 1 s
+  x: {{start: 0 mm, segments: [{{ramp: 20 mm/s, until: 1 s}}]}}
+  p: {{start: 0 bar, steps: []}}
+switch: {{sp: 77 bar, cost: 0.5 s}}
+ilc: {{cycles: 5}}
+disturbances:
+  - {{kind: parameters, cycles: [3], parameters: {{crash_after: 0.5}}}}
+""")
+    res = run_campaign_file(campaign, out=tmp_path / "run", progress=False)
+    assert "cycle 3" in res.stopped and "worker process died (signal SIGABRT)" in res.stopped
+    store = RunStore.open(tmp_path / "run")
+    df = store.summary()
+    assert list(df.cycle) == [1, 2, 3] and list(df.status) == ["ok", "ok", "integration_failed"]
+    assert (tmp_path / "run" / "report.html").exists()
