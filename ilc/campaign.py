@@ -61,8 +61,10 @@ from .plant import closest_names
 
 #: repository root (the parent of the ``ilc`` package)
 ROOT = Path(__file__).resolve().parents[1]
-#: the FMU that ``plant.fmu: default`` means
+#: the FMU that ``plant.fmu: default`` means, and the Modelica it is built from
 DEFAULT_FMU = ROOT / "fmus" / "InjectionUnit.fmu"
+DEFAULT_PACKAGE = ROOT / "modelica" / "InjectionMoulding"
+DEFAULT_MODEL = "InjectionMoulding.InjectionUnit"
 #: where a mould name is looked up when there is no ``moulds/`` folder beside the campaign file
 PROJECT_MOULDS = ROOT / "campaigns" / "moulds"
 

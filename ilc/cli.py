@@ -14,10 +14,7 @@ import click
 
 from ilc.errors import IlcError
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_PACKAGE = ROOT / "modelica" / "InjectionMoulding"
-DEFAULT_MODEL = "InjectionMoulding.InjectionUnit"
-DEFAULT_FMU = ROOT / "fmus" / "InjectionUnit.fmu"
+from ilc.campaign import DEFAULT_FMU, DEFAULT_MODEL, DEFAULT_PACKAGE
 
 
 def _errors(fn):

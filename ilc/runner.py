@@ -204,19 +204,18 @@ def run_campaign(campaign: Campaign, store: RunStore, progress: bool = True) -> 
     try:
         done = store.completed_cycles()
         history = store.summary() if done else None
+        J_hist = [] if history is None else list(history["J_ex"] + history["J_ep"])
+        learned_hist = [] if history is None else [bool(v) for v in history["learned"]]
+        linearised = [] if history is None else [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
+        last_lin = linearised[-1] if linearised else None
         if done:
+            # the learning state is a function of what is on disk: re-linearise along the same trial
             u_ff = store.load_feedforward(done + 1)
-            lin_rows = history[history["linearised"] == True]  # noqa: E712 (nullable booleans)
-            if len(lin_rows):
-                j_lin = int(lin_rows["cycle"].iloc[-1])
-                learner.linearise(store.load_cycle(j_lin))
+            if last_lin is not None:
+                learner.linearise(store.load_cycle(last_lin))
             console.print(f"resuming {store.path} after cycle {done}")
         else:
             u_ff = np.zeros(ref.N)
-        J_hist = [] if history is None else list(history["J_ex"] + history["J_ep"])
-        learned_hist = [] if history is None else [bool(v) for v in history["learned"]]
-        last_lin = (int(history[history["linearised"] == True]["cycle"].iloc[-1])  # noqa: E712
-                    if history is not None and (history["linearised"] == True).any() else None)  # noqa: E712
         for j in range(done + 1, il.cycles + 1):
             t0 = time.perf_counter()
             trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, u_ff,
@@ -304,7 +303,7 @@ def _fmu_paths(campaign: Campaign) -> list[Path]:
 
 def _ensure_default_fmu(campaign: Campaign) -> None:
     """Build the project's FMU if the campaign uses it (a no-op when it is up to date)."""
-    from ilc.cli import DEFAULT_FMU, DEFAULT_MODEL, DEFAULT_PACKAGE
+    from ilc.campaign import DEFAULT_FMU, DEFAULT_MODEL, DEFAULT_PACKAGE
     from ilc.export import build_fmu
 
     if any(Path(p).resolve() == DEFAULT_FMU.resolve() for p in _fmu_paths(campaign)):

@@ -652,7 +652,7 @@ def test_model_fmu_checked_separately(tmp_path, lag_fmu):
 
 def test_co_simulation_only_fmu(tmp_path):
     fmu = _xml_only_fmu(tmp_path / "cs.fmu", "CoSimulation")
-    path = on_paper(tmp_path, f"mould: {{name: none}}\nplant: {{fmu: cs.fmu, record: []}}\n")
+    path = on_paper(tmp_path, "mould: {name: none}\nplant: {fmu: cs.fmu, record: []}\n")
     assert validate_campaign(path) == [
         f"{shown(path)}:4: plant.fmu: expected a model-exchange FMU (the workbench integrates the model itself), "
         f"found a co-simulation-only FMU {shown(fmu)}"]

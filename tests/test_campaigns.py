@@ -16,10 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ilc.campaign import load_campaign
 from ilc.plots import fit_rate
 from ilc.report import first_within_tolerance
-from ilc.runner import run_campaign, run_campaign_file
+from ilc.runner import run_campaign_file
 from ilc.store import RunStore
 
 ROOT = Path(__file__).resolve().parents[1]

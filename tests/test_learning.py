@@ -5,7 +5,6 @@ whole loop runs: trial on the FMU, linearisation, update, next trial.
 """
 
 import numpy as np
-import pytest
 
 from ilc.campaign import load_campaign
 from ilc.controller import SwitchedController
