@@ -322,7 +322,9 @@ def run_campaign_file(path: Path, out: Path | None = None, cycles: int | None = 
     problems = validate_campaign(path, check_fmu=True, overrides=overrides)
     if problems:
         raise CampaignError(str(path), problems)
-    meta = {"fmu_paths": [str(p) for p in _fmu_paths(campaign)]}
+    from ilc.store import sha256_file
+
+    meta = {"fmu_sha256": {str(p): sha256_file(p) for p in _fmu_paths(campaign)}}
     store = RunStore.create(ROOT / "runs", campaign.name, campaign.model_dump(mode="json"),
                             meta, run_dir=out)
     return run_campaign(campaign, store, progress=progress)

@@ -5,6 +5,7 @@ same code path as ``ilc run``.  One paper run of 60 cycles is shared by the
 tests that read it.
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -70,6 +71,10 @@ def test_run_directory_has_everything(paper_run):
                  "figures/tracking.png", "figures/sse.png", "cycles/cycle_0060.parquet",
                  "feedforward/u_ff_0061.npy"):
         assert (d / name).is_file(), name
+    meta = json.loads((d / "meta.json").read_text())
+    (fmu, digest), = meta["fmu_sha256"].items()         # provenance: which FMU, bit for bit
+    assert fmu.endswith("InjectionUnit.fmu") and len(digest) == 64
+    assert meta["ilc_version"] and "git_commit" in meta
     csv = pd.read_csv(d / "summary.csv")
     assert {"cycle", "J_ex", "J_ep", "e_x_max", "e_p_max"} <= set(csv.columns)
     assert len(csv) == 60
