@@ -225,6 +225,8 @@ def test_rebuild_only_when_sources_change(tmp_path):
     ("RecordConstructor", r"RecordConstructor\.mo:5: record 'P' is bound by the record constructor"),
     ("ShortConnector", r"ShortConnector\.mo:15: connect\(\) of 'g1\.y', whose type is a short-class"),
     ("LostStart", r"variable 's' has start=2.0 with fixed=true, but it did not become a state"),
+    ("DerivedCausality", r"DerivedCausality\.mo:3: input 'u' is declared with the derived type Speed"),
+    ("SameNameModifier", r"SameNameModifier\.mo:9: modifier drive\(T = T\) binds drive\.T to itself"),
 ])
 def test_errors_name_file_construct_or_variable(tmp_path, model, match):
     with pytest.raises(ModelicaError, match=match):

@@ -92,13 +92,13 @@ def _parse_file(path: Path):
                             f"(in: {shown!r})") from exc
 
 
-def load_tree(source: Path):
+def load_tree(source: Path, model_name: str | None = None):
     """Parse every file of ``source`` and merge them into one pymoca AST tree."""
     _install_pymoca_shims()
     from pymoca import parser
 
     files = source_files(source)
-    check_subset(files)
+    check_subset(files, model_name)
     # Merge through each file's `within` clause, as pymoca's own loader does.
     tree = parser.parse(_SEMILINEAR)
     for path in files:
@@ -120,7 +120,7 @@ def generate(source: Path, model_name: str):
     from pymoca.tree import ModelicaError as PymocaError
     from pymoca.tree import flatten
 
-    tree = load_tree(Path(source))
+    tree = load_tree(Path(source), model_name)
     options = _merge_default_options(dict(PYMOCA_OPTIONS))
     # pymoca logs "not balanced" as a warning; we check structure ourselves.
     logging.getLogger("pymoca").setLevel(logging.ERROR)

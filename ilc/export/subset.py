@@ -21,7 +21,15 @@ Rejected here:
   keeps the record's defaults without a word;
 * short-class connectors (``connector X = input Real``) used in
   ``connect()`` -- pymoca cannot connect them; use a long connector
-  (``connector X input Real v; end X;``).
+  (``connector X input Real v; end X;``);
+* in the exported model itself, ``input``/``output`` declared with a derived
+  type (``input Units.Speed u``) -- pymoca 0.12 drops the causality without a
+  word, so the FMU would lose that input or output; write ``input Real
+  u(unit=...)`` (inside components the prefix only documents intent, so it
+  is left alone there);
+* a modifier whose value is the modified name itself (``drive(T = T)``) --
+  pymoca 0.12 resolves the right-hand side inside the component, binding
+  ``drive.T`` to itself; rename the outer variable.
 """
 
 from __future__ import annotations
@@ -57,6 +65,8 @@ _UNSUPPORTED = [
 _ANNOTATION = re.compile(r"\bannotation\s*\(")
 _RECORD_DEF = re.compile(r"\brecord\s+(\w+)")
 _SHORT_CONNECTOR = re.compile(r"\bconnector\s+(\w+)\s*=")
+_DERIVED_CAUSALITY = re.compile(r"\b(input|output)\s+(?!(?:Real|Integer|Boolean|String)\b)([A-Za-z_][\w.]*)\s+(\w+)")
+_SAME_NAME_MODIFIER = re.compile(r"\b(\w+)\s*\(([^;()]*?[(,]?\s*)?\b(\w+)\s*=\s*\3\s*[,)]")
 _CONNECT = re.compile(r"\bconnect\s*\(\s*([\w.\[\]]+)\s*,\s*([\w.\[\]]+)\s*\)")
 
 
@@ -88,8 +98,11 @@ def _line_of(text: str, pos: int) -> int:
     return text.count("\n", 0, pos) + 1
 
 
-def check_subset(files: list[Path]) -> None:
+def check_subset(files: list[Path], model_name: str | None = None) -> None:
     """Raise :class:`ModelicaError` listing every construct outside the subset.
+
+    ``model_name`` (the model to export) selects the file whose declarations
+    become the FMU's interface, for the derived-type causality check.
 
     All files are scanned before raising so that one run reports every
     problem.
@@ -102,6 +115,24 @@ def check_subset(files: list[Path]) -> None:
             for m in re.finditer(pattern, text):
                 problems.append(f"{f}:{_line_of(text, m.start())}: {construct} is not supported "
                                 f"by the FMU exporter ({fix})")
+
+    last = model_name.split(".")[-1] if model_name else None
+    top = re.compile(r"\b(?:model|block|class)\s+" + re.escape(last) + r"\b") if last else None
+    for f, text in texts.items():
+        for m in (_DERIVED_CAUSALITY.finditer(text) if top is not None and top.search(text) else ()):
+            problems.append(
+                f"{f}:{_line_of(text, m.start())}: {m.group(1)} '{m.group(3)}' is declared with the "
+                f"derived type {m.group(2)}; pymoca 0.12 silently drops its {m.group(1)} causality. "
+                f"Declare it as '{m.group(1)} Real {m.group(3)}(unit=...)'")
+    for f, text in texts.items():
+        for m in _SAME_NAME_MODIFIER.finditer(text):
+            comp, name = m.group(1), m.group(3)
+            if comp in ("annotation", "der", "connect"):
+                continue
+            problems.append(
+                f"{f}:{_line_of(text, m.start())}: modifier {comp}({name} = {name}) binds {comp}.{name} "
+                f"to itself in pymoca 0.12 (it resolves the right-hand side inside {comp}); "
+                f"rename the outer '{name}', e.g. {comp}({name} = {name}_{comp})")
 
     records = {name for text in texts.values() for name in _RECORD_DEF.findall(text)}
     short_connectors = {name for text in texts.values() for name in _SHORT_CONNECTOR.findall(text)}
