@@ -151,3 +151,12 @@ def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
     assert 2 <= n < 12
     assert RunStore.open(tmp_path / "run").completed_cycles() == n
     assert (tmp_path / "run" / "report.html").exists()   # what was computed is reported
+
+
+def test_thin_wall_mould_converges_with_the_papers_settings(tmp_path, injection_fmu):
+    res = run_campaign_file(CAMPAIGNS / "thin_wall.yaml", out=tmp_path / "run", cycles=45, progress=False)
+    assert not res.stopped
+    first = first_within_tolerance(res.summary, e_x_tol=0.1, e_p_tol=1.0)
+    assert first is not None and first <= 45, f"first cycle within 0.1 mm / 1 bar: {first}"
+    # a harder mould: the cavity fills earlier (52.6 mm of stroke), so the switch is earlier
+    assert res.summary.t_switch.iloc[-1] < 1.1
