@@ -431,10 +431,14 @@ class RiccatiSolver:
         With ``weights.N == model.N``.
     outputs : (str, str)
         Names of the position and pressure outputs in ``model``.
+    compiled : bool or None
+        Run the recursions in the compiled kernel (``ilc/kernel/riccati.c``):
+        ``None`` (default) when it can be built, ``False`` for these Python
+        loops, which are the reference the tests compare it with.
     """
 
     def __init__(self, model: TimeVaryingModel, weights: Weights,
-                 outputs: tuple[str, str] = ("x", "p")):
+                 outputs: tuple[str, str] = ("x", "p"), compiled: bool | None = None):
         if weights.N != model.N:
             raise ValueError(f"RiccatiSolver: weights are for N = {weights.N} samples, the model "
                              f"has N = {model.N}")
@@ -464,8 +468,17 @@ class RiccatiSolver:
         Pc = np.empty((N, m))         # last column of P_{k+1}: carries c_k = u(k) e_v
         Phi = np.empty((N, m, m))     # (Abar - Bbar K)^T: propagates p backwards
 
+        from ilc import kernel
+
+        self._lib = kernel.load() if compiled is not False else None
+        if compiled and self._lib is None:
+            raise ValueError("RiccatiSolver: the compiled kernel is not available (no C compiler?)")
+        if self._lib is not None:
+            ptr = kernel.ptr
+            self._lib.ilc_riccati_gains(N, m, ptr(Abar), ptr(Bbar), ptr(Cbar), ptr(W), q_u,
+                                        ptr(K), ptr(Qgg), ptr(Pc), ptr(Phi), ptr(np.empty(3 * m * m + 2 * m)))
         P = Cbar[N].T @ (W[N][:, None] * Cbar[N])
-        for k in range(N - 1, -1, -1):
+        for k in (range(N - 1, -1, -1) if self._lib is None else ()):
             A_k, B_k = Abar[k], Bbar[k]
             PB = P @ B_k
             Qgg[k] = q_u + B_k @ PB
@@ -498,6 +511,15 @@ class RiccatiSolver:
         CtWe = np.einsum("mij,mi->mj", self._Cbar, self._W * ebar)
 
         kappa = np.empty(N)
+        if self._lib is not None:
+            from ilc.kernel import ptr
+
+            g = np.empty(N)
+            uu = np.ascontiguousarray(u, dtype=float)
+            self._lib.ilc_riccati_step(N, e_v.size, ptr(Abar), ptr(Bbar), ptr(K), ptr(Qgg), ptr(Pc), ptr(Phi),
+                                       ptr(np.ascontiguousarray(CtWe)), ptr(uu), q_u, ptr(kappa), ptr(g),
+                                       ptr(np.empty(3 * e_v.size)))
+            return g
         p = CtWe[N]
         for k in range(N - 1, -1, -1):
             w = p - u[k] * Pc[k]

@@ -406,3 +406,21 @@ def test_riccati_runs_at_N_100000():
     assert g.shape == (N,) and np.all(np.isfinite(g))
     # it is a descent step on the cost
     assert solver.cost(e_x, e_p, u, g) < solver.cost(e_x, e_p, u, np.zeros(N))
+
+
+def test_compiled_riccati_equals_the_python_recursion():
+    """ilc/kernel/riccati.c runs the same recursions in the same order: equal to rounding."""
+    from ilc.update import RiccatiSolver
+
+    rng = np.random.default_rng(5)
+    N, n = 300, 5
+    A = np.array([np.eye(n) * 0.9 + 0.05 * rng.standard_normal((n, n)) for _ in range(N)])
+    model = TimeVaryingModel(A=A, B=rng.standard_normal((N, n)), C=rng.standard_normal((N + 1, 2, n)),
+                             outputs=("x", "p"), T_a=1e-3)
+    w = Weights.phased(1.0, 0.1, 1e-4, 0.5, N, N // 2, 10)
+    e_x, e_p, u = rng.standard_normal((3, N))
+    fast, ref = RiccatiSolver(model, w), RiccatiSolver(model, w, compiled=False)
+    assert fast._lib is not None and ref._lib is None
+    g_f, g_r = fast.step(e_x, e_p, u), ref.step(e_x, e_p, u)
+    # same operations, but C sums in a different order than numpy's matmul: rounding only
+    np.testing.assert_allclose(g_f, g_r, rtol=0, atol=1e-10 * np.abs(g_r).max())

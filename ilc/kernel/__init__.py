@@ -1,8 +1,9 @@
-"""The compiled stepping kernel (``kernel.c``): built with gcc on first use, loaded with ctypes.
+"""The compiled kernel (``kernel.c``, ``riccati.c``): built with gcc on first use, loaded with ctypes.
 
 It runs RK4 samples, one-sample Jacobians and whole closed-loop trials
 against the FMU's own C functions, which removes Python from the inner loop
-(about 50 ctypes calls and as many small numpy operations per sample).  The
+(about 50 ctypes calls and as many small numpy operations per sample);
+``riccati.c`` does the same for the O(N) update's recursions.  The
 shared library is cached under ``$XDG_CACHE_HOME/ilc`` (default
 ``~/.cache/ilc``) by the hash of its source, so an edit rebuilds it.  Where
 no C compiler is found, :func:`load` returns ``None`` and the plant falls back
@@ -20,7 +21,8 @@ import tempfile
 from functools import lru_cache
 from pathlib import Path
 
-SOURCE = Path(__file__).with_name("kernel.c")
+#: the C sources, built into one shared library
+SOURCES = (Path(__file__).with_name("kernel.c"), Path(__file__).with_name("riccati.c"))
 
 c_double_p = ctypes.POINTER(ctypes.c_double)
 c_uint_p = ctypes.POINTER(ctypes.c_uint)
@@ -68,11 +70,11 @@ def _build(target: Path) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
     try:
-        subprocess.run([cc, "-O3", "-shared", "-fPIC", "-o", tmp, str(SOURCE), "-lm"],
+        subprocess.run([cc, "-O3", "-shared", "-fPIC", "-o", tmp, *map(str, SOURCES), "-lm"],
                        check=True, capture_output=True, text=True)
         os.replace(tmp, target)  # atomic: a concurrent process sees the old file or the new one
     except subprocess.CalledProcessError as exc:
-        raise OSError(f"compiling {SOURCE.name} failed: {exc.stderr.strip()}") from exc
+        raise OSError(f"compiling {', '.join(s.name for s in SOURCES)} failed: {exc.stderr.strip()}") from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -81,7 +83,7 @@ def _build(target: Path) -> None:
 @lru_cache(maxsize=1)
 def load():
     """The kernel library with its prototypes set, or ``None`` if it cannot be built."""
-    digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
+    digest = hashlib.sha256(b"".join(s.read_bytes() for s in SOURCES)).hexdigest()[:16]
     target = _cache_dir() / f"kernel-{digest}.so"
     try:
         if not target.exists():
@@ -100,7 +102,13 @@ def load():
     lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
     lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
                                   ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p]
-    for f in (lib.ilc_rk4_sample, lib.ilc_sample_jacobian, lib.ilc_trial, lib.ilc_nominal, lib.ilc_jacobians):
+    sz, d = ctypes.c_size_t, ctypes.c_double
+    lib.ilc_riccati_gains.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, d,
+                                      c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]
+    lib.ilc_riccati_step.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
+                                     c_double_p, c_double_p, c_double_p, d, c_double_p, c_double_p, c_double_p]
+    for f in (lib.ilc_rk4_sample, lib.ilc_sample_jacobian, lib.ilc_trial, lib.ilc_nominal, lib.ilc_jacobians,
+              lib.ilc_riccati_gains, lib.ilc_riccati_step):
         f.restype = ctypes.c_int
     return lib
 
