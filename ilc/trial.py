@@ -14,6 +14,8 @@ from typing import Mapping
 
 import numpy as np
 
+from ilc.errors import FmuError
+
 #: how a trial ended
 OK, INTEGRATION_FAILED, NOT_FINITE = "ok", "integration_failed", "not_finite"
 
@@ -85,8 +87,6 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
     if not (len(t) == len(w_x) == len(w_p) == N + 1):
         raise ValueError(f"run_trial: references need N+1 = {N + 1} samples, "
                          f"got t {len(t)}, w_x {len(w_x)}, w_p {len(w_p)}")
-    from ilc.errors import FmuError
-
     nrec = len(plant.record_names)
     draw = noise is not None and (noise.sigma_x or noise.sigma_p)
     eps = noise.rng(cycle).normal(0.0, 1.0, (N + 1, 2)) * (noise.sigma_x, noise.sigma_p) if draw else None
@@ -128,7 +128,6 @@ def _kernel_status(code: int, k_end: int, t, N: int, T_a: float) -> tuple[str, s
 def _python_loop(plant, controller, t, w_x, w_p, u_ff, eps, force_switch):
     """The reference implementation of the closed loop (the kernel does the same in C)."""
     from ilc.controller import POSITION, PRESSURE
-    from ilc.errors import FmuError
 
     N = len(u_ff)
     nrec = len(plant.record_names)
