@@ -51,14 +51,7 @@ def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndar
     if not trial.ok:
         raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
     plant.reset(parameters)
-    if plant.compiled:
-        return plant.nominal(trial.t, plant.z, trial.u)
-    Z = np.empty((trial.N + 1, plant.n_states))
-    Z[0] = plant.z
-    for k in range(trial.N):
-        plant.step(trial.u[k])
-        Z[k + 1] = plant.z
-    return Z
+    return plant.nominal(trial.t, plant.z, trial.u)
 
 
 def _modes(trial: TrialResult) -> np.ndarray:
@@ -75,9 +68,15 @@ def _unsaturated(trial: TrialResult) -> np.ndarray:
 
 
 def _steps(Z: np.ndarray, plant: Plant, rel_step: float) -> np.ndarray:
+    """Perturbation of each state: ``rel_step`` times its magnitude along ``Z`` (else its nominal)."""
     scale = np.abs(Z).max(axis=0)
     scale = np.where(scale > 0, scale, plant.nominals())
     return rel_step * scale
+
+
+def _input_step(trial: TrialResult, rel_step: float) -> float:
+    """Perturbation of the input: ``rel_step`` times its largest magnitude along the trial."""
+    return rel_step * max(np.abs(trial.u).max(), 1e-3)
 
 
 def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
@@ -102,21 +101,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
     t = trial.t
-    A = np.empty((N, n, n)); B = np.empty((N, n)); C = np.empty((N + 1, 2, n))
     modes, sigma = _modes(trial), _unsaturated(trial)
-    if method == "fast" and plant.compiled:
-        dz = _steps(Z, plant, rel_step)
-        du = rel_step * max(np.abs(trial.u).max(), 1e-3)
-        A, B, C = plant.jacobians(t, Z, trial.u, dz, du, central)
-    elif method == "fast":
-        dz = _steps(Z, plant, rel_step)
-        du = rel_step * max(np.abs(trial.u).max(), 1e-3)
-        for k in range(N + 1):
-            C[k] = _output_jacobian(plant, Z[k], t[k], dz, central)
-            if k == N:
-                break
-            Fz, Fu = plant.sample_jacobian(t[k], Z[k], trial.u[k], dz, du, central)
-            A[k], B[k] = Fz, Fu
+    if method == "fast":
+        A, B, C = plant.jacobians(t, Z, trial.u, _steps(Z, plant, rel_step), _input_step(trial, rel_step),
+                                  central)
     else:
         if not plant.provides_directional:
             raise ValueError(f"{plant.fmu_path.name} provides no directional derivatives; "
@@ -124,6 +112,7 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
         if plant.integrator.method != "rk4":
             raise ValueError("directional linearisation differentiates the RK4 sample map; "
                              "set the integrator to rk4")
+        A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
             _, _, C[k] = plant.jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
             if k == N:
@@ -137,25 +126,12 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
 
 
-def _output_jacobian(plant, z, t, dz, central):
-    n = len(z)
-    Cz = np.empty((2, n))
-    y0 = None if central else plant.outputs_at(z, 0.0, t)
-    for i in range(n):
-        e = np.zeros(n); e[i] = dz[i]
-        if central:
-            Cz[:, i] = (plant.outputs_at(z + e, 0.0, t) - plant.outputs_at(z - e, 0.0, t)) / (2 * dz[i])
-        else:
-            Cz[:, i] = (plant.outputs_at(z + e, 0.0, t) - y0) / dz[i]
-    return Cz
-
-
 def _reference(plant, controller, trial, Z, rel_step):
     """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l."""
     N = trial.N
     modes = _modes(trial)
     Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
-    du = rel_step * max(np.abs(trial.u).max(), 1e-3)
+    du = _input_step(trial, rel_step)
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
         z = Z[l].copy()

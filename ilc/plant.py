@@ -427,7 +427,6 @@ class Plant:
         self._t, self._k = 0.0, 0
         self._u_last = 0.0
         self._z = self._fmi.get_states()
-        self._z0 = self._z.copy()
         self._cvode = None
         if not np.all(np.isfinite(self._z)):
             raise FmuError(f"{self.fmu_path.name}: the initial state is not finite: {self._z}")
@@ -470,11 +469,6 @@ class Plant:
     @property
     def z(self) -> np.ndarray:
         return self._z.copy()
-
-    @property
-    def z0(self) -> np.ndarray:
-        """The initial state after the last reset."""
-        return self._z0.copy()
 
     def save(self, full: bool = False) -> PlantState:
         """The current state; ``full`` also snapshots the FMU if it can."""
@@ -681,34 +675,64 @@ class Plant:
         return Fz, Fu
 
     def nominal(self, t: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """States ``z_0..z_N`` (N+1, n) of the sample map driven by ``u`` from ``z0``, in the kernel."""
-        from ilc.kernel import ptr
+        """States ``z_0..z_N`` (N+1, n) of the sample map driven by ``u`` from ``z0``.
 
+        Leaves the plant at the last of them, with either implementation.
+        """
         N, n = len(u), self.n_states
         Z = np.empty((N + 1, n))
-        tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
-        status = self._kernel.ilc_nominal(self._k_ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
-        if status:
-            raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
+        if self._kernel is not None:
+            from ilc.kernel import ptr
+
+            tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
+            status = self._kernel.ilc_nominal(self._k_ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+            if status:
+                raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
+            self.restore(PlantState(float(t[N]), Z[N]))
+            return Z
+        self.restore(PlantState(float(t[0]), np.asarray(z0, dtype=float)))
+        Z[0] = self._z
+        for k in range(N):
+            self.step(u[k])
+            Z[k + 1] = self._z
         return Z
 
     def jacobians(self, t, Z, u, dz, du: float, central: bool = False):
-        """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``, in the kernel.
+        """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``.
 
-        The same differences as :meth:`sample_jacobian` and finite differences
-        of :meth:`outputs_at`, for every sample in one call.
+        Finite differences of sizes ``dz``, ``du`` (forward or central) of the
+        sample map (:meth:`sample_jacobian`) and of the outputs
+        (:meth:`outputs_at`), for every sample: one kernel call when compiled.
         """
-        from ilc.kernel import ptr
-
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
-        args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
-        scratch = np.empty(2 * n + 4)
-        status = self._kernel.ilc_jacobians(self._k_ref, N, *[ptr(a) for a in args], du, int(central),
-                                            ptr(A), ptr(B), ptr(C), ptr(scratch))
-        if status:
-            raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
+        if self._kernel is not None:
+            from ilc.kernel import ptr
+
+            args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
+            scratch = np.empty(2 * n + 4)
+            status = self._kernel.ilc_jacobians(self._k_ref, N, *[ptr(a) for a in args], du, int(central),
+                                                ptr(A), ptr(B), ptr(C), ptr(scratch))
+            if status:
+                raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
+            return A, B, C
+        for k in range(N + 1):
+            C[k] = self._output_jacobian(Z[k], t[k], dz, central)
+            if k < N:
+                A[k], B[k] = self.sample_jacobian(t[k], Z[k], u[k], dz, du, central)
         return A, B, C
+
+    def _output_jacobian(self, z, t, dz, central):
+        n = len(z)
+        Cz = np.empty((2, n))
+        y0 = None if central else self.outputs_at(z, 0.0, t)
+        for i in range(n):
+            e = np.zeros(n); e[i] = dz[i]
+            if central:
+                Cz[:, i] = (self.outputs_at(z + e, 0.0, t) - self.outputs_at(z - e, 0.0, t)) / (2 * dz[i])
+            else:
+                Cz[:, i] = (self.outputs_at(z + e, 0.0, t) - y0) / dz[i]
+        return Cz
 
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None) -> dict:
         """A whole closed-loop trial in the compiled kernel, from the current state.
