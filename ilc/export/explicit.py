@@ -173,6 +173,24 @@ def _matching(sp: ca.Sparsity) -> tuple[list[int], list[int]]:
     return row_of_col, col_of_row
 
 
+
+def _alternating_closure(match: list[int], neighbours: list[list[int]], back: list[int]) -> set[int]:
+    """Nodes reachable from the unmatched ones (``match[i] < 0``) by alternating paths.
+
+    From node ``i`` to each of its ``neighbours[i]`` on the other side, then
+    back along the matching (``back``) to the node matched with it.
+    """
+    reached = {i for i, m in enumerate(match) if m < 0}
+    stack = list(reached)
+    while stack:
+        i = stack.pop()
+        for j in neighbours[i]:
+            i2 = back[j]
+            if i2 >= 0 and i2 not in reached:
+                reached.add(i2)
+                stack.append(i2)
+    return reached
+
 def _structural_diagnosis(sp: ca.Sparsity, unknowns: list[str], equations: list[str]) -> str:
     """Name the under- and over-determined parts of a structurally singular system.
 
@@ -187,24 +205,10 @@ def _structural_diagnosis(sp: ca.Sparsity, unknowns: list[str], equations: list[
     for r, c in zip(rows, cols):
         eqs_of_col[c].append(r)
         cols_of_row[r].append(c)
-    under = {c for c in range(sp.size2()) if row_of_col[c] < 0}
-    stack = list(under)
-    while stack:  # unknown c -> any equation r using c -> its matched unknown
-        c = stack.pop()
-        for r in eqs_of_col[c]:
-            c2 = col_of_row[r]
-            if c2 >= 0 and c2 not in under:
-                under.add(c2)
-                stack.append(c2)
-    over = {r for r in range(sp.size1()) if col_of_row[r] < 0}
-    stack = list(over)
-    while stack:  # equation r -> any unknown c in r -> its matched equation
-        r = stack.pop()
-        for c in cols_of_row[r]:
-            r2 = row_of_col[c]
-            if r2 >= 0 and r2 not in over:
-                over.add(r2)
-                stack.append(r2)
+    # unknown c -> any equation using c -> its matched unknown, and the same with
+    # equations and unknowns exchanged
+    under = _alternating_closure(row_of_col, eqs_of_col, col_of_row)
+    over = _alternating_closure(col_of_row, cols_of_row, row_of_col)
     parts = []
     if under:
         parts.append("unknowns not determined by any equation (too few equations, or a "
