@@ -145,14 +145,11 @@ def plot(run_dir: Path):
 @click.argument("run_dir", type=click.Path(path_type=Path))
 @_errors
 def report(run_dir: Path):
-    """(Re)write report.html and report.md of a run directory."""
-    from ilc.plots import plot_all
+    """(Re)draw the figures and (re)write report.html and report.md of a run directory."""
     from ilc.report import write_report
     from ilc.store import RunStore
 
-    store = RunStore.open(run_dir)
-    plot_all(store)
-    for p in write_report(store):
+    for p in write_report(RunStore.open(run_dir)):
         click.echo(str(p))
 
 

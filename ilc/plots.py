@@ -10,9 +10,15 @@
 * :func:`figure_feedforward` -- the learned feedforward ``u_ff`` and the
   applied input ``u``.
 
-Each ``figure_*`` returns a :class:`matplotlib.figure.Figure` (no pyplot, no
-global state, the Agg canvas); each ``plot_*`` saves that figure as PNG in
-the run's ``figures/`` and returns the path.  Axes are in engineering units
+Each ``figure_*`` draws from plain data: a run directory
+(:class:`~ilc.store.RunStore`), an in-memory run result (anything with a
+``summary`` DataFrame and ``trial(j)``, :class:`Run`), or a
+:class:`RunData` built by hand; it returns a
+:class:`matplotlib.figure.Figure` (no pyplot, no global state, the Agg
+canvas), which a notebook shows as it is.  :func:`figures` draws them all.
+Each ``plot_*`` saves its figure as PNG in a run's ``figures/`` and returns
+the path; :func:`plot_all` saves them all, reading the summary and each
+drawn cycle once.  Axes are in engineering units
 (mm, bar, 1/min, s, see :mod:`ilc.units`); the switch sample ``k_switch`` is
 marked with a circle, as in the paper.
 
@@ -24,10 +30,12 @@ the circle); a cycle without a switch is all "before".
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence, Union
 
 import numpy as np
+import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -82,38 +90,152 @@ def fit_rate(J: np.ndarray) -> tuple[float, int, int]:
 
 
 # --------------------------------------------------------------------------
-# shared pieces
+# what the figures draw: plain data, from a run directory or from memory
 
-def _new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+@dataclass(frozen=True, eq=False)
+class RunData:
+    """What the figures draw, as plain data (no files).
+
+    ``summary`` has one row per completed cycle, with the columns of
+    ``summary.csv`` (``cycle``, ``J_ex``, ``J_ep`` in the paper's units,
+    ``learned``, ...; see :mod:`ilc.store`).  ``trials`` maps a cycle ``j``
+    to its :class:`~ilc.trial.TrialResult` (SI): only the cycles to draw need
+    be there, and a figure given a ``RunData`` without ``cycles`` draws every
+    trial it holds.  ``title`` goes under each figure's title; ``sp`` is the
+    switching pressure in Pa (the transition figure's dotted line, None: not
+    drawn); ``source`` names where the data came from, for error messages.
+
+    Build one with :func:`run_data` from a :class:`~ilc.store.RunStore` or
+    an in-memory run result, or by hand from a DataFrame and trials.
+    """
+
+    summary: pd.DataFrame
+    trials: Mapping[int, TrialResult] = field(default_factory=dict)
+    title: str = ""
+    sp: float | None = None
+    source: str = "in memory"
+
+    @property
+    def completed(self) -> int:
+        """The number of completed cycles: the rows of ``summary``."""
+        return len(self.summary)
+
+    def trial(self, j: int) -> TrialResult:
+        if j not in self.trials:
+            raise RunError(f"{self.source}: no trial of cycle {j} in this run data (it holds "
+                           f"cycles {sorted(self.trials) or 'none'}); build it with "
+                           f"run_data(run, cycles=[..., {j}])")
+        return self.trials[j]
 
 
-def _save(fig: Figure, store: RunStore, name: str) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    return store.write_bytes(Path(store.figures_dir.name) / name, buf.getvalue())
+class Run(Protocol):
+    """An in-memory run the figures can draw: a summary and the trial of cycle ``j``.
+
+    :class:`ilc.RunResult` satisfies it; so does anything with these two
+    members (``summary`` may also be a method returning the DataFrame).
+    """
+
+    @property
+    def summary(self) -> pd.DataFrame: ...
+
+    def trial(self, j: int) -> TrialResult: ...
 
 
-def _title(store: RunStore) -> str:
-    return f"{store.name} - run {store.path.name}"
+#: what a figure function accepts
+RunSource = Union[RunStore, RunData, Run]
 
 
-def choose_cycles(store: RunStore, cycles: Sequence[int] | None = None) -> list[int]:
+def _sp_of(resolved: Any) -> float | None:
+    """The switching pressure in Pa from a resolved campaign (a dict or a model), if it says."""
+    switch = resolved.get("switch") if isinstance(resolved, dict) else getattr(resolved, "switch", None)
+    sp = switch.get("sp") if isinstance(switch, dict) else getattr(switch, "sp", None)
+    if isinstance(sp, bool) or not isinstance(sp, (int, float)):
+        return None
+    return float(sp)
+
+
+def _bare(source: RunSource) -> tuple[RunData, Callable[[int], TrialResult]]:
+    """``source`` as :class:`RunData` without trials, and how to get the trial of cycle ``j``."""
+    if isinstance(source, RunData):
+        return source, source.trial
+    if isinstance(source, RunStore):
+        return RunData(source.summary(), {}, f"{source.name} - run {source.path.name}",
+                       _sp_of(source.resolved), str(source.path)), source.load_cycle
+    summary = getattr(source, "summary", None)
+    summary = summary() if callable(summary) else summary
+    load = getattr(source, "trial", None)
+    if not isinstance(summary, pd.DataFrame) or not callable(load):
+        raise TypeError(f"cannot draw {type(source).__name__!r}: the figures need a RunStore, "
+                        "a RunData, or a run result with `summary` (a DataFrame) and `trial(j)`")
+    campaign = getattr(source, "campaign", None)
+    name = getattr(source, "name", None) or getattr(campaign, "name", None) or "run"
+    return RunData(summary, {}, f"{name} (in memory)", _sp_of(campaign)), load
+
+
+def run_data(source: RunSource, cycles: Sequence[int] | None = None) -> RunData:
+    """The plain data the figures of ``source`` need: its summary, read once, and
+    the trials of ``cycles`` (default: :func:`choose_cycles`), each loaded once.
+
+    A :class:`RunData` given without ``cycles`` is returned as it is.
+    """
+    if isinstance(source, RunData) and cycles is None:
+        return source
+    bare, load = _bare(source)
+    chosen = choose_cycles(bare if not isinstance(source, RunData) else source, cycles)
+    return replace(bare, trials={j: load(j) for j in chosen})
+
+
+def choose_cycles(source: RunSource, cycles: Sequence[int] | None = None) -> list[int]:
     """The cycles to draw: ``cycles`` (each must be completed), or by default
-    1, 10, 45 and the last completed, whichever exist."""
-    done = store.completed_cycles()
+    1, 10, 45 and the last completed, whichever exist (a :class:`RunData`
+    holding trials: those)."""
+    if isinstance(source, RunStore):
+        done, where, held = source.completed_cycles(), str(source.path), None
+    else:
+        data = _bare(source)[0]
+        done, where = data.completed, data.source
+        held = sorted(j for j in data.trials if 1 <= j <= done) or None
     if done == 0:
-        raise RunError(f"{store.path}: no completed cycles; nothing to plot")
+        raise RunError(f"{where}: no completed cycles; nothing to plot")
     if cycles is None:
-        return sorted({c for c in DEFAULT_CYCLES if c <= done} | {done})
+        return held or sorted({c for c in DEFAULT_CYCLES if c <= done} | {done})
     chosen = sorted({int(c) for c in cycles})
     bad = [c for c in chosen if not 1 <= c <= done]
     if bad or not chosen:
-        raise RunError(f"{store.path}: cannot plot cycle(s) {bad or 'none given'}: "
+        raise RunError(f"{where}: cannot plot cycle(s) {bad or 'none given'}: "
                        f"completed cycles are 1..{done}")
     return chosen
+
+
+# --------------------------------------------------------------------------
+# shared pieces
+
+def _new_figure(width: float, height: float, top: float = 0.6, wspace: float = 0.0,
+                hspace: float = 0.0) -> Figure:
+    """A figure of ``width`` x ``height`` inches with fixed margins (inches):
+    ``top`` for the title lines, room for tick labels and axis labels on the
+    left and at the bottom, ``wspace``/``hspace`` between subplots.
+
+    Fixed margins, not a layout engine: constrained layout measures every
+    tick label twice more before the drawing, which more than doubled the
+    time of a report.
+    """
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    left, right, bottom = 0.85, 0.2, 0.55
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=wspace, hspace=hspace)
+    return fig
+
+
+def _png(fig: Figure) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    return buf.getvalue()
+
+
+def _save(fig: Figure, store: RunStore, name: str) -> Path:
+    return store.write_bytes(Path(store.figures_dir.name) / name, _png(fig))
 
 
 def _colours(cycles: Sequence[int], last: int) -> dict[int, tuple]:
@@ -137,25 +259,23 @@ def _eng(role: str, values: np.ndarray) -> np.ndarray:
     return np.asarray(values) * TO_ENG[role]
 
 
-def _sp(store: RunStore) -> float | None:
-    """The switching pressure in Pa from the resolved campaign, if it says."""
-    switch = store.resolved.get("switch")
-    sp = switch.get("sp") if isinstance(switch, dict) else None
-    if isinstance(sp, bool) or not isinstance(sp, (int, float)):
-        return None
-    return float(sp)
-
-
 def _mark_switch(ax: Axes, trial: TrialResult, values: np.ndarray, colour) -> None:
     if trial.k_switch is not None:
         ax.plot(trial.t[trial.k_switch], values[trial.k_switch], "o", mfc="none",
                 mec=colour, ms=8, mew=1.5)
 
 
+def _drawn(source: RunSource, cycles: Sequence[int] | None) -> tuple[RunData, list[int], dict]:
+    """The data, the chosen cycles and their colours of a per-cycle figure."""
+    data = run_data(source, cycles)
+    chosen = choose_cycles(data, cycles)
+    return data, chosen, _colours(chosen, data.completed)
+
+
 # --------------------------------------------------------------------------
 # Figure 5: tracking before and after the switch
 
-def figure_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Figure:
+def figure_tracking(source: RunSource, cycles: Sequence[int] | None = None) -> Figure:
     """Figure 5: ``x``, ``w_x`` before the switch (top left) and ``e_x`` in mm
     (bottom left); ``p``, ``w_p`` after the switch (top right) and ``e_p`` in
     bar (bottom right), for the chosen cycles (see :func:`choose_cycles`).
@@ -164,13 +284,12 @@ def figure_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Fig
     (reference) and ``"e_x cycle j"`` / ``"e_p cycle j"`` (errors), so tests
     and users can find the plotted data with ``ax.get_lines()``.
     """
-    chosen = choose_cycles(store, cycles)
-    colours = _colours(chosen, store.completed_cycles())
-    fig = _new_figure(13, 8)
+    data, chosen, colours = _drawn(source, cycles)
+    fig = _new_figure(13, 8, top=0.85, wspace=0.15, hspace=0.18)
     (ax_x, ax_p), (ax_ex, ax_ep) = fig.subplots(2, 2, sharex="col")
     ref_x = ref_p = None          # reference over the widest before / after range
     for j in chosen:
-        trial = store.load_cycle(j)
+        trial = data.trial(j)
         before, after = _split(trial)
         c = colours[j]
         x, w_x = _eng("x", trial.x), _eng("x", trial.w_x)
@@ -214,7 +333,7 @@ def figure_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Fig
     ax_x.legend(loc="upper left", fontsize="small")
     if ax_p.get_lines():
         ax_p.legend(loc="best", fontsize="small")
-    fig.suptitle(f"Tracking per cycle (paper, Figure 5); o = switch\n{_title(store)}")
+    fig.suptitle(f"Tracking per cycle (paper, Figure 5); o = switch\n{data.title}")
     return fig
 
 
@@ -226,19 +345,18 @@ def plot_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Path:
 # --------------------------------------------------------------------------
 # Figure 5 right: the transition in detail
 
-def figure_transition(store: RunStore, cycles: Sequence[int] | None = None,
+def figure_transition(source: RunSource, cycles: Sequence[int] | None = None,
                       window: float = 0.3) -> Figure:
     """The pressure ``p`` and ``w_p`` within ``+-window`` s of each chosen
     cycle's switch time, with the switching level ``sp`` (paper, Figure 5 right)."""
     if not window > 0:
         raise RunError(f"transition window: expected > 0 s, got {window!r}")
-    chosen = choose_cycles(store, cycles)
-    colours = _colours(chosen, store.completed_cycles())
+    data, chosen, colours = _drawn(source, cycles)
     fig = _new_figure(9, 5.5)
     ax = fig.subplots()
     lo, hi, ref = np.inf, -np.inf, None
     for j in chosen:
-        trial = store.load_cycle(j)
+        trial = data.trial(j)
         if trial.k_switch is None:
             continue
         t_s = trial.t[trial.k_switch]
@@ -255,12 +373,11 @@ def figure_transition(store: RunStore, cycles: Sequence[int] | None = None,
         near = (ref.t >= lo) & (ref.t <= hi)
         ax.plot(ref.t[near], _eng("p", ref.w_p)[near], "k--", lw=1, label="w_p")
         ax.set_xlim(max(lo, ref.t[0]), min(hi, ref.t[-1]))
-    sp = _sp(store)
-    if sp is not None:
-        ax.axhline(_eng("p", sp), color="tab:red", ls=":", lw=1,
-                   label=f"sp = {_eng('p', sp):.4g} {ENG_UNIT['p']}")
+    if data.sp is not None:
+        ax.axhline(_eng("p", data.sp), color="tab:red", ls=":", lw=1,
+                   label=f"sp = {_eng('p', data.sp):.4g} {ENG_UNIT['p']}")
     ax.set(xlabel="t [s]", ylabel=f"p [{ENG_UNIT['p']}]",
-           title=f"Hydraulic pressure at the switch (+-{window:g} s); o = switch\n{_title(store)}")
+           title=f"Hydraulic pressure at the switch (+-{window:g} s); o = switch\n{data.title}")
     ax.grid(True, alpha=0.3)
     if ax.get_lines():
         ax.legend(loc="best", fontsize="small")
@@ -283,13 +400,14 @@ def _rate_label(name: str, J: np.ndarray) -> str:
     return f"{name}: x{r:.3f} per cycle (fit over cycles {first}-{last})"
 
 
-def figure_sse(store: RunStore) -> Figure:
+def figure_sse(source: RunSource) -> Figure:
     """Figure 7: ``J_ex`` and ``J_ep`` per cycle (eq. 19) on a log axis, the
     fitted rate (:func:`fit_rate`) in the legend, the fit drawn dotted, and
     cycles not learned from (``learned == False``) marked with a red x."""
-    df = store.summary()
+    data = _bare(source)[0]
+    df = data.summary
     if df.empty:
-        raise RunError(f"{store.path}: no completed cycles; nothing to plot")
+        raise RunError(f"{data.source}: no completed cycles; nothing to plot")
     fig = _new_figure(9, 5.5)
     ax = fig.subplots()
     cyc = df["cycle"].to_numpy()
@@ -314,7 +432,7 @@ def figure_sse(store: RunStore) -> Figure:
                 marked = True
     ax.set_yscale("log")
     ax.set(xlabel="cycle j", ylabel="sum of squared errors",
-           title=f"Sums of squared errors J_ex [mm^2], J_ep [bar^2] (paper, Figure 7)\n{_title(store)}")
+           title=f"Sums of squared errors J_ex [mm^2], J_ep [bar^2] (paper, Figure 7)\n{data.title}")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return fig
@@ -328,26 +446,25 @@ def plot_sse(store: RunStore) -> Path:
 # --------------------------------------------------------------------------
 # the learned feedforward
 
-def figure_feedforward(store: RunStore, cycles: Sequence[int] | None = None) -> Figure:
+def figure_feedforward(source: RunSource, cycles: Sequence[int] | None = None) -> Figure:
     """``u_ff(t)`` in 1/min for the chosen cycles, held over each sample, and
     the applied ``u`` (feedforward + feedback, after the limit) of the last one."""
-    chosen = choose_cycles(store, cycles)
-    colours = _colours(chosen, store.completed_cycles())
+    data, chosen, colours = _drawn(source, cycles)
     fig = _new_figure(10, 5.5)
     ax = fig.subplots()
     for j in chosen:
-        trial = store.load_cycle(j)
+        trial = data.trial(j)
         u_ff = _eng("u", trial.u_ff)
         # u(k) holds over [t_k, t_k+1): repeat the last value to close the step
         ax.step(trial.t, np.append(u_ff, u_ff[-1]), where="post", color=colours[j],
                 label=f"u_ff cycle {j}")
         _mark_switch(ax, trial, np.append(u_ff, u_ff[-1]), colours[j])
-    last = store.load_cycle(chosen[-1])
+    last = data.trial(chosen[-1])
     u = _eng("u", last.u)
     ax.step(last.t, np.append(u, u[-1]), where="post", color="k", lw=0.8, alpha=0.7,
             label=f"u applied, cycle {chosen[-1]}")
     ax.set(xlabel="t [s]", ylabel=f"u [{ENG_UNIT['u']}]",
-           title=f"Feedforward u_ff and applied input u; o = switch\n{_title(store)}")
+           title=f"Feedforward u_ff and applied input u; o = switch\n{data.title}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return fig
@@ -358,27 +475,48 @@ def plot_feedforward(store: RunStore, cycles: Sequence[int] | None = None) -> Pa
     return _save(figure_feedforward(store, cycles), store, "feedforward.png")
 
 
-def plot_all(store: RunStore) -> list[Path]:
-    """Every figure with its defaults: tracking, transition, SSE, feedforward."""
-    return [plot_tracking(store), plot_transition(store), plot_sse(store),
-            plot_feedforward(store)]
+# --------------------------------------------------------------------------
+# all of them
+
+#: the figures of one run, in the report's order: name -> function of the run
+FIGURES = {
+    "tracking": figure_tracking,
+    "transition": figure_transition,
+    "sse": figure_sse,
+    "feedforward": figure_feedforward,
+}
+
+
+def figures(source: RunSource) -> dict[str, Figure]:
+    """Every figure of ``source`` with its defaults (``"tracking"``, ``"transition"``,
+    ``"sse"``, ``"feedforward"``), its summary read and its cycles loaded once."""
+    data = run_data(source)
+    return {name: draw(data) for name, draw in FIGURES.items()}
+
+
+def plot_all(store: RunStore, data: RunData | None = None) -> list[Path]:
+    """Save every figure with its defaults as ``figures/<name>.png``: tracking,
+    transition, SSE, feedforward.  ``data``: the run's :func:`run_data`, if
+    the caller has it already (the report does)."""
+    data = run_data(store) if data is None else data
+    return [_save(draw(data), store, f"{name}.png") for name, draw in FIGURES.items()]
 
 
 # --------------------------------------------------------------------------
 # several runs
 
-def figure_sse_overlay(stores: Sequence[RunStore], labels: Sequence[str]) -> Figure:
+def figure_sse_overlay(sources: Sequence[RunSource], labels: Sequence[str]) -> Figure:
     """``J_ex`` (left) and ``J_ep`` (right) per cycle of several runs, log axes,
     one colour per run, labelled with ``labels``."""
-    if len(stores) != len(labels):
+    if len(sources) != len(labels):
         raise ValueError("figure_sse_overlay: one label per run")
     from matplotlib import colormaps
 
     cmap = colormaps["tab10"]
-    fig = _new_figure(13, 5.5)
+    fig = _new_figure(13, 5.5, top=0.85, wspace=0.15)
     axes = fig.subplots(1, 2, sharex=True)
-    for i, (store, label) in enumerate(zip(stores, labels)):
-        df = store.summary()
+    for i, (source, label) in enumerate(zip(sources, labels)):
+        df = _bare(source)[0].summary
         for ax, name in zip(axes, ("J_ex", "J_ep")):
             if df.empty or name not in df:
                 continue

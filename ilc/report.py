@@ -140,9 +140,9 @@ def _rate_text(J: np.ndarray) -> tuple[str, str, str]:
     return f"{r:.4g}", f"{first}-{last}", decade
 
 
-def _run_sections(store: RunStore, figures: list[Path]) -> tuple[str, list[_Section]]:
+def _run_sections(store: RunStore, df: pd.DataFrame,
+                  figures: list[Path]) -> tuple[str, list[_Section]]:
     resolved, meta = store.resolved, store.meta
-    df = store.summary()
     done = len(df)
     title = f"ILC run: {store.name}"
     sections = []
@@ -291,10 +291,14 @@ def write_report(store: RunStore) -> tuple[Path, Path]:
     and a self-contained ``report.html`` into the run directory.
 
     Returns ``(report.md, report.html)``.  A run without completed cycles
-    gets a report without results or figures.
+    gets a report without results or figures.  The summary is read once and
+    each drawn cycle loaded once (:func:`ilc.plots.run_data`).
     """
-    figures = plots.plot_all(store) if store.completed_cycles() else []
-    title, sections = _run_sections(store, figures)
+    df = store.summary()
+    figures: list[Path] = []
+    if len(df):
+        figures = plots.plot_all(store, plots.run_data(store))
+    title, sections = _run_sections(store, df, figures)
     md = store.write_text("report.md", _markdown(title, sections, store.path))
     page = store.write_text("report.html", _html(title, sections))
     return md, page

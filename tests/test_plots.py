@@ -11,7 +11,7 @@ from ilc import plots
 from ilc.errors import RunError
 from ilc.plots import fit_rate
 from ilc.units import BAR, MM
-from .test_store import RATE, synthetic_run, synthetic_trial
+from .test_store import RATE, SP as SP_PA, synthetic_run, synthetic_trial
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -153,3 +153,81 @@ def test_feedforward_in_rpm(run):
     line = next(ln for ln in ax.get_lines() if ln.get_label() == "u_ff cycle 2")
     np.testing.assert_allclose(line.get_ydata()[:-1], synthetic_trial(2).u_ff * 60, rtol=1e-15)
     assert ax.get_ylabel() == "u [1/min]"
+
+
+# -- figures from memory -----------------------------------------------------
+
+def _line_data(fig) -> dict:
+    """Every labelled line of a figure: (axes index, label) -> (x, y)."""
+    return {(i, ln.get_label()): (np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata()))
+            for i, ax in enumerate(fig.axes) for ln in ax.get_lines()
+            if not ln.get_label().startswith("_")}
+
+
+def _same_lines(a, b) -> None:
+    da, db = _line_data(a), _line_data(b)
+    assert da.keys() == db.keys()
+    for key in da:          # the same numbers drawn, bit for bit: one code path
+        for va, vb in zip(da[key], db[key]):
+            np.testing.assert_array_equal(va, vb, err_msg=str(key))
+
+
+class _InMemory:
+    """A run result as the API gives it: a summary DataFrame, trial(j) and the
+    resolved campaign (its name and switch.sp are drawn), no files."""
+
+    def __init__(self, store):
+        from types import SimpleNamespace
+
+        self.summary = store.summary()
+        self._trials = {j: store.load_cycle(j) for j in range(1, len(self.summary) + 1)}
+        self.campaign = SimpleNamespace(name="synthetic", switch=SimpleNamespace(sp=SP_PA))
+
+    def trial(self, j):
+        return self._trials[j]
+
+
+def test_figures_from_memory_draw_what_the_store_draws(run):
+    """A run in memory (duck-typed summary + trial(j)) and a RunData built by hand
+    give the same figures as the run directory they were read from."""
+    mem = _InMemory(run)
+    by_hand = plots.RunData(run.summary(), {j: run.load_cycle(j) for j in (2, 7)}, sp=SP_PA)
+    for draw in (plots.figure_tracking, plots.figure_transition, plots.figure_feedforward):
+        _same_lines(draw(run), draw(mem))
+        _same_lines(draw(run, cycles=[2, 7]), draw(by_hand))     # RunData: the trials it holds
+    _same_lines(plots.figure_sse(run), plots.figure_sse(mem))
+    _same_lines(plots.figure_sse(run), plots.figure_sse(by_hand))
+    assert "synthetic (in memory)" in plots.figure_sse(mem).axes[0].get_title()
+    assert set(plots.figures(mem)) == {"tracking", "transition", "sse", "feedforward"}
+
+
+def test_run_data_errors():
+    df = synthetic_summary(3)
+    data = plots.RunData(df, {1: synthetic_trial(1)})
+    with pytest.raises(RunError, match=r"in memory: no trial of cycle 3 in this run data \(it holds cycles \[1\]\)"):
+        plots.figure_tracking(data, cycles=[1, 3])
+    with pytest.raises(RunError, match=r"cannot plot cycle\(s\) \[4\]: completed cycles are 1\.\.3"):
+        plots.figure_tracking(data, cycles=[4])
+    with pytest.raises(TypeError, match="cannot draw 'dict': the figures need a RunStore, a RunData"):
+        plots.figure_sse({"summary": df})
+
+
+def test_plot_all_reads_each_cycle_and_the_summary_once(tmp_path, monkeypatch):
+    """The report's figures load each drawn cycle once, not once per figure."""
+    from ilc.store import RunStore
+
+    store = synthetic_run(tmp_path, cycles=12)
+    loads, summaries = [], []
+    real_load, real_summary = RunStore.load_cycle, RunStore.summary
+    monkeypatch.setattr(RunStore, "load_cycle", lambda self, j: loads.append(j) or real_load(self, j))
+    monkeypatch.setattr(RunStore, "summary", lambda self: summaries.append(1) or real_summary(self))
+    plots.plot_all(store)
+    assert sorted(loads) == [1, 10, 12] and len(summaries) == 1
+
+
+def synthetic_summary(cycles: int):
+    import pandas as pd
+
+    from .test_store import summary_row
+
+    return pd.DataFrame([summary_row(j, synthetic_trial(j)) for j in range(1, cycles + 1)])
