@@ -1,11 +1,13 @@
 # Two commands do all the set-up on a fresh machine: `make demo` and `make test`.
+# `make test-fast` is the tier to run while editing: everything but the tests
+# marked slow (whole campaigns, the wheel install, FMU rebuilds).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 FMU    := fmus/InjectionUnit.fmu
 
-.PHONY: demo test fmu bench clean venv
+.PHONY: demo test test-fast fmu bench clean venv
 
 venv: $(STAMP)
 
@@ -25,6 +27,9 @@ demo: fmu
 
 test: fmu
 	$(BIN)/python -m pytest
+
+test-fast: fmu
+	$(BIN)/python -m pytest -m "not slow"
 
 bench: fmu
 	$(BIN)/python bench/run.py
