@@ -25,7 +25,7 @@ import numpy as np
 
 from ilc.campaign import load_campaign
 from ilc.controller import SwitchedController
-from ilc.linearise import linearise
+from ilc.linearise import lifted_reference, linearise
 from ilc.reference import references
 from ilc.runner import open_plant
 from ilc.plant import Plant, VarSpec, Integrator
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     with open_plant(short.plant, sref.T_a) as plant:
         trial = run_trial(plant, ctl, sref.t, sref.w_x, sref.w_p, np.zeros(sref.N), params)
         t_fast, _ = best(lambda: linearise(plant, ctl, trial, parameters=params), args.repeat)
-        t_ref, _ = best(lambda: linearise(plant, ctl, trial, method="reference", parameters=params), 1)
+        t_ref, _ = best(lambda: lifted_reference(plant, ctl, trial, parameters=params), 1)
     speedup = t_ref / t_fast
     out["reference_N500"] = {"fast_s": t_fast, "reference_s": t_ref, "speedup": speedup,
                              "speedup_extrapolated_N4000": speedup * ref.N / sref.N}

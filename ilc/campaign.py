@@ -57,7 +57,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from .errors import CampaignError
-from .plant import closest_names
+from .fmi import closest_names
 
 #: repository root (the parent of the ``ilc`` package)
 ROOT = Path(__file__).resolve().parents[1]

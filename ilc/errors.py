@@ -18,6 +18,14 @@ class FmuError(IlcError, RuntimeError):
     """An FMU cannot be loaded, mapped or stepped."""
 
 
+class NonFiniteError(FmuError):
+    """The FMU's state or outputs became NaN or infinite."""
+
+
+class FmuTimeoutError(FmuError):
+    """An FMU call did not return within its time limit."""
+
+
 class CampaignError(IlcError, ValueError):
     """A campaign file is invalid.  ``problems`` lists every problem found."""
 
@@ -31,6 +39,10 @@ class CampaignError(IlcError, ValueError):
 
 class TrialError(IlcError, RuntimeError):
     """A trial could not be completed (integration failure, NaN)."""
+
+
+class LearningError(IlcError, RuntimeError):
+    """The learning step produced something that must not be applied (NaN, a singular model)."""
 
 
 class DivergenceError(IlcError, RuntimeError):

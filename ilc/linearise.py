@@ -24,13 +24,16 @@ Three sources of the same Jacobians, which must agree (tests check):
   trajectory (the FMU's nominal where that is zero).
 * ``directional``: the exact derivative of the RK4 sample map from the FMU's
   directional derivatives (RK4 applied to the variational equation).
-* ``reference``: perturb ``u_ff`` at each sample ``l`` and simulate the rest
-  of the trial with the mode schedule fixed: one column of the lifted matrix
-  per simulation, ``N^2/2`` samples in all.  Slow; for tests on small ``N``.
-  It returns the lifted matrices directly.
+* ``reference`` (:func:`lifted_reference`): perturb ``u_ff`` at each sample
+  ``l`` and simulate the rest of the trial with the mode schedule fixed: one
+  column of the lifted matrix per simulation, ``N^2/2`` samples in all.
+  Slow; for tests on small ``N``.  It gives the lifted matrices directly
+  (:class:`LiftedMatrices`), not a state-space model.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,6 +45,14 @@ from ilc.trial import TrialResult
 METHODS = ("fast", "directional", "reference")
 
 
+@dataclass(frozen=True, eq=False)
+class LiftedMatrices:
+    """The lifted matrices of the closed loop, SI: ``x(1..N) = M_x u_ff(0..N-1)``, same for ``p`` (eq. 9)."""
+
+    M_x: np.ndarray  #: (N, N) m per (1/s)
+    M_p: np.ndarray  #: (N, N) Pa per (1/s)
+
+
 def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndarray:
     """Re-simulate the trial's applied inputs to recover its states ``z_0..z_N`` (N+1, n).
 
@@ -51,7 +62,7 @@ def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndar
     if not trial.ok:
         raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
     plant.reset(parameters)
-    return plant.nominal(trial.t, plant.z, trial.u)
+    return plant.states_along(trial.t, plant.z, trial.u)
 
 
 def _modes(trial: TrialResult) -> np.ndarray:
@@ -70,7 +81,7 @@ def _unsaturated(trial: TrialResult) -> np.ndarray:
 def _steps(Z: np.ndarray, plant: Plant, rel_step: float) -> np.ndarray:
     """Perturbation of each state: ``rel_step`` times its magnitude along ``Z`` (else its nominal)."""
     scale = np.abs(Z).max(axis=0)
-    scale = np.where(scale > 0, scale, plant.nominals())
+    scale = np.where(scale > 0, scale, plant.state_nominals())
     return rel_step * scale
 
 
@@ -79,31 +90,34 @@ def _input_step(trial: TrialResult, rel_step: float) -> float:
     return rel_step * max(np.abs(trial.u).max(), 1e-3)
 
 
-def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
-              central: bool = False, rel_step: float = 1e-6, parameters=None,
-              check_stiffness: bool = False):
-    """The closed loop's time-varying linear model along ``trial``.
-
-    Returns a :class:`TimeVaryingModel` with outputs ``("x", "p")`` (SI) for
-    ``fast`` and ``directional``; for ``reference`` a dict of lifted
-    matrices ``{"x": M_s,x, "p": M_s,p}`` (SI), see the module docstring.
-    ``check_stiffness`` first checks the plant's fixed step against the
-    stiffest eigenvalue along the trajectory (:meth:`Plant.check_stiffness`).
-    """
-    if method not in METHODS:
-        raise ValueError(f"linearisation method: expected one of {', '.join(METHODS)}, found {method!r}")
+def _along(plant: Plant, trial: TrialResult, parameters, check_stiffness: bool) -> np.ndarray:
     Z = nominal_states(plant, trial, parameters)
     if check_stiffness:  # the fixed step must be stable along this trajectory (raises if not)
         every = max(1, trial.N // 80)
         plant.check_stiffness(Z[:-1:every], trial.u[::every], trial.t[:-1:every])
-    if method == "reference":
-        return _reference(plant, controller, trial, Z, rel_step)
+    return Z
+
+
+def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
+              central: bool = False, rel_step: float = 1e-6, parameters=None,
+              check_stiffness: bool = False) -> TimeVaryingModel:
+    """The closed loop's time-varying linear model along ``trial``, outputs ``("x", "p")`` (SI).
+
+    ``method`` is ``fast`` or ``directional`` (see the module docstring; the
+    column reference is :func:`lifted_reference`).  ``check_stiffness`` first
+    checks the plant's fixed step against the stiffest eigenvalue along the
+    trajectory (:meth:`Plant.check_stiffness`).
+    """
+    if method not in ("fast", "directional"):
+        hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
+        raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
+    Z = _along(plant, trial, parameters, check_stiffness)
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
     t = trial.t
     modes, sigma = _modes(trial), _unsaturated(trial)
     if method == "fast":
-        A, B, C = plant.jacobians(t, Z, trial.u, _steps(Z, plant, rel_step), _input_step(trial, rel_step),
+        A, B, C = plant.sample_jacobians(t, Z, trial.u, _steps(Z, plant, rel_step), _input_step(trial, rel_step),
                                   central)
     else:
         if not plant.provides_directional:
@@ -114,10 +128,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
                              "set the integrator to rk4")
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
-            _, _, C[k] = plant.jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
+            _, _, C[k] = plant.directional_jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
             if k == N:
                 break
-            _, A[k], B[k] = plant.rk4_sample_sensitivity(t[k], Z[k], trial.u[k])
+            _, A[k], B[k] = rk4_sample_sensitivity(plant, t[k], Z[k], trial.u[k])
     # close the loop: δu = σ (δu_ff + G_k C_k δz)
     G = np.array([controller.gain_row(POSITION), controller.gain_row(PRESSURE)])[modes[:N]]  # (N, 2)
     GC = np.einsum("kj,kjn->kn", G, C[:N])
@@ -126,8 +140,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
 
 
-def _reference(plant, controller, trial, Z, rel_step):
-    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l."""
+def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: float = 1e-6,
+                     parameters=None, check_stiffness: bool = False) -> LiftedMatrices:
+    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed)."""
+    Z = _along(plant, trial, parameters, check_stiffness)
     N = trial.N
     modes = _modes(trial)
     Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
@@ -144,4 +160,33 @@ def _reference(plant, controller, trial, Z, rel_step):
             y = plant.outputs_at(z, 0.0, trial.t[k + 1])
             d = (y - Y[k + 1]) / du
             M["x"][k, l], M["p"][k, l] = d
-    return M
+    return LiftedMatrices(M_x=M["x"], M_p=M["p"])
+
+
+def rk4_sample_sensitivity(plant: Plant, t: float, z: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One RK4 sample and its exact Jacobian w.r.t. ``(z, u)`` from directional derivatives.
+
+    RK4 applied to the variational equation gives the derivative of the
+    RK4 map itself, so this agrees with finite perturbation of
+    :meth:`Plant.rk4_sample` up to the perturbation error.
+    """
+    n = plant.n_states
+    m = plant.integrator.substeps
+    h = plant.T_a / m
+    z = np.array(z, dtype=float)
+    S = np.hstack([np.eye(n), np.zeros((n, 1))])  # dz/d(z0, u)
+    E = np.zeros((1, n + 1)); E[0, n] = 1.0        # du/d(z0, u)
+
+    def stage(ts, zs, Ss):
+        A, B, _ = plant.directional_jacobian(zs, u, ts)
+        return plant.derivatives(zs, u, ts), A @ Ss + np.outer(B, E)
+
+    for i in range(m):
+        ti = t + i * h
+        k1, K1 = stage(ti, z, S)
+        k2, K2 = stage(ti + h / 2, z + h / 2 * k1, S + h / 2 * K1)
+        k3, K3 = stage(ti + h / 2, z + h / 2 * k2, S + h / 2 * K2)
+        k4, K4 = stage(ti + h, z + h * k3, S + h * K3)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        S = S + h / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
+    return z, S[:, :n], S[:, n]

@@ -1,61 +1,52 @@
 """A model-exchange FMU driven sample by sample: the plant of a trial.
 
-Two layers, as in FMPy: :class:`_Fmi` binds the handful of FMI C functions we
-need (for FMI 2.0 and 3.0) and calls them directly through ctypes with
-preallocated buffers (fmpy's Python wrappers allocate on every call, which
-dominates a 1 ms-sample loop); :class:`Plant` is the narrow stepping interface
-everything else uses:
+:class:`Plant` is the narrow stepping interface everything else uses, on
+top of :mod:`ilc.fmi` (what the FMU declares: variables, units,
+capabilities) and :mod:`ilc.instance` (the raw FMI calls):
 
 * ``reset(parameters)``: re-initialise at ``t = 0`` with the given parameters;
 * ``save()`` / ``restore(state)``: the exact plant state;
 * ``step(u)``: hold the input ``u`` over one sample ``T_a`` and integrate;
 * ``measure()``: the mapped outputs ``[x, p]`` now; ``record()``: the extras;
-* ``derivatives(z, u)``, ``jacobian(z, u)``: the model's right-hand side and
-  its Jacobian, used by the linearisation.
+* ``sample(t, z, u)``: the one-sample map from any state, without moving the plant;
+* ``states_along(t, z0, u)``, ``sample_jacobians(...)``: the states of a
+  trial and the per-sample Jacobians the linearisation needs;
+* ``derivatives(z, u)``, ``directional_jacobian(z, u)``: the model's
+  right-hand side and its Jacobian from the FMU's directional derivatives.
 
-Keep it that narrow: a compiled stepping kernel and a worker-process proxy
-will implement the same methods.
+A worker-process proxy (:mod:`ilc.worker`) implements the same methods, and
+the compiled kernel (:mod:`ilc.kernel`) runs the sample loops in C.
 
-Everything crossing this interface is SI.  The FMU's own units are handled
-here: each mapped variable has a ``scale`` with ``SI = FMU * scale``, taken
-from the role mapping, or else from the unit definitions the FMU declares.
+Everything crossing this interface is SI: each mapped variable has a
+``scale`` with ``SI = FMU * scale`` (:class:`ilc.fmi.BoundVariable`).
 
 Integration: ``rk4`` holds the input and takes ``substeps`` classical
 Runge-Kutta steps per sample (deterministic, cheap, and smooth in the initial
 state, which the finite-perturbation linearisation needs); ``cvode`` uses
 fmpy's CVode (BDF), re-initialised at every sample because the input jumps
 there.  The fixed step is checked against the model's stiffness by
-:meth:`Plant.check_stiffness` (see the RK4 trap in the export design note).
+:meth:`Plant.check_stiffness`: RK4 past its stability limit can settle on a
+spurious fixed point while the outputs still look plausible.
 
 Limitations, by design: state events (event indicators) are not located;
-models are expected to be smooth, as ours is.  Time and step events the FMU
-requests after a completed integrator step are handled.
+models are expected to be smooth, as ours is.
 """
 
 from __future__ import annotations
 
 import ctypes
-import difflib
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 
-from ilc.errors import FmuError
+from ilc.errors import FmuError, NonFiniteError
+from ilc.fmi import BoundVariable, FmuDescription, VarSpec, closest_names  # noqa: F401 (re-exported)
+from ilc.instance import FmuInstance
 
 #: real stability interval of classical RK4 on the negative real axis
 RK4_STABILITY = 2.785
-
-
-@dataclass(frozen=True)
-class VarSpec:
-    """An FMU variable bound to a role: ``SI value = FMU value * scale``."""
-
-    name: str
-    scale: float | None = None  # None: from the FMU's unit definition, else 1
 
 
 @dataclass(frozen=True)
@@ -85,153 +76,6 @@ class PlantState:
     t: float
     z: np.ndarray
     fmu_state: object | None = field(default=None, compare=False)
-
-
-def closest_names(name: str, candidates: Sequence[str], n: int = 3) -> list[str]:
-    """The ``n`` names in ``candidates`` closest to ``name`` (for error messages)."""
-    return difflib.get_close_matches(name, list(candidates), n=n, cutoff=0.3)
-
-
-def unknown_variable_message(what: str, name: str, fmu: str, candidates: Sequence[str]) -> str:
-    near = closest_names(name, candidates)
-    hint = f"; closest: {', '.join(near)}" if near else ""
-    return f"{what} {name!r} is not a variable of {fmu}{hint}"
-
-
-def read_model_description(fmu_path: Path):
-    """fmpy's model description, with our errors for missing or non-ME FMUs."""
-    from fmpy import read_model_description as _read
-
-    fmu_path = Path(fmu_path)
-    if not fmu_path.exists():
-        raise FmuError(f"{fmu_path}: no such FMU file")
-    try:
-        md = _read(str(fmu_path), validate=False)
-    except Exception as exc:  # fmpy raises plain exceptions for broken zips/XML
-        raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
-    if md.modelExchange is None:
-        kinds = [k for k in ("coSimulation", "scheduledExecution") if getattr(md, k, None)]
-        raise FmuError(
-            f"{fmu_path}: the FMU offers no model exchange (only {', '.join(kinds) or 'nothing'}); "
-            "the workbench integrates the model itself at the controller's sample time, "
-            "so it needs a model-exchange FMU: re-export it with model exchange enabled"
-        )
-    return md
-
-
-def _unit_scale(md, variable) -> float:
-    """Factor from the variable's declared unit to SI, or 1 if it declares none."""
-    unit = getattr(variable, "unit", None) or (
-        variable.declaredType.unit if getattr(variable, "declaredType", None) else None
-    )
-    if not unit:
-        return 1.0
-    for u in md.unitDefinitions or []:
-        if u.name == unit and u.baseUnit is not None:
-            if getattr(u.baseUnit, "offset", 0.0):
-                raise FmuError(
-                    f"unit {unit!r} of {variable.name!r} has an offset to SI; "
-                    "map the variable with an explicit unit in the campaign instead"
-                )
-            return float(u.baseUnit.factor)
-    return 1.0
-
-
-def _model_exchange_flags(fmu_path: Path) -> dict[str, bool]:
-    """The boolean capability flags of <ModelExchange>, read from the XML.
-
-    fmpy 0.3.32 does not keep FMI 3.0's ``providesDirectionalDerivatives``
-    (plural), so read the attributes ourselves, for both versions.
-    """
-    import zipfile
-    import xml.etree.ElementTree as ET
-
-    with zipfile.ZipFile(fmu_path) as z:
-        root = ET.fromstring(z.read("modelDescription.xml"))
-    me = root.find("ModelExchange")
-    if me is None:
-        return {}
-    return {k: v in ("true", "1") for k, v in me.attrib.items() if v in ("true", "false", "1", "0")}
-
-
-class _Fmi:
-    """The FMI functions the plant needs, bound once, called with raw ctypes.
-
-    ``fmu`` is fmpy's FMU2Model/FMU3Model (it loads the library and keeps the
-    ctypes prototypes); we call ``fmu._functions[...]`` directly and check the
-    status ourselves, so the hot loop allocates nothing.
-    """
-
-    def __init__(self, fmu, version: str, n: int):
-        self.fmu = fmu
-        self.v3 = version.startswith("3")
-        f = fmu._functions
-        p = "fmi3" if self.v3 else "fmi2"
-        self._set_time = f[p + "SetTime"]
-        self._set_x = f[p + "SetContinuousStates"]
-        self._get_x = f[p + "GetContinuousStates"]
-        self._get_dx = f[p + ("GetContinuousStateDerivatives" if self.v3 else "GetDerivatives")]
-        self._get_nom = f[p + "GetNominalsOfContinuousStates"]
-        self._set_real = f[p + ("SetFloat64" if self.v3 else "SetReal")]
-        self._get_real = f[p + ("GetFloat64" if self.v3 else "GetReal")]
-        self._dirder = f.get(p + "GetDirectionalDerivative")
-        self.inst = fmu.component
-        self.n = n
-        self.xbuf = (ctypes.c_double * max(n, 1))()
-        self.dxbuf = (ctypes.c_double * max(n, 1))()
-        self.xview = np.ctypeslib.as_array(self.xbuf)[:n]
-        self.dxview = np.ctypeslib.as_array(self.dxbuf)[:n]
-        self.vr_t = ctypes.c_uint32 if self.v3 else ctypes.c_uint
-        self.one = ctypes.c_double()
-        self.onevr = self.vr_t()
-
-    def _check(self, status: int, what: str):
-        if status > 1:  # 0 OK, 1 warning; discard/error/fatal are failures
-            raise FmuError(f"{what} failed with FMI status {status}")
-
-    def set_time(self, t: float):
-        self._check(self._set_time(self.inst, ctypes.c_double(t)), "SetTime")
-
-    def set_states(self, z: np.ndarray):
-        self.xview[:] = z
-        self._check(self._set_x(self.inst, self.xbuf, self.n), "SetContinuousStates")
-
-    def get_states(self) -> np.ndarray:
-        self._check(self._get_x(self.inst, self.xbuf, self.n), "GetContinuousStates")
-        return self.xview.copy()
-
-    def derivatives(self) -> np.ndarray:
-        self._check(self._get_dx(self.inst, self.dxbuf, self.n), "GetDerivatives")
-        return self.dxview.copy()
-
-    def nominals(self) -> np.ndarray:
-        self._check(self._get_nom(self.inst, self.xbuf, self.n), "GetNominalsOfContinuousStates")
-        return self.xview.copy()
-
-    def set_real(self, vr: int, value: float):
-        self.onevr.value = vr
-        self.one.value = value
-        self._check(self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one), 1)
-                    if self.v3 else
-                    self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one)),
-                    f"Set real (vr {vr})")
-
-    def get_reals(self, vrs, out) -> None:
-        """Fill the ctypes double array ``out`` with the values of ``vrs`` (a ctypes uint array)."""
-        n = len(vrs)
-        status = (self._get_real(self.inst, vrs, n, out, n) if self.v3
-                  else self._get_real(self.inst, vrs, n, out))
-        self._check(status, "Get real")
-
-    def directional(self, unknowns, knowns, seed, out) -> None:
-        if self._dirder is None:
-            raise FmuError("the FMU does not provide directional derivatives")
-        nu, nk = len(unknowns), len(knowns)
-        if self.v3:
-            status = self._dirder(self.inst, unknowns, nu, knowns, nk, seed, nk, out, nu)
-        else:
-            status = self._dirder(self.inst, unknowns, nu, knowns, nk, seed, out)
-        self._check(status, "GetDirectionalDerivative")
 
 
 class Plant:
@@ -264,107 +108,42 @@ class Plant:
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
         self._integrator = integrator
-        md = read_model_description(self.fmu_path)
-        self.model_description = md
-        self.fmi_version = md.fmiVersion
-        self._vars = {v.name: v for v in md.modelVariables}
+        self._fmi = None
+        desc = FmuDescription(self.fmu_path)
+        self.description = desc
+        self.model_description = desc.md
+        self.fmi_version = desc.fmi_version
         missing = [r for r in ("u", "x", "p") if r not in roles]
         if missing:
             raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
-        self.roles = {r: self._bind(f"role {r}", s) for r, s in roles.items()}
+        self.roles: dict[str, BoundVariable] = {
+            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output") for r, s in roles.items()}
         self.record_names = tuple((record or {}).keys())
-        self._record = [self._bind(f"recorded variable {k}", s) for k, s in (record or {}).items()]
-        self.n_states = md.numberOfContinuousStates
-        self.state_names = self._state_names(md)
-        flags = _model_exchange_flags(self.fmu_path)
-        self.provides_directional = flags.get("providesDirectionalDerivatives",
-                                              flags.get("providesDirectionalDerivative", False))
-        self.can_save_fmu_state = flags.get("canGetAndSetFMUState", flags.get("canGetAndSetFMUstate", False))
-        self._unzipdir = tempfile.mkdtemp(prefix="ilc-fmu-")
-        self._fmu = None
-        self._open()
+        self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
+        self.n_states = desc.n_states
+        self.state_names = desc.state_names
+        self.provides_directional = desc.provides_directional
+        self.can_save_fmu_state = desc.can_save_state
+        self._fmi = FmuInstance(desc)
+        vrt = self._fmi.vr_t
+        self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
+        self._meas_buf = (ctypes.c_double * 2)()
+        self._meas_scale = np.array([self.roles["x"].scale, self.roles["p"].scale])
+        nrec = max(len(self._record), 1)
+        self._rec_vrs = (vrt * nrec)(*[r.vr for r in self._record])
+        self._rec_buf = (ctypes.c_double * nrec)()
+        self._rec_scale = np.array([r.scale for r in self._record]) if self._record else np.zeros(0)
         self._kernel = None
         if integrator.method == "rk4" and compiled is not False:
-            self._kernel = self._bind_kernel()
+            from ilc import kernel
+
+            self._kernel = kernel.bind(self)
             if compiled and self._kernel is None:
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
         self._param_vrs: dict[str, tuple[int, float]] = {}
-        self._initialised = False
         self._cvode = None
 
     # -- construction -------------------------------------------------------
-
-    def _bind(self, what: str, spec: VarSpec) -> tuple[int, float, str]:
-        v = self._vars.get(spec.name)
-        if v is None:
-            raise FmuError(unknown_variable_message(what, spec.name, self.fmu_path.name, self._vars))
-        if v.type not in ("Real", "Float64", "Float32"):
-            raise FmuError(f"{what} {spec.name!r} of {self.fmu_path.name} is {v.type}, expected a real")
-        scale = spec.scale if spec.scale is not None else _unit_scale(self.model_description, v)
-        return (v.valueReference, float(scale), spec.name)
-
-    @staticmethod
-    def _state_names(md) -> tuple[str, ...]:
-        names = []
-        for d in md.derivatives:
-            state = d.variable.derivative
-            names.append(state.name if state is not None else d.variable.name)
-        return tuple(names)
-
-    def _open(self):
-        from fmpy import extract
-        from fmpy.fmi2 import FMU2Model
-        from fmpy.fmi3 import FMU3Model
-
-        md = self.model_description
-        extract(str(self.fmu_path), self._unzipdir)
-        common = dict(guid=md.guid, unzipDirectory=self._unzipdir,
-                      modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
-        if md.fmiVersion.startswith("3"):
-            self._fmu = FMU3Model(**common)
-            self._fmu.instantiate()
-        elif md.fmiVersion.startswith("2"):
-            self._fmu = FMU2Model(**common)
-            self._fmu.instantiate()
-        else:
-            raise FmuError(f"{self.fmu_path}: FMI {md.fmiVersion} is not supported (2.0 or 3.0)")
-        self._fmi = _Fmi(self._fmu, md.fmiVersion, self.n_states)
-        vrt = self._fmi.vr_t
-        self._meas_vrs = (vrt * 2)(self.roles["x"][0], self.roles["p"][0])
-        self._meas_buf = (ctypes.c_double * 2)()
-        self._meas_scale = np.array([self.roles["x"][1], self.roles["p"][1]])
-        nrec = max(len(self._record), 1)
-        self._rec_vrs = (vrt * nrec)(*[r[0] for r in self._record])
-        self._rec_buf = (ctypes.c_double * nrec)()
-        self._rec_scale = np.array([r[1] for r in self._record]) if self._record else np.zeros(0)
-
-    def _bind_kernel(self):
-        """Fill kernel.c's plant struct with this FMU's C functions and our buffers."""
-        from ilc import kernel
-
-        lib = kernel.load()
-        if lib is None:
-            return None
-        f, p = self._fmi, kernel.PlantStruct()
-        addr = lambda fn: ctypes.cast(fn, ctypes.c_void_p).value  # noqa: E731
-        p.v3, p.inst = int(f.v3), f.inst
-        p.set_time, p.set_x, p.get_dx = addr(f._set_time), addr(f._set_x), addr(f._get_dx)
-        p.set_real, p.get_real = addr(f._set_real), addr(f._get_real)
-        p.n = self.n_states
-        p.u_vr, p.u_scale = self.roles["u"][0], self.roles["u"][1]
-        p.y_vr[0], p.y_vr[1] = self.roles["x"][0], self.roles["p"][0]
-        p.y_scale[0], p.y_scale[1] = self.roles["x"][1], self.roles["p"][1]
-        self._k_rec_vr = np.array([r[0] for r in self._record] or [0], dtype=np.uintc)
-        self._k_rec_scale = np.array([r[1] for r in self._record] or [1.0])
-        p.nrec = len(self._record)
-        p.rec_vr = self._k_rec_vr.ctypes.data_as(kernel.c_uint_p)
-        p.rec_scale = kernel.ptr(self._k_rec_scale)
-        p.substeps, p.T_a = self.integrator.substeps, self.T_a
-        self._k_work = np.zeros(6 * max(self.n_states, 1))
-        p.work = kernel.ptr(self._k_work)
-        self._k_struct = p
-        self._k_ref = ctypes.byref(p)
-        return lib
 
     @property
     def integrator(self) -> Integrator:
@@ -377,16 +156,9 @@ class Plant:
         return self._kernel is not None
 
     def close(self):
-        if getattr(self, "_fmu", None) is not None:
-            try:
-                if self._initialised:
-                    self._fmu.terminate()
-                self._fmu.freeInstance()
-            except Exception:  # already broken: freeing is best effort
-                pass
-            self._fmu = None
-        if getattr(self, "_unzipdir", None):
-            shutil.rmtree(self._unzipdir, ignore_errors=True)
+        if getattr(self, "_fmi", None) is not None:
+            self._fmi.close()
+            self._fmi = None
 
     def __enter__(self):
         return self
@@ -400,65 +172,32 @@ class Plant:
     # -- lifecycle ----------------------------------------------------------
 
     def parameter_names(self) -> list[str]:
-        return [v.name for v in self.model_description.modelVariables if v.causality == "parameter"]
+        return self.description.parameter_names
 
     def reset(self, parameters: Mapping[str, float] | None = None) -> PlantState:
         """Re-initialise at ``t = 0`` with ``parameters`` (SI, by FMU name) set first."""
-        fmu = self._fmu
-        if self._initialised:
-            fmu.reset()
-        self._initialised = False
         params = dict(parameters or {})
-        for name, value in params.items():
-            vr, scale = self._parameter(name)
-            self._fmi.set_real(vr, float(value) / scale)
-        if self._fmi.v3:
-            fmu.enterInitializationMode(startTime=0.0)
-            fmu.exitInitializationMode()
-            self._event_iteration()
-            fmu.enterContinuousTimeMode()
-        else:
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-            fmu.exitInitializationMode()
-            self._event_iteration()
-            fmu.enterContinuousTimeMode()
-        self._initialised = True
+
+        def set_parameters():
+            for name, value in params.items():
+                vr, scale = self._parameter(name)
+                self._fmi.set_real(vr, float(value) / scale)
+
+        self._fmi.initialise(set_parameters)
         self._t, self._k = 0.0, 0
         self._u_last = 0.0
         self._z = self._fmi.get_states()
         self._cvode = None
         if not np.all(np.isfinite(self._z)):
-            raise FmuError(f"{self.fmu_path.name}: the initial state is not finite: {self._z}")
+            raise NonFiniteError(f"{self.fmu_path.name}: the initial state is not finite: {self._z}")
         return self.save()
 
     def _parameter(self, name: str) -> tuple[int, float]:
         hit = self._param_vrs.get(name)
         if hit is None:
-            v = self._vars.get(name)
-            if v is None:
-                raise FmuError(unknown_variable_message("parameter", name, self.fmu_path.name,
-                                                        self.parameter_names()))
-            if v.causality not in ("parameter", "input") and v.variability not in ("tunable", "fixed"):
-                raise FmuError(f"{name!r} of {self.fmu_path.name} is a {v.causality} "
-                               f"{v.variability} variable, not a parameter")
-            hit = (v.valueReference, _unit_scale(self.model_description, v))
-            self._param_vrs[name] = hit
+            b = self.description.bind("parameter", VarSpec(name), "parameter")
+            hit = self._param_vrs[name] = (b.vr, b.scale)
         return hit
-
-    def _event_iteration(self):
-        fmu = self._fmu
-        if self._fmi.v3:
-            for _ in range(100):
-                r = fmu.updateDiscreteStates()
-                if not r[0]:  # discreteStatesNeedUpdate
-                    return
-        else:
-            for _ in range(100):
-                # fmpy's FMU2Model returns the fmi2EventInfo fields as a tuple
-                if not fmu.newDiscreteStates()[0]:
-                    return
-        raise FmuError(f"{self.fmu_path.name}: event iteration did not converge in 100 passes")
 
     # -- state ----------------------------------------------------------------
 
@@ -472,17 +211,12 @@ class Plant:
 
     def save(self, full: bool = False) -> PlantState:
         """The current state; ``full`` also snapshots the FMU if it can."""
-        snap = None
-        if full and self.can_save_fmu_state:
-            snap = self._fmu.getFMUState() if self._fmi.v3 else self._fmu.getFMUstate()
+        snap = self._fmi.get_fmu_state() if full and self.can_save_fmu_state else None
         return PlantState(self._t, self._z.copy(), snap)
 
     def restore(self, state: PlantState) -> None:
         if state.fmu_state is not None:
-            if self._fmi.v3:
-                self._fmu.setFMUState(state.fmu_state)
-            else:
-                self._fmu.setFMUstate(state.fmu_state)
+            self._fmi.set_fmu_state(state.fmu_state)
         self._t = float(state.t)
         self._k = int(round(self._t / self.T_a))
         self._z = np.array(state.z, dtype=float)
@@ -494,7 +228,7 @@ class Plant:
         f = self._fmi
         f.set_time(t)
         f.set_states(z)
-        f.set_real(self.roles["u"][0], u / self.roles["u"][1])
+        f.set_real(self.roles["u"].vr, u / self.roles["u"].scale)
 
     def derivatives(self, z: np.ndarray, u: float, t: float | None = None) -> np.ndarray:
         """dz/dt of the model at state ``z`` and input ``u`` (SI)."""
@@ -511,7 +245,7 @@ class Plant:
         """``[x, p]`` (SI) at the current state."""
         return self.outputs_at(self._z, self._u_last)
 
-    def nominals(self) -> np.ndarray:
+    def state_nominals(self) -> np.ndarray:
         """The FMU's nominal magnitudes of the continuous states (1 where it gives none)."""
         try:
             return np.abs(self._fmi.nominals())
@@ -525,7 +259,7 @@ class Plant:
         self._fmi.get_reals(self._rec_vrs, self._rec_buf)
         return np.array(self._rec_buf[: len(self._record)]) * self._rec_scale
 
-    def jacobian(self, z: np.ndarray, u: float, t: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def directional_jacobian(self, z: np.ndarray, u: float, t: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(df/dz, df/du, dy/dz)`` from the FMU's directional derivatives (SI)."""
         if not self.provides_directional:
             raise FmuError(f"{self.fmu_path.name} does not provide directional derivatives")
@@ -535,8 +269,8 @@ class Plant:
         vrt = self._fmi.vr_t
         state_vrs = [d.variable.derivative.valueReference for d in md.derivatives]
         der_vrs = [d.variable.valueReference for d in md.derivatives]
-        knowns = (vrt * (n + 1))(*state_vrs, self.roles["u"][0])
-        unknowns = (vrt * (n + 2))(*der_vrs, self.roles["x"][0], self.roles["p"][0])
+        knowns = (vrt * (n + 1))(*state_vrs, self.roles["u"].vr)
+        unknowns = (vrt * (n + 2))(*der_vrs, self.roles["x"].vr, self.roles["p"].vr)
         out = (ctypes.c_double * (n + 2))()
         J = np.empty((n + 2, n + 1))
         for i in range(n + 1):
@@ -544,7 +278,7 @@ class Plant:
             seed[i] = 1.0
             self._fmi.directional(unknowns, knowns, seed, out)
             J[:, i] = out[:]
-        u_scale = self.roles["u"][1]
+        u_scale = self.roles["u"].scale
         J[:, n] /= u_scale
         J[n:, :] *= self._meas_scale[:, None]
         return J[:n, :n], J[:n, n], J[n:, :n]
@@ -562,7 +296,7 @@ class Plant:
         self._k += 1
         self._t = self._k * self.T_a
         if not np.all(np.isfinite(self._z)):
-            raise FmuError(f"state not finite after the sample ending at t = {self._t:.6g} s")
+            raise NonFiniteError(f"state not finite after the sample ending at t = {self._t:.6g} s")
 
     def rk4_sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
         """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held."""
@@ -571,14 +305,14 @@ class Plant:
 
             z0 = np.ascontiguousarray(z, dtype=float)
             out = np.empty(self.n_states)
-            status = self._kernel.ilc_rk4_sample(self._k_ref, t, ptr(z0), u, ptr(out))
+            status = self._kernel.lib.ilc_rk4_sample(self._kernel.ref, t, ptr(z0), u, ptr(out))
             if status == 1:
                 raise FmuError(f"an FMI call failed in the sample starting at t = {t:.6g} s")
             return out  # a non-finite state is reported by the caller
         m = self.integrator.substeps
         h = self.T_a / m
         f = self._fmi
-        uvr, us = self.roles["u"][0], self.roles["u"][1]
+        uvr, us = self.roles["u"].vr, self.roles["u"].scale
         f.set_real(uvr, u / us)
         z = np.array(z, dtype=float)
         for i in range(m):
@@ -590,39 +324,11 @@ class Plant:
             z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return z
 
-    def rk4_sample_sensitivity(self, t: float, z: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One RK4 sample and its exact Jacobian w.r.t. ``(z, u)`` from directional derivatives.
-
-        RK4 applied to the variational equation gives the derivative of the
-        RK4 map itself, so this agrees with finite perturbation of
-        :meth:`rk4_sample` up to the perturbation error.
-        """
-        n = self.n_states
-        m = self.integrator.substeps
-        h = self.T_a / m
-        z = np.array(z, dtype=float)
-        S = np.hstack([np.eye(n), np.zeros((n, 1))])  # dz/d(z0, u)
-        E = np.zeros((1, n + 1)); E[0, n] = 1.0        # du/d(z0, u)
-
-        def stage(ts, zs, Ss):
-            A, B, _ = self.jacobian(zs, u, ts)
-            return self.derivatives(zs, u, ts), A @ Ss + np.outer(B, E)
-
-        for i in range(m):
-            ti = t + i * h
-            k1, K1 = stage(ti, z, S)
-            k2, K2 = stage(ti + h / 2, z + h / 2 * k1, S + h / 2 * K1)
-            k3, K3 = stage(ti + h / 2, z + h / 2 * k2, S + h / 2 * K2)
-            k4, K4 = stage(ti + h, z + h * k3, S + h * K3)
-            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            S = S + h / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
-        return z, S[:, :n], S[:, n]
-
     def _cvode_sample(self, u: float) -> np.ndarray:
         from fmpy.sundials import CVodeSolver
 
         f = self._fmi
-        f.set_real(self.roles["u"][0], u / self.roles["u"][1])
+        f.set_real(self.roles["u"].vr, u / self.roles["u"].scale)
         f.set_time(self._t)
         f.set_states(self._z)
         n = self.n_states
@@ -655,7 +361,7 @@ class Plant:
 
             Fz, Fu, scratch = np.empty((n, n)), np.empty(n), np.empty(2 * n)
             z0, d = np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(dz, dtype=float)
-            status = self._kernel.ilc_sample_jacobian(self._k_ref, t, ptr(z0), u, ptr(d), du,
+            status = self._kernel.lib.ilc_sample_jacobian(self._kernel.ref, t, ptr(z0), u, ptr(d), du,
                                                        int(central), ptr(Fz), ptr(Fu), ptr(scratch))
             if status:
                 raise FmuError(f"perturbed sample at t = {t:.6g} s failed (status {status})")
@@ -674,7 +380,7 @@ class Plant:
             Fu = (self.sample(t, z, u + du) - f0) / du
         return Fz, Fu
 
-    def nominal(self, t: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def states_along(self, t: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """States ``z_0..z_N`` (N+1, n) of the sample map driven by ``u`` from ``z0``.
 
         Leaves the plant at the last of them, with either implementation.
@@ -685,7 +391,7 @@ class Plant:
             from ilc.kernel import ptr
 
             tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
-            status = self._kernel.ilc_nominal(self._k_ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
             if status:
                 raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
             self.restore(PlantState(float(t[N]), Z[N]))
@@ -697,7 +403,7 @@ class Plant:
             Z[k + 1] = self._z
         return Z
 
-    def jacobians(self, t, Z, u, dz, du: float, central: bool = False):
+    def sample_jacobians(self, t, Z, u, dz, du: float, central: bool = False):
         """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``.
 
         Finite differences of sizes ``dz``, ``du`` (forward or central) of the
@@ -711,7 +417,7 @@ class Plant:
 
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
-            status = self._kernel.ilc_jacobians(self._k_ref, N, *[ptr(a) for a in args], du, int(central),
+            status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
                                                 ptr(A), ptr(B), ptr(C), ptr(scratch))
             if status:
                 raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
@@ -755,8 +461,8 @@ class Plant:
         nz = None if noise is None else np.ascontiguousarray(noise, dtype=float)
         z = np.ascontiguousarray(self._z, dtype=float).copy()
         ks, ke = ctypes.c_long(), ctypes.c_long()
-        status = self._kernel.ilc_trial(
-            self._k_ref, ctypes.byref(c), N, *[kernel.ptr(a) for a in args],
+        status = self._kernel.lib.ilc_trial(
+            self._kernel.ref, ctypes.byref(c), N, *[kernel.ptr(a) for a in args],
             kernel.ptr(nz) if nz is not None else None,
             -1 if force_switch is None else int(force_switch), kernel.ptr(z),
             kernel.ptr(out["x"]), kernel.ptr(out["p"]), kernel.ptr(out["x_true"]), kernel.ptr(out["p_true"]),

@@ -14,7 +14,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ilc.errors import FmuError
+from ilc.errors import FmuError, NonFiniteError
 
 #: how a trial ended
 OK, INTEGRATION_FAILED, NOT_FINITE = "ok", "integration_failed", "not_finite"
@@ -158,7 +158,7 @@ def _python_loop(plant, controller, t, w_x, w_p, u_ff, eps, force_switch):
         try:
             plant.step(u[k])
         except FmuError as exc:
-            nonfinite = "not finite" in str(exc)
+            nonfinite = isinstance(exc, NonFiniteError)
             status, k_end = (NOT_FINITE if nonfinite else INTEGRATION_FAILED), k
             message = (f"the state or the outputs became non-finite in sample {k} "
                        f"(t = {t[k]:.4f} s to {t[k] + plant.T_a:.4f} s)" if nonfinite else

@@ -20,7 +20,7 @@ import multiprocessing as mp
 import signal
 from typing import Any
 
-from ilc.errors import FmuError
+from ilc.errors import FmuError, FmuTimeoutError, NonFiniteError
 
 #: attributes read once from the worker's plant after it starts
 _STATIC = ("fmu_path", "T_a", "integrator", "n_states", "state_names", "record_names", "compiled",
@@ -91,8 +91,9 @@ class IsolatedPlant:
         if reply[0] == "ok":
             return reply[1]
         kind, message = reply[1], reply[2]
-        if kind == "FmuError":
-            raise FmuError(message)
+        typed = {cls.__name__: cls for cls in (FmuError, NonFiniteError, FmuTimeoutError)}
+        if kind in typed:
+            raise typed[kind](message)
         raise FmuError(f"{kind} in the plant worker while {what}: {message}")
 
     def _call(self, name: str, *args, **kwargs) -> Any:
@@ -122,8 +123,8 @@ class IsolatedPlant:
     def record(self):
         return self._call("record")
 
-    def nominals(self):
-        return self._call("nominals")
+    def state_nominals(self):
+        return self._call("state_nominals")
 
     @property
     def z(self):
@@ -142,20 +143,17 @@ class IsolatedPlant:
     def derivatives(self, z, u, t=None):
         return self._call("derivatives", z, u, t)
 
-    def jacobian(self, z, u, t=None):
-        return self._call("jacobian", z, u, t)
+    def directional_jacobian(self, z, u, t=None):
+        return self._call("directional_jacobian", z, u, t)
 
     def sample_jacobian(self, t, z, u, dz, du, central=False):
         return self._call("sample_jacobian", t, z, u, dz, du, central)
 
-    def rk4_sample_sensitivity(self, t, z, u):
-        return self._call("rk4_sample_sensitivity", t, z, u)
+    def states_along(self, t, z0, u):
+        return self._call("states_along", t, z0, u)
 
-    def nominal(self, t, z0, u):
-        return self._call("nominal", t, z0, u)
-
-    def jacobians(self, t, Z, u, dz, du, central=False):
-        return self._call("jacobians", t, Z, u, dz, du, central)
+    def sample_jacobians(self, t, Z, u, dz, du, central=False):
+        return self._call("sample_jacobians", t, Z, u, dz, du, central)
 
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None):
         return self._call("closed_loop", controller, t, w_x, w_p, u_ff, noise, force_switch)

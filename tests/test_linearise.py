@@ -13,7 +13,7 @@ from scipy.signal import cont2discrete
 from ilc.campaign import load_campaign
 from ilc.controller import SwitchedController
 from ilc.lifted import TimeVaryingModel, lifted_matrices
-from ilc.linearise import linearise
+from ilc.linearise import lifted_reference, linearise
 from ilc.plant import Plant, VarSpec
 from ilc.reference import references
 from ilc.runner import open_plant
@@ -41,6 +41,14 @@ def msd_loop(msd_fmi3):
     plant.close()
 
 
+def _lifted(plant, ctl, trial, method, central, **kw):
+    """``{"x": M_x, "p": M_p}`` from any of the three methods."""
+    if method == "reference":
+        m = lifted_reference(plant, ctl, trial, **kw)
+        return {"x": m.M_x, "p": m.M_p}
+    return lifted_matrices(linearise(plant, ctl, trial, method=method, central=central, **kw))
+
+
 # Linear plant: differences have no truncation error, only rounding, eps/rel_step
 # ~ 1e-10 per one-step Jacobian, grown to ~3e-8 (measured) through 120 products;
 # directional derivatives differentiate the RK4 map exactly, which differs from the
@@ -50,8 +58,7 @@ def msd_loop(msd_fmi3):
     ("fast", False, 1e-7), ("fast", True, 1e-7), ("directional", False, 1e-10), ("reference", False, 1e-6)])
 def test_closed_loop_lifted_matrices_are_exact(msd_loop, method, central, tol):
     plant, ctl, trial, exact = msd_loop
-    lin = linearise(plant, ctl, trial, method=method, central=central)
-    M = lin if method == "reference" else lifted_matrices(lin)
+    M = _lifted(plant, ctl, trial, method, central)
     for y in ("x", "p"):
         scale = np.abs(exact[y]).max()
         np.testing.assert_allclose(M[y], exact[y], rtol=0, atol=tol * scale)
@@ -70,9 +77,8 @@ def test_injection_unit_methods_agree(injection_fmu):
         trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.full(ref.N, 3.0), c.plant.parameters)
         got = {}
         for method, central in (("fast", False), ("fast", True), ("directional", False), ("reference", False)):
-            lin = linearise(plant, ctl, trial, method=method, central=central, parameters=c.plant.parameters,
-                            check_stiffness=method == "fast" and not central)
-            got[(method, central)] = lin if method == "reference" else lifted_matrices(lin)
+            got[(method, central)] = _lifted(plant, ctl, trial, method, central, parameters=c.plant.parameters,
+                                             check_stiffness=method == "fast" and not central)
     base = got[("directional", False)]
     for key, M in got.items():
         for y in ("x", "p"):

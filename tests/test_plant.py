@@ -96,14 +96,14 @@ def test_directional_derivatives_give_A_B_C(msd_fmi3, linear_fmi2_fmu):
     params = linear_start_values(A3, [0.0, 2.0], [[1.0, 0.0], [0.0, 1.0]])
     with fmi2_plant(linear_fmi2_fmu(n=2, q=2)) as p2:
         p2.reset(params)
-        Az, Bu, Cz = p2.jacobian(np.array([0.3, -0.1]), 0.7)
+        Az, Bu, Cz = p2.directional_jacobian(np.array([0.3, -0.1]), 0.7)
         np.testing.assert_allclose(Az, A3, atol=1e-14)
         np.testing.assert_allclose(Bu, [0.0, 2.0], atol=1e-14)
         np.testing.assert_allclose(Cz, np.eye(2), atol=1e-14)
     with fmi3_plant(msd_fmi3) as p3:
         p3.reset()
         assert p3.provides_directional   # read from the XML: fmpy drops FMI 3's attribute
-        Az, Bu, Cz = p3.jacobian(np.array([0.3, -0.1]), 0.7)
+        Az, Bu, Cz = p3.directional_jacobian(np.array([0.3, -0.1]), 0.7)
         np.testing.assert_allclose(Az, A, atol=1e-12)
         np.testing.assert_allclose(Bu, B, atol=1e-12)
         np.testing.assert_allclose(Cz, np.eye(2), atol=1e-12)
@@ -120,10 +120,10 @@ def test_role_scale_converts_fmu_units_to_si(linear_fmi2_fmu):
 
 
 def test_unknown_variable_names_the_closest(msd_fmi3):
-    with pytest.raises(FmuError, match=r"role x 'xx' is not a variable of MassSpringDamper.fmu; closest: x"):
+    with pytest.raises(FmuError, match=r"role x: expected a variable of MassSpringDamper.fmu, found 'xx', which it does not have; closest: x"):
         Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("xx"), "p": VarSpec("v")}, T_A)
     with fmi3_plant(msd_fmi3) as plant:
-        with pytest.raises(FmuError, match=r"parameter 'mass' is not a variable .*closest: m"):
+        with pytest.raises(FmuError, match=r"parameter: expected a parameter of MassSpringDamper.fmu, found 'mass'.*closest: m"):
             plant.reset({"mass": 3.0})
 
 

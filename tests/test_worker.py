@@ -43,7 +43,7 @@ def test_a_crashing_fmu_ends_the_trial_and_the_worker_restarts(linear_fmi2_fmu):
 
 
 def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
-    with pytest.raises(FmuError, match="role x 'nope' is not a variable"):
+    with pytest.raises(FmuError, match="role x: expected a variable of .*found 'nope'"):
         IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope")}, T_A)
 
 

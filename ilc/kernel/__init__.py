@@ -113,6 +113,44 @@ def load():
     return lib
 
 
+class Binding:
+    """A plant bound to the kernel: the library and the filled ``ilc_plant`` struct.
+
+    Holds the numpy buffers the struct points into, so they live as long as it.
+    """
+
+    def __init__(self, lib, plant):
+        import numpy as np
+
+        f, p = plant._fmi, PlantStruct()
+        addr = lambda fn: ctypes.cast(fn, ctypes.c_void_p).value  # noqa: E731
+        p.v3, p.inst = int(f.v3), f.inst
+        p.set_time, p.set_x, p.get_dx = addr(f._set_time), addr(f._set_x), addr(f._get_dx)
+        p.set_real, p.get_real = addr(f._set_real), addr(f._get_real)
+        p.n = plant.n_states
+        u, x, pr = plant.roles["u"], plant.roles["x"], plant.roles["p"]
+        p.u_vr, p.u_scale = u.vr, u.scale
+        p.y_vr[0], p.y_vr[1] = x.vr, pr.vr
+        p.y_scale[0], p.y_scale[1] = x.scale, pr.scale
+        self._rec_vr = np.array([r.vr for r in plant._record] or [0], dtype=np.uintc)
+        self._rec_scale = np.array([r.scale for r in plant._record] or [1.0])
+        p.nrec = len(plant._record)
+        p.rec_vr = self._rec_vr.ctypes.data_as(c_uint_p)
+        p.rec_scale = ptr(self._rec_scale)
+        p.substeps, p.T_a = plant.integrator.substeps, plant.T_a
+        self._work = np.zeros(6 * max(plant.n_states, 1))
+        p.work = ptr(self._work)
+        self.lib = lib
+        self.struct = p
+        self.ref = ctypes.byref(p)
+
+
+def bind(plant) -> Binding | None:
+    """Fill kernel.c's plant struct with ``plant``'s FMU functions and buffers; None without a compiler."""
+    lib = load()
+    return None if lib is None else Binding(lib, plant)
+
+
 def ptr(a) -> c_double_p:
     """A double pointer to a C-contiguous float64 numpy array (the caller keeps it alive)."""
     return a.ctypes.data_as(c_double_p)
