@@ -1,6 +1,10 @@
 """ilc: norm-optimal iterative learning control of injection-moulding machines.
 
-Conventions used throughout (see docs in each module, and CONVENTIONS below):
+The Python API (see :mod:`ilc.api`): ``ilc.run``, ``ilc.validate``,
+``ilc.load_campaign``, ``ilc.open_run``; the result types ``RunResult`` and
+``TrialResult``; the figures ``figure_tracking``, ``figure_sse``, ...
+
+Conventions used throughout:
 
 * Sample index ``k``, trial (cycle) index ``j``; sample time ``T_a``.
 * Signals have time on axis 0.
@@ -16,3 +20,22 @@ Conventions used throughout (see docs in each module, and CONVENTIONS below):
 """
 
 __version__ = "0.1.0"
+
+#: public name -> the module that defines it (imported on first use, so that
+#: ``import ilc`` stays cheap and the exporter can import ``ilc.errors`` alone)
+_PUBLIC = {
+    "run": "ilc.api", "validate": "ilc.api", "open_run": "ilc.api", "load_campaign": "ilc.api",
+    "RunResult": "ilc.runner", "TrialResult": "ilc.trial", "Campaign": "ilc.campaign",
+    "figure_tracking": "ilc.plots", "figure_transition": "ilc.plots", "figure_sse": "ilc.plots",
+    "figure_feedforward": "ilc.plots",
+}
+
+__all__ = ["__version__", *_PUBLIC]
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        import importlib
+
+        return getattr(importlib.import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'ilc' has no attribute {name!r}")

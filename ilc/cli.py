@@ -14,7 +14,7 @@ import click
 
 from ilc.errors import IlcError
 
-from ilc.campaign import DEFAULT_FMU, DEFAULT_MODEL, DEFAULT_PACKAGE
+from ilc.paths import DEFAULT_FMU, DEFAULT_MODEL, DEFAULT_PACKAGE
 
 
 def _errors(fn):
@@ -115,18 +115,51 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
       ilc run campaigns/frozen_sprue.yaml --cycles 60
       ilc run --resume runs/paper/20261213-101500
     """
-    from ilc.runner import resume as resume_run, run_campaign_file
+    from rich.console import Console
+
+    from ilc.report import write_report
+    from ilc.runner import create_store, prepare, progress_line, resume as resume_run, run_campaign
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
+    console = Console(stderr=True, highlight=False, quiet=quiet, soft_wrap=True)
     if resume_dir is not None:
-        result = resume_run(resume_dir, cycles=cycles, progress=not quiet)
+        console.print(f"resuming {resume_dir}")
+        result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
+            progress_line(row, cycles or row["cycle"])))
     else:
-        result = run_campaign_file(campaign, out=out, cycles=cycles, progress=not quiet)
-    click.echo(f"report: {result.report_html}")
+        c = prepare(campaign, overrides={"ilc": {"cycles": cycles}} if cycles else None)
+        result = run_campaign(c, create_store(c, out),
+                              on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)))
+    if result.stopped:
+        console.print(f"[red]{result.stopped}[/red]")
+    md, html = write_report(result.store)
+    _print_summary(console, result)
+    click.echo(f"report: {html}")
     if result.stopped:  # diverged or a trial failed: the report shows what was computed
         click.secho(f"error: {result.stopped}", fg="red", err=True)
         sys.exit(1)
+
+
+def _print_summary(console, result) -> None:
+    """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
+    import numpy as np
+
+    from ilc.metrics import first_within_tolerance, fit_rate
+
+    df = result.summary
+    if not len(df):
+        return
+    last = df.iloc[-1]
+    console.print(f"\n{result.store.name}: {len(df)} cycles; last: J_ex {last.J_ex:.4g}, J_ep {last.J_ep:.4g}, "
+                  f"e_x_max {last.e_x_max:.4f} mm, e_p_max {last.e_p_max:.4f} bar")
+    reached = first_within_tolerance(df)
+    console.print(f"within 0.1 mm and 1 bar from cycle: {reached if reached else 'not reached'}")
+    for col in ("J_ex", "J_ep"):
+        J = df[col].to_numpy(dtype=float)
+        if np.isfinite(J).sum() >= 3:
+            rate, a, b = fit_rate(J)
+            console.print(f"{col}: x{rate:.3f} per cycle (fitted over cycles {a}-{b})")
 
 
 @cli.command()

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ilc.errors import FmuError
+from ilc.paths import display_path
 
 #: causalities that may be set as parameters
 PARAMETER_CAUSALITIES = ("parameter", "structuralParameter")
@@ -122,7 +123,8 @@ class FmuDescription:
 
     @property
     def name(self) -> str:
-        return self.path.name
+        """The FMU as messages show it: relative to the working directory when below it."""
+        return display_path(self.path)
 
     @property
     def fmi_version(self) -> str:

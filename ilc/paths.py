@@ -10,6 +10,7 @@ One place for every path that is not given by the user:
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 #: repository root (the parent of the ``ilc`` package)
@@ -26,3 +27,12 @@ PROJECT_MOULDS = ROOT / "campaigns" / "moulds"
 def runs_dir() -> Path:
     """The default parent of run directories: ``./runs`` of the working directory."""
     return Path.cwd() / "runs"
+
+
+def display_path(path: Path | str) -> str:
+    """A path as the user would like to read it: relative to the cwd when below it."""
+    try:
+        rel = os.path.relpath(path)
+    except ValueError:
+        return str(path)
+    return str(path) if rel.startswith("..") else rel

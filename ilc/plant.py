@@ -42,7 +42,7 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.fmi import BoundVariable, FmuDescription, VarSpec, closest_names  # noqa: F401 (re-exported)
+from ilc.fmi import BoundVariable, FmuDescription, VarSpec  # noqa: F401 (VarSpec re-exported)
 from ilc.instance import FmuInstance
 
 #: real stability interval of classical RK4 on the negative real axis

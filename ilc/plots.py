@@ -33,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .errors import RunError
+from .metrics import fit_rate
 from .store import RunStore
 from .trial import TrialResult
 from .units import ENG_UNIT, TO_ENG
@@ -44,42 +45,6 @@ DPI = 120
 
 # --------------------------------------------------------------------------
 # learning rate
-
-def fit_rate(J: np.ndarray) -> tuple[float, int, int]:
-    """The per-cycle factor of an exponentially decreasing cost.
-
-    ``J[i]`` is the cost of cycle ``i+1``.  The fit is least squares of
-    ``log J_j = a + j log r`` over the decreasing part: from cycle 2 (cycle 1
-    has no learned feedforward yet) to the first cycle within 2x the minimum,
-    where learning stops.  If that part has fewer than two cycles (a cost
-    that never decreases), it is widened to all cycles from 2 (from 1 if
-    there are only two), so a diverging run shows a rate > 1.  Cycles with a
-    non-finite or non-positive cost are left out of the fit.
-
-    Returns ``(r, first, last)``: ``r = J_{j+1}/J_j`` (NaN if fewer than two
-    usable cycles) and the first and last cycle (1-based, inclusive) of the
-    range used.
-    """
-    J = np.asarray(J, dtype=float)
-    n = len(J)
-    good = np.isfinite(J) & (J > 0)
-    if n == 0 or not good.any():
-        return float("nan"), 1, max(n, 1)
-    first = 2 if n >= 3 else 1
-    j_min = float(np.min(J[good]))
-    within = np.flatnonzero(good & (J <= 2 * j_min) & (np.arange(1, n + 1) >= first))
-    last = int(within[0]) + 1 if within.size else n
-    cycles = np.arange(1, n + 1)
-    use = good & (cycles >= first) & (cycles <= last)
-    if use.sum() < 2:
-        first = 2 if n >= 3 else 1
-        last = n
-        use = good & (cycles >= first)
-    if use.sum() < 2:
-        return float("nan"), first, last
-    slope = np.polyfit(cycles[use].astype(float), np.log(J[use]), 1)[0]
-    return float(np.exp(slope)), first, last
-
 
 # --------------------------------------------------------------------------
 # shared pieces

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .campaign import Campaign, Piecewise, Staircase, Table
-from .errors import CampaignError
 
 #: slack, in samples, when a step time lies on a sample (1.45 s / 1 ms is 1449.9999999999998)
 _ON_SAMPLE = 1e-9
@@ -105,20 +104,3 @@ def _staircase(ref: Staircase, t: np.ndarray, T_a: float) -> np.ndarray:
             w = np.where(k >= np.ceil(step.t / T_a - _ON_SAMPLE), step.value, w)
         previous = step.value
     return w
-
-
-def cost_switch_sample(campaign: Campaign, k_switch_nominal: int | None) -> int:
-    """The sample at which the cost's weights switch phase (eq. 8).
-
-    ``switch.cost: auto`` → ``k_switch_nominal`` (the linearised trial's
-    switch sample); a time → ``round(t / T_a)``.
-    """
-    cost = campaign.switch.cost
-    if cost == "auto":
-        if k_switch_nominal is None:
-            raise CampaignError(campaign.source, [
-                f"switch.cost: expected the linearised trial to reach sp = {campaign.switch.sp / 1e5:g} bar "
-                "(switch.cost is 'auto'), found that it never did; give switch.cost as a time, "
-                "e.g. '1.45 s', or lower switch.sp"])
-        return int(k_switch_nominal)
-    return int(round(cost / campaign.trajectories.T_a))

@@ -23,12 +23,9 @@ import pandas as pd
 
 from . import plots
 from .errors import RunError
+from .metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance, fit_rate
 from .store import RunStore, atomic_write_bytes, atomic_write_text
 from .units import TO_ENG
-
-#: the paper's tracking target (section 5)
-E_X_TOL_MM = 0.1
-E_P_TOL_BAR = 1.0
 
 #: cycles listed in the report's table (those that exist, and the last)
 TABLE_CYCLES = (1, 10, 45)
@@ -120,20 +117,9 @@ def _find_setting(resolved: dict, key: str) -> tuple[str, Any] | None:
     return None
 
 
-def first_within_tolerance(df: pd.DataFrame, e_x_tol: float = E_X_TOL_MM,
-                           e_p_tol: float = E_P_TOL_BAR) -> int | None:
-    """The first cycle with ``e_x_max <= e_x_tol`` (mm) and ``e_p_max <= e_p_tol``
-    (bar), or None.  A missing (NaN) error does not count as within tolerance."""
-    if df.empty or "e_x_max" not in df or "e_p_max" not in df:
-        return None
-    ok = (df["e_x_max"] <= e_x_tol) & (df["e_p_max"] <= e_p_tol)
-    hits = df.loc[ok.fillna(False).astype(bool), "cycle"]
-    return int(hits.iloc[0]) if len(hits) else None
-
-
 def _rate_text(J: np.ndarray) -> tuple[str, str, str]:
     """(rate per cycle, cycles fitted, cycles per decade) for the rates table."""
-    r, first, last = plots.fit_rate(J)
+    r, first, last = fit_rate(J)
     if not np.isfinite(r):
         return "-", "-", "-"
     decade = f"{math.log(0.1) / math.log(r):.3g}" if 0 < r < 1 else "-"

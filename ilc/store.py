@@ -504,6 +504,10 @@ class RunStore:
             raise RunError(f"{path}: cannot read cycle {j}: {exc}") from exc
         return _table_trial(table, path)
 
+    def has_feedforward(self, j: int) -> bool:
+        """Whether the feedforward for cycle ``j`` was stored (it is not after a failed last cycle)."""
+        return j == 1 or self._feedforward_path(j).is_file()
+
     def load_feedforward(self, j: int) -> np.ndarray:
         """The feedforward ``u_ff`` (SI, shape ``(N,)``) used in cycle ``j``.
 
@@ -547,3 +551,66 @@ class RunStore:
     def write_bytes(self, name: str | Path, data: bytes) -> Path:
         """Write ``data`` to ``name`` (relative to the run directory), atomically."""
         return atomic_write_bytes(self._inside(name), data)
+
+
+class MemoryStore:
+    """The :class:`RunStore` interface in memory: a run that writes nothing (``ilc.run(out=None)``).
+
+    Rows, trials and feedforwards are kept as given; :meth:`summary` has the
+    dtypes of :meth:`RunStore.summary`.
+    """
+
+    path = None
+
+    def __init__(self, name: str, resolved: dict | None = None):
+        self._name = name
+        self.resolved = resolved or {"name": name}
+        self.meta: dict = {"campaign": name}
+        self._rows: list[dict] = []
+        self._trials: dict[int, TrialResult] = {}
+        self._feedforward: dict[int, np.ndarray] = {}
+
+    def __repr__(self) -> str:
+        return f"MemoryStore({self._name!r}, {len(self._rows)} cycles)"
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    def completed_cycles(self) -> int:
+        return len(self._rows)
+
+    def summary(self) -> pd.DataFrame:
+        if not self._rows:
+            return pd.DataFrame({c: pd.Series(dtype=float) for c in SUMMARY_COLUMNS})
+        df = pd.DataFrame(self._rows)
+        df["cycle"] = df["cycle"].astype("int64")
+        df["k_switch"] = df["k_switch"].astype("Int64")
+        for c in ("learned", "linearised"):
+            df[c] = df[c].astype("boolean")
+        return df
+
+    def write_cycle(self, j: int, trial: TrialResult, row: Mapping[str, Any],
+                    u_ff_next: np.ndarray | None) -> None:
+        j = _check_cycle_number(j)
+        if j != len(self._rows) + 1:
+            raise RunError(f"{self!r}: cannot store cycle {j}: the next cycle is {len(self._rows) + 1}")
+        self._trials[j] = trial
+        if u_ff_next is not None:
+            self._feedforward[j + 1] = np.array(u_ff_next, dtype=float)
+        self._rows.append({**dict(row), "cycle": j})
+
+    def load_cycle(self, j: int) -> TrialResult:
+        if j not in self._trials:
+            raise RunError(f"{self!r}: cycle {j} is not completed")
+        return self._trials[j]
+
+    def has_feedforward(self, j: int) -> bool:
+        return j == 1 or j in self._feedforward
+
+    def load_feedforward(self, j: int) -> np.ndarray:
+        if j == 1:
+            return self.load_cycle(1).u_ff
+        if j not in self._feedforward:
+            raise RunError(f"{self!r}: no feedforward for cycle {j}")
+        return self._feedforward[j].copy()

@@ -53,6 +53,18 @@ class TrialResult:
     def ok(self) -> bool:
         return self.status == OK
 
+    def to_frame(self):
+        """The trajectories as a DataFrame of ``N+1`` rows (SI): ``k, t, w_x, w_p, x, p, u_ff, u_r, u``
+        and the extras; the inputs are NaN on the last row (``u(k)`` is held over ``[t_k, t_{k+1})``)."""
+        import pandas as pd
+
+        last = np.array([np.nan])
+        cols = {"k": np.arange(self.N + 1), "t": self.t, "w_x": self.w_x, "w_p": self.w_p, "x": self.x, "p": self.p}
+        cols |= {name: np.concatenate([np.asarray(getattr(self, name), float), last])
+                 for name in ("u_ff", "u_r", "u")}
+        cols |= {name: np.asarray(v) for name, v in self.extras.items()}
+        return pd.DataFrame(cols)
+
 
 @dataclass(frozen=True)
 class Noise:

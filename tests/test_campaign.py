@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import yaml
 
-import ilc.campaign as campaign_module
+import ilc.paths as paths_module
 from ilc.campaign import Campaign, describe_schema, load_campaign, validate_campaign
-from ilc.campaign import _display as shown
+from ilc.campaign import display_path as shown
 from ilc.errors import CampaignError
-from ilc.reference import cost_switch_sample, references
+from ilc.reference import references
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGNS = ROOT / "campaigns"
@@ -260,16 +260,6 @@ def test_csv_reference_interpolated_and_carried_in_the_campaign(tmp_path):
     # refs.csv: x 0 -> 2 mm over 0..4 ms, then 2 mm; p 0 -> 40 bar over 0..4 ms, -> 100 bar at 10 ms
     np.testing.assert_allclose(r.w_x * 1e3, [0, 0.5, 1, 1.5, 2, 2, 2, 2, 2, 2, 2], atol=1e-12)
     np.testing.assert_allclose(r.w_p / 1e5, [0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100], atol=1e-9)
-
-
-def test_cost_switch_sample(tmp_path):
-    c = load_campaign(PAPER)
-    assert cost_switch_sample(c, 1432) == 1432
-    timed = load_campaign(PAPER, overrides={"switch": {"cost": "1.45 s"}})
-    assert timed.switch.cost == pytest.approx(1.45)
-    assert cost_switch_sample(timed, 1432) == 1450
-    with pytest.raises(CampaignError, match=r"switch\.cost: .*never"):
-        cost_switch_sample(c, None)
 
 
 # ---------------------------------------------------------------------------
@@ -662,7 +652,7 @@ def test_missing_fmu_files(tmp_path, monkeypatch):
     path = on_paper(tmp_path, "plant: {fmu: nothere.fmu}\n")
     assert validate_campaign(path) == [
         f"{shown(path)}:3: plant.fmu: expected an FMU at {shown(tmp_path / 'nothere.fmu')}, found no file"]
-    monkeypatch.setattr(campaign_module, "DEFAULT_FMU", tmp_path / "fmus" / "InjectionUnit.fmu")
+    monkeypatch.setattr(paths_module, "DEFAULT_FMU", tmp_path / "fmus" / "InjectionUnit.fmu")
     (problem,) = validate_campaign(PAPER)
     assert "paper.yaml:8: plant.fmu: expected the project's FMU at" in problem
     assert "run `ilc build-fmu` (or make fmu) first" in problem

@@ -17,9 +17,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ilc.plots import fit_rate
-from ilc.report import first_within_tolerance
-from ilc.runner import run_campaign_file
+from ilc.api import run
+from ilc.metrics import first_within_tolerance, fit_rate
 from ilc.store import RunStore
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +29,7 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory, injection_fmu):
     out = tmp_path_factory.mktemp("paper") / "run"
-    return run_campaign_file(CAMPAIGNS / "paper.yaml", out=out, cycles=60, progress=False)
+    return run(CAMPAIGNS / "paper.yaml", out=out, cycles=60, report=True)
 
 
 def test_paper_reaches_the_papers_errors_by_cycle_45(paper_run):
@@ -83,8 +82,7 @@ def test_run_directory_has_everything(paper_run):
 
 
 def test_frozen_sprue_recovers_within_15_cycles(tmp_path, injection_fmu):
-    res = run_campaign_file(CAMPAIGNS / "frozen_sprue.yaml", out=tmp_path / "run", cycles=62,
-                            progress=False)
+    res = run(CAMPAIGNS / "frozen_sprue.yaml", out=tmp_path / "run", cycles=62)
     assert not res.stopped
     df = res.summary.set_index("cycle")
     J = df.J_ex + df.J_ep
@@ -96,7 +94,7 @@ def test_frozen_sprue_recovers_within_15_cycles(tmp_path, injection_fmu):
 
 
 def test_machine_converges_above_the_simulations_floor(paper_run, tmp_path, injection_fmu):
-    res = run_campaign_file(CAMPAIGNS / "machine.yaml", out=tmp_path / "run", cycles=60, progress=False)
+    res = run(CAMPAIGNS / "machine.yaml", out=tmp_path / "run", cycles=60)
     assert not res.stopped
     m, s = res.summary, paper_run.summary
     J_m, J_s = (m.J_ex + m.J_ep).to_numpy(), (s.J_ex + s.J_ep).to_numpy()
@@ -113,7 +111,7 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_
     args = ["--cycles", "13"]
     campaign = CAMPAIGNS / "paper.yaml"
     full = tmp_path / "full"
-    run_campaign_file(campaign, out=full, cycles=13, progress=False)
+    run(campaign, out=full, cycles=13)
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(killed),
                              "--quiet", *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -145,7 +143,7 @@ def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
     path.write_text(f"name: diverge\nextends: {CAMPAIGNS / 'paper.yaml'}\n"
                     "model:\n  parameters: {pump.V_g: 10.12 cm^3}\n"
                     "ilc: {eta: 1.0, cycles: 12, relinearise: 0}\n")
-    res = run_campaign_file(path, out=tmp_path / "run", progress=False)
+    res = run(path, out=tmp_path / "run", report=True)
     assert "learning diverged at cycle" in res.stopped and str(tmp_path / "run") in res.stopped
     n = len(res.summary)
     assert 2 <= n < 12
@@ -154,7 +152,7 @@ def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
 
 
 def test_thin_wall_mould_converges_with_the_papers_settings(tmp_path, injection_fmu):
-    res = run_campaign_file(CAMPAIGNS / "thin_wall.yaml", out=tmp_path / "run", cycles=45, progress=False)
+    res = run(CAMPAIGNS / "thin_wall.yaml", out=tmp_path / "run", cycles=45)
     assert not res.stopped
     first = first_within_tolerance(res.summary, e_x_tol=0.1, e_p_tol=1.0)
     assert first is not None and first <= 45, f"first cycle within 0.1 mm / 1 bar: {first}"

@@ -120,10 +120,10 @@ def test_role_scale_converts_fmu_units_to_si(linear_fmi2_fmu):
 
 
 def test_unknown_variable_names_the_closest(msd_fmi3):
-    with pytest.raises(FmuError, match=r"role x: expected a variable of MassSpringDamper.fmu, found 'xx', which it does not have; closest: x"):
+    with pytest.raises(FmuError, match=r"role x: expected a variable of .*MassSpringDamper.fmu, found 'xx', which it does not have; closest: x"):
         Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("xx"), "p": VarSpec("v")}, T_A)
     with fmi3_plant(msd_fmi3) as plant:
-        with pytest.raises(FmuError, match=r"parameter: expected a parameter of MassSpringDamper.fmu, found 'mass'.*closest: m"):
+        with pytest.raises(FmuError, match=r"parameter: expected a parameter of .*MassSpringDamper.fmu, found 'mass'.*closest: m"):
             plant.reset({"mass": 3.0})
 
 

@@ -1,4 +1,4 @@
-"""ilc.plots: the learning-rate fit and the figures, on a synthetic run (no FMU)."""
+"""ilc.plots: the figures, on a synthetic run (no FMU)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import pytest
 
 from ilc import plots
 from ilc.errors import RunError
-from ilc.plots import fit_rate
 from ilc.units import BAR, MM
 from .test_store import RATE, synthetic_run, synthetic_trial
 
@@ -25,41 +24,6 @@ def png_size(path) -> tuple[int, int]:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     return synthetic_run(tmp_path_factory.mktemp("runs"), cycles=50)
-
-
-# -- fit_rate ---------------------------------------------------------------
-
-@pytest.mark.parametrize("r", [0.6, 0.8, 0.97])
-def test_fit_rate_exact_geometric(r):
-    J = 3.0 * r ** np.arange(60)
-    rate, first, last = fit_rate(J)
-    # the fit of exact log-linear data is exact up to rounding of 60 logs
-    assert rate == pytest.approx(r, abs=1e-12)
-    assert first == 2
-    # the first cycle with J <= 2 J_min: r**(j-60) <= 2
-    assert last == 60 - int(np.floor(np.log(2) / np.log(1 / r)))
-
-
-def test_fit_rate_stops_at_the_floor():
-    """Learning reaches a floor (noise): only the decreasing part is fitted."""
-    J = np.concatenate([10.0 * 0.7 ** np.arange(20), np.full(30, 10.0 * 0.7 ** 19)])
-    J[25] *= 1.5     # a bump on the floor must not matter
-    rate, first, last = fit_rate(J)
-    assert rate == pytest.approx(0.7, abs=1e-12)
-    assert (first, last) == (2, 19)    # cycle 19 = 0.7**-1 J_min; 0.7**-2 = 2.04 > 2
-
-
-def test_fit_rate_skips_unusable_cycles():
-    J = 5.0 * 0.9 ** np.arange(30)
-    J[4], J[7] = np.nan, 0.0
-    assert fit_rate(J)[0] == pytest.approx(0.9, abs=1e-12)
-
-
-def test_fit_rate_diverging_and_degenerate():
-    rate, first, last = fit_rate(1.1 ** np.arange(10))
-    assert rate == pytest.approx(1.1, abs=1e-12) and (first, last) == (2, 10)
-    assert np.isnan(fit_rate(np.array([1.0]))[0])
-    assert np.isnan(fit_rate(np.array([]))[0])
 
 
 # -- figures ---------------------------------------------------------------

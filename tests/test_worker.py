@@ -49,7 +49,7 @@ def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
 
 def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):
     """A vendor FMU (FMI 2.0, its own names) swapped in by YAML, isolated; it crashes in cycle 3."""
-    from ilc.runner import run_campaign_file
+    from ilc.api import run
     from ilc.store import RunStore
 
     fmu = linear_fmi2_fmu(n=2, q=2)
@@ -76,7 +76,7 @@ ilc: {{cycles: 5}}
 disturbances:
   - {{kind: parameters, cycles: [3], parameters: {{crash_after: 0.5}}}}
 """)
-    res = run_campaign_file(campaign, out=tmp_path / "run", progress=False)
+    res = run(campaign, out=tmp_path / "run", report=True)
     assert "cycle 3" in res.stopped and "worker process died (signal SIGABRT)" in res.stopped
     store = RunStore.open(tmp_path / "run")
     df = store.summary()

@@ -1,0 +1,85 @@
+"""The Python API, for notebooks and scripts: the same runs as the ``ilc`` command.
+
+.. code-block:: python
+
+    import ilc
+
+    result = ilc.run("campaigns/paper.yaml", cycles=10)       # in memory; out="runs/x" writes a run folder
+    result.summary                    # one row per cycle: J_ex, J_ep, e_x_max, e_p_max, ...
+    result.trajectories()             # long DataFrame with a cycle column (SI)
+    result.feedforward                # the learned u_ff for the next cycle, 1/s
+    ilc.figure_sse(result)            # figures accept results in memory
+
+    problems = ilc.validate("campaigns/paper.yaml")           # [] when the campaign is good
+    old = ilc.open_run("runs/paper/20261215-101500")          # a run on disk, as a result
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable
+
+from ilc.campaign import Campaign, load_campaign, validate_campaign
+from ilc.errors import RunError
+from ilc.runner import RunResult, create_store, ensure_default_fmu, prepare, run_campaign
+from ilc.store import RunStore
+
+
+def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None = None,
+        cycles: int | None = None, out: str | os.PathLike | None = None, report: bool = False,
+        on_cycle: Callable[[dict], None] | None = None) -> RunResult:
+    """Run a campaign and return its :class:`~ilc.runner.RunResult`.
+
+    Parameters
+    ----------
+    campaign_or_path
+        A campaign file (checked as ``ilc validate`` checks it) or a resolved
+        :class:`~ilc.campaign.Campaign`.
+    overrides
+        Deep-merged over the file, e.g. ``{"ilc": {"eta": 0.3}}`` (files only).
+    cycles
+        Override ``ilc.cycles``.
+    out
+        A run directory to write (new or empty); ``None`` runs in memory.
+    report
+        Also draw the figures and write ``report.html``/``report.md`` (needs ``out``).
+    on_cycle
+        Called with each cycle's summary row as it is stored.
+    """
+    if report and out is None:
+        raise RunError("report=True writes report.html into the run directory: give out=DIR as well")
+    if isinstance(campaign_or_path, Campaign):
+        if overrides:
+            raise RunError("overrides apply to campaign files; pass the file's path, or change the "
+                           "campaign with campaign.model_copy(update=...)")
+        campaign = campaign_or_path
+        if cycles:
+            campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
+        ensure_default_fmu(campaign)
+    else:
+        merged = dict(overrides or {})
+        if cycles:
+            merged["ilc"] = {**merged.get("ilc", {}), "cycles": cycles}
+        campaign = prepare(campaign_or_path, overrides=merged or None)
+    store = None if out is None else create_store(campaign, Path(out))
+    result = run_campaign(campaign, store, on_cycle=on_cycle)
+    if report:
+        from ilc.report import write_report
+
+        write_report(result.store)
+    return result
+
+
+def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | None = None) -> list[str]:
+    """Every problem of a campaign file, as ``ilc validate`` lists them; ``[]`` when it is good."""
+    return validate_campaign(path, check_fmu=check_fmu, overrides=overrides)
+
+
+def open_run(run_dir: str | os.PathLike) -> RunResult:
+    """A run directory on disk as a :class:`~ilc.runner.RunResult` (summary, trajectories, ...)."""
+    store = RunStore.open(Path(run_dir))
+    return RunResult(campaign=Campaign.model_validate(store.resolved), store=store)
+
+
+__all__ = ["run", "validate", "open_run", "load_campaign"]

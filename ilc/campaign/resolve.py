@@ -1,0 +1,408 @@
+"""Resolution: merged raw data → :class:`~.resolved.Campaign`, every problem collected on the way."""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from pathlib import Path
+import types
+from typing import Annotated, Any, Union, get_args, get_origin
+
+from pydantic import BaseModel, ValidationError
+
+from ilc.errors import CampaignError
+from ilc import paths
+from .quantities import _Q, QuantityProblem, ROLE_KINDS, _show, expand_cycles, quantity_to_si, unit_scale
+from .schema import RawCampaign, RawController, RawCsv, RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise, RawPlant, RawRoles, RawStaircase, RawSwitch, RawTrajectories, RawVariable, _MOULD_ADAPTER, _SECTION_ADAPTERS
+from .resolved import Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles, Segment, Staircase, Step, Switch, Table, Trajectories
+from .sources import KeyPath, _Loc, _Problems, display_path, _load_chain, _merge, _override_locs, _read_yaml
+from .messages import _report, _valid_fields
+
+
+def _quantity_kind(annotation: Any) -> _Q | None:
+    """The quantity marker of a raw field's annotation, looking through ``X | None``."""
+    if get_origin(annotation) is Annotated:
+        return next((m for m in get_args(annotation)[1:] if isinstance(m, _Q)), None)
+    if get_origin(annotation) in (Union, types.UnionType):
+        return next((q for a in get_args(annotation) if (q := _quantity_kind(a)) is not None), None)
+    return None
+
+
+def si_fields(raw: BaseModel) -> dict[str, Any]:
+    """A raw section's fields as the resolved section takes them: each quantity in SI by its kind.
+
+    This is what lets a plain section (controller, ilc, a noise) declare its
+    keys twice only, in :mod:`.schema` and :mod:`.resolved`: the conversion
+    is read from the raw field's quantity marker, not written per key.
+    """
+    out: dict[str, Any] = {}
+    for name, field in type(raw).model_fields.items():
+        value = getattr(raw, name)
+        q = _quantity_kind(Annotated[(field.annotation, *field.metadata)] if field.metadata else field.annotation)
+        if q is not None and value is not None:
+            value = quantity_to_si(value, q.kind)
+        elif isinstance(value, BaseModel):
+            value = si_fields(value)
+        out[name] = value
+    return out
+
+
+class _Resolver:
+    """Turns merged raw data into a :class:`Campaign`, collecting every problem on the way.
+
+    Each top-level section is validated and resolved on its own, so that a
+    problem in one does not hide the problems of the others.
+    """
+
+    def __init__(self, data: dict, top: Path, problems: _Problems, chain: list[Path]):
+        self.data, self.top, self.p, self.chain = data, top, problems, chain
+        self.sections: dict[str, Any] = {}
+        self.raw_mould: RawMould | None = None
+        self.mould_source: Path | None = None
+
+    def base_dir(self, path: KeyPath) -> Path:
+        """The directory a relative path written at ``path`` is relative to: its file's."""
+        loc = self.p.loc(path)
+        if loc.path is None:  # an override: relative to the working directory
+            return Path.cwd()
+        return loc.path.parent
+
+    def fmu_path(self, fmu: str, at: KeyPath) -> str:
+        return str(paths.DEFAULT_FMU) if fmu == "default" else str((self.base_dir(at) / fmu).resolve())
+
+    def mould_file(self, name: str) -> Path:
+        """``moulds/<name>.yaml`` beside the file that named it, else the project's ``campaigns/moulds/``."""
+        here = (self.base_dir(("mould",)) / "moulds" / f"{name}.yaml").resolve()
+        project = paths.PROJECT_MOULDS / f"{name}.yaml"
+        return here if here.is_file() or not project.is_file() else project
+
+    # -- sections ---------------------------------------------------------
+    def validate_sections(self) -> None:
+        bad: set = set()
+        try:
+            RawCampaign.model_validate(self.data)
+        except ValidationError as exc:
+            _report(exc, self.p)
+            bad = {e["loc"][0] for e in exc.errors() if e["loc"]}
+        for key, adapter in _SECTION_ADAPTERS.items():
+            if key in bad:
+                continue
+            if key in self.data:
+                self.sections[key] = adapter.validate_python(self.data[key])
+            elif not RawCampaign.model_fields[key].is_required():
+                self.sections[key] = RawCampaign.model_fields[key].get_default(call_default_factory=True)
+
+    def resolve(self) -> Campaign | None:
+        self.validate_sections()
+        s = self.sections
+        mould = self.mould(s["mould"]) if "mould" in s else None
+        plant = model = None
+        if "plant" in s and mould is not None:
+            plant = self.plant(s["plant"], mould)
+            if "model" in s:
+                model = self.model(s["model"], s["plant"], mould)
+        if "plant" not in s:  # still check the units of the roles and records that validated
+            part = _valid_fields(RawPlant, self.data.get("plant"))
+            if "roles" in part:
+                for role in ROLE_KINDS:
+                    self.variable(getattr(part["roles"], role), ROLE_KINDS[role], ("plant", "roles", role))
+            for i, v in enumerate(part.get("record", [])):
+                self.variable(v, None, ("plant", "record", i))
+        if "trajectories" in s:
+            traj = self.trajectories(s["trajectories"])
+        else:  # still check the references that validated, against what is known of the cycle
+            traj = None
+            part = _valid_fields(RawTrajectories, self.data.get("trajectories"))
+            duration = quantity_to_si(part["duration"], "time") if "duration" in part else math.inf
+            if isinstance(part.get("x"), RawPiecewise):
+                self.piecewise(part["x"], duration, 0.0)
+            elif isinstance(part.get("x"), RawCsv):
+                self.table(part["x"], ("trajectories", "x"), "length", duration, 0.0)
+            if isinstance(part.get("p"), RawStaircase):
+                self.staircase(part["p"], duration)
+            elif isinstance(part.get("p"), RawCsv):
+                self.table(part["p"], ("trajectories", "p"), "pressure", duration, 0.0)
+        parts = dict(
+            plant=plant, model=model, mould=mould, trajectories=traj,
+            switch=self.switch(s["switch"], traj) if "switch" in s else None,
+            controller=self.controller(s["controller"]) if "controller" in s else None,
+            ilc=self.ilc(s["ilc"]) if "ilc" in s else None,
+            disturbances=tuple(self.disturbances(s["disturbances"])) if "disturbances" in s else None,
+        )
+        if self.p.items or "name" not in s or any(v is None for v in parts.values()):
+            return None
+        sources = [str(p) for p in self.chain] + ([str(self.mould_source)] if self.mould_source else [])
+        return Campaign(name=s["name"], description=s.get("description", ""), source=str(self.top),
+                        sources=tuple(sources), **parts)
+
+    def mould(self, raw: str | RawMould) -> Mould | None:
+        if isinstance(raw, str):
+            path = self.mould_file(raw)
+            if not path.is_file():
+                here = sorted({q.stem for d in (path.parent, paths.PROJECT_MOULDS) if d.is_dir() for q in d.glob("*.yaml")})
+                close = difflib.get_close_matches(raw, here, n=3)
+                hint = (f" (did you mean {', '.join(map(repr, close))}?)" if close
+                        else f" (available: {', '.join(here)})" if here else "")
+                self.p.add(("mould",), f"expected a mould file {display_path(path)}, found no such file{hint}")
+                return None
+            read = _read_yaml(path, self.p)
+            if read is None:
+                return None
+            data, locs = read
+            # the mould file's keys appear under 'mould' in messages, with the mould file's lines
+            self.p.locs.update({("mould",) + k: loc for k, loc in locs.items() if k})
+            try:
+                raw = _MOULD_ADAPTER.validate_python(data)
+            except ValidationError as exc:
+                _report(exc, self.p, ("mould",), ("mould", "<inline>"))
+                return None
+            self.mould_source = path
+        self.raw_mould = raw
+        return Mould(name=raw.name, source=str(self.mould_source) if self.mould_source else None,
+                     description=raw.description,
+                     parameters={k: quantity_to_si(v, None) for k, v in raw.parameters.items()})
+
+    def variable(self, raw: RawVariable, kind: str | None, at: KeyPath) -> FmuVariable | None:
+        if raw.unit is None:
+            return FmuVariable(name=raw.name, scale=1.0)
+        try:
+            return FmuVariable(name=raw.name, scale=unit_scale(raw.unit, kind))
+        except QuantityProblem as exc:
+            self.p.add(at + ("unit",), str(exc))
+            return None
+
+    def spec(self, fmu: tuple[str, KeyPath], roles: tuple[RawRoles, KeyPath],
+             record: tuple[list[RawVariable], KeyPath], parameters: dict[str, float],
+             integrator: RawIntegrator, isolate: bool = False) -> PlantSpec | None:
+        """A plant or model; each part comes with the key path it was written at."""
+        r = {role: self.variable(getattr(roles[0], role), ROLE_KINDS[role], roles[1] + (role,))
+             for role in ROLE_KINDS}
+        rec = [self.variable(v, None, record[1] + (i,)) for i, v in enumerate(record[0])]
+        if any(v is None for v in r.values()) or any(v is None for v in rec):
+            return None
+        return PlantSpec(fmu=self.fmu_path(*fmu), roles=Roles(**r), record=tuple(rec),
+                         parameters=parameters, integrator=IntegratorSpec(**integrator.model_dump()),
+                         isolate=isolate)
+
+    def plant(self, raw: RawPlant, mould: Mould) -> PlantSpec | None:
+        params = mould.parameters | {k: quantity_to_si(v, None) for k, v in raw.parameters.items()}
+        return self.spec((raw.fmu, ("plant", "fmu")), (raw.roles, ("plant", "roles")),
+                         (raw.record, ("plant", "record")), params, raw.integrator, raw.isolate)
+
+    def model(self, raw: RawModel | None, plant: RawPlant, mould: Mould) -> PlantSpec | None:
+        raw = raw or RawModel()
+
+        def pick(key: str):  # the model's own value and where it was written, else the plant's
+            own = getattr(raw, key)
+            return (own, ("model", key)) if own is not None else (getattr(plant, key), ("plant", key))
+
+        params, _ = pick("parameters")
+        params = mould.parameters | {k: quantity_to_si(v, None) for k, v in params.items()}
+        return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
+                         pick("isolate")[0])
+
+    def trajectories(self, raw: RawTrajectories) -> Trajectories | None:
+        T_a, duration = quantity_to_si(raw.T_a, "time"), quantity_to_si(raw.duration, "time")
+        ok = True
+        n = duration / T_a
+        if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
+            self.p.add(("trajectories", "duration"),
+                       f"expected a whole number (>= 1) of sample times T_a = {_show(raw.T_a)}, "
+                       f"found {_show(raw.duration)} = {n:.6g} samples")
+            ok = False
+        tol = 1e-9 * duration  # float slack on "covers the cycle"
+        x = (self.piecewise(raw.x, duration, tol) if isinstance(raw.x, RawPiecewise)
+             else self.table(raw.x, ("trajectories", "x"), "length", duration, tol))
+        p = (self.staircase(raw.p, duration) if isinstance(raw.p, RawStaircase)
+             else self.table(raw.p, ("trajectories", "p"), "pressure", duration, tol))
+        if not ok or x is None or p is None:
+            return None
+        return Trajectories(T_a=T_a, duration=duration, x=x, p=p)
+
+    def piecewise(self, raw: RawPiecewise, duration: float, tol: float) -> Piecewise | None:
+        base = ("trajectories", "x", "segments")
+        if not raw.segments:
+            self.p.add(base, "expected at least one segment, found none")
+            return None
+        out, ok, prev = [], True, 0.0
+        for i, seg in enumerate(raw.segments):
+            given = [k for k in ("ramp", "hold", "to") if getattr(seg, k) is not None]
+            until = quantity_to_si(seg.until, "time")
+            if len(given) != 1:
+                self.p.add(base + (i,), "expected exactly one of ramp, hold or to, found "
+                           + (" and ".join(given) if given else "none"))
+                ok = False
+            elif seg.hold is False:
+                self.p.add(base + (i, "hold"), "expected true (or use ramp or to), found false")
+                ok = False
+            if not until > prev:
+                self.p.add(base + (i, "until"), f"expected a time after the previous segment's end "
+                           f"({prev:g} s), found {_show(seg.until)}")
+                ok = False
+            prev = max(prev, until)
+            if ok:
+                kind = given[0]
+                out.append(Segment(
+                    kind=kind, until=until,
+                    rate=quantity_to_si(seg.ramp, "velocity") if kind == "ramp" else None,
+                    value=quantity_to_si(seg.to, "length") if kind == "to" else None))
+        if math.isfinite(duration) and prev < duration - tol:
+            self.p.add(base + (len(raw.segments) - 1, "until"),
+                       f"expected the segments to cover the cycle (until >= duration = {duration:g} s), "
+                       f"found the last one ending at {prev:g} s")
+            ok = False
+        return (Piecewise(start=quantity_to_si(raw.start, "length"), segments=tuple(out),
+                          smooth=quantity_to_si(raw.smooth, "time")) if ok else None)
+
+    def staircase(self, raw: RawStaircase, duration: float) -> Staircase | None:
+        base = ("trajectories", "p", "steps")
+        ok, steps = True, []
+        rise = quantity_to_si(raw.rise, "time")
+        prev: float | None = None
+        rise_reported = False
+        for i, step in enumerate(raw.steps):
+            t = quantity_to_si(step.t, "time")
+            if not 0.0 <= t < duration:
+                self.p.add(base + (i, "t"), f"expected a time within the cycle [0 s, {duration:g} s), "
+                           f"found {_show(step.t)}")
+                ok = False
+            if prev is not None and not t > prev:
+                self.p.add(base + (i, "t"), f"expected a time after the previous step's ({prev:g} s), "
+                           f"found {_show(step.t)}")
+                ok = False
+            elif prev is not None and rise > t - prev and not rise_reported:
+                rise_reported = True
+                self.p.add(("trajectories", "p", "rise"),
+                           f"expected a rise no longer than the gap between steps "
+                           f"({t - prev:g} s before steps[{i}]), found {_show(raw.rise)}")
+                ok = False
+            prev = t if prev is None else max(prev, t)
+            steps.append(Step(t=t, value=quantity_to_si(step.value, "pressure")))
+        if not ok:
+            return None
+        return Staircase(start=quantity_to_si(raw.start, "pressure"), steps=tuple(steps), rise=rise)
+
+    def table(self, raw: RawCsv, at: KeyPath, kind: str, duration: float, tol: float) -> Table | None:
+        import numpy as np
+        import pandas as pd
+
+        scales = {}
+        for key, unit, k in (("time_unit", raw.time_unit, "time"), ("unit", raw.unit, kind)):
+            try:
+                scales[key] = unit_scale(unit, k)
+            except QuantityProblem as exc:
+                self.p.add(at + (key,), str(exc))
+        path = (self.base_dir(at + ("csv",)) / raw.csv).resolve()
+        name = display_path(path)
+        try:
+            frame = pd.read_csv(path, skipinitialspace=True)
+        except FileNotFoundError:
+            self.p.add(at + ("csv",), f"expected a CSV file, found no file at {name}")
+            return None
+        except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+            reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            self.p.add(at + ("csv",), f"expected a readable CSV file, found {name}: {reason}")
+            return None
+        frame.columns = [str(c).strip() for c in frame.columns]
+        columns = list(frame.columns)
+        arrays = {}
+        for key, col in (("time_column", raw.time_column), ("column", raw.column)):
+            if col not in columns:
+                close = difflib.get_close_matches(col, columns, n=3)
+                hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
+                self.p.add(at + (key,), f"expected a column of {name} ({', '.join(columns)}), "
+                           f"found {col!r}{hint}")
+                continue
+            values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size:
+                row = int(bad[0])
+                self.p.add(at + (key,), f"expected numbers in column {col!r} of {name}, found "
+                           f"{_show(frame[col].iloc[row])} on line {row + 2}")
+                continue
+            arrays[key] = values
+        if len(arrays) < 2 or len(scales) < 2:
+            return None
+        t = arrays["time_column"] * scales["time_unit"]
+        v = arrays["column"] * scales["unit"]
+        if len(t) < 2:
+            self.p.add(at + ("csv",), f"expected at least 2 rows in {name}, found {len(t)}")
+            return None
+        if not np.all(np.diff(t) > 0):
+            row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
+            self.p.add(at + ("time_column",), f"expected strictly increasing times in {raw.time_column!r} "
+                       f"of {name}, found {arrays['time_column'][row]:g} after "
+                       f"{arrays['time_column'][row - 1]:g} on line {row + 2}")
+            return None
+        if t[0] > tol or t[-1] < duration - tol:
+            self.p.add(at + ("csv",), f"expected times covering the cycle [0 s, {duration:g} s] in "
+                       f"{name}, found [{t[0]:g} s, {t[-1]:g} s]")
+            return None
+        return Table(source=str(path), column=raw.column, t=tuple(t.tolist()), values=tuple(v.tolist()))
+
+    def switch(self, raw: RawSwitch, traj: Trajectories | None) -> Switch | None:
+        cost = "auto" if raw.cost == "auto" else quantity_to_si(raw.cost, "time")
+        if cost != "auto" and traj is not None and cost > traj.duration:
+            self.p.add(("switch", "cost"), f"expected 'auto' or a time within the cycle "
+                       f"(<= {traj.duration:g} s), found {_show(raw.cost)}")
+            return None
+        return Switch(sp=quantity_to_si(raw.sp, "pressure"), cost=cost)
+
+    def controller(self, raw: RawController) -> Controller | None:
+        c = Controller(**si_fields(raw))
+        if not c.u_min < c.u_max:
+            self.p.add(("controller", "u_max"),
+                       f"expected more than u_min ({_show(raw.u_min)}), found {_show(raw.u_max)}")
+            return None
+        return c
+
+    def ilc(self, raw: RawIlc) -> IlcSettings:
+        return IlcSettings(**si_fields(raw))
+
+    def disturbances(self, raw: list) -> list:
+        out = []
+        for d in raw:
+            if isinstance(d, RawParameterDisturbance):
+                out.append(ParameterDisturbance(
+                    cycles=expand_cycles(d.cycles),
+                    parameters={k: quantity_to_si(v, None) for k, v in d.parameters.items()}))
+            elif isinstance(d, RawNoise):
+                out.append(NoiseDisturbance(**si_fields(d) | {
+                    "cycles": expand_cycles(d.cycles) if d.cycles is not None else None}))
+            else:
+                out.append(DriftDisturbance(**si_fields(d)))
+        return out
+
+
+def _resolve(path: str | os.PathLike, overrides: dict | None) -> tuple[Campaign | None, _Resolver]:
+    top = Path(path).resolve()
+    problems = _Problems({(): _Loc(display_path(top), 1, top)})
+    chain: list[Path] = []
+    loaded = _load_chain(top, problems, chain)
+    data, locs = loaded if loaded is not None else ({}, problems.locs)
+    if overrides:
+        if not isinstance(overrides, dict):
+            raise TypeError("overrides must be a mapping such as {'ilc': {'cycles': 5}}")
+        data = _merge(data, locs, overrides, _override_locs(overrides))
+    data.pop("extends", None)  # already applied
+    problems.locs = locs
+    resolver = _Resolver(data, top, problems, chain)
+    if loaded is None:
+        return None, resolver
+    return resolver.resolve(), resolver
+
+
+def load_campaign(path: str | os.PathLike, overrides: dict | None = None) -> Campaign:
+    """Read, merge (``extends``, then ``overrides``), check and resolve a campaign file.
+
+    ``overrides`` is deep-merged last, e.g. ``{"ilc": {"cycles": 5}}``;
+    relative paths in it are relative to the working directory.  Raises
+    :class:`~ilc.errors.CampaignError` listing every problem.  The FMU's
+    variable names are not checked here (:func:`validate_campaign` does; the
+    runner does when it opens the FMU).
+    """
+    campaign, resolver = _resolve(path, overrides)
+    if campaign is None:
+        raise CampaignError(display_path(Path(path).resolve()), resolver.p.sorted())
+    return campaign

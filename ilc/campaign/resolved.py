@@ -1,0 +1,293 @@
+"""The resolved campaign: frozen, every quantity an SI float, everything a run needs.
+
+``Campaign.model_dump(mode="json")`` round-trips through
+``Campaign.model_validate``: a run directory stores it to resume, a Dask
+worker receives it.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+)
+
+
+
+class _Resolved(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+
+class FmuVariable(_Resolved):
+    """An FMU variable and its unit scale."""
+
+    name: str
+    """Name in the FMU."""
+    scale: float
+    """FMU value × scale = SI value (1 for SI; 1/60 for 1/min)."""
+
+
+class Roles(_Resolved):
+    """Role → FMU variable."""
+
+    u: FmuVariable
+    """Input, speed command; SI 1/s."""
+    x: FmuVariable
+    """Ram position; SI m."""
+    p: FmuVariable
+    """Hydraulic pressure; SI Pa."""
+
+
+class IntegratorSpec(_Resolved):
+    """How the FMU is integrated over one sample."""
+
+    method: Literal["rk4", "cvode"]
+    """``rk4`` (fixed step) or ``cvode``."""
+    substeps: int
+    """rk4 steps per sample."""
+    rtol: float
+    """cvode relative tolerance."""
+
+
+class PlantSpec(_Resolved):
+    """An FMU with everything needed to simulate it (used for the plant and the model)."""
+
+    fmu: str
+    """Absolute path of the FMU."""
+    roles: Roles
+    """Signal roles."""
+    record: tuple[FmuVariable, ...]
+    """Extra variables recorded each sample."""
+    parameters: dict[str, float]
+    """FMU parameter → SI value, the mould's merged under this section's own."""
+    integrator: IntegratorSpec
+    """Integrator settings."""
+    isolate: bool = False
+    """Whether the FMU runs in a worker process."""
+
+
+class Mould(_Resolved):
+    """The mould the campaign uses."""
+
+    name: str
+    """Mould name."""
+    source: str | None
+    """Absolute path of the mould file; None if written inline."""
+    description: str
+    """Free text."""
+    parameters: dict[str, float]
+    """The mould's FMU parameters, SI (already merged into plant and model)."""
+
+
+class Segment(_Resolved):
+    """One piece of the piecewise position reference."""
+
+    kind: Literal["ramp", "hold", "to"]
+    """``ramp`` (rate), ``hold`` or ``to`` (value)."""
+    until: float
+    """End time, s."""
+    rate: float | None = None
+    """ramp: slope, m/s."""
+    value: float | None = None
+    """to: value reached at ``until``, m."""
+
+
+class Piecewise(_Resolved):
+    """Piecewise reference, m."""
+
+    kind: Literal["piecewise"] = "piecewise"
+    """``piecewise``."""
+    start: float
+    """Value at t = 0, m."""
+    segments: tuple[Segment, ...]
+    """Segments in time order."""
+    smooth: float = 0.0
+    """Width of the corner-rounding moving average, s."""
+
+
+class Step(_Resolved):
+    """One step of a staircase."""
+
+    t: float
+    """Time, s."""
+    value: float
+    """Value from t on, Pa."""
+
+
+class Staircase(_Resolved):
+    """Staircase reference, Pa."""
+
+    kind: Literal["staircase"] = "staircase"
+    """``staircase``."""
+    start: float
+    """Value before the first step, Pa."""
+    steps: tuple[Step, ...]
+    """Steps, strictly increasing in t."""
+    rise: float
+    """Ramp time of each step, s (0 = jump)."""
+
+
+class Table(_Resolved):
+    """A reference read from a CSV file, SI, interpolated linearly onto the sample grid."""
+
+    kind: Literal["table"] = "table"
+    """``table``."""
+    source: str
+    """Absolute path of the CSV file it was read from (provenance only)."""
+    column: str
+    """Column it was read from."""
+    t: tuple[float, ...]
+    """Times, s, strictly increasing, covering [0, duration]."""
+    values: tuple[float, ...]
+    """Values, SI (m or Pa)."""
+
+
+class Trajectories(_Resolved):
+    """Sample grid and references."""
+
+    T_a: float
+    """Sample time, s."""
+    duration: float
+    """Cycle length, s."""
+    x: Annotated[Union[Piecewise, Table], Field(discriminator="kind")]
+    """Position reference w_x, m."""
+    p: Annotated[Union[Staircase, Table], Field(discriminator="kind")]
+    """Pressure reference w_p, Pa."""
+
+    @property
+    def N(self) -> int:
+        """Number of samples per cycle, round(duration / T_a)."""
+        return round(self.duration / self.T_a)
+
+
+class Switch(_Resolved):
+    """Switching point."""
+
+    sp: float
+    """Switching pressure, Pa."""
+    cost: Union[Literal["auto"], float]
+    """``auto`` or the time of the cost's phase switch, s."""
+
+
+class Controller(_Resolved):
+    """Feedback controller."""
+
+    K_px: float
+    """Position gain, (1/s)/m."""
+    K_pp: float
+    """Pressure gain, (1/s)/Pa."""
+    u_min: float
+    """Lower input limit, 1/s."""
+    u_max: float
+    """Upper input limit, 1/s."""
+
+
+class Linearisation(_Resolved):
+    """Linearisation settings."""
+
+    method: Literal["fast", "directional", "reference"]
+    """Method."""
+    central: bool
+    """Central differences."""
+    rel_step: float
+    """Relative step."""
+
+
+class IlcSettings(_Resolved):
+    """Learning settings.  The weights stay in the paper's engineering scaling."""
+
+    q_x: float
+    """Position-error weight, for errors in mm."""
+    q_p: float
+    """Pressure-error weight, for errors in bar."""
+    q_u: float
+    """Feedforward-change weight, for u in 1/min."""
+    eta: float
+    """Learning gain of eq. (10)."""
+    transition: float
+    """Width of the smoothing of the phase weights, s."""
+    cycles: int
+    """Number of cycles."""
+    relinearise: int
+    """0 = once after cycle 1; k = every k cycles."""
+    solver: Literal["lifted", "riccati"]
+    """Solver."""
+    linearisation: Linearisation
+    """Linearisation settings."""
+    reject: float | None
+    """Rejection factor on J, or None."""
+    divergence: float
+    """Divergence factor on J."""
+
+
+class ParameterDisturbance(_Resolved):
+    """Parameters set in some cycles."""
+
+    kind: Literal["parameters"] = "parameters"
+    """``parameters``."""
+    cycles: tuple[int, ...]
+    """Cycles affected, 1-based, sorted."""
+    parameters: dict[str, float]
+    """FMU parameter → SI value."""
+
+
+class NoiseDisturbance(_Resolved):
+    """White measurement noise."""
+
+    kind: Literal["noise"] = "noise"
+    """``noise``."""
+    x: float
+    """Standard deviation on x, m."""
+    p: float
+    """Standard deviation on p, Pa."""
+    seed: int
+    """Random seed."""
+    cycles: tuple[int, ...] | None
+    """Cycles affected, or None for all."""
+
+
+class DriftDisturbance(_Resolved):
+    """Relative drift of a parameter."""
+
+    kind: Literal["drift"] = "drift"
+    """``drift``."""
+    parameter: str
+    """FMU parameter."""
+    per_cycle: float
+    """Relative change per cycle (0.002 = 0.2 %)."""
+    from_cycle: int
+    """First cycle changed, 1-based."""
+
+
+class Campaign(_Resolved):
+    """A resolved campaign: everything a run needs, in SI.  See the module docstring."""
+
+    name: str
+    """Campaign name."""
+    description: str
+    """Free text."""
+    source: str
+    """Absolute path of the campaign file."""
+    sources: tuple[str, ...]
+    """Every file that contributed: the campaign file, then what it extends, then the mould file."""
+    plant: PlantSpec
+    """The simulated machine."""
+    model: PlantSpec
+    """The ILC's model for linearisation."""
+    mould: Mould
+    """The mould."""
+    trajectories: Trajectories
+    """Sample grid and references."""
+    switch: Switch
+    """Switching point."""
+    controller: Controller
+    """Feedback controller."""
+    ilc: IlcSettings
+    """Learning settings."""
+    disturbances: tuple[
+        Annotated[Union[ParameterDisturbance, NoiseDisturbance, DriftDisturbance],
+                  Field(discriminator="kind")], ...]
+    """Disturbances."""

@@ -1,0 +1,383 @@
+"""The raw campaign schema: what a campaign file may say.
+
+Quantities stay strings with units (``77 bar``, ``55 mm/s``), checked for
+dimension and sign; every mapping is strict (unknown keys are refused); every
+key has a default except ``name`` and ``trajectories``.  Each field's
+docstring is its description in the README key table (:mod:`.docs`).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    TypeAdapter,
+)
+
+from .quantities import CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength, NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _shorthand
+
+
+class _Raw(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+
+class RawVariable(_Raw):
+    """An FMU variable, and the unit the FMU uses for it."""
+
+    name: str
+    """Name of the variable in the FMU's modelDescription.xml."""
+    unit: str | None = None
+    """Unit of the FMU's value (e.g. ``1/min``, ``bar``); absent = SI."""
+
+
+Variable = Annotated[RawVariable, BeforeValidator(_shorthand)]
+
+
+class RawRoles(_Raw):
+    """Which FMU variable plays which signal role (paper, Figure 3)."""
+
+    u: Variable = RawVariable(name="u")
+    """The input: servo-motor speed command (rotational speed; SI 1/s)."""
+    x: Variable = RawVariable(name="x")
+    """The ram position output (length; SI m)."""
+    p: Variable = RawVariable(name="p")
+    """The hydraulic pressure output (pressure; SI Pa)."""
+
+
+class RawIntegrator(_Raw):
+    """How the model-exchange FMU is integrated over one sample."""
+
+    method: Literal["rk4", "cvode"] = "rk4"
+    """``rk4``: fixed-step Runge-Kutta; ``cvode``: SUNDIALS CVODE (variable step)."""
+    substeps: int = Field(4, ge=1)
+    """rk4: fixed steps per sample time T_a."""
+    rtol: float = Field(1e-6, gt=0, lt=1)
+    """cvode: relative tolerance."""
+
+
+_DEFAULT_RECORD = ("n", "p_melt", "p_cav", "V_fill")
+
+
+class RawPlant(_Raw):
+    """The simulated machine: an FMU, its role mapping, parameters and integrator."""
+
+    fmu: str = "default"
+    """``default`` = the project's ``fmus/InjectionUnit.fmu``; else a path relative to the campaign file."""
+    roles: RawRoles = RawRoles()
+    """Role → FMU variable; ``x: x`` means SI units, ``{name: nCmd, unit: 1/min}`` a vendor's unit."""
+    record: list[Variable] = Field(default_factory=lambda: [RawVariable(name=n) for n in _DEFAULT_RECORD])
+    """Extra FMU variables recorded each sample (SI assumed unless ``{name, unit}``)."""
+    parameters: dict[str, ParameterValue] = Field(default_factory=dict)
+    """FMU parameter → quantity with unit (e.g. ``mould.K_melt: 1.8 GPa``); dimensionless may be bare. Overrides the mould's."""
+    integrator: RawIntegrator = RawIntegrator()
+    """``{method: rk4, substeps: 4}`` or ``{method: cvode, rtol: 1e-6}``."""
+    isolate: bool = False
+    """Run the FMU in a worker process, so that a crashing (vendor) FMU ends the trial with a message instead of taking the campaign down."""
+
+
+class RawModel(_Raw):
+    """The ILC's own model for linearisation; every key absent = the plant's."""
+
+    fmu: str | None = None
+    """As plant.fmu; absent = the plant's FMU."""
+    roles: RawRoles | None = None
+    """As plant.roles; absent = the plant's roles."""
+    record: list[Variable] | None = None
+    """As plant.record; absent = the plant's."""
+    parameters: dict[str, ParameterValue] | None = None
+    """As plant.parameters (over the mould's), replacing the plant's; absent = the plant's. ``{}`` = the mould's nominal values."""
+    integrator: RawIntegrator | None = None
+    """As plant.integrator; absent = the plant's."""
+    isolate: bool | None = None
+    """As plant.isolate; absent = the plant's."""
+
+
+class RawMould(_Raw):
+    """A mould: the cavity the melt is injected into (campaigns/moulds/<name>.yaml, or inline)."""
+
+    name: Name
+    """Name of the mould, ``[a-z0-9_-]+``."""
+    description: str = ""
+    """Free text."""
+    parameters: dict[str, ParameterValue] = Field(default_factory=dict)
+    """FMU parameter → quantity with unit; applied to plant and model (their own parameters override)."""
+
+
+def _mould_tag(v: Any) -> str | None:
+    if isinstance(v, str):
+        return "<file>"
+    if isinstance(v, (dict, RawMould)):
+        return "<inline>"
+    return None
+
+
+MouldField = Annotated[
+    Union[Annotated[Name, Tag("<file>")], Annotated[RawMould, Tag("<inline>")]],
+    Discriminator(_mould_tag, custom_error_type="campaign",
+                  custom_error_message="expected a mould name or a mapping {name, parameters}"),
+]
+
+
+class RawSegment(_Raw):
+    """One piece of the position reference, from the previous ``until`` (or 0) to its own."""
+
+    ramp: Velocity | None = None
+    """Rise at this rate (e.g. ``55 mm/s``)."""
+    hold: bool | None = None
+    """``true``: stay at the current value."""
+    to: Length | None = None
+    """Move linearly to this value, reached at ``until``."""
+    until: Time
+    """End time of the segment (from the start of the cycle)."""
+
+
+class RawPiecewise(_Raw):
+    """Ram-position reference w_x: piecewise segments from a start value."""
+
+    start: Length = "0 mm"
+    """Value at t = 0."""
+    segments: list[RawSegment]
+    """Segments in time order: ``{ramp: <rate>, until: <t>}``, ``{hold: true, until: <t>}``, ``{to: <value>, until: <t>}``; the last must reach the cycle's duration."""
+    smooth: NonNegativeTime = "0 ms"
+    """Width of a causal moving average applied to the piecewise-linear reference: every corner becomes a constant-acceleration blend of this duration (a ramp from rest then reaches its rate after ``smooth`` with acceleration rate/smooth) and the reference lags the sharp one by ``smooth/2``. A sharp ramp from rest asks for infinite acceleration, which no drive delivers; 0 keeps the corners."""
+
+
+class RawStep(_Raw):
+    """One step of the staircase."""
+
+    t: Time
+    """Time of the step (from the start of the cycle)."""
+    value: Pressure
+    """Value from this time on."""
+
+
+class RawStaircase(_Raw):
+    """Hydraulic-pressure reference w_p: a staircase."""
+
+    start: Pressure = "0 bar"
+    """Value before the first step."""
+    steps: list[RawStep] = Field(default_factory=list)
+    """Steps ``{t, value}``, strictly increasing in t, within the cycle."""
+    rise: NonNegativeTime = "0 ms"
+    """Each step is a linear ramp over this time (0 = a jump at the sample of the step)."""
+
+
+class RawCsv(_Raw):
+    """A reference read from a CSV table, linearly interpolated onto the sample grid."""
+
+    csv: str
+    """Path of the CSV file, relative to the campaign file."""
+    time_column: str = "t"
+    """Column holding the time."""
+    time_unit: str
+    """Unit of the time column (e.g. ``s``, ``ms``)."""
+    column: str
+    """Column holding the reference."""
+    unit: str
+    """Unit of the reference column (e.g. ``mm``, ``bar``)."""
+
+
+def _x_tag(v: Any) -> str | None:
+    if isinstance(v, RawCsv) or (isinstance(v, dict) and "csv" in v):
+        return "<csv>"
+    return "<piecewise>" if isinstance(v, (dict, RawPiecewise)) else None
+
+
+def _p_tag(v: Any) -> str | None:
+    if isinstance(v, RawCsv) or (isinstance(v, dict) and "csv" in v):
+        return "<csv>"
+    return "<staircase>" if isinstance(v, (dict, RawStaircase)) else None
+
+
+XReference = Annotated[
+    Union[Annotated[RawPiecewise, Tag("<piecewise>")], Annotated[RawCsv, Tag("<csv>")]],
+    Discriminator(_x_tag, custom_error_type="campaign",
+                  custom_error_message="expected a mapping {start, segments} or {csv, column, unit, ...}"),
+]
+PReference = Annotated[
+    Union[Annotated[RawStaircase, Tag("<staircase>")], Annotated[RawCsv, Tag("<csv>")]],
+    Discriminator(_p_tag, custom_error_type="campaign",
+                  custom_error_message="expected a mapping {start, steps, rise} or {csv, column, unit, ...}"),
+]
+
+
+class RawTrajectories(_Raw):
+    """Sample time, cycle length and the references w_x, w_p (paper, Figure 2)."""
+
+    T_a: PositiveTime = "1 ms"
+    """Sample time."""
+    duration: PositiveTime = "4 s"
+    """Cycle length; N = round(duration / T_a) samples."""
+    x: XReference
+    """Ram-position reference: ``{start, segments}`` or a CSV table ``{csv, time_column, time_unit, column, unit}``."""
+    p: PReference
+    """Hydraulic-pressure reference: ``{start, steps, rise}`` or a CSV table."""
+
+
+class RawSwitch(_Raw):
+    """The switch from position to pressure control, and of the cost's phases."""
+
+    sp: PositivePressure = "77 bar"
+    """Switching point: pressure control from the first sample with p >= sp (paper, section 5: 80 % of the pressure after the switch)."""
+    cost: Annotated[Union[str, float], BeforeValidator(_check_cost)] = "auto"
+    """Where the cost's weights switch phase (eq. 8): ``auto`` = the sample at which the reference w_x reaches the ram position where the linearised trial switched (the switch-over position; the trial's own switch time lags while the ram lags the ramp), or a time like ``1.38 s``."""
+
+
+class RawController(_Raw):
+    """The switched P controller G_r of the first cycle, kept in the loop (paper, section 4)."""
+
+    K_px: GainX = "90 1/min/mm"
+    """Position-phase gain K_{p,x}."""
+    K_pp: GainP = "10 1/min/bar"
+    """Pressure-phase gain K_{p,p}."""
+    u_min: Speed = "-2496 1/min"
+    """Lower limit of the applied speed command."""
+    u_max: Speed = "2496 1/min"
+    """Upper limit of the applied speed command."""
+
+
+class RawLinearisation(_Raw):
+    """How the time-varying linear model of eq. (2) is obtained."""
+
+    method: Literal["fast", "directional", "reference"] = "fast"
+    """``fast``, ``directional`` or ``reference`` (see :mod:`ilc.lifted`)."""
+    central: bool = False
+    """Central instead of forward differences."""
+    rel_step: float = Field(1e-6, gt=0)
+    """Relative finite-difference step."""
+
+
+class RawIlc(_Raw):
+    """The norm-optimal ILC: cost weights (eq. 8), learning gain (eq. 10), schedule."""
+
+    q_x: float = Field(1.0, ge=0)
+    """Weight of the squared position error, for errors in mm (bare number, eq. 8)."""
+    q_p: float = Field(0.1, ge=0)
+    """Weight of the squared pressure error, for errors in bar (bare number, eq. 8)."""
+    q_u: float = Field(1e-6, ge=0)
+    """Weight of the squared change of the feedforward, in 1/min (bare number, eq. 8)."""
+    eta: float = Field(0.15, gt=0)
+    """Learning gain η of eq. (10) (typically <= 1)."""
+    transition: NonNegativeTime = "20 ms"
+    """Width of the smoothing of the phase weights at the switch."""
+    cycles: int = Field(100, ge=1)
+    """Number of cycles (trials) to run."""
+    relinearise: int = Field(5, ge=0)
+    """0 = linearise once (after cycle 1); k > 0 = every k cycles, along the latest learned cycle (the plant is nonlinear: the paper linearises along the desired trajectory, which the learned trials approach)."""
+    solver: Literal["lifted", "riccati"] = "riccati"
+    """``lifted``: the lifted solve of eqs. 13-14 (Cholesky of an N x N matrix, O(N^3)); ``riccati``: the same minimiser by a backward Riccati recursion, O(N) (equal to 1e-8 relative or cond(H)*eps)."""
+    linearisation: RawLinearisation = RawLinearisation()
+    """``{method, central, rel_step}``."""
+    reject: float | None = Field(None, gt=1)
+    """A cycle whose J exceeds reject × the median J of the last 5 learned cycles is not learned from; null = learn from every cycle."""
+    divergence: float = Field(10.0, gt=1)
+    """Stop when J exceeds divergence × the best J so far."""
+
+
+class RawParameterDisturbance(_Raw):
+    """FMU parameters set to other values in some cycles (e.g. a frozen sprue: ``mould.open: 0``)."""
+
+    kind: Literal["parameters"]
+    """``parameters``."""
+    cycles: list[CycleItem]
+    """Cycles (1-based) affected: integers or ``'a-b'`` ranges."""
+    parameters: dict[str, ParameterValue]
+    """FMU parameter → quantity with unit in those cycles."""
+
+
+class RawNoise(_Raw):
+    """White measurement noise on the measured x and p (the controller and the ILC see it)."""
+
+    kind: Literal["noise"]
+    """``noise``."""
+    x: NonNegativeLength = "0 mm"
+    """Standard deviation on the measured ram position."""
+    p: NonNegativePressure = "0 bar"
+    """Standard deviation on the measured hydraulic pressure."""
+    seed: int = Field(0, ge=0)
+    """Seed of the random generator (a run is reproducible)."""
+    cycles: list[CycleItem] | None = None
+    """Cycles affected; absent = every cycle."""
+
+
+class RawDrift(_Raw):
+    """A parameter that drifts by a fixed fraction per cycle."""
+
+    kind: Literal["drift"]
+    """``drift``."""
+    parameter: str
+    """FMU parameter that drifts (relative to its value in the plant)."""
+    per_cycle: Fraction
+    """Relative change per cycle, e.g. ``0.2 %``."""
+    from_cycle: int = Field(1, ge=1)
+    """First cycle (1-based) that is changed."""
+
+
+def _disturbance_tag(v: Any) -> str | None:
+    if isinstance(v, BaseModel):
+        v = {"kind": getattr(v, "kind", None)}
+    if isinstance(v, dict) and v.get("kind") in ("parameters", "noise", "drift"):
+        return f"<{v['kind']}>"
+    return None
+
+
+Disturbance = Annotated[
+    Union[
+        Annotated[RawParameterDisturbance, Tag("<parameters>")],
+        Annotated[RawNoise, Tag("<noise>")],
+        Annotated[RawDrift, Tag("<drift>")],
+    ],
+    Discriminator(_disturbance_tag, custom_error_type="campaign",
+                  custom_error_message="expected a mapping with kind: parameters, noise or drift"),
+]
+
+
+class RawCampaign(_Raw):
+    """A campaign file as written (after ``extends`` and overrides are merged)."""
+
+    name: Name
+    """Name of the campaign, ``[a-z0-9_-]+`` (required)."""
+    description: str = ""
+    """Free text."""
+    extends: str | None = None
+    """A campaign file this one is based on, relative to this file; deep-merged (mappings merge, lists and scalars replace; a reference that changes form to or from a CSV table replaces); chains allowed."""
+    plant: RawPlant = RawPlant()
+    """The simulated machine."""
+    model: RawModel | None = None
+    """The ILC's own model for linearisation, each key defaulting to the plant's; absent = the plant."""
+    mould: MouldField = "technical_part"
+    """Name of ``moulds/<name>.yaml`` beside the campaign file (else the project's ``campaigns/moulds/``), or inline ``{name, parameters}``; its parameters apply to plant and model."""
+    trajectories: RawTrajectories
+    """Sample time, cycle length, references (required)."""
+    switch: RawSwitch = RawSwitch()
+    """Switching point and the cost's phase switch."""
+    controller: RawController = RawController()
+    """Feedback controller gains and the input limits."""
+    ilc: RawIlc = RawIlc()
+    """Learning settings."""
+    disturbances: list[Disturbance] = Field(default_factory=list)
+    """Disturbances: ``{kind: parameters, ...}``, ``{kind: noise, ...}``, ``{kind: drift, ...}``."""
+
+
+#: each top-level section's type, to validate the sections one by one
+_SECTION_TYPES = {
+    "name": Name,
+    "description": str,
+    "extends": Union[str, None],
+    "plant": RawPlant,
+    "model": Union[RawModel, None],
+    "mould": MouldField,
+    "trajectories": RawTrajectories,
+    "switch": RawSwitch,
+    "controller": RawController,
+    "ilc": RawIlc,
+    "disturbances": list[Disturbance],
+}
+_SECTION_ADAPTERS = {k: TypeAdapter(t) for k, t in _SECTION_TYPES.items()}
+_MOULD_ADAPTER = TypeAdapter(RawMould)

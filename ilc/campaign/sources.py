@@ -1,0 +1,200 @@
+"""Campaign files as YAML with line numbers, ``extends`` chains and deep merges.
+
+Each file is composed once with PyYAML and every key path is mapped to the
+line of its key; when files are merged (``extends``, overrides) each path
+keeps the location of the file that defined its value, so every problem can
+be reported as ``FILE:LINE: key.path: expected ..., found ...``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ilc.paths import display_path
+from .quantities import _show
+
+
+KeyPath = tuple  # of str (mapping keys) and int (list indices)
+
+
+@dataclass(frozen=True)
+class _Loc:
+    """Where a key was written."""
+
+    file: str           # as displayed
+    line: int | None    # 1-based; None for overrides
+    path: Path | None   # absolute path of the file (relative paths in it are relative to it)
+
+
+def format_path(path: KeyPath) -> str:
+    """``('trajectories', 'p', 'steps', 1, 't')`` → ``trajectories.p.steps[1].t``."""
+    out = ""
+    for part in path:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", str(part)):
+            out += f".{part}" if out else str(part)
+        else:
+            out += f'["{part}"]'
+    return out
+
+
+class _Problems:
+    """Collects problems as ``FILE:LINE: key.path: message``, each once."""
+
+    def __init__(self, locs: dict[KeyPath, _Loc]):
+        self.locs = locs
+        self.items: list[str] = []
+        self._order: dict[str, tuple[int, int]] = {}  # text -> (file's first appearance, line)
+        self._files: dict[str, int] = {}
+
+    def sorted(self) -> list[str]:
+        """The problems by file (in the order files were read) and line."""
+        return sorted(self.items, key=lambda t: self._order.get(t, (len(self._files), 0)))
+
+    def loc(self, path: KeyPath, locs: dict | None = None) -> _Loc:
+        """The location of ``path``, or of its nearest ancestor that was written."""
+        locs = self.locs if locs is None else locs
+        p = tuple(path)
+        while p and p not in locs:
+            p = p[:-1]
+        return locs[p]
+
+    def add(self, path: KeyPath, msg: str, locs: dict | None = None) -> None:
+        loc = self.loc(path, locs)
+        where = f"{loc.file}:{loc.line}" if loc.line is not None else loc.file
+        text = f"{where}: {format_path(path)}: {msg}" if path else f"{where}: {msg}"
+        self._order.setdefault(text, (self._files.setdefault(loc.file, len(self._files)), loc.line or 0))
+        self.raw(text)
+
+    def raw(self, text: str, file: str | None = None, line: int = 0) -> None:
+        if file is not None:
+            self._order.setdefault(text, (self._files.setdefault(file, len(self._files)), line))
+        if text not in self.items:
+            self.items.append(text)
+
+
+def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
+    """Compose and construct one YAML file; map every key path to the line of its key."""
+    display = display_path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = "no such file" if isinstance(exc, FileNotFoundError) else str(exc)
+        problems.raw(f"{display}: expected a readable YAML file, found {reason}")
+        return None
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark else 1
+        problems.raw(f"{display}:{line}: expected valid YAML, found a syntax error: {exc.problem}", display, line)
+        return None
+    except yaml.YAMLError as exc:
+        problems.raw(f"{display}: expected valid YAML, found {exc}")
+        return None
+    finally:
+        loader.dispose()
+    if not isinstance(data, dict):
+        problems.raw(f"{display}:1: expected a mapping of keys, found {_show(data)}")
+        return None
+    locs: dict[KeyPath, _Loc] = {(): _Loc(display, 1, path)}
+
+    def walk(n: yaml.Node, p: KeyPath) -> None:
+        if isinstance(n, yaml.MappingNode):
+            seen: set[str] = set()
+            for k, v in n.value:
+                key = k.value if isinstance(k, yaml.ScalarNode) else None
+                if key is None or key == "<<":
+                    continue
+                if key in seen:
+                    problems.raw(f"{display}:{k.start_mark.line + 1}: {format_path(p + (key,))}: "
+                                 "expected each key once, found it again (the last one would win)",
+                                 display, k.start_mark.line + 1)
+                seen.add(key)
+                locs[p + (key,)] = _Loc(display, k.start_mark.line + 1, path)
+                walk(v, p + (key,))
+        elif isinstance(n, yaml.SequenceNode):
+            for i, item in enumerate(n.value):
+                locs[p + (i,)] = _Loc(display, item.start_mark.line + 1, path)
+                walk(item, p + (i,))
+
+    walk(node, ())
+    return data, locs
+
+
+def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = ()) -> Any:
+    """Deep-merge ``over`` into ``base``: mappings merge, lists and scalars replace.
+
+    A reference that changes form (a CSV table over a staircase or segments,
+    or back) replaces the other: their keys do not mix.
+
+    ``locs`` (the locations of ``base``) is updated in place, so that every
+    path keeps the location of the file that defined its value.
+    """
+    if isinstance(base, dict) and isinstance(over, dict) and ("csv" in base) == ("csv" in over):
+        out = dict(base)
+        for key, value in over.items():
+            p = prefix + (key,)
+            out[key] = _merge(base[key], locs, value, over_locs, p) if key in base else \
+                _replace(locs, over_locs, p, value)
+            if p in over_locs:
+                locs[p] = over_locs[p]
+        return out
+    return _replace(locs, over_locs, prefix, over)
+
+
+def _replace(locs: dict, over_locs: dict, prefix: KeyPath, value: Any) -> Any:
+    """``value`` replaces whatever was at ``prefix``: so do its locations."""
+    n = len(prefix)
+    for p in [p for p in locs if len(p) > n and p[:n] == prefix]:
+        del locs[p]
+    locs.update({p: loc for p, loc in over_locs.items() if len(p) >= n and p[:n] == prefix})
+    return value
+
+
+def _override_locs(data: Any, p: KeyPath = ()) -> dict:
+    """Locations for overrides given in Python: no file, no line."""
+    out = {p: _Loc("overrides", None, None)} if p else {}
+    if isinstance(data, dict):
+        for k, v in data.items():
+            out.update(_override_locs(v, p + (k,)))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            out.update(_override_locs(v, p + (i,)))
+    return out
+
+
+def _load_chain(path: Path, problems: _Problems, chain: list[Path]) -> tuple[dict, dict] | None:
+    """A campaign file with the files it ``extends`` merged under it (nearest file wins)."""
+    read = _read_yaml(path, problems)
+    if read is None:
+        return None
+    data, locs = read
+    chain.append(path)
+    ext = data.get("extends")
+    if ext is None:
+        return data, locs
+    if not isinstance(ext, str) or not ext.strip():
+        problems.add(("extends",), f"expected a path to a campaign file, found {_show(ext)}", locs)
+        return data, locs
+    parent = (path.parent / ext).resolve()
+    if parent in chain:
+        cycle = " → ".join(display_path(p) for p in chain[chain.index(parent):] + [parent])
+        problems.add(("extends",), f"expected a chain of files without cycles, found {cycle}", locs)
+        return data, locs
+    if not parent.is_file():
+        problems.add(("extends",), f"expected a campaign file, found no file at {display_path(parent)}", locs)
+        return data, locs
+    inner = _load_chain(parent, problems, chain)
+    if inner is None:
+        return data, locs
+    pdata, plocs = inner
+    return _merge(pdata, plocs, data, locs), plocs
