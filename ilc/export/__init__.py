@@ -1,6 +1,6 @@
 """Modelica → FMI 3.0 model-exchange FMU, with pip-installable tools only.
 
-Route (see ``fmus/README.md`` and ``shared/design/fmu-export.md``)::
+Route (see ``fmus/README.md``)::
 
     .mo files ──parse (pymoca)──▶ implicit DAE
               ──explicit (block-triangular solve)──▶ ẋ = f(t,x,u,p), z = h(t,x,u,p)

@@ -4,7 +4,7 @@ pymoca delivers residuals ``F(t, ẋ, x, z, u, p) = 0`` with as many
 equations as unknowns ``w = [ẋ; z]``.  Solving all of ``F`` for ``w`` at once
 fails as soon as one relation is not affine in *all* unknowns taken together
 (``der(n) = (K*u - n)/T`` with ``T`` algebraic), even though every single
-relation is easy.  So, as in the design note:
+relation is easy.  So (see ``fmus/README.md``):
 
 1. check the structural rank of ∂F/∂w; short rank means an unbalanced or
    high-index model, and the unknowns/equations involved are named;

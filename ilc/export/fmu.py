@@ -1,8 +1,8 @@
 """Explicit ODE → FMI 3.0 model-exchange FMU (casadi ``DaeBuilder`` + gcc).
 
 ``DaeBuilder.export_fmu`` writes the C sources and ``modelDescription.xml``;
-this module fixes what casadi 3.8.2 gets wrong for fmpy (design note,
-"casadi export traps"), compiles with gcc itself and zips the archive:
+this module fixes what casadi 3.8.2 gets wrong for fmpy (``fmus/README.md``,
+"Traps handled"), compiles with gcc itself and zips the archive:
 
 * every state gets ``initial="exact"`` and its start, otherwise casadi
   exports it as calculated without a start and fmpy refuses to set it;

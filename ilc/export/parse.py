@@ -32,7 +32,7 @@ from ilc.errors import ModelicaError
 from .subset import check_subset
 
 #: pymoca options: scalarise arrays and expand to plain MX so that the DAE
-#: is a flat list of scalar residuals (design note, "pymoca").
+#: is a flat list of scalar residuals (``fmus/README.md``, "Traps handled").
 PYMOCA_OPTIONS = {"expand_vectors": True, "expand_mx": True, "check_balanced": True}
 
 _SEMILINEAR = """

@@ -1,7 +1,7 @@
 """The Modelica subset the exporter accepts, checked on the source text.
 
 pymoca either fails with an unhelpful message or, worse, translates some
-constructs silently wrong (see ``shared/design/fmu-export.md``).  So before
+constructs silently wrong (see ``fmus/README.md``).  So before
 pymoca sees a file, every ``.mo`` file is scanned, with comments and string
 literals blanked out (line numbers kept), for constructs outside the subset.
 Each hit is reported with ``file:line``, the construct and a fix.
