@@ -12,11 +12,12 @@ from typing import Any
 
 from ilc.errors import FmuError
 from ilc.fmi import FmuDescription
+
+from .messages import _valid_fields
 from .quantities import ROLE_KINDS
+from .resolve import _resolve, _Resolver
 from .schema import RawDrift, RawModel, RawParameterDisturbance, RawPlant
 from .sources import KeyPath, _Problems, display_path
-from .messages import _valid_fields
-from .resolve import _Resolver, _resolve
 
 
 def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, get_args, get_origin
 
-from pydantic import (
-    BaseModel,
-    Tag,
-)
+from pydantic import BaseModel, Tag
 
-from .quantities import KINDS, _Q, _check_cost, _check_cycle, _check_name, _show
-from .schema import RawCampaign, RawVariable
 from .messages import _is_model, _is_union, _unwrap
+from .quantities import _Q, KINDS, _check_cost, _check_cycle, _check_name, _show
+from .schema import RawCampaign, RawVariable
 
 
 def _validator_funcs(meta: tuple) -> list:

@@ -7,12 +7,7 @@ import re
 import types
 from typing import Annotated, Any, Union, get_args, get_origin
 
-from pydantic import (
-    BaseModel,
-    Tag,
-    TypeAdapter,
-    ValidationError,
-)
+from pydantic import BaseModel, Tag, TypeAdapter, ValidationError
 
 from .quantities import _show
 from .schema import RawCampaign

@@ -14,11 +14,8 @@ from typing import Annotated, Any, Union
 
 import pint
 import yaml
-from pydantic import (
-    BeforeValidator,
-)
+from pydantic import BeforeValidator
 from pydantic_core import PydanticCustomError
-
 
 #: the one unit registry of the workbench; never mutated after creation
 UREG = pint.UnitRegistry()

@@ -5,19 +5,24 @@ from __future__ import annotations
 import difflib
 import math
 import os
-from pathlib import Path
 import types
+from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin
 
 from pydantic import BaseModel, ValidationError
 
-from ilc.errors import CampaignError
 from ilc import paths
-from .quantities import _Q, QuantityProblem, ROLE_KINDS, _show, expand_cycles, quantity_to_si, unit_scale
-from .schema import RawCampaign, RawController, RawCsv, RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise, RawPlant, RawRoles, RawStaircase, RawSwitch, RawTrajectories, RawVariable, _MOULD_ADAPTER, _SECTION_ADAPTERS
-from .resolved import Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles, Segment, Staircase, Step, Switch, Table, Trajectories
-from .sources import KeyPath, _Loc, _Problems, display_path, _load_chain, _merge, _override_locs, _read_yaml
+from ilc.errors import CampaignError
+
 from .messages import _report, _valid_fields
+from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
+from .resolved import (Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec,
+                       Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles, Segment,
+                       Staircase, Step, Switch, Table, Trajectories)
+from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawIlc,
+                     RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
+                     RawPlant, RawRoles, RawStaircase, RawSwitch, RawTrajectories, RawVariable)
+from .sources import KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path
 
 
 def _quantity_kind(annotation: Any) -> _Q | None:

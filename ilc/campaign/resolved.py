@@ -9,12 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-)
-
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Resolved(BaseModel):

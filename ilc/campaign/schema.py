@@ -10,17 +10,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    TypeAdapter,
-)
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, TypeAdapter
 
-from .quantities import CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength, NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _shorthand
+from .quantities import (CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength,
+                         NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveTime,
+                         Pressure, Speed, Time, Velocity, _check_cost, _shorthand)
 
 
 class _Raw(BaseModel):
