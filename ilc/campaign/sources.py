@@ -142,7 +142,7 @@ def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = 
     if isinstance(base, dict) and isinstance(over, dict) and ("csv" in base) == ("csv" in over):
         out = dict(base)
         for key, value in over.items():
-            p = prefix + (key)
+            p = prefix + (key,)
             out[key] = _merge(base[key], locs, value, over_locs, p) if key in base else \
                 _replace(locs, over_locs, p, value)
             if p in over_locs:
