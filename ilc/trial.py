@@ -14,7 +14,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ilc.errors import FmuError
+from ilc.errors import FmuError, NonFiniteError
 
 #: how a trial ended
 OK, INTEGRATION_FAILED, NOT_FINITE = "ok", "integration_failed", "not_finite"
@@ -52,6 +52,18 @@ class TrialResult:
     @property
     def ok(self) -> bool:
         return self.status == OK
+
+    def to_frame(self):
+        """The trajectories as a DataFrame of ``N+1`` rows (SI): ``k, t, w_x, w_p, x, p, u_ff, u_r, u``
+        and the extras; the inputs are NaN on the last row (``u(k)`` is held over ``[t_k, t_{k+1})``)."""
+        import pandas as pd
+
+        last = np.array([np.nan])
+        cols = {"k": np.arange(self.N + 1), "t": self.t, "w_x": self.w_x, "w_p": self.w_p, "x": self.x, "p": self.p}
+        cols |= {name: np.concatenate([np.asarray(getattr(self, name), float), last])
+                 for name in ("u_ff", "u_r", "u")}
+        cols |= {name: np.asarray(v) for name, v in self.extras.items()}
+        return pd.DataFrame(cols)
 
 
 @dataclass(frozen=True)
@@ -158,7 +170,7 @@ def _python_loop(plant, controller, t, w_x, w_p, u_ff, eps, force_switch):
         try:
             plant.step(u[k])
         except FmuError as exc:
-            nonfinite = "not finite" in str(exc)
+            nonfinite = isinstance(exc, NonFiniteError)
             status, k_end = (NOT_FINITE if nonfinite else INTEGRATION_FAILED), k
             message = (f"the state or the outputs became non-finite in sample {k} "
                        f"(t = {t[k]:.4f} s to {t[k] + plant.T_a:.4f} s)" if nonfinite else
