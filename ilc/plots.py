@@ -52,9 +52,6 @@ DPI = 120
 
 
 # --------------------------------------------------------------------------
-# learning rate
-
-# --------------------------------------------------------------------------
 # what the figures draw: plain data, from a run directory or from memory
 
 @dataclass(frozen=True, eq=False)
@@ -96,8 +93,9 @@ class RunData:
 class Run(Protocol):
     """An in-memory run the figures can draw: a summary and the trial of cycle ``j``.
 
-    :class:`ilc.RunResult` satisfies it; so does anything with these two
-    members (``summary`` may also be a method returning the DataFrame).
+    :class:`ilc.RunResult` satisfies it (its ``campaign`` gives the title and
+    ``sp``); so does anything with these two members (``summary`` may also
+    be a method returning the DataFrame, ``trial`` be called ``load_cycle``).
     """
 
     @property
@@ -126,9 +124,11 @@ def _bare(source: RunSource) -> tuple[RunData, Callable[[int], TrialResult]]:
     if isinstance(source, RunStore):
         return RunData(source.summary(), {}, f"{source.name} - run {source.path.name}",
                        _sp_of(source.resolved), str(source.path)), source.load_cycle
+    if isinstance(getattr(source, "store", None), RunStore):     # a run result of a run on disk
+        return _bare(source.store)
     summary = getattr(source, "summary", None)
     summary = summary() if callable(summary) else summary
-    load = getattr(source, "trial", None)
+    load = getattr(source, "trial", None) or getattr(source, "load_cycle", None)
     if not isinstance(summary, pd.DataFrame) or not callable(load):
         raise TypeError(f"cannot draw {type(source).__name__!r}: the figures need a RunStore, "
                         "a RunData, or a run result with `summary` (a DataFrame) and `trial(j)`")

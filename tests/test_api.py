@@ -53,3 +53,15 @@ def test_open_run_gives_back_the_run(on_disk):
 def test_report_needs_a_run_directory():
     with pytest.raises(ilc.errors.RunError, match="give out=DIR"):
         ilc.run(PAPER, cycles=1, report=True)
+
+
+def test_figures_draw_a_run_in_memory_as_they_draw_it_on_disk(on_disk, injection_fmu):
+    """ilc.figure_* take the result of ilc.run as it is, in memory or on disk."""
+    mem = ilc.run(PAPER, overrides=SHORT, cycles=3)
+    for draw in (ilc.figure_tracking, ilc.figure_transition, ilc.figure_sse, ilc.figure_feedforward):
+        a, b = draw(mem), draw(on_disk)
+        lines_a = [(ln.get_label(), ln.get_xydata().tobytes()) for ax in a.axes for ln in ax.get_lines()]
+        lines_b = [(ln.get_label(), ln.get_xydata().tobytes()) for ax in b.axes for ln in ax.get_lines()]
+        assert lines_a == lines_b            # the same run, bit for bit: the same lines
+    assert "paper (in memory)" in a.axes[0].get_title()
+    assert f"paper - run {on_disk.run_dir.name}" in b.axes[0].get_title()

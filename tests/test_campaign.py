@@ -682,3 +682,51 @@ def test_describe_schema_documents_every_key():
     paper = yaml.safe_load(PAPER.read_text())
     missing = [k for k in keys(paper) if k not in table and not k.startswith("trajectories.")]
     assert missing == []
+
+
+# ---------------------------------------------------------------------------
+# expect: what a run must show (judged by ilc.expect)
+# ---------------------------------------------------------------------------
+
+def test_expect_resolves_to_si(tmp_path):
+    c = load_campaign(on_paper(tmp_path, """
+        expect:
+          within: {x: 0.1 mm, p: 1 bar, by_cycle: 45}
+          final: {J_ex: {below: 0.2}, e_p_max: {below: 0.5 bar, above: 100 mbar}}
+          monotone_from: 15
+          monotone_slack: 0.1 %
+          no_failed_trial: true
+    """))
+    e = c.expect
+    assert (e.within.x, e.within.p, e.within.by_cycle) == (pytest.approx(1e-4, rel=REL), pytest.approx(1e5, rel=REL), 45)
+    assert (e.final.J_ex.below, e.final.J_ex.above, e.final.J_ep) == (0.2, None, None)   # bare: the paper's scaling
+    assert e.final.e_p_max.below == pytest.approx(0.5e5, rel=REL)
+    assert e.final.e_p_max.above == pytest.approx(1e4, rel=REL)
+    assert (e.monotone_from, e.monotone_slack, e.no_failed_trial) == (15, pytest.approx(1e-3, rel=REL), True)
+    assert Campaign.model_validate(json.loads(json.dumps(c.model_dump(mode="json")))) == c
+
+
+def test_expect_problems(tmp_path):
+    path = on_paper(tmp_path, """
+        expect:
+          within: {x: 0.1, p: 1 mm}
+          final: {J_q: {below: 1}}
+          monotone_from: 0
+    """)
+    assert [p.split(": ", 1)[1] for p in problems_of(path)] == [
+        "expect.within.x: expected a length with a unit (e.g. 10 mm), found the bare number 0.1",
+        "expect.within.p: expected a pressure, found 1 mm",
+        "expect.within.by_cycle: expected a value (this key is required), found nothing",
+        "expect.final.J_q: expected one of the keys J_ex, J_ep, e_x_max, e_p_max, found unknown key 'J_q'",
+        "expect.monotone_from: expected a value greater than or equal to 1, found 0",
+    ]
+    path = on_paper(tmp_path, """
+        expect:
+          final: {J_ex: {}, e_x_max: {below: 0.1 mm, above: 0.2 mm}}
+          monotone_slack: 150 %
+    """)
+    assert [p.split(": ", 1)[1] for p in problems_of(path)] == [
+        "expect.final.J_ex: expected {below: ...} and/or {above: ...}, found neither",
+        "expect.final.e_x_max.below: expected more than above (0.2 mm), found 0.1 mm",
+        "expect.monotone_slack: expected a fraction >= 0 and < 1 (e.g. 0.1 %), found 150 %",
+    ]

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from types import SimpleNamespace as NS
-
 import numpy as np
 import pandas as pd
 import pytest
 
+from ilc.campaign import Bound, Expectations, Final, Within
 from ilc.expect import FAILED, PASSED, SKIPPED, evaluate, failures, junit_xml, write_junit
 from ilc.units import BAR, MM
 
@@ -26,18 +25,22 @@ def summary(e_x, e_p, J_ex=None, J_ep=None, learned=None, status=None) -> pd.Dat
     })
 
 
+def expect(within=None, final=None, monotone_from=None, monotone_slack=0.0, no_failed_trial=False):
+    """The resolved expect: section (SI), as ilc.campaign makes it."""
+    return Expectations(within=within, final=final, monotone_from=monotone_from,
+                        monotone_slack=monotone_slack, no_failed_trial=no_failed_trial)
+
+
 def within(x_mm=0.1, p_bar=1.0, by_cycle=45):
-    return NS(within=NS(x=x_mm * MM, p=p_bar * BAR, by_cycle=by_cycle), final=None,
-              monotone_from=None, monotone_slack=0.0, no_failed_trial=False)
+    return expect(within=Within(x=x_mm * MM, p=p_bar * BAR, by_cycle=by_cycle))
 
 
 def bound(below=None, above=None):
-    return NS(below=below, above=above)
+    return Bound(below=below, above=above)
 
 
-def expect(**kw):
-    base = dict(within=None, final=None, monotone_from=None, monotone_slack=0.0, no_failed_trial=False)
-    return NS(**(base | kw))
+def final(J_ex=None, J_ep=None, e_x_max=None, e_p_max=None):
+    return Final(J_ex=J_ex, J_ep=J_ep, e_x_max=e_x_max, e_p_max=e_p_max)
 
 
 #: errors shrinking by 0.8 per cycle from 1 mm and 10 bar: within 0.1 mm from cycle 12
@@ -84,8 +87,8 @@ def test_a_shortened_run_skips_what_it_did_not_reach_and_a_stopped_one_fails():
 
 
 def test_final_bounds_in_the_summary_units():
-    spec = expect(final=NS(J_ex=bound(below=1e-3), J_ep=bound(below=1.0, above=1e-9),
-                           e_x_max=bound(below=0.05 * MM), e_p_max=None))
+    spec = expect(final=final(J_ex=bound(below=1e-3), J_ep=bound(below=1.0, above=1e-9),
+                              e_x_max=bound(below=0.05 * MM)))
     outcomes = evaluate(RUN, spec)
     assert [o.key for o in outcomes] == ["expect.final.J_ex", "expect.final.J_ep", "expect.final.e_x_max"]
     jx, jp, ex = outcomes
@@ -93,7 +96,7 @@ def test_final_bounds_in_the_summary_units():
     assert jx.status == PASSED and jx.message == f"cycle 60: J_ex = {100 * 0.8 ** 118:.4g} mm^2"
     assert jp.status == PASSED and jp.name == "J_ep of the last cycle above 1e-09 bar^2 and below 1 bar^2"
     assert ex.status == PASSED and ex.name == "e_x_max of the last cycle below 0.05 mm"
-    strict = expect(final=NS(J_ex=bound(below=1e-12), J_ep=None, e_x_max=None, e_p_max=None))
+    strict = expect(final=final(J_ex=bound(below=1e-12)))
     [o] = evaluate(RUN, strict)
     assert o.status == FAILED and o.message == f"cycle 60: J_ex = {100 * 0.8 ** 118:.4g} mm^2"
     [o] = evaluate(RUN.iloc[:10], strict, planned=60)
@@ -103,7 +106,7 @@ def test_final_bounds_in_the_summary_units():
 def test_final_of_a_failed_last_trial_fails():
     df = summary([1.0, np.nan], [5.0, np.nan], J_ex=[1.0, np.nan], J_ep=[1.0, np.nan],
                  learned=[True, False], status=["ok", "not_finite"])
-    [o] = evaluate(df, expect(final=NS(J_ex=bound(below=10.0), J_ep=None, e_x_max=None, e_p_max=None)))
+    [o] = evaluate(df, expect(final=final(J_ex=bound(below=10.0))))
     assert o.status == FAILED and o.message == "cycle 2: J_ex = nan mm^2"
 
 
@@ -147,7 +150,7 @@ def test_nothing_expected():
 
 def test_junit_xml_one_case_per_expectation(tmp_path):
     spec = expect(within=within(by_cycle=11).within, monotone_from=2, no_failed_trial=True,
-                  final=NS(J_ex=bound(below=1.0), J_ep=None, e_x_max=None, e_p_max=None))
+                  final=final(J_ex=bound(below=1.0)))
     outcomes = evaluate(RUN.iloc[:30], spec, planned=60, stopped="")
     assert [o.status for o in outcomes] == [PASSED, FAILED, SKIPPED, SKIPPED, PASSED]
     assert [o.key for o in failures(outcomes)] == ["expect.within"]

@@ -42,9 +42,9 @@ from .checks import validate_campaign
 from .docs import describe_schema
 from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, unit_scale
 from .resolve import load_campaign
-from .resolved import (Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec,
-                       Linearisation, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec,
-                       Roles, Segment, Staircase, Step, Switch, Table, Trajectories)
+from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final, FmuVariable,
+                       IlcSettings, IntegratorSpec, Linearisation, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec,
+                       Roles, Segment, Staircase, Step, Switch, Table, Trajectories, Within)
 from .schema import RawCampaign
 from .sources import display_path
 
@@ -53,5 +53,6 @@ __all__ = [
     "Campaign", "PlantSpec", "Roles", "FmuVariable", "IntegratorSpec", "Mould", "Trajectories",
     "Piecewise", "Segment", "Staircase", "Step", "Table", "Switch", "Controller", "IlcSettings",
     "Linearisation", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
+    "Expectations", "Within", "Final", "Bound",
     "RawCampaign", "quantity_to_si", "unit_scale", "QuantityProblem", "KINDS", "UREG", "display_path",
 ]

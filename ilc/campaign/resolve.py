@@ -16,11 +16,11 @@ from ilc.errors import CampaignError
 
 from .messages import _report, _valid_fields
 from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
-from .resolved import (Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec,
-                       Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles, Segment,
+from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, FmuVariable, IlcSettings,
+                       IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles, Segment,
                        Staircase, Step, Switch, Table, Trajectories)
-from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawIlc,
-                     RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
+from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
+                     RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
                      RawPlant, RawRoles, RawStaircase, RawSwitch, RawTrajectories, RawVariable)
 from .sources import KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path
 
@@ -135,11 +135,12 @@ class _Resolver:
             ilc=self.ilc(s["ilc"]) if "ilc" in s else None,
             disturbances=tuple(self.disturbances(s["disturbances"])) if "disturbances" in s else None,
         )
+        expect = self.expect(s["expect"]) if s.get("expect") is not None else None
         if self.p.items or "name" not in s or any(v is None for v in parts.values()):
             return None
         sources = [str(p) for p in self.chain] + ([str(self.mould_source)] if self.mould_source else [])
         return Campaign(name=s["name"], description=s.get("description", ""), source=str(self.top),
-                        sources=tuple(sources), **parts)
+                        sources=tuple(sources), expect=expect, **parts)
 
     def mould(self, raw: str | RawMould) -> Mould | None:
         if isinstance(raw, str):
@@ -364,6 +365,27 @@ class _Resolver:
 
     def ilc(self, raw: RawIlc) -> IlcSettings:
         return IlcSettings(**si_fields(raw))
+
+    def expect(self, raw: RawExpect) -> Expectations | None:
+        """The expectations in SI; a bound must say below or above, and below must exceed above."""
+        e = si_fields(raw)
+        ok = True
+        for col, bound in (e["final"] or {}).items():
+            if bound is None:
+                continue
+            if bound["below"] is None and bound["above"] is None:
+                self.p.add(("expect", "final", col), "expected {below: ...} and/or {above: ...}, found neither")
+                ok = False
+            elif None not in (bound["below"], bound["above"]) and not bound["above"] < bound["below"]:
+                written = getattr(raw.final, col)
+                self.p.add(("expect", "final", col, "below"), f"expected more than above "
+                           f"({_show(written.above)}), found {_show(written.below)}")
+                ok = False
+        if not 0 <= e["monotone_slack"] < 1:
+            self.p.add(("expect", "monotone_slack"),
+                       f"expected a fraction >= 0 and < 1 (e.g. 0.1 %), found {_show(raw.monotone_slack)}")
+            ok = False
+        return Expectations(**e) if ok else None
 
     def disturbances(self, raw: list) -> list:
         out = []

@@ -257,6 +257,54 @@ class DriftDisturbance(_Resolved):
     """First cycle changed, 1-based."""
 
 
+class Within(_Resolved):
+    """Tracking within tolerances by a cycle."""
+
+    x: float
+    """Largest e_x_max allowed, m."""
+    p: float
+    """Largest e_p_max allowed, Pa."""
+    by_cycle: int
+    """Cycle by which both must hold."""
+
+
+class Bound(_Resolved):
+    """An open interval; None = unbounded on that side (SI, or bare for the costs)."""
+
+    below: float | None
+    """Upper bound (exclusive)."""
+    above: float | None
+    """Lower bound (exclusive)."""
+
+
+class Final(_Resolved):
+    """Bounds on the last cycle's summary values."""
+
+    J_ex: Bound | None
+    """J_ex, bare (mm^2, weighted)."""
+    J_ep: Bound | None
+    """J_ep, bare (bar^2, weighted)."""
+    e_x_max: Bound | None
+    """Largest position error, m."""
+    e_p_max: Bound | None
+    """Largest pressure error, Pa."""
+
+
+class Expectations(_Resolved):
+    """What the run must show, judged by :func:`ilc.expect.evaluate`."""
+
+    within: Within | None
+    """Within tolerances by a cycle, or None."""
+    final: Final | None
+    """Bounds on the last cycle, or None."""
+    monotone_from: int | None
+    """J does not rise from this cycle on, or None."""
+    monotone_slack: float
+    """Relative rise of J that does not count (0.001 = 0.1 %)."""
+    no_failed_trial: bool
+    """Every trial must end ok."""
+
+
 class Campaign(_Resolved):
     """A resolved campaign: everything a run needs, in SI.  See the module docstring."""
 
@@ -286,3 +334,5 @@ class Campaign(_Resolved):
         Annotated[Union[ParameterDisturbance, NoiseDisturbance, DriftDisturbance],
                   Field(discriminator="kind")], ...]
     """Disturbances."""
+    expect: Expectations | None = None
+    """What the run must show (``expect:``), or None."""

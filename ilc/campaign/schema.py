@@ -332,6 +332,72 @@ Disturbance = Annotated[
 ]
 
 
+class RawWithin(_Raw):
+    """Tracking within tolerances by a cycle (paper, section 5: 0.1 mm and 1 bar after the 45th cycle)."""
+
+    x: NonNegativeLength = "0.1 mm"
+    """Largest position error allowed: e_x_max (before the switch) <= x."""
+    p: NonNegativePressure = "1 bar"
+    """Largest pressure error allowed: e_p_max (after the switch) <= p."""
+    by_cycle: int = Field(ge=1)
+    """Some cycle up to this one must be within both (required)."""
+
+
+class RawCostBound(_Raw):
+    """Bounds on a sum of squared errors of eq. (19), in the paper's scaling (bare numbers, as in summary.csv)."""
+
+    below: float | None = Field(None, ge=0)
+    """Must be < this (J_ex in mm^2, J_ep in bar^2, weighted)."""
+    above: float | None = Field(None, ge=0)
+    """Must be > this."""
+
+
+class RawLengthBound(_Raw):
+    """Bounds on a position error."""
+
+    below: NonNegativeLength | None = None
+    """Must be < this (e.g. ``0.05 mm``)."""
+    above: NonNegativeLength | None = None
+    """Must be > this."""
+
+
+class RawPressureBound(_Raw):
+    """Bounds on a pressure error."""
+
+    below: NonNegativePressure | None = None
+    """Must be < this (e.g. ``0.5 bar``)."""
+    above: NonNegativePressure | None = None
+    """Must be > this."""
+
+
+class RawFinal(_Raw):
+    """Bounds on the last cycle's summary values; each ``{below, above}``."""
+
+    J_ex: RawCostBound | None = None
+    """J_ex of the last cycle (bare, mm^2 weighted by q_x)."""
+    J_ep: RawCostBound | None = None
+    """J_ep of the last cycle (bare, bar^2 weighted by q_p)."""
+    e_x_max: RawLengthBound | None = None
+    """Largest position error of the last cycle (a length)."""
+    e_p_max: RawPressureBound | None = None
+    """Largest pressure error of the last cycle (a pressure)."""
+
+
+class RawExpect(_Raw):
+    """What the run must show; `ilc run` exits 1 when an expectation fails (`--junit FILE`: one test case each)."""
+
+    within: RawWithin | None = None
+    """``{x, p, by_cycle}``: e_x_max <= x and e_p_max <= p at some cycle <= by_cycle."""
+    final: RawFinal | None = None
+    """``{J_ex: {below: 0.2}, e_p_max: {below: 0.5 bar}, ...}``: bounds on the last cycle."""
+    monotone_from: int | None = Field(None, ge=1)
+    """J = J_ex + J_ep does not rise from this cycle on (cycles not learned from are left out)."""
+    monotone_slack: Fraction = 0.0
+    """A rise of J by at most this fraction of the previous J is not a rise (e.g. ``0.1 %``, for a creep at the floor)."""
+    no_failed_trial: bool = False
+    """``true``: every trial must end with status ``ok``."""
+
+
 class RawCampaign(_Raw):
     """A campaign file as written (after ``extends`` and overrides are merged)."""
 
@@ -357,6 +423,8 @@ class RawCampaign(_Raw):
     """Learning settings."""
     disturbances: list[Disturbance] = Field(default_factory=list)
     """Disturbances: ``{kind: parameters, ...}``, ``{kind: noise, ...}``, ``{kind: drift, ...}``."""
+    expect: RawExpect | None = None
+    """What the run must show (checks for CI): ``{within, final, monotone_from, monotone_slack, no_failed_trial}``."""
 
 
 #: each top-level section's type, to validate the sections one by one
@@ -372,6 +440,7 @@ _SECTION_TYPES = {
     "controller": RawController,
     "ilc": RawIlc,
     "disturbances": list[Disturbance],
+    "expect": Union[RawExpect, None],
 }
 _SECTION_ADAPTERS = {k: TypeAdapter(t) for k, t in _SECTION_TYPES.items()}
 _MOULD_ADAPTER = TypeAdapter(RawMould)
