@@ -9,3 +9,6 @@ ilc:
 
 disturbances:
   - {kind: parameters, cycles: [45], parameters: {mould.open: 0}}
+
+# expect: the paper's, inherited; the blocked cycle is not learned from, so J
+# still falls at every learned cycle from 15 on (measured: yes; within from 41)

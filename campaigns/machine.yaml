@@ -16,3 +16,10 @@ model:
 
 disturbances:
   - {kind: noise, x: 0.02 mm, p: 0.3 bar, seed: 1}   # sensor noise: the floor sits ~2 decades up
+
+expect:                           # the noise floor: later, and no monotone fall [measured in brackets]
+  within: {x: 0.1 mm, p: 1 bar, by_cycle: 60}    # [cycle 49]
+  final:
+    J_ex: {below: 1.5}            # [0.68]
+    J_ep: {below: 50}             # [24]
+  monotone_from: null             # noise: J wanders on its floor

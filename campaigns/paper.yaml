@@ -54,3 +54,11 @@ ilc:
   linearisation: {method: fast, central: false, rel_step: 1.0e-6}
   reject: null
   divergence: 10
+
+expect:                           # checked by `ilc run` (exit 1, --junit FILE); measured in brackets
+  within: {x: 0.1 mm, p: 1 bar, by_cycle: 45}    # section 5: the paper's target by cycle 45 [cycle 41]
+  final:                          # cycle 100, about twice what was measured
+    J_ex: {below: 0.2}            # [0.087]
+    J_ep: {below: 0.6}            # [0.30]
+  monotone_from: 15               # J falls at every cycle from 15 on [rises at 13 and 14, after a re-linearisation]
+  no_failed_trial: true

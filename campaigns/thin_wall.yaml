@@ -13,3 +13,6 @@ trajectories:
       - {t: 2.2 s, value: 80 bar}
       - {t: 3.2 s, value: 64 bar}
     rise: 80 ms
+
+expect:                           # the paper's, with a creep on the floor allowed [measured in brackets]
+  monotone_slack: 0.01 %          # [J rises by 0.0025 % at cycle 77]

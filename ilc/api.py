@@ -9,6 +9,7 @@
     result.trajectories()             # long DataFrame with a cycle column (SI)
     result.feedforward                # the learned u_ff for the next cycle, 1/s
     ilc.figure_sse(result)            # figures accept results in memory
+    result.check()                    # the campaign's expect: judged, one Outcome each
 
     problems = ilc.validate("campaigns/paper.yaml")           # [] when the campaign is good
     old = ilc.open_run("runs/paper/20261215-101500")          # a run on disk, as a result
@@ -17,12 +18,13 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
 from ilc.campaign import Campaign, load_campaign, validate_campaign
 from ilc.errors import RunError
-from ilc.runner import RunResult, create_store, ensure_default_fmu, prepare, run_campaign
+from ilc.runner import RunResult, create_store, ensure_default_fmu, prepare, run_campaign, with_cycles
 from ilc.store import RunStore
 
 
@@ -54,16 +56,14 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
             raise RunError("overrides apply to campaign files; pass the file's path, or change the "
                            "campaign with campaign.model_copy(update=...)")
         campaign = campaign_or_path
-        if cycles:
-            campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
         ensure_default_fmu(campaign)
     else:
-        merged = dict(overrides or {})
-        if cycles:
-            merged["ilc"] = {**merged.get("ilc", {}), "cycles": cycles}
-        campaign = prepare(campaign_or_path, overrides=merged or None)
+        campaign = prepare(campaign_or_path, overrides=overrides or None)
+    planned = campaign.ilc.cycles     # what the expectations were written for
+    if cycles:
+        campaign = with_cycles(campaign, cycles)
     store = None if out is None else create_store(campaign, Path(out))
-    result = run_campaign(campaign, store, on_cycle=on_cycle)
+    result = replace(run_campaign(campaign, store, on_cycle=on_cycle), planned_cycles=planned)
     if report:
         from ilc.report import write_report
 

@@ -49,6 +49,7 @@ def cli(debug: bool):
       ilc validate campaigns/paper.yaml     # check a campaign and its FMU
       ilc run campaigns/paper.yaml          # run it; prints where the report is
       ilc run campaigns/paper.yaml --cycles 5 --out /tmp/try
+      ilc run campaigns/paper.yaml --junit paper.xml   # expect: checked, as JUnit for CI
       ilc run --resume runs/paper/20261213-101500
       ilc plot runs/paper/20261213-101500
       ilc compare runs/paper/A runs/machine/B
@@ -105,20 +106,29 @@ def validate(campaign: Path, no_fmu: bool):
 @click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
               help="Continue an interrupted run in this directory.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
+@click.option("--junit", type=click.Path(path_type=Path), default=None,
+              help="Write the campaign's expectations as JUnit XML, one test case each (for CI).")
 @_errors
-def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, quiet: bool):
+def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, quiet: bool,
+        junit: Path | None):
     """Run a campaign: cycles of trial + learning update, then figures and a report.
+
+    The campaign's `expect:` is then checked: exit 1 when an expectation fails
+    (each is listed); --junit FILE writes them for Jenkins or GitLab.
 
     \b
     Examples:
       ilc run campaigns/paper.yaml
+      ilc run campaigns/paper.yaml --junit results/paper.xml
       ilc run campaigns/frozen_sprue.yaml --cycles 60
       ilc run --resume runs/paper/20261213-101500
     """
+    from dataclasses import replace
+
     from rich.console import Console
 
     from ilc.report import write_report
-    from ilc.runner import create_store, prepare, progress_line, resume as resume_run, run_campaign
+    from ilc.runner import create_store, prepare, progress_line, resume as resume_run, run_campaign, with_cycles
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
@@ -128,17 +138,42 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
         result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
             progress_line(row, cycles or row["cycle"])))
     else:
-        c = prepare(campaign, overrides={"ilc": {"cycles": cycles}} if cycles else None)
-        result = run_campaign(c, create_store(c, out),
-                              on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)))
+        c = prepare(campaign)
+        planned = c.ilc.cycles        # what the campaign's expectations were written for
+        c = with_cycles(c, cycles) if cycles else c
+        result = replace(run_campaign(c, create_store(c, out),
+                                      on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles))),
+                         planned_cycles=planned)
     if result.stopped:
         console.print(f"[red]{result.stopped}[/red]")
     md, html = write_report(result.store)
     _print_summary(console, result)
     click.echo(f"report: {html}")
+    failed = _check(result, junit)
     if result.stopped:  # diverged or a trial failed: the report shows what was computed
         click.secho(f"error: {result.stopped}", fg="red", err=True)
         sys.exit(1)
+    if failed:
+        click.secho(f"error: {len(failed)} expectation{'s' if len(failed) != 1 else ''} of "
+                    f"{result.campaign.name} failed: {', '.join(o.key for o in failed)}", fg="red", err=True)
+        sys.exit(1)
+
+
+def _check(result, junit: Path | None) -> list:
+    """Judge the campaign's expectations, list them, write JUnit; returns the failed ones."""
+    from ilc.expect import FAILED, PASSED, failures, write_junit
+
+    outcomes = result.check()
+    if result.campaign.expect is not None:
+        colour = {PASSED: "green", FAILED: "red"}
+        for o in outcomes:
+            click.secho(o.line(), fg=colour.get(o.status, "yellow"))
+    if junit is not None:
+        df = result.summary
+        wall = float(df["wall_s"].sum()) if "wall_s" in df and len(df) else 0.0
+        props = {"campaign": result.campaign.source, "run_dir": str(result.run_dir or "in memory")}
+        click.echo(f"junit: {write_junit(junit, result.campaign.name, outcomes, wall, props)}")
+    return failures(outcomes)
 
 
 def _print_summary(console, result) -> None:
@@ -160,6 +195,31 @@ def _print_summary(console, result) -> None:
         if np.isfinite(J).sum() >= 3:
             rate, a, b = fit_rate(J)
             console.print(f"{col}: x{rate:.3f} per cycle (fitted over cycles {a}-{b})")
+
+
+@cli.command()
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@click.option("--junit", type=click.Path(path_type=Path), default=None,
+              help="Write the outcomes as JUnit XML, one test case each.")
+@_errors
+def check(run_dir: Path, junit: Path | None):
+    """Judge a run directory against its campaign's expectations (`expect:`); exit 1 if one fails.
+
+    \b
+    Example:
+      ilc check runs/paper/20261213-101500 --junit results/paper.xml
+    """
+    from ilc.api import open_run
+
+    result = open_run(run_dir)
+    if result.campaign.expect is None and junit is None:
+        click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
+        return
+    failed = _check(result, junit)
+    if failed:
+        click.secho(f"error: {len(failed)} expectation{'s' if len(failed) != 1 else ''} of "
+                    f"{result.campaign.name} failed: {', '.join(o.key for o in failed)}", fg="red", err=True)
+        sys.exit(1)
 
 
 @cli.command()

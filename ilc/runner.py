@@ -36,6 +36,7 @@ from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, Paramete
                           load_campaign, validate_campaign)
 from ilc.controller import SwitchedController
 from ilc.errors import CampaignError, DivergenceError, RunError, TrialError
+from ilc.expect import Outcome, evaluate
 from ilc.learning import Learner, LearningStep
 from ilc.plant import Integrator, Plant, VarSpec
 from ilc.reference import references
@@ -50,6 +51,8 @@ class RunResult:
     campaign: Campaign
     store: RunStore | MemoryStore
     stopped: str = ""  #: why the run stopped early, "" if it completed
+    #: the cycles the campaign asks for before a ``cycles`` override (None: as run)
+    planned_cycles: int | None = None
 
     @property
     def run_dir(self) -> Path | None:
@@ -74,6 +77,16 @@ class RunResult:
             return pd.DataFrame()
         df = pd.concat(frames, ignore_index=True)
         return df[["cycle"] + [c for c in df.columns if c != "cycle"]]
+
+    def check(self) -> list[Outcome]:
+        """The campaign's expectations (``expect:``) judged on this run, one
+        :class:`~ilc.expect.Outcome` each, after ``run`` (did it complete).
+
+        A run shortened below ``planned_cycles`` skips what it did not reach
+        (:func:`ilc.expect.evaluate`).
+        """
+        return evaluate(self.summary, self.campaign.expect, planned=self.planned_cycles,
+                        stopped=self.stopped)
 
     @property
     def feedforward(self) -> np.ndarray:
@@ -218,6 +231,13 @@ def prepare(path: Path | str, overrides: dict | None = None) -> Campaign:
     if problems:
         raise CampaignError(str(path), problems)
     return campaign
+
+
+def with_cycles(campaign: Campaign, cycles: int) -> Campaign:
+    """``campaign`` with ``ilc.cycles`` replaced (``--cycles``, ``ilc.run(cycles=...)``)."""
+    if not (isinstance(cycles, int) and cycles >= 1):
+        raise RunError(f"cycles: expected a whole number >= 1, found {cycles!r}")
+    return campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
 
 
 def create_store(campaign: Campaign, out: Path | None = None) -> RunStore:

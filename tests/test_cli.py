@@ -75,3 +75,33 @@ def test_run_plot_report_compare(tmp_path, injection_fmu):
     assert ilc("report", a).returncode == 0
     r = ilc("compare", a, b, "--out", tmp_path / "cmp")
     assert r.returncode == 0 and (tmp_path / "cmp" / "compare.html").exists()
+
+
+def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(tmp_path, injection_fmu):
+    """What a CI job sees: exit 1, the failed expectation named, JUnit with one case each."""
+    import xml.etree.ElementTree as ET
+
+    from click.testing import CliRunner
+
+    from ilc.cli import cli
+
+    short = tmp_path / "short.yaml"    # 2 cycles of 1.6 s: no cycle gets within 0.1 mm
+    short.write_text(f"name: short\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n"
+                     "trajectories:\n  duration: 1.6 s\n  p: {steps: [{t: 1.38 s, value: 96 bar}]}\n"
+                     "ilc: {cycles: 2}\n"
+                     "expect: {within: {by_cycle: 2}, final: null, monotone_from: null}\n")
+    junit = tmp_path / "ci" / "short.xml"
+    r = CliRunner().invoke(cli, ["run", str(short), "--out", str(tmp_path / "run"), "--quiet",
+                                 "--junit", str(junit)])
+    assert r.exit_code == 1, r.output
+    assert "FAILED  expect.within: e_x_max <= 0.1 mm and e_p_max <= 1 bar by cycle 2" in r.stdout
+    assert "PASSED  expect.no_failed_trial" in r.stdout
+    assert "error: 1 expectation of short failed: expect.within" in r.stderr
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert (suite.get("name"), suite.get("tests"), suite.get("failures")) == ("short", "3", "1")
+    failed = [c for c in suite.findall("testcase") if c.find("failure") is not None]
+    assert [c.get("name").split(":")[0] for c in failed] == ["expect.within"]
+    assert failed[0].find("failure").get("message").startswith("not within by cycle 2; the closest was cycle 2")
+    # the same judgement of the stored run, without running it again
+    r = CliRunner().invoke(cli, ["check", str(tmp_path / "run")])
+    assert r.exit_code == 1 and "FAILED  expect.within" in r.stdout
