@@ -46,6 +46,7 @@ def cli(debug: bool):
     \b
     Examples:
       ilc build-fmu                         # modelica/ -> fmus/InjectionUnit.fmu
+      ilc campaigns --copy mine             # the shipped campaigns, to edit
       ilc validate campaigns/paper.yaml     # check a campaign and its FMU
       ilc run campaigns/paper.yaml          # run it; prints where the report is
       ilc run campaigns/paper.yaml --cycles 5 --out /tmp/try
@@ -195,6 +196,41 @@ def _print_summary(console, result) -> None:
         if np.isfinite(J).sum() >= 3:
             rate, a, b = fit_rate(J)
             console.print(f"{col}: x{rate:.3f} per cycle (fitted over cycles {a}-{b})")
+
+
+@cli.command()
+@click.option("--copy", "copy_to", type=click.Path(path_type=Path), default=None,
+              help="Copy them, with their moulds/, into this folder (to edit, or to extend).")
+@_errors
+def campaigns(copy_to: Path | None):
+    """List the shipped campaigns (section 5 and 6 of the paper, with their expect:), or copy them.
+
+    \b
+    Examples:
+      ilc campaigns
+      ilc campaigns --copy ci/campaigns     # then: ilc run ci/campaigns/paper.yaml
+    """
+    import shutil
+
+    import yaml
+
+    from ilc.paths import CAMPAIGNS
+
+    files = sorted(CAMPAIGNS.glob("*.yaml"))
+    if copy_to is None:
+        for f in files:
+            text = yaml.safe_load(f.read_text(encoding="utf-8")) or {}
+            click.echo(f"{f.stem:14s} {text.get('description', '')}\n{'':14s} {f}")
+        return
+    moulds = sorted((CAMPAIGNS / "moulds").glob("*.yaml"))
+    targets = [copy_to / f.name for f in files] + [copy_to / "moulds" / f.name for f in moulds]
+    there = [str(t) for t in targets if t.exists()]
+    if there:
+        raise IlcError(f"{copy_to}: would overwrite {', '.join(there)}; copy into a new folder")
+    (copy_to / "moulds").mkdir(parents=True, exist_ok=True)
+    for source, target in zip(files + moulds, targets):
+        shutil.copyfile(source, target)
+        click.echo(str(target))
 
 
 @cli.command()

@@ -62,7 +62,7 @@ class RawPlant(_Raw):
     """The simulated machine: an FMU, its role mapping, parameters and integrator."""
 
     fmu: str = "default"
-    """``default`` = the project's ``fmus/InjectionUnit.fmu``; else a path relative to the campaign file."""
+    """``default`` = the project's FMU (``fmus/InjectionUnit.fmu`` of a clone; in the user cache for an installed package), built on first use; else a path relative to the campaign file."""
     roles: RawRoles = RawRoles()
     """Role → FMU variable; ``x: x`` means SI units, ``{name: nCmd, unit: 1/min}`` a vendor's unit."""
     record: list[Variable] = Field(default_factory=lambda: [RawVariable(name=n) for n in _DEFAULT_RECORD])

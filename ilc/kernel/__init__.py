@@ -21,6 +21,8 @@ import tempfile
 from functools import lru_cache
 from pathlib import Path
 
+from ilc.paths import cache_dir
+
 #: the C sources, built into one shared library
 SOURCES = (Path(__file__).with_name("kernel.c"), Path(__file__).with_name("riccati.c"))
 
@@ -57,11 +59,6 @@ class ControllerStruct(ctypes.Structure):
 OK, FMI_ERROR, NOT_FINITE = 0, 1, 2
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "ilc"
-
-
 def _build(target: Path) -> None:
     cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
     if cc is None:
@@ -84,7 +81,7 @@ def _build(target: Path) -> None:
 def load():
     """The kernel library with its prototypes set, or ``None`` if it cannot be built."""
     digest = hashlib.sha256(b"".join(s.read_bytes() for s in SOURCES)).hexdigest()[:16]
-    target = _cache_dir() / f"kernel-{digest}.so"
+    target = cache_dir() / f"kernel-{digest}.so"
     try:
         if not target.exists():
             _build(target)
