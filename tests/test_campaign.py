@@ -699,7 +699,8 @@ def test_expect_resolves_to_si(tmp_path):
     """))
     e = c.expect
     assert (e.within.x, e.within.p, e.within.by_cycle) == (pytest.approx(1e-4, rel=REL), pytest.approx(1e5, rel=REL), 45)
-    assert (e.final.J_ex.below, e.final.J_ex.above, e.final.J_ep) == (0.2, None, None)   # bare: the paper's scaling
+    assert (e.final.J_ex.below, e.final.J_ex.above) == (0.2, None)     # bare: the paper's scaling
+    assert e.final.J_ep.below == 0.6                   # merged from paper.yaml's expect:, as any mapping
     assert e.final.e_p_max.below == pytest.approx(0.5e5, rel=REL)
     assert e.final.e_p_max.above == pytest.approx(1e4, rel=REL)
     assert (e.monotone_from, e.monotone_slack, e.no_failed_trial) == (15, pytest.approx(1e-3, rel=REL), True)
@@ -716,17 +717,16 @@ def test_expect_problems(tmp_path):
     assert [p.split(": ", 1)[1] for p in problems_of(path)] == [
         "expect.within.x: expected a length with a unit (e.g. 10 mm), found the bare number 0.1",
         "expect.within.p: expected a pressure, found 1 mm",
-        "expect.within.by_cycle: expected a value (this key is required), found nothing",
         "expect.final.J_q: expected one of the keys J_ex, J_ep, e_x_max, e_p_max, found unknown key 'J_q'",
         "expect.monotone_from: expected a value greater than or equal to 1, found 0",
     ]
     path = on_paper(tmp_path, """
         expect:
-          final: {J_ex: {}, e_x_max: {below: 0.1 mm, above: 0.2 mm}}
+          final: {e_p_max: {}, e_x_max: {below: 0.1 mm, above: 0.2 mm}}
           monotone_slack: 150 %
     """)
     assert [p.split(": ", 1)[1] for p in problems_of(path)] == [
-        "expect.final.J_ex: expected {below: ...} and/or {above: ...}, found neither",
         "expect.final.e_x_max.below: expected more than above (0.2 mm), found 0.1 mm",
+        "expect.final.e_p_max: expected {below: ...} and/or {above: ...}, found neither",
         "expect.monotone_slack: expected a fraction >= 0 and < 1 (e.g. 0.1 %), found 150 %",
     ]
