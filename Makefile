@@ -28,8 +28,9 @@ demo: fmu
 test: fmu
 	$(BIN)/python -m pytest
 
+# two workers, each test file on one of them (module fixtures are built once)
 test-fast: fmu
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" -n 2 --dist loadfile
 
 bench: fmu
 	$(BIN)/python bench/run.py

@@ -1,4 +1,9 @@
-"""The command line: exit codes, one-line errors, help with examples."""
+"""The command line: exit codes, one-line errors, help with examples.
+
+Most tests call the command in this process (click's runner: the same
+parsing, wrapper and exit codes, without a Python start-up per call); one
+runs ``python -m ilc.cli`` as a user would, for the traceback of ``--debug``.
+"""
 
 import subprocess
 import sys
@@ -10,57 +15,81 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def ilc(*args, cwd=ROOT):
+    """``python -m ilc.cli ARGS`` in a new process."""
     return subprocess.run([sys.executable, "-m", "ilc.cli", *map(str, args)], cwd=cwd,
                           capture_output=True, text=True, timeout=300)
 
 
-def test_help_lists_the_commands_with_examples():
-    r = ilc("--help")
-    assert r.returncode == 0
-    for cmd in ("build-fmu", "validate", "run", "plot", "report", "compare"):
+@pytest.fixture
+def cli(monkeypatch):
+    """``ilc ARGS`` in this process, from the repository root; returns click's Result
+    (``exit_code``, ``stdout``, ``stderr``)."""
+    from click.testing import CliRunner
+
+    from ilc.cli import cli as command
+
+    monkeypatch.chdir(ROOT)
+    return lambda *args: CliRunner().invoke(command, [str(a) for a in args], prog_name="ilc")
+
+
+def test_help_lists_the_commands_with_examples(cli):
+    r = cli("--help")
+    assert r.exit_code == 0
+    for cmd in ("build-fmu", "validate", "run", "check", "campaigns", "plot", "report", "compare"):
         assert cmd in r.stdout
     assert "ilc run campaigns/paper.yaml" in r.stdout
 
 
-def test_usage_error_exits_2():
-    assert ilc("run").returncode == 2                 # neither a campaign nor --resume
-    assert ilc("frobnicate").returncode == 2
+def test_usage_error_exits_2(cli):
+    assert cli("run").exit_code == 2                 # neither a campaign nor --resume
+    assert cli("frobnicate").exit_code == 2
 
 
-def test_build_fmu_is_up_to_date_after_make(injection_fmu):
-    r = ilc("build-fmu")
-    assert r.returncode == 0 and "up to date" in r.stdout
+def test_build_fmu_is_up_to_date_after_make(cli, injection_fmu):
+    r = cli("build-fmu")
+    assert r.exit_code == 0 and "up to date" in r.stdout
 
 
-def test_validate_ok_and_problems(tmp_path, injection_fmu):
-    assert ilc("validate", "campaigns/paper.yaml").returncode == 0
+def test_validate_ok_and_problems(cli, tmp_path, injection_fmu):
+    assert cli("validate", "campaigns/paper.yaml").exit_code == 0
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"name: bad\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n"
                    "controller:\n  K_px: 90\n"
                    "plant:\n  roles: {p: p_hyd}\n"
                    "switch: {sp: 77 mm}\n")
-    r = ilc("validate", bad)
-    assert r.returncode == 1
+    r = cli("validate", bad)
+    assert r.exit_code == 1
     assert "3 problems" in r.stderr
     assert f"{bad.name}:4: controller.K_px" in r.stderr         # file:line: key
     assert "switch.sp" in r.stderr and "pressure" in r.stderr   # wrong dimension named
     assert "p_hyd" in r.stderr and "p_melt" in r.stderr          # missing FMU variable, closest names listed
 
 
-def test_run_error_is_one_red_line_and_debug_shows_the_traceback(tmp_path, injection_fmu):
+def test_run_error_is_one_red_line(cli, tmp_path, injection_fmu):
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"name: bad\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\nilc: {{eta: 0.15, etta: 1}}\n")
-    r = ilc("run", bad, "--out", tmp_path / "run")
-    assert r.returncode == 1
+    r = cli("run", bad, "--out", tmp_path / "run")
+    assert r.exit_code == 1
     assert "ilc.etta" in r.stderr and "Traceback" not in r.stderr
-    r = ilc("--debug", "run", bad, "--out", tmp_path / "run")
-    assert r.returncode == 1 and "Traceback" in r.stderr
+    assert r.stderr.startswith("error: ")
     assert not (tmp_path / "run").exists()      # nothing was started for an invalid campaign
 
 
-def test_resume_of_a_non_run_directory(tmp_path):
-    r = ilc("run", "--resume", tmp_path)
-    assert r.returncode == 1 and "not a run directory" in r.stderr
+def test_an_error_is_one_line_and_debug_shows_the_traceback(tmp_path):
+    """As a user runs it (a new process; `campaigns` imports little, so this is quick)."""
+    (tmp_path / "paper.yaml").write_text("mine\n")
+    r = ilc("campaigns", "--copy", tmp_path)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [f"error: {tmp_path}: would overwrite {tmp_path / 'paper.yaml'}; "
+                                             "copy into a new folder"]
+    r = ilc("--debug", "campaigns", "--copy", tmp_path)
+    assert r.returncode == 1 and "Traceback" in r.stderr and "IlcError" in r.stderr
+    assert (tmp_path / "paper.yaml").read_text() == "mine\n"         # nothing overwritten
+
+
+def test_resume_of_a_non_run_directory(cli, tmp_path):
+    r = cli("run", "--resume", tmp_path)
+    assert r.exit_code == 1 and "not a run directory" in r.stderr
 
 
 @pytest.mark.slow
@@ -77,13 +106,9 @@ def test_run_plot_report_compare(tmp_path, injection_fmu):
     assert r.returncode == 0 and (tmp_path / "cmp" / "compare.html").exists()
 
 
-def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(tmp_path, injection_fmu):
+def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(cli, tmp_path, injection_fmu):
     """What a CI job sees: exit 1, the failed expectation named, JUnit with one case each."""
     import xml.etree.ElementTree as ET
-
-    from click.testing import CliRunner
-
-    from ilc.cli import cli
 
     short = tmp_path / "short.yaml"    # 2 cycles of 1.6 s: no cycle gets within 0.1 mm
     short.write_text(f"name: short\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n"
@@ -91,8 +116,7 @@ def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(tmp_path, 
                      "ilc: {cycles: 2}\n"
                      "expect: {within: {by_cycle: 2}, final: null, monotone_from: null}\n")
     junit = tmp_path / "ci" / "short.xml"
-    r = CliRunner().invoke(cli, ["run", str(short), "--out", str(tmp_path / "run"), "--quiet",
-                                 "--junit", str(junit)])
+    r = cli("run", short, "--out", tmp_path / "run", "--quiet", "--junit", junit)
     assert r.exit_code == 1, r.output
     assert "FAILED  expect.within: e_x_max <= 0.1 mm and e_p_max <= 1 bar by cycle 2" in r.stdout
     assert "PASSED  expect.no_failed_trial" in r.stdout
@@ -103,5 +127,5 @@ def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(tmp_path, 
     assert [c.get("name").split(":")[0] for c in failed] == ["expect.within"]
     assert failed[0].find("failure").get("message").startswith("not within by cycle 2; the closest was cycle 2")
     # the same judgement of the stored run, without running it again
-    r = CliRunner().invoke(cli, ["check", str(tmp_path / "run")])
+    r = cli("check", tmp_path / "run")
     assert r.exit_code == 1 and "FAILED  expect.within" in r.stdout

@@ -184,6 +184,7 @@ def test_start_on_scaled_copy_of_state_is_carried_over(fmu_dir):
 # --- rebuild detection and atomic output ----------------------------------
 
 
+@pytest.mark.slow      # two FMU builds
 def test_rebuild_only_when_sources_change(tmp_path):
     pkg = tmp_path / "Circuit"
     shutil.copytree(MODELS / "Circuit", pkg)

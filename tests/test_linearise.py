@@ -66,6 +66,7 @@ def test_closed_loop_lifted_matrices_are_exact(msd_loop, method, central, tol):
     assert np.allclose(np.triu(M["x"], 1), 0.0)               # causal: lower triangular
 
 
+@pytest.mark.slow      # the injection unit, four methods (the small FMUs above are the fast tier)
 def test_injection_unit_methods_agree(injection_fmu):
     """Fast, central, directional and reference agree on the nonlinear plant (0.4 s of injection)."""
     c = load_campaign("campaigns/paper.yaml", overrides={

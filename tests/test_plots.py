@@ -185,6 +185,7 @@ def test_plot_all_reads_each_cycle_and_the_summary_once(tmp_path, monkeypatch):
     real_load, real_summary = RunStore.load_cycle, RunStore.summary
     monkeypatch.setattr(RunStore, "load_cycle", lambda self, j: loads.append(j) or real_load(self, j))
     monkeypatch.setattr(RunStore, "summary", lambda self: summaries.append(1) or real_summary(self))
+    monkeypatch.setattr(plots, "_png", lambda fig: b"")      # what is read is the question, not the pixels
     plots.plot_all(store)
     assert sorted(loads) == [1, 10, 12] and len(summaries) == 1
 

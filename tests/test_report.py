@@ -91,7 +91,10 @@ def test_report_tolerates_a_sparse_campaign(tmp_path):
     assert "<img" not in page.read_text()
 
 
-def test_tolerance_not_reached(tmp_path):
+def test_tolerance_not_reached(tmp_path, monkeypatch):
+    from ilc import plots
+
+    monkeypatch.setattr(plots, "_png", lambda fig: PNG_MAGIC)     # the text is the question here
     store = synthetic_run(tmp_path, cycles=8, rate=0.95)
     assert first_within_tolerance(store.summary()) is None
     assert "e_p_max <= 1 bar: not reached." in write_report(store)[0].read_text()

@@ -5,6 +5,7 @@ whole loop runs: trial on the FMU, linearisation, update, next trial.
 """
 
 import numpy as np
+import pytest
 
 from ilc.campaign import load_campaign
 from ilc.controller import SwitchedController
@@ -47,6 +48,7 @@ def test_exact_linear_fmu_learns_to_1e_6_with_non_increasing_cost(msd_fmi3):
     assert all(b <= a * (1 + 1e-9) for a, b in zip(costs, costs[1:])), costs
 
 
+@pytest.mark.slow      # an O(N^3) lifted solve at N = 2000 on the injection unit
 def test_riccati_equals_lifted_on_the_injection_unit(injection_fmu):
     c = load_campaign("campaigns/paper.yaml", overrides={"trajectories": {
         "duration": "2 s", "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}})
