@@ -27,7 +27,7 @@ _PUBLIC = {
     "run": "ilc.api", "validate": "ilc.api", "open_run": "ilc.api", "load_campaign": "ilc.api",
     "RunResult": "ilc.runner", "TrialResult": "ilc.trial", "Campaign": "ilc.campaign",
     "figure_tracking": "ilc.plots", "figure_transition": "ilc.plots", "figure_sse": "ilc.plots",
-    "figure_feedforward": "ilc.plots",
+    "figure_feedforward": "ilc.plots", "figures": "ilc.plots", "RunData": "ilc.plots",
 }
 
 __all__ = ["__version__", *_PUBLIC]

@@ -57,6 +57,15 @@ def test_paper_costs_fall_roughly_exponentially(paper_run):
         assert np.std(resid) < 0.25 * (logJ.max() - logJ.min()), f"{col} is far from exponential"
 
 
+def test_the_paper_run_meets_the_expectations_paper_yaml_states(paper_run):
+    """paper.yaml's expect: (what `ilc run` checks for CI) holds on the run; 60 of its
+    100 cycles: what needs cycle 100 is skipped, not failed."""
+    got = {o.key: o.status for o in paper_run.check()}
+    assert got == {"run": "passed", "expect.within": "passed", "expect.final.J_ex": "skipped",
+                   "expect.final.J_ep": "skipped", "expect.monotone_from": "skipped",
+                   "expect.no_failed_trial": "passed"}
+
+
 def test_twenty_trials_reduce_both_phase_errors_tenfold(paper_run):
     # the engine's acceptance (section 5 settings): the cost of each phase (eq. 19)
     df = paper_run.summary.set_index("cycle")

@@ -93,17 +93,17 @@ def test_resume_of_a_non_run_directory(cli, tmp_path):
 
 
 @pytest.mark.slow
-def test_run_plot_report_compare(tmp_path, injection_fmu):
+def test_run_plot_report_compare(cli, tmp_path, injection_fmu):
     a, b = tmp_path / "a", tmp_path / "b"
-    r = ilc("run", "campaigns/paper.yaml", "--cycles", "3", "--out", a)
-    assert r.returncode == 0, r.stderr
+    r = cli("run", "campaigns/paper.yaml", "--cycles", "3", "--out", a)
+    assert r.exit_code == 0, r.stderr
     assert f"report: {a / 'report.html'}" in r.stdout
     assert "cycle    3/3" in r.stderr                  # one progress line per cycle
-    assert ilc("run", "campaigns/thin_wall.yaml", "--cycles", "2", "--out", b, "--quiet").returncode == 0
-    assert ilc("plot", a).returncode == 0 and (a / "figures" / "sse.png").exists()
-    assert ilc("report", a).returncode == 0
-    r = ilc("compare", a, b, "--out", tmp_path / "cmp")
-    assert r.returncode == 0 and (tmp_path / "cmp" / "compare.html").exists()
+    assert cli("run", "campaigns/thin_wall.yaml", "--cycles", "2", "--out", b, "--quiet").exit_code == 0
+    assert cli("plot", a).exit_code == 0 and (a / "figures" / "sse.png").exists()
+    assert cli("report", a).exit_code == 0
+    r = cli("compare", a, b, "--out", tmp_path / "cmp")
+    assert r.exit_code == 0 and (tmp_path / "cmp" / "compare.html").exists()
 
 
 def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(cli, tmp_path, injection_fmu):
