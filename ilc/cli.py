@@ -134,17 +134,25 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
     console = Console(stderr=True, highlight=False, quiet=quiet, soft_wrap=True)
-    if resume_dir is not None:
-        console.print(f"resuming {resume_dir}")
-        result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
-            progress_line(row, cycles or row["cycle"])))
-    else:
-        c = prepare(campaign)
-        planned = c.ilc.cycles        # what the campaign's expectations were written for
-        c = with_cycles(c, cycles) if cycles else c
-        result = replace(run_campaign(c, create_store(c, out),
-                                      on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles))),
-                         planned_cycles=planned)
+    try:
+        if resume_dir is not None:
+            console.print(f"resuming {resume_dir}")
+            result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
+                progress_line(row, cycles or row["cycle"])))
+        else:
+            c = prepare(campaign)
+            planned = c.ilc.cycles        # what the campaign's expectations were written for
+            c = with_cycles(c, cycles) if cycles else c
+            result = replace(run_campaign(c, create_store(c, out),
+                                          on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles))),
+                             planned_cycles=planned)
+    except (IlcError, FileNotFoundError) as exc:
+        if junit is not None:       # the CI report says why there are no expectations to show
+            from ilc.expect import FAILED, Outcome, write_junit
+
+            name = Path(campaign).stem if campaign is not None else Path(resume_dir).name
+            write_junit(junit, name, [Outcome("run", "the campaign loads and runs", FAILED, str(exc))])
+        raise
     if result.stopped:
         console.print(f"[red]{result.stopped}[/red]")
     md, html = write_report(result.store)

@@ -68,11 +68,17 @@ def test_validate_ok_and_problems(cli, tmp_path, injection_fmu):
 def test_run_error_is_one_red_line(cli, tmp_path, injection_fmu):
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"name: bad\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\nilc: {{eta: 0.15, etta: 1}}\n")
-    r = cli("run", bad, "--out", tmp_path / "run")
+    r = cli("run", bad, "--out", tmp_path / "run", "--junit", tmp_path / "bad.xml")
     assert r.exit_code == 1
     assert "ilc.etta" in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.startswith("error: ")
     assert not (tmp_path / "run").exists()      # nothing was started for an invalid campaign
+    # a CI job's report says why: one failed case with the problem
+    import xml.etree.ElementTree as ET
+
+    [case] = ET.parse(tmp_path / "bad.xml").getroot().iter("testcase")
+    assert case.get("name") == "run: the campaign loads and runs"
+    assert "ilc.etta" in case.find("failure").get("message")
 
 
 def test_an_error_is_one_line_and_debug_shows_the_traceback(tmp_path):
