@@ -1,4 +1,4 @@
-"""The paper's figures, drawn for any run directory.
+"""The paper's figures, drawn for a run on disk or in memory.
 
 * :func:`figure_tracking` -- Figure 5 left and centre: the ram position
   ``x`` and its reference ``w_x`` before the switch, the pressure ``p`` and
@@ -182,8 +182,8 @@ def _new_figure(width: float, height: float, top: float = 0.6, wspace: float = 0
     left and at the bottom, ``wspace``/``hspace`` between subplots.
 
     Fixed margins, not a layout engine: constrained layout measures every
-    tick label twice more before the drawing, which more than doubled the
-    time of a report.
+    tick label again before the drawing, about a third of the time it takes
+    to save the report's four figures.
     """
     fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
