@@ -62,7 +62,7 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
     planned = campaign.ilc.cycles     # what the expectations were written for
     if cycles:
         campaign = with_cycles(campaign, cycles)
-    store = None if out is None else create_store(campaign, Path(out))
+    store = None if out is None else create_store(campaign, Path(out), planned_cycles=planned)
     result = replace(run_campaign(campaign, store, on_cycle=on_cycle), planned_cycles=planned)
     if report:
         from ilc.report import write_report
@@ -79,7 +79,8 @@ def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | 
 def open_run(run_dir: str | os.PathLike) -> RunResult:
     """A run directory on disk as a :class:`~ilc.runner.RunResult` (summary, trajectories, ...)."""
     store = RunStore.open(Path(run_dir))
-    return RunResult(campaign=Campaign.model_validate(store.resolved), store=store)
+    return RunResult(campaign=Campaign.model_validate(store.resolved), store=store,
+                     planned_cycles=store.meta.get("planned_cycles"))
 
 
 __all__ = ["run", "validate", "open_run", "load_campaign"]

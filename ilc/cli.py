@@ -109,9 +109,10 @@ def validate(campaign: Path, no_fmu: bool):
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("--junit", type=click.Path(path_type=Path), default=None,
               help="Write the campaign's expectations as JUnit XML, one test case each (for CI).")
+@click.option("--no-report", is_flag=True, help="Draw no figures and write no report (ilc report DIR does later).")
 @_errors
 def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, quiet: bool,
-        junit: Path | None):
+        junit: Path | None, no_report: bool):
     """Run a campaign: cycles of trial + learning update, then figures and a report.
 
     The campaign's `expect:` is then checked: exit 1 when an expectation fails
@@ -143,7 +144,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
             c = prepare(campaign)
             planned = c.ilc.cycles        # what the campaign's expectations were written for
             c = with_cycles(c, cycles) if cycles else c
-            result = replace(run_campaign(c, create_store(c, out),
+            result = replace(run_campaign(c, create_store(c, out, planned_cycles=planned),
                                           on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles))),
                              planned_cycles=planned)
     except (IlcError, FileNotFoundError) as exc:
@@ -155,9 +156,10 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
         raise
     if result.stopped:
         console.print(f"[red]{result.stopped}[/red]")
-    md, html = write_report(result.store)
     _print_summary(console, result)
-    click.echo(f"report: {html}")
+    if not no_report:
+        md, html = write_report(result.store)
+        click.echo(f"report: {html}")
     failed = _check(result, junit)
     if result.stopped:  # diverged or a trial failed: the report shows what was computed
         click.secho(f"error: {result.stopped}", fg="red", err=True)

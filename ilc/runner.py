@@ -25,7 +25,7 @@ A failed trial or divergence stops the run with everything so far kept; the
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -240,11 +240,18 @@ def with_cycles(campaign: Campaign, cycles: int) -> Campaign:
     return campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
 
 
-def create_store(campaign: Campaign, out: Path | None = None) -> RunStore:
-    """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``)."""
+def create_store(campaign: Campaign, out: Path | None = None, planned_cycles: int | None = None) -> RunStore:
+    """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``).
+
+    ``planned_cycles``: the cycles the campaign file asks for, when ``campaign``
+    runs fewer (``--cycles``); kept in ``meta.json`` so that a resumed or
+    reopened run judges its expectations as the first one did.
+    """
     from ilc.paths import runs_dir
 
     meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)}}
+    if planned_cycles is not None:
+        meta["planned_cycles"] = int(planned_cycles)
     return RunStore.create(runs_dir(), campaign.name, campaign.model_dump(mode="json"), meta, run_dir=out)
 
 
@@ -256,4 +263,5 @@ def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult
         resolved["ilc"] = {**resolved["ilc"], "cycles": cycles}
     campaign = Campaign.model_validate(resolved)
     ensure_default_fmu(campaign)
-    return run_campaign(campaign, store, on_cycle=on_cycle)
+    return replace(run_campaign(campaign, store, on_cycle=on_cycle),
+                   planned_cycles=store.meta.get("planned_cycles"))

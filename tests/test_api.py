@@ -48,6 +48,10 @@ def test_open_run_gives_back_the_run(on_disk):
     back = ilc.open_run(on_disk.run_dir)
     pd.testing.assert_frame_equal(back.summary, on_disk.summary)
     assert back.campaign == on_disk.campaign
+    # 3 of paper.yaml's 100 cycles, on disk as in memory: what needs more is skipped, not failed
+    assert back.planned_cycles == on_disk.planned_cycles == 100
+    assert [(o.key, o.status) for o in back.check()] == [(o.key, o.status) for o in on_disk.check()]
+    assert {o.key: o.status for o in back.check()}["expect.within"] == "skipped"
 
 
 def test_report_needs_a_run_directory():

@@ -133,7 +133,8 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_
     proc.wait()
     done = len(pd.read_csv(killed / "summary.csv"))
     assert 7 <= done < 13, "the process was not interrupted mid-run"
-    r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", "--resume", str(killed), "--quiet"],
+    r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", "--resume", str(killed), "--quiet",
+                        "--no-report"],
                        cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     pd.testing.assert_frame_equal(_rows(killed), _rows(full))

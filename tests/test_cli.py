@@ -122,8 +122,9 @@ def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(cli, tmp_p
                      "ilc: {cycles: 2}\n"
                      "expect: {within: {by_cycle: 2}, final: null, monotone_from: null}\n")
     junit = tmp_path / "ci" / "short.xml"
-    r = cli("run", short, "--out", tmp_path / "run", "--quiet", "--junit", junit)
+    r = cli("run", short, "--out", tmp_path / "run", "--quiet", "--junit", junit, "--no-report")
     assert r.exit_code == 1, r.output
+    assert not (tmp_path / "run" / "report.html").exists() and "report:" not in r.stdout
     assert "FAILED  expect.within: e_x_max <= 0.1 mm and e_p_max <= 1 bar by cycle 2" in r.stdout
     assert "PASSED  expect.no_failed_trial" in r.stdout
     assert "error: 1 expectation of short failed: expect.within" in r.stderr
