@@ -46,6 +46,7 @@ def cli(debug: bool):
     \b
     Examples:
       ilc build-fmu                         # modelica/ -> fmus/InjectionUnit.fmu
+      ilc inspect fmus/Vendor.fmu           # what an FMU offers, and a plant: block
       ilc validate campaigns/paper.yaml     # check a campaign and its FMU
       ilc run campaigns/paper.yaml          # run it; prints where the report is
       ilc run campaigns/paper.yaml --cycles 5 --out /tmp/try
@@ -53,6 +54,24 @@ def cli(debug: bool):
       ilc plot runs/paper/20261213-101500
       ilc compare runs/paper/A runs/machine/B
     """
+
+
+@cli.command("inspect")
+@click.argument("fmu", type=click.Path(path_type=Path))
+@_errors
+def inspect_cmd(fmu: Path):
+    """Show what an FMU offers and a plant: block to paste into a campaign.
+
+    \b
+    FMI version and interfaces; every variable with causality, variability,
+    unit, start and description; directional derivatives, get/set state and
+    the number of event indicators; a guessed role mapping.
+    Example:
+      ilc inspect fmus/VendorInjection.fmu
+    """
+    from ilc.inspect import render, summarise
+
+    click.echo(render(summarise(fmu)))
 
 
 @cli.command("build-fmu")

@@ -1,0 +1,200 @@
+"""``ilc inspect FMU``: what an FMU offers, and a ``plant:`` block to start a campaign from.
+
+Reads only the model description (nothing is instantiated): the FMI version
+and interfaces, every variable (causality, variability, unit, start,
+description), the capabilities that decide how the workbench can use it
+(directional derivatives, get/set state, event indicators), and a guessed
+role mapping written as a ready-to-paste ``plant:`` block.
+"""
+
+from __future__ import annotations
+
+import re
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.etree import ElementTree
+
+from ilc.errors import FmuError
+from ilc.fmu_units import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, si_by_rule
+
+_INTERFACES = ("ModelExchange", "CoSimulation", "ScheduledExecution")
+
+
+@dataclass(frozen=True)
+class VariableInfo:
+    name: str
+    type: str
+    causality: str
+    variability: str
+    unit: str
+    start: str
+    description: str
+    shape: tuple[int, ...] = ()
+    conversion: Conversion | None = None
+
+
+@dataclass(frozen=True)
+class Interface:
+    """One interface element (ModelExchange or CoSimulation) and its capability flags."""
+
+    kind: str
+    model_identifier: str
+    directional_derivatives: bool
+    get_set_state: bool
+    flags: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FmuSummary:
+    path: Path
+    fmi_version: str
+    model_name: str
+    generation_tool: str
+    interfaces: tuple[Interface, ...]
+    n_states: int
+    n_event_indicators: int
+    variables: tuple[VariableInfo, ...]
+    si_by_rule: bool
+
+    def interface(self, kind: str) -> Interface | None:
+        return next((i for i in self.interfaces if i.kind == kind), None)
+
+
+def interface_flags(fmu_path: Path) -> dict[str, dict[str, str]]:
+    """The attributes of each interface element, read from the XML (fmpy drops some of FMI 3.0's)."""
+    with zipfile.ZipFile(fmu_path) as z:
+        root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    return {el.tag: dict(el.attrib) for el in root if el.tag in _INTERFACES}
+
+
+def _true(flags: dict[str, str], *names: str) -> bool:
+    return any(flags.get(n) in ("true", "1") for n in names)
+
+
+def summarise(fmu_path: Path | str) -> FmuSummary:
+    """Read ``fmu_path``'s model description into an :class:`FmuSummary`."""
+    from fmpy import read_model_description
+
+    fmu_path = Path(fmu_path)
+    if not fmu_path.is_file():
+        raise FmuError(f"{fmu_path}: no such FMU file")
+    try:
+        md = read_model_description(str(fmu_path), validate=False)
+        raw = interface_flags(fmu_path)
+    except Exception as exc:  # fmpy and zipfile raise plain exceptions for broken archives
+        raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
+    interfaces = tuple(
+        Interface(kind, flags.get("modelIdentifier", ""),
+                  _true(flags, "providesDirectionalDerivative", "providesDirectionalDerivatives"),
+                  _true(flags, "canGetAndSetFMUstate", "canGetAndSetFMUState"), flags)
+        for kind, flags in raw.items())
+    variables = []
+    for v in md.modelVariables:
+        try:
+            conv = conversion(md, v) if v.type in ("Real", "Float64", "Float32") else None
+        except FmuError:
+            conv = None
+        variables.append(VariableInfo(
+            v.name, v.type, v.causality or "local", v.variability or "", declared_unit(v) or "",
+            "" if v.start is None else str(v.start), v.description or "",
+            tuple(getattr(v, "shape", ()) or ()), conv))
+    return FmuSummary(fmu_path, md.fmiVersion, md.modelName or "", md.generationTool or "",
+                      interfaces, md.numberOfContinuousStates, md.numberOfEventIndicators or 0,
+                      tuple(variables), si_by_rule(md))
+
+
+# ---------------------------------------------------------------- guessed roles
+
+_NAME_HINTS = {
+    "u": re.compile(r"(^u$|cmd|command|speed|^n|set)", re.I),
+    "x": re.compile(r"(^x$|pos|stroke|^s|ram)", re.I),
+    "p": re.compile(r"(^p$|hyd|press|^p)", re.I),
+}
+
+
+def _score(role: str, var: VariableInfo, si: bool) -> tuple[int, int]:
+    dims_ok = var.conversion is not None and var.conversion.matches(ROLE_DIMENSIONS[role])
+    undeclared = var.conversion is None
+    return (2 if dims_ok else (1 if undeclared else 0), 1 if _NAME_HINTS[role].search(var.name) else 0)
+
+
+def guess_roles(summary: FmuSummary) -> dict[str, VariableInfo | None]:
+    """The likeliest input for ``u`` and outputs for ``x`` and ``p``: by unit dimension, then by name."""
+    reals = [v for v in summary.variables if v.type in ("Real", "Float64", "Float32")]
+    inputs = [v for v in reals if v.causality == "input"]
+    outputs = [v for v in reals if v.causality == "output"]
+    out: dict[str, VariableInfo | None] = {}
+    best = max(inputs, key=lambda v: _score("u", v, summary.si_by_rule), default=None)
+    out["u"] = best
+    taken = set()
+    for role in ("x", "p"):
+        cands = [v for v in outputs if v.name not in taken]
+        pick = max(cands, key=lambda v: _score(role, v, summary.si_by_rule), default=None)
+        if pick is not None and _score(role, pick, summary.si_by_rule)[0] == 0:
+            pick = None  # a unit of the wrong dimension is never the role
+        out[role] = pick
+        if pick is not None:
+            taken.add(pick.name)
+    return out
+
+
+def _scalar_name(v: VariableInfo) -> str:
+    return f"{v.name}[1]" if v.shape else v.name
+
+
+def plant_block(summary: FmuSummary) -> str:
+    """A ``plant:`` block for a campaign file, with the guessed roles and what to check."""
+    roles = guess_roles(summary)
+    lines = ["plant:", f"  fmu: {summary.path.name}            # a path relative to the campaign file"]
+    me, cs = summary.interface("ModelExchange"), summary.interface("CoSimulation")
+    if me is None and cs is not None:
+        lines.append("  # co-simulation only: stepped with doStep per sample"
+                     + ("" if cs.get_set_state else "; it cannot save its state, so give a model-exchange "
+                        "FMU for the linearisation under model:"))
+    lines.append("  roles:")
+    for role, what in (("u", "speed command"), ("x", "ram position"), ("p", "hydraulic pressure")):
+        v = roles[role]
+        if v is None:
+            lines.append(f"    {role}: <name>          # {what}: no candidate found, pick one from the table")
+            continue
+        name = _scalar_name(v)
+        if v.conversion is None and not summary.si_by_rule:
+            unit = {"u": "1/min", "x": "mm", "p": "bar"}[role]
+            lines.append(f"    {role}: {{name: {name}, unit: {unit}}}   # {what}: declares no unit; check it")
+        else:
+            lines.append(f"    {role}: {name}" + (f"              # {what}, {v.unit}" if v.unit else f"   # {what}"))
+    chosen = {v.name for v in roles.values() if v is not None}
+    rest = [v for v in summary.variables if v.causality == "output" and v.name not in chosen
+            and v.type in ("Real", "Float64", "Float32") and not v.shape]
+    lines.append(f"  record: [{', '.join(v.name for v in rest)}]")
+    params = [v for v in summary.variables if v.causality == "parameter"]
+    lines.append(f"  parameters: {{}}              # {len(params)} parameters, see the table")
+    lines.append("  # parameter_map: {mould.K_melt: <its name>}   # if the mould's names differ")
+    return "\n".join(lines)
+
+
+def render(summary: FmuSummary) -> str:
+    """The whole report as text."""
+    lines = [f"{summary.path}", f"  FMI {summary.fmi_version}, model {summary.model_name!r}, "
+             f"generated by {summary.generation_tool or '(not stated)'}"]
+    for i in summary.interfaces:
+        lines.append(f"  {i.kind} ({i.model_identifier}): directional derivatives "
+                     f"{'yes' if i.directional_derivatives else 'no'}, get/set state "
+                     f"{'yes' if i.get_set_state else 'no'}")
+    if not summary.interfaces:
+        lines.append("  no interface offered")
+    lines.append(f"  continuous states: {summary.n_states}, event indicators: {summary.n_event_indicators}")
+    if summary.si_by_rule:
+        lines.append("  variables without a unit are SI (an FMU from ilc.export)")
+    lines.append("")
+    head = ("name", "causality", "variability", "type", "unit", "start", "description")
+    rows = [(v.name + (f" {list(v.shape)}" if v.shape else ""), v.causality, v.variability, v.type,
+             v.unit, v.start if len(v.start) <= 14 else v.start[:13] + "…", v.description)
+            for v in summary.variables]
+    widths = [max(len(h), *(len(r[k]) for r in rows)) if rows else len(h) for k, h in enumerate(head)]
+    widths[-1] = 0
+    for r in (head, *rows):
+        lines.append("  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+    lines += ["", "A plant: block to start from (guessed roles; check them):", "", plant_block(summary)]
+    return "\n".join(lines)
