@@ -139,8 +139,13 @@ def guess_roles(summary: FmuSummary) -> dict[str, VariableInfo | None]:
     return out
 
 
+def _yaml(name: str) -> str:
+    """``name`` as a YAML scalar that survives pasting (``Zone.T[2]`` needs quotes in a list)."""
+    return name if re.fullmatch(r"[A-Za-z_][\w.]*", name) else "'" + name.replace("'", "''") + "'"
+
+
 def _scalar_name(v: VariableInfo) -> str:
-    return f"{v.name}[1]" if v.shape else v.name
+    return _yaml(f"{v.name}[1]" if v.shape else v.name)
 
 
 def plant_block(summary: FmuSummary) -> str:
@@ -167,7 +172,7 @@ def plant_block(summary: FmuSummary) -> str:
     chosen = {v.name for v in roles.values() if v is not None}
     rest = [v for v in summary.variables if v.causality == "output" and v.name not in chosen
             and v.type in ("Real", "Float64", "Float32") and not v.shape]
-    lines.append(f"  record: [{', '.join(v.name for v in rest)}]")
+    lines.append(f"  record: [{', '.join(_yaml(v.name) for v in rest)}]")
     params = [v for v in summary.variables if v.causality == "parameter"]
     lines.append(f"  parameters: {{}}              # {len(params)} parameters, see the table")
     lines.append("  # parameter_map: {mould.K_melt: <its name>}   # if the mould's names differ")
