@@ -16,7 +16,7 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 from ilc.errors import FmuError
-from ilc.fmu_units import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, si_by_rule
+from ilc.fmi import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, si_by_rule
 
 _INTERFACES = ("ModelExchange", "CoSimulation", "ScheduledExecution")
 

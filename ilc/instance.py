@@ -10,10 +10,103 @@ from __future__ import annotations
 import ctypes
 import shutil
 import tempfile
+import weakref
+from collections import deque
 
 import numpy as np
 
 from ilc.errors import FmuError
+
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class FmuLog:
+    """The FMU's own log messages, buffered instead of printed to stdout.
+
+    FMI hands every message to a logger callback; fmpy's default prints it.
+    Ours keeps the last ``maxlen``, so that an error can show what the FMU
+    said (:meth:`said`).  FMI 2.0's variadic message is formatted by fmpy's
+    native logger proxy before it reaches us.
+    """
+
+    def __init__(self, maxlen: int = 20):
+        self.messages: deque[tuple[int, str, str]] = deque(maxlen=maxlen)
+
+    def __call__(self, status: int, category, message) -> None:
+        dec = lambda b: b.decode("utf-8", "replace") if isinstance(b, bytes) else str(b or "")  # noqa: E731
+        self.messages.append((int(status), dec(category), dec(message).strip()))
+
+    def fmi2(self, env, instance_name, status, category, message) -> None:
+        self(status, category, message)
+
+    def fmi3(self, env, status, category, message) -> None:
+        self(status, category, message)
+
+    def clear(self) -> None:
+        self.messages.clear()
+
+    def said(self, last: int = 3) -> str:
+        """``'; the FMU said: [error] ...'`` with its last messages, or '' if it said nothing."""
+        if not self.messages:
+            return ""
+        items = list(self.messages)[-last:]
+        text = " | ".join(f"[{_STATUS[s] if 0 <= s < len(_STATUS) else s}] {m}" for s, _, m in items)
+        return f"; the FMU said: {text}"
+
+
+#: FmuLog of each FMI 2.0 instance, by the componentEnvironment its callbacks carry
+_FMI2_LOGS: "weakref.WeakValueDictionary[int, FmuLog]" = weakref.WeakValueDictionary()
+_FMI2_LOGGER = None  # the one Python logger behind fmpy's native proxy; immortal (see below)
+
+
+def _fmi2_dispatch(env, instance_name, status, category, message) -> None:
+    log = _FMI2_LOGS.get(env or 0)
+    if log is not None:
+        log(status, category, message)
+    else:  # an FMU instantiated by fmpy itself: print, as fmpy would
+        from fmpy.fmi1 import printLogMessage
+
+        printLogMessage(env, instance_name, status, category, message)
+
+
+def _fmi2_callbacks(log: FmuLog):
+    """fmi2CallbackFunctions with our buffering logger (and fmpy's memory functions).
+
+    fmpy's native proxy formats FMI 2.0's variadic messages and forwards them
+    to one static Python logger (the last one registered), so there is one,
+    :func:`_fmi2_dispatch`, created once and never freed, and each instance's
+    callbacks carry its own key in ``componentEnvironment``.
+    """
+    global _FMI2_LOGGER
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+    if _FMI2_LOGGER is None:
+        _FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_dispatch)
+    key = id(log)
+    _FMI2_LOGS[key] = log
+    cb = fmi2CallbackFunctions()
+    cb.logger = _FMI2_LOGGER
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    cb.componentEnvironment = key
+    try:
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(ctypes.byref(cb))  # formats the variadic message in C, then calls _FMI2_LOGGER
+    except Exception:  # no proxy on this platform: messages arrive unformatted, still buffered
+        pass
+    return cb
+
+
+def instantiate(fmu, v3: bool, log: FmuLog) -> None:
+    """Instantiate an fmpy FMU (model or slave) with the buffering logger; keeps the callbacks alive."""
+    if v3:
+        fmu.instantiate(logMessage=log.fmi3)
+    else:
+        fmu._ilc_callbacks = cb = _fmi2_callbacks(log)
+        fmu.instantiate(callbacks=cb)
 
 
 class FmuInstance:
@@ -46,11 +139,20 @@ class FmuInstance:
         else:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise FmuError(f"{description.path}: FMI {version} is not supported (2.0 or 3.0)")
-        fmu.instantiate()
+        self.log = FmuLog()
+        self.v3 = version.startswith("3")
+        try:
+            instantiate(fmu, self.v3, self.log)
+        except Exception as exc:  # fmpy raises a plain Exception when instantiate returns NULL
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+            raise FmuError(f"{description.name}: instantiating the FMU failed{self.log.said()}") from exc
         self.initialised = False
+        self.time = 0.0
+        self._names = {v.valueReference: v.name for v in md.modelVariables
+                       if v.type in ("Real", "Float64", "Float32")}
+        self._arrays: dict[int, np.ndarray] = {}
         n = description.n_states
         self.fmu = fmu
-        self.v3 = version.startswith("3")
         f = fmu._functions
         p = "fmi3" if self.v3 else "fmi2"
         self._set_time = f[p + "SetTime"]
@@ -75,19 +177,27 @@ class FmuInstance:
 
     def initialise(self, set_parameters) -> None:
         """Reset if needed, call ``set_parameters()`` before initialisation, then enter continuous time."""
+        from fmpy.fmi1 import FMICallException
+
         fmu = self.fmu
-        if self.initialised:
-            fmu.reset()
-        self.initialised = False
-        set_parameters()
-        if self.v3:
-            fmu.enterInitializationMode(startTime=0.0)
-        else:
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        self._event_iteration()
-        fmu.enterContinuousTimeMode()
+        self.time = 0.0
+        try:
+            if self.initialised:
+                fmu.reset()
+            self.initialised = False
+            self._arrays.clear()  # a reset restores the start values
+            self.log.clear()
+            set_parameters()
+            if self.v3:
+                fmu.enterInitializationMode(startTime=0.0)
+            else:
+                fmu.setupExperiment(startTime=0.0)
+                fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            self._event_iteration()
+            fmu.enterContinuousTimeMode()
+        except FMICallException as exc:  # fmpy's wrappers raise it; say which call and what the FMU logged
+            raise FmuError(f"{self.description.name}: {exc} while initialising at t = 0{self.log.said()}") from None
         self.initialised = True
 
     def _event_iteration(self) -> None:
@@ -124,9 +234,22 @@ class FmuInstance:
 
     def _check(self, status: int, what: str):
         if status > 1:  # 0 OK, 1 warning; discard/error/fatal are failures
-            raise FmuError(f"{what} failed with FMI status {status}")
+            raise self.error(what, status)
+
+    def error(self, what: str, status: int | None = None) -> FmuError:
+        """An FmuError for the failed call ``what``, with the model time and what the FMU logged."""
+        p = "fmi3" if self.v3 else "fmi2"
+        name = _STATUS[status] if status is not None and 0 <= status < len(_STATUS) else status
+        st = f" with status {name}" if status is not None else ""
+        err = FmuError(f"{self.description.name}: {p}{what} failed{st} at t = {self.time:.6g} s{self.log.said()}")
+        self.log.clear()
+        return err
+
+    def _vr_names(self, vrs) -> str:
+        return ", ".join(f"{self._names.get(int(v), '?')} (vr {int(v)})" for v in vrs)
 
     def set_time(self, t: float):
+        self.time = t
         self._check(self._set_time(self.inst, ctypes.c_double(t)), "SetTime")
 
     def set_states(self, z: np.ndarray):
@@ -138,7 +261,8 @@ class FmuInstance:
         return self.xview.copy()
 
     def derivatives(self) -> np.ndarray:
-        self._check(self._get_dx(self.inst, self.dxbuf, self.n), "GetDerivatives")
+        self._check(self._get_dx(self.inst, self.dxbuf, self.n),
+                    "GetContinuousStateDerivatives" if self.v3 else "GetDerivatives")
         return self.dxview.copy()
 
     def nominals(self) -> np.ndarray:
@@ -151,14 +275,41 @@ class FmuInstance:
         self._check(self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one), 1)
                     if self.v3 else
                     self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one)),
-                    f"Set real (vr {vr})")
+                    f"{'SetFloat64' if self.v3 else 'SetReal'} of {self._vr_names([vr])}")
 
     def get_reals(self, vrs, out) -> None:
         """Fill the ctypes double array ``out`` with the values of ``vrs`` (a ctypes uint array)."""
         n = len(vrs)
         status = (self._get_real(self.inst, vrs, n, out, n) if self.v3
                   else self._get_real(self.inst, vrs, n, out))
-        self._check(status, "Get real")
+        self._check(status, f"{'GetFloat64' if self.v3 else 'GetReal'} of {self._vr_names(vrs)}")
+
+    # -- FMI 3.0 arrays: Get/Set move every element --------------------------------
+
+    def _array(self, vr: int, size: int) -> np.ndarray:
+        buf = self._arrays.get(vr)
+        if buf is None:  # the array's current values (its start values after instantiation)
+            buf = self._arrays[vr] = np.zeros(size)
+            self.get_array(vr, buf)
+        return buf
+
+    def get_array(self, vr: int, out: np.ndarray) -> None:
+        vrs = (self.vr_t * 1)(vr)
+        status = self._get_real(self.inst, vrs, 1, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), len(out))
+        self._check(status, f"GetFloat64 of {self._vr_names([vr])}[{len(out)}]")
+
+    def set_element(self, vr: int, index: int, size: int, value: float) -> None:
+        """Set element ``index`` (0-based) of the array ``vr``, keeping the others."""
+        buf = self._array(vr, size)
+        buf[index] = value
+        vrs = (self.vr_t * 1)(vr)
+        status = self._set_real(self.inst, vrs, 1, buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), size)
+        self._check(status, f"SetFloat64 of {self._vr_names([vr])}[{index + 1}]")
+
+    def get_element(self, vr: int, index: int, size: int) -> float:
+        out = np.empty(size)
+        self.get_array(vr, out)
+        return float(out[index])
 
     def directional(self, unknowns, knowns, seed, out) -> None:
         if self._dirder is None:

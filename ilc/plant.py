@@ -104,7 +104,8 @@ class Plant:
 
     def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
                  record: Mapping[str, VarSpec] | None = None,
-                 integrator: Integrator = Integrator(), compiled: bool | None = None):
+                 integrator: Integrator = Integrator(), compiled: bool | None = None,
+                 parameter_map: Mapping[str, VarSpec] | None = None):
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
         self._integrator = integrator
@@ -117,9 +118,10 @@ class Plant:
         if missing:
             raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
         self.roles: dict[str, BoundVariable] = {
-            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output") for r, s in roles.items()}
+            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output", role=r) for r, s in roles.items()}
         self.record_names = tuple((record or {}).keys())
         self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
+        self.parameter_map = dict(parameter_map or {})
         self.n_states = desc.n_states
         self.state_names = desc.state_names
         self.provides_directional = desc.provides_directional
@@ -129,17 +131,27 @@ class Plant:
         self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
         self._meas_buf = (ctypes.c_double * 2)()
         self._meas_scale = np.array([self.roles["x"].scale, self.roles["p"].scale])
+        self._meas_offset = np.array([self.roles["x"].offset, self.roles["p"].offset])
         nrec = max(len(self._record), 1)
         self._rec_vrs = (vrt * nrec)(*[r.vr for r in self._record])
         self._rec_buf = (ctypes.c_double * nrec)()
         self._rec_scale = np.array([r.scale for r in self._record]) if self._record else np.zeros(0)
-        self._kernel = None
-        if integrator.method == "rk4" and compiled is not False:
+        self._rec_offset = np.array([r.offset for r in self._record]) if self._record else np.zeros(0)
+        # FMI 3.0 array elements go through whole-array Get/Set, which the kernel does not do
+        self._elements = any(b.index is not None for b in [*self.roles.values(), *self._record])
+        kernel_ok = not self._elements and not any(b.offset for b in self.roles.values())
+        if compiled and not kernel_ok:
+            raise FmuError(f"{self.fmu_path.name}: the compiled kernel takes scalar roles without unit offsets; "
+                           "this mapping needs compiled=None or False")
+        # _map_kernel: the RK4 sample map in C; _kernel: also the trials (rk4 plants only)
+        self._map_kernel = None
+        if compiled is not False and kernel_ok:
             from ilc import kernel
 
-            self._kernel = kernel.bind(self)
-            if compiled and self._kernel is None:
+            self._map_kernel = kernel.bind(self)
+            if compiled and self._map_kernel is None:
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
+        self._kernel = self._map_kernel if integrator.method == "rk4" else None
         self._param_vrs: dict[str, tuple[int, float]] = {}
         self._cvode = None
 
@@ -180,8 +192,8 @@ class Plant:
 
         def set_parameters():
             for name, value in params.items():
-                vr, scale = self._parameter(name)
-                self._fmi.set_real(vr, float(value) / scale)
+                vr, conv = self._parameter(name)
+                self._fmi.set_real(vr, conv.from_si(float(value)))
 
         self._fmi.initialise(set_parameters)
         self._t, self._k = 0.0, 0
@@ -192,11 +204,27 @@ class Plant:
             raise NonFiniteError(f"{self.fmu_path.name}: the initial state is not finite: {self._z}")
         return self.save()
 
-    def _parameter(self, name: str) -> tuple[int, float]:
+    def _parameter(self, name: str):
+        """``(vr, Conversion)`` of the FMU parameter that campaign name ``name`` maps to.
+
+        :attr:`parameter_map` renames (a mould written for another FMU) and may
+        give a unit; else the FMU's declared unit; a parameter that declares
+        none takes the SI value as it is (the campaign checks have matched
+        its dimension: :mod:`ilc.campaign.checks`).
+        """
+        from ilc.fmi import Conversion, conversion
+
         hit = self._param_vrs.get(name)
         if hit is None:
-            b = self.description.bind("parameter", VarSpec(name), "parameter")
-            hit = self._param_vrs[name] = (b.vr, b.scale)
+            spec = self.parameter_map.get(name, VarSpec(name))
+            what = f"parameter {name}" + (f" (mapped to {spec.name})" if spec.name != name else "")
+            problem = self.description.problem(spec.name, "parameter")
+            if problem is not None:
+                raise FmuError(f"{what}: {problem}")
+            v = self.description.variables[spec.name]
+            conv = (Conversion("", float(spec.scale), 0.0, (), "campaign") if spec.scale is not None
+                    else conversion(self.model_description, v) or Conversion(""))
+            hit = self._param_vrs[name] = (v.valueReference, conv)
         return hit
 
     # -- state ----------------------------------------------------------------
@@ -224,11 +252,26 @@ class Plant:
 
     # -- model functions ------------------------------------------------------
 
+    def _set_input(self, u: float):
+        b = self.roles["u"]
+        if b.index is None:
+            self._fmi.set_real(b.vr, b.from_si(u))
+        else:
+            self._fmi.set_element(b.vr, b.index, b.size, b.from_si(u))
+
+    def _get(self, bound: list[BoundVariable], vrs, buf) -> np.ndarray:
+        """The values of ``bound`` (FMU units), one Get call unless some are array elements."""
+        if not self._elements:
+            self._fmi.get_reals(vrs, buf)
+            return np.array(buf[: len(bound)])
+        return np.array([self._fmi.get_element(b.vr, b.index, b.size) if b.index is not None
+                         else self._fmi.get_element(b.vr, 0, 1) for b in bound])
+
     def _set(self, t: float, z: np.ndarray, u: float):
         f = self._fmi
         f.set_time(t)
         f.set_states(z)
-        f.set_real(self.roles["u"].vr, u / self.roles["u"].scale)
+        self._set_input(u)
 
     def derivatives(self, z: np.ndarray, u: float, t: float | None = None) -> np.ndarray:
         """dz/dt of the model at state ``z`` and input ``u`` (SI)."""
@@ -238,8 +281,8 @@ class Plant:
     def outputs_at(self, z: np.ndarray, u: float = 0.0, t: float | None = None) -> np.ndarray:
         """``[x, p]`` (SI) at state ``z``."""
         self._set(self._t if t is None else t, z, u)
-        self._fmi.get_reals(self._meas_vrs, self._meas_buf)
-        return np.array(self._meas_buf[:]) * self._meas_scale
+        y = self._get([self.roles["x"], self.roles["p"]], self._meas_vrs, self._meas_buf)
+        return y * self._meas_scale + self._meas_offset
 
     def measure(self) -> np.ndarray:
         """``[x, p]`` (SI) at the current state."""
@@ -256,8 +299,7 @@ class Plant:
         """The recorded extras (SI) at the current state, after :meth:`measure`."""
         if not self._record:
             return np.zeros(0)
-        self._fmi.get_reals(self._rec_vrs, self._rec_buf)
-        return np.array(self._rec_buf[: len(self._record)]) * self._rec_scale
+        return self._get(self._record, self._rec_vrs, self._rec_buf) * self._rec_scale + self._rec_offset
 
     def directional_jacobian(self, z: np.ndarray, u: float, t: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(df/dz, df/du, dy/dz)`` from the FMU's directional derivatives (SI)."""
@@ -299,21 +341,45 @@ class Plant:
             raise NonFiniteError(f"state not finite after the sample ending at t = {self._t:.6g} s")
 
     def rk4_sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
-        """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held."""
-        if self._kernel is not None:
+        """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held.
+
+        The trial's map for ``rk4`` plants, and the map the linearisation
+        differentiates for every plant (:meth:`sample_jacobians`).
+        """
+        if self._map_kernel is not None:
             from ilc.kernel import ptr
 
             z0 = np.ascontiguousarray(z, dtype=float)
             out = np.empty(self.n_states)
-            status = self._kernel.lib.ilc_rk4_sample(self._kernel.ref, t, ptr(z0), u, ptr(out))
+            status = self._map_kernel.lib.ilc_rk4_sample(self._map_kernel.ref, t, ptr(z0), u, ptr(out))
             if status == 1:
-                raise FmuError(f"an FMI call failed in the sample starting at t = {t:.6g} s")
+                raise self.failure_detail(t, z0, u)
             return out  # a non-finite state is reported by the caller
+        return self._rk4_python(t, z, u)
+
+    def failure_detail(self, t: float, z: np.ndarray, u: float) -> FmuError:
+        """Why the sample from ``(t, z)`` failed in the kernel: replayed in Python, which names the call.
+
+        The kernel only returns a status; the sample is deterministic, so the
+        Python path fails at the same FMI call and says which, with the
+        variable, the time and the FMU's own log messages.
+        """
+        where = f" (in the sample starting at t = {t:.6g} s)"
+        logged = list(self._fmi.log.messages)
+        self._fmi.log.clear()  # the replay says it again
+        try:
+            self._rk4_python(t, np.array(z, dtype=float), u)
+        except FmuError as exc:
+            return type(exc)(f"{exc}{where}")
+        self._fmi.log.messages.extend(logged)
+        return FmuError(f"{self.fmu_path.name}: an FMI call failed in the compiled kernel{where}, "
+                        f"but not when replayed{self._fmi.log.said()}")
+
+    def _rk4_python(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
         m = self.integrator.substeps
         h = self.T_a / m
         f = self._fmi
-        uvr, us = self.roles["u"].vr, self.roles["u"].scale
-        f.set_real(uvr, u / us)
+        self._set_input(u)
         z = np.array(z, dtype=float)
         for i in range(m):
             ti = t + i * h
@@ -328,7 +394,7 @@ class Plant:
         from fmpy.sundials import CVodeSolver
 
         f = self._fmi
-        f.set_real(self.roles["u"].vr, u / self.roles["u"].scale)
+        self._set_input(u)
         f.set_time(self._t)
         f.set_states(self._z)
         n = self.n_states
@@ -356,28 +422,29 @@ class Plant:
                         central: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(dF/dz, dF/du)`` of the one-sample map by finite perturbation of sizes ``dz``, ``du``."""
         n = self.n_states
-        if self._kernel is not None:
+        if self._map_kernel is not None:
             from ilc.kernel import ptr
 
             Fz, Fu, scratch = np.empty((n, n)), np.empty(n), np.empty(2 * n)
             z0, d = np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(dz, dtype=float)
-            status = self._kernel.lib.ilc_sample_jacobian(self._kernel.ref, t, ptr(z0), u, ptr(d), du,
-                                                       int(central), ptr(Fz), ptr(Fu), ptr(scratch))
+            status = self._map_kernel.lib.ilc_sample_jacobian(self._map_kernel.ref, t, ptr(z0), u, ptr(d), du,
+                                                              int(central), ptr(Fz), ptr(Fu), ptr(scratch))
             if status:
-                raise FmuError(f"perturbed sample at t = {t:.6g} s failed (status {status})")
+                raise FmuError(f"perturbed sample at t = {t:.6g} s failed (status {status}){self._fmi.log.said()}")
             return Fz, Fu
+        F = self.rk4_sample  # the fixed-step map, whatever the trial's integrator (see sample_jacobians)
         Fz = np.empty((n, n))
         if central:
             for i in range(n):
                 e = np.zeros(n); e[i] = dz[i]
-                Fz[:, i] = (self.sample(t, z + e, u) - self.sample(t, z - e, u)) / (2 * dz[i])
-            Fu = (self.sample(t, z, u + du) - self.sample(t, z, u - du)) / (2 * du)
+                Fz[:, i] = (F(t, z + e, u) - F(t, z - e, u)) / (2 * dz[i])
+            Fu = (F(t, z, u + du) - F(t, z, u - du)) / (2 * du)
         else:
-            f0 = self.sample(t, z, u)
+            f0 = F(t, z, u)
             for i in range(n):
                 e = np.zeros(n); e[i] = dz[i]
-                Fz[:, i] = (self.sample(t, z + e, u) - f0) / dz[i]
-            Fu = (self.sample(t, z, u + du) - f0) / du
+                Fz[:, i] = (F(t, z + e, u) - f0) / dz[i]
+            Fu = (F(t, z, u + du) - f0) / du
         return Fz, Fu
 
     def states_along(self, t: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -409,18 +476,29 @@ class Plant:
         Finite differences of sizes ``dz``, ``du`` (forward or central) of the
         sample map (:meth:`sample_jacobian`) and of the outputs
         (:meth:`outputs_at`), for every sample: one kernel call when compiled.
+
+        The map differentiated is always the fixed-step RK4 map
+        (:meth:`rk4_sample`, ``substeps`` per sample), also when the trials
+        run on CVODE.  Finite differences through a variable-step integrator
+        measure its error control, not the model: perturbations of 1e-6 of
+        a state lie below CVODE's tolerance (rtol times the FMU's nominal),
+        where its Newton iteration stops before it has corrected them, and
+        the quotient is off by O(1) (measured on our FMU: B 16x too large in
+        the ram position), and it depends on the FMU's state nominals.  The
+        RK4 map's Jacobian is smooth and agrees with the flow's to O(h^4).
         """
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
-        if self._kernel is not None:
+        if self._map_kernel is not None:
             from ilc.kernel import ptr
 
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
-            status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
-                                                ptr(A), ptr(B), ptr(C), ptr(scratch))
+            status = self._map_kernel.lib.ilc_jacobians(self._map_kernel.ref, N, *[ptr(a) for a in args], du,
+                                                        int(central), ptr(A), ptr(B), ptr(C), ptr(scratch))
             if status:
-                raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
+                raise FmuError(f"a perturbed sample failed during linearisation (status {status})"
+                               f"{self._fmi.log.said()}")
             return A, B, C
         for k in range(N + 1):
             C[k] = self._output_jacobian(Z[k], t[k], dz, central)
@@ -469,6 +547,11 @@ class Plant:
             kernel.ptr(out["rec"]), kernel.ptr(out["u_r"]), kernel.ptr(out["u"]),
             ctypes.byref(ks), ctypes.byref(ke))
         k_end = int(ke.value)
+        if self._record:
+            out["rec"][:, : len(self._record)] += self._rec_offset  # the kernel applies scales only
+        if status == kernel.FMI_ERROR:  # name the failing call, the variable and what the FMU said
+            u_k = out["u"][k_end] if k_end < N else 0.0
+            out["detail"] = str(self.failure_detail(float(t[k_end]), z, u_k))
         self._k += min(k_end, N)
         self._t = self._k * self.T_a
         self._z = z

@@ -108,7 +108,7 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
             out = plant.closed_loop(controller, t, w_x, w_p, u_ff, eps, force_switch)
             x, p, xt, pt, u_r, u = (out[k] for k in ("x", "p", "x_true", "p_true", "u_r", "u"))
             rec, k_switch, k_end = out["rec"][:, :nrec], out["k_switch"], out["k_end"]
-            status, message = _kernel_status(out["status"], k_end, t, N, plant.T_a)
+            status, message = _kernel_status(out["status"], k_end, t, N, plant.T_a, out.get("detail", ""))
         else:
             x, p, xt, pt, rec, u_r, u, k_switch, k_end, status, message = _python_loop(
                 plant, controller, t, w_x, w_p, u_ff, eps, force_switch)
@@ -125,7 +125,7 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
                        extras=extras, status=status, message=message, k_end=k_end)
 
 
-def _kernel_status(code: int, k_end: int, t, N: int, T_a: float) -> tuple[str, str]:
+def _kernel_status(code: int, k_end: int, t, N: int, T_a: float, detail: str = "") -> tuple[str, str]:
     """The kernel's status code as the trial's status and message (as the Python loop words them)."""
     from ilc.kernel import FMI_ERROR, OK as K_OK
 
@@ -133,7 +133,7 @@ def _kernel_status(code: int, k_end: int, t, N: int, T_a: float) -> tuple[str, s
         return OK, ""
     where = f"sample {k_end} (t = {t[min(k_end, N)]:.4f} s to {t[min(k_end, N)] + T_a:.4f} s)"
     if code == FMI_ERROR:
-        return INTEGRATION_FAILED, f"integration failed in {where}: an FMI call returned an error"
+        return INTEGRATION_FAILED, f"integration failed in {where}: {detail or 'an FMI call returned an error'}"
     return NOT_FINITE, f"the state or the outputs became non-finite in {where}"
 
 

@@ -36,7 +36,7 @@ def fmi3_plant(fmu, **kw):
 
 
 def fmi2_plant(fmu, **kw):
-    return Plant(fmu, {"u": VarSpec("u"), "x": VarSpec("y1"), "p": VarSpec("y2")}, T_A, **kw)
+    return Plant(fmu, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A, **kw)
 
 
 def drive(plant, u, parameters=None):
@@ -113,7 +113,7 @@ def test_role_scale_converts_fmu_units_to_si(linear_fmi2_fmu):
     # a "vendor" FMU that reports the state in mm (C = 1000 I): the role's scale
     # 1e-3 turns it back into metres, so the plant must measure the SI state
     params = linear_start_values(A, B, 1000 * C, x0=[0.1, 0.0])
-    roles = {"u": VarSpec("u"), "x": VarSpec("y1", scale=1e-3), "p": VarSpec("y2", scale=1e-3)}
+    roles = {"u": VarSpec("u", 1.0), "x": VarSpec("y1", scale=1e-3), "p": VarSpec("y2", scale=1e-3)}
     with Plant(linear_fmi2_fmu(n=2, q=2), roles, T_A) as plant:
         y = drive(plant, U[:20], params)
     np.testing.assert_allclose(y, exact_states(U[:20], (0.1, 0.0)), rtol=0, atol=1e-10)
@@ -123,7 +123,7 @@ def test_unknown_variable_names_the_closest(msd_fmi3):
     with pytest.raises(FmuError, match=r"role x: expected a variable of .*MassSpringDamper.fmu, found 'xx', which it does not have; closest: x"):
         Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("xx"), "p": VarSpec("v")}, T_A)
     with fmi3_plant(msd_fmi3) as plant:
-        with pytest.raises(FmuError, match=r"parameter: expected a parameter of .*MassSpringDamper.fmu, found 'mass'.*closest: m"):
+        with pytest.raises(FmuError, match=r"parameter mass: expected a parameter of .*MassSpringDamper.fmu, found 'mass'.*closest: m"):
             plant.reset({"mass": 3.0})
 
 

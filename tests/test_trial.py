@@ -15,7 +15,7 @@ N = 100
 
 def integrator_plant(fmu, compiled):
     # one state z, dz/dt = u; both outputs read z: x = p = z, exactly z(k+1) = z(k) + T_a u(k)
-    return Plant(fmu, {"u": VarSpec("u"), "x": VarSpec("y1"), "p": VarSpec("y2")}, T_A, compiled=compiled)
+    return Plant(fmu, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A, compiled=compiled)
 
 
 PARAMS = linear_start_values([[0.0]], [1.0], [[1.0], [1.0]])

@@ -12,7 +12,7 @@ from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
 T_A, N = 0.01, 100
-ROLES = {"u": VarSpec("u"), "x": VarSpec("y1"), "p": VarSpec("y2")}
+ROLES = {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}
 CTL = SwitchedController(1.0, 1.0, 1e9, -10.0, 10.0)
 
 
@@ -44,7 +44,7 @@ def test_a_crashing_fmu_ends_the_trial_and_the_worker_restarts(linear_fmi2_fmu):
 
 def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
     with pytest.raises(FmuError, match="role x: expected a variable of .*found 'nope'"):
-        IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope")}, T_A)
+        IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope", 1.0)}, T_A)
 
 
 def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):

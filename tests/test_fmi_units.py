@@ -12,7 +12,7 @@ import pytest
 from fmpy import read_model_description
 
 from ilc.errors import FmuError
-from ilc.fmu_units import conversion, from_pint, resolve, ROLE_DIMENSIONS, si_by_rule
+from ilc.fmi import conversion, from_pint, resolve, ROLE_DIMENSIONS, si_by_rule
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 
 UREG = pint.UnitRegistry()
@@ -67,7 +67,7 @@ def test_campaign_units_count_revolutions(unit, factor):
 
 def test_no_unit_anywhere_is_an_error_naming_the_key(vendor_md):
     md, v = vendor_md
-    with pytest.raises(FmuError, match=r"plant.parameters.Nozzle.Open: 'Nozzle.Open' declares no unit.*unit:"):
+    with pytest.raises(FmuError, match=r"plant.parameters.Nozzle.Open: 'Nozzle.Open' declares no unit and none is given for it; give it:.*unit:"):
         resolve(md, v["Nozzle.Open"], "plant.parameters.Nozzle.Open", expected={"m": 1})
 
 
