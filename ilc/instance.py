@@ -120,22 +120,24 @@ class FmuInstance:
     sample loop allocates nothing (fmpy's Python wrappers allocate on every call).
     """
 
-    def __init__(self, description, instance_name: str = "plant"):
+    def __init__(self, description, instance_name: str = "plant", cosimulation: bool = False):
         from fmpy import extract
-        from fmpy.fmi2 import FMU2Model
-        from fmpy.fmi3 import FMU3Model
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
+        from fmpy.fmi3 import FMU3Model, FMU3Slave
 
         md = description.md
         self.description = description
+        self.cosimulation = cosimulation
         self.unzipdir = tempfile.mkdtemp(prefix="ilc-fmu-")
         extract(str(description.path), self.unzipdir)
+        interface = md.coSimulation if cosimulation else md.modelExchange
         common = dict(guid=md.guid, unzipDirectory=self.unzipdir,
-                      modelIdentifier=md.modelExchange.modelIdentifier, instanceName=instance_name)
+                      modelIdentifier=interface.modelIdentifier, instanceName=instance_name)
         version = md.fmiVersion
         if version.startswith("3"):
-            fmu = FMU3Model(**common)
+            fmu = (FMU3Slave if cosimulation else FMU3Model)(**common)
         elif version.startswith("2"):
-            fmu = FMU2Model(**common)
+            fmu = (FMU2Slave if cosimulation else FMU2Model)(**common)
         else:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise FmuError(f"{description.path}: FMI {version} is not supported (2.0 or 3.0)")
@@ -155,11 +157,12 @@ class FmuInstance:
         self.fmu = fmu
         f = fmu._functions
         p = "fmi3" if self.v3 else "fmi2"
-        self._set_time = f[p + "SetTime"]
-        self._set_x = f[p + "SetContinuousStates"]
-        self._get_x = f[p + "GetContinuousStates"]
-        self._get_dx = f[p + ("GetContinuousStateDerivatives" if self.v3 else "GetDerivatives")]
-        self._get_nom = f[p + "GetNominalsOfContinuousStates"]
+        # model exchange only (None for co-simulation, which has no continuous states to set)
+        self._set_time = f.get(p + "SetTime")
+        self._set_x = f.get(p + "SetContinuousStates")
+        self._get_x = f.get(p + "GetContinuousStates")
+        self._get_dx = f.get(p + ("GetContinuousStateDerivatives" if self.v3 else "GetDerivatives"))
+        self._get_nom = f.get(p + "GetNominalsOfContinuousStates")
         self._set_real = f[p + ("SetFloat64" if self.v3 else "SetReal")]
         self._get_real = f[p + ("GetFloat64" if self.v3 else "GetReal")]
         self._dirder = f.get(p + "GetDirectionalDerivative")
@@ -194,8 +197,9 @@ class FmuInstance:
                 fmu.setupExperiment(startTime=0.0)
                 fmu.enterInitializationMode()
             fmu.exitInitializationMode()
-            self._event_iteration()
-            fmu.enterContinuousTimeMode()
+            if not self.cosimulation:
+                self._event_iteration()
+                fmu.enterContinuousTimeMode()
         except FMICallException as exc:  # fmpy's wrappers raise it; say which call and what the FMU logged
             raise FmuError(f"{self.description.name}: {exc} while initialising at t = 0{self.log.said()}") from None
         self.initialised = True
@@ -212,6 +216,10 @@ class FmuInstance:
 
     def get_fmu_state(self):
         return self.fmu.getFMUState() if self.v3 else self.fmu.getFMUstate()
+
+    def free_fmu_state(self, state) -> None:
+        if state is not None:
+            self.fmu.freeFMUState(state) if self.v3 else self.fmu.freeFMUstate(state)
 
     def set_fmu_state(self, state) -> None:
         if self.v3:
@@ -231,6 +239,20 @@ class FmuInstance:
         shutil.rmtree(self.unzipdir, ignore_errors=True)
 
     # -- the hot calls ----------------------------------------------------------
+
+    def do_step(self, t: float, h: float) -> None:
+        """Co-simulation: advance the FMU from ``t`` by ``h`` (fmi2DoStep / fmi3DoStep)."""
+        from fmpy.fmi1 import FMICallException
+
+        self.time = t
+        try:
+            result = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as exc:
+            raise self.error("DoStep", exc.status) from None
+        if self.v3 and result is not None and (result[1] or result[2]):  # terminate, early return
+            raise FmuError(f"{self.description.name}: fmi3DoStep from t = {t:.6g} s stopped early "
+                           f"(terminateSimulation {bool(result[1])}, earlyReturn {bool(result[2])})"
+                           f"{self.log.said()}")
 
     def _check(self, status: int, what: str):
         if status > 1:  # 0 OK, 1 warning; discard/error/fatal are failures

@@ -111,6 +111,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     if method not in ("fast", "directional"):
         hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
         raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
+    if getattr(plant, "cosimulation", False):
+        raise ValueError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
+                         "linearise it column by column (ilc.linearisation.method: reference), or give a "
+                         "model-exchange model for the linearisation (model: {fmu: ...})")
     Z = _along(plant, trial, parameters, check_stiffness)
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
@@ -142,7 +146,12 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
 
 def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: float = 1e-6,
                      parameters=None, check_stiffness: bool = False) -> LiftedMatrices:
-    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed)."""
+    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed).
+
+    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.lifted_reference`).
+    """
+    if getattr(plant, "cosimulation", False):
+        return plant.lifted_reference(controller, trial, rel_step=rel_step, parameters=parameters)
     Z = _along(plant, trial, parameters, check_stiffness)
     N = trial.N
     modes = _modes(trial)

@@ -100,7 +100,11 @@ class Plant:
 
     The FMU is extracted and instantiated once; :meth:`reset` re-initialises
     it for each trial.  Use as a context manager, or call :meth:`close`.
+    A co-simulation-only FMU is stepped by :class:`ilc.cosim.CoSimPlant`
+    instead (:func:`ilc.cosim.plant_for` picks).
     """
+
+    cosimulation = False
 
     def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
                  record: Mapping[str, VarSpec] | None = None,

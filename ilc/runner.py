@@ -87,13 +87,15 @@ class RunResult:
 
 def open_plant(spec: PlantSpec, T_a: float):
     """The plant of ``spec``: in this process, or in a worker process if ``spec.isolate``."""
+    from ilc.cosim import plant_for
     from ilc.worker import IsolatedPlant
 
     roles = {r: VarSpec(getattr(spec.roles, r).name, getattr(spec.roles, r).scale) for r in ("u", "x", "p")}
     record = {v.name: VarSpec(v.name, v.scale) for v in spec.record}
+    pmap = {k: VarSpec(v.name, v.scale) for k, v in spec.parameter_map.items()}
     integ = Integrator(spec.integrator.method, spec.integrator.substeps, spec.integrator.rtol)
-    cls = IsolatedPlant if spec.isolate else Plant
-    return cls(spec.fmu, roles, T_a, record=record, integrator=integ)
+    make = IsolatedPlant if spec.isolate else plant_for  # plant_for: Plant, or CoSimPlant for co-simulation only
+    return make(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap)
 
 
 def plant_parameters(campaign: Campaign, cycle: int) -> dict[str, float]:

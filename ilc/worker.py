@@ -24,15 +24,15 @@ from ilc.errors import FmuError, FmuTimeoutError, NonFiniteError
 
 #: attributes read once from the worker's plant after it starts
 _STATIC = ("fmu_path", "T_a", "integrator", "n_states", "state_names", "record_names", "compiled",
-           "provides_directional", "can_save_fmu_state", "fmi_version")
+           "provides_directional", "can_save_fmu_state", "fmi_version", "cosimulation")
 
 
 def _serve(conn, args, kwargs) -> None:
     """The worker's loop: build the plant, then answer (method, args, kwargs) requests."""
-    from ilc.plant import Plant
+    from ilc.cosim import plant_for
 
     try:
-        plant = Plant(*args, **kwargs)
+        plant = plant_for(*args, **kwargs)  # model exchange, or co-simulation only
     except Exception as exc:  # report construction errors (unknown variable, ...) as they are
         conn.send(("err", type(exc).__name__, str(exc)))
         return
@@ -157,6 +157,9 @@ class IsolatedPlant:
 
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None):
         return self._call("closed_loop", controller, t, w_x, w_p, u_ff, noise, force_switch)
+
+    def lifted_reference(self, controller, trial, rel_step=1e-6, parameters=None, check_stiffness=False):
+        return self._call("lifted_reference", controller, trial, rel_step, parameters, check_stiffness)
 
     def check_stiffness(self, states, inputs, times):
         return self._call("check_stiffness", states, inputs, times)

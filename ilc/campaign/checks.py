@@ -11,12 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
-from ilc.fmi import FmuDescription
-from .quantities import ROLE_KINDS
+from ilc.fmi import _PINT_DIMS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+from .quantities import ROLE_KINDS, UREG, _show
 from .schema import RawDrift, RawModel, RawParameterDisturbance, RawPlant
 from .sources import KeyPath, _Problems, display_path
 from .messages import _valid_fields
-from .resolve import _Resolver, _resolve
+from .resolve import _Resolver, _resolve, model_parameter_map
 
 
 def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
@@ -38,7 +38,7 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
 
 
 def _check_fmus(r: _Resolver) -> None:
-    """Check the names against each FMU, for the sections that validated."""
+    """Check the names and units against each FMU, for the sections that validated."""
     s = r.sections
     plant = s.get("plant")
     if plant is None:  # check what validated of it
@@ -47,35 +47,39 @@ def _check_fmus(r: _Resolver) -> None:
             return
         plant = RawPlant.model_construct(**{k: part.get(k) for k in RawPlant.model_fields})
     mould_params = dict(r.raw_mould.parameters) if r.raw_mould is not None else {}
-    disturbed: list[tuple[KeyPath, str]] = []
+    disturbed: list[tuple[KeyPath, str, Any]] = []
     for i, d in enumerate(s.get("disturbances", [])):
         if isinstance(d, RawParameterDisturbance):
-            disturbed += [(("disturbances", i, "parameters", k), k) for k in d.parameters]
+            disturbed += [(("disturbances", i, "parameters", k), k, v) for k, v in d.parameters.items()]
         elif isinstance(d, RawDrift):
-            disturbed.append((("disturbances", i, "parameter"), d.parameter))
+            disturbed.append((("disturbances", i, "parameter"), d.parameter, None))
 
-    def names(sec: dict[str, tuple[Any, KeyPath]]) -> list[tuple[KeyPath, str, str]]:
+    def names(sec: dict[str, tuple[Any, KeyPath]]) -> list[tuple]:
+        """(key path, name, what, campaign unit scale or raw value)."""
         roles, roles_at = sec["roles"]
         record, record_at = sec["record"]
         params, params_at = sec["parameters"]
         params = params or {}
-        out = [(roles_at + (role,), getattr(roles, role).name, "role " + role)
+        out = [(roles_at + (role,), getattr(roles, role).name, "role " + role, getattr(roles, role).unit)
                for role in ROLE_KINDS if roles is not None]
-        out += [(record_at + (i,), v.name, "record") for i, v in enumerate(record or [])]
-        out += [(("mould", "parameters", k), k, "parameter") for k in mould_params if k not in params]
-        out += [(params_at + (k,), k, "parameter") for k in params]
+        out += [(record_at + (i,), v.name, "record", v.unit) for i, v in enumerate(record or [])]
+        out += [(("mould", "parameters", k), k, "parameter", v) for k, v in mould_params.items() if k not in params]
+        out += [(params_at + (k,), k, "parameter", v) for k, v in params.items()]
         return out
 
     keys = ("fmu", "roles", "record", "parameters")
     plant_sec = {k: (getattr(plant, k), ("plant", k)) for k in keys}
-    todo = [(plant_sec, names(plant_sec) + [(at, n, "parameter") for at, n in disturbed])]
+    plant_sec["parameter_map"] = (plant.parameter_map or {}, ("plant", "parameter_map"))
+    todo = [("plant", plant_sec, names(plant_sec) + [(at, n, "parameter", v) for at, n, v in disturbed])]
     raw_model: RawModel | None = s.get("model")
     if raw_model is not None:
         model_sec = {k: (getattr(raw_model, k), ("model", k)) if getattr(raw_model, k) is not None
                      else plant_sec[k] for k in keys}
-        todo.append((model_sec, names(model_sec)))
+        model_sec["parameter_map"] = model_parameter_map(raw_model, plant)
+        todo.append(("model", model_sec, names(model_sec)))
     descriptions: dict[str, Any] = {}
-    for sec, wanted in todo:
+    cs_without_state = None
+    for section, sec, wanted in todo:
         fmu, fmu_at = sec["fmu"]
         path = r.fmu_path(fmu, fmu_at)
         if path not in descriptions:
@@ -83,11 +87,85 @@ def _check_fmus(r: _Resolver) -> None:
         desc = descriptions[path]
         if desc is None:
             continue
-        for at, name, what in wanted:
+        if desc.cosimulation_only and not desc.can_save_state:
+            if section == "plant":
+                cs_without_state = (fmu_at, desc)
+            elif raw_model is not None:  # the model is what is linearised: it must be perturbable
+                r.p.add(fmu_at, f"expected a model that can be linearised, found {desc.name}, a co-simulation-only "
+                                "FMU that cannot get and set its state; give a model-exchange FMU under model.fmu")
+        pmap, pmap_at = sec["parameter_map"]
+        for key, target in (pmap or {}).items():
+            problem = desc.problem(target.name, "parameter")
+            if problem is not None:
+                r.p.add(pmap_at + (key,), problem)
+        for at, name, what, extra in wanted:
             kind = {"role u": "input", "parameter": "parameter", "record": "record"}.get(what, "output")
+            if kind == "parameter" and name in (pmap or {}):
+                target = pmap[name]
+                problem = None if desc.problem(target.name, "parameter") is None else ""  # reported above
+                if problem is None:
+                    _check_parameter_unit(r, desc, at, target.name, extra, target.unit, pmap_at + (name,))
+                continue
             problem = desc.problem(name, kind)
             if problem is not None:
                 r.p.add(at, problem)
+            elif kind == "parameter":
+                _check_parameter_unit(r, desc, at, name, extra, None, pmap_at + (name,))
+            else:
+                _check_unit(r, desc, at, name, what, extra)
+    if cs_without_state is not None and (raw_model is None or raw_model.fmu is None):
+        at, desc = cs_without_state
+        r.p.add(at, f"expected a plant the learning can linearise, found {desc.name}, a co-simulation-only FMU "
+                    "that cannot get and set its state (canGetAndSetFMUstate is false), so it cannot be "
+                    "perturbed along a trial; give a model-exchange FMU of the same machine for the "
+                    "linearisation: model: {fmu: <model-exchange FMU>}")
+
+
+def _check_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, name: str, what: str, unit: str | None) -> None:
+    """A role or recorded variable needs a unit: the campaign's, the FMU's, or the SI rule's."""
+    if unit is not None:  # the campaign's; its dimension was checked when it was read
+        return
+    role = what.removeprefix("role ") if what.startswith("role ") else None
+    key = ".".join(str(k) for k in at)
+    example = {"u": "1/min", "x": "mm", "p": "bar"}.get(role, "<unit>")
+    try:
+        desc.unit_of(key, name, None, ROLE_DIMENSIONS.get(role) if role else None,
+                     how=f"{key}: {{name: {name}, unit: {example}}}")
+    except FmuError as exc:
+        r.p.add(at, str(exc).removeprefix(f"{key}: "))
+
+
+def _check_parameter_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, fmu_name: str, value: Any,
+                          map_unit: str | None, map_at: KeyPath) -> None:
+    """The campaign's quantity and the FMU parameter's unit must have the same dimension.
+
+    A dimensionless value (bare, or ``%``) suits a parameter without a unit;
+    a value with a dimension needs the FMU's unit (or the parameter map's)
+    to convert it: without one it would be passed on in SI, unchecked.
+    """
+    if value is None:  # a drift: relative, unit-free
+        return
+    try:
+        q = UREG.Quantity(value) if isinstance(value, str) else UREG.Quantity(float(value))
+        dims = {_PINT_DIMS[d]: int(e) for d, e in q.dimensionality.items()}
+    except Exception:  # its own key reports an unreadable quantity
+        return
+    v = desc.variables[fmu_name]
+    try:
+        conv = from_pint(map_unit, map_unit) if map_unit else conversion(desc.md, v)
+    except (FmuError, ValueError) as exc:
+        r.p.add(at, str(exc))
+        return
+    if conv is None:
+        if dims and not si_by_rule(desc.md):
+            key = ".".join(str(k) for k in map_at)
+            r.p.add(at, f"expected a parameter with a unit to convert {_show(value)} into, found {fmu_name!r} "
+                        f"of {desc.name}, which declares none; give its unit: {key}: "
+                        f"{{name: {fmu_name}, unit: <unit>}}")
+        return
+    if not conv.matches(dims):
+        r.p.add(at, f"expected a quantity of {dimension_text(conv.dimensions)} (the unit {conv.unit!r} of "
+                    f"{fmu_name!r} in {desc.name}), found {_show(value)} ({dimension_text(dims)})")
 
 
 def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) -> FmuDescription | None:
@@ -102,7 +180,8 @@ def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) ->
         reason = str(exc).removeprefix(f"{path}: ")
         problems.add(at, f"expected an FMU with a readable modelDescription.xml, found {display_path(path)}: {reason}")
         return None
-    if desc.md.modelExchange is None:
-        problems.add(at, "expected a model-exchange FMU (the workbench integrates the model itself), "
-                         f"found a co-simulation-only FMU {display_path(path)}")
+    if desc.md.modelExchange is None and desc.md.coSimulation is None:
+        problems.add(at, f"expected an FMU with model exchange or co-simulation, found {display_path(path)}, "
+                         "which offers neither")
+        return None
     return desc

@@ -164,8 +164,8 @@ class _Resolver:
                      parameters={k: quantity_to_si(v, None) for k, v in raw.parameters.items()})
 
     def variable(self, raw: RawVariable, kind: str | None, at: KeyPath) -> FmuVariable | None:
-        if raw.unit is None:
-            return FmuVariable(name=raw.name, scale=1.0)
+        if raw.unit is None:  # the FMU's declared unit (ilc.campaign.checks: an error if it has none)
+            return FmuVariable(name=raw.name, scale=None)
         try:
             return FmuVariable(name=raw.name, scale=unit_scale(raw.unit, kind))
         except QuantityProblem as exc:
@@ -174,21 +174,25 @@ class _Resolver:
 
     def spec(self, fmu: tuple[str, KeyPath], roles: tuple[RawRoles, KeyPath],
              record: tuple[list[RawVariable], KeyPath], parameters: dict[str, float],
-             integrator: RawIntegrator, isolate: bool = False) -> PlantSpec | None:
+             integrator: RawIntegrator, isolate: bool = False,
+             parameter_map: tuple[dict[str, RawVariable], KeyPath] | None = None) -> PlantSpec | None:
         """A plant or model; each part comes with the key path it was written at."""
         r = {role: self.variable(getattr(roles[0], role), ROLE_KINDS[role], roles[1] + (role,))
              for role in ROLE_KINDS}
         rec = [self.variable(v, None, record[1] + (i,)) for i, v in enumerate(record[0])]
-        if any(v is None for v in r.values()) or any(v is None for v in rec):
+        pmap = {k: self.variable(v, None, parameter_map[1] + (k,))
+                for k, v in (parameter_map[0] if parameter_map else {}).items()}
+        if any(v is None for v in [*r.values(), *rec, *pmap.values()]):
             return None
         return PlantSpec(fmu=self.fmu_path(*fmu), roles=Roles(**r), record=tuple(rec),
                          parameters=parameters, integrator=IntegratorSpec(**integrator.model_dump()),
-                         isolate=isolate)
+                         isolate=isolate, parameter_map=pmap)
 
     def plant(self, raw: RawPlant, mould: Mould) -> PlantSpec | None:
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in raw.parameters.items()}
         return self.spec((raw.fmu, ("plant", "fmu")), (raw.roles, ("plant", "roles")),
-                         (raw.record, ("plant", "record")), params, raw.integrator, raw.isolate)
+                         (raw.record, ("plant", "record")), params, raw.integrator, raw.isolate,
+                         (raw.parameter_map, ("plant", "parameter_map")))
 
     def model(self, raw: RawModel | None, plant: RawPlant, mould: Mould) -> PlantSpec | None:
         raw = raw or RawModel()
@@ -200,7 +204,7 @@ class _Resolver:
         params, _ = pick("parameters")
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in params.items()}
         return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
-                         pick("isolate")[0])
+                         pick("isolate")[0], model_parameter_map(raw, plant))
 
     def trajectories(self, raw: RawTrajectories) -> Trajectories | None:
         T_a, duration = quantity_to_si(raw.T_a, "time"), quantity_to_si(raw.duration, "time")
@@ -406,3 +410,13 @@ def load_campaign(path: str | os.PathLike, overrides: dict | None = None) -> Cam
     if campaign is None:
         raise CampaignError(display_path(Path(path).resolve()), resolver.p.sorted())
     return campaign
+
+
+def model_parameter_map(raw: RawModel | None, plant: RawPlant) -> tuple[dict, KeyPath]:
+    """The model's parameter map and where it was written: its own, else the plant's if it shares the FMU."""
+    raw = raw or RawModel()
+    if raw.parameter_map is not None:
+        return raw.parameter_map, ("model", "parameter_map")
+    if raw.fmu is None or raw.fmu == plant.fmu:
+        return plant.parameter_map, ("plant", "parameter_map")
+    return {}, ("model", "parameter_map")

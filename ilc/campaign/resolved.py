@@ -26,8 +26,8 @@ class FmuVariable(_Resolved):
 
     name: str
     """Name in the FMU."""
-    scale: float
-    """FMU value × scale = SI value (1 for SI; 1/60 for 1/min)."""
+    scale: float | None = None
+    """FMU value × scale = SI value (1 for SI; 1/60 for 1/min); None = from the FMU's declared unit."""
 
 
 class Roles(_Resolved):
@@ -67,6 +67,8 @@ class PlantSpec(_Resolved):
     """Integrator settings."""
     isolate: bool = False
     """Whether the FMU runs in a worker process."""
+    parameter_map: dict[str, FmuVariable] = {}
+    """Campaign parameter name → this FMU's parameter (and its unit scale, None = the FMU's)."""
 
 
 class Mould(_Resolved):

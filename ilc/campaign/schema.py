@@ -33,7 +33,7 @@ class RawVariable(_Raw):
     name: str
     """Name of the variable in the FMU's modelDescription.xml."""
     unit: str | None = None
-    """Unit of the FMU's value (e.g. ``1/min``, ``bar``); absent = SI."""
+    """Unit of the FMU's value (e.g. ``1/min``, ``bar``); absent = the FMU's declared unit (an error if it declares none)."""
 
 
 Variable = Annotated[RawVariable, BeforeValidator(_shorthand)]
@@ -70,11 +70,13 @@ class RawPlant(_Raw):
     fmu: str = "default"
     """``default`` = the project's ``fmus/InjectionUnit.fmu``; else a path relative to the campaign file."""
     roles: RawRoles = RawRoles()
-    """Role → FMU variable; ``x: x`` means SI units, ``{name: nCmd, unit: 1/min}`` a vendor's unit."""
+    """Role → FMU variable; ``x: x`` takes the FMU's declared unit, ``{name: nCmd, unit: 1/min}`` gives it (an element of an array: ``u[2]``)."""
     record: list[Variable] = Field(default_factory=lambda: [RawVariable(name=n) for n in _DEFAULT_RECORD])
-    """Extra FMU variables recorded each sample (SI assumed unless ``{name, unit}``)."""
+    """Extra FMU variables recorded each sample (the FMU's declared unit unless ``{name, unit}``)."""
     parameters: dict[str, ParameterValue] = Field(default_factory=dict)
     """FMU parameter → quantity with unit (e.g. ``mould.K_melt: 1.8 GPa``); dimensionless may be bare. Overrides the mould's."""
+    parameter_map: dict[str, Variable] = Field(default_factory=dict)
+    """Parameter name as the campaign writes it (the mould's, ``parameters``', the disturbances') → this FMU's name, or ``{name, unit}`` where the FMU declares no unit: one mould for FMUs that name their parameters differently (e.g. ``mould.K_melt: Melt.BulkModulus``)."""
     integrator: RawIntegrator = RawIntegrator()
     """``{method: rk4, substeps: 4}`` or ``{method: cvode, rtol: 1e-6}``."""
     isolate: bool = False
@@ -92,6 +94,8 @@ class RawModel(_Raw):
     """As plant.record; absent = the plant's."""
     parameters: dict[str, ParameterValue] | None = None
     """As plant.parameters (over the mould's), replacing the plant's; absent = the plant's. ``{}`` = the mould's nominal values."""
+    parameter_map: dict[str, Variable] | None = None
+    """As plant.parameter_map; absent = the plant's when the model uses the plant's FMU, else none."""
     integrator: RawIntegrator | None = None
     """As plant.integrator; absent = the plant's."""
     isolate: bool | None = None

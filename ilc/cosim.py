@@ -1,0 +1,233 @@
+"""A co-simulation-only FMU as the plant: stepped by ``doStep``, linearised through its saved state.
+
+Vendors often export co-simulation only: the FMU brings its own solver and
+the importer can only set inputs, advance time and read outputs.
+:class:`CoSimPlant` offers the part of :class:`ilc.plant.Plant`'s interface
+that this allows:
+
+* ``step(u)`` holds ``u`` (SI) and calls ``doStep(t_k, T_a)``: one
+  communication step per sample, so the FMU's solver sees the input jump at
+  the sample, as the zero-order hold of the paper's sampled loop;
+* ``measure()`` / ``record()`` read the outputs after the step;
+* there is no continuous state to perturb (``n_states == 0``), so the
+  closed loop is linearised column by column (:meth:`lifted_reference`):
+  save the FMU's state at every sample of the trial, then for each sample
+  ``l`` restore it, perturb ``u_ff(l)`` and step on to the end.  That needs
+  ``canGetAndSetFMUstate``; an FMU without it can be the plant only together
+  with a model-exchange ``model:`` for the linearisation (the campaign
+  checks say so).  The cost is N²/2 ``doStep`` calls: for long cycles give
+  a ``model:`` anyway.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from ilc.errors import FmuError, NonFiniteError
+from ilc.fmi import BoundVariable, Conversion, FmuDescription, VarSpec, conversion
+from ilc.instance import FmuInstance
+
+from ilc.plant import Integrator, PlantState
+
+
+class CoSimPlant:
+    """A co-simulation FMU (FMI 2.0 or 3.0) stepped at the controller's sample time.
+
+    Takes :class:`ilc.plant.Plant`'s arguments; ``integrator`` and
+    ``compiled`` are accepted and unused (the FMU integrates itself).
+    """
+
+    cosimulation = True
+    compiled = False
+    n_states = 0
+    state_names: tuple[str, ...] = ()
+    provides_directional = False
+
+    def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
+                 record: Mapping[str, VarSpec] | None = None, integrator: Integrator = Integrator(),
+                 compiled: bool | None = None, parameter_map: Mapping[str, VarSpec] | None = None):
+        self.fmu_path = Path(fmu_path)
+        self.T_a = float(T_a)
+        self.integrator = integrator
+        self._fmi = None
+        desc = FmuDescription(self.fmu_path, require_model_exchange=False)
+        if desc.md.coSimulation is None:
+            raise FmuError(f"{desc.name}: offers no co-simulation; use ilc.plant.Plant for model exchange")
+        self.description = desc
+        self.model_description = desc.md
+        self.fmi_version = desc.fmi_version
+        missing = [r for r in ("u", "x", "p") if r not in roles]
+        if missing:
+            raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
+        self.roles: dict[str, BoundVariable] = {
+            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output", role=r) for r, s in roles.items()}
+        self.record_names = tuple((record or {}).keys())
+        self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
+        self.parameter_map = dict(parameter_map or {})
+        self.can_save_fmu_state = desc.can_save_state
+        self._fmi = FmuInstance(desc, cosimulation=True)
+        self._param: dict[str, tuple[int, Conversion]] = {}
+        self._t, self._k = 0.0, 0
+
+    # -- lifecycle ----------------------------------------------------------
+
+    def close(self):
+        if getattr(self, "_fmi", None) is not None:
+            self._fmi.close()
+            self._fmi = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        self.close()
+
+    def parameter_names(self) -> list[str]:
+        return self.description.parameter_names
+
+    def reset(self, parameters: Mapping[str, float] | None = None) -> PlantState:
+        """Re-initialise at ``t = 0`` with ``parameters`` (SI, by campaign name) set first."""
+        params = dict(parameters or {})
+
+        def set_parameters():
+            for name, value in params.items():
+                vr, conv = self._parameter(name)
+                self._fmi.set_real(vr, conv.from_si(float(value)))
+
+        self._fmi.initialise(set_parameters)
+        self._t, self._k = 0.0, 0
+        return self.save()
+
+    def _parameter(self, name: str) -> tuple[int, Conversion]:
+        hit = self._param.get(name)
+        if hit is None:
+            spec = self.parameter_map.get(name, VarSpec(name))
+            problem = self.description.problem(spec.name, "parameter")
+            if problem is not None:
+                raise FmuError(f"parameter {name}: {problem}")
+            v = self.description.variables[spec.name]
+            conv = (Conversion("", float(spec.scale)) if spec.scale is not None
+                    else conversion(self.model_description, v) or Conversion(""))
+            hit = self._param[name] = (v.valueReference, conv)
+        return hit
+
+    # -- state --------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    @property
+    def z(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def save(self, full: bool = False) -> PlantState:
+        """The time, and with ``full`` the FMU's own snapshot (if it can give one)."""
+        snap = self._fmi.get_fmu_state() if full and self.can_save_fmu_state else None
+        return PlantState(self._t, np.zeros(0), snap)
+
+    def restore(self, state: PlantState) -> None:
+        if state.fmu_state is None:
+            if state.t != self._t:
+                raise FmuError(f"{self.fmu_path.name}: a co-simulation FMU can be moved only to a saved "
+                               "snapshot (save(full=True)); it has no state vector to set")
+            return
+        self._fmi.set_fmu_state(state.fmu_state)
+        self._t = float(state.t)
+        self._k = int(round(self._t / self.T_a))
+
+    def state_nominals(self) -> np.ndarray:
+        return np.zeros(0)
+
+    # -- stepping -----------------------------------------------------------
+
+    def _set_input(self, u: float) -> None:
+        b = self.roles["u"]
+        if b.index is None:
+            self._fmi.set_real(b.vr, b.from_si(u))
+        else:
+            self._fmi.set_element(b.vr, b.index, b.size, b.from_si(u))
+
+    def _get(self, bound: list[BoundVariable]) -> np.ndarray:
+        f = self._fmi
+        return np.array([b.to_si(f.get_element(b.vr, b.index if b.index is not None else 0, b.size))
+                         for b in bound])
+
+    def step(self, u: float) -> None:
+        """Hold ``u`` (SI) over one sample: one ``doStep(t_k, T_a)``."""
+        self._set_input(u)
+        self._fmi.do_step(self._t, self.T_a)
+        self._k += 1
+        self._t = self._k * self.T_a  # on the sample grid
+
+    def measure(self) -> np.ndarray:
+        """``[x, p]`` (SI) now."""
+        y = self._get([self.roles["x"], self.roles["p"]])
+        if not np.all(np.isfinite(y)):
+            raise NonFiniteError(f"{self.fmu_path.name}: the outputs are not finite at t = {self._t:.6g} s: {y}")
+        return y
+
+    def record(self) -> np.ndarray:
+        return self._get(self._record) if self._record else np.zeros(0)
+
+    def check_stiffness(self, states, inputs, times) -> float:
+        return 0.0  # the FMU's own solver: nothing of ours to check
+
+    # -- linearisation --------------------------------------------------------
+
+    def lifted_reference(self, controller, trial, rel_step: float = 1e-6, parameters=None,
+                         check_stiffness: bool = False) -> LiftedMatrices:
+        """The closed loop's lifted matrices along ``trial``, column by column from saved FMU states.
+
+        As :func:`ilc.linearise.lifted_reference` (perturb ``u_ff(l)`` by
+        ``rel_step`` times the largest input, keep the mode schedule, the P
+        controller acting on the output deviation), with the FMU's snapshot
+        at sample ``l`` in place of the state vector.
+        """
+        from ilc.linearise import LiftedMatrices, _input_step, _modes
+
+        if not self.can_save_fmu_state:
+            raise FmuError(
+                f"{self.fmu_path.name}: a co-simulation FMU that cannot get and set its state cannot be "
+                "linearised by perturbation; give a model-exchange FMU for the linearisation (model: {fmu: ...})")
+        if not trial.ok:
+            raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+        N = trial.N
+        modes = _modes(trial)
+        self.reset(parameters)
+        snaps, Y = [], np.empty((N + 1, 2))
+        try:
+            for k in range(N + 1):
+                snaps.append(self.save(full=True))
+                Y[k] = self.measure()
+                if k < N:
+                    self.step(trial.u[k])
+            du = _input_step(trial, rel_step)
+            M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
+            for l in range(N):
+                self.restore(snaps[l])
+                y = Y[l]
+                for k in range(l, N):
+                    G = np.array(controller.gain_row(modes[k]))
+                    u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
+                    self.step(u)
+                    y = self.measure()
+                    M["x"][k, l], M["p"][k, l] = (y - Y[k + 1]) / du
+        finally:
+            for s in snaps:
+                self._fmi.free_fmu_state(s.fmu_state)
+        return LiftedMatrices(M_x=M["x"], M_p=M["p"])
+
+
+def plant_for(fmu_path: Path | str, *args, **kwargs):
+    """A :class:`~ilc.plant.Plant` for a model-exchange FMU, a :class:`CoSimPlant` for a co-simulation-only one."""
+    from ilc.plant import Plant
+
+    desc = FmuDescription(fmu_path, require_model_exchange=False)
+    return (CoSimPlant if desc.cosimulation_only else Plant)(fmu_path, *args, **kwargs)
