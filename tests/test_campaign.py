@@ -94,7 +94,8 @@ def test_paper_resolves_to_si():
 def test_paper_plant_is_the_project_fmu_with_the_technical_part():
     c = load_campaign(PAPER)
     assert c.plant.fmu == str(ROOT / "fmus" / "InjectionUnit.fmu")
-    assert {r: (v.name, v.scale) for r, v in c.plant.roles} == {"u": ("u", 1.0), "x": ("x", 1.0), "p": ("p", 1.0)}
+    # no unit in the campaign: the FMU's declared one (ours: SI by rule, ilc.fmi.si_by_rule)
+    assert {r: (v.name, v.scale) for r, v in c.plant.roles} == {"u": ("u", None), "x": ("x", None), "p": ("p", None)}
     assert [v.name for v in c.plant.record] == ["n", "p_melt", "p_cav", "V_fill"]
     assert c.plant.integrator.method == "rk4" and c.plant.integrator.substeps == 4
     assert c.mould.name == "technical_part"
@@ -461,7 +462,7 @@ def test_role_units(tmp_path):
     """)
     c = load_campaign(path)
     assert (c.plant.roles.u.name, c.plant.roles.u.scale) == ("nCmd", pytest.approx(1 / 60))
-    assert c.plant.roles.p.scale == pytest.approx(1e5) and c.plant.roles.x.scale == 1.0
+    assert c.plant.roles.p.scale == pytest.approx(1e5) and c.plant.roles.x.scale is None
     assert c.model.roles == c.plant.roles
     bad = on_paper(tmp_path, "plant:\n  roles:\n    x: {name: x, unit: bar}\n", name="bad.yaml")
     assert one_problem(bad).endswith("bad.yaml:5: plant.roles.x.unit: expected a unit of a length, found bar")
@@ -641,11 +642,15 @@ def test_model_fmu_checked_separately(tmp_path, lag_fmu):
 
 
 def test_co_simulation_only_fmu(tmp_path):
+    # accepted (stepped by doStep), but one that cannot save its state needs a model for the linearisation
     fmu = _xml_only_fmu(tmp_path / "cs.fmu", "CoSimulation")
-    path = on_paper(tmp_path, "mould: {name: none}\nplant: {fmu: cs.fmu, record: []}\n")
+    path = on_paper(tmp_path, "mould: {name: none}\nplant: {fmu: cs.fmu, record: [],\n"
+                              "  roles: {u: {name: u, unit: 1/s}, x: {name: x, unit: m}, p: {name: p, unit: Pa}}}\n")
     assert validate_campaign(path) == [
-        f"{shown(path)}:4: plant.fmu: expected a model-exchange FMU (the workbench integrates the model itself), "
-        f"found a co-simulation-only FMU {shown(fmu)}"]
+        f"{shown(path)}:4: plant.fmu: expected a plant the learning can linearise, found {shown(fmu)}, a "
+        "co-simulation-only FMU that cannot get and set its state (canGetAndSetFMUstate is false), so it cannot "
+        "be perturbed along a trial; give a model-exchange FMU of the same machine for the linearisation: "
+        "model: {fmu: <model-exchange FMU>}"]
 
 
 def test_missing_fmu_files(tmp_path, monkeypatch):
