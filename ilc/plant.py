@@ -589,9 +589,11 @@ class Plant:
         """Check the RK4 step against the stiffest eigenvalue along a trajectory.
 
         Returns ``max |lambda| * h``; raises :class:`FmuError` with the number
-        of substeps needed when it exceeds RK4's stability interval.
+        of substeps needed when it exceeds RK4's stability interval.  Also for
+        ``cvode`` plants: their linearisation differentiates the RK4 map
+        (:meth:`sample_jacobians`), which must be stable too.
         """
-        if self.integrator.method != "rk4" or self.n_states == 0:
+        if self.n_states == 0:
             return 0.0
         h = self.T_a / self.integrator.substeps
         states = np.asarray(states, dtype=float)
@@ -608,5 +610,7 @@ class Plant:
             raise FmuError(
                 f"{self.fmu_path.name}: RK4 with {self.integrator.substeps} substeps per sample is "
                 f"near or past its stability limit: |lambda|*h = {worst:.2f} at t = {t_worst:.3f} s "
-                f"(limit {RK4_STABILITY}); use substeps >= {need} or integrator method cvode")
+                f"(limit {RK4_STABILITY}); use substeps >= {need}"
+                + (" (the linearisation of a cvode plant differentiates the RK4 map)"
+                   if self.integrator.method == "cvode" else " or integrator method cvode"))
         return worst
