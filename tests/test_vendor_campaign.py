@@ -78,3 +78,18 @@ def test_recorded_temperature_has_its_offset(both):
     # Zone.T[2] = 230 degC - 10 K, in SI: 493.15 K (the BaseUnit's offset applied)
     _, vendor = both
     assert vendor.trial(1).extras["Zone.T[2]"] == pytest.approx(493.15, rel=1e-12)
+
+
+def test_cosimulation_port_learns_as_the_model_exchange_port(tmp_path, vendor_fmus):  # noqa: F811
+    # doStep is the same RK4 map as our rk4 integrator, and the column reference from saved FMU
+    # states the same linearisation as from state vectors: equal to rounding (1e-9; measured 1e-12)
+    short = {"extends": SHORT["extends"], "switch": {"cost": "0.25 s"},
+             "trajectories": {"duration": "0.3 s", "p": {"start": "77 bar", "steps": []}},
+             "ilc": {"cycles": 2, "linearisation": {"method": "reference"}}}
+    runs = [run(_write(tmp_path, kind, {**short, "plant": {"fmu": str(vendor_fmus.injection(kind)), **VENDOR_PLANT}}))
+            for kind in ("me", "cs")]
+    a, b = (r.summary for r in runs)
+    assert len(a) == len(b) == 2
+    np.testing.assert_allclose(b["J_ex"], a["J_ex"], rtol=1e-9)
+    np.testing.assert_allclose(b["J_ep"], a["J_ep"], rtol=1e-9)
+    np.testing.assert_allclose(runs[1].trial(2).u_ff, runs[0].trial(2).u_ff, rtol=1e-9, atol=1e-12)

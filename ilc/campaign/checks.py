@@ -87,6 +87,14 @@ def _check_fmus(r: _Resolver) -> None:
         desc = descriptions[path]
         if desc is None:
             continue
+        linearised_here = section == "model" or raw_model is None or raw_model.fmu is None
+        ilc = s.get("ilc")
+        if (desc.cosimulation_only and desc.can_save_state and linearised_here and ilc is not None
+                and ilc.linearisation.method != "reference"):
+            r.p.add(("ilc", "linearisation", "method"),
+                    f"expected reference for {desc.name}, a co-simulation-only FMU (no state vector to perturb: "
+                    f"it is linearised column by column from its saved state), found {ilc.linearisation.method}; "
+                    "or give a model-exchange FMU for the linearisation under model.fmu")
         if desc.cosimulation_only and not desc.can_save_state:
             if section == "plant":
                 cs_without_state = (fmu_at, desc)
@@ -158,10 +166,10 @@ def _check_parameter_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, fmu_n
         return
     if conv is None:
         if dims and not si_by_rule(desc.md):
-            key = ".".join(str(k) for k in map_at)
+            section = ".".join(str(k) for k in map_at[:-1])
             r.p.add(at, f"expected a parameter with a unit to convert {_show(value)} into, found {fmu_name!r} "
-                        f"of {desc.name}, which declares none; give its unit: {key}: "
-                        f"{{name: {fmu_name}, unit: <unit>}}")
+                        f"of {desc.name}, which declares none; give its unit: {section}: "
+                        f"{{{map_at[-1]}: {{name: {fmu_name}, unit: <unit>}}}}")
         return
     if not conv.matches(dims):
         r.p.add(at, f"expected a quantity of {dimension_text(conv.dimensions)} (the unit {conv.unit!r} of "
