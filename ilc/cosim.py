@@ -10,7 +10,7 @@ that this allows:
   the sample, as the zero-order hold of the paper's sampled loop;
 * ``measure()`` / ``record()`` read the outputs after the step;
 * there is no continuous state to perturb (``n_states == 0``), so the
-  closed loop is linearised column by column (:meth:`lifted_reference`):
+  closed loop is linearised column by column (:meth:`column_responses`):
   save the FMU's state at every sample of the trial, then for each sample
   ``l`` restore it, perturb ``u_ff(l)`` and step on to the end.  That needs
   ``canGetAndSetFMUstate``; an FMU without it can be the plant only together
@@ -181,25 +181,21 @@ class CoSimPlant:
 
     # -- linearisation --------------------------------------------------------
 
-    def lifted_reference(self, controller, trial, rel_step: float = 1e-6, parameters=None,
-                         check_stiffness: bool = False) -> LiftedMatrices:
+    def column_responses(self, controller, trial, modes, du: float, parameters=None) -> dict[str, np.ndarray]:
         """The closed loop's lifted matrices along ``trial``, column by column from saved FMU states.
 
-        As :func:`ilc.linearise.lifted_reference` (perturb ``u_ff(l)`` by
-        ``rel_step`` times the largest input, keep the mode schedule, the P
-        controller acting on the output deviation), with the FMU's snapshot
-        at sample ``l`` in place of the state vector.
+        For :func:`ilc.linearise.lifted_reference` (which computes ``modes``
+        and the perturbation ``du``): save the FMU's state at every sample of
+        the trial, then for each sample ``l`` restore it, perturb ``u_ff(l)``
+        by ``du`` and step on to the end with the mode schedule fixed and the
+        P controller acting on the output deviation.  Returns ``{"x": M_s,x,
+        "p": M_s,p}`` (N x N, SI).
         """
-        from ilc.linearise import LiftedMatrices, _input_step, _modes
-
         if not self.can_save_fmu_state:
             raise FmuError(
                 f"{self.fmu_path.name}: a co-simulation FMU that cannot get and set its state cannot be "
                 "linearised by perturbation; give a model-exchange FMU for the linearisation (model: {fmu: ...})")
-        if not trial.ok:
-            raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
         N = trial.N
-        modes = _modes(trial)
         self.reset(parameters)
         snaps, Y = [], np.empty((N + 1, 2))
         try:
@@ -208,7 +204,6 @@ class CoSimPlant:
                 Y[k] = self.measure()
                 if k < N:
                     self.step(trial.u[k])
-            du = _input_step(trial, rel_step)
             M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
             for l in range(N):
                 self.restore(snaps[l])
@@ -222,7 +217,7 @@ class CoSimPlant:
         finally:
             for s in snaps:
                 self._fmi.free_fmu_state(s.fmu_state)
-        return LiftedMatrices(M_x=M["x"], M_p=M["p"])
+        return M
 
 
 def plant_for(fmu_path: Path | str, *args, **kwargs):

@@ -148,10 +148,13 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
                      parameters=None, check_stiffness: bool = False) -> LiftedMatrices:
     """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed).
 
-    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.lifted_reference`).
+    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.column_responses`).
     """
-    if getattr(plant, "cosimulation", False):
-        return plant.lifted_reference(controller, trial, rel_step=rel_step, parameters=parameters)
+    if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
+        if not trial.ok:
+            raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+        M = plant.column_responses(controller, trial, _modes(trial), _input_step(trial, rel_step), parameters)
+        return LiftedMatrices(M_x=M["x"], M_p=M["p"])
     Z = _along(plant, trial, parameters, check_stiffness)
     N = trial.N
     modes = _modes(trial)

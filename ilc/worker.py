@@ -158,8 +158,8 @@ class IsolatedPlant:
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None):
         return self._call("closed_loop", controller, t, w_x, w_p, u_ff, noise, force_switch)
 
-    def lifted_reference(self, controller, trial, rel_step=1e-6, parameters=None, check_stiffness=False):
-        return self._call("lifted_reference", controller, trial, rel_step, parameters, check_stiffness)
+    def column_responses(self, controller, trial, modes, du, parameters=None):
+        return self._call("column_responses", controller, trial, modes, du, parameters)
 
     def check_stiffness(self, states, inputs, times):
         return self._call("check_stiffness", states, inputs, times)

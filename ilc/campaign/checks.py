@@ -12,11 +12,12 @@ from typing import Any
 
 from ilc.errors import FmuError
 from ilc.fmi import _PINT_DIMS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+
+from .messages import _valid_fields
 from .quantities import ROLE_KINDS, UREG, _show
+from .resolve import _resolve, _Resolver, model_parameter_map
 from .schema import RawDrift, RawModel, RawParameterDisturbance, RawPlant
 from .sources import KeyPath, _Problems, display_path
-from .messages import _valid_fields
-from .resolve import _Resolver, _resolve, model_parameter_map
 
 
 def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,

@@ -16,8 +16,8 @@ from typing import Any
 import yaml
 
 from ilc.paths import display_path
-from .quantities import _show
 
+from .quantities import _show
 
 KeyPath = tuple  # of str (mapping keys) and int (list indices)
 
