@@ -111,11 +111,10 @@ def read_model_description(fmu_path: Path | str, require_model_exchange: bool = 
         raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
     if require_model_exchange and md.modelExchange is None:
         kinds = [k for k in ("coSimulation", "scheduledExecution") if getattr(md, k, None)]
-        raise FmuError(
-            f"{fmu_path}: the FMU offers no model exchange (only {', '.join(kinds) or 'nothing'}); "
-            "the workbench integrates the model itself at the controller's sample time, "
-            "so it needs a model-exchange FMU: re-export it with model exchange enabled"
-        )
+        hint = ("; a co-simulation FMU is stepped by ilc.cosim.CoSimPlant (ilc.cosim.plant_for picks; "
+                "a campaign does so by itself)" if md.coSimulation is not None
+                else ": re-export it with model exchange or co-simulation enabled")
+        raise FmuError(f"{fmu_path}: the FMU offers no model exchange (only {', '.join(kinds) or 'nothing'}){hint}")
     return md
 
 

@@ -10,13 +10,11 @@ role mapping written as a ready-to-paste ``plant:`` block.
 from __future__ import annotations
 
 import re
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from xml.etree import ElementTree
 
 from ilc.errors import FmuError
-from ilc.fmi import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, si_by_rule
+from ilc.fmi import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, interface_flags, si_by_rule
 
 _INTERFACES = ("ModelExchange", "CoSimulation", "ScheduledExecution")
 
@@ -59,13 +57,6 @@ class FmuSummary:
 
     def interface(self, kind: str) -> Interface | None:
         return next((i for i in self.interfaces if i.kind == kind), None)
-
-
-def interface_flags(fmu_path: Path) -> dict[str, dict[str, str]]:
-    """The attributes of each interface element, read from the XML (fmpy drops some of FMI 3.0's)."""
-    with zipfile.ZipFile(fmu_path) as z:
-        root = ElementTree.fromstring(z.read("modelDescription.xml"))
-    return {el.tag: dict(el.attrib) for el in root if el.tag in _INTERFACES}
 
 
 def _true(flags: dict[str, str], *names: str) -> bool:
@@ -155,7 +146,8 @@ def plant_block(summary: FmuSummary) -> str:
     me, cs = summary.interface("ModelExchange"), summary.interface("CoSimulation")
     if me is None and cs is not None:
         lines.append("  # co-simulation only: stepped with doStep per sample"
-                     + ("" if cs.get_set_state else "; it cannot save its state, so give a model-exchange "
+                     + ("; linearised from its saved state: set ilc.linearisation.method: reference"
+                        if cs.get_set_state else "; it cannot save its state, so give a model-exchange "
                         "FMU for the linearisation under model:"))
     lines.append("  roles:")
     for role, what in (("u", "speed command"), ("x", "ram position"), ("p", "hydraulic pressure")):

@@ -18,7 +18,11 @@ A worker-process proxy (:mod:`ilc.worker`) implements the same methods, and
 the compiled kernel (:mod:`ilc.kernel`) runs the sample loops in C.
 
 Everything crossing this interface is SI: each mapped variable has a
-``scale`` with ``SI = FMU * scale`` (:class:`ilc.fmi.BoundVariable`).
+``scale`` and an ``offset`` with ``SI = FMU * scale + offset``
+(:class:`ilc.fmi.BoundVariable`; where units come from: :mod:`ilc.fmi`).
+Elements of FMI 3.0 arrays (``u[2]``) are set and read through whole-array
+calls, on the Python path; the compiled kernel takes scalar roles without
+offsets (recorded variables may have offsets).
 
 Integration: ``rk4`` holds the input and takes ``substeps`` classical
 Runge-Kutta steps per sample (deterministic, cheap, and smooth in the initial
