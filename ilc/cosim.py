@@ -97,14 +97,14 @@ class CoSimPlant:
 
         def set_parameters():
             for name, value in params.items():
-                vr, conv = self._parameter(name)
-                self._fmi.set_real(vr, conv.from_si(float(value)))
+                vr, conv, type_ = self._parameter(name)
+                self._fmi.set_parameter(vr, type_, conv.from_si(float(value)), name)
 
         self._fmi.initialise(set_parameters)
         self._t, self._k = 0.0, 0
         return self.save()
 
-    def _parameter(self, name: str) -> tuple[int, Conversion]:
+    def _parameter(self, name: str) -> tuple[int, Conversion, str]:
         hit = self._param.get(name)
         if hit is None:
             spec = self.parameter_map.get(name, VarSpec(name))
@@ -114,7 +114,7 @@ class CoSimPlant:
             v = self.description.variables[spec.name]
             conv = (Conversion("", float(spec.scale)) if spec.scale is not None
                     else conversion(self.model_description, v) or Conversion(""))
-            hit = self._param[name] = (v.valueReference, conv)
+            hit = self._param[name] = (v.valueReference, conv, v.type)
         return hit
 
     # -- state --------------------------------------------------------------

@@ -306,6 +306,24 @@ class FmuInstance:
                   else self._get_real(self.inst, vrs, n, out))
         self._check(status, f"{'GetFloat64' if self.v3 else 'GetReal'} of {self._vr_names(vrs)}")
 
+    def set_parameter(self, vr: int, type_: str, value: float, name: str) -> None:
+        """Set a real, integer or boolean parameter (FMI keeps a value-reference space per type)."""
+        from fmpy.fmi1 import FMICallException
+
+        if type_ in ("Real", "Float64", "Float32"):
+            return self.set_real(vr, value)
+        setters = {"Integer": "setInteger", "Int32": "setInt32", "Int64": "setInt64", "Boolean": "setBoolean"}
+        if type_ not in setters:
+            raise FmuError(f"{self.description.name}: parameter {name!r} is {type_}; only real, integer and "
+                           "boolean parameters can be set from a campaign")
+        if value != round(value) or (type_ == "Boolean" and value not in (0.0, 1.0)):
+            raise FmuError(f"{self.description.name}: parameter {name!r} is {type_}, found the value {value:g}")
+        v = bool(value) if type_ == "Boolean" else int(round(value))
+        try:
+            getattr(self.fmu, setters[type_])([vr], [v])
+        except FMICallException as exc:
+            raise self.error(f"{setters[type_][3:]} of {name} (vr {vr})", exc.status) from None
+
     # -- FMI 3.0 arrays: Get/Set move every element --------------------------------
 
     def _array(self, vr: int, size: int) -> np.ndarray:

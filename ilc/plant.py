@@ -200,8 +200,8 @@ class Plant:
 
         def set_parameters():
             for name, value in params.items():
-                vr, conv = self._parameter(name)
-                self._fmi.set_real(vr, conv.from_si(float(value)))
+                vr, conv, type_ = self._parameter(name)
+                self._fmi.set_parameter(vr, type_, conv.from_si(float(value)), name)
 
         self._fmi.initialise(set_parameters)
         self._t, self._k = 0.0, 0
@@ -213,7 +213,7 @@ class Plant:
         return self.save()
 
     def _parameter(self, name: str):
-        """``(vr, Conversion)`` of the FMU parameter that campaign name ``name`` maps to.
+        """``(vr, Conversion, type)`` of the FMU parameter that campaign name ``name`` maps to.
 
         :attr:`parameter_map` renames (a mould written for another FMU) and may
         give a unit; else the FMU's declared unit; a parameter that declares
@@ -232,7 +232,7 @@ class Plant:
             v = self.description.variables[spec.name]
             conv = (Conversion("", float(spec.scale), 0.0, (), "campaign") if spec.scale is not None
                     else conversion(self.model_description, v) or Conversion(""))
-            hit = self._param_vrs[name] = (v.valueReference, conv)
+            hit = self._param_vrs[name] = (v.valueReference, conv, v.type)
         return hit
 
     # -- state ----------------------------------------------------------------

@@ -136,3 +136,18 @@ def test_cosimulation_without_state_points_to_model(vendor_fmus):  # noqa: F811
         trial = run_trial(cs, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
         with pytest.raises(FmuError, match=r"cannot get and set its state.*model-exchange FMU.*model:"):
             lifted_reference(cs, ctl, trial)
+
+
+def test_integer_parameters_are_set_as_integers(vendor_fmus):  # noqa: F811
+    # Solver.substeps is Integer vr 1, nCmd Real vr 1: FMI keeps one vr space per type, so setting it
+    # through SetReal would move the speed command instead.  One RK4 step per doStep is a coarser map.
+    with plant_for(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as cs:
+        ends = []
+        for m in (4, 1):
+            cs.reset({"Solver.substeps": m})
+            for _ in range(50):
+                cs.step(500 / 60)
+            ends.append(cs.measure()[1])
+        assert ends[0] != ends[1] and ends[1] == pytest.approx(ends[0], rel=1e-3)
+        with pytest.raises(FmuError, match=r"parameter 'Solver.substeps' is Integer, found the value 2.5"):
+            cs.reset({"Solver.substeps": 2.5})
