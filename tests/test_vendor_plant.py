@@ -151,3 +151,17 @@ def test_integer_parameters_are_set_as_integers(vendor_fmus):  # noqa: F811
         assert ends[0] != ends[1] and ends[1] == pytest.approx(ends[0], rel=1e-3)
         with pytest.raises(FmuError, match=r"parameter 'Solver.substeps' is Integer, found the value 2.5"):
             cs.reset({"Solver.substeps": 2.5})
+
+
+def test_fmi3_log_is_buffered_with_the_call(vendor_fmus):  # noqa: F811
+    # a wrongly sized fmi3SetFloat64 (u is an array of 3): the FMU logs why, and the error shows it
+    import ctypes
+
+    roles = {"u": VarSpec("u[1]"), "x": VarSpec("y[1]"), "p": VarSpec("y[2]", 1.0)}
+    with Plant(vendor_fmus.array3(), roles, T_A) as plant:
+        plant.reset()
+        f = plant._fmi
+        vrs, buf = (f.vr_t * 1)(1), (ctypes.c_double * 1)(0.0)
+        with pytest.raises(FmuError, match=r"fmi3SetFloat64 of u \(vr 1\) failed with status error at t = 0 s; "
+                                           r"the FMU said: \[error\] fmi3SetFloat64: u takes 3 values"):
+            f._check(f._set_real(f.inst, vrs, 1, buf, 1), "SetFloat64 of u (vr 1)")
