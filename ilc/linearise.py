@@ -160,18 +160,25 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     modes = _modes(trial)
     Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
     du = _input_step(trial, rel_step)
+    # the RK4 map, as for fast (Plant.sample_jacobians); a CVODE plant's nominal column is
+    # re-propagated with it too, so that the difference holds the perturbation only
+    rk4 = plant.integrator.method == "rk4"
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
-        z = Z[l].copy()
-        y = Y[l]
+        z, z0 = Z[l].copy(), Z[l].copy()
+        y = y0 = Y[l]
         for k in range(l, N):
             G = np.array(controller.gain_row(modes[k]))
             # the P controller is linear: its output moves by G (y - y_nom)
-            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
-            z = plant.sample(trial.t[k], z, u)
+            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - y0))
+            z = plant.rk4_sample(trial.t[k], z, u)
             y = plant.outputs_at(z, 0.0, trial.t[k + 1])
-            d = (y - Y[k + 1]) / du
-            M["x"][k, l], M["p"][k, l] = d
+            if rk4:
+                y0 = Y[k + 1]
+            else:
+                z0 = plant.rk4_sample(trial.t[k], z0, trial.u[k])
+                y0 = plant.outputs_at(z0, 0.0, trial.t[k + 1])
+            M["x"][k, l], M["p"][k, l] = (y - y0) / du
     return LiftedMatrices(M_x=M["x"], M_p=M["p"])
 
 

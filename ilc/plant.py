@@ -160,7 +160,7 @@ class Plant:
             if compiled and self._map_kernel is None:
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
         self._kernel = self._map_kernel if integrator.method == "rk4" else None
-        self._param_vrs: dict[str, tuple[int, float]] = {}
+        self._param_vrs: dict[str, tuple] = {}  # name -> (vr, Conversion, FMI type)
         self._cvode = None
 
     # -- construction -------------------------------------------------------

@@ -137,6 +137,9 @@ class IsolatedPlant:
     def sample(self, t, z, u):
         return self._call("sample", t, z, u)
 
+    def rk4_sample(self, t, z, u):
+        return self._call("rk4_sample", t, z, u)
+
     def outputs_at(self, z, u=0.0, t=None):
         return self._call("outputs_at", z, u, t)
 

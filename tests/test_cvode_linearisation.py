@@ -54,3 +54,24 @@ def test_two_fmus_of_one_machine_learn_alike_on_cvode(tmp_path, vendor_fmus, inj
     # and the learning on CVODE follows the all-RK4 run (the lead: 15 005 vs 10 648 before)
     c = run(_write(tmp_path, "ours_rk", short))
     assert a.summary["J_ep"].iloc[-1] == pytest.approx(c.summary["J_ep"].iloc[-1], rel=1e-3)
+
+
+def test_column_reference_of_a_cvode_plant_uses_the_rk4_map(injection_fmu):
+    # the column reference of a CVODE plant equals that of an RK4 plant along the same trial (both
+    # differentiate the RK4 map; the CVODE plant re-propagates its nominal column with it).  They
+    # linearise along nominal states that differ by CVODE's error (rtol 1e-8): measured 3e-8 of the
+    # largest entry in M_x, 2e-7 in M_p; 1e-6 of the largest entry is asked.  Through CVODE itself
+    # (before) the columns were off by O(1).
+    from ilc.controller import SwitchedController
+    from ilc.linearise import lifted_reference
+    from ilc.trial import run_trial
+
+    T_a, N = 1e-3, 40
+    t = np.arange(N + 1) * T_a
+    ctl = SwitchedController(K_px=90 / 1e-3 / 60, K_pp=10 / 60 / 1e5, sp=77e5, u_min=-41.6, u_max=41.6)
+    with Plant(injection_fmu, ROLES, T_a, integrator=Integrator("cvode", rtol=1e-8)) as cv, \
+            Plant(injection_fmu, ROLES, T_a) as rk:
+        trial = run_trial(rk, ctl, t, 0.055 * t, np.full(N + 1, 77e5), np.zeros(N))
+        Ma, Mb = lifted_reference(rk, ctl, trial), lifted_reference(cv, ctl, trial)
+    for a, b in ((Ma.M_x, Mb.M_x), (Ma.M_p, Mb.M_p)):
+        assert np.abs(b - a).max() <= 1e-6 * np.abs(a).max()
