@@ -147,7 +147,7 @@ _ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<idx>\s*\d+\s*(?:,\s*\d+\s*)*)\]$")
 # ------------------------------------------------------------------ units
 #: the exponents our SI keeps, in FMI's order; rad is turned into revolutions, a count (dimensionless)
 BASE = ("kg", "m", "s", "A", "K", "mol", "cd")
-_PINT_DIMS = {"[mass]": "kg", "[length]": "m", "[time]": "s", "[current]": "A",
+PINT_DIMENSIONS = {"[mass]": "kg", "[length]": "m", "[time]": "s", "[current]": "A",
               "[temperature]": "K", "[substance]": "mol", "[luminosity]": "cd"}
 _PINT_UNITS = {"kg": "kilogram", "m": "meter", "s": "second", "A": "ampere", "K": "kelvin",
                "mol": "mole", "cd": "candela"}
@@ -157,7 +157,6 @@ ILC_EXPORT_TOOL = "ilc.export"
 
 #: expected dimension of each signal role, as exponents over :data:`BASE`
 ROLE_DIMENSIONS = {"u": {"s": -1}, "x": {"m": 1}, "p": {"kg": 1, "m": -1, "s": -2}}
-ROLE_SI = {"u": "1/s (revolutions per second)", "x": "m", "p": "Pa"}
 
 _UREG = pint.UnitRegistry()  # our own, never mutated: FMU units are not campaign quantities
 
@@ -212,6 +211,13 @@ def from_base_unit(name: str, base) -> Conversion:
     return Conversion(name, factor, offset, _dims_tuple(dims))
 
 
+def _modelica_to_pint(unit: str) -> str:
+    """Modelica's unit syntax (``m3``, ``kg.m2``, ``s-1``, ``rev/min``) in pint's (``m**3``, ``kg*m**2``, ...)."""
+    s = re.sub(r"(?<![A-Za-z_])rev(?![A-Za-z_])", "revolution", unit)
+    s = re.sub(r"([A-Za-z_]+)(-?\d+)", r"\1**\2", s)
+    return s.replace(".", "*")
+
+
 def from_pint(name: str, unit: str, source: str = "campaign") -> Conversion:
     """The conversion of a unit written as text (``'1/min'``, ``'bar'``, ``'rpm'``), by pint.
 
@@ -220,18 +226,22 @@ def from_pint(name: str, unit: str, source: str = "campaign") -> Conversion:
     pint does not know it.
     """
     try:
-        q = _UREG.Quantity(1.0, unit)
+        try:
+            q = _UREG.Quantity(1.0, unit)
+        except Exception:  # pint raises several types; try Modelica's syntax (what FMUs write)
+            unit = _modelica_to_pint(unit)
+            q = _UREG.Quantity(1.0, unit)
         zero = _UREG.Quantity(0.0, unit).to_base_units().magnitude
         root = q.to_root_units()
     except Exception as exc:  # pint raises several types for unknown or malformed units
-        raise ValueError(f"pint cannot read the unit {unit!r} ({exc})") from None
+        raise ValueError(f"pint cannot read the unit {name!r} ({exc})") from None
     rad = root.units._units.get("radian", 0)
     factor = (q.to_base_units().magnitude - zero) / (2 * math.pi) ** rad
     dims = {}
     for d, e in q.dimensionality.items():
-        if d not in _PINT_DIMS:
+        if d not in PINT_DIMENSIONS:
             raise ValueError(f"unit {unit!r} has the dimension {d}, which FMI has no base unit for")
-        dims[_PINT_DIMS[d]] = int(e)
+        dims[PINT_DIMENSIONS[d]] = int(e)
     return Conversion(name, float(factor), float(zero) / (2 * math.pi) ** rad, _dims_tuple(dims), source)
 
 

@@ -87,3 +87,15 @@ def test_our_exporter_is_si_by_rule(injection_fmu):
     assert si_by_rule(md)
     x = next(v for v in md.modelVariables if v.name == "x")
     assert resolve(md, x, "plant.roles.x", expected=ROLE_DIMENSIONS["x"]).factor == 1.0
+
+
+@pytest.mark.parametrize("unit, pint_unit", [("m3", "m**3"), ("cm3", "cm**3"), ("kg.m2", "kg*m**2"),
+                                             ("m/s2", "m/s**2"), ("N.m", "N*m"), ("1/(V.s)", "1/(V*s)")])
+def test_modelica_unit_names_without_a_base_unit(unit, pint_unit):
+    # FMUs may declare a unit by its Modelica name only; read with Modelica's syntax, checked against pint
+    expected = UREG.Quantity(1.0, pint_unit).to_base_units().magnitude
+    assert from_pint(unit, unit).factor == pytest.approx(expected, rel=1e-12)
+
+
+def test_rev_without_a_base_unit_counts_revolutions():
+    assert from_pint("rev/min", "rev/min").factor == pytest.approx(1 / 60, rel=1e-15)

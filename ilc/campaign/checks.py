@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
-from ilc.fmi import _PINT_DIMS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+from ilc.fmi import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
 
 from .messages import _valid_fields
 from .quantities import ROLE_KINDS, UREG, _show
@@ -156,7 +156,7 @@ def _check_parameter_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, fmu_n
         return
     try:
         q = UREG.Quantity(value) if isinstance(value, str) else UREG.Quantity(float(value))
-        dims = {_PINT_DIMS[d]: int(e) for d, e in q.dimensionality.items()}
+        dims = {PINT_DIMENSIONS[d]: int(e) for d, e in q.dimensionality.items()}
     except Exception:  # its own key reports an unreadable quantity
         return
     v = desc.variables[fmu_name]
