@@ -110,9 +110,8 @@ def _check_fmus(r: _Resolver) -> None:
         for at, name, what, extra in wanted:
             kind = {"role u": "input", "parameter": "parameter", "record": "record"}.get(what, "output")
             if kind == "parameter" and name in (pmap or {}):
-                target = pmap[name]
-                problem = None if desc.problem(target.name, "parameter") is None else ""  # reported above
-                if problem is None:
+                target = pmap[name]  # a bad target is reported at the map's own key, above
+                if desc.problem(target.name, "parameter") is None:
                     _check_parameter_unit(r, desc, at, target.name, extra, target.unit, pmap_at + (name,))
                 continue
             problem = desc.problem(name, kind)
