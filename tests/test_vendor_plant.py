@@ -165,3 +165,15 @@ def test_fmi3_log_is_buffered_with_the_call(vendor_fmus):  # noqa: F811
         with pytest.raises(FmuError, match=r"fmi3SetFloat64 of u \(vr 1\) failed with status error at t = 0 s; "
                                            r"the FMU said: \[error\] fmi3SetFloat64: u takes 3 values"):
             f._check(f._set_real(f.inst, vrs, 1, buf, 1), "SetFloat64 of u (vr 1)")
+
+
+def test_an_isolated_cosimulation_plant(vendor_fmus):  # noqa: F811
+    # the worker builds a CoSimPlant for a co-simulation-only FMU (ilc.cosim.plant_for): same outputs
+    with IsolatedPlant(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as iso, \
+            CoSimPlant(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as cs:
+        assert iso.cosimulation and not iso.compiled
+        for plant in (iso, cs):
+            plant.reset()
+            for _ in range(20):
+                plant.step(500 / 60)
+        np.testing.assert_array_equal(iso.measure(), cs.measure())
