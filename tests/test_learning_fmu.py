@@ -38,7 +38,7 @@ def campaign(tmp_path, fmu, ilc="{}", extra=""):
         mould: {{name: none, parameters: {{}}}}
         plant:
           fmu: {fmu}
-          roles: {{u: u, x: y1, p: y2}}
+          roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
           record: []
           parameters:
         {params}
