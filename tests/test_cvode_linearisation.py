@@ -40,6 +40,7 @@ def test_cvode_plant_linearises_the_rk4_map(injection_fmu):
     np.testing.assert_allclose(B1, B2, rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow      # three campaigns of the injection unit, two on CVODE
 def test_two_fmus_of_one_machine_learn_alike_on_cvode(tmp_path, vendor_fmus, injection_fmu):  # noqa: F811
     # Ours and the vendor port (other state units and nominals) on CVODE: their trials differ by the
     # integration tolerance (measured 3e-5 of p's range), and so may their costs: 1e-3 relative.

@@ -80,6 +80,7 @@ def test_recorded_temperature_has_its_offset(both):
     assert vendor.trial(1).extras["Zone.T[2]"] == pytest.approx(493.15, rel=1e-12)
 
 
+@pytest.mark.slow      # two campaigns of the injection unit with the column-reference linearisation
 def test_cosimulation_port_learns_as_the_model_exchange_port(tmp_path, vendor_fmus):  # noqa: F811
     # doStep is the same RK4 map as our rk4 integrator, and the column reference from saved FMU
     # states the same linearisation as from state vectors: equal to rounding (1e-9; measured 1e-12)
