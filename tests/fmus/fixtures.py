@@ -61,3 +61,28 @@ def linear_fmi2_fmu(tmp_path_factory) -> LinearFMI2Builder:
     if shutil.which("gcc") is None:
         pytest.skip("gcc is not available: cannot build the FMI 2.0 test FMUs")
     return LinearFMI2Builder(tmp_path_factory.mktemp("linear_fmi2"))
+
+
+class EventFmuBuilder:
+    """Callable returning (cached) paths of the event test FMUs (tests/fmus/events_build.py)."""
+
+    def __init__(self, directory: Path):
+        self.directory = Path(directory)
+        self._fmus: dict[tuple, Path] = {}
+
+    def __call__(self, model: str, version: int = 2, can_get_set_state: bool = True) -> Path:
+        from tests.fmus.events_build import build_event_fmu
+
+        key = (model, version, can_get_set_state)
+        if key not in self._fmus:
+            self._fmus[key] = build_event_fmu(self.directory, model, version,
+                                              can_get_set_state=can_get_set_state)
+        return self._fmus[key]
+
+
+@pytest.fixture(scope="session")
+def event_fmu(tmp_path_factory) -> EventFmuBuilder:
+    """Session-wide builder of the event FMUs: ``event_fmu("ball", 3)`` is a Path."""
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is not available: cannot build the event test FMUs")
+    return EventFmuBuilder(tmp_path_factory.mktemp("event_fmus"))
