@@ -28,6 +28,17 @@ Three sources of the same Jacobians, which must agree (tests check):
   of the trial with the mode schedule fixed: one column of the lifted matrix
   per simulation, ``N^2/2`` samples in all.  Slow; for tests on small ``N``.
   It returns the lifted matrices directly.
+
+With events (state, time or step events of the FMU), ``fast`` perturbs the
+event-aware sample map: every perturbed one-sample integration starts from the
+nominal trajectory's full state at its sample (the FMU's discrete state,
+restored with setFMUState) and goes through the same event location and event
+iteration as the trial, so an event inside a sample moves with the
+perturbation and its state jump enters the Jacobian (see
+:meth:`ilc.plant.Plant.jacobians`).  ``reference`` then re-simulates each
+column by stepping the plant from the nominal's full state at sample ``l``,
+carrying its discrete state along.  ``directional`` differentiates the smooth
+RK4 map and is refused for FMUs with events.
 """
 
 from __future__ import annotations
@@ -112,6 +123,9 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
         if plant.integrator.method != "rk4":
             raise ValueError("directional linearisation differentiates the RK4 sample map; "
                              "set the integrator to rk4")
+        if getattr(plant, "has_events", False):
+            raise ValueError(f"{plant.fmu_path.name} has events: directional linearisation differentiates "
+                             "the smooth RK4 map and would miss them; use linearisation method 'fast'")
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
             _, _, C[k] = plant.jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
@@ -130,17 +144,28 @@ def _reference(plant, controller, trial, Z, rel_step):
     """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l."""
     N = trial.N
     modes = _modes(trial)
-    Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
+    events = getattr(plant, "has_events", False)
+    Y = np.empty((N + 1, 2))  # true nominal outputs (with events: in each sample's discrete state)
+    for k in range(N + 1):
+        if events:
+            plant.restore_along(k)
+        Y[k] = plant.outputs_at(Z[k], 0.0, trial.t[k])
     du = _input_step(trial, rel_step)
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
         z = Z[l].copy()
         y = Y[l]
+        if events:  # step on from the nominal's full state at l, carrying the discrete state along
+            plant.restore_along(l)
         for k in range(l, N):
             G = np.array(controller.gain_row(modes[k]))
             # the P controller is linear: its output moves by G (y - y_nom)
             u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
-            z = plant.sample(trial.t[k], z, u)
+            if events:
+                plant.step(u)
+                z = plant.z
+            else:
+                z = plant.sample(trial.t[k], z, u)
             y = plant.outputs_at(z, 0.0, trial.t[k + 1])
             d = (y - Y[k + 1]) / du
             M["x"][k, l], M["p"][k, l] = d

@@ -27,9 +27,14 @@ fmpy's CVode (BDF), re-initialised at every sample because the input jumps
 there.  The fixed step is checked against the model's stiffness by
 :meth:`Plant.check_stiffness` (see the RK4 trap in the export design note).
 
-Limitations, by design: state events (event indicators) are not located;
-models are expected to be smooth, as ours is.  Time and step events the FMU
-requests after a completed integrator step are handled.
+Events (state, time and step events, FMI 2.0 and 3.0) are handled inside
+the samples by :mod:`ilc.events` (Python) and the kernel (C), for RK4 and
+CVODE.  An FMU without event indicators, without time events after its
+initialisation and without the need for ``completedIntegratorStep`` takes the
+event-free fast path, as before.  With events, the plant state includes the
+FMU's own state (``getFMUState``), and the linearisation's perturbed samples
+start from the nominal trajectory's full state at each sample: its Jacobian
+is that of the event-aware sample map (see :meth:`Plant.jacobians`).
 """
 
 from __future__ import annotations
@@ -77,14 +82,18 @@ class Integrator:
 class PlantState:
     """The complete state of the plant at one instant.
 
-    ``(t, z)`` is complete for an FMU without discrete states, which is what
-    the linearisation saves thousands of times; ``fmu_state`` is an opaque
-    FMU snapshot, taken only when asked for and offered by the FMU.
+    ``(t, z)`` is complete for an FMU without events, which is what the
+    linearisation saves thousands of times; ``fmu_state`` is an opaque FMU
+    snapshot (:class:`ilc.events.Snapshot`), taken when asked for, and always
+    for an FMU with events, if the FMU offers it.  ``complete`` is False for
+    the state of an FMU with events that cannot save its state: it cannot
+    be restored.
     """
 
     t: float
     z: np.ndarray
     fmu_state: object | None = field(default=None, compare=False)
+    complete: bool = field(default=True, compare=False)
 
 
 def closest_names(name: str, candidates: Sequence[str], n: int = 3) -> list[str]:
@@ -280,6 +289,11 @@ class Plant:
         self.provides_directional = flags.get("providesDirectionalDerivatives",
                                               flags.get("providesDirectionalDerivative", False))
         self.can_save_fmu_state = flags.get("canGetAndSetFMUState", flags.get("canGetAndSetFMUstate", False))
+        self.n_event_indicators = int(md.numberOfEventIndicators or 0)
+        self.needs_completed_step = bool(md.modelExchange.needsCompletedIntegratorStep)
+        #: whether the event machinery runs (decided again at every reset, see :meth:`reset`)
+        self.has_events = self.n_event_indicators > 0 or self.needs_completed_step
+        self._along: list[PlantState] = []
         self._unzipdir = tempfile.mkdtemp(prefix="ilc-fmu-")
         self._fmu = None
         self._open()
@@ -329,6 +343,10 @@ class Plant:
         else:
             raise FmuError(f"{self.fmu_path}: FMI {md.fmiVersion} is not supported (2.0 or 3.0)")
         self._fmi = _Fmi(self._fmu, md.fmiVersion, self.n_states)
+        from ilc.events import EventCalls
+
+        self._calls = EventCalls(self._fmi, self.n_event_indicators, self.needs_completed_step,
+                                 self.fmu_path.name)
         vrt = self._fmi.vr_t
         self._meas_vrs = (vrt * 2)(self.roles["x"][0], self.roles["p"][0])
         self._meas_buf = (ctypes.c_double * 2)()
@@ -360,8 +378,20 @@ class Plant:
         p.rec_vr = self._k_rec_vr.ctypes.data_as(kernel.c_uint_p)
         p.rec_scale = kernel.ptr(self._k_rec_scale)
         p.substeps, p.T_a = self.integrator.substeps, self.T_a
-        self._k_work = np.zeros(6 * max(self.n_states, 1))
+        self._k_work = np.zeros(8 * max(self.n_states, 1))
         p.work = kernel.ptr(self._k_work)
+        from ilc import events
+
+        c = self._calls
+        p.events, p.nz, p.needs_cis = int(self.has_events), c.nz, int(c.needs_cis)
+        p.get_z, p.enter_event, p.update = addr(c._get_z), addr(c._enter_event), addr(c._update)
+        p.enter_cont, p.completed, p.get_x = addr(c._enter_cont), addr(c._completed), addr(f._get_x)
+        p.set_state = addr(c._set_state)
+        p.ev = ctypes.addressof(c.state)
+        self._k_zwork = np.zeros(3 * max(c.nz, 1))
+        p.zwork = kernel.ptr(self._k_zwork)
+        p.event_tol, p.max_iterations = events.EVENT_TOL, events.MAX_ITERATIONS
+        p.max_events = events.MAX_EVENTS_PER_SAMPLE
         self._k_struct = p
         self._k_ref = ctypes.byref(p)
         return lib
@@ -377,6 +407,9 @@ class Plant:
         return self._kernel is not None
 
     def close(self):
+        self._along = []
+        if getattr(self, "_calls", None) is not None:
+            self._calls.alive = False  # snapshots still held elsewhere are freed with the instance
         if getattr(self, "_fmu", None) is not None:
             try:
                 if self._initialised:
@@ -424,6 +457,12 @@ class Plant:
             self._event_iteration()
             fmu.enterContinuousTimeMode()
         self._initialised = True
+        # events at all?  State and step events are declared; time events show at initialisation
+        self.has_events = (self.n_event_indicators > 0 or self.needs_completed_step
+                           or bool(self._calls.state.next_defined))
+        self._along = []
+        if self._kernel is not None:
+            self._k_struct.events = int(self.has_events)
         self._t, self._k = 0.0, 0
         self._u_last = 0.0
         self._z = self._fmi.get_states()
@@ -447,18 +486,10 @@ class Plant:
         return hit
 
     def _event_iteration(self):
-        fmu = self._fmu
-        if self._fmi.v3:
-            for _ in range(100):
-                r = fmu.updateDiscreteStates()
-                if not r[0]:  # discreteStatesNeedUpdate
-                    return
-        else:
-            for _ in range(100):
-                # fmpy's FMU2Model returns the fmi2EventInfo fields as a tuple
-                if not fmu.newDiscreteStates()[0]:
-                    return
-        raise FmuError(f"{self.fmu_path.name}: event iteration did not converge in 100 passes")
+        """The initial event iteration (the FMU in event mode after initialisation)."""
+        ev = self._calls.state
+        ev.next_defined, ev.next_time, ev.n_events, ev.nominals_changed = 0, 0.0, 0, 0
+        self._calls.iterate(0.0)
 
     # -- state ----------------------------------------------------------------
 
@@ -471,18 +502,28 @@ class Plant:
         return self._z.copy()
 
     def save(self, full: bool = False) -> PlantState:
-        """The current state; ``full`` also snapshots the FMU if it can."""
+        """The current state; with events (or ``full``) it includes the FMU's own state if it can."""
         snap = None
-        if full and self.can_save_fmu_state:
-            snap = self._fmu.getFMUState() if self._fmi.v3 else self._fmu.getFMUstate()
-        return PlantState(self._t, self._z.copy(), snap)
+        if (full or self.has_events) and self.can_save_fmu_state:
+            snap = self._calls.snapshot()
+        return PlantState(self._t, self._z.copy(), snap, complete=snap is not None or not self.has_events)
+
+    def _no_fmu_state(self, what: str) -> str:
+        return (f"{self.fmu_path.name} has events ({self.n_event_indicators} event indicators"
+                f"{', time events' if self._calls.state.next_defined else ''}"
+                f"{', step events' if self.needs_completed_step else ''}) but cannot get and set its "
+                f"state (canGetAndSetFMUState is not true), so {what} cannot restore its discrete "
+                "state; re-export the FMU with FMU-state support, or give a smooth FMU for "
+                "linearisation under `model:` in the campaign")
 
     def restore(self, state: PlantState) -> None:
+        if not state.complete:
+            raise FmuError(self._no_fmu_state("restoring a saved plant state"))
         if state.fmu_state is not None:
-            if self._fmi.v3:
-                self._fmu.setFMUState(state.fmu_state)
-            else:
-                self._fmu.setFMUstate(state.fmu_state)
+            self._calls.restore(state.fmu_state)
+        elif self.has_events:
+            raise FmuError(f"{self.fmu_path.name} has events: restoring a state needs its FMU state; "
+                           "use a state from save(), not one built from (t, z) alone")
         self._t = float(state.t)
         self._k = int(round(self._t / self.T_a))
         self._z = np.array(state.z, dtype=float)
@@ -567,18 +608,23 @@ class Plant:
     def rk4_sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
         """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held."""
         if self._kernel is not None:
-            from ilc.kernel import ptr
+            from ilc.kernel import kernel_message, ptr
 
             z0 = np.ascontiguousarray(z, dtype=float)
             out = np.empty(self.n_states)
             status = self._kernel.ilc_rk4_sample(self._k_ref, t, ptr(z0), u, ptr(out))
-            if status == 1:
-                raise FmuError(f"an FMI call failed in the sample starting at t = {t:.6g} s")
+            if status not in (0, 2):  # 2: non-finite, reported by the caller
+                raise FmuError(f"{self.fmu_path.name}: {kernel_message(status)} in the sample starting "
+                               f"at t = {t:.6g} s")
             return out  # a non-finite state is reported by the caller
         m = self.integrator.substeps
         h = self.T_a / m
         f = self._fmi
         uvr, us = self.roles["u"][0], self.roles["u"][1]
+        if self.has_events:
+            from ilc import events
+
+            return events.rk4_sample(f, self._calls, t, z, u / us, uvr, m, self.T_a)
         f.set_real(uvr, u / us)
         z = np.array(z, dtype=float)
         for i in range(m):
@@ -619,30 +665,73 @@ class Plant:
         return z, S[:, :n], S[:, n]
 
     def _cvode_sample(self, u: float) -> np.ndarray:
+        """One sample with CVODE; with events, CVODE's root finding on the event indicators.
+
+        The same calling sequence as :func:`ilc.events.rk4_sample` (input event at
+        the sample's start, time events as stop times, step events after each
+        return of CVODE), as in fmpy's ``simulateME``; CVODE restarts after
+        every event, re-reading the states and their nominals.
+        """
         from fmpy.sundials import CVodeSolver
 
-        f = self._fmi
+        from ilc.events import EVENT_TOL, crossed
+
+        f, calls = self._fmi, self._calls
+        ev, nz = calls.state, (calls.nz if self.has_events else 0)
+        t0, t_end = self._t, self._t + self.T_a
+        z = self._z
+        if nz:
+            zi_old = calls.indicators(t0, z)
         f.set_real(self.roles["u"][0], u / self.roles["u"][1])
-        f.set_time(self._t)
-        f.set_states(self._z)
+        if nz and crossed(zi_old, calls.indicators(t0, z)):  # an input event
+            z = calls.handle(t0, z)
+        f.set_time(t0)
+        f.set_states(z)
         n = self.n_states
         if self._cvode is None:
+            class _NoInput:  # fmpy's root function applies inputs; ours are held by the plant
+                @staticmethod
+                def apply(*args, **kwargs):
+                    return None
+
             self._cvode = CVodeSolver(
-                nx=n, nz=0,
+                nx=n, nz=calls.nz,
                 get_x=lambda x, nx: f._check(f._get_x(f.inst, x, nx), "GetContinuousStates"),
                 set_x=lambda x, nx: f._check(f._set_x(f.inst, x, nx), "SetContinuousStates"),
                 get_dx=lambda dx, nx: f._check(f._get_dx(f.inst, dx, nx), "GetDerivatives"),
-                get_z=lambda z, nz: None,
+                get_z=lambda zz, k: calls._check(calls._get_z(f.inst, zz, k), "GetEventIndicators", t0),
                 get_nominals=lambda x, nx: f._check(f._get_nom(f.inst, x, nx), "GetNominals"),
                 set_time=lambda t: f.set_time(t),
-                input=None, startTime=self._t, maxStep=self.T_a,
+                input=_NoInput(), startTime=t0, maxStep=self.T_a,
                 relativeTolerance=self.integrator.rtol, maxNumSteps=5000)
         else:
             # the input jumps at the sample: restart the multistep method here
-            self._cvode.reset(self._t)
+            self._cvode.reset(t0)
+        tol = EVENT_TOL * self.T_a
+        t = t0
         try:
-            self._cvode.step(self._t, self._t + self.T_a)
+            for _ in range(1000):
+                time_event = self.has_events and bool(ev.next_defined) and ev.next_time <= t_end + tol
+                t_stop = t_end if not time_event or ev.next_time >= t_end - tol else max(ev.next_time, t)
+                state_event, t_ret = False, t
+                if t_stop > t:
+                    state_event, _, t_ret = self._cvode.step(t, t_stop)
+                z = f.get_states()
+                f.set_time(t_ret)
+                time_event = time_event and not state_event
+                step_event = self.has_events and calls.needs_cis and calls.completed_step(t_ret, z)
+                t = t_end if t_ret >= t_end - tol else t_ret
+                if state_event or time_event or step_event:
+                    calls.handle(t, z)
+                    self._cvode.reset(t)
+                if t >= t_end:
+                    break
+            else:
+                raise FmuError(f"{self.fmu_path.name}: more than 1000 events in the sample starting at "
+                               f"t = {t0:.6g} s (chattering)")
         except RuntimeError as exc:
+            if isinstance(exc, FmuError):
+                raise
             raise FmuError(f"CVode failed in the sample starting at t = {self._t:.6g} s: {exc}") from exc
         return f.get_states()
 
@@ -651,14 +740,17 @@ class Plant:
         """``(dF/dz, dF/du)`` of the one-sample map by finite perturbation of sizes ``dz``, ``du``."""
         n = self.n_states
         if self._kernel is not None:
-            from ilc.kernel import ptr
+            from ilc.kernel import kernel_message, ptr
 
             Fz, Fu, scratch = np.empty((n, n)), np.empty(n), np.empty(2 * n)
             z0, d = np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(dz, dtype=float)
-            status = self._kernel.ilc_sample_jacobian(self._k_ref, t, ptr(z0), u, ptr(d), du,
-                                                       int(central), ptr(Fz), ptr(Fu), ptr(scratch))
+            snap = self._along_at(t).fmu_state if self.has_events else None
+            status = self._kernel.ilc_sample_jacobian(
+                self._k_ref, t, ptr(z0), u, ptr(d), du, int(central), ptr(Fz), ptr(Fu), ptr(scratch),
+                snap.ptr if snap is not None else None, ctypes.byref(snap.ev) if snap is not None else None)
             if status:
-                raise FmuError(f"perturbed sample at t = {t:.6g} s failed (status {status})")
+                raise FmuError(f"{self.fmu_path.name}: a perturbed sample at t = {t:.6g} s failed: "
+                               f"{kernel_message(status)}")
             return Fz, Fu
         Fz = np.empty((n, n))
         if central:
@@ -681,6 +773,8 @@ class Plant:
         """
         N, n = len(u), self.n_states
         Z = np.empty((N + 1, n))
+        if self.has_events:
+            return self._nominal_with_events(t, z0, u)
         if self._kernel is not None:
             from ilc.kernel import ptr
 
@@ -697,15 +791,72 @@ class Plant:
             Z[k + 1] = self._z
         return Z
 
+    def _nominal_with_events(self, t, z0, u) -> np.ndarray:
+        """:meth:`nominal` of an FMU with events: stepped from the plant's current full state.
+
+        The full state (FMU state and event bookkeeping) at every sample is kept
+        (:meth:`restore_along`), for the perturbed samples of :meth:`jacobians`.
+        """
+        if not self.can_save_fmu_state:
+            raise FmuError(self._no_fmu_state("linearisation by finite perturbation"))
+        if abs(self._t - float(t[0])) > 1e-9 * self.T_a or not np.array_equal(self._z, np.asarray(z0, float)):
+            raise FmuError(f"{self.fmu_path.name} has events: its nominal trajectory starts from the "
+                           f"plant's current state (t = {self._t:.6g} s), not from t = {float(t[0]):.6g} s "
+                           "and a given z0; reset() the plant first")
+        N = len(u)
+        Z = np.empty((N + 1, self.n_states))
+        along = []
+        Z[0] = self._z
+        for k in range(N):
+            along.append(self.save())
+            self.step(u[k])
+            Z[k + 1] = self._z
+        along.append(self.save())
+        self._along = along
+        return Z
+
+    def _along_at(self, t: float) -> PlantState:
+        """The nominal's full state at sample time ``t`` (FMUs with events)."""
+        k = int(round((t - self._along[0].t) / self.T_a)) if self._along else -1
+        if not (0 <= k < len(self._along)) or abs(self._along[k].t - t) > 1e-9 * self.T_a:
+            raise FmuError(f"{self.fmu_path.name} has events: a sample from an arbitrary state at "
+                           f"t = {t:.6g} s needs the discrete state there; compute the nominal "
+                           "trajectory (nominal()) through that time first")
+        return self._along[k]
+
+    def restore_along(self, k: int) -> None:
+        """Restore the full state of sample ``k`` of the last :meth:`nominal` (FMUs with events)."""
+        if not (0 <= k < len(self._along)):
+            raise FmuError(f"{self.fmu_path.name}: no nominal state at sample {k} "
+                           f"(the last nominal has {len(self._along)})")
+        self.restore(self._along[k])
+
     def jacobians(self, t, Z, u, dz, du: float, central: bool = False):
         """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``.
 
         Finite differences of sizes ``dz``, ``du`` (forward or central) of the
         sample map (:meth:`sample_jacobian`) and of the outputs
         (:meth:`outputs_at`), for every sample: one kernel call when compiled.
+
+        With events, every perturbed sample starts from the nominal's full
+        state at its sample (the FMU's discrete state and pending time event,
+        from :meth:`nominal`) and goes through the same event handling as the
+        trial: the Jacobian is that of the event-aware sample map, in which an
+        event inside the sample moves with the perturbation (the saltation
+        of the state jump included).  It is exact as long as no perturbation
+        moves an event across a sample boundary.
         """
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
+        if self.has_events:
+            self._along_at(float(t[0])), self._along_at(float(t[N]))  # raise early if missing
+            for k in range(N + 1):
+                self.restore(self._along_at(float(t[k])))
+                C[k] = self._output_jacobian(Z[k], t[k], dz, central)
+                if k < N:
+                    A[k], B[k] = self.sample_jacobian(t[k], Z[k], u[k], dz, du, central)
+            self.restore(self._along_at(float(t[N])))
+            return A, B, C
         if self._kernel is not None:
             from ilc.kernel import ptr
 
@@ -770,7 +921,21 @@ class Plant:
         return out
 
     def sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
-        """The one-sample map ``z(k+1) = F(z(k), u(k))`` from an arbitrary state, without moving the plant."""
+        """The one-sample map ``z(k+1) = F(z(k), u(k))`` from an arbitrary state, without moving the plant.
+
+        With events, the FMU's discrete state is that of the nominal trajectory
+        at ``t`` (see :meth:`jacobians`).
+        """
+        if self.has_events:
+            saved = self.save()
+            start = self._along_at(t)
+            self.restore(PlantState(t, np.array(z, dtype=float), start.fmu_state))
+            try:
+                if self.integrator.method == "rk4":
+                    return self.rk4_sample(t, self._z, u)
+                return self._cvode_sample(u)
+            finally:
+                self.restore(saved)
         if self.integrator.method == "rk4":
             return self.rk4_sample(t, z, u)
         saved = self.save()

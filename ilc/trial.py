@@ -115,13 +115,13 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
 
 def _kernel_status(code: int, k_end: int, t, N: int, T_a: float) -> tuple[str, str]:
     """The kernel's status code as the trial's status and message (as the Python loop words them)."""
-    from ilc.kernel import FMI_ERROR, OK as K_OK
+    from ilc.kernel import NOT_FINITE as K_NOT_FINITE, OK as K_OK, kernel_message
 
     if code == K_OK:
         return OK, ""
     where = f"sample {k_end} (t = {t[min(k_end, N)]:.4f} s to {t[min(k_end, N)] + T_a:.4f} s)"
-    if code == FMI_ERROR:
-        return INTEGRATION_FAILED, f"integration failed in {where}: an FMI call returned an error"
+    if code != K_NOT_FINITE:
+        return INTEGRATION_FAILED, f"integration failed in {where}: {kernel_message(code)}"
     return NOT_FINITE, f"the state or the outputs became non-finite in {where}"
 
 

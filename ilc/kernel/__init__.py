@@ -43,6 +43,13 @@ class PlantStruct(ctypes.Structure):
         ("nrec", ctypes.c_size_t), ("rec_vr", c_uint_p), ("rec_scale", c_double_p),
         ("substeps", ctypes.c_int), ("T_a", ctypes.c_double),
         ("work", c_double_p),
+        ("events", ctypes.c_int), ("nz", ctypes.c_size_t), ("needs_cis", ctypes.c_int),
+        ("get_z", ctypes.c_void_p), ("enter_event", ctypes.c_void_p), ("update", ctypes.c_void_p),
+        ("enter_cont", ctypes.c_void_p), ("completed", ctypes.c_void_p), ("get_x", ctypes.c_void_p),
+        ("set_state", ctypes.c_void_p),
+        ("ev", ctypes.c_void_p),  # ilc.events.EventState
+        ("zwork", c_double_p), ("event_tol", ctypes.c_double),
+        ("max_iterations", ctypes.c_int), ("max_events", ctypes.c_int),
     ]
 
 
@@ -54,7 +61,21 @@ class ControllerStruct(ctypes.Structure):
 
 
 #: kernel.c's status codes
-OK, FMI_ERROR, NOT_FINITE = 0, 1, 2
+OK, FMI_ERROR, NOT_FINITE, TERMINATE, NO_CONVERGENCE, CHATTER, TIME_EVENT_PAST = range(7)
+
+_MESSAGES = {
+    FMI_ERROR: "an FMI call returned an error",
+    NOT_FINITE: "the state became non-finite",
+    TERMINATE: "the FMU asked to terminate the simulation (terminateSimulation), which a trial cannot do",
+    NO_CONVERGENCE: "the event iteration did not converge (newDiscreteStatesNeeded stayed true)",
+    CHATTER: "too many events in one sample (chattering)",
+    TIME_EVENT_PAST: "the FMU's next time event is not after the current event",
+}
+
+
+def kernel_message(status: int) -> str:
+    """What a kernel status code means, in words."""
+    return _MESSAGES.get(status, f"kernel status {status}")
 
 
 def _cache_dir() -> Path:
@@ -94,7 +115,8 @@ def load():
     P = ctypes.POINTER(PlantStruct)
     lib.ilc_rk4_sample.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p]
     lib.ilc_sample_jacobian.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p,
-                                        ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p]
+                                        ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p,
+                                        ctypes.c_void_p, ctypes.c_void_p]
     lib.ilc_trial.argtypes = [P, ctypes.POINTER(ControllerStruct), ctypes.c_size_t, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,

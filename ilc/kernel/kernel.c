@@ -7,9 +7,17 @@
  * u(k) is held over [t_k, t_k+1); a trial of N samples records y(0..N).
  *
  * FMI 2.0 and 3.0 differ here only in the Set/GetReal signatures (3.0 passes
- * the number of values again), selected by `v3`.
+ * the number of values again) and in the event calls, selected by `v3`.
+ *
+ * Events (`events` set): ilc_rk4_sample goes through event_sample, the same
+ * algorithm as ilc/events.py (read its docstring): input events at the
+ * sample's start, time events as substep ends, state events located by
+ * bisection on the RK4 step from the substep's start, step events from
+ * completedIntegratorStep, then the event iteration.  `events` 0 is the
+ * event-free fast path, unchanged.
  */
 #include <math.h>
+#include <stdbool.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -20,6 +28,22 @@ typedef int (*set_real2_t)(void *, const unsigned int *, size_t, const double *)
 typedef int (*get_real2_t)(void *, const unsigned int *, size_t, double *);
 typedef int (*set_real3_t)(void *, const unsigned int *, size_t, const double *, size_t);
 typedef int (*get_real3_t)(void *, const unsigned int *, size_t, double *, size_t);
+typedef int (*get_vec_t)(void *, double *, size_t);          /* GetEventIndicators, GetContinuousStates */
+typedef int (*inst_only_t)(void *);                          /* EnterEventMode, EnterContinuousTimeMode */
+typedef int (*set_state_t)(void *, void *);                  /* SetFMUState */
+typedef struct { int need, term, nom, val, ndef; double next; } fmi2_event_info;
+typedef int (*update2_t)(void *, fmi2_event_info *);
+typedef int (*update3_t)(void *, bool *, bool *, bool *, bool *, bool *, double *);
+typedef int (*completed2_t)(void *, int, int *, int *);
+typedef int (*completed3_t)(void *, bool, bool *, bool *);
+
+/* Mirror of ilc.events.EventState: the importer's bookkeeping between events. */
+typedef struct {
+    int next_defined;
+    double next_time;
+    long n_events;
+    int nominals_changed;
+} ilc_event_state;
 
 typedef struct {
     int v3;
@@ -35,7 +59,16 @@ typedef struct {
     const double *rec_scale;
     int substeps;
     double T_a;
-    double *work;            /* at least 6 n doubles */
+    double *work;            /* at least 8 n doubles */
+    /* events; see the file's head comment */
+    int events;              /* 0: the event-free fast path */
+    size_t nz;
+    int needs_cis;           /* call completedIntegratorStep after every step */
+    void *get_z, *enter_event, *update, *enter_cont, *completed, *get_x, *set_state;
+    ilc_event_state *ev;
+    double *zwork;           /* at least 3 nz doubles */
+    double event_tol;        /* state events located to event_tol * the substep */
+    int max_iterations, max_events;
 } ilc_plant;
 
 typedef struct {
@@ -43,7 +76,8 @@ typedef struct {
 } ilc_controller;
 
 /* status codes returned to Python */
-enum { ILC_OK = 0, ILC_FMI_ERROR = 1, ILC_NOT_FINITE = 2 };
+enum { ILC_OK = 0, ILC_FMI_ERROR = 1, ILC_NOT_FINITE = 2, ILC_TERMINATE = 3, ILC_NO_CONVERGENCE = 4,
+       ILC_CHATTER = 5, ILC_TIME_EVENT_PAST = 6 };
 
 #define CHECK(call) do { if ((call) > 1) return ILC_FMI_ERROR; } while (0)
 
@@ -64,12 +98,169 @@ static int deriv(const ilc_plant *p, double t, const double *z, double *dz) {
     return ILC_OK;
 }
 
+/* ---- events ------------------------------------------------------------- */
+
+static int crossed(const double *a, const double *b, size_t nz) {
+    size_t i;
+    for (i = 0; i < nz; i++)
+        if ((a[i] < 0 && b[i] >= 0) || (a[i] > 0 && b[i] <= 0)) return 1;
+    return 0;
+}
+
+/* One RK4 step of length dt from (t, z) into out (out must not alias z). */
+static int rk4_step(const ilc_plant *p, double t, const double *z, double dt, double *out) {
+    size_t n = p->n, i;
+    int st;
+    double *k1 = p->work, *k2 = k1 + n, *k3 = k2 + n, *k4 = k3 + n, *zs = k4 + n;
+    if ((st = deriv(p, t, z, k1))) return st;
+    for (i = 0; i < n; i++) zs[i] = z[i] + dt / 2 * k1[i];
+    if ((st = deriv(p, t + dt / 2, zs, k2))) return st;
+    for (i = 0; i < n; i++) zs[i] = z[i] + dt / 2 * k2[i];
+    if ((st = deriv(p, t + dt / 2, zs, k3))) return st;
+    for (i = 0; i < n; i++) zs[i] = z[i] + dt * k3[i];
+    if ((st = deriv(p, t + dt, zs, k4))) return st;
+    for (i = 0; i < n; i++) out[i] = z[i] + dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+    return ILC_OK;
+}
+
+static int indicators(const ilc_plant *p, double t, const double *z, double *zi) {
+    CHECK(((set_time_t)p->set_time)(p->inst, t));
+    CHECK(((set_x_t)p->set_x)(p->inst, z, p->n));
+    CHECK(((get_vec_t)p->get_z)(p->inst, zi, p->nz));
+    return ILC_OK;
+}
+
+static int completed_step(const ilc_plant *p, double t, const double *z, int *enter) {
+    CHECK(((set_time_t)p->set_time)(p->inst, t));
+    CHECK(((set_x_t)p->set_x)(p->inst, z, p->n));
+    if (p->v3) {
+        bool e = false, term = false;
+        CHECK(((completed3_t)p->completed)(p->inst, true, &e, &term));
+        if (term) return ILC_TERMINATE;
+        *enter = e;
+    } else {
+        int e = 0, term = 0;
+        CHECK(((completed2_t)p->completed)(p->inst, 1, &e, &term));
+        if (term) return ILC_TERMINATE;
+        *enter = e;
+    }
+    return ILC_OK;
+}
+
+/* The event iteration (the FMU in event mode); *values: a pass changed the states. */
+static int iterate(const ilc_plant *p, double t, int *values) {
+    int k, nominals = 0, ndef = 0;
+    double next = 0.0;
+    *values = 0;
+    for (k = 0; k < p->max_iterations; k++) {
+        int need, term, nom, val;
+        if (p->v3) {
+            bool b[5] = {false, false, false, false, false};
+            CHECK(((update3_t)p->update)(p->inst, &b[0], &b[1], &b[2], &b[3], &b[4], &next));
+            need = b[0]; term = b[1]; nom = b[2]; val = b[3]; ndef = b[4];
+        } else {
+            fmi2_event_info info = {0, 0, 0, 0, 0, 0.0};
+            CHECK(((update2_t)p->update)(p->inst, &info));
+            need = info.need; term = info.term; nom = info.nom; val = info.val; ndef = info.ndef;
+            next = info.next;
+        }
+        *values |= val != 0;
+        nominals |= nom != 0;
+        if (term) return ILC_TERMINATE;
+        if (!need) break;
+    }
+    if (k == p->max_iterations) return ILC_NO_CONVERGENCE;
+    if (ndef && next <= t) return ILC_TIME_EVENT_PAST;
+    p->ev->next_defined = ndef != 0;
+    p->ev->next_time = ndef ? next : 0.0;
+    p->ev->nominals_changed |= nominals;
+    return ILC_OK;
+}
+
+/* One event at (t, z): event mode, the iteration, back to continuous time; z re-read if changed. */
+static int handle(const ilc_plant *p, double t, double *z) {
+    int st, values;
+    CHECK(((set_time_t)p->set_time)(p->inst, t));
+    CHECK(((set_x_t)p->set_x)(p->inst, z, p->n));
+    CHECK(((inst_only_t)p->enter_event)(p->inst));
+    if ((st = iterate(p, t, &values))) return st;
+    CHECK(((inst_only_t)p->enter_cont)(p->inst));
+    p->ev->n_events++;
+    if (values) CHECK(((get_vec_t)p->get_x)(p->inst, z, p->n));
+    return ILC_OK;
+}
+
+/* One sample with events, as ilc.events.rk4_sample. */
+static int event_sample(const ilc_plant *p, double t0, const double *z0, double u, double *z) {
+    size_t n = p->n, nz = p->nz, i;
+    int m = p->substeps, s, st, events = 0;
+    double h = p->T_a / m, tol = p->event_tol * h, t_end = t0 + p->T_a;
+    double *zi = p->zwork, *zi1 = zi + nz, *zm = zi1 + nz;
+    double *z1 = p->work + 6 * n, *zb = p->work + 7 * n;
+    ilc_event_state *ev = p->ev;
+    if (z != z0) memcpy(z, z0, n * sizeof(double));
+    if (nz && (st = indicators(p, t0, z, zm))) return st;
+    CHECK(set_real(p, p->u_vr, u / p->u_scale));
+    if (nz) {
+        if ((st = indicators(p, t0, z, zi))) return st;
+        if (crossed(zm, zi, nz)) {  /* the input moved an indicator across zero: an input event */
+            if ((st = handle(p, t0, z))) return st;
+            if ((st = indicators(p, t0, z, zi))) return st;
+            events++;
+        }
+    }
+    for (s = 0; s < m; s++) {
+        double ts = t0 + s * h;
+        double te = s == m - 1 ? t_end : t0 + (s + 1) * h;
+        for (;;) {
+            int time_event = ev->next_defined && ev->next_time <= te + tol, step_event = 0;
+            double tt = (!time_event || ev->next_time >= te - tol) ? te
+                        : (ev->next_time > ts ? ev->next_time : ts);
+            if (tt > ts) { if ((st = rk4_step(p, ts, z, tt - ts, z1))) return st; }
+            else memcpy(z1, z, n * sizeof(double));
+            if (nz) {
+                if ((st = indicators(p, tt, z1, zi1))) return st;
+                if (crossed(zi, zi1, nz)) {
+                    double lo = ts, hi = tt;
+                    while (hi - lo > tol) {
+                        double mid = 0.5 * (lo + hi);
+                        if (mid <= lo || mid >= hi) break;  /* at the resolution of the time */
+                        if ((st = rk4_step(p, ts, z, mid - ts, zb))) return st;
+                        if ((st = indicators(p, mid, zb, zm))) return st;
+                        if (crossed(zi, zm, nz)) hi = mid; else lo = mid;
+                    }
+                    if ((st = rk4_step(p, ts, z, hi - ts, zb))) return st;
+                    memcpy(z, zb, n * sizeof(double));
+                    if ((st = handle(p, hi, z))) return st;
+                    if ((st = indicators(p, hi, z, zi))) return st;
+                    ts = hi;
+                    if (++events > p->max_events) return ILC_CHATTER;
+                    continue;
+                }
+                memcpy(zi, zi1, nz * sizeof(double));
+            }
+            memcpy(z, z1, n * sizeof(double));
+            ts = tt;
+            if (p->needs_cis && (st = completed_step(p, ts, z, &step_event))) return st;
+            if (time_event || step_event) {
+                if ((st = handle(p, ts, z))) return st;
+                if (nz && (st = indicators(p, ts, z, zi))) return st;
+                if (++events > p->max_events) return ILC_CHATTER;
+            }
+            if (tt >= te) break;
+        }
+    }
+    for (i = 0; i < n; i++) if (!isfinite(z[i])) return ILC_NOT_FINITE;
+    return ILC_OK;
+}
+
 /* One sample of `substeps` classical RK4 steps with u (SI) held. */
 int ilc_rk4_sample(const ilc_plant *p, double t, const double *z0, double u, double *z) {
     size_t n = p->n, i;
     int m = p->substeps, s, st;
     double h = p->T_a / m;
     double *k1 = p->work, *k2 = k1 + n, *k3 = k2 + n, *k4 = k3 + n, *zs = k4 + n;
+    if (p->events) return event_sample(p, t, z0, u, z);
     CHECK(set_real(p, p->u_vr, u / p->u_scale));
     if (z != z0) memcpy(z, z0, n * sizeof(double));
     for (s = 0; s < m; s++) {
@@ -87,26 +278,35 @@ int ilc_rk4_sample(const ilc_plant *p, double t, const double *z0, double u, dou
     return ILC_OK;
 }
 
+/* Restore the FMU state `snap` and its event bookkeeping (no-op without a snapshot). */
+static int restore(const ilc_plant *p, void *snap, const ilc_event_state *snap_ev) {
+    if (!snap) return ILC_OK;
+    CHECK(((set_state_t)p->set_state)(p->inst, snap));
+    *p->ev = *snap_ev;
+    return ILC_OK;
+}
+
 /* Finite-perturbation Jacobians of the sample map: Fz (n x n, row-major) and Fu (n).
- * `zp` is scratch of 2 n doubles. */
+ * `zp` is scratch of 2 n doubles.  With events, `snap`/`snap_ev` is the full state
+ * at t, restored before every perturbed sample (NULL: none). */
 int ilc_sample_jacobian(const ilc_plant *p, double t, const double *z, double u,
                         const double *dz, double du, int central,
-                        double *Fz, double *Fu, double *zp) {
+                        double *Fz, double *Fu, double *zp, void *snap, const ilc_event_state *snap_ev) {
     size_t n = p->n, i, r;
     int st;
     double *zq = zp + n;
     double *f0 = p->work + 5 * n;  /* the 6th block of work is free during this call */
-    if (!central && (st = ilc_rk4_sample(p, t, z, u, f0))) return st;
+    if (!central && ((st = restore(p, snap, snap_ev)) || (st = ilc_rk4_sample(p, t, z, u, f0)))) return st;
     for (i = 0; i <= n; i++) {
         double d = i < n ? dz[i] : du;
         double up = u, um = u;
         memcpy(zp, z, n * sizeof(double));
         if (i < n) zp[i] += d; else up += d;
-        if ((st = ilc_rk4_sample(p, t, zp, up, zp))) return st;
+        if ((st = restore(p, snap, snap_ev)) || (st = ilc_rk4_sample(p, t, zp, up, zp))) return st;
         if (central) {
             memcpy(zq, z, n * sizeof(double));
             if (i < n) zq[i] -= d; else um -= d;
-            if ((st = ilc_rk4_sample(p, t, zq, um, zq))) return st;
+            if ((st = restore(p, snap, snap_ev)) || (st = ilc_rk4_sample(p, t, zq, um, zq))) return st;
         }
         for (r = 0; r < n; r++) {
             double v = central ? (zp[r] - zq[r]) / (2 * d) : (zp[r] - f0[r]) / d;
@@ -204,7 +404,7 @@ int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z
         }
         if (k == N) break;
         if ((st = ilc_sample_jacobian(p, t[k], z, u[k], dz, du, central,
-                                      A + k * n * n, B + k * n, zp))) return st;
+                                      A + k * n * n, B + k * n, zp, NULL, NULL))) return st;
     }
     return ILC_OK;
 }
