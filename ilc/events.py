@@ -249,7 +249,9 @@ def rk4_sample(fmi, calls: EventCalls, t0: float, z: np.ndarray, u_fmu: float, u
         while True:
             time_event = bool(ev.next_defined) and ev.next_time <= te + tol
             tt = te if not time_event or ev.next_time >= te - tol else max(ev.next_time, ts)
-            z1 = rk4_step(fmi, ts, z, tt - ts) if tt > ts else z
+            # a whole substep takes exactly h, as the event-free path does (bit for bit)
+            dt = h if (tt == te and ts == t0 + s * h) else tt - ts
+            z1 = rk4_step(fmi, ts, z, dt) if tt > ts else z
             if nz:
                 zi1 = calls.indicators(tt, z1)
                 if crossed(zi, zi1):

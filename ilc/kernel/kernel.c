@@ -216,7 +216,9 @@ static int event_sample(const ilc_plant *p, double t0, const double *z0, double 
             int time_event = ev->next_defined && ev->next_time <= te + tol, step_event = 0;
             double tt = (!time_event || ev->next_time >= te - tol) ? te
                         : (ev->next_time > ts ? ev->next_time : ts);
-            if (tt > ts) { if ((st = rk4_step(p, ts, z, tt - ts, z1))) return st; }
+            /* a whole substep takes exactly h, as the event-free path does (bit for bit) */
+            double dt = (tt == te && ts == t0 + s * h) ? h : tt - ts;
+            if (tt > ts) { if ((st = rk4_step(p, ts, z, dt, z1))) return st; }
             else memcpy(z1, z, n * sizeof(double));
             if (nz) {
                 if ((st = indicators(p, tt, z1, zi1))) return st;

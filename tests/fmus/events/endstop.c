@@ -32,7 +32,8 @@ void model_indicators(Model *m, double *z) {
 }
 void model_event(Model *m, EventResult *e) {
     double *r = m->r;
-    if (r[STUCK] == 0.0 && r[X] >= r[XSTOP]) {
+    /* moving into the stop, or past it (not: resting against it just after a release) */
+    if (r[STUCK] == 0.0 && r[X] >= r[XSTOP] && (r[V] > 0.0 || r[X] > r[XSTOP])) {
         r[X] = r[XSTOP]; r[V] = 0.0;
         if (r[F] > 0.0) r[STUCK] = 1.0;
         e->changed = e->values_changed = 1;
