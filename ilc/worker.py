@@ -29,7 +29,7 @@ _STATIC = ("fmu_path", "T_a", "integrator", "n_states", "state_names", "record_n
 
 def _serve(conn, args, kwargs) -> None:
     """The worker's loop: build the plant, then answer (method, args, kwargs) requests."""
-    from ilc.plant import Plant
+    from ilc.plant import Plant, PlantState
 
     try:
         plant = Plant(*args, **kwargs)
@@ -47,7 +47,11 @@ def _serve(conn, args, kwargs) -> None:
         name, a, kw = request
         try:
             attr = getattr(plant, name)
-            conn.send(("ok", attr(*a, **kw) if callable(attr) else attr))
+            result = attr(*a, **kw) if callable(attr) else attr
+            if isinstance(result, PlantState) and result.fmu_state is not None:
+                # an FMU snapshot lives in the worker's memory: it cannot cross the pipe
+                result = PlantState(result.t, result.z, None, complete=False)
+            conn.send(("ok", result))
         except Exception as exc:
             conn.send(("err", type(exc).__name__, str(exc)))
     plant.close()
@@ -112,6 +116,13 @@ class IsolatedPlant:
 
     def restore(self, state):
         return self._call("restore", state)
+
+    @property
+    def has_events(self) -> bool:
+        return self._call("has_events")
+
+    def restore_along(self, k: int):
+        return self._call("restore_along", k)
 
     def step(self, u: float):
         return self._call("step", u)
