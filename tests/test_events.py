@@ -15,7 +15,7 @@ from scipy.optimize import brentq
 from ilc.controller import SwitchedController
 from ilc.errors import FmuError
 from ilc.lifted import lifted_matrices
-from ilc.linearise import linearise
+from ilc.linearise import lifted_reference, linearise
 from ilc.plant import Integrator, Plant, VarSpec
 from ilc.trial import NOT_FINITE, run_trial
 from tests.fmus.fixtures import event_fmu  # noqa: F401 (fixture)
@@ -299,7 +299,8 @@ def test_linearisation_across_a_moving_event_matches_the_column_reference(event_
     with plant(event_fmu, "ball", version, compiled=compiled) as p:
         ctl, trial = ball_loop(p, N)
         assert p._calls.state.n_events >= 2                        # bounces inside the trial
-        ref = linearise(p, ctl, trial, method="reference")
+        m = lifted_reference(p, ctl, trial)
+        ref = {"x": m.M_x, "p": m.M_p}
         for central in (False, True):
             M = lifted_matrices(linearise(p, ctl, trial, method="fast", central=central))
             for y in ("x", "p"):
