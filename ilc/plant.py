@@ -134,6 +134,11 @@ class Plant:
         self.state_names = desc.state_names
         self.provides_directional = desc.provides_directional
         self.can_save_fmu_state = desc.can_save_state
+        clocks = [v.name for v in desc.md.modelVariables if v.type == "Clock"]
+        if clocks:  # clocked partitions need an importer that activates them; we do not
+            raise FmuError(f"{self.fmu_path.name} declares FMI 3.0 clocks ({', '.join(clocks[:3])}), which the "
+                           "workbench does not activate: clocked (synchronous) FMUs are not supported; "
+                           "export the model without clocks")
         self._fmi = FmuInstance(desc)
         from ilc.events import EventCalls
 
@@ -446,6 +451,10 @@ class Plant:
         except RuntimeError as exc:
             if isinstance(exc, FmuError):
                 raise
+            # CVODE gives up on NaN derivatives as on any other failure: say which it was
+            if not np.all(np.isfinite(f.derivatives())):
+                raise NonFiniteError(f"state not finite (NaN derivatives) in the sample starting at "
+                                     f"t = {self._t:.6g} s, where CVode failed: {exc}") from exc
             raise FmuError(f"CVode failed in the sample starting at t = {self._t:.6g} s: {exc}") from exc
         return f.get_states()
 
@@ -493,7 +502,7 @@ class Plant:
             from ilc.kernel import ptr
 
             tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
-            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z), None, None)
             if status:
                 raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
             self.restore(PlantState(float(t[N]), Z[N]))
@@ -519,6 +528,8 @@ class Plant:
                            "and a given z0; reset() the plant first")
         N = len(u)
         Z = np.empty((N + 1, self.n_states))
+        if self._kernel is not None:
+            return self._states_along_compiled(t, u, Z)
         along = []
         Z[0] = self._z
         for k in range(N):
@@ -527,6 +538,29 @@ class Plant:
             Z[k + 1] = self._z
         along.append(self.save())
         self._along = along
+        return Z
+
+    def _states_along_compiled(self, t, u, Z) -> np.ndarray:
+        """The kernel's loop of :meth:`_states_along_with_events`, snapshots taken in C."""
+        from ilc.events import EventState, Snapshot
+        from ilc.kernel import NOT_FINITE, kernel_message, ptr
+
+        N = len(u)
+        tt, uu = np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(u, dtype=float)
+        z0 = self._z.copy()
+        snaps, evs = (ctypes.c_void_p * (N + 1))(), (EventState * (N + 1))()
+        status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z0), ptr(uu), ptr(Z), snaps, evs)
+        # wrap every snapshot taken, so that each is freed, also after a failure
+        along = [PlantState(float(t[k]), Z[k].copy(),
+                            Snapshot(self._calls, ctypes.c_void_p(snaps[k]), EventState.from_buffer_copy(evs[k])))
+                 for k in range(N + 1) if snaps[k]]
+        if status:
+            error = NonFiniteError if status == NOT_FINITE else FmuError
+            raise error(f"{self.fmu_path.name}: re-simulating the nominal trajectory failed in sample "
+                        f"{len(along) - 1}: {kernel_message(status)}")
+        self._along = along
+        self._k, self._t = N, N * self.T_a
+        self._z, self._u_last = Z[N].copy(), float(u[-1]) if N else self._u_last
         return Z
 
     def _along_at(self, t: float) -> PlantState:
@@ -562,6 +596,22 @@ class Plant:
         """
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
+        if self.has_events and self._kernel is not None:
+            from ilc.events import EventState
+            from ilc.kernel import kernel_message, ptr
+
+            along = [self._along_at(float(tk)).fmu_state for tk in t]
+            snaps = (ctypes.c_void_p * (N + 1))(*[s.ptr.value for s in along])
+            evs = (EventState * (N + 1))(*[s.ev for s in along])
+            args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
+            scratch = np.empty(2 * n + 4)
+            status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
+                                                    ptr(A), ptr(B), ptr(C), ptr(scratch), snaps, evs)
+            if status:
+                raise FmuError(f"{self.fmu_path.name}: a perturbed sample failed during linearisation: "
+                               f"{kernel_message(status)}")
+            self.restore(self._along_at(float(t[N])))  # the plant's bookkeeping where the FMU is now
+            return A, B, C
         if self.has_events:
             self._along_at(float(t[0])), self._along_at(float(t[N]))  # raise early if missing
             for k in range(N + 1):
@@ -577,7 +627,7 @@ class Plant:
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
             status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
-                                                ptr(A), ptr(B), ptr(C), ptr(scratch))
+                                                ptr(A), ptr(B), ptr(C), ptr(scratch), None, None)
             if status:
                 raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
             return A, B, C

@@ -13,7 +13,7 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from ilc.controller import SwitchedController
-from ilc.errors import FmuError
+from ilc.errors import FmuError, NonFiniteError
 from ilc.lifted import lifted_matrices
 from ilc.linearise import lifted_reference, linearise
 from ilc.plant import Integrator, Plant, VarSpec
@@ -139,6 +139,33 @@ def test_end_stop_stops_and_holds_the_mass(event_fmu, version, integrator, compi
     assert y[:, 0].max() <= X_STOP + 1e-12                        # held at the stop, not driven through
 
 
+@pytest.mark.parametrize("version", VERSIONS)
+def test_end_stop_in_closed_loop_holds_and_switches_to_pressure(event_fmu, version):
+    """As in the machine: position control on a reference past the stop, then pressure control.
+
+    The ram stops at x_stop, the pressure builds there, the controller switches
+    at sp and settles the pressure; the kernel's closed loop equals the Python
+    loop (the same algorithm) to rounding.
+    """
+    N = 200
+    t = np.arange(N + 1) * T_A
+    ctl = SwitchedController(K_px=200.0, K_pp=0.004, sp=3000.0, u_min=-20.0, u_max=20.0)
+    w_x, w_p = np.minimum(0.1 * t, 0.08), np.full(N + 1, 4000.0)
+    trials = []
+    for compiled in (False, True):
+        with plant(event_fmu, "endstop", version, compiled=compiled) as p:
+            trials.append(run_trial(p, ctl, t, w_x, w_p, np.zeros(N)))
+    python, kernel = trials
+    for tr in trials:
+        assert tr.ok and tr.k_switch is not None
+        assert tr.x.max() <= X_STOP + 1e-12 and tr.x[tr.k_switch:].min() == X_STOP  # held after the switch
+        # P control of the lag F = u at the stop: p -> K_pp w_p / (area + K_pp) = 3200 Pa
+        assert tr.p[-1] == pytest.approx(0.004 * 4000.0 / (AREA + 0.004), rel=1e-3)
+    np.testing.assert_allclose(kernel.x, python.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(kernel.p, python.p, rtol=1e-12, atol=1e-9)
+    assert kernel.k_switch == python.k_switch
+
+
 def fmpy_endstop(fmu, u_of_t, t_end):
     from fmpy import simulate_fmu
 
@@ -222,20 +249,20 @@ def test_step_events_fire_after_completed_integrator_steps(event_fmu, version, i
 
 @pytest.mark.parametrize("model, k_nan", [("decay", 50), ("ball", 30)])
 @pytest.mark.parametrize("version", VERSIONS)
-@pytest.mark.parametrize("compiled", [False, True])
-def test_nan_derivatives_end_the_trial_naming_the_sample(event_fmu, model, k_nan, version, compiled):
+@pytest.mark.parametrize("integrator, compiled", PATHS)
+def test_nan_derivatives_end_the_trial_naming_the_sample(event_fmu, model, k_nan, version, integrator, compiled):
     """decay is smooth (fast path), the ball has events; NaN after 0.5 s / 0.3 s: sample 50 / 30."""
     ctl = SwitchedController(K_px=0.0, K_pp=0.0, sp=1e30, u_min=-1e3, u_max=1e3)
     N = 80
     t = np.arange(N + 1) * T_A
     params = {} if model == "decay" else {"nan_after": 0.3}
-    with plant(event_fmu, model, version, compiled=compiled) as p:
+    with plant(event_fmu, model, version, integrator, compiled) as p:
         trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N), params)
         assert trial.status == NOT_FINITE and trial.k_end == k_nan
         assert f"sample {k_nan}" in trial.message
         assert np.all(np.isfinite(trial.x[:k_nan + 1])) and np.all(np.isnan(trial.x[k_nan + 1:]))
         p.reset(params)
-        with pytest.raises(FmuError, match="not finite"):
+        with pytest.raises(NonFiniteError, match="not finite"):
             for _ in range(N):
                 p.step(0.0)
 
@@ -313,7 +340,7 @@ def test_linearisation_across_a_moving_event_matches_the_column_reference(event_
 def test_smooth_fmus_keep_the_event_free_fast_path(event_fmu, msd_fmi3):
     with plant(event_fmu, "decay", 3, compiled=True) as p:
         p.reset()
-        assert not p.has_events and p._k_struct.events == 0
+        assert not p.has_events and p._kernel.struct.events == 0
     with Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as p:
         p.reset()
         assert not p.has_events
@@ -329,7 +356,7 @@ def test_the_event_path_on_a_smooth_fmu_equals_the_fast_path(msd_fmi3, compiled)
         p.reset()
         p.has_events = True
         if compiled:
-            p._k_struct.events = 1
+            p._kernel.struct.events = 1
         out = [p.measure()]
         for uk in u:
             p.step(uk)

@@ -46,7 +46,7 @@ class PlantStruct(ctypes.Structure):
         ("events", ctypes.c_int), ("nz", ctypes.c_size_t), ("needs_cis", ctypes.c_int),
         ("get_z", ctypes.c_void_p), ("enter_event", ctypes.c_void_p), ("update", ctypes.c_void_p),
         ("enter_cont", ctypes.c_void_p), ("completed", ctypes.c_void_p), ("get_x", ctypes.c_void_p),
-        ("set_state", ctypes.c_void_p),
+        ("set_state", ctypes.c_void_p), ("get_state", ctypes.c_void_p),
         ("ev", ctypes.c_void_p),  # ilc.events.EventState
         ("zwork", c_double_p), ("event_tol", ctypes.c_double),
         ("max_iterations", ctypes.c_int), ("max_events", ctypes.c_int),
@@ -121,9 +121,11 @@ def load():
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
                               c_double_p, c_double_p, c_long_p, c_long_p]
-    lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
+    lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
+                                ctypes.c_void_p, ctypes.c_void_p]
     lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
-                                  ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p]
+                                  ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p,
+                                  ctypes.c_void_p, ctypes.c_void_p]
     sz, d = ctypes.c_size_t, ctypes.c_double
     lib.ilc_riccati_gains.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, d,
                                       c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]
@@ -168,7 +170,7 @@ class Binding:
         p.events, p.nz, p.needs_cis = int(plant.has_events), c.nz, int(c.needs_cis)
         p.get_z, p.enter_event, p.update = addr(c._get_z), addr(c._enter_event), addr(c._update)
         p.enter_cont, p.completed, p.get_x = addr(c._enter_cont), addr(c._completed), addr(f._get_x)
-        p.set_state = addr(c._set_state)
+        p.set_state, p.get_state = addr(c._set_state), addr(c._get_state)
         p.ev = ctypes.addressof(c.state)
         self._zwork = np.zeros(3 * max(c.nz, 1))
         p.zwork = ptr(self._zwork)

@@ -31,6 +31,7 @@ typedef int (*get_real3_t)(void *, const unsigned int *, size_t, double *, size_
 typedef int (*get_vec_t)(void *, double *, size_t);          /* GetEventIndicators, GetContinuousStates */
 typedef int (*inst_only_t)(void *);                          /* EnterEventMode, EnterContinuousTimeMode */
 typedef int (*set_state_t)(void *, void *);                  /* SetFMUState */
+typedef int (*get_state_t)(void *, void **);                 /* GetFMUState */
 typedef struct { int need, term, nom, val, ndef; double next; } fmi2_event_info;
 typedef int (*update2_t)(void *, fmi2_event_info *);
 typedef int (*update3_t)(void *, bool *, bool *, bool *, bool *, bool *, double *);
@@ -64,7 +65,7 @@ typedef struct {
     int events;              /* 0: the event-free fast path */
     size_t nz;
     int needs_cis;           /* call completedIntegratorStep after every step */
-    void *get_z, *enter_event, *update, *enter_cont, *completed, *get_x, *set_state;
+    void *get_z, *enter_event, *update, *enter_cont, *completed, *get_x, *set_state, *get_state;
     ilc_event_state *ev;
     double *zwork;           /* at least 3 nz doubles */
     double event_tol;        /* state events located to event_tol * the substep */
@@ -365,30 +366,43 @@ int ilc_trial(const ilc_plant *p, const ilc_controller *c, size_t N, const doubl
     return ILC_OK;
 }
 
-/* The nominal states of a trial: z(0) = z0, z(k+1) = F(z(k), u(k)); Z is (N+1) x n. */
+/* The nominal states of a trial: z(0) = z0, z(k+1) = F(z(k), u(k)); Z is (N+1) x n.
+ * snaps (N+1 NULL pointers) and snap_ev: NULL, or with events filled with the FMU state
+ * and event bookkeeping at every sample, from the FMU's current state (just after a reset). */
 int ilc_nominal(const ilc_plant *p, size_t N, const double *t, const double *z0, const double *u,
-                double *Z) {
+                double *Z, void **snaps, ilc_event_state *snap_ev) {
     size_t k, n = p->n;
     int st;
     memcpy(Z, z0, n * sizeof(double));
-    for (k = 0; k < N; k++)
+    for (k = 0; k <= N; k++) {
+        /* with events: keep the full state at every sample (the caller frees the FMU states) */
+        if (snaps) {
+            CHECK(((get_state_t)p->get_state)(p->inst, &snaps[k]));
+            snap_ev[k] = *p->ev;
+        }
+        if (k == N) break;
         if ((st = ilc_rk4_sample(p, t[k], Z + k * n, u[k], Z + (k + 1) * n))) return st;
+    }
     return ILC_OK;
 }
 
-/* Per-sample Jacobians along nominal states Z (as ilc.linearise does it sample by
+/* Per-sample Jacobians along nominal states Z (snaps: NULL, or with events the full state
+ * at each of the N+1 samples) (as ilc.linearise does it sample by
  * sample): A (N x n x n), B (N x n) of the sample map, C (N+1 x 2 x n) of the
  * outputs [x, p], by forward or central differences of sizes dz, du.
  * `scratch` holds 2 n + 4 doubles. */
 int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z, const double *u,
                   const double *dz, double du, int central,
-                  double *A, double *B, double *C, double *scratch) {
+                  double *A, double *B, double *C, double *scratch,
+                  void **snaps, const ilc_event_state *snap_ev) {
     size_t k, i, n = p->n;
     int st;
     double *zp = scratch, *y0 = scratch + 2 * n, *y1 = y0 + 2;
     for (k = 0; k <= N; k++) {
         const double *z = Z + k * n;
         double *Ck = C + k * 2 * n;
+        /* with events: every sample from the nominal's full state there (snaps[k], snap_ev[k]) */
+        if (snaps && (st = restore(p, snaps[k], snap_ev + k))) return st;
         memcpy(zp, z, n * sizeof(double));
         if (!central && (st = measure(p, t[k], zp, y0, NULL))) return st;
         for (i = 0; i < n; i++) {
@@ -405,8 +419,9 @@ int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z
             zp[i] = z[i];
         }
         if (k == N) break;
-        if ((st = ilc_sample_jacobian(p, t[k], z, u[k], dz, du, central,
-                                      A + k * n * n, B + k * n, zp, NULL, NULL))) return st;
+        if ((st = ilc_sample_jacobian(p, t[k], z, u[k], dz, du, central, A + k * n * n, B + k * n, zp,
+                                      snaps ? snaps[k] : NULL, snaps ? snap_ev + k : NULL))) return st;
     }
+    if (snaps && (st = restore(p, snaps[N], snap_ev + N))) return st;
     return ILC_OK;
 }
