@@ -114,6 +114,8 @@ class EventCalls:
             self._info = fmi2EventInfo()
         self.state = EventState()
         self.alive = True
+        # the limits, as the kernel reads them from here
+        self.event_tol, self.max_iterations, self.max_events = EVENT_TOL, MAX_ITERATIONS, MAX_EVENTS_PER_SAMPLE
 
     def _check(self, status: int, what: str, t: float):
         if status > 1:

@@ -164,9 +164,7 @@ class Binding:
         p.substeps, p.T_a = plant.integrator.substeps, plant.T_a
         self._work = np.zeros(8 * max(plant.n_states, 1))
         p.work = ptr(self._work)
-        from ilc import events
-
-        c = plant._calls  # the event calls (ilc.events.EventCalls)
+        c = plant._calls  # the event calls (ilc.events.EventCalls), with their tolerances
         p.events, p.nz, p.needs_cis = int(plant.has_events), c.nz, int(c.needs_cis)
         p.get_z, p.enter_event, p.update = addr(c._get_z), addr(c._enter_event), addr(c._update)
         p.enter_cont, p.completed, p.get_x = addr(c._enter_cont), addr(c._completed), addr(f._get_x)
@@ -174,8 +172,7 @@ class Binding:
         p.ev = ctypes.addressof(c.state)
         self._zwork = np.zeros(3 * max(c.nz, 1))
         p.zwork = ptr(self._zwork)
-        p.event_tol, p.max_iterations = events.EVENT_TOL, events.MAX_ITERATIONS
-        p.max_events = events.MAX_EVENTS_PER_SAMPLE
+        p.event_tol, p.max_iterations, p.max_events = c.event_tol, c.max_iterations, c.max_events
         self.lib = lib
         self.struct = p
         self.ref = ctypes.byref(p)
