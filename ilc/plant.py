@@ -148,6 +148,7 @@ class Plant:
                                  self.fmu_path.name)
         #: whether the event machinery runs (decided again at every reset, see :meth:`reset`)
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step
+        self._time_events = False
         self._along: list[PlantState] = []
         vrt = self._fmi.vr_t
         self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
@@ -212,8 +213,8 @@ class Plant:
 
         self._fmi.initialise(set_parameters, self._initial_event_iteration)
         # events at all?  State and step events are declared; time events show at initialisation
-        self.has_events = (self.n_event_indicators > 0 or self.needs_completed_step
-                           or bool(self._calls.state.next_defined))
+        self._time_events = bool(self._calls.state.next_defined)
+        self.has_events = self.n_event_indicators > 0 or self.needs_completed_step or self._time_events
         self._along = []
         if self._kernel is not None:
             self._kernel.struct.events = int(self.has_events)
@@ -253,7 +254,29 @@ class Plant:
         snap = None
         if (full or self.has_events) and self.can_save_fmu_state:
             snap = self._calls.snapshot()
-        return PlantState(self._t, self._z.copy(), snap, complete=snap is not None or not self.has_events)
+        return PlantState(self._t, self._z.copy(), snap,
+                          complete=snap is not None or not self.has_events or self._watch_step_events)
+
+    @property
+    def _watch_step_events(self) -> bool:
+        """Only step events are possible and the FMU cannot save its state.
+
+        An FMI 2.0 FMU that does not declare ``completedIntegratorStepNotNeeded``
+        must be asked after every step, which makes it an FMU with (step) events;
+        many are smooth.  Such an FMU is linearised without FMU snapshots as long
+        as no step event fires: the event counter is checked after every
+        re-simulation and every batch of perturbed samples.
+        """
+        return (not self.can_save_fmu_state and self.n_event_indicators == 0 and self.needs_completed_step
+                and not self._time_events)
+
+    def _check_no_step_event(self, n_before: int, what: str) -> None:
+        if self._watch_step_events and self._calls.state.n_events > n_before:
+            raise FmuError(f"{self.fmu_path.name}: a step event (completedIntegratorStep asked for event "
+                           f"mode) fired while {what}, and the FMU cannot get and set its state "
+                           "(canGetAndSetFMUState is not true), so the perturbed samples cannot restore its "
+                           "discrete state; re-export the FMU with FMU-state support, or give a smooth FMU "
+                           "for linearisation under `model:` in the campaign")
 
     def _no_fmu_state(self, what: str) -> str:
         return (f"{self.fmu_path.name} has events ({self.n_event_indicators} event indicators"
@@ -268,7 +291,7 @@ class Plant:
             raise FmuError(self._no_fmu_state("restoring a saved plant state"))
         if state.fmu_state is not None:
             self._calls.restore(state.fmu_state)
-        elif self.has_events:
+        elif self.has_events and not self._watch_step_events:
             raise FmuError(f"{self.fmu_path.name} has events: restoring a state needs its FMU state; "
                            "use a state from save(), not one built from (t, z) alone")
         self._t = float(state.t)
@@ -520,7 +543,7 @@ class Plant:
         The full state (FMU state and event bookkeeping) at every sample is kept
         (:meth:`restore_along`), for the perturbed samples of :meth:`sample_jacobians`.
         """
-        if not self.can_save_fmu_state:
+        if not self.can_save_fmu_state and not self._watch_step_events:
             raise FmuError(self._no_fmu_state("linearisation by finite perturbation"))
         if abs(self._t - float(t[0])) > 1e-9 * self.T_a or not np.array_equal(self._z, np.asarray(z0, float)):
             raise FmuError(f"{self.fmu_path.name} has events: its nominal trajectory starts from the "
@@ -528,16 +551,19 @@ class Plant:
                            "and a given z0; reset() the plant first")
         N = len(u)
         Z = np.empty((N + 1, self.n_states))
+        n_before = self._calls.state.n_events
         if self._kernel is not None:
-            return self._states_along_compiled(t, u, Z)
-        along = []
-        Z[0] = self._z
-        for k in range(N):
+            self._states_along_compiled(t, u, Z)
+        else:
+            along = []
+            Z[0] = self._z
+            for k in range(N):
+                along.append(self.save())
+                self.step(u[k])
+                Z[k + 1] = self._z
             along.append(self.save())
-            self.step(u[k])
-            Z[k + 1] = self._z
-        along.append(self.save())
-        self._along = along
+            self._along = along
+        self._check_no_step_event(n_before, "re-simulating the nominal trajectory")
         return Z
 
     def _states_along_compiled(self, t, u, Z) -> np.ndarray:
@@ -548,12 +574,17 @@ class Plant:
         N = len(u)
         tt, uu = np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(u, dtype=float)
         z0 = self._z.copy()
-        snaps, evs = (ctypes.c_void_p * (N + 1))(), (EventState * (N + 1))()
+        if self.can_save_fmu_state:
+            snaps, evs = (ctypes.c_void_p * (N + 1))(), (EventState * (N + 1))()
+        else:  # watched step events (see _watch_step_events): no snapshots
+            snaps = evs = None
         status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z0), ptr(uu), ptr(Z), snaps, evs)
-        # wrap every snapshot taken, so that each is freed, also after a failure
-        along = [PlantState(float(t[k]), Z[k].copy(),
-                            Snapshot(self._calls, ctypes.c_void_p(snaps[k]), EventState.from_buffer_copy(evs[k])))
-                 for k in range(N + 1) if snaps[k]]
+        if snaps is None:
+            along = [PlantState(float(t[k]), Z[k].copy()) for k in range(N + 1)]
+        else:  # wrap every snapshot taken, so that each is freed, also after a failure
+            along = [PlantState(float(t[k]), Z[k].copy(),
+                                Snapshot(self._calls, ctypes.c_void_p(snaps[k]), EventState.from_buffer_copy(evs[k])))
+                     for k in range(N + 1) if snaps[k]]
         if status:
             error = NonFiniteError if status == NOT_FINITE else FmuError
             raise error(f"{self.fmu_path.name}: re-simulating the nominal trajectory failed in sample "
@@ -600,9 +631,11 @@ class Plant:
             from ilc.events import EventState
             from ilc.kernel import kernel_message, ptr
 
+            n_before = self._calls.state.n_events
             along = [self._along_at(float(tk)).fmu_state for tk in t]
-            snaps = (ctypes.c_void_p * (N + 1))(*[s.ptr.value for s in along])
-            evs = (EventState * (N + 1))(*[s.ev for s in along])
+            # watched step events (no snapshots): NULL states, which the kernel does not restore
+            snaps = (ctypes.c_void_p * (N + 1))(*[s.ptr.value if s else None for s in along])
+            evs = (EventState * (N + 1))(*[s.ev if s else self._calls.state for s in along])
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
             status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
@@ -611,8 +644,10 @@ class Plant:
                 raise FmuError(f"{self.fmu_path.name}: a perturbed sample failed during linearisation: "
                                f"{kernel_message(status)}")
             self.restore(self._along_at(float(t[N])))  # the plant's bookkeeping where the FMU is now
+            self._check_no_step_event(n_before, "computing the perturbed samples")
             return A, B, C
         if self.has_events:
+            n_before = self._calls.state.n_events
             self._along_at(float(t[0])), self._along_at(float(t[N]))  # raise early if missing
             for k in range(N + 1):
                 self.restore(self._along_at(float(t[k])))
@@ -620,6 +655,7 @@ class Plant:
                 if k < N:
                     A[k], B[k] = self.sample_jacobian(t[k], Z[k], u[k], dz, du, central)
             self.restore(self._along_at(float(t[N])))
+            self._check_no_step_event(n_before, "computing the perturbed samples")
             return A, B, C
         if self._kernel is not None:
             from ilc.kernel import ptr

@@ -362,3 +362,24 @@ def test_the_event_path_on_a_smooth_fmu_equals_the_fast_path(msd_fmi3, compiled)
             p.step(uk)
             out.append(p.measure())
     np.testing.assert_array_equal(np.array(out), fast)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_step_events_without_fmu_state_are_watched_during_linearisation(event_fmu, compiled):
+    """An FMU that must be asked after every step but cannot save its state (common in FMI 2.0):
+    linearised while no step event fires, refused once one does."""
+    ctl = SwitchedController(K_px=1.0, K_pp=0.0, sp=1e30, u_min=-1e3, u_max=1e3)
+    N = 60
+    t = np.arange(N + 1) * T_A
+    with plant(event_fmu, "hysteresis", 2, compiled=compiled, can_get_set_state=False) as p:
+        quiet = {"hi": 10.0, "lo": -10.0}                      # never switches within the trial
+        trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N), quiet)
+        assert trial.ok and p.has_events and p._calls.state.n_events == 0
+        model = linearise(p, ctl, trial, parameters=quiet)
+        # x' = rate, independent of u and unaffected by the feedback: A = 1, B = 0
+        np.testing.assert_allclose(model.A[:, 0, 0], 1.0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(model.B, 0.0, rtol=0, atol=1e-9)
+        trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))  # switches at 0.1025 s
+        assert trial.ok and p._calls.state.n_events >= 1
+        with pytest.raises(FmuError, match="a step event .* fired while re-simulating"):
+            linearise(p, ctl, trial)
