@@ -119,7 +119,8 @@ class EventCalls:
 
     def _check(self, status: int, what: str, t: float):
         if status > 1:
-            raise FmuError(f"{self.name}: {what} failed with FMI status {status} at t = {t:.9g} s")
+            where = f" at t = {t:.9g} s" if t == t else ""  # NaN: not at a time (FMU state calls)
+            raise FmuError(f"{self.name}: {what} failed with FMI status {status}{where}")
 
     def indicators(self, t: float, z: np.ndarray) -> np.ndarray:
         """The event indicators at ``(t, z)`` (sets the FMU's time and states)."""

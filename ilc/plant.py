@@ -441,7 +441,7 @@ class Plant:
                 get_x=lambda x, nx: f._check(f._get_x(f.inst, x, nx), "GetContinuousStates"),
                 set_x=lambda x, nx: f._check(f._set_x(f.inst, x, nx), "SetContinuousStates"),
                 get_dx=lambda dx, nx: f._check(f._get_dx(f.inst, dx, nx), "GetDerivatives"),
-                get_z=lambda zz, k: calls._check(calls._get_z(f.inst, zz, k), "GetEventIndicators", t0),
+                get_z=lambda zz, k: calls._check(calls._get_z(f.inst, zz, k), "GetEventIndicators", self._t),
                 get_nominals=lambda x, nx: f._check(f._get_nom(f.inst, x, nx), "GetNominals"),
                 set_time=lambda t: f.set_time(t),
                 input=_NoInput(), startTime=t0, maxStep=self.T_a,

@@ -383,3 +383,20 @@ def test_step_events_without_fmu_state_are_watched_during_linearisation(event_fm
         assert trial.ok and p._calls.state.n_events >= 1
         with pytest.raises(FmuError, match="a step event .* fired while re-simulating"):
             linearise(p, ctl, trial)
+
+
+def test_an_event_fmu_in_a_worker_process_gives_the_same_trial_and_linearisation(event_fmu):
+    """The FMU snapshots stay in the worker; trials and linearisations are whole calls there."""
+    from ilc.worker import IsolatedPlant
+
+    N = 120
+    fmu = event_fmu("ball", 3)
+    with plant(event_fmu, "ball", 3, compiled=True) as here, \
+            IsolatedPlant(fmu, ROLES["ball"], T_A) as there:
+        ctl, a = ball_loop(here, N)
+        _, b = ball_loop(there, N)
+        np.testing.assert_array_equal(a.x, b.x)
+        assert there.has_events
+        Ma = lifted_matrices(linearise(here, ctl, a))
+        Mb = lifted_matrices(linearise(there, ctl, b))
+    np.testing.assert_array_equal(Ma["x"], Mb["x"])
