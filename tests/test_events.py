@@ -305,36 +305,53 @@ def test_an_event_fmu_that_cannot_save_its_state_is_refused_for_linearisation(ev
             p.restore(p.save())
 
 
-def ball_loop(p, N):
-    ctl = SwitchedController(K_px=1.0, K_pp=0.0, sp=1e30, u_min=-50.0, u_max=50.0)
+def closed_loop(p, model, N):
+    """A closed-loop trial with a moving event: the ball bouncing, the end stop being hit."""
     t = np.arange(N + 1) * T_A
-    trial = run_trial(p, ctl, t, np.full(N + 1, 0.2), np.zeros(N + 1), np.zeros(N))
+    if model == "ball":
+        ctl = SwitchedController(K_px=1.0, K_pp=0.0, sp=1e30, u_min=-50.0, u_max=50.0)
+        w_x, w_p = np.full(N + 1, 0.2), np.zeros(N + 1)
+    else:  # into the stop under position control, then pressure control (as in the machine)
+        ctl = SwitchedController(K_px=200.0, K_pp=0.004, sp=3000.0, u_min=-20.0, u_max=20.0)
+        w_x, w_p = np.minimum(0.1 * t, 0.08), np.full(N + 1, 4000.0)
+    trial = run_trial(p, ctl, t, w_x, w_p, np.zeros(N))
     assert trial.ok
     return ctl, trial
 
 
-# The ball bounces twice within the trial, and every perturbation moves the bounce
-# inside its sample.  The fast Jacobians (event-aware sample maps from the nominal's
-# discrete state) must compose to the lifted matrices that re-simulating each column
-# gives (the reference carries the discrete state along).  Forward differences at
-# rel_step 1e-6 on a map with curvature, in both: ~1e-6 of the largest entry
-# (measured 3e-6, forward and central alike); 3e-5 allowed.
+def ball_loop(p, N):
+    return closed_loop(p, "ball", N)
+
+
+# The ball bounces twice within the trial; the end stop is hit (and its stuck flag,
+# a discrete state, set) at 0.5 s, and the loop switches to pressure control at
+# 0.71 s.  Every perturbation moves the event inside its sample.  The fast
+# Jacobians (event-aware sample maps from the nominal's discrete state at each
+# sample) must compose to the lifted matrices that re-simulating each column gives
+# (the reference carries the discrete state along).  Forward differences at
+# rel_step 1e-6 on maps with curvature, in both: measured 3e-6 (ball) and 3e-8
+# (end stop) of the largest entry, forward and central alike; 10x allowed.
+@pytest.mark.parametrize("model, tol", [("ball", 3e-5), ("endstop", 3e-7)])
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("compiled", [False, True])
-def test_linearisation_across_a_moving_event_matches_the_column_reference(event_fmu, version, compiled):
+def test_linearisation_across_a_moving_event_matches_the_column_reference(event_fmu, model, tol, version,
+                                                                          compiled):
     N = 120
-    with plant(event_fmu, "ball", version, compiled=compiled) as p:
-        ctl, trial = ball_loop(p, N)
-        assert p._calls.state.n_events >= 2                        # bounces inside the trial
+    with plant(event_fmu, model, version, compiled=compiled) as p:
+        ctl, trial = closed_loop(p, model, N)
+        assert p._calls.state.n_events >= 1                        # events inside the trial
         m = lifted_reference(p, ctl, trial)
         ref = {"x": m.M_x, "p": m.M_p}
         for central in (False, True):
             M = lifted_matrices(linearise(p, ctl, trial, method="fast", central=central))
             for y in ("x", "p"):
                 scale = np.abs(ref[y]).max()
-                np.testing.assert_allclose(M[y], ref[y], rtol=0, atol=3e-5 * scale, err_msg=f"{y} {central}")
-    # the bounce reverses the velocity: a smooth-map Jacobian would keep its sign
-    assert np.any(ref["p"] < 0) and np.any(ref["p"] > 0)
+                np.testing.assert_allclose(M[y], ref[y], rtol=0, atol=tol * scale, err_msg=f"{y} {central}")
+    if model == "ball":  # the bounce reverses the velocity: a smooth-map Jacobian would keep its sign
+        assert np.any(ref["p"] < 0) and np.any(ref["p"] > 0)
+    else:  # held at the stop: u_ff no longer moves x once stuck
+        k_hit = int(np.argmax(trial.x >= X_STOP))
+        assert np.all(ref["x"][k_hit + 1:, k_hit + 1:] == 0.0)
 
 
 def test_smooth_fmus_keep_the_event_free_fast_path(event_fmu, msd_fmi3):
