@@ -88,6 +88,16 @@ class PlantState:
     complete: bool = field(default=True, compare=False)
 
 
+@dataclass
+class _Along:
+    """The last nominal trajectory of an FMU with events: its times, inputs, states and kept full states."""
+
+    t: np.ndarray
+    u: np.ndarray
+    Z: np.ndarray
+    kept: dict  # sample -> PlantState with the FMU state: the start and the latest re-made
+
+
 class Plant:
     """A model-exchange FMU stepped at the controller's sample time.
 
@@ -149,7 +159,7 @@ class Plant:
         #: whether the event machinery runs (decided again at every reset, see :meth:`reset`)
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step
         self._time_events = False
-        self._along: list[PlantState] = []
+        self._along: _Along | None = None
         vrt = self._fmi.vr_t
         self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
         self._meas_buf = (ctypes.c_double * 2)()
@@ -181,7 +191,7 @@ class Plant:
         return self._kernel is not None
 
     def close(self):
-        self._along = []
+        self._along = None
         if getattr(self, "_calls", None) is not None:
             self._calls.alive = False  # snapshots still held elsewhere are freed with the instance
         if getattr(self, "_fmi", None) is not None:
@@ -215,7 +225,7 @@ class Plant:
         # events at all?  State and step events are declared; time events show at initialisation
         self._time_events = bool(self._calls.state.next_defined)
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step or self._time_events
-        self._along = []
+        self._along = None
         if self._kernel is not None:
             self._kernel.struct.events = int(self.has_events)
         self._t, self._k = 0.0, 0
@@ -525,7 +535,7 @@ class Plant:
             from ilc.kernel import ptr
 
             tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
-            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z), None, None)
+            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
             if status:
                 raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
             self.restore(PlantState(float(t[N]), Z[N]))
@@ -540,8 +550,11 @@ class Plant:
     def _states_along_with_events(self, t, z0, u) -> np.ndarray:
         """:meth:`states_along` of an FMU with events: stepped from the plant's current full state.
 
-        The full state (FMU state and event bookkeeping) at every sample is kept
-        (:meth:`restore_along`), for the perturbed samples of :meth:`sample_jacobians`.
+        Keeps that full state and the inputs (:class:`_Along`), so that the full
+        state at any sample can be re-made by stepping on (:meth:`_along_at`):
+        memory for two FMU states, not one per sample (a vendor FMU's state may
+        be large), at the cost of one nominal sample per sample in
+        :meth:`sample_jacobians`.
         """
         if not self.can_save_fmu_state and not self._watch_step_events:
             raise FmuError(self._no_fmu_state("linearisation by finite perturbation"))
@@ -552,63 +565,66 @@ class Plant:
         N = len(u)
         Z = np.empty((N + 1, self.n_states))
         n_before = self._calls.state.n_events
+        start = self.save()
         if self._kernel is not None:
-            self._states_along_compiled(t, u, Z)
+            from ilc.kernel import NOT_FINITE, kernel_message, ptr
+
+            tt, uu, z = (np.ascontiguousarray(a, dtype=float) for a in (t, u, self._z))
+            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+            if status:
+                error = NonFiniteError if status == NOT_FINITE else FmuError
+                raise error(f"{self.fmu_path.name}: re-simulating the nominal trajectory failed: "
+                            f"{kernel_message(status)}")
+            self._at_sample(N, Z[N], u)
         else:
-            along = []
             Z[0] = self._z
             for k in range(N):
-                along.append(self.save())
                 self.step(u[k])
                 Z[k + 1] = self._z
-            along.append(self.save())
-            self._along = along
         self._check_no_step_event(n_before, "re-simulating the nominal trajectory")
+        self._along = _Along(np.array(t, dtype=float), np.array(u, dtype=float), Z.copy(), {0: start})
         return Z
 
-    def _states_along_compiled(self, t, u, Z) -> np.ndarray:
-        """The kernel's loop of :meth:`_states_along_with_events`, snapshots taken in C."""
-        from ilc.events import EventState, Snapshot
-        from ilc.kernel import NOT_FINITE, kernel_message, ptr
-
-        N = len(u)
-        tt, uu = np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(u, dtype=float)
-        z0 = self._z.copy()
-        if self.can_save_fmu_state:
-            snaps, evs = (ctypes.c_void_p * (N + 1))(), (EventState * (N + 1))()
-        else:  # watched step events (see _watch_step_events): no snapshots
-            snaps = evs = None
-        status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z0), ptr(uu), ptr(Z), snaps, evs)
-        if snaps is None:
-            along = [PlantState(float(t[k]), Z[k].copy()) for k in range(N + 1)]
-        else:  # wrap every snapshot taken, so that each is freed, also after a failure
-            along = [PlantState(float(t[k]), Z[k].copy(),
-                                Snapshot(self._calls, ctypes.c_void_p(snaps[k]), EventState.from_buffer_copy(evs[k])))
-                     for k in range(N + 1) if snaps[k]]
-        if status:
-            error = NonFiniteError if status == NOT_FINITE else FmuError
-            raise error(f"{self.fmu_path.name}: re-simulating the nominal trajectory failed in sample "
-                        f"{len(along) - 1}: {kernel_message(status)}")
-        self._along = along
-        self._k, self._t = N, N * self.T_a
-        self._z, self._u_last = Z[N].copy(), float(u[-1]) if N else self._u_last
-        return Z
+    def _at_sample(self, k: int, z: np.ndarray, u) -> None:
+        """The plant's bookkeeping after the kernel stepped the FMU to sample ``k`` of inputs ``u``."""
+        self._k, self._t = k, k * self.T_a
+        self._z = np.array(z, dtype=float)
+        if k:
+            self._u_last = float(u[k - 1])
 
     def _along_at(self, t: float) -> PlantState:
-        """The nominal's full state at sample time ``t`` (FMUs with events)."""
-        k = int(round((t - self._along[0].t) / self.T_a)) if self._along else -1
-        if not (0 <= k < len(self._along)) or abs(self._along[k].t - t) > 1e-9 * self.T_a:
+        """The nominal's full state at sample time ``t`` (FMUs with events), re-made by stepping on.
+
+        From the latest kept state at or before ``t``; the re-made states must
+        equal the nominal bit for bit (the plant is deterministic), else the FMU's
+        state save/restore is broken and that is said.
+        """
+        along = self._along
+        k = int(round((t - along.t[0]) / self.T_a)) if along is not None else -1
+        if along is None or not (0 <= k < len(along.t)) or abs(along.t[k] - t) > 1e-9 * self.T_a:
             raise FmuError(f"{self.fmu_path.name} has events: a sample from an arbitrary state at "
                            f"t = {t:.6g} s needs the discrete state there; compute the nominal "
                            "trajectory (states_along()) through that time first")
-        return self._along[k]
+        if k in along.kept:
+            return along.kept[k]
+        k0 = max(j for j in along.kept if j <= k)
+        self.restore(along.kept[k0])
+        for j in range(k0, k):
+            self.step(along.u[j])
+        if not np.array_equal(self._z, along.Z[k]):
+            from ilc.kernel import kernel_message, NOT_REPRODUCED
+
+            raise FmuError(f"{self.fmu_path.name}: at sample {k}: {kernel_message(NOT_REPRODUCED)}")
+        state = self.save()
+        along.kept = {0: along.kept[0], k: state}  # the start and the latest: two FMU states at most
+        return state
 
     def restore_along(self, k: int) -> None:
         """Restore the full state of sample ``k`` of the last :meth:`states_along` (FMUs with events)."""
-        if not (0 <= k < len(self._along)):
+        if self._along is None or not (0 <= k < len(self._along.t)):
             raise FmuError(f"{self.fmu_path.name}: no nominal state at sample {k} "
-                           f"(the last nominal has {len(self._along)})")
-        self.restore(self._along[k])
+                           f"(the last nominal has {0 if self._along is None else len(self._along.t)})")
+        self.restore(self._along_at(float(self._along.t[k])))
 
     def sample_jacobians(self, t, Z, u, dz, du: float, central: bool = False):
         """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``.
@@ -628,22 +644,24 @@ class Plant:
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         if self.has_events and self._kernel is not None:
-            from ilc.events import EventState
             from ilc.kernel import kernel_message, ptr
 
             n_before = self._calls.state.n_events
-            along = [self._along_at(float(tk)).fmu_state for tk in t]
-            # watched step events (no snapshots): NULL states, which the kernel does not restore
-            snaps = (ctypes.c_void_p * (N + 1))(*[s.ptr.value if s else None for s in along])
-            evs = (EventState * (N + 1))(*[s.ev if s else self._calls.state for s in along])
+            self.restore(self._along_at(float(t[0])))  # the rolling pass starts from the nominal's start
+            slot = ctypes.c_void_p() if self.can_save_fmu_state else None  # None: watched step events
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
-            scratch = np.empty(2 * n + 4)
-            status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
-                                                    ptr(A), ptr(B), ptr(C), ptr(scratch), snaps, evs)
+            scratch = np.empty(3 * n + 4)
+            try:
+                status = self._kernel.lib.ilc_jacobians(
+                    self._kernel.ref, N, *[ptr(a) for a in args], du, int(central), ptr(A), ptr(B), ptr(C),
+                    ptr(scratch), 1, ctypes.byref(slot) if slot is not None else None)
+            finally:
+                if slot is not None and slot.value:
+                    self._calls.free_state(slot)
             if status:
                 raise FmuError(f"{self.fmu_path.name}: a perturbed sample failed during linearisation: "
                                f"{kernel_message(status)}")
-            self.restore(self._along_at(float(t[N])))  # the plant's bookkeeping where the FMU is now
+            self._at_sample(N, Z[N], u)  # the FMU is at the nominal's last sample now
             self._check_no_step_event(n_before, "computing the perturbed samples")
             return A, B, C
         if self.has_events:
@@ -654,7 +672,6 @@ class Plant:
                 C[k] = self._output_jacobian(Z[k], t[k], dz, central)
                 if k < N:
                     A[k], B[k] = self.sample_jacobian(t[k], Z[k], u[k], dz, du, central)
-            self.restore(self._along_at(float(t[N])))
             self._check_no_step_event(n_before, "computing the perturbed samples")
             return A, B, C
         if self._kernel is not None:
@@ -663,7 +680,7 @@ class Plant:
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
             status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
-                                                ptr(A), ptr(B), ptr(C), ptr(scratch), None, None)
+                                                ptr(A), ptr(B), ptr(C), ptr(scratch), 0, None)
             if status:
                 raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
             return A, B, C

@@ -61,7 +61,7 @@ class ControllerStruct(ctypes.Structure):
 
 
 #: kernel.c's status codes
-OK, FMI_ERROR, NOT_FINITE, TERMINATE, NO_CONVERGENCE, CHATTER, TIME_EVENT_PAST = range(7)
+OK, FMI_ERROR, NOT_FINITE, TERMINATE, NO_CONVERGENCE, CHATTER, TIME_EVENT_PAST, NOT_REPRODUCED = range(8)
 
 _MESSAGES = {
     FMI_ERROR: "an FMI call returned an error",
@@ -70,6 +70,8 @@ _MESSAGES = {
     NO_CONVERGENCE: "the event iteration did not converge (newDiscreteStatesNeeded stayed true)",
     CHATTER: "too many events in one sample (chattering)",
     TIME_EVENT_PAST: "the FMU's next time event is not after the current event",
+    NOT_REPRODUCED: ("re-simulating the nominal trajectory from the restored FMU state did not reproduce "
+                     "it bit for bit (the FMU's state save/restore or its arithmetic is not deterministic)"),
 }
 
 
@@ -121,11 +123,10 @@ def load():
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
                               c_double_p, c_double_p, c_long_p, c_long_p]
-    lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
-                                ctypes.c_void_p, ctypes.c_void_p]
+    lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
     lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
                                   ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p,
-                                  ctypes.c_void_p, ctypes.c_void_p]
+                                  ctypes.c_int, ctypes.c_void_p]
     sz, d = ctypes.c_size_t, ctypes.c_double
     lib.ilc_riccati_gains.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, d,
                                       c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]

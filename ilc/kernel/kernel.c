@@ -78,7 +78,7 @@ typedef struct {
 
 /* status codes returned to Python */
 enum { ILC_OK = 0, ILC_FMI_ERROR = 1, ILC_NOT_FINITE = 2, ILC_TERMINATE = 3, ILC_NO_CONVERGENCE = 4,
-       ILC_CHATTER = 5, ILC_TIME_EVENT_PAST = 6 };
+       ILC_CHATTER = 5, ILC_TIME_EVENT_PAST = 6, ILC_NOT_REPRODUCED = 7 };
 
 #define CHECK(call) do { if ((call) > 1) return ILC_FMI_ERROR; } while (0)
 
@@ -366,43 +366,41 @@ int ilc_trial(const ilc_plant *p, const ilc_controller *c, size_t N, const doubl
     return ILC_OK;
 }
 
-/* The nominal states of a trial: z(0) = z0, z(k+1) = F(z(k), u(k)); Z is (N+1) x n.
- * snaps (N+1 NULL pointers) and snap_ev: NULL, or with events filled with the FMU state
- * and event bookkeeping at every sample, from the FMU's current state (just after a reset). */
+/* The nominal states of a trial: z(0) = z0, z(k+1) = F(z(k), u(k)); Z is (N+1) x n. */
 int ilc_nominal(const ilc_plant *p, size_t N, const double *t, const double *z0, const double *u,
-                double *Z, void **snaps, ilc_event_state *snap_ev) {
+                double *Z) {
     size_t k, n = p->n;
     int st;
     memcpy(Z, z0, n * sizeof(double));
-    for (k = 0; k <= N; k++) {
-        /* with events: keep the full state at every sample (the caller frees the FMU states) */
-        if (snaps) {
-            CHECK(((get_state_t)p->get_state)(p->inst, &snaps[k]));
-            snap_ev[k] = *p->ev;
-        }
-        if (k == N) break;
+    for (k = 0; k < N; k++)
         if ((st = ilc_rk4_sample(p, t[k], Z + k * n, u[k], Z + (k + 1) * n))) return st;
-    }
     return ILC_OK;
 }
 
-/* Per-sample Jacobians along nominal states Z (snaps: NULL, or with events the full state
- * at each of the N+1 samples) (as ilc.linearise does it sample by
+/* Per-sample Jacobians along nominal states Z (as ilc.linearise does it sample by
  * sample): A (N x n x n), B (N x n) of the sample map, C (N+1 x 2 x n) of the
  * outputs [x, p], by forward or central differences of sizes dz, du.
- * `scratch` holds 2 n + 4 doubles. */
+ * `scratch` holds 3 n + 4 doubles.
+ * `rolling` (FMUs with events): one forward pass from the nominal's full state at t[0]
+ * (the FMU's state now), re-simulating each nominal sample after its perturbed ones,
+ * which must reproduce Z bit for bit; the full state of the current sample is kept in
+ * *slot (an FMU state, allocated on first use, freed by the caller; slot NULL: the FMU
+ * cannot save its state and the caller watches for step events). */
 int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z, const double *u,
                   const double *dz, double du, int central,
-                  double *A, double *B, double *C, double *scratch,
-                  void **snaps, const ilc_event_state *snap_ev) {
+                  double *A, double *B, double *C, double *scratch, int rolling, void **slot) {
     size_t k, i, n = p->n;
     int st;
-    double *zp = scratch, *y0 = scratch + 2 * n, *y1 = y0 + 2;
+    double *zp = scratch, *y0 = scratch + 2 * n, *y1 = y0 + 2, *znext = y1 + 2;
+    ilc_event_state ev_k;
     for (k = 0; k <= N; k++) {
         const double *z = Z + k * n;
         double *Ck = C + k * 2 * n;
-        /* with events: every sample from the nominal's full state there (snaps[k], snap_ev[k]) */
-        if (snaps && (st = restore(p, snaps[k], snap_ev + k))) return st;
+        /* with events (rolling): the FMU is at the nominal's full state of sample k; keep it */
+        if (rolling) {
+            if (slot) CHECK(((get_state_t)p->get_state)(p->inst, slot));
+            ev_k = *p->ev;
+        }
         memcpy(zp, z, n * sizeof(double));
         if (!central && (st = measure(p, t[k], zp, y0, NULL))) return st;
         for (i = 0; i < n; i++) {
@@ -420,8 +418,13 @@ int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z
         }
         if (k == N) break;
         if ((st = ilc_sample_jacobian(p, t[k], z, u[k], dz, du, central, A + k * n * n, B + k * n, zp,
-                                      snaps ? snaps[k] : NULL, snaps ? snap_ev + k : NULL))) return st;
+                                      rolling && slot ? *slot : NULL, rolling ? &ev_k : NULL))) return st;
+        if (rolling) {  /* back to sample k, and on to k + 1 along the nominal, which must reproduce Z */
+            if (slot && (st = restore(p, *slot, &ev_k))) return st;
+            *p->ev = ev_k;
+            if ((st = ilc_rk4_sample(p, t[k], z, u[k], znext))) return st;
+            if (memcmp(znext, Z + (k + 1) * n, n * sizeof(double))) return ILC_NOT_REPRODUCED;
+        }
     }
-    if (snaps && (st = restore(p, snaps[N], snap_ev + N))) return st;
     return ILC_OK;
 }
