@@ -298,6 +298,11 @@ class Plant:
 
     def restore(self, state: PlantState) -> None:
         if not state.complete:
+            if self.can_save_fmu_state:  # e.g. a state that came through the worker's pipe without its FMU state
+                raise FmuError(f"{self.fmu_path.name} has events and this saved state carries no FMU state "
+                               "(FMU states cannot cross process boundaries), so its discrete state cannot "
+                               "be restored; save and restore within one process (an isolated plant "
+                               "linearises inside its worker)")
             raise FmuError(self._no_fmu_state("restoring a saved plant state"))
         if state.fmu_state is not None:
             self._calls.restore(state.fmu_state)
