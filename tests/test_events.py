@@ -417,3 +417,36 @@ def test_an_event_fmu_in_a_worker_process_gives_the_same_trial_and_linearisation
         Ma = lifted_matrices(linearise(here, ctl, a))
         Mb = lifted_matrices(linearise(there, ctl, b))
     np.testing.assert_array_equal(Ma["x"], Mb["x"])
+
+
+def test_a_campaign_learns_on_an_fmu_with_an_end_stop(event_fmu, tmp_path):
+    """ilc run on the end stop (FMI 3.0, state events): the ram never passes the stop and J_ex falls."""
+    from ilc.api import run
+    from ilc.store import RunStore
+
+    campaign = tmp_path / "endstop.yaml"
+    campaign.write_text(f"""
+name: endstop
+mould: {{name: none, parameters: {{}}}}
+plant:
+  fmu: {event_fmu("endstop", 3)}
+  roles: {{u: u, x: x, p: p}}
+  record: [F_contact]
+trajectories:
+  T_a: 10 ms
+  duration: 1.2 s
+  x: {{start: 0 mm, segments: [{{ramp: 100 mm/s, until: 0.8 s}}, {{hold: true, until: 1.2 s}}]}}
+  p: {{start: 0.04 bar, steps: []}}
+switch: {{sp: 0.03 bar, cost: auto}}
+controller: {{K_px: 12 1/min/mm, K_pp: 24000 1/min/bar, u_min: -1200 1/min, u_max: 1200 1/min}}
+ilc: {{cycles: 4}}
+""")
+    res = run(campaign, out=tmp_path / "run")
+    assert not res.stopped
+    store = RunStore.open(tmp_path / "run")
+    df = store.summary()
+    assert list(df.status) == ["ok"] * 4 and np.all(np.diff(df.J_ex) < 0)   # learning, across the events
+    for j in range(1, 5):
+        trial = store.load_cycle(j)
+        assert np.nanmax(trial.x) <= X_STOP + 1e-12 and trial.k_switch is not None
+        assert np.nanmax(trial.extras["F_contact"]) > 0                     # it did hit the stop
