@@ -163,9 +163,9 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     events = getattr(plant, "has_events", False)
     Y = np.empty((N + 1, 2))  # true nominal outputs (with events: in each sample's discrete state)
     for k in range(N + 1):
-        if events:
+        if events:  # the FMU holding the input applied before k, as in the trial (input events)
             plant.restore_along(k)
-        Y[k] = plant.outputs_at(Z[k], 0.0, trial.t[k])
+        Y[k] = plant.outputs_at(Z[k], trial.u[k - 1] if events and k else 0.0, trial.t[k])
     du = _input_step(trial, rel_step)
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
@@ -182,7 +182,7 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
                 z = plant.z
             else:
                 z = plant.sample(trial.t[k], z, u)
-            y = plant.outputs_at(z, 0.0, trial.t[k + 1])
+            y = plant.outputs_at(z, u if events else 0.0, trial.t[k + 1])
             d = (y - Y[k + 1]) / du
             M["x"][k, l], M["p"][k, l] = d
     return LiftedMatrices(M_x=M["x"], M_p=M["p"])

@@ -431,7 +431,7 @@ class Plant:
         """
         from fmpy.sundials import CVodeSolver
 
-        from ilc.events import EVENT_TOL, crossed
+        from ilc.events import EVENT_TOL, MAX_EVENTS_PER_SAMPLE, crossed
 
         f, calls = self._fmi, self._calls
         ev, nz = calls.state, (calls.nz if self.has_events else 0)
@@ -467,7 +467,7 @@ class Plant:
         tol = EVENT_TOL * self.T_a
         t = t0
         try:
-            for _ in range(1000):
+            for _ in range(MAX_EVENTS_PER_SAMPLE + 1):
                 time_event = self.has_events and bool(ev.next_defined) and ev.next_time <= t_end + tol
                 t_stop = t_end if not time_event or ev.next_time >= t_end - tol else max(ev.next_time, t)
                 state_event, t_ret = False, t
@@ -484,8 +484,8 @@ class Plant:
                 if t >= t_end:
                     break
             else:
-                raise FmuError(f"{self.fmu_path.name}: more than 1000 events in the sample starting at "
-                               f"t = {t0:.6g} s (chattering)")
+                raise FmuError(f"{self.fmu_path.name}: more than {MAX_EVENTS_PER_SAMPLE} events in the sample "
+                               f"starting at t = {t0:.6g} s (chattering)")
         except RuntimeError as exc:
             if isinstance(exc, FmuError):
                 raise
