@@ -228,9 +228,9 @@ def _locate(fmi, calls: EventCalls, ts: float, z: np.ndarray, za: np.ndarray, tb
     return hi, rk4_step(fmi, ts, z, hi - ts)
 
 
-def rk4_sample(fmi, calls: EventCalls, t0: float, z: np.ndarray, u_fmu: float, u_vr: int,
-               substeps: int, T_a: float) -> np.ndarray:
-    """One sample with events, as the module docstring says; ``u_fmu`` in the FMU's unit."""
+def rk4_sample(fmi, calls: EventCalls, t0: float, z: np.ndarray, set_input, substeps: int,
+               T_a: float) -> np.ndarray:
+    """One sample with events, as the module docstring says; ``set_input()`` sets the held input."""
     ev, nz = calls.state, calls.nz
     h = T_a / substeps
     tol = EVENT_TOL * h
@@ -238,7 +238,7 @@ def rk4_sample(fmi, calls: EventCalls, t0: float, z: np.ndarray, u_fmu: float, u
     z = np.array(z, dtype=float)
     if nz:
         zi_old = calls.indicators(t0, z)
-    fmi.set_real(u_vr, u_fmu)
+    set_input()
     events = 0
     if nz:
         zi = calls.indicators(t0, z)

@@ -28,13 +28,10 @@ PATHS = [pytest.param(RK4, False, id="python"), pytest.param(RK4, True, id="kern
          pytest.param(CVODE, False, id="cvode")]
 VERSIONS = [pytest.param(2, id="fmi2"), pytest.param(3, id="fmi3")]
 
-ROLES = {
-    "ball": {"u": VarSpec("u"), "x": VarSpec("h"), "p": VarSpec("v")},
-    "endstop": {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("p")},
-    "staircase": {"u": VarSpec("u"), "x": VarSpec("count"), "p": VarSpec("x")},
-    "hysteresis": {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("s")},
-    "decay": {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("y")},
-}
+# the fixtures declare no units: the roles say SI (scale 1)
+ROLES = {model: {r: VarSpec(name, 1.0) for r, name in zip("uxp", names)} for model, names in {
+    "ball": ("u", "h", "v"), "endstop": ("u", "x", "p"), "staircase": ("u", "count", "x"),
+    "hysteresis": ("u", "x", "s"), "decay": ("u", "x", "y")}.items()}
 
 
 def plant(event_fmu, model, version, integrator=RK4, compiled=False, **kw):
@@ -430,8 +427,8 @@ name: endstop
 mould: {{name: none, parameters: {{}}}}
 plant:
   fmu: {event_fmu("endstop", 3)}
-  roles: {{u: u, x: x, p: p}}
-  record: [F_contact]
+  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: x, unit: m}}, p: {{name: p, unit: Pa}}}}  # it declares none
+  record: [{{name: F_contact, unit: N}}]
 trajectories:
   T_a: 10 ms
   duration: 1.2 s
