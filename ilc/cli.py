@@ -52,6 +52,7 @@ def cli(debug: bool):
       ilc run --resume runs/paper/20261213-101500
       ilc plot runs/paper/20261213-101500
       ilc compare runs/paper/A runs/machine/B
+      ilc sweep campaigns/sweeps/robustness.yaml --workers 2
     """
 
 
@@ -130,6 +131,40 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
 
 
 @cli.command()
+@click.argument("sweep_file", type=click.Path(path_type=Path))
+@click.option("--workers", type=click.IntRange(min=0), default=None,
+              help="Worker processes of a local Dask cluster (default: one per core); 0 = serially here.")
+@click.option("--scheduler", default=None, help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Sweep directory (default runs/sweeps/<name>/); the same directory again continues it.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+@_errors
+def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Path | None, quiet: bool):
+    """Run every variant of a sweep file; one results table, figures and a report.
+
+    \b
+    Examples:
+      ilc sweep campaigns/sweeps/robustness.yaml
+      ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob
+      ilc sweep my_sweep.yaml --scheduler tcp://10.0.0.5:8786
+    """
+    from ilc.runner import _ensure_default_fmu
+    from ilc.sweep import load_sweep
+    from ilc.sweep.execute import run_sweep
+
+    s = load_sweep(sweep_file, check_fmu=False)
+    if s.variants:
+        _ensure_default_fmu(s.variants[0].campaign)
+    s = load_sweep(sweep_file, check_fmu=True)
+    result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet)
+    counts = result.table["status"].value_counts()
+    click.echo(f"{len(result.table)} variants ({len(result.ran)} run now, {len(result.skipped)} done before): "
+               + ", ".join(f"{int(counts.get(k, 0))} {k}" for k in ("ok", "diverged", "failed")))
+    click.echo(f"table: {result.path / 'results.parquet'}")
+    click.echo(f"report: {result.report_html}")
+
+
+@cli.command()
 @click.argument("run_dir", type=click.Path(path_type=Path))
 @_errors
 def plot(run_dir: Path):
@@ -162,10 +197,16 @@ def report(run_dir: Path):
               help="Folder for the comparison figure and table.")
 @_errors
 def compare(run_dirs: tuple[Path, ...], out: Path):
-    """Overlay the cost curves of several runs, with a table of final errors."""
+    """Overlay the cost curves of several runs (or sweeps), with a table of final errors."""
     from ilc.report import compare as compare_runs
+    from ilc.sweep.report import compare_sweeps, is_sweep_dir
 
-    click.echo(str(compare_runs(list(run_dirs), out)))
+    sweeps = [is_sweep_dir(d) for d in run_dirs]
+    if any(sweeps) and not all(sweeps):
+        raise click.UsageError("compare runs with runs, or sweeps with sweeps: "
+                               + ", ".join(str(d) for d, s in zip(run_dirs, sweeps) if s) + " are sweeps")
+    compare_fn = compare_sweeps if all(sweeps) else compare_runs
+    click.echo(str(compare_fn(list(run_dirs), out)))
 
 
 def main():

@@ -107,7 +107,14 @@ def choose_cycles(store: RunStore, cycles: Sequence[int] | None = None) -> list[
     if done == 0:
         raise RunError(f"{store.path}: no completed cycles; nothing to plot")
     if cycles is None:
-        return sorted({c for c in DEFAULT_CYCLES if c <= done} | {done})
+        wanted = {c for c in DEFAULT_CYCLES if c <= done} | {done}
+        if store.options.lean:  # a lean run keeps some trajectories only (ilc.store, "Lean runs")
+            stored = store.stored_cycles()
+            wanted = (wanted & set(stored)) or set(stored[-1:])
+            if not wanted:
+                raise RunError(f"{store.path}: no trajectories kept (store.trajectories: none); "
+                               "nothing to plot")
+        return sorted(wanted)
     chosen = sorted({int(c) for c in cycles})
     bad = [c for c in chosen if not 1 <= c <= done]
     if bad or not chosen:
@@ -359,7 +366,11 @@ def plot_feedforward(store: RunStore, cycles: Sequence[int] | None = None) -> Pa
 
 
 def plot_all(store: RunStore) -> list[Path]:
-    """Every figure with its defaults: tracking, transition, SSE, feedforward."""
+    """Every figure with its defaults: tracking, transition, SSE, feedforward.
+
+    None if the run's store options say ``figures: false``."""
+    if not store.options.figures:
+        return []
     return [plot_tracking(store), plot_transition(store), plot_sse(store),
             plot_feedforward(store)]
 

@@ -39,6 +39,21 @@ the old or the new version, never a mix.  ``summary.csv`` is the commit
 marker: a cycle counts only once its row is there.  A crash before that
 leaves, at most, an uncommitted parquet and ``.npy`` (and perhaps a stray
 temporary file) that nothing reads and that the resumed run overwrites.
+
+Lean runs
+---------
+:class:`StoreOptions` says what a run keeps (the campaign's ``store:`` key,
+:mod:`ilc.sweep` variants): ``trajectories`` ``all`` (every cycle),
+``first_last``, ``every: k`` (cycles 1, k, 2k, ... and the last) or ``none``;
+``figures`` false skips the PNGs (the report keeps its tables); ``fsync``
+false keeps the atomic renames (no reader ever sees half a file) but skips
+the fsyncs, so a power cut may lose the last files written: for sweep
+variants, whose commit marker is the sweep's own fsynced result file.
+Whatever the mode, the store keeps what a resume needs: the trajectory the
+learning model was last linearised along and the next feedforward; in the
+lean modes older feedforwards are removed once superseded.  Cycle files are
+Parquet with lossless zstd compression, float64 (no lossy float32: a resume
+must reproduce the uninterrupted run bit for bit).
 """
 
 from __future__ import annotations
@@ -54,6 +69,7 @@ import platform
 import socket
 import subprocess
 import tempfile
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
@@ -86,6 +102,10 @@ INPUT_COLUMNS = {"u_ff": "1/s", "u_r": "1/s", "u": "1/s"}
 #: SI unit of extras whose name says what they are (n: motor speed)
 _EXTRA_UNITS = {"n": "1/s"}
 
+#: lossless compression of the cycle files (zstd at its default level)
+PARQUET_COMPRESSION = "zstd"
+TRAJECTORY_MODES = ("all", "first_last", "none")
+
 _TRIAL_META_KEY = b"ilc.trial"
 _FORMAT_VERSION = 1
 
@@ -107,12 +127,13 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
+def atomic_write(path: Path, write: Callable[[Any], None], fsync: bool = True) -> Path:
     """Write ``path`` atomically: ``write(f)`` fills a temporary binary file in
     the same directory, which is fsynced and then moved over ``path``.
 
     Readers see either the previous file or the complete new one.  If
     ``write`` raises, the temporary file is removed and ``path`` is untouched.
+    ``fsync=False`` keeps the rename but not the durability (see "Lean runs").
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -121,7 +142,8 @@ def atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
-            os.fsync(f.fileno())
+            if fsync:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -129,18 +151,66 @@ def atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
         except FileNotFoundError:
             pass
         raise
-    _fsync_dir(path.parent)
+    if fsync:
+        _fsync_dir(path.parent)
     return path
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
+def atomic_write_bytes(path: Path, data: bytes, fsync: bool = True) -> Path:
     """:func:`atomic_write` of a byte string."""
-    return atomic_write(path, lambda f: f.write(data))
+    return atomic_write(path, lambda f: f.write(data), fsync=fsync)
 
 
-def atomic_write_text(path: Path, text: str) -> Path:
+def atomic_write_text(path: Path, text: str, fsync: bool = True) -> Path:
     """:func:`atomic_write` of a UTF-8 text."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
+    return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+# --------------------------------------------------------------------------
+# what a run keeps
+
+@dataclass(frozen=True)
+class StoreOptions:
+    """What a run directory keeps (module docstring, "Lean runs")."""
+
+    trajectories: str | int = "all"   #: "all" | "first_last" | "none" | k (every k-th cycle)
+    figures: bool = True              #: draw the PNG figures (and embed them in the report)
+    fsync: bool = True                #: fsync every file (atomic renames are kept either way)
+
+    def __post_init__(self):
+        t = self.trajectories
+        if isinstance(t, bool) or not (t in TRAJECTORY_MODES or (isinstance(t, int) and t >= 1)):
+            raise RunError(f"store.trajectories: expected one of {', '.join(TRAJECTORY_MODES)} "
+                           f"or every: k with an integer k >= 1, found {t!r}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "StoreOptions":
+        """From ``{"trajectories": "all"|"first_last"|"none"|{"every": k}|k, "figures": bool, "fsync": bool}``."""
+        d = dict(d or {})
+        t = d.get("trajectories", "all")
+        if isinstance(t, Mapping):
+            t = t.get("every")
+        return cls(trajectories=t, figures=bool(d.get("figures", True)), fsync=bool(d.get("fsync", True)))
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        if isinstance(self.trajectories, int):
+            out["trajectories"] = {"every": self.trajectories}
+        return out
+
+    @property
+    def lean(self) -> bool:
+        return self.trajectories != "all"
+
+    def keeps(self, j: int) -> bool:
+        """Whether cycle ``j``'s trajectories are kept for good (the last cycle
+        and the last linearised one are kept besides, see :meth:`RunStore.stored_cycles`)."""
+        t = self.trajectories
+        if t == "all":
+            return True
+        if t == "none":
+            return False
+        return j == 1 or (isinstance(t, int) and j % t == 0)
 
 
 # --------------------------------------------------------------------------
@@ -310,10 +380,11 @@ class RunStore:
     that another process is still writing.
     """
 
-    def __init__(self, path: Path, resolved: dict, meta: dict):
+    def __init__(self, path: Path, resolved: dict, meta: dict, options: StoreOptions | None = None):
         self.path = Path(path)
         self.resolved = resolved
         self.meta = meta
+        self.options = options if options is not None else StoreOptions.from_dict(meta.get("store"))
 
     def __repr__(self) -> str:
         return f"RunStore({str(self.path)!r})"
@@ -322,7 +393,7 @@ class RunStore:
 
     @classmethod
     def create(cls, root: Path, name: str, resolved: dict, meta: dict,
-               run_dir: Path | None = None) -> "RunStore":
+               run_dir: Path | None = None, options: StoreOptions | None = None) -> "RunStore":
         """Create a run directory and write ``campaign.yaml`` and ``meta.json``.
 
         ``run_dir`` defaults to ``root/name/<YYYYmmdd-HHMMSS>``.  ``meta`` is
@@ -330,7 +401,9 @@ class RunStore:
         ``fmu_sha256`` yourself, e.g. ``{"fmu_sha256": {f.name: sha256_file(f)}}``),
         and ``campaign`` is set to ``name``.  An existing non-empty
         ``run_dir`` is a :class:`RunError`: a new run never mixes with an old one.
+        ``options`` (what the run keeps) are recorded in ``meta.json`` under ``store``.
         """
+        options = options if options is not None else StoreOptions()
         if run_dir is None:
             stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
             base = Path(root) / name / stamp
@@ -348,12 +421,12 @@ class RunStore:
         for sub in (CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
             (run_dir / sub).mkdir(parents=True, exist_ok=True)
         resolved = _plain(resolved)
-        meta = _plain({**environment_meta(), **dict(meta), "campaign": name})
+        meta = _plain({**environment_meta(), **dict(meta), "campaign": name, "store": options.to_dict()})
         atomic_write_text(run_dir / CAMPAIGN_FILE,
-                          yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True))
+                          yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True), fsync=options.fsync)
         # meta.json last: with it, the directory is a run directory
-        atomic_write_text(run_dir / META_FILE, json.dumps(meta, indent=2) + "\n")
-        return cls(run_dir, resolved, meta)
+        atomic_write_text(run_dir / META_FILE, json.dumps(meta, indent=2) + "\n", fsync=options.fsync)
+        return cls(run_dir, resolved, meta, options)
 
     @classmethod
     def open(cls, path: Path) -> "RunStore":
@@ -372,10 +445,12 @@ class RunStore:
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise RunError(f"{path}: cannot parse the run's {CAMPAIGN_FILE}/{META_FILE}: {exc}") from exc
         store = cls(path, resolved, meta)
-        n = store.completed_cycles()
-        lost = [j for j in range(1, n + 1) if not store._cycle_path(j).is_file()]
+        kept = store.stored_cycles()
+        if meta.get("resumable") is False:   # discard_resume_state(): only the kept cycles remain
+            kept = [j for j in kept if store.options.keeps(j)]
+        lost = [j for j in kept if not store._cycle_path(j).is_file()]
         if lost:
-            raise RunError(f"{path}: {SUMMARY_FILE} lists {n} completed cycles but "
+            raise RunError(f"{path}: {SUMMARY_FILE} lists {store.completed_cycles()} completed cycles but "
                            f"{', '.join(str(store._cycle_path(j).relative_to(path)) for j in lost)} "
                            "missing; the run directory was altered by hand")
         return store
@@ -469,15 +544,20 @@ class RunStore:
             raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
         row["cycle"] = j
 
+        opt = self.options
+        before = set(self._stored(rows)) if opt.lean else set()
         table = _trial_table(j, trial)
-        atomic_write(self._cycle_path(j), lambda f: pq.write_table(table, f))
+        if j in self._stored(rows + [{k: _csv_cell(v) for k, v in row.items()}]):
+            atomic_write(self._cycle_path(j),
+                         lambda f: pq.write_table(table, f, compression=PARQUET_COMPRESSION),
+                         fsync=opt.fsync)
         if u_ff_next is not None:
             u_next = np.asarray(u_ff_next)
             if u_next.shape != (trial.N,):
                 raise RunError(f"{self.path}: cycle {j}: next feedforward has shape "
                                f"{u_next.shape}, expected ({trial.N},)")
             atomic_write(self._feedforward_path(j + 1),
-                         lambda f: np.save(f, u_next, allow_pickle=False))
+                         lambda f: np.save(f, u_next, allow_pickle=False), fsync=opt.fsync)
 
         header = header + [k for k in row if k not in header]
         rows.append({k: _csv_cell(v) for k, v in row.items()})
@@ -485,7 +565,45 @@ class RunStore:
         writer = csv.DictWriter(buf, fieldnames=header, restval="", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
-        atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue())
+        atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue(), fsync=opt.fsync)
+        if opt.lean:
+            # after the commit: what the new cycle superseded (a crash before this leaves extra files only)
+            for k in before - set(self._stored(rows)):
+                self._cycle_path(k).unlink(missing_ok=True)
+            if u_ff_next is not None:
+                self._feedforward_path(j).unlink(missing_ok=True)
+
+    def _stored(self, rows: list[dict[str, str]]) -> list[int]:
+        n = len(rows)
+        if self.options.trajectories == "all":
+            return list(range(1, n + 1))
+        keep = {j for j in range(1, n + 1) if self.options.keeps(j)}
+        if n and self.options.trajectories != "none":
+            keep.add(n)                     # the last cycle, so far
+        lin = [i + 1 for i, r in enumerate(rows) if r.get("linearised") == "True"]
+        if lin:
+            keep.add(lin[-1])               # what a resume re-linearises along
+        return sorted(keep)
+
+    def stored_cycles(self) -> list[int]:
+        """The completed cycles whose trajectories are on disk (all of them unless
+        :attr:`options` is lean: then the kept ones, the last and the last linearised)."""
+        return self._stored(self._rows()[1])
+
+    def discard_resume_state(self) -> None:
+        """Remove what only a resume needs (a lean run's last linearised trajectory and next
+        feedforward): for a run that is final, such as a finished sweep variant.  The run can
+        no longer be resumed or extended; :meth:`open` still opens it."""
+        if not self.options.lean:
+            raise RunError(f"{self.path}: only a lean run (store.trajectories other than all) "
+                           "discards its resume state")
+        for sub in (CYCLES_DIR, FEEDFORWARD_DIR):
+            for f in (self.path / sub).glob("*"):
+                if not self.options.keeps(int(f.stem.rsplit("_", 1)[-1])) or sub == FEEDFORWARD_DIR:
+                    f.unlink(missing_ok=True)
+        meta = {**self.meta, "resumable": False}
+        atomic_write_text(self.path / META_FILE, json.dumps(meta, indent=2) + "\n", fsync=self.options.fsync)
+        self.meta = meta
 
     def _require_completed(self, j: int, what: str) -> None:
         done = self.completed_cycles()
@@ -498,6 +616,10 @@ class RunStore:
         j = _check_cycle_number(j)
         self._require_completed(j, "cannot load the cycle")
         path = self._cycle_path(j)
+        if self.options.lean and not path.is_file():
+            raise RunError(f"{path}: cycle {j}'s trajectories were not kept (store.trajectories: "
+                           f"{self.options.to_dict()['trajectories']}); kept: {self.stored_cycles()}. "
+                           "Run with store: {trajectories: all} to keep every cycle")
         try:
             table = pq.read_table(path)
         except (OSError, pa.ArrowException) as exc:
@@ -531,7 +653,8 @@ class RunStore:
 
     def write_json(self, name: str | Path, obj: Any) -> Path:
         """Write ``obj`` as JSON to ``name`` (relative to the run directory), atomically."""
-        return atomic_write_text(self._inside(name), json.dumps(_plain(obj), indent=2) + "\n")
+        return atomic_write_text(self._inside(name), json.dumps(_plain(obj), indent=2) + "\n",
+                                 fsync=self.options.fsync)
 
     def read_json(self, name: str | Path) -> Any:
         """Read a JSON file written by :meth:`write_json`."""
@@ -542,8 +665,8 @@ class RunStore:
 
     def write_text(self, name: str | Path, text: str) -> Path:
         """Write ``text`` (UTF-8) to ``name`` (relative to the run directory), atomically."""
-        return atomic_write_text(self._inside(name), text)
+        return atomic_write_text(self._inside(name), text, fsync=self.options.fsync)
 
     def write_bytes(self, name: str | Path, data: bytes) -> Path:
         """Write ``data`` to ``name`` (relative to the run directory), atomically."""
-        return atomic_write_bytes(self._inside(name), data)
+        return atomic_write_bytes(self._inside(name), data, fsync=self.options.fsync)

@@ -1,0 +1,291 @@
+"""A sweep's figures and report, and sweeps compared.
+
+Figures (PNG in ``figures/``, embedded in ``report.html``):
+
+* ``spread.png`` -- ``J_ex`` and ``J_ep`` (eq. 19) per cycle over the variants
+  that ran: the median and the 10-90 % band, log axes;
+* ``final_<i>.png`` -- the final ``e_x_max`` (mm) and ``e_p_max`` (bar) against
+  each varied numeric key, one point per variant, the failed and diverged
+  ones marked at the top of the axis, the paper's tolerances dashed;
+* ``heatmap.png`` -- for a two-key grid: the first cycle within 0.1 mm and
+  1 bar (median over the other keys' values; blank where never reached).
+
+The report lists the settings, the outcome counts, the answer to "over what
+range does the learning converge, and how fast" (the range of each varied
+key over the variants that reached the tolerance, and the median cycle and
+rate), the failures with their reasons, and the whole table.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from ilc import plots
+from ilc.errors import RunError
+from ilc.report import E_P_TOL_BAR, E_X_TOL_MM, _Figure, _fmt, _html, _markdown, _Section, _Table
+from ilc.store import atomic_write_bytes, atomic_write_text
+from ilc.sweep.results import OUTCOME_COLUMNS, RESULTS_DIR, read_records, read_table
+
+SWEEP_JSON = "sweep.json"
+FIGURES = "figures"
+
+
+def is_sweep_dir(path: Path) -> bool:
+    return (Path(path) / SWEEP_JSON).is_file()
+
+
+def _open(out: Path) -> tuple[dict, pd.DataFrame, dict[str, dict]]:
+    out = Path(out)
+    if not is_sweep_dir(out):
+        raise RunError(f"{out}: not a sweep directory (no {SWEEP_JSON}; made by `ilc sweep`)")
+    info = json.loads((out / SWEEP_JSON).read_text(encoding="utf-8"))
+    table = read_table(out)
+    records = read_records(out, list(table["key"]))
+    return info, table, records
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=plots.DPI)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _per_cycle(records: Sequence[dict], name: str) -> np.ndarray:
+    """(variants, cycles) of ``name``, NaN-padded where a variant stopped early."""
+    rows = [r["per_cycle"][name] for r in records if r["per_cycle"][name]]
+    n = max((len(r) for r in rows), default=0)
+    out = np.full((len(rows), n), np.nan)
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+    return out
+
+
+def figure_spread(records: Sequence[dict], title: str):
+    fig = plots._new_figure(12, 5)
+    axes = fig.subplots(1, 2, sharex=True)
+    for ax, name, unit, colour in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2"), ("tab:blue", "tab:orange")):
+        J = _per_cycle(records, name)
+        if J.size:
+            J = np.where(J > 0, J, np.nan)
+            cyc = np.arange(1, J.shape[1] + 1)
+            with np.errstate(all="ignore"):
+                lo, med, hi = (np.nanpercentile(J, q, axis=0) for q in (10, 50, 90))
+            ax.fill_between(cyc, lo, hi, color=colour, alpha=0.25, label="10-90 % of the variants")
+            ax.plot(cyc, med, color=colour, marker=".", label=f"median of {J.shape[0]} variants")
+            ax.set_yscale("log")
+            ax.legend(loc="best", fontsize="small")
+        ax.set(xlabel="cycle j", ylabel=f"{name} [{unit}]", title=f"{name} per cycle")
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle(f"Spread of the sums of squared errors (eq. 19) - {title}")
+    return fig
+
+
+def _numeric(table: pd.DataFrame, col: str) -> np.ndarray | None:
+    v = pd.to_numeric(table[col], errors="coerce").to_numpy(dtype=float)
+    return v if np.isfinite(v).any() else None
+
+
+def figure_final(table: pd.DataFrame, col: str, title: str):
+    x = _numeric(table, col)
+    fig = plots._new_figure(12, 4.5)
+    axes = fig.subplots(1, 2, sharex=True)
+    ok = (table["status"] == "ok").to_numpy()
+    for ax, name, unit, tol in zip(axes, ("e_x_max", "e_p_max"), ("mm", "bar"), (E_X_TOL_MM, E_P_TOL_BAR)):
+        y = table[name].to_numpy(dtype=float)
+        ax.plot(x[ok], y[ok], "o", color="tab:blue", alpha=0.7, label="completed")
+        ax.axhline(tol, ls="--", color="k", lw=1, label=f"target {tol:g} {unit}")
+        if (~ok).any():
+            top = np.nanmax(y[np.isfinite(y)]) if np.isfinite(y).any() else tol
+            ax.plot(x[~ok], np.full((~ok).sum(), top * 1.5), "x", color="tab:red", ms=9, mew=2,
+                    label="diverged / failed")
+        ax.set_yscale("log")
+        ax.set(xlabel=col, ylabel=f"final {name} [{unit}]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"Final errors against {col} - {title}")
+    return fig
+
+
+def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
+    a, b = cols
+    xa, xb = sorted(table[a].unique()), sorted(table[b].unique())
+    Z = np.full((len(xb), len(xa)), np.nan)
+    for i, vb in enumerate(xb):
+        for k, va in enumerate(xa):
+            sel = table[(table[a] == va) & (table[b] == vb)]
+            c = pd.to_numeric(sel["cycle_within"], errors="coerce").to_numpy(dtype=float)
+            if np.isfinite(c).any():
+                Z[i, k] = np.nanmedian(c)
+    fig = plots._new_figure(7.5, 5.5)
+    ax = fig.subplots()
+    im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis_r")
+    ax.set_xticks(range(len(xa)), [_fmt(v) for v in xa], rotation=45)
+    ax.set_yticks(range(len(xb)), [_fmt(v) for v in xb])
+    for i in range(len(xb)):
+        for k in range(len(xa)):
+            ax.text(k, i, "-" if not np.isfinite(Z[i, k]) else f"{Z[i, k]:.0f}", ha="center", va="center",
+                    color="w" if np.isfinite(Z[i, k]) else "k", fontsize="small")
+    ax.set(xlabel=a, ylabel=b,
+           title=f"First cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (median; - = never)\n{title}")
+    fig.colorbar(im, ax=ax, label="cycle")
+    return fig
+
+
+def _grid_columns(info: dict) -> list[str]:
+    return [a["column"] for a in info["axes"] if a["grid"] is not None]
+
+
+def plot_sweep(out: Path) -> list[Path]:
+    """Every figure of the sweep in ``out`` (see the module docstring)."""
+    out = Path(out)
+    info, table, records = _open(out)
+    title = f"sweep {info['name']}"
+    recs = [records[k] for k in table["key"] if k in records]
+    paths = [_save(figure_spread(recs, title), out / FIGURES / "spread.png")]
+    for i, a in enumerate(info["axes"]):
+        if _numeric(table, a["column"]) is not None and table[a["column"]].nunique() > 1:
+            paths.append(_save(figure_final(table, a["column"], title), out / FIGURES / f"final_{i}.png"))
+    grid = [c for c in _grid_columns(info) if table[c].nunique() > 1]
+    if len(grid) == 2:
+        paths.append(_save(figure_heatmap(table, grid, title), out / FIGURES / "heatmap.png"))
+    return paths
+
+
+def _range_text(v: pd.Series) -> str:
+    n = pd.to_numeric(v, errors="coerce")
+    if n.notna().all() and len(n):
+        return f"{_fmt(float(n.min()))} to {_fmt(float(n.max()))}"
+    return ", ".join(sorted({_fmt(x) for x in v}))
+
+
+def convergence_answer(info: dict, table: pd.DataFrame) -> list[str | _Table]:
+    """Over what range of each varied key did the learning reach the tolerance, and how fast."""
+    cols = [a["column"] for a in info["axes"]]
+    reached = table[table["cycle_within"].notna()]
+    n, k = len(table), len(reached)
+    out: list[str | _Table] = [
+        f"{k} of {n} variants reached e_x_max <= {E_X_TOL_MM:g} mm and e_p_max <= {E_P_TOL_BAR:g} bar; "
+        f"{int((table['status'] == 'diverged').sum())} diverged, {int((table['status'] == 'failed').sum())} failed."]
+    if k:
+        c = reached["cycle_within"].astype(float)
+        out.append(f"Those that reached it did so by cycle {int(c.min())} (fastest), {c.median():.0f} (median), "
+                   f"{int(c.max())} (slowest); their fitted rate J_(j+1)/J_j is "
+                   f"{_fmt(float(reached['rate'].median()))} per cycle (median).")
+    rows = []
+    for col in cols:
+        swept = _range_text(table[col])
+        ok = _range_text(reached[col]) if k else "none"
+        notreached = table[table["cycle_within"].isna()]
+        rows.append([col, swept, ok, _range_text(notreached[col]) if len(notreached) else "none"])
+    out.append(_Table(["varied key", "swept", "reached the tolerance", "did not"], rows))
+    return out
+
+
+def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
+    info, table, _ = _open(out)
+    cols = [a["column"] for a in info["axes"]]
+    title = f"ILC sweep: {info['name']}"
+    intro = _Section("Sweep")
+    if info.get("description"):
+        intro.blocks.append(str(info["description"]).strip())
+    counts = table["status"].value_counts()
+    intro.blocks.append(_Table(["item", "value"], [
+        ["sweep file", info["source"]], ["base campaign", info["base"]],
+        ["variants", f"{len(table)} of {info['n_variants']} with a result"],
+        ["ok / diverged / failed", " / ".join(str(int(counts.get(s, 0))) for s in ("ok", "diverged", "failed"))],
+        ["store per variant", json.dumps(info["store"])],
+        ["wall time of the variants", f"{table['wall_s'].sum():.1f} s in total, "
+                                      f"{table['wall_s'].median():.2f} s median"],
+    ]))
+    axes_rows = []
+    for a in info["axes"]:
+        if a["grid"] is not None:
+            axes_rows.append([a["key"], "grid", ", ".join(_fmt(v) for v in a["grid"])])
+        else:
+            r = a["random"]
+            axes_rows.append([a["key"], r["kind"], f"{_fmt(r['a'])}, {_fmt(r['b'])} {r['unit'] or ''}"])
+    intro.blocks.append(_Table(["varied key", "how", "values"], axes_rows))
+    answer = _Section("Convergence", convergence_answer(info, table))
+    bad = table[table["status"] != "ok"]
+    fails = _Section("Diverged and failed variants")
+    if len(bad):
+        fails.blocks.append(_Table(["variant", *cols, "status", "reason"],
+                                   [[r["variant"], *[_fmt(r[c]) for c in cols], r["status"],
+                                     str(r["reason"]).splitlines()[0][:300] if r["reason"] else ""]
+                                    for _, r in bad.iterrows()]))
+    else:
+        fails.blocks.append("None.")
+    shown = ["variant", *cols, *[c for c in OUTCOME_COLUMNS if c != "reason"]]
+    full = _Section("All variants", [
+        f"Final values of the last completed cycle: J_ex [mm^2], J_ep [bar^2], e_x_max [mm], e_p_max [bar]; "
+        f"cycle_within: the first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar. "
+        "The same table is results.parquet and results.csv.",
+        _Table(shown, [[_fmt(r[c]) for c in shown] for _, r in table.iterrows()],
+               numeric=set(range(1, len(shown))))])
+    captions = {"spread.png": "J_ex and J_ep per cycle: median and 10-90 % band over the variants.",
+                "heatmap.png": "First cycle within tolerance over the two grid keys."}
+    figs = _Section("Figures", [_Figure(p, captions.get(p.name, "Final errors against a varied key; "
+                                                                "x = diverged or failed.")) for p in figures])
+    return title, [intro, answer, fails, figs, full]
+
+
+def write_sweep_report(out: Path) -> tuple[Path, Path]:
+    """Draw the figures and write ``report.md`` and a self-contained ``report.html`` in ``out``."""
+    out = Path(out)
+    figures = plot_sweep(out)
+    title, sections = _sections(out, figures)
+    md = atomic_write_text(out / "report.md", _markdown(title, sections, out))
+    page = atomic_write_text(out / "report.html", _html(title, sections))
+    return md, page
+
+
+def compare_sweeps(dirs: Sequence[Path], out: Path) -> Path:
+    """Several sweeps side by side: median J per cycle, counts, the convergence of each."""
+    if not dirs:
+        raise RunError("compare: no sweep directories given")
+    opened = [(Path(d), *_open(Path(d))) for d in dirs]
+    out = Path(out)
+    page = out if out.suffix.lower() == ".html" else out / "compare.html"
+    png = page.with_name(page.stem + "_spread.png")
+    fig = plots._new_figure(12, 5)
+    axes = fig.subplots(1, 2, sharex=True)
+    from matplotlib import colormaps
+    cmap = colormaps["tab10"]
+    rows = []
+    for i, (d, info, table, records) in enumerate(opened):
+        recs = [records[k] for k in table["key"] if k in records]
+        for ax, name in zip(axes, ("J_ex", "J_ep")):
+            J = _per_cycle(recs, name)
+            if J.size:
+                with np.errstate(all="ignore"):
+                    med = np.nanmedian(np.where(J > 0, J, np.nan), axis=0)
+                ax.plot(np.arange(1, len(med) + 1), med, marker=".", color=cmap(i % 10), label=info["name"])
+        reached = table["cycle_within"].notna()
+        c = table.loc[reached, "cycle_within"].astype(float)
+        rows.append([info["name"], str(d), str(len(table)), str(int(reached.sum())),
+                     str(int((table["status"] == "diverged").sum())), str(int((table["status"] == "failed").sum())),
+                     f"{c.median():.0f}" if len(c) else "-", _fmt(float(table["rate"].median())),
+                     _fmt(float(table["e_x_max"].median())), _fmt(float(table["e_p_max"].median()))])
+    for ax, name, unit in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2")):
+        ax.set_yscale("log")
+        ax.set(xlabel="cycle j", ylabel=f"median {name} [{unit}]")
+        ax.grid(True, which="both", alpha=0.3)
+        if ax.get_lines():
+            ax.legend(fontsize="small")
+    fig.suptitle("Sweeps compared: median sums of squared errors per cycle")
+    _save(fig, png)
+    section = _Section("Sweeps compared", [
+        _Table(["sweep", "directory", "variants", "reached tolerance", "diverged", "failed",
+                "median cycle reaching it", "median rate", "median final e_x_max [mm]",
+                "median final e_p_max [bar]"], rows, numeric={2, 3, 4, 5, 6, 7, 8, 9}),
+        _Figure(png, "Median J_ex and J_ep per cycle of each sweep.")])
+    atomic_write_text(page.with_suffix(".md"), _markdown("ILC sweeps compared", [section], page.parent))
+    atomic_write_text(page, _html("ILC sweeps compared", [section]))
+    return page
