@@ -52,8 +52,8 @@ variants, whose commit marker is the sweep's own fsynced result file.
 Whatever the mode, the store keeps what a resume needs: the trajectory the
 learning model was last linearised along and the next feedforward; in the
 lean modes older feedforwards are removed once superseded.  Cycle files are
-Parquet with lossless zstd compression, float64 (no lossy float32: a resume
-must reproduce the uninterrupted run bit for bit).
+float64 Parquet with lossless compression (:data:`PARQUET_COMPRESSION`); no
+float32: a resume must reproduce the uninterrupted run bit for bit.
 """
 
 from __future__ import annotations
@@ -102,8 +102,10 @@ INPUT_COLUMNS = {"u_ff": "1/s", "u_r": "1/s", "u": "1/s"}
 #: SI unit of extras whose name says what they are (n: motor speed)
 _EXTRA_UNITS = {"n": "1/s"}
 
-#: lossless compression of the cycle files (zstd at its default level)
-PARQUET_COMPRESSION = "zstd"
+#: lossless compression of the cycle files: pyarrow's default.  Measured on a paper cycle
+#: (N = 4000, float64): zstd makes it 9 % smaller but writes 40 % slower; float32 would halve it
+#: but a resume must reproduce the uninterrupted run bit for bit, so trajectories stay float64.
+PARQUET_COMPRESSION = "snappy"
 TRAJECTORY_MODES = ("all", "first_last", "none")
 
 _TRIAL_META_KEY = b"ilc.trial"
