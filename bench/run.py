@@ -1,15 +1,176 @@
-"""All benchmarks (``make bench``): the engine on the injection unit, then the update solvers."""
+"""All benchmarks (``make bench``), then one file: bench/results.json and bench/results.md.
 
+Each benchmark runs in its own process (a crash in one, e.g. a segfault in a
+solver, loses that section only) and writes ``bench/results/<name>.json``;
+so do other tools (events.json, learning.json, ...).  This script merges
+every ``bench/results/*.json`` into ``bench/results.json`` under its own key
+(the file's stem), with the issue's headline figures at the top level, the
+machine (CPU, cores, library versions), and each target with its verdict,
+and writes the same as readable Markdown in ``bench/results.md``.
+
+Usage::
+
+    .venv/bin/python bench/run.py [--max-lifted 4000] [--repeat 3] [--only campaign,sweep] [--merge-only]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure import RESULTS, ROOT, machine  # noqa: E402
 
-import bench_engine  # noqa: E402
-import bench_update  # noqa: E402
+BENCH = ROOT / "bench"
+#: name -> (script, extra arguments given the command line's)
+SUITES = {
+    "engine": ("bench_engine.py", lambda a: ["--repeat", str(a.repeat)]),
+    "update": ("bench_update.py", lambda a: ["--max-lifted", str(a.max_lifted)]),
+    "campaign": ("bench_campaign.py", lambda a: ["--repeat", str(a.repeat)]),
+    "sweep": ("bench_sweep.py", lambda a: ["--repeat", str(a.repeat)]),
+    "scaling": ("bench_scaling.py", lambda a: ["--repeat", str(a.repeat)]),
+}
+
+#: the headline keys: (key, source file stem, key there, unit, what it is)
+HEADLINE = (
+    ("trial_realtime_ratio", "campaign", "trial_realtime_ratio", "", "one paper trial (N = 4000) / the 4 s cycle"),
+    ("linearise_per_trial", "campaign", "linearise_per_trial", "trials", "one fast linearisation / one trial"),
+    ("update_riccati_s_N100000", "scaling", "update_riccati_s_N100000", "s",
+     "Riccati update (build + one step) at N = 100 000 on the injection unit's linearisation"),
+    ("campaign_paper_s", "campaign", "campaign_paper_s", "s", "`ilc run campaigns/paper.yaml`, 100 cycles, report included"),
+    ("campaign_paper_lean_s", "campaign", "campaign_paper_lean_s", "s",
+     "the same, lean store (trajectories none, no figures, no fsync), in process"),
+    ("campaign_paper_lean_over_work", "campaign", "campaign_paper_lean_over_work", "",
+     "lean run / the sum of its trials, linearisations and updates"),
+    ("sweep_variants_per_min_1worker", "sweep", "sweep_variants_per_min_1worker", "1/min",
+     "variants (10 cycles, N = 4000) per minute, LocalCluster of 1 worker"),
+    ("sweep_variants_per_min_2workers", "sweep", "sweep_variants_per_min_2workers", "1/min", "the same with 2 workers"),
+    ("sweep_overhead_per_variant_s", "sweep", "sweep_overhead_per_variant_s", "s",
+     "1 worker: elapsed - the variants' own wall time, per variant"),
+    ("sweep_1000_lean_30_cycle_variants_bytes", "sweep", "sweep_1000_lean_30_cycle_variants_bytes", "B",
+     "disk of 1000 lean 30-cycle variants (extrapolated from the measured per-variant size)"),
+)
+
+#: (what, value key, test, target text)
+TARGETS = (
+    ("campaign_paper_s <= 6 s", "campaign_paper_s", lambda v, r: v <= 6.0),
+    ("campaign_paper_lean_s <= 1.2 x its trials + linearisations + updates", "campaign_paper_lean_over_work",
+     lambda v, r: v <= 1.2),
+    ("2 workers >= 1.8 x the variants/min of 1", "sweep_two_over_one", lambda v, r: v >= 1.8),
+    ("scheduling overhead < 5 % of a variant", "sweep_overhead_fraction", lambda v, r: v < 0.05),
+    ("1000 lean 30-cycle variants <= 1 GB", "sweep_1000_lean_30_cycle_variants_bytes", lambda v, r: v <= 1e9),
+)
+
+
+def run_suites(names: list[str], args) -> dict[str, int]:
+    codes = {}
+    for name in names:
+        script, extra = SUITES[name]
+        print(f"\n== {name} ({script}) ==", flush=True)
+        codes[name] = subprocess.run([sys.executable, str(BENCH / script), *extra(args)], cwd=ROOT).returncode
+        if codes[name]:
+            print(f"!! {name} exited with {codes[name]}; its section keeps the previous result, if any", flush=True)
+    return codes
+
+
+def merge(codes: dict[str, int]) -> dict:
+    sections = {}
+    for f in sorted(RESULTS.glob("*.json")):
+        try:
+            sections[f.stem] = json.loads(f.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            sections[f.stem] = {"error": f"{f.name}: not JSON ({exc})"}
+    out: dict = {}
+    for key, src, inner, _, _ in HEADLINE:
+        out[key] = sections.get(src, {}).get(inner)
+    sw = sections.get("sweep", {})
+    out["sweep_two_over_one"] = sw.get("two_over_one")
+    out["sweep_overhead_fraction"] = sw.get("sweep_overhead_fraction")
+    out["targets"] = []
+    for what, key, test in TARGETS:
+        v = out.get(key)
+        out["targets"].append({"target": what, "value": v, "met": None if v is None else bool(test(v, out))})
+    out["machine"] = machine()
+    out["written"] = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    out["exit_codes"] = codes
+    out.update({k: v for k, v in sections.items() if k not in out})
+    return out
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown(r: dict) -> str:
+    m = r["machine"]
+    lines = ["# Benchmarks", "", f"Written {r['written']} by `make bench` (bench/run.py); every figure is the "
+             "median of several repeats, ratios against baselines measured in the same run.", "",
+             f"- CPU: {m['cpu']}, {m['cores']} cores, {(m['memory_bytes'] or 0) / 1e9:.1f} GB; "
+             f"load average at the start {m['load_average_at_start']}",
+             f"- Python {m['python']} on {m['platform']}",
+             "- " + ", ".join(f"{k} {v}" for k, v in m["libraries"].items() if v), "",
+             "## Headline", "", "| key | value | unit | what |", "|---|---:|---|---|"]
+    for key, _, _, unit, what in HEADLINE:
+        lines.append(f"| `{key}` | {_fmt(r.get(key))} | {unit} | {what} |")
+    lines += ["", "## Targets", "", "| target | value | met |", "|---|---:|---|"]
+    for t in r["targets"]:
+        lines.append(f"| {t['target']} | {_fmt(t['value'])} | {_fmt(t['met'])} |")
+    sc = r.get("scaling")
+    if sc:
+        lines += ["", "## Growth with N (injection unit, 7 states)", "",
+                  "| N | substeps | trial [s] | linearise [s] | linearise / trial | Riccati update [s] | model [MB] |",
+                  "|---:|---:|---:|---:|---:|---:|---:|"]
+        for row in sc["with_N"]:
+            lines.append(f"| {row['N']} | {row['substeps']} | {_fmt(row['trial_s'])} | {_fmt(row['linearise_s'])} | "
+                         f"{_fmt(row['linearise_per_trial'])} | {_fmt(row['riccati_update_s'])} | "
+                         f"{_fmt(row['model_bytes'] / 1e6)} |")
+        c, s7 = sc["states_50"], sc["states_7_N4000"]
+        lines += ["", "## Growth with the states (N = 4000)", "",
+                  "| model | states | trial [s] | linearise [s] | linearise / trial | Riccati update [s] |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for name, row in (("injection unit", s7), ("Chain50 (bench/models)", c)):
+            lines.append(f"| {name} | {row['states']} | {_fmt(row['trial_s'])} | {_fmt(row['linearise_s'])} | "
+                         f"{_fmt(row['linearise_per_trial'])} | {_fmt(row['riccati_update_s'])} |")
+        lines += ["", "## Where each method stops on 24 GB (and 60 s per learning step)", "",
+                  "| method | largest N (memory) | largest N (time) | why |", "|---|---:|---:|---|"]
+        for k, v in sc["limits_24GB"].items():
+            lines.append(f"| {k} | {_fmt(v.get('max_N_memory'))} | {_fmt(v.get('max_N_time'))} | {v['why']} |")
+    others = [k for k in r if isinstance(r[k], dict) and k not in ("machine", "exit_codes", "scaling")]
+    if others:
+        lines += ["", "## Sections", "", "Every `bench/results/<name>.json` is kept whole in results.json under "
+                  "its name: " + ", ".join(f"`{k}`" for k in others) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--max-lifted", type=int, default=4000,
+                    help="largest N for the lifted solver in bench_update (default %(default)s)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--only", default=",".join(SUITES), help="comma-separated suites (default: all)")
+    ap.add_argument("--merge-only", action="store_true", help="merge bench/results/*.json only")
+    args = ap.parse_args(argv)
+    names = [n for n in args.only.split(",") if n]
+    bad = [n for n in names if n not in SUITES]
+    if bad:
+        ap.error(f"unknown suite(s) {bad}; choose from {', '.join(SUITES)}")
+    codes = {} if args.merge_only else run_suites(names, args)
+    r = merge(codes)
+    (BENCH / "results.json").write_text(json.dumps(r, indent=2, default=str) + "\n")
+    (BENCH / "results.md").write_text(markdown(r))
+    print(f"\nwrote {BENCH / 'results.json'} and {BENCH / 'results.md'}")
+    return 1 if any(codes.values()) else 0
+
 
 if __name__ == "__main__":
-    print("== engine ==")
-    bench_engine.main([])
-    print("\n== update (lifted vs Riccati) ==")
-    raise SystemExit(bench_update.main(sys.argv[1:]))
+    raise SystemExit(main())

@@ -7,8 +7,9 @@ Figures (PNG in ``figures/``, embedded in ``report.html``):
 * ``final_<i>.png`` -- the final ``e_x_max`` (mm) and ``e_p_max`` (bar) against
   each varied numeric key, one point per variant, the failed and diverged
   ones marked at the top of the axis, the paper's tolerances dashed;
-* ``heatmap.png`` -- for a two-key grid: the first cycle within 0.1 mm and
-  1 bar (median over the other keys' values; blank where never reached).
+* ``heatmap.png`` -- over the first two grid keys: the first cycle within
+  0.1 mm and 1 bar, the final e_x_max and e_p_max (medians over the other
+  keys' values; "-" where never reached).
 
 The report lists the settings, the outcome counts, the answer to "over what
 range does the learning converge, and how fast" (the range of each varied
@@ -113,28 +114,44 @@ def figure_final(table: pd.DataFrame, col: str, title: str):
     return fig
 
 
-def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
-    a, b = cols
+def _cells(table: pd.DataFrame, a: str, b: str, col: str) -> tuple[list, list, np.ndarray]:
+    """The median of ``col`` over the variants of each (a, b) grid cell (NaN where none has a value)."""
     xa, xb = sorted(table[a].unique()), sorted(table[b].unique())
     Z = np.full((len(xb), len(xa)), np.nan)
     for i, vb in enumerate(xb):
         for k, va in enumerate(xa):
-            sel = table[(table[a] == va) & (table[b] == vb)]
-            c = pd.to_numeric(sel["cycle_within"], errors="coerce").to_numpy(dtype=float)
-            if np.isfinite(c).any():
-                Z[i, k] = np.nanmedian(c)
-    fig = plots._new_figure(7.5, 5.5)
-    ax = fig.subplots()
-    im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis_r")
-    ax.set_xticks(range(len(xa)), [_fmt(v) for v in xa], rotation=45)
-    ax.set_yticks(range(len(xb)), [_fmt(v) for v in xb])
-    for i in range(len(xb)):
-        for k in range(len(xa)):
-            ax.text(k, i, "-" if not np.isfinite(Z[i, k]) else f"{Z[i, k]:.0f}", ha="center", va="center",
-                    color="w" if np.isfinite(Z[i, k]) else "k", fontsize="small")
-    ax.set(xlabel=a, ylabel=b,
-           title=f"First cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (median; - = never)\n{title}")
-    fig.colorbar(im, ax=ax, label="cycle")
+            v = pd.to_numeric(table.loc[(table[a] == va) & (table[b] == vb), col],
+                              errors="coerce").to_numpy(dtype=float)
+            if np.isfinite(v).any():
+                Z[i, k] = np.nanmedian(v)
+    return xa, xb, Z
+
+
+def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
+    """Over two grid keys: the first cycle within tolerance, the final e_x_max and e_p_max
+    (each the median over the variants of a cell, i.e. over the other keys' values)."""
+    a, b = cols
+    fig = plots._new_figure(17, 5.2)
+    axes = fig.subplots(1, 3)
+    panels = (("cycle_within", f"first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (- = never)",
+               "viridis_r", "{:.0f}"),
+              ("e_x_max", f"final e_x_max [mm] (target {E_X_TOL_MM:g})", "magma_r", "{:.3g}"),
+              ("e_p_max", f"final e_p_max [bar] (target {E_P_TOL_BAR:g})", "magma_r", "{:.3g}"))
+    for ax, (col, label, cmap, fmt) in zip(axes, panels):
+        xa, xb, Z = _cells(table, a, b, col)
+        im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cmap)
+        ax.set_xticks(range(len(xa)), [_fmt(v) for v in xa], rotation=45)
+        ax.set_yticks(range(len(xb)), [_fmt(v) for v in xb])
+        for i in range(len(xb)):
+            for k in range(len(xa)):
+                ok = np.isfinite(Z[i, k])
+                # both colour maps run from light (small) to dark (large)
+                dark = ok and float(im.norm(Z[i, k])) > 0.5
+                ax.text(k, i, fmt.format(Z[i, k]) if ok else "-", ha="center", va="center",
+                        color="w" if dark else "k", fontsize="small")
+        ax.set(xlabel=a, ylabel=b, title=label)
+        fig.colorbar(im, ax=ax)
+    fig.suptitle(f"Over the grid (median over the other keys) - {title}")
     return fig
 
 
@@ -153,8 +170,8 @@ def plot_sweep(out: Path) -> list[Path]:
         if _numeric(table, a["column"]) is not None and table[a["column"]].nunique() > 1:
             paths.append(_save(figure_final(table, a["column"], title), out / FIGURES / f"final_{i}.png"))
     grid = [c for c in _grid_columns(info) if table[c].nunique() > 1]
-    if len(grid) == 2:
-        paths.append(_save(figure_heatmap(table, grid, title), out / FIGURES / "heatmap.png"))
+    if len(grid) >= 2:   # the first two grid keys; more are folded into the medians
+        paths.append(_save(figure_heatmap(table, grid[:2], title), out / FIGURES / "heatmap.png"))
     return paths
 
 
@@ -230,7 +247,7 @@ def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
         _Table(shown, [[_fmt(r[c]) for c in shown] for _, r in table.iterrows()],
                numeric=set(range(1, len(shown))))])
     captions = {"spread.png": "J_ex and J_ep per cycle: median and 10-90 % band over the variants.",
-                "heatmap.png": "First cycle within tolerance over the two grid keys."}
+                "heatmap.png": "Over the first two grid keys: first cycle within tolerance, final errors."}
     figs = _Section("Figures", [_Figure(p, captions.get(p.name, "Final errors against a varied key; "
                                                                 "x = diverged or failed.")) for p in figures])
     return title, [intro, answer, fails, figs, full]
