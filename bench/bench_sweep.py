@@ -14,7 +14,9 @@ The same variants run
 wall times) / variants on 1 worker: scheduling, transfer and the driver's
 record writing; ``sweep_overhead_fraction`` divides it by the median
 variant's wall time (target < 5 %).  ``two_over_one`` is the speed-up of the
-second worker (target >= 1.8 on 2 otherwise idle cores).  The disk: one lean
+second worker (target >= 1.8 on 2 otherwise idle cores); each variant's CPU
+time (``cpu_s`` in its record) against its wall time shows how much of the
+machine the workers actually had.  The disk: one lean
 30-cycle variant (its run directory and its record), times 1000.
 
 Every figure is the median of ``--repeat`` runs.  Writes bench/results/sweep.json.
@@ -61,9 +63,11 @@ def timed_sweep(sweep, out: Path, **kw) -> dict:
     res = run_sweep(sweep, out=out, progress=False, report=False, **kw)
     elapsed = time.perf_counter() - t0
     walls = [float(w) for w in res.table["wall_s"]]
+    from ilc.sweep.results import read_records
+    cpu = [r.get("cpu_s") for r in read_records(out).values()]
     if (res.table["status"] != "ok").any():
         raise RuntimeError(f"bench sweep: a variant did not complete: {res.table[['status', 'reason']]}")
-    return {"elapsed_s": elapsed, "variant_wall_s": walls, "n": len(walls)}
+    return {"elapsed_s": elapsed, "variant_wall_s": walls, "variant_cpu_s": cpu, "n": len(walls)}
 
 
 def main(argv=None) -> int:
@@ -110,6 +114,8 @@ def main(argv=None) -> int:
             "sweep_overhead_fraction": overhead / variant_s,
             "variant_wall_s_serial": statistics.median(w for r in runs["serial"] for w in r["variant_wall_s"]),
             "variant_wall_s_2workers": statistics.median(w for r in runs["2"] for w in r["variant_wall_s"]),
+            "variant_cpu_s_1worker": statistics.median(c for r in runs["1"] for c in r["variant_cpu_s"]),
+            "variant_cpu_s_2workers": statistics.median(c for r in runs["2"] for c in r["variant_cpu_s"]),
             "cluster_startup_s": startup, "runs": runs,
         })
 
@@ -130,6 +136,9 @@ def main(argv=None) -> int:
     print(f"  serial {out['sweep_variants_per_min_serial']:.1f}/min, 1 worker "
           f"{out['sweep_variants_per_min_1worker']:.1f}/min, 2 workers {out['sweep_variants_per_min_2workers']:.1f}/min "
           f"(x{out['two_over_one']:.2f}; target >= 1.8)")
+    print(f"  a variant's wall / CPU time: 1 worker {out['variant_wall_s_1worker']:.2f} / "
+          f"{out['variant_cpu_s_1worker']:.2f} s, 2 workers {out['variant_wall_s_2workers']:.2f} / "
+          f"{out['variant_cpu_s_2workers']:.2f} s (wall > CPU: the cores are shared with other processes)")
     print(f"  overhead {out['sweep_overhead_per_variant_s']:.3f} s per variant = "
           f"{100 * out['sweep_overhead_fraction']:.1f} % of a variant ({out['variant_wall_s_1worker']:.2f} s; target < 5 %)")
     print(f"  a lean 30-cycle variant: {out['lean_variant_30_cycles_bytes'] / 1e3:.1f} kB; 1000 of them: "

@@ -86,7 +86,7 @@ def run_variant(payload: dict) -> dict:
     """
     from ilc.runner import run_campaign
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     v = _V(payload["label"], payload["index"], payload["key"], payload["shown"])
     run_dir = Path(payload["run_dir"])
     options = StoreOptions.from_dict(payload["store"])
@@ -111,7 +111,9 @@ def run_variant(payload: dict) -> dict:
         status, reason = "failed", f"unexpected {type(exc).__name__}: {exc}"
     # the reason names the variant's directory relative to the sweep's: the same wherever it ran
     reason = reason.replace(str(run_dir), f"{VARIANTS_DIR}/{v.key}")
-    return variant_record(v, status, reason, summary, time.perf_counter() - t0)
+    rec = variant_record(v, status, reason, summary, time.perf_counter() - t0)
+    rec["cpu_s"] = time.process_time() - c0   # this process's CPU time: what the variant cost, load aside
+    return rec
 
 
 def _killed_record(p: dict, exc: BaseException) -> dict:
