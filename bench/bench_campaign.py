@@ -102,7 +102,7 @@ def lean_run(repeat: int, tmp: Path) -> dict:
         c = load_campaign(PAPER)
         store = RunStore.create(tmp, c.name, c.model_dump(mode="json"), {}, run_dir=out,
                                 options=StoreOptions(trajectories="none", figures=False, fsync=False))
-        res = run_campaign(c, store, progress=False)
+        res = run_campaign(c, store)
         walls.append(time.perf_counter() - t0)
         work.append(float(res.summary["wall_s"].sum()))
         sizes.append(_dir_bytes(out))

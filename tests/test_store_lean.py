@@ -93,11 +93,11 @@ def test_a_lean_run_resumes_to_the_uninterrupted_result(tmp_path, injection_fmu)
     root = Path(__file__).resolve().parents[1]
     full_c = load_campaign(root / "campaigns" / "machine.yaml", overrides=over)
     full = RunStore.create(tmp_path, "m", full_c.model_dump(mode="json"), {}, run_dir=tmp_path / "full")
-    ref = run_campaign(full_c, full, progress=False).summary
+    ref = run_campaign(full_c, full).summary
     short = load_campaign(root / "campaigns" / "machine.yaml", overrides={**over, "ilc": {"cycles": 2, "relinearise": 1}})
     lean = RunStore.create(tmp_path, "m", short.model_dump(mode="json"), {}, run_dir=tmp_path / "lean",
                            options=StoreOptions(trajectories="none", figures=False, fsync=False))
-    run_campaign(short, lean, progress=False)
-    got = resume(tmp_path / "lean", cycles=4, progress=False).summary
+    run_campaign(short, lean)
+    got = resume(tmp_path / "lean", cycles=4).summary
     cols = ["J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "learned", "linearised"]
     assert got[cols].equals(ref[cols])

@@ -177,3 +177,21 @@ def test_lean_variant_stays_small_and_compare_reads_sweeps(tmp_path, injection_f
     shutil.copytree(tmp_path / "a", tmp_path / "b")
     page = compare_sweeps([tmp_path / "a", tmp_path / "b"], tmp_path / "cmp")
     assert page.is_file() and "short" in page.read_text()
+
+
+@pytest.mark.slow
+def test_cli_validates_and_runs_a_sweep(tmp_path, injection_fmu):
+    from click.testing import CliRunner
+
+    from ilc.cli import cli
+
+    bad = write(tmp_path, f"name: bad\nbase: {MACHINE}\ngrid:\n  ilc.eta: [0.1, -1]\n", "bad.yaml")
+    r = CliRunner().invoke(cli, ["validate", str(bad), "--no-fmu"])
+    assert r.exit_code == 1 and "bad.yaml:4: ilc.eta: expected a value greater than 0" in r.output
+    good = write(tmp_path, f"name: one\nbase: {MACHINE}\n{SHORT}grid:\n  ilc.eta: [0.15]\n", "one.yaml")
+    assert CliRunner().invoke(cli, ["validate", str(good)]).exit_code == 0
+    r = CliRunner().invoke(cli, ["sweep", str(good), "--workers", "0", "--out", str(tmp_path / "o"), "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert "1 variants (1 run now, 0 done before): 1 ok" in r.output
+    r = CliRunner().invoke(cli, ["compare", str(tmp_path / "o"), str(tmp_path / "o"), "--out", str(tmp_path / "c")])
+    assert r.exit_code == 0 and (tmp_path / "c" / "compare.html").is_file()

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ilc.campaign import ROOT, Campaign
+from ilc.campaign import Campaign
 from ilc.errors import IlcError
 from ilc.store import RunStore, StoreOptions, atomic_write_text
 from ilc.sweep.results import (read_records, results_table, variant_record, write_record, write_table)
@@ -57,14 +57,14 @@ class SweepResult:
 
 
 def default_out(sweep: Sweep) -> Path:
-    return ROOT / "runs" / "sweeps" / sweep.name
+    from ilc.paths import runs_dir
+    return runs_dir() / "sweeps" / sweep.name
 
 
-def _payload(v: Variant, out: Path, store: StoreOptions) -> dict:
+def _payload(v: Variant, out: Path) -> dict:
     # plain data only: what a worker on another host unpickles without the sweep file
     return {"campaign": v.campaign.model_dump(mode="json"), "key": v.key, "label": v.label,
-            "index": v.index, "shown": v.shown, "run_dir": str(out / VARIANTS_DIR / v.key),
-            "store": store.to_dict()}
+            "index": v.index, "shown": v.shown, "run_dir": str(out / VARIANTS_DIR / v.key)}
 
 
 @dataclass(frozen=True)
@@ -89,21 +89,21 @@ def run_variant(payload: dict) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     v = _V(payload["label"], payload["index"], payload["key"], payload["shown"])
     run_dir = Path(payload["run_dir"])
-    options = StoreOptions.from_dict(payload["store"])
     summary, status, reason = None, "ok", ""
     try:
         campaign = Campaign.model_validate(payload["campaign"])
+        options = StoreOptions.of(campaign)   # the sweep's store: (lean by default)
         if run_dir.exists():  # an unfinished attempt (no record): start it again
             shutil.rmtree(run_dir)
         store = RunStore.create(run_dir.parent, campaign.name, payload["campaign"],
                                 {"sweep_variant": v.label, "sweep_key": v.key}, run_dir=run_dir,
                                 options=options)
-        result = run_campaign(campaign, store, progress=False)
+        result = run_campaign(campaign, store)
         summary = result.summary
         if result.stopped:
             trial_failed = len(summary) and str(summary["status"].iloc[-1]) != "ok"
             status, reason = ("failed" if trial_failed else "diverged"), result.stopped
-        if options.trajectories == "none":
+        if options.lean:   # a finished variant is never resumed: a restart runs it again
             store.discard_resume_state()
     except IlcError as exc:
         status, reason = "failed", f"{type(exc).__name__}: {exc}"
@@ -148,7 +148,7 @@ def run_sweep(sweep: Sweep, out: Path | None = None, workers: int | None = None,
     todo = [v for v in sweep.variants if v.key not in done]
     ran: list[str] = []
     t0 = time.perf_counter()
-    payloads = [_payload(v, out, sweep.store) for v in todo]
+    payloads = [_payload(v, out) for v in todo]
     with _Progress(len(sweep.variants), len(done), progress) as bar:
         def finished(rec: dict) -> None:
             write_record(out, rec)

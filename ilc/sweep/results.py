@@ -20,8 +20,8 @@ varied columns         each varied key in its column's unit (``plant.parameters.
 ``cycle_within``       the first cycle with e_x_max <= 0.1 mm and e_p_max <= 1 bar; <NA> if none
 ``monotone``           J = J_ex + J_ep never rose during learning: from cycle 1 to the first cycle
                        within 2x its minimum (where a noisy run reaches its floor, see
-                       :func:`ilc.plots.fit_rate`)
-``rate``               fitted J_{j+1}/J_j per cycle over that range (:func:`ilc.plots.fit_rate`)
+                       :func:`ilc.metrics.fit_rate`)
+``rate``               fitted J_{j+1}/J_j per cycle over that range (:func:`ilc.metrics.fit_rate`)
 ``wall_s``             the variant's wall time, in the worker
 =====================  =====================================================================
 """
@@ -65,8 +65,7 @@ def monotone(J: np.ndarray) -> bool | None:
 def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | None,
                    wall_s: float) -> dict:
     """The record of one variant: its values, its outcome, its per-cycle costs."""
-    from ilc.plots import fit_rate
-    from ilc.report import first_within_tolerance
+    from ilc.metrics import first_within_tolerance, fit_rate
 
     if status not in STATUSES:
         raise ValueError(f"status must be one of {STATUSES}, not {status!r}")

@@ -14,7 +14,7 @@ A sweep file (``campaigns/sweeps/*.yaml``)::
     samples: 4                         # number of random draws (default 1)
     seed: 0                            # of the random draws
     seeds: [1, 2]                      # noise seeds: a grid over noise.seed
-    store: {trajectories: none, figures: false}   # what each variant keeps (the default)
+    store: {trajectories: none, figures: false}   # every variant's store: key (the default; fsync: false too)
 
 Keys are campaign key paths written with dots.  Below ``parameters`` the
 rest of the path is one FMU parameter name (``plant.parameters.mould.K_melt``
@@ -51,8 +51,11 @@ from typing import Any
 
 import numpy as np
 
-from ilc.campaign import (UREG, Campaign, _display, _Loc, _load_chain, _merge, _Problems, _read_yaml,
-                          _Resolver, _show, format_path, validate_campaign)
+from ilc.campaign import UREG, Campaign, validate_campaign
+from ilc.campaign.quantities import _show
+from ilc.campaign.resolve import _Resolver
+from ilc.campaign.sources import _load_chain, _Loc, _merge, _Problems, _read_yaml, format_path
+from ilc.campaign.sources import display_path as _display
 from ilc.errors import CampaignError
 from ilc.store import StoreOptions, sha256_file
 
@@ -350,6 +353,8 @@ class _Base:
         self.ok = loaded is not None and len(problems.items) == before
         self.data, self.locs = loaded if loaded is not None else ({}, {})
         over_locs = {p[1:]: loc for p, loc in sweep.locs.items() if p[:1] == ("overrides",) and len(p) > 1}
+        over_locs.update({p: loc for p, loc in sweep.locs.items() if p[:1] == ("store",)})
+        over_locs.setdefault(("store",), sweep.locs[()])
         if overrides:
             self.data = _merge(self.data, self.locs, overrides, over_locs)
         self.data.pop("extends", None)
@@ -470,7 +475,12 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
     s = sf.check()
     if "base" not in s:
         return None, problems.sorted()
-    base = _Base(s["base"], s["overrides"], sf, problems)
+    if "store" in s["overrides"]:
+        sf.add(("overrides", "store"), "expected store: at the top level of the sweep file (it sets every "
+                                       "variant's store), found it under overrides")
+    # the sweep's store (lean by default) is every variant's campaign key store:
+    over = {**s["overrides"], "store": s["store"].to_dict()}
+    base = _Base(s["base"], over, sf, problems)
     if not base.ok:
         return None, problems.sorted()
     variants, hashes = [], {}
@@ -501,6 +511,17 @@ def _check_first_fmu(top: Path, base: _Base, s: dict, problems: _Problems) -> No
     """FMU checks (names, causality) of the base with its overrides, through the campaign validator."""
     for p in validate_campaign(s["base"], check_fmu=True, overrides=s["overrides"] or None):
         problems.raw(p)
+
+
+def is_sweep_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` reads as a sweep file: a YAML mapping with a ``base:`` key (campaigns have none)."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False   # the campaign validator reports what is wrong with the file
+    return isinstance(data, dict) and "base" in data
 
 
 def validate_sweep(path: str | os.PathLike, check_fmu: bool = True) -> list[str]:
