@@ -49,9 +49,15 @@ DPI = 120
 # --------------------------------------------------------------------------
 # shared pieces
 
-def _new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+def _new_figure(width: float, height: float, top: float = 0.9, **margins) -> Figure:
+    """A figure with fixed margins (in inches from each edge, so any size gets the same room for
+    labels) instead of the constrained layout, which draws every figure twice: the report's
+    four figures render in about half the time."""
+    fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
+    m = {"left": 0.85, "right": 0.25, "bottom": 0.6, **margins}
+    fig.subplots_adjust(left=m["left"] / width, right=1 - m["right"] / width, bottom=m["bottom"] / height,
+                        top=1 - top / height, hspace=m.get("hspace", 0.25), wspace=m.get("wspace", 0.2))
     return fig
 
 
@@ -73,7 +79,7 @@ def choose_cycles(store: RunStore, cycles: Sequence[int] | None = None) -> list[
         raise RunError(f"{store.path}: no completed cycles; nothing to plot")
     if cycles is None:
         wanted = {c for c in DEFAULT_CYCLES if c <= done} | {done}
-        if store.options.lean:  # a lean run keeps some trajectories only (ilc.store, "Lean runs")
+        if getattr(store, "options", None) is not None and store.options.lean:  # a lean run keeps some trajectories only (ilc.store, "Lean runs")
             stored = store.stored_cycles()
             wanted = (wanted & set(stored)) or set(stored[-1:])
             if not wanted:
@@ -138,7 +144,7 @@ def figure_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Fig
     """
     chosen = choose_cycles(store, cycles)
     colours = _colours(chosen, store.completed_cycles())
-    fig = _new_figure(13, 8)
+    fig = _new_figure(13, 8, top=0.95, hspace=0.18, wspace=0.16)
     (ax_x, ax_p), (ax_ex, ax_ep) = fig.subplots(2, 2, sharex="col")
     ref_x = ref_p = None          # reference over the widest before / after range
     for j in chosen:
@@ -334,7 +340,7 @@ def plot_all(store: RunStore) -> list[Path]:
     """Every figure with its defaults: tracking, transition, SSE, feedforward.
 
     None if the run's store options say ``figures: false``."""
-    if not store.options.figures:
+    if getattr(store, "options", None) is not None and not store.options.figures:
         return []
     return [plot_tracking(store), plot_transition(store), plot_sse(store),
             plot_feedforward(store)]
@@ -351,7 +357,7 @@ def figure_sse_overlay(stores: Sequence[RunStore], labels: Sequence[str]) -> Fig
     from matplotlib import colormaps
 
     cmap = colormaps["tab10"]
-    fig = _new_figure(13, 5.5)
+    fig = _new_figure(13, 5.5, top=0.85, wspace=0.18)
     axes = fig.subplots(1, 2, sharex=True)
     for i, (store, label) in enumerate(zip(stores, labels)):
         df = store.summary()

@@ -69,7 +69,7 @@ def _per_cycle(records: Sequence[dict], name: str) -> np.ndarray:
 
 
 def figure_spread(records: Sequence[dict], title: str):
-    fig = plots._new_figure(12, 5)
+    fig = plots._new_figure(12, 5, top=0.75, wspace=0.22)
     axes = fig.subplots(1, 2, sharex=True)
     for ax, name, unit, colour in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2"), ("tab:blue", "tab:orange")):
         J = _per_cycle(records, name)
@@ -95,7 +95,7 @@ def _numeric(table: pd.DataFrame, col: str) -> np.ndarray | None:
 
 def figure_final(table: pd.DataFrame, col: str, title: str):
     x = _numeric(table, col)
-    fig = plots._new_figure(12, 4.5)
+    fig = plots._new_figure(12, 4.5, top=0.5, wspace=0.25, left=1.05)
     axes = fig.subplots(1, 2, sharex=True)
     ok = (table["status"] == "ok").to_numpy()
     for ax, name, unit, tol in zip(axes, ("e_x_max", "e_p_max"), ("mm", "bar"), (E_X_TOL_MM, E_P_TOL_BAR)):
@@ -131,7 +131,7 @@ def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
     """Over two grid keys: the first cycle within tolerance, the final e_x_max and e_p_max
     (each the median over the variants of a cell, i.e. over the other keys' values)."""
     a, b = cols
-    fig = plots._new_figure(17, 5.2)
+    fig = plots._new_figure(17, 5.6, top=0.75, bottom=1.1, wspace=0.45, left=1.0)
     axes = fig.subplots(1, 3)
     panels = (("cycle_within", f"first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (- = never)",
                "viridis_r", "{:.0f}"),
@@ -271,7 +271,7 @@ def compare_sweeps(dirs: Sequence[Path], out: Path) -> Path:
     out = Path(out)
     page = out if out.suffix.lower() == ".html" else out / "compare.html"
     png = page.with_name(page.stem + "_spread.png")
-    fig = plots._new_figure(12, 5)
+    fig = plots._new_figure(12, 5, top=0.5, wspace=0.22)
     axes = fig.subplots(1, 2, sharex=True)
     from matplotlib import colormaps
     cmap = colormaps["tab10"]
