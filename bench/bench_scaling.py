@@ -1,6 +1,6 @@
 """How trial, linearisation and update grow with N and with the number of states; where each stops on 24 GB.
 
-With N (the injection unit, 7 states): the paper's 4 s cycle sampled at
+With N (the injection unit, 6 states): the paper's 4 s cycle sampled at
 ``T_a = 4 s / N`` for N = 1000 ... 100 000, the RK4 step kept at most
 0.25 ms (the paper's 1 ms / 4 substeps); for each N the median of
 ``--repeat`` runs of one trial, one fast linearisation, and the Riccati
@@ -138,15 +138,22 @@ def limits(rows: list[dict], chain: dict) -> dict:
     out = {}
     n_lifted_mem = int(math.sqrt(0.8 * MEMORY / (3 * 8)))
     out["lifted"] = {"max_N_memory": n_lifted_mem,
-                     "why": "3 N^2 doubles (two lifted matrices and H) in 80 % of 24 GB; "
-                            "its Cholesky is O(N^3): see bench/results/update.json for the time"}
+                     "why": "3 N^2 doubles (two lifted matrices and H) in 80 % of 24 GB"}
+    upd = RESULTS / "update.json"   # bench_update.py: the lifted build, O(N^3)
+    if upd.is_file():
+        timed = [r for r in json.loads(upd.read_text())["rows"] if "lifted_build_s" in r]
+        if timed:
+            r = max(timed, key=lambda r: r["N"])
+            t = r["lifted_build_s"] + r["lifted_step_s"]
+            out["lifted"]["max_N_time"] = int(r["N"] * (STEP_LIMIT_S / t) ** (1 / 3))
+            out["lifted"]["why"] += f"; build + step O(N^3), {t:.2f} s at N = {r['N']} (bench_update.py)"
     # reference linearisation: N trials of N/2 samples: N/2 * t_trial(N), t_trial ~ N
     per_sample = big["trial_s"] / big["N"]
     n_ref = int(math.sqrt(2 * STEP_LIMIT_S / per_sample))
     out["reference_linearisation"] = {"max_N_time": n_ref,
                                       "why": f"N^2/2 samples at {per_sample * 1e6:.2f} us per sample "
                                              f"<= {STEP_LIMIT_S:g} s"}
-    for name, rowset in (("injection_unit_7_states", rows), ("chain_50_states", [chain])):
+    for name, rowset in ((f"injection_unit_{rows[-1]['states']}_states", rows), ("chain_50_states", [chain])):
         r = rowset[-1]
         per_n_time = (r["linearise_s"] + r["riccati_update_s"]) / r["N"]
         mem = max(v for v in (r["linearise_peak_bytes"], r["riccati_peak_bytes"], r["model_bytes"]) if v)

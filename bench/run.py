@@ -115,8 +115,9 @@ def markdown(r: dict) -> str:
     m = r["machine"]
     lines = ["# Benchmarks", "", f"Written {r['written']} by `make bench` (bench/run.py); every figure is the "
              "median of several repeats, ratios against baselines measured in the same run.", "",
-             f"- CPU: {m['cpu']}, {m['cores']} cores, {(m['memory_bytes'] or 0) / 1e9:.1f} GB; "
-             f"load average at the start {m['load_average_at_start']}",
+             f"- CPU: {m['cpu']}, {m['cores']} cores, {(m['memory_bytes'] or 0) / 1e9:.1f} GB; load average "
+             f"(1, 5, 15 min) when merged: {', '.join(f'{x:.1f}' for x in m['load_average_at_start'] or ())} "
+             "(the machine is shared: wall times carry that load)",
              f"- Python {m['python']} on {m['platform']}",
              "- " + ", ".join(f"{k} {v}" for k, v in m["libraries"].items() if v), "",
              "## Headline", "", "| key | value | unit | what |", "|---|---:|---|---|"]
@@ -127,7 +128,7 @@ def markdown(r: dict) -> str:
         lines.append(f"| {t['target']} | {_fmt(t['value'])} | {_fmt(t['met'])} |")
     sc = r.get("scaling")
     if sc:
-        lines += ["", "## Growth with N (injection unit, 7 states)", "",
+        lines += ["", f"## Growth with N (injection unit, {sc['with_N'][0]['states']} states)", "",
                   "| N | substeps | trial [s] | linearise [s] | linearise / trial | Riccati update [s] | model [MB] |",
                   "|---:|---:|---:|---:|---:|---:|---:|"]
         for row in sc["with_N"]:
