@@ -342,8 +342,24 @@ def plot_all(store: RunStore) -> list[Path]:
     None if the run's store options say ``figures: false``."""
     if getattr(store, "options", None) is not None and not store.options.figures:
         return []
+    store = _ReadOnce(store)   # three figures draw the same cycles: read each cycle file once
     return [plot_tracking(store), plot_transition(store), plot_sse(store),
             plot_feedforward(store)]
+
+
+class _ReadOnce:
+    """A store whose cycles are read from disk once (the rest is the store's own)."""
+
+    def __init__(self, store):
+        self._store, self._trials = store, {}
+
+    def load_cycle(self, j: int) -> TrialResult:
+        if j not in self._trials:
+            self._trials[j] = self._store.load_cycle(j)
+        return self._trials[j]
+
+    def __getattr__(self, name):
+        return getattr(self._store, name)
 
 
 # --------------------------------------------------------------------------

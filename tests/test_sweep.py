@@ -12,6 +12,7 @@ from ilc.errors import CampaignError
 from ilc.sweep import load_sweep, validate_sweep
 from ilc.sweep.execute import run_sweep
 from ilc.sweep.results import read_records
+from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 MACHINE = ROOT / "campaigns" / "machine.yaml"
@@ -195,3 +196,36 @@ def test_cli_validates_and_runs_a_sweep(tmp_path, injection_fmu):
     assert "1 variants (1 run now, 0 done before): 1 ok" in r.output
     r = CliRunner().invoke(cli, ["compare", str(tmp_path / "o"), str(tmp_path / "o"), "--out", str(tmp_path / "c")])
     assert r.exit_code == 0 and (tmp_path / "c" / "compare.html").is_file()
+
+
+@pytest.mark.slow
+def test_a_crashing_fmu_kills_its_worker_and_is_recorded(tmp_path, linear_fmi2_fmu):
+    """abort() inside the FMU (not isolated) kills the Dask worker process running that variant:
+    the variant is recorded as failed, the others complete on the restarted worker."""
+    from tests.fmus.build import linear_start_values
+
+    fmu = linear_fmi2_fmu(n=2, q=2)
+    system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
+    params = "\n".join(f"    {k}: {v}" for k, v in system.items())
+    base = write(tmp_path, f"""\
+name: vendor
+mould: {{name: none, parameters: {{}}}}
+plant:
+  fmu: {fmu}
+  roles: {{u: u, x: y1, p: y2}}
+  record: []
+  parameters:
+{params}
+trajectories:
+  T_a: 10 ms
+  duration: 1 s
+  x: {{start: 0 mm, segments: [{{ramp: 20 mm/s, until: 1 s}}]}}
+  p: {{start: 0 bar, steps: []}}
+switch: {{sp: 77 bar, cost: 0.5 s}}
+ilc: {{cycles: 3}}
+""", "vendor.yaml")
+    s = load_sweep(write(tmp_path, f"name: crash\nbase: {base}\ngrid:\n"
+                                   "  plant.parameters.crash_after: [1.0e300, 0.5, 1.0e299]\n"))
+    t = run_sweep(s, out=tmp_path / "out", workers=2, progress=False, report=False).table
+    assert list(t["status"]) == ["ok", "failed", "ok"]
+    assert "worker process died" in t.loc[1, "reason"] and list(t["cycles"]) == [3, 0, 3]
