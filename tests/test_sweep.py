@@ -229,3 +229,17 @@ ilc: {{cycles: 3}}
     t = run_sweep(s, out=tmp_path / "out", workers=2, progress=False, report=False).table
     assert list(t["status"]) == ["ok", "failed", "ok"]
     assert "worker process died" in t.loc[1, "reason"] and list(t["cycles"]) == [3, 0, 3]
+
+
+@pytest.mark.slow
+def test_an_existing_scheduler_runs_the_sweep(tmp_path, injection_fmu):
+    """--scheduler ADDRESS: the variants go to a cluster that is already running (here a local one)."""
+    from distributed import LocalCluster
+
+    s = load_sweep(write(tmp_path, f"name: one\nbase: {MACHINE}\n{SHORT}grid:\n  ilc.eta: [0.1, 0.15]\n"))
+    serial = run_sweep(s, out=tmp_path / "serial", workers=0, progress=False, report=False).table
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        t = run_sweep(s, out=tmp_path / "remote", scheduler=cluster.scheduler_address, progress=False,
+                      report=False).table
+    cols = [c for c in t.columns if c != "wall_s"]
+    pd.testing.assert_frame_equal(t[cols], serial[cols], check_exact=True)
