@@ -79,6 +79,17 @@ extra: 1
         load_sweep(p, check_fmu=False)
 
 
+def test_the_sweep_store_is_every_variants_store_key_checked_at_its_line(tmp_path):
+    p = write(tmp_path, f"name: st\nbase: {MACHINE}\nstore:\n  trajectories: some\n  figures: 3\n")
+    assert [q.rsplit("/", 1)[-1] for q in validate_sweep(p, check_fmu=False)] == [
+        "s.yaml:4: store.trajectories: expected all, first_last, none or {every: k} with an integer k >= 1, "
+        "found some", "s.yaml:5: store.figures: expected a valid boolean, found 3"]
+    p = write(tmp_path, f"name: st\nbase: {MACHINE}\nstore: {{trajectories: {{every: 4}}}}\n")
+    v = load_sweep(p, check_fmu=False).variants[0]
+    # the sweep's defaults (no figures, no fsync) under what the file sets
+    assert (v.campaign.store.trajectories, v.campaign.store.figures, v.campaign.store.fsync) == (4, False, False)
+
+
 def test_a_missing_noise_disturbance_is_named_at_the_seeds_line(tmp_path):
     p = write(tmp_path, f"""\
 name: noisefree

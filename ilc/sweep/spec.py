@@ -56,7 +56,7 @@ from ilc.campaign.quantities import _show
 from ilc.campaign.resolve import _Resolver
 from ilc.campaign.sources import _load_chain, _Loc, _merge, _Problems, _read_yaml, format_path
 from ilc.campaign.sources import display_path as _display
-from ilc.errors import CampaignError
+from ilc.errors import CampaignError, RunError
 from ilc.store import StoreOptions, sha256_file
 
 #: what a sweep variant keeps unless the sweep file says otherwise: the summary, not the
@@ -252,17 +252,19 @@ class _SweepFile:
         if out["samples"] > 1 and not any(a.dist for a in out["axes"]):
             self.add(("samples",), f"expected a random: section to draw {out['samples']} samples from, "
                                    "found none (the samples would all be the same campaign)")
-        try:
-            out["store"] = StoreOptions.from_dict({**DEFAULT_STORE, **(d.get("store") or {})})
-            bad = set(d.get("store") or {}) - {"trajectories", "figures", "fsync"}
-            if bad:
-                self.add(("store",), f"expected the keys trajectories, figures, fsync, found {sorted(bad)}")
-        except (TypeError, ValueError, AttributeError) as exc:
-            self.add(("store",), str(exc) or f"expected a mapping, found {_show(d.get('store'))}")
-            out["store"] = StoreOptions.from_dict(DEFAULT_STORE)
-        except Exception as exc:  # RunError from StoreOptions: its message is the problem
-            self.add(("store",), str(exc))
-            out["store"] = StoreOptions.from_dict(DEFAULT_STORE)
+        raw_store = d.get("store") or {}
+        out["store"] = StoreOptions.from_dict(DEFAULT_STORE)
+        out["store_raw"] = {**DEFAULT_STORE, **raw_store} if isinstance(raw_store, dict) else dict(DEFAULT_STORE)
+        if not isinstance(raw_store, dict):
+            self.add(("store",), f"expected a mapping {{trajectories, figures, fsync}}, found {_show(raw_store)}")
+        elif set(raw_store) - {"trajectories", "figures", "fsync"}:
+            self.add(("store",), "expected the keys trajectories, figures, fsync, found "
+                                 f"{', '.join(sorted(set(raw_store) - {'trajectories', 'figures', 'fsync'}))}")
+        else:
+            try:
+                out["store"] = StoreOptions.from_dict({**DEFAULT_STORE, **raw_store})
+            except RunError:
+                pass   # the store: key is every variant's: the campaign loader reports it at its line
         return out
 
     def axes(self, d: dict) -> list[Axis]:
@@ -479,7 +481,7 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
         sf.add(("overrides", "store"), "expected store: at the top level of the sweep file (it sets every "
                                        "variant's store), found it under overrides")
     # the sweep's store (lean by default) is every variant's campaign key store:
-    over = {**s["overrides"], "store": s["store"].to_dict()}
+    over = {**s["overrides"], "store": s["store_raw"]}
     base = _Base(s["base"], over, sf, problems)
     if not base.ok:
         return None, problems.sorted()
