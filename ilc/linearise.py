@@ -111,6 +111,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     if method not in ("fast", "directional"):
         hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
         raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
+    if getattr(plant, "cosimulation", False):
+        raise ValueError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
+                         "linearise it column by column (ilc.linearisation.method: reference), or give a "
+                         "model-exchange model for the linearisation (model: {fmu: ...})")
     Z = _along(plant, trial, parameters, check_stiffness)
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
@@ -142,24 +146,39 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
 
 def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: float = 1e-6,
                      parameters=None, check_stiffness: bool = False) -> LiftedMatrices:
-    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed)."""
+    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed).
+
+    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.column_responses`).
+    """
+    if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
+        if not trial.ok:
+            raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+        M = plant.column_responses(controller, trial, _modes(trial), _input_step(trial, rel_step), parameters)
+        return LiftedMatrices(M_x=M["x"], M_p=M["p"])
     Z = _along(plant, trial, parameters, check_stiffness)
     N = trial.N
     modes = _modes(trial)
     Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
     du = _input_step(trial, rel_step)
+    # the RK4 map, as for fast (Plant.sample_jacobians); a CVODE plant's nominal column is
+    # re-propagated with it too, so that the difference holds the perturbation only
+    rk4 = plant.integrator.method == "rk4"
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
-        z = Z[l].copy()
-        y = Y[l]
+        z, z0 = Z[l].copy(), Z[l].copy()
+        y = y0 = Y[l]
         for k in range(l, N):
             G = np.array(controller.gain_row(modes[k]))
             # the P controller is linear: its output moves by G (y - y_nom)
-            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
-            z = plant.sample(trial.t[k], z, u)
+            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - y0))
+            z = plant.rk4_sample(trial.t[k], z, u)
             y = plant.outputs_at(z, 0.0, trial.t[k + 1])
-            d = (y - Y[k + 1]) / du
-            M["x"][k, l], M["p"][k, l] = d
+            if rk4:
+                y0 = Y[k + 1]
+            else:
+                z0 = plant.rk4_sample(trial.t[k], z0, trial.u[k])
+                y0 = plant.outputs_at(z0, 0.0, trial.t[k + 1])
+            M["x"][k, l], M["p"][k, l] = (y - y0) / du
     return LiftedMatrices(M_x=M["x"], M_p=M["p"])
 
 

@@ -24,15 +24,15 @@ from ilc.errors import FmuError, FmuTimeoutError, NonFiniteError
 
 #: attributes read once from the worker's plant after it starts
 _STATIC = ("fmu_path", "T_a", "integrator", "n_states", "state_names", "record_names", "compiled",
-           "provides_directional", "can_save_fmu_state", "fmi_version")
+           "provides_directional", "can_save_fmu_state", "fmi_version", "cosimulation")
 
 
 def _serve(conn, args, kwargs) -> None:
     """The worker's loop: build the plant, then answer (method, args, kwargs) requests."""
-    from ilc.plant import Plant
+    from ilc.cosim import plant_for
 
     try:
-        plant = Plant(*args, **kwargs)
+        plant = plant_for(*args, **kwargs)  # model exchange, or co-simulation only
     except Exception as exc:  # report construction errors (unknown variable, ...) as they are
         conn.send(("err", type(exc).__name__, str(exc)))
         return
@@ -137,6 +137,9 @@ class IsolatedPlant:
     def sample(self, t, z, u):
         return self._call("sample", t, z, u)
 
+    def rk4_sample(self, t, z, u):
+        return self._call("rk4_sample", t, z, u)
+
     def outputs_at(self, z, u=0.0, t=None):
         return self._call("outputs_at", z, u, t)
 
@@ -157,6 +160,9 @@ class IsolatedPlant:
 
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None):
         return self._call("closed_loop", controller, t, w_x, w_p, u_ff, noise, force_switch)
+
+    def column_responses(self, controller, trial, modes, du, parameters=None):
+        return self._call("column_responses", controller, trial, modes, du, parameters)
 
     def check_stiffness(self, states, inputs, times):
         return self._call("check_stiffness", states, inputs, times)
