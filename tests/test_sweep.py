@@ -223,7 +223,7 @@ name: vendor
 mould: {{name: none, parameters: {{}}}}
 plant:
   fmu: {fmu}
-  roles: {{u: u, x: y1, p: y2}}
+  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
   record: []
   parameters:
 {params}
