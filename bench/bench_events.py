@@ -142,6 +142,10 @@ def main(argv=None) -> int:
                 res["fmi2_needing_completed_step_over_fast_path"] = s_cis / s_fast
             out[label] = res
     out["python_over_compiled_end_stop_trial"] = out["python"]["end_stop"]["trial_s"] / out["compiled"]["end_stop"]["trial_s"]
+    # the headline figures (bench/run.py)
+    out["event_free_trial_realtime_ratio"] = out["compiled"]["event_free_injection_unit"]["trial_over_real_time"]
+    out["event_fmu_trial_realtime_ratio"] = out["compiled"]["end_stop"]["trial_over_real_time"]
+    out["event_machinery_on_smooth_over_fast_path"] = out["compiled"]["smooth_on_event_path_over_fast_path"]
     dest = ROOT / "bench" / "results" / "events.json"
     dest.parent.mkdir(parents=True, exist_ok=True)
     dest.write_text(json.dumps(out, indent=2) + "\n")

@@ -18,10 +18,10 @@ from .messages import _report, _valid_fields
 from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
 from .resolved import (Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec,
                        Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles, Segment,
-                       Staircase, Step, Switch, Table, Trajectories)
+                       Staircase, Step, StoreSpec, Switch, Table, Trajectories)
 from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawIlc,
                      RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
-                     RawPlant, RawRoles, RawStaircase, RawSwitch, RawTrajectories, RawVariable)
+                     RawPlant, RawRoles, RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
 from .sources import KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path
 
 
@@ -134,6 +134,7 @@ class _Resolver:
             controller=self.controller(s["controller"]) if "controller" in s else None,
             ilc=self.ilc(s["ilc"]) if "ilc" in s else None,
             disturbances=tuple(self.disturbances(s["disturbances"])) if "disturbances" in s else None,
+            store=self.store(s["store"]) if "store" in s else None,
         )
         if self.p.items or "name" not in s or any(v is None for v in parts.values()):
             return None
@@ -365,6 +366,10 @@ class _Resolver:
                        f"expected more than u_min ({_show(raw.u_min)}), found {_show(raw.u_max)}")
             return None
         return c
+
+    def store(self, raw: RawStore) -> StoreSpec:
+        t = raw.trajectories
+        return StoreSpec(trajectories=t if isinstance(t, str) else t["every"], figures=raw.figures, fsync=raw.fsync)
 
     def ilc(self, raw: RawIlc) -> IlcSettings:
         return IlcSettings(**si_fields(raw))

@@ -14,7 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Fiel
 
 from .quantities import (CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength,
                          NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveTime,
-                         Pressure, Speed, Time, Velocity, _check_cost, _shorthand)
+                         Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, _show)
 
 
 class _Raw(BaseModel):
@@ -336,6 +336,30 @@ Disturbance = Annotated[
 ]
 
 
+TRAJECTORY_MODES = ("all", "first_last", "none")
+
+
+def _check_trajectories(value: Any) -> Any:
+    if isinstance(value, str) and value in TRAJECTORY_MODES:
+        return value
+    if isinstance(value, dict) and list(value) == ["every"]:
+        k = value["every"]
+        if isinstance(k, int) and not isinstance(k, bool) and k >= 1:
+            return value
+    raise _custom(f"expected all, first_last, none or {{every: k}} with an integer k >= 1, found {_show(value)}")
+
+
+class RawStore(_Raw):
+    """What the run directory keeps (:mod:`ilc.store`, "Lean runs"); the summary always has every cycle."""
+
+    trajectories: Annotated[Union[str, dict], BeforeValidator(_check_trajectories)] = "all"
+    """Cycle trajectories kept: ``all``, ``first_last``, ``{every: k}`` or ``none`` (besides, until the run ends, the trajectory last linearised along and the next feedforward: what a resume needs)."""
+    figures: bool = True
+    """Draw the PNG figures (and embed them in the report); the report's tables are written either way."""
+    fsync: bool = True
+    """fsync every file; false keeps the atomic renames (no half-written file is ever read) but a power cut may lose the last files."""
+
+
 class RawCampaign(_Raw):
     """A campaign file as written (after ``extends`` and overrides are merged)."""
 
@@ -361,6 +385,8 @@ class RawCampaign(_Raw):
     """Learning settings."""
     disturbances: list[Disturbance] = Field(default_factory=list)
     """Disturbances: ``{kind: parameters, ...}``, ``{kind: noise, ...}``, ``{kind: drift, ...}``."""
+    store: RawStore = RawStore()
+    """What the run keeps on disk: ``{trajectories, figures, fsync}`` (a sweep's variants default to ``{trajectories: none, figures: false, fsync: false}``)."""
 
 
 #: each top-level section's type, to validate the sections one by one
@@ -376,6 +402,7 @@ _SECTION_TYPES = {
     "controller": RawController,
     "ilc": RawIlc,
     "disturbances": list[Disturbance],
+    "store": RawStore,
 }
 _SECTION_ADAPTERS = {k: TypeAdapter(t) for k, t in _SECTION_TYPES.items()}
 _MOULD_ADAPTER = TypeAdapter(RawMould)
