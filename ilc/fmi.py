@@ -45,10 +45,9 @@ from functools import cached_property
 from pathlib import Path
 from typing import Sequence
 
-import pint
-
 from ilc.errors import FmuError
 from ilc.paths import display_path
+from ilc.units import registry
 
 #: causalities that may be set as parameters
 PARAMETER_CAUSALITIES = ("parameter", "structuralParameter")
@@ -158,7 +157,6 @@ ILC_EXPORT_TOOL = "ilc.export"
 #: expected dimension of each signal role, as exponents over :data:`BASE`
 ROLE_DIMENSIONS = {"u": {"s": -1}, "x": {"m": 1}, "p": {"kg": 1, "m": -1, "s": -2}}
 
-_UREG = pint.UnitRegistry()  # our own, never mutated: FMU units are not campaign quantities
 
 
 def dimension_text(dims: dict[str, int]) -> str:
@@ -205,7 +203,7 @@ def from_base_unit(name: str, base) -> Conversion:
     rad = int(getattr(base, "rad", 0) or 0)
     src = " * ".join([f"{_PINT_UNITS[k]}**{e}" for k, e in dims.items() if e] + ([f"radian**{rad}"] if rad else [])) or "dimensionless"
     dst = " * ".join([f"{_PINT_UNITS[k]}**{e}" for k, e in dims.items() if e] + ([f"revolution**{rad}"] if rad else [])) or "dimensionless"
-    per = _UREG.Quantity(1.0, src).to(dst).magnitude  # 1 for rad = 0; (2π)^-rad otherwise
+    per = registry().Quantity(1.0, src).to(dst).magnitude  # 1 for rad = 0; (2π)^-rad otherwise
     factor = float(base.factor) * per
     offset = float(getattr(base, "offset", 0.0) or 0.0) * per
     return Conversion(name, factor, offset, _dims_tuple(dims))
@@ -227,11 +225,11 @@ def from_pint(name: str, unit: str, source: str = "campaign") -> Conversion:
     """
     try:
         try:
-            q = _UREG.Quantity(1.0, unit)
+            q = registry().Quantity(1.0, unit)
         except Exception:  # pint raises several types; try Modelica's syntax (what FMUs write)
             unit = _modelica_to_pint(unit)
-            q = _UREG.Quantity(1.0, unit)
-        zero = _UREG.Quantity(0.0, unit).to_base_units().magnitude
+            q = registry().Quantity(1.0, unit)
+        zero = registry().Quantity(0.0, unit).to_base_units().magnitude
         root = q.to_root_units()
     except Exception as exc:  # pint raises several types for unknown or malformed units
         raise ValueError(f"pint cannot read the unit {name!r} ({exc})") from None

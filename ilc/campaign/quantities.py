@@ -17,8 +17,10 @@ import yaml
 from pydantic import BeforeValidator
 from pydantic_core import PydanticCustomError
 
+from ilc.units import registry
+
 #: the one unit registry of the workbench; never mutated after creation
-UREG = pint.UnitRegistry()
+UREG = registry()
 
 
 @dataclass(frozen=True)
