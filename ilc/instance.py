@@ -178,8 +178,12 @@ class FmuInstance:
 
     # -- lifecycle ----------------------------------------------------------
 
-    def initialise(self, set_parameters) -> None:
-        """Reset if needed, call ``set_parameters()`` before initialisation, then enter continuous time."""
+    def initialise(self, set_parameters, event_iteration=None) -> None:
+        """Reset if needed, call ``set_parameters()`` before initialisation, then enter continuous time.
+
+        ``event_iteration()`` replaces the initial event iteration (the plant's
+        keeps the first time event, :meth:`ilc.events.EventCalls.iterate`).
+        """
         from fmpy.fmi1 import FMICallException
 
         fmu = self.fmu
@@ -198,7 +202,7 @@ class FmuInstance:
                 fmu.enterInitializationMode()
             fmu.exitInitializationMode()
             if not self.cosimulation:
-                self._event_iteration()
+                (event_iteration or self._event_iteration)()
                 fmu.enterContinuousTimeMode()
         except FMICallException as exc:  # fmpy's wrappers raise it; say which call and what the FMU logged
             raise FmuError(f"{self.description.name}: {exc} while initialising at t = 0{self.log.said()}") from None

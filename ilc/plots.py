@@ -146,16 +146,25 @@ def run_data(source: RunSource, cycles: Sequence[int] | None = None) -> RunData:
     if isinstance(source, RunData) and cycles is None:
         return source
     bare, load = _bare(source)
-    chosen = choose_cycles(bare if not isinstance(source, RunData) else source, cycles)
+    store = source if isinstance(source, RunStore) else getattr(source, "store", None)
+    # a run directory knows which trajectories it kept (a lean run); else the summary suffices
+    chosen = choose_cycles(store if isinstance(store, RunStore) else bare, cycles)
     return replace(bare, trials={j: load(j) for j in chosen})
 
 
 def choose_cycles(source: RunSource, cycles: Sequence[int] | None = None) -> list[int]:
     """The cycles to draw: ``cycles`` (each must be completed), or by default
     1, 10, 45 and the last completed, whichever exist (a :class:`RunData`
-    holding trials: those)."""
+    holding trials: those; a lean run directory: those of them it kept, else
+    the last it kept)."""
+    held = None
     if isinstance(source, RunStore):
-        done, where, held = source.completed_cycles(), str(source.path), None
+        done, where = source.completed_cycles(), str(source.path)
+        options = getattr(source, "options", None)
+        if options is not None and options.lean:  # some trajectories only (ilc.store, "Lean runs")
+            held = source.stored_cycles()
+            if done and not held:
+                raise RunError(f"{where}: no trajectories kept (store.trajectories: none); nothing to plot")
     else:
         data = _bare(source)[0]
         done, where = data.completed, data.source
@@ -163,7 +172,10 @@ def choose_cycles(source: RunSource, cycles: Sequence[int] | None = None) -> lis
     if done == 0:
         raise RunError(f"{where}: no completed cycles; nothing to plot")
     if cycles is None:
-        return held or sorted({c for c in DEFAULT_CYCLES if c <= done} | {done})
+        wanted = {c for c in DEFAULT_CYCLES if c <= done} | {done}
+        if isinstance(source, RunStore):
+            return sorted((wanted & set(held)) or set(held[-1:])) if held is not None else sorted(wanted)
+        return held or sorted(wanted)
     chosen = sorted({int(c) for c in cycles})
     bad = [c for c in chosen if not 1 <= c <= done]
     if bad or not chosen:
@@ -175,21 +187,15 @@ def choose_cycles(source: RunSource, cycles: Sequence[int] | None = None) -> lis
 # --------------------------------------------------------------------------
 # shared pieces
 
-def _new_figure(width: float, height: float, top: float = 0.6, wspace: float = 0.0,
-                hspace: float = 0.0) -> Figure:
-    """A figure of ``width`` x ``height`` inches with fixed margins (inches):
-    ``top`` for the title lines, room for tick labels and axis labels on the
-    left and at the bottom, ``wspace``/``hspace`` between subplots.
-
-    Fixed margins, not a layout engine: constrained layout measures every
-    tick label again before the drawing, about a third of the time it takes
-    to save the report's four figures.
-    """
+def _new_figure(width: float, height: float, top: float = 0.9, **margins) -> Figure:
+    """A figure with fixed margins (in inches from each edge, so any size gets the same room for
+    labels) instead of the constrained layout, which draws every figure twice: the report's
+    four figures render in about half the time."""
     fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
-    left, right, bottom = 0.85, 0.2, 0.55
-    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
-                        top=1 - top / height, wspace=wspace, hspace=hspace)
+    m = {"left": 0.85, "right": 0.25, "bottom": 0.6, **margins}
+    fig.subplots_adjust(left=m["left"] / width, right=1 - m["right"] / width, bottom=m["bottom"] / height,
+                        top=1 - top / height, hspace=m.get("hspace", 0.25), wspace=m.get("wspace", 0.2))
     return fig
 
 
@@ -250,7 +256,7 @@ def figure_tracking(source: RunSource, cycles: Sequence[int] | None = None) -> F
     and users can find the plotted data with ``ax.get_lines()``.
     """
     data, chosen, colours = _drawn(source, cycles)
-    fig = _new_figure(13, 8, top=0.85, wspace=0.15, hspace=0.18)
+    fig = _new_figure(13, 8, top=0.95, hspace=0.18, wspace=0.16)
     (ax_x, ax_p), (ax_ex, ax_ep) = fig.subplots(2, 2, sharex="col")
     ref_x = ref_p = None          # reference over the widest before / after range
     for j in chosen:
@@ -461,8 +467,11 @@ def figures(source: RunSource) -> dict[str, Figure]:
 
 def plot_all(store: RunStore, data: RunData | None = None) -> list[Path]:
     """Save every figure with its defaults as ``figures/<name>.png``: tracking,
-    transition, SSE, feedforward.  ``data``: the run's :func:`run_data`, if
-    the caller has it already (the report does)."""
+    transition, SSE, feedforward; none if the run's store options say
+    ``figures: false``.  ``data``: the run's :func:`run_data`, if the caller
+    has it already (the report does)."""
+    if getattr(store, "options", None) is not None and not store.options.figures:
+        return []
     data = run_data(store) if data is None else data
     return [_save(draw(data), store, f"{name}.png") for name, draw in FIGURES.items()]
 
@@ -478,7 +487,7 @@ def figure_sse_overlay(sources: Sequence[RunSource], labels: Sequence[str]) -> F
     from matplotlib import colormaps
 
     cmap = colormaps["tab10"]
-    fig = _new_figure(13, 5.5, top=0.85, wspace=0.15)
+    fig = _new_figure(13, 5.5, top=0.85, wspace=0.18)
     axes = fig.subplots(1, 2, sharex=True)
     for i, (source, label) in enumerate(zip(sources, labels)):
         df = _bare(source)[0].summary

@@ -283,7 +283,7 @@ def write_report(store: RunStore) -> tuple[Path, Path]:
     df = store.summary()
     figures: list[Path] = []
     if len(df):
-        figures = plots.plot_all(store, plots.run_data(store))
+        figures = plots.plot_all(store)
     title, sections = _run_sections(store, df, figures)
     md = store.write_text("report.md", _markdown(title, sections, store.path))
     page = store.write_text("report.html", _html(title, sections))

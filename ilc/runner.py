@@ -251,10 +251,13 @@ def create_store(campaign: Campaign, out: Path | None = None, planned_cycles: in
     """
     from ilc.paths import runs_dir
 
+    from ilc.store import StoreOptions
+
     meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)}}
     if planned_cycles is not None:
         meta["planned_cycles"] = int(planned_cycles)
-    return RunStore.create(runs_dir(), campaign.name, campaign.model_dump(mode="json"), meta, run_dir=out)
+    return RunStore.create(runs_dir(), campaign.name, campaign.model_dump(mode="json"), meta, run_dir=out,
+                           options=StoreOptions.of(campaign))
 
 
 def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult:

@@ -38,6 +38,25 @@ def test_every_package_of_ilc_is_listed_in_pyproject():
     assert listed - found == set(mapped)
 
 
+def _shipped(rel: str, pattern: str) -> bool:
+    """Whether setuptools' package-data ``pattern`` takes the file ``rel`` (``**/`` = any folder)."""
+    from fnmatch import fnmatch
+
+    if pattern.startswith("**/"):
+        return fnmatch(rel.rsplit("/", 1)[-1], pattern[3:])
+    return rel.count("/") == pattern.count("/") and fnmatch(rel, pattern)
+
+
+def test_every_shipped_file_is_package_data():
+    """Every file of campaigns/ and modelica/ goes into the wheel: a new mould, sweep or
+    Modelica class that no glob takes would be missing from an installed package."""
+    data = PYPROJECT["tool"]["setuptools"]["package-data"]
+    for package, folder in PYPROJECT["tool"]["setuptools"]["package-dir"].items():
+        files = [p.relative_to(ROOT / folder).as_posix() for p in (ROOT / folder).rglob("*") if p.is_file()]
+        missed = [f for f in files if not any(_shipped(f, g) for g in data[package])]
+        assert files and not missed, f"{folder}/: not in package-data {data[package]}: {missed}"
+
+
 def _run(cmd, cwd, env, timeout=900) -> subprocess.CompletedProcess:
     r = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True,
                        timeout=timeout)

@@ -43,8 +43,9 @@ from .docs import describe_schema
 from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, unit_scale
 from .resolve import load_campaign
 from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final, FmuVariable,
-                       IlcSettings, IntegratorSpec, Linearisation, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec,
-                       Roles, Segment, Staircase, Step, Switch, Table, Trajectories, Within)
+                       IlcSettings, IntegratorSpec, Linearisation, Mould, NoiseDisturbance, ParameterDisturbance,
+                       Piecewise, PlantSpec, Roles, Segment, Staircase, Step, StoreSpec, Switch, Table,
+                       Trajectories, Within)
 from .schema import RawCampaign
 from .sources import display_path
 
@@ -52,7 +53,7 @@ __all__ = [
     "load_campaign", "validate_campaign", "describe_schema",
     "Campaign", "PlantSpec", "Roles", "FmuVariable", "IntegratorSpec", "Mould", "Trajectories",
     "Piecewise", "Segment", "Staircase", "Step", "Table", "Switch", "Controller", "IlcSettings",
-    "Linearisation", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
+    "Linearisation", "StoreSpec", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
     "Expectations", "Within", "Final", "Bound",
     "RawCampaign", "quantity_to_si", "unit_scale", "QuantityProblem", "KINDS", "UREG", "display_path",
 ]

@@ -259,6 +259,17 @@ class DriftDisturbance(_Resolved):
     """First cycle changed, 1-based."""
 
 
+class StoreSpec(_Resolved):
+    """What the run directory keeps (see :class:`ilc.store.StoreOptions`)."""
+
+    trajectories: Literal["all", "first_last", "none"] | int = "all"
+    """``all``, ``first_last``, ``none``, or k: every k-th cycle (and the first and the last)."""
+    figures: bool = True
+    """Draw the PNG figures."""
+    fsync: bool = True
+    """fsync every file."""
+
+
 class Within(_Resolved):
     """Tracking within tolerances by a cycle."""
 
@@ -336,5 +347,7 @@ class Campaign(_Resolved):
         Annotated[Union[ParameterDisturbance, NoiseDisturbance, DriftDisturbance],
                   Field(discriminator="kind")], ...]
     """Disturbances."""
+    store: StoreSpec = StoreSpec()
+    """What the run keeps on disk (absent in run directories written before the key existed: all)."""
     expect: Expectations | None = None
     """What the run must show (``expect:``), or None."""
