@@ -330,7 +330,8 @@ def ball_loop(p, N):
 # (end stop) of the largest entry, forward and central alike; 10x allowed.
 @pytest.mark.parametrize("model, tol", [("ball", 3e-5), ("endstop", 3e-7)])
 @pytest.mark.parametrize("version", VERSIONS)
-@pytest.mark.parametrize("compiled", [False, True])
+# the Python path (3 s a case) is the slow tier's; the compiled one stays in make test-fast
+@pytest.mark.parametrize("compiled", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_linearisation_across_a_moving_event_matches_the_column_reference(event_fmu, model, tol, version,
                                                                           compiled):
     N = 120
