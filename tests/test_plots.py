@@ -196,3 +196,25 @@ def synthetic_summary(cycles: int):
     from .test_store import summary_row
 
     return pd.DataFrame([summary_row(j, synthetic_trial(j)) for j in range(1, cycles + 1)])
+
+
+def test_a_lean_run_draws_the_cycles_it_kept_and_no_figures_when_told(tmp_path, monkeypatch):
+    """store.trajectories: first_last keeps cycles 1 and 12 of 12: the default cycles are
+    those of 1, 10, 45, last that exist on disk; store.figures: false draws nothing."""
+    from ilc.store import RunStore, StoreOptions
+
+    from .test_store import RESOLVED, summary_row
+
+    def lean(root, **options):
+        store = RunStore.create(root, "lean", RESOLVED, {"fmu_sha256": {}}, options=StoreOptions(**options))
+        for j in range(1, 13):
+            trial = synthetic_trial(j)
+            store.write_cycle(j, trial, summary_row(j, trial), synthetic_trial(j + 1).u_ff)
+        return store
+
+    store = lean(tmp_path / "a", trajectories="first_last")
+    assert 10 not in store.stored_cycles()
+    assert plots.choose_cycles(store) == [1, 12] == sorted(plots.run_data(store).trials)
+    monkeypatch.setattr(plots, "_png", lambda fig: b"")
+    assert len(plots.plot_all(store)) == 4
+    assert plots.plot_all(lean(tmp_path / "b", figures=False)) == []
