@@ -15,6 +15,20 @@ controller's ``du_r/dy`` in its mode at ``k`` (``(-K_px, 0)`` or
 clipped.  That is a :class:`ilc.lifted.TimeVaryingModel`; its lifted
 matrices are ``M_s,x`` and ``M_s,p``.
 
+The switching instant.  The mode schedule above is the trial's: a change of
+``u_ff`` that makes ``p`` reach ``sp`` earlier or later moves the switch,
+which the fixed schedule does not see.  With ``switch="aware"`` the model
+adds that sensitivity.  The switch is the first sample with ``p >= sp``;
+linearised, it moves by ``δk_s = -δp(k_s) / ṗ`` samples (``ṗ`` the
+pressure's rise per sample there), and every sample it moves over gets the
+other controller's output, so the applied input changes by
+
+    δu(k_s) = -Δu δk_s = (Δu / ṗ) C_p,k_s δz(k_s),   Δu = u(k_s) - limit(u_ff(k_s) + K_px (w_x - x)(k_s)),
+
+the jump of the (limited) controller output at the switch times the switch
+sample's derivative: a rank-one term ``F_u (Δu / ṗ) C_p`` in ``A`` at
+``k_s``.  ``switch="fixed"`` (the paper's linearisation) leaves it out.
+
 Three sources of the same Jacobians, which must agree (tests check):
 
 * ``fast``: per sample, perturb each state and the input and integrate one
@@ -40,6 +54,8 @@ from ilc.plant import Plant
 from ilc.trial import TrialResult
 
 METHODS = ("fast", "directional", "reference")
+#: how the switching instant enters the model: fixed at the trial's, or moving with p (module docstring)
+SWITCH_MODES = ("fixed", "aware")
 
 
 def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndarray:
@@ -81,7 +97,7 @@ def _input_step(trial: TrialResult, rel_step: float) -> float:
 
 def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
               central: bool = False, rel_step: float = 1e-6, parameters=None,
-              check_stiffness: bool = False):
+              check_stiffness: bool = False, switch: str = "fixed"):
     """The closed loop's time-varying linear model along ``trial``.
 
     Returns a :class:`TimeVaryingModel` with outputs ``("x", "p")`` (SI) for
@@ -89,15 +105,21 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     matrices ``{"x": M_s,x, "p": M_s,p}`` (SI), see the module docstring.
     ``check_stiffness`` first checks the plant's fixed step against the
     stiffest eigenvalue along the trajectory (:meth:`Plant.check_stiffness`).
+    ``switch``: ``"fixed"`` keeps the trial's mode schedule (the paper);
+    ``"aware"`` adds the sensitivity of the switching instant (module
+    docstring); for ``reference`` it lets the switch move in every column's
+    simulation instead of forcing it.
     """
     if method not in METHODS:
         raise ValueError(f"linearisation method: expected one of {', '.join(METHODS)}, found {method!r}")
+    if switch not in SWITCH_MODES:
+        raise ValueError(f"linearisation switch: expected one of {', '.join(SWITCH_MODES)}, found {switch!r}")
     Z = nominal_states(plant, trial, parameters)
     if check_stiffness:  # the fixed step must be stable along this trajectory (raises if not)
         every = max(1, trial.N // 80)
         plant.check_stiffness(Z[:-1:every], trial.u[::every], trial.t[:-1:every])
     if method == "reference":
-        return _reference(plant, controller, trial, Z, rel_step)
+        return _reference(plant, controller, trial, Z, rel_step, free_switch=switch == "aware")
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
     t = trial.t
@@ -122,21 +144,61 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     G = np.array([controller.gain_row(POSITION), controller.gain_row(PRESSURE)])[modes[:N]]  # (N, 2)
     GC = np.einsum("kj,kjn->kn", G, C[:N])
     A = A + sigma[:, None, None] * B[:, :, None] * GC[:, None, :]
+    if switch == "aware" and trial.k_switch is not None and 1 <= trial.k_switch < N:
+        k_s, row = switch_sensitivity(plant, controller, trial, Z, C)
+        A[k_s] = A[k_s] + np.outer(B[k_s], row)
     B = sigma[:, None] * B
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
 
 
-def _reference(plant, controller, trial, Z, rel_step):
-    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l."""
+def switch_sensitivity(plant: Plant, controller, trial: TrialResult, Z: np.ndarray,
+                       C: np.ndarray) -> tuple[int, np.ndarray]:
+    """The switch's effect on the applied input: ``δu(k_s) = row @ δz(k_s)`` (module docstring).
+
+    ``row = (Δu / ṗ) C_p,k_s``: ``Δu`` is the jump of the limited controller
+    output at the trial's switch sample ``k_s`` (pressure controller minus the
+    position controller it replaced, each with the trial's ``u_ff``); ``ṗ``
+    the model's pressure rise over the sample before ``k_s`` (noise-free,
+    along ``Z``), or the measured one where the model's does not rise.
+    """
+    k_s = trial.k_switch
+    u_x = controller.limit(trial.u_ff[k_s] + controller.feedback(POSITION, trial.w_x[k_s], trial.w_p[k_s],
+                                                                  trial.x[k_s], trial.p[k_s]))
+    du = trial.u[k_s] - u_x
+    p_now, p_before = (plant.outputs_at(Z[k], 0.0, trial.t[k])[1] for k in (k_s, k_s - 1))
+    rise = p_now - p_before
+    if not rise > 0:   # the measured p rose through sp here by definition of k_s
+        rise = trial.p[k_s] - trial.p[k_s - 1]
+    return k_s, (du / rise) * C[k_s, 1]
+
+
+def _reference(plant, controller, trial, Z, rel_step, free_switch=False, du=None):
+    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l.
+
+    ``free_switch``: the controller switches at the first sample whose
+    (perturbed) pressure reaches ``sp``, instead of at the trial's switch;
+    ``du`` the perturbation (default ``rel_step`` times the largest input),
+    large enough to move the switch when that is what is measured.
+    """
     N = trial.N
     modes = _modes(trial)
     Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
-    du = _input_step(trial, rel_step)
+    du = _input_step(trial, rel_step) if du is None else float(du)
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
         z = Z[l].copy()
         y = Y[l]
+        mode = modes[l]
         for k in range(l, N):
+            if free_switch:
+                mode = PRESSURE if (mode == PRESSURE or y[1] >= controller.sp) else POSITION
+                if mode != modes[k]:   # the other controller, on the nominal's measured signals
+                    u_other = controller.feedback(mode, trial.w_x[k], trial.w_p[k], y[0], y[1])
+                    u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + u_other)
+                    z = plant.sample(trial.t[k], z, u)
+                    y = plant.outputs_at(z, 0.0, trial.t[k + 1])
+                    M["x"][k, l], M["p"][k, l] = (y - Y[k + 1]) / du
+                    continue
             G = np.array(controller.gain_row(modes[k]))
             # the P controller is linear: its output moves by G (y - y_nom)
             u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
