@@ -27,7 +27,10 @@ other controller's output, so the applied input changes by
 
 the jump of the (limited) controller output at the switch times the switch
 sample's derivative: a rank-one term ``F_u (Δu / ṗ) C_p`` in ``A`` at
-``k_s``.  ``switch="fixed"`` (the paper's linearisation) leaves it out.
+``k_s``.  ``switch="fixed"`` (the paper's linearisation) leaves it out.  It
+is a first-order model: right while the switch moves by less than the
+pressure loop's time constant, an over-estimate beyond (the other
+controller acts over those samples, not a pulse at ``k_s``).
 
 Three sources of the same Jacobians, which must agree (tests check):
 
@@ -38,13 +41,16 @@ Three sources of the same Jacobians, which must agree (tests check):
   trajectory (the FMU's nominal where that is zero).
 * ``directional``: the exact derivative of the RK4 sample map from the FMU's
   directional derivatives (RK4 applied to the variational equation).
-* ``reference``: perturb ``u_ff`` at each sample ``l`` and simulate the rest
-  of the trial with the mode schedule fixed: one column of the lifted matrix
-  per simulation, ``N^2/2`` samples in all.  Slow; for tests on small ``N``.
-  It returns the lifted matrices directly.
+* ``reference`` (:func:`lifted_reference`): perturb ``u_ff`` at each sample
+  ``l`` and simulate the rest of the trial with the mode schedule fixed: one
+  column of the lifted matrix per simulation, ``N^2/2`` samples in all.
+  Slow; for tests on small ``N``.  It gives the lifted matrices directly
+  (:class:`LiftedMatrices`), not a state-space model.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -58,6 +64,14 @@ METHODS = ("fast", "directional", "reference")
 SWITCH_MODES = ("fixed", "aware")
 
 
+@dataclass(frozen=True, eq=False)
+class LiftedMatrices:
+    """The lifted matrices of the closed loop, SI: ``x(1..N) = M_x u_ff(0..N-1)``, same for ``p`` (eq. 9)."""
+
+    M_x: np.ndarray  #: (N, N) m per (1/s)
+    M_p: np.ndarray  #: (N, N) Pa per (1/s)
+
+
 def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndarray:
     """Re-simulate the trial's applied inputs to recover its states ``z_0..z_N`` (N+1, n).
 
@@ -67,7 +81,7 @@ def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndar
     if not trial.ok:
         raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
     plant.reset(parameters)
-    return plant.nominal(trial.t, plant.z, trial.u)
+    return plant.states_along(trial.t, plant.z, trial.u)
 
 
 def _modes(trial: TrialResult) -> np.ndarray:
@@ -86,7 +100,7 @@ def _unsaturated(trial: TrialResult) -> np.ndarray:
 def _steps(Z: np.ndarray, plant: Plant, rel_step: float) -> np.ndarray:
     """Perturbation of each state: ``rel_step`` times its magnitude along ``Z`` (else its nominal)."""
     scale = np.abs(Z).max(axis=0)
-    scale = np.where(scale > 0, scale, plant.nominals())
+    scale = np.where(scale > 0, scale, plant.state_nominals())
     return rel_step * scale
 
 
@@ -95,37 +109,37 @@ def _input_step(trial: TrialResult, rel_step: float) -> float:
     return rel_step * max(np.abs(trial.u).max(), 1e-3)
 
 
-def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
-              central: bool = False, rel_step: float = 1e-6, parameters=None,
-              check_stiffness: bool = False, switch: str = "fixed"):
-    """The closed loop's time-varying linear model along ``trial``.
-
-    Returns a :class:`TimeVaryingModel` with outputs ``("x", "p")`` (SI) for
-    ``fast`` and ``directional``; for ``reference`` a dict of lifted
-    matrices ``{"x": M_s,x, "p": M_s,p}`` (SI), see the module docstring.
-    ``check_stiffness`` first checks the plant's fixed step against the
-    stiffest eigenvalue along the trajectory (:meth:`Plant.check_stiffness`).
-    ``switch``: ``"fixed"`` keeps the trial's mode schedule (the paper);
-    ``"aware"`` adds the sensitivity of the switching instant (module
-    docstring); for ``reference`` it lets the switch move in every column's
-    simulation instead of forcing it.
-    """
-    if method not in METHODS:
-        raise ValueError(f"linearisation method: expected one of {', '.join(METHODS)}, found {method!r}")
-    if switch not in SWITCH_MODES:
-        raise ValueError(f"linearisation switch: expected one of {', '.join(SWITCH_MODES)}, found {switch!r}")
+def _along(plant: Plant, trial: TrialResult, parameters, check_stiffness: bool) -> np.ndarray:
     Z = nominal_states(plant, trial, parameters)
     if check_stiffness:  # the fixed step must be stable along this trajectory (raises if not)
         every = max(1, trial.N // 80)
         plant.check_stiffness(Z[:-1:every], trial.u[::every], trial.t[:-1:every])
-    if method == "reference":
-        return _reference(plant, controller, trial, Z, rel_step, free_switch=switch == "aware")
+    return Z
+
+
+def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
+              central: bool = False, rel_step: float = 1e-6, parameters=None,
+              check_stiffness: bool = False, switch: str = "fixed") -> TimeVaryingModel:
+    """The closed loop's time-varying linear model along ``trial``, outputs ``("x", "p")`` (SI).
+
+    ``method`` is ``fast`` or ``directional`` (see the module docstring; the
+    column reference is :func:`lifted_reference`).  ``check_stiffness`` first
+    checks the plant's fixed step against the stiffest eigenvalue along the
+    trajectory (:meth:`Plant.check_stiffness`).  ``switch``: ``"fixed"``
+    keeps the trial's mode schedule (the paper); ``"aware"`` adds the
+    sensitivity of the switching instant (module docstring).
+    """
+    if method not in ("fast", "directional"):
+        hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
+        raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
+    _check_switch(switch)
+    Z = _along(plant, trial, parameters, check_stiffness)
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
     t = trial.t
     modes, sigma = _modes(trial), _unsaturated(trial)
     if method == "fast":
-        A, B, C = plant.jacobians(t, Z, trial.u, _steps(Z, plant, rel_step), _input_step(trial, rel_step),
+        A, B, C = plant.sample_jacobians(t, Z, trial.u, _steps(Z, plant, rel_step), _input_step(trial, rel_step),
                                   central)
     else:
         if not plant.provides_directional:
@@ -136,19 +150,24 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
                              "set the integrator to rk4")
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
-            _, _, C[k] = plant.jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
+            _, _, C[k] = plant.directional_jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
             if k == N:
                 break
-            _, A[k], B[k] = plant.rk4_sample_sensitivity(t[k], Z[k], trial.u[k])
+            _, A[k], B[k] = rk4_sample_sensitivity(plant, t[k], Z[k], trial.u[k])
     # close the loop: δu = σ (δu_ff + G_k C_k δz)
     G = np.array([controller.gain_row(POSITION), controller.gain_row(PRESSURE)])[modes[:N]]  # (N, 2)
     GC = np.einsum("kj,kjn->kn", G, C[:N])
     A = A + sigma[:, None, None] * B[:, :, None] * GC[:, None, :]
     if switch == "aware" and trial.k_switch is not None and 1 <= trial.k_switch < N:
         k_s, row = switch_sensitivity(plant, controller, trial, Z, C)
-        A[k_s] = A[k_s] + np.outer(B[k_s], row)
+        A[k_s] = A[k_s] + np.outer(B[k_s], row)   # F_u, not σ F_u: Δu is of the limited output
     B = sigma[:, None] * B
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
+
+
+def _check_switch(switch: str) -> None:
+    if switch not in SWITCH_MODES:
+        raise ValueError(f"linearisation switch: expected one of {', '.join(SWITCH_MODES)}, found {switch!r}")
 
 
 def switch_sensitivity(plant: Plant, controller, trial: TrialResult, Z: np.ndarray,
@@ -172,14 +191,20 @@ def switch_sensitivity(plant: Plant, controller, trial: TrialResult, Z: np.ndarr
     return k_s, (du / rise) * C[k_s, 1]
 
 
-def _reference(plant, controller, trial, Z, rel_step, free_switch=False, du=None):
+def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: float = 1e-6,
+                     parameters=None, check_stiffness: bool = False, switch: str = "fixed",
+                     du: float | None = None) -> LiftedMatrices:
     """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l.
 
-    ``free_switch``: the controller switches at the first sample whose
-    (perturbed) pressure reaches ``sp``, instead of at the trial's switch;
-    ``du`` the perturbation (default ``rel_step`` times the largest input),
-    large enough to move the switch when that is what is measured.
+    ``switch="fixed"`` forces the trial's mode schedule; ``"aware"`` lets the
+    switch move: the controller switches at the first sample whose
+    (perturbed) pressure reaches ``sp``.  ``du`` is the pulse (default
+    ``rel_step`` times the largest input); a switch moves only under a pulse
+    large enough, so the free columns are secants, meant for noise-free trials.
     """
+    _check_switch(switch)
+    free_switch = switch == "aware"
+    Z = _along(plant, trial, parameters, check_stiffness)
     N = trial.N
     modes = _modes(trial)
     Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
@@ -192,7 +217,7 @@ def _reference(plant, controller, trial, Z, rel_step, free_switch=False, du=None
         for k in range(l, N):
             if free_switch:
                 mode = PRESSURE if (mode == PRESSURE or y[1] >= controller.sp) else POSITION
-                if mode != modes[k]:   # the other controller, on the nominal's measured signals
+                if mode != modes[k]:   # the other controller, on the perturbed outputs
                     u_other = controller.feedback(mode, trial.w_x[k], trial.w_p[k], y[0], y[1])
                     u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + u_other)
                     z = plant.sample(trial.t[k], z, u)
@@ -206,4 +231,33 @@ def _reference(plant, controller, trial, Z, rel_step, free_switch=False, du=None
             y = plant.outputs_at(z, 0.0, trial.t[k + 1])
             d = (y - Y[k + 1]) / du
             M["x"][k, l], M["p"][k, l] = d
-    return M
+    return LiftedMatrices(M_x=M["x"], M_p=M["p"])
+
+
+def rk4_sample_sensitivity(plant: Plant, t: float, z: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One RK4 sample and its exact Jacobian w.r.t. ``(z, u)`` from directional derivatives.
+
+    RK4 applied to the variational equation gives the derivative of the
+    RK4 map itself, so this agrees with finite perturbation of
+    :meth:`Plant.rk4_sample` up to the perturbation error.
+    """
+    n = plant.n_states
+    m = plant.integrator.substeps
+    h = plant.T_a / m
+    z = np.array(z, dtype=float)
+    S = np.hstack([np.eye(n), np.zeros((n, 1))])  # dz/d(z0, u)
+    E = np.zeros((1, n + 1)); E[0, n] = 1.0        # du/d(z0, u)
+
+    def stage(ts, zs, Ss):
+        A, B, _ = plant.directional_jacobian(zs, u, ts)
+        return plant.derivatives(zs, u, ts), A @ Ss + np.outer(B, E)
+
+    for i in range(m):
+        ti = t + i * h
+        k1, K1 = stage(ti, z, S)
+        k2, K2 = stage(ti + h / 2, z + h / 2 * k1, S + h / 2 * K1)
+        k3, K3 = stage(ti + h / 2, z + h / 2 * k2, S + h / 2 * K2)
+        k4, K4 = stage(ti + h, z + h * k3, S + h * K3)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        S = S + h / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
+    return z, S[:, :n], S[:, n]

@@ -49,7 +49,8 @@ def test_unconstrained_equals_riccati_on_the_injection_unit(injection_fmu):
     from ilc.controller import SwitchedController
     from ilc.linearise import linearise
     from ilc.reference import references
-    from ilc.runner import errors_eng, open_plant
+    from ilc.metrics import errors_eng
+    from ilc.runner import open_plant
     from ilc.trial import run_trial
 
     c = load_campaign("campaigns/paper.yaml", overrides={"trajectories": {

@@ -6,8 +6,7 @@ test_linearise.py) the only nonlinearity of the closed loop is the switch
 schedule model and the true next trial is the moving switch.  The aware model
 adds its first-order effect; its prediction must be closer to the truth, the
 next trial simulated with the switch free (run_trial), and to the column
-reference run with the switch free (linearise(method="reference",
-switch="aware")).
+reference run with the switch free (lifted_reference(switch="aware")).
 """
 
 import numpy as np
@@ -15,7 +14,7 @@ import pytest
 
 from ilc.controller import SwitchedController
 from ilc.lifted import lifted_matrices
-from ilc.linearise import _reference, linearise, nominal_states
+from ilc.linearise import lifted_reference, linearise
 from ilc.plant import Plant, VarSpec
 from ilc.trial import run_trial
 
@@ -65,9 +64,9 @@ def test_aware_is_closer_to_the_free_switch_column_reference(loop):
     cols = np.arange(k_s - 6, k_s - 1)
     need = (ctl.sp - trial.p[k_s - 1]) / models["fixed"]["p"][k_s - 2, cols]
     du = 4.0 * float(need.max())
-    Z = nominal_states(plant, trial)
-    free = _reference(plant, ctl, trial, Z, 1e-6, free_switch=True, du=du)
-    forced = _reference(plant, ctl, trial, Z, 1e-6, free_switch=False, du=du)
+    free = lifted_reference(plant, ctl, trial, switch="aware", du=du)
+    forced = lifted_reference(plant, ctl, trial, switch="fixed", du=du)
+    free, forced = ({"x": M.M_x, "p": M.M_p} for M in (free, forced))
 
     def gap(M):
         return np.linalg.norm(np.r_[M["x"][:, cols] - free["x"][:, cols], M["p"][:, cols] - free["p"][:, cols]])
