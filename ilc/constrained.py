@@ -27,7 +27,15 @@ about ``N (n + 1)`` unknowns (32 000 at N = 4000, n = 7).
 The pressure ceiling predicts the next trial's pressure as the *measured*
 pressure of the last trial plus the model's predicted change, so a model
 that is wrong in its absolute output is still right to first order in the
-change (eq. 2's :math:`y_r` cancels).
+change (eq. 2's :math:`y_r` cancels).  It is an exact penalty rather than a
+hard constraint: one slack :math:`\sigma \ge 0` relaxes every sample,
+:math:`p_j(m) + C_{p,m} \delta z(m) \le p_{\max} + \sigma`, at a cost
+:math:`
+ho\,\sigma` with :math:`
+ho` = 100 times the last trial's cost per
+unit of pressure; so the step is the hard-constrained one whenever one
+exists, and the least violating one (``QPResult.p_excess``) when the last
+trial was so far above the ceiling that no step reaches it.
 
 Without constraints the minimiser is the one of eq. (13), which
 :class:`ilc.update.RiccatiSolver` computes by a Riccati recursion; the tests
@@ -52,6 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from ilc.lifted import TimeVaryingModel
 from ilc.update import Weights, _check_signals, _cost
@@ -108,6 +117,7 @@ class QPResult:
     status: str            #: the solver's status ("Solved", ...)
     iterations: int        #: interior-point iterations
     active: dict           #: constraint -> number of samples where it is active (within 1e-6 relative)
+    p_excess: float = 0.0  #: predicted excess over p_max that no step could avoid (the slack), 0 if none
 
 
 class ConstrainedSolver:
@@ -205,13 +215,10 @@ class ConstrainedSolver:
         """The constrained minimiser ``g`` of eq. (11) after a trial with errors ``e_x, e_p`` and input ``u``.
 
         ``p`` is the last trial's (measured) pressure over samples 1..N, needed
-        only for ``limits.p_max``.  Raises ``ValueError`` if the limits are
-        infeasible for the model (e.g. the feedforward ``u`` itself violates
-        a rate limit that no step can repair, or the ceiling is below what
-        the model can reach), naming the solver's status.
+        only for ``limits.p_max``.  Raises ``ValueError`` naming the solver's
+        status if the QP is not solved (box and rate limits are always
+        feasible, and the ceiling is relaxed when no step meets it).
         """
-        import clarabel
-
         limits = limits or Limits()
         N, n = self._N, self._n
         e_x, e_p, u = _check_signals(N, "ConstrainedSolver.step", e_x=e_x, e_p=e_p, u=u)
@@ -226,8 +233,42 @@ class ConstrainedSolver:
         DtDu = d - np.r_[d[1:], 0.0]                      # M_Delta^T M_Delta u
         fz = -(w_x[:, None] * e_x[:, None] * self._Cx + w_p[:, None] * e_p[:, None] * self._Cp)
         q = 2.0 * np.concatenate([q_u * DtDu, fz.ravel()])
-        nv = N * (n + 1)
+        J0 = float(w_x @ e_x ** 2 + w_p @ e_p ** 2) + q_u * float(d @ d)
+        # the ceiling as a hard constraint first; relaxed only when no step meets it
+        sol, P, q_s, A, b, names, soft = self._solve(q, limits, u, d, p, J0, soft=False)
+        if str(sol.status).split(".")[-1] == "PrimalInfeasible" and limits.p_max is not None:
+            sol, P, q_s, A, b, names, soft = self._solve(q, limits, u, d, p, J0, soft=True)
+        status = str(sol.status).split(".")[-1]
+        if status not in ("Solved", "AlmostSolved"):
+            which = ", ".join(sorted({nm for nm, _ in names})) or "none"
+            raise ValueError(f"ConstrainedSolver: the QP was not solved (Clarabel status {status}, "
+                             f"{sol.iterations} iterations; constraints: {which}); loosen ilc.constraints "
+                             "or check that the last feedforward satisfies them")
+        n_ineq = sum(c for _, c in names)
+        x = np.asarray(sol.x)
+        if n_ineq:
+            x = self._polish(x, np.asarray(sol.z)[N * n:], P, q_s, A, b, N * n)
+        g = x[:N]
+        zeta = x[N:N + N * n].reshape(N, n)
+        dz_p = np.einsum("mi,mi->m", self._Cp, zeta)
+        slack = b[N * n:] - A[N * n:] @ x
+        active, start = {}, 0
+        for nm, cnt in names:
+            scale = max(1.0, float(np.abs(b[N * n + start:N * n + start + cnt]).max(initial=0.0)))
+            if nm != "slack":
+                active[nm] = active.get(nm, 0) + int(np.sum(slack[start:start + cnt] <= 1e-6 * scale))
+            start += cnt
+        dz_x = np.einsum("mi,mi->m", self._Cx, zeta)
+        J = _cost(self.weights, u, g, e_x - dz_x, e_p - dz_p)
+        return QPResult(g=g, dz_p=dz_p, cost=J, status=status, iterations=int(sol.iterations), active=active,
+                        p_excess=max(float(x[-1]), 0.0) if soft else 0.0)
 
+    def _solve(self, q, limits: Limits, u, d, p, J0: float, soft: bool):
+        """One Clarabel solve; ``soft`` relaxes the ceiling by one penalised slack (module docstring)."""
+        import clarabel
+
+        N, n = self._N, self._n
+        nv = N * (n + 1) + soft                           # the ceiling's slack, last
         rows, rhs, names = [], [], []
         eye_g = sp.eye(N, nv, format="csc")
         if limits.u_max is not None:
@@ -242,8 +283,19 @@ class ConstrainedSolver:
         if limits.p_max is not None:
             m, i = np.meshgrid(np.arange(1, N + 1), np.arange(n), indexing="ij")
             Cp = sp.csc_matrix((self._Cp.ravel(), ((m - 1).ravel(), self._zeta(m, i).ravel())), shape=(N, nv))
+            if soft:
+                Cp = Cp - sp.csc_matrix((np.ones(N), (np.arange(N), np.full(N, nv - 1))), shape=(N, nv))
             rows.append(Cp); rhs.append(limits.p_max - p); names.append(("p_max", N))
-        A = sp.vstack([self._Aeq] + rows, format="csc")
+            if soft:
+                rows.append(sp.csc_matrix(([-1.0], ([0], [nv - 1])), shape=(1, nv))); rhs.append(np.zeros(1))
+                names.append(("slack", 1))
+                # rho: a unit of excess costs 100x what the whole last trial cost: the penalty is exact
+                q = np.r_[q, 100.0 * max(J0, 1.0)]
+        Aeq, P = self._Aeq, self._P
+        if soft:
+            Aeq = sp.hstack([Aeq, sp.csc_matrix((Aeq.shape[0], 1))], format="csc")
+            P = sp.block_diag([P, sp.csc_matrix((1, 1))], format="csc")
+        A = sp.vstack([Aeq] + rows, format="csc")
         b = np.concatenate([np.zeros(N * n)] + rhs)
         cones = [clarabel.ZeroConeT(N * n)]
         n_ineq = sum(c for _, c in names)
@@ -255,53 +307,38 @@ class ConstrainedSolver:
         for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
             setattr(settings, key, self.tol)
         settings.max_iter = 100
-        sol = clarabel.DefaultSolver(self._P, q, A, b, cones, settings).solve()
-        status = str(sol.status).split(".")[-1]
-        if status not in ("Solved", "AlmostSolved"):
-            which = ", ".join(sorted({nm for nm, _ in names})) or "none"
-            raise ValueError(f"ConstrainedSolver: the QP was not solved (Clarabel status {status}, "
-                             f"{sol.iterations} iterations; constraints: {which}); loosen ilc.constraints "
-                             "or check that the last feedforward satisfies them")
-        x = np.asarray(sol.x)
-        if n_ineq:
-            x = self._polish(x, np.asarray(sol.z)[N * n:], q, A, b, N * n, clarabel)
-        g = x[:N]
-        zeta = x[N:].reshape(N, n)
-        dz_p = np.einsum("mi,mi->m", self._Cp, zeta)
-        slack = b[N * n:] - A[N * n:] @ x
-        active, start = {}, 0
-        for nm, cnt in names:
-            scale = max(1.0, float(np.abs(b[N * n + start:N * n + start + cnt]).max(initial=0.0)))
-            active[nm] = active.get(nm, 0) + int(np.sum(slack[start:start + cnt] <= 1e-6 * scale))
-            start += cnt
-        dz_x = np.einsum("mi,mi->m", self._Cx, zeta)
-        J = _cost(self.weights, u, g, e_x - dz_x, e_p - dz_p)
-        return QPResult(g=g, dz_p=dz_p, cost=J, status=status, iterations=int(sol.iterations), active=active)
+        return clarabel.DefaultSolver(P, q, A, b, cones, settings).solve(), P, q, A, b, names, soft
 
-    def _polish(self, x, z, q, A, b, n_eq, clarabel):
+    def _polish(self, x, z, P, q, A, b, n_eq):
         """Re-solve with the active inequalities as equalities, so the answer is exact, not to the IPM's gap.
 
         An interior-point method stops at a duality gap, which leaves the
         directions the cost hardly sees (the last samples of ``g``) at about
         1e-5 relative.  Classified by complementarity (active where the dual
-        exceeds the slack), the active set turns the QP into one linear KKT
-        solve; the polished point is kept only if it satisfies every
-        inequality and does not raise the cost.
+        exceeds the slack), the active set turns the QP into one sparse KKT
+        solve (SuperLU, no regularisation: Clarabel's regularisation times a
+        large multiplier, the ceiling's penalty, would bias the answer); the
+        polished point is kept only if it satisfies every inequality and does
+        not raise the cost.
         """
         slack = b[n_eq:] - A[n_eq:] @ x
         act = np.flatnonzero(z > slack)
         rows = sp.vstack([A[:n_eq], A[n_eq:][act]], format="csc")
         rhs = np.concatenate([b[:n_eq], b[n_eq:][act]])
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        sol = clarabel.DefaultSolver(self._P, q, rows, rhs, [clarabel.ZeroConeT(rows.shape[0])], settings).solve()
-        if str(sol.status).split(".")[-1] != "Solved":
+        Pf = (P + P.T - sp.diags(P.diagonal())).tocsc()
+        nv, m = Pf.shape[0], rows.shape[0]
+        K = sp.bmat([[Pf, rows.T], [rows, None]], format="csc")
+        try:
+            sol = spla.spsolve(K, np.concatenate([-q, rhs]))
+        except RuntimeError:          # singular: degenerate active set; keep the IPM's point
             return x
-        xp = np.asarray(sol.x)
+        xp = sol[:nv]
+        if not np.all(np.isfinite(xp)):
+            return x
         scale = np.maximum(1.0, np.abs(b[n_eq:]))
         feasible = np.all(b[n_eq:] - A[n_eq:] @ xp >= -1e-9 * scale)
-        f = lambda v: 0.5 * v @ (self._P @ v + self._P.T @ v - self._P.diagonal() * v) + q @ v
-        return xp if feasible and f(xp) <= f(x) + 1e-12 * abs(f(x)) else x
+        f = lambda v: 0.5 * v @ (Pf @ v) + q @ v
+        return xp if feasible and f(xp) <= f(x) + 1e-9 * abs(f(x)) else x
 
     def predicted_change(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(dx, dp)`` over samples 1..N for a step ``g``, by simulating the model (no lifted matrix)."""

@@ -115,14 +115,25 @@ def test_constrained_matches_a_dense_solve_and_holds_every_limit():
     np.testing.assert_allclose(res.g, ref.x, atol=1e-4 * np.abs(ref.x).max())
 
 
-def test_infeasible_limits_name_the_constraints():
-    """A ceiling far below anything a bounded feedforward can reach: an error, not a wrong step."""
+def test_an_unreachable_ceiling_gives_the_least_violating_step():
+    """A ceiling below anything a bounded feedforward reaches: the exact penalty's slack says by how much."""
     N, n = 30, 2
     model, rng = _random_model(N, n, seed=1)
     w = Weights.phased(1.0, 0.1, 1e-3, 1.0, N, 15, 0)
-    with pytest.raises(ValueError, match=r"not solved .*constraints: p_max, u_max, u_min"):
-        ConstrainedSolver(model, w).step(rng.standard_normal(N), rng.standard_normal(N), np.zeros(N),
-                                         Limits(u_min=-1.0, u_max=1.0, p_max=-1e9), p=np.zeros(N))
+    e_x, e_p = rng.standard_normal(N), rng.standard_normal(N)
+    p = np.full(N, 5.0)
+    lim = Limits(u_min=-1.0, u_max=1.0, p_max=-1e3)
+    res = ConstrainedSolver(model, w).step(e_x, e_p, np.zeros(N), lim, p=p)
+    assert res.p_excess > 0
+    # the slack is the predicted peak's excess (to the solver's tolerance)
+    assert abs((p + res.dz_p).max() - lim.p_max - res.p_excess) <= 1e-6 * res.p_excess
+    # and no feasible step has a lower peak: minimise the peak alone by SLSQP on the lifted model
+    M = lifted_matrices(model)["p"]
+    peak = minimize(lambda v: v[-1], np.r_[np.zeros(N), 1e4], method="SLSQP", constraints=[
+        {"type": "ineq", "fun": lambda v: v[-1] - (p + M @ v[:N])},
+        {"type": "ineq", "fun": lambda v: 1.0 - v[:N]}, {"type": "ineq", "fun": lambda v: v[:N] + 1.0}],
+        options={"ftol": 1e-12, "maxiter": 500})
+    assert (p + res.dz_p).max() <= peak.fun + 1e-6 * abs(peak.fun)
 
 
 def test_limits_are_checked():
