@@ -13,12 +13,19 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 3. re-linearises the closed loop along it when due (after the first
    learned cycle, then every ``ilc.relinearise`` cycles); the cost's phase
    switch (eq. 8) follows that trial (:func:`cost_switch`);
-4. computes ``u_{j+1} = u_j + eta g_j`` (eqs. 10, 13) in the paper's
-   engineering scaling (errors in mm and bar, feedforward in 1/min: that is
-   where ``q_x``, ``q_p``, ``q_u`` are defined), projected onto the input
-   limits so that learning does not wind up where the inverter saturates;
-5. says whether learning diverged: ``J > ilc.divergence`` × the best
-   learned ``J`` so far.
+4. computes the learning step ``g_j`` (eq. 13) in the paper's engineering
+   scaling (errors in mm and bar, feedforward in 1/min: that is where
+   ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
+   or, with ``ilc.constraints``, within the input, rate and pressure limits
+   (a sparse QP, :mod:`ilc.constrained`);
+5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
+   (eq. 10), projected onto the input limits so that learning does not wind
+   up where the inverter saturates; or, with ``eta: auto``, by trying
+   candidate steps on the model FMU first (:mod:`ilc.stepsize`);
+6. says whether learning diverged: ``J > ilc.divergence`` × the best
+   learned ``J`` so far, in ``ilc.divergence_cycles`` consecutive learned
+   cycles without falling over them (more than one survives a faulty shot
+   that learning recovers from).
 
 It returns a :class:`LearningStep`; the runner stores it.  The state is a
 function of what a run directory holds (:meth:`Learner.resume`), so a
@@ -32,11 +39,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ilc.campaign import Campaign
+from ilc.constrained import ConstrainedSolver, Limits
 from ilc.errors import CampaignError
 from ilc.lifted import TimeVaryingModel
 from ilc.linearise import lifted_reference, linearise
 from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.reference import Reference
+from ilc.stepsize import ModelLineSearch, noise_bias, noise_sigma
 from ilc.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.update import LiftedSolver, RiccatiSolver, Weights
@@ -77,6 +86,7 @@ class LearningStep:
     k_cost: int | None      #: the cost's phase-switch sample in force
     u_next: np.ndarray      #: (N,) 1/s, the feedforward of the next cycle
     diverged: str = ""      #: why learning diverged, "" if it did not
+    eta: float = float("nan")   #: the step taken (eq. 10); NaN if not learned from; 0: eta auto kept u
 
 
 class Learner:
@@ -90,6 +100,8 @@ class Learner:
     def __init__(self, campaign: Campaign, ref: Reference, model, controller):
         self.c, self.ref, self.model, self.controller = campaign, ref, model, controller
         self.solver: LiftedSolver | RiccatiSolver | None = None
+        self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
+        self._qp: ConstrainedSolver | None = None
         self.weights: Weights | None = None
         self.k_cost: int | None = None
         self.last_linearised: int | None = None
@@ -108,7 +120,8 @@ class Learner:
 
     def weights_for(self, k_cost: int) -> Weights:
         il = self.c.ilc
-        return Weights.phased(il.q_x, il.q_p, il.q_u, il.eta, self.ref.N, k_cost,
+        eta = 1.0 if il.eta == "auto" else il.eta     # eta auto: the step is the line search's
+        return Weights.phased(il.q_x, il.q_p, il.q_u, eta, self.ref.N, k_cost,
                               il.transition / self.ref.T_a)
 
     # -- one cycle -----------------------------------------------------------
@@ -127,20 +140,26 @@ class Learner:
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
             m = cycle_metrics(trial, self.weights)
-        u_next = self._update(trial) if learned else trial.u_ff.copy()
+        u_next, eta = self._update(j, trial) if learned else (trial.u_ff.copy(), float("nan"))
         self._J.append(m.J)
         self._learned.append(learned)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
-                            u_next=u_next, diverged=self._divergence(j, m.J, learned))
+                            u_next=u_next, diverged=self._divergence(j, m.J, learned), eta=eta)
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
+        """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
         il = self.c.ilc
-        best = min((J for J, ok in zip(self._J, self._learned) if ok), default=J)
-        if learned and j > 1 and J > il.divergence * best:
-            return (f"learning diverged at cycle {j}: J = {J:.4g} is more than ilc.divergence = "
-                    f"{il.divergence:g} times the best J = {best:.4g} (lower ilc.eta, raise ilc.q_u, "
-                    "or re-linearise more often)")
-        return ""
+        learned_J = [v for v, ok in zip(self._J, self._learned) if ok]
+        best = min(learned_J, default=J)
+        k = il.divergence_cycles
+        last = learned_J[-k:]
+        if not (learned and j > 1 and len(last) == k and all(v > il.divergence * best for v in last)
+                and last[-1] >= last[0]):
+            return ""
+        over = "" if k == 1 else f" in each of the last {k} learned cycles, without falling,"
+        return (f"learning diverged at cycle {j}: J = {J:.4g} is more than ilc.divergence = "
+                f"{il.divergence:g} times the best J = {best:.4g}{over} (lower ilc.eta, raise ilc.q_u, "
+                "or re-linearise more often)")
 
     def _linearise(self, trial: TrialResult, j: int, check_stiffness: bool = False) -> None:
         il = self.c.ilc
@@ -149,20 +168,82 @@ class Learner:
         su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
                    check_stiffness=check_stiffness)
+        self._qp = None
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
-            M = lifted_reference(self.model, self.controller, trial, **how)
+            if il.constraints is not None:
+                raise CampaignError(self.c.source, [
+                    "ilc.constraints: expected a state-space linearisation (the QP is sparse in the states), "
+                    "found ilc.linearisation.method 'reference'; use 'fast' or 'directional'"])
+            M = lifted_reference(self.model, self.controller, trial, switch=il.linearisation.switch, **how)
             self.solver = LiftedSolver(M.M_x * sx / su, M.M_p * sp / su, self.weights)
+            self.eng = None
         else:
-            lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
-                                              central=il.linearisation.central, **how)
-            eng = lin.scaled(su, {"x": sx, "p": sp})
-            self.solver = (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
-                           else LiftedSolver.from_model(eng, self.weights))
+            self.eng, self.solver = self._solver_along(trial, **how)
         self.last_linearised = j
 
-    def _update(self, trial: TrialResult) -> np.ndarray:
-        """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13), within the input limits."""
+    def _solver_along(self, trial: TrialResult, **how):
+        """The linearisation along ``trial`` in the cost's units, and its unconstrained solver."""
+        il = self.c.ilc
+        su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
+        lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
+                                          central=il.linearisation.central, switch=il.linearisation.switch, **how)
+        eng = lin.scaled(su, {"x": sx, "p": sp})
+        return eng, (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
+                     else LiftedSolver.from_model(eng, self.weights))
+
+    # -- the step ------------------------------------------------------------
+
+    def limits(self) -> Limits | None:
+        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None."""
+        cons, ctl = self.c.ilc.constraints, self.c.controller
+        if cons is None:
+            return None
+        su, sp = TO_ENG["u"], TO_ENG["p"]
+        return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
+                      u_max=ctl.u_max * su if cons.u_limits else None,
+                      du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
+                      p_max=cons.p_max * sp if cons.p_max is not None else None)
+
+    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
+        """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
+        su, sp = TO_ENG["u"], TO_ENG["p"]
+        lim = self.limits()
+        if lim is None:
+            return solver.step(e_x, e_p, u * su) / su, qp
+        qp = qp or ConstrainedSolver(eng, self.weights)
+        return qp.step(e_x, e_p, u * su, lim, p=p * sp).g / su, qp
+
+    def _update(self, j: int, trial: TrialResult) -> tuple[np.ndarray, float]:
+        """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13) and the step eta taken."""
+        il, ctl = self.c.ilc, self.c.controller
         e_x, e_p = errors_eng(trial)
-        su = TO_ENG["u"]
-        u_next = self.solver.update(e_x, e_p, trial.u_ff * su) / su
-        return np.clip(u_next, self.c.controller.u_min, self.c.controller.u_max)
+        g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
+        u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
+        if il.eta != "auto":
+            u_next = trial.u_ff + il.eta * g
+            return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
+        ls = il.line_search
+        bias = 0.0
+        if ls.noise:
+            zero = np.zeros(self.ref.N)
+            sig_x = noise_sigma(e_x[self.weights.r >= 0.5])
+            sig_p = noise_sigma(e_p[self.weights.s > 0.5])
+
+            def change(g_eng):
+                pe = self.solver.predicted_errors(zero, zero, g_eng)
+                return -pe.e_x, -pe.e_p
+            bias = noise_bias(lambda n_x, n_p: self.solver.step(n_x, n_p, zero), change, self.weights,
+                              sig_x, sig_p, seed=j)
+        cons = il.constraints
+        search = ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
+                                 ls.candidates, ls.model_iterations, u_limits=u_lim,
+                                 p_max=cons.p_max if cons is not None else None)
+        choice = search.choose(trial, g, self._model_step, bias=bias)
+        return choice.u_next, choice.eta
+
+    def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
+        il = self.c.ilc
+        eng, solver = self._solver_along(model_trial, rel_step=il.linearisation.rel_step,
+                                         parameters=self.c.model.parameters)
+        return self._g(solver, eng, None, e_x, e_p, u, p)[0]

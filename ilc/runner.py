@@ -129,6 +129,7 @@ def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: 
         "t_switch": trial.k_switch * T_a if trial.k_switch is not None else nan,
         "k_cost": step.k_cost if step else None,
         "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
+        "eta": step.eta if step else nan,
         "wall_s": dt, "status": trial.status,
     }
 

@@ -43,6 +43,7 @@ KINDS: dict[str, Kind] = {
     "gain_x": Kind("a gain in speed per length", "1/[time]/[length]", "(1/s)/m", "90 1/min/mm"),
     "gain_p": Kind("a gain in speed per pressure", "1/[time]/[pressure]", "(1/s)/Pa", "10 1/min/bar"),
     "fraction": Kind("a dimensionless number", None, "1", "0.2 %"),
+    "speed_rate": Kind("a rate of change of a rotational speed", "1/[time]**2", "1/s^2", "50 1/min/ms"),
 }
 
 #: the kind of each signal role
@@ -188,6 +189,7 @@ Speed = _quantity("speed")
 GainX = _quantity("gain_x", ">0")
 GainP = _quantity("gain_p", ">0")
 Fraction = _quantity("fraction")
+PositiveSpeedRate = _quantity("speed_rate", ">0")
 ParameterValue = _quantity(None)
 
 _NAME = re.compile(r"^[a-z0-9_-]+$")

@@ -194,6 +194,30 @@ class Linearisation(_Resolved):
     """Central differences."""
     rel_step: float
     """Relative step."""
+    switch: Literal["fixed", "aware"]
+    """Switching instant fixed at the trial's, or moving with the feedforward."""
+
+
+class LineSearch(_Resolved):
+    """Step-size control of ``eta: auto``."""
+
+    candidates: tuple[float, ...]
+    """Steps tried on the model."""
+    model_iterations: int
+    """Steps on the model per machine cycle."""
+    noise: bool
+    """Correct the prediction for learned measurement noise."""
+
+
+class Constraints(_Resolved):
+    """Limits the update is optimised within."""
+
+    u_limits: bool
+    """Feedforward within controller.u_min .. u_max."""
+    du_max: float | None
+    """Largest rate of change of the feedforward, 1/s^2."""
+    p_max: float | None
+    """Pressure ceiling, Pa."""
 
 
 class IlcSettings(_Resolved):
@@ -205,8 +229,8 @@ class IlcSettings(_Resolved):
     """Pressure-error weight, for errors in bar."""
     q_u: float
     """Feedforward-change weight, for u in 1/min."""
-    eta: float
-    """Learning gain of eq. (10)."""
+    eta: float | Literal["auto"]
+    """Learning gain of eq. (10), or ``auto`` (chosen per cycle on the model)."""
     transition: float
     """Width of the smoothing of the phase weights, s."""
     cycles: int
@@ -221,6 +245,12 @@ class IlcSettings(_Resolved):
     """Rejection factor on J, or None."""
     divergence: float
     """Divergence factor on J."""
+    divergence_cycles: int
+    """Consecutive non-falling cycles above the factor that stop the run."""
+    line_search: LineSearch
+    """Step-size control of ``eta: auto``."""
+    constraints: Constraints | None
+    """Limits of the constrained update, or None."""
 
 
 class ParameterDisturbance(_Resolved):

@@ -20,7 +20,7 @@ from pydantic import (
     TypeAdapter,
 )
 
-from .quantities import CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength, NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _shorthand
+from .quantities import CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength, NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveSpeedRate, PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, _show
 
 
 class _Raw(BaseModel):
@@ -251,6 +251,37 @@ class RawLinearisation(_Raw):
     """Central instead of forward differences."""
     rel_step: float = Field(1e-6, gt=0)
     """Relative finite-difference step."""
+    switch: Literal["fixed", "aware"] = "fixed"
+    """``fixed``: the trial's mode schedule (the paper); ``aware``: the model includes how the switching instant moves with the feedforward (a jump in the controller's output times the switch time's derivative)."""
+
+
+class RawLineSearch(_Raw):
+    """How ``eta: auto`` chooses the step on the model (:mod:`ilc.stepsize`)."""
+
+    candidates: list[Annotated[float, Field(gt=0, le=1)]] = Field(
+        default_factory=lambda: [1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08], min_length=1)
+    """Steps η tried on the model FMU, each 0 < η <= 1; the one with the lowest predicted J wins (none lower than the last cycle's: the feedforward is kept)."""
+    model_iterations: int = Field(3, ge=1)
+    """Steps taken on the model per machine cycle: after the first, the model is re-linearised along its own trial with the chosen feedforward and searched again."""
+    noise: bool = True
+    """Correct the predicted J for the measurement noise the step would learn (estimated from the errors' first differences); off = trust the measured errors."""
+
+
+class RawConstraints(_Raw):
+    """Limits the learning update is optimised within (a sparse QP, :mod:`ilc.constrained`)."""
+
+    u_limits: bool = True
+    """Keep the feedforward within controller.u_min .. u_max."""
+    du_max: PositiveSpeedRate | None = None
+    """Largest rate of change of the feedforward (e.g. ``50 1/min/ms``); null = none."""
+    p_max: PositivePressure | None = None
+    """Ceiling on the next cycle's hydraulic pressure, predicted as the measured pressure plus the model's predicted change (e.g. ``99 bar``); null = none."""
+
+
+def _eta(value: Any) -> Any:
+    if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
+        return value
+    raise _custom(f"expected a learning gain > 0 or 'auto', found {_show(value)}")
 
 
 class RawIlc(_Raw):
@@ -262,8 +293,8 @@ class RawIlc(_Raw):
     """Weight of the squared pressure error, for errors in bar (bare number, eq. 8)."""
     q_u: float = Field(1e-6, ge=0)
     """Weight of the squared change of the feedforward, in 1/min (bare number, eq. 8)."""
-    eta: float = Field(0.15, gt=0)
-    """Learning gain η of eq. (10) (typically <= 1)."""
+    eta: Annotated[Union[float, Literal["auto"]], BeforeValidator(_eta)] = 0.15
+    """Learning gain η of eq. (10) (typically <= 1), or ``auto``: chosen per cycle by trying candidate steps on the model FMU (``ilc.line_search``)."""
     transition: NonNegativeTime = "20 ms"
     """Width of the smoothing of the phase weights at the switch."""
     cycles: int = Field(100, ge=1)
@@ -278,6 +309,12 @@ class RawIlc(_Raw):
     """A cycle whose J exceeds reject × the median J of the last 5 learned cycles is not learned from; null = learn from every cycle."""
     divergence: float = Field(10.0, gt=1)
     """Stop when J exceeds divergence × the best J so far."""
+    divergence_cycles: int = Field(1, ge=1)
+    """How many consecutive learned cycles must exceed divergence × the best J without falling below the cycle before to stop: 1 = the first such cycle; 2 survives one faulty shot that learning recovers from."""
+    line_search: RawLineSearch = RawLineSearch()
+    """Step-size control of ``eta: auto``."""
+    constraints: RawConstraints | None = None
+    """``{u_limits, du_max, p_max}``: optimise the update within these limits (a sparse QP); null = the paper's update, clipped to the input limits afterwards."""
 
 
 class RawParameterDisturbance(_Raw):
