@@ -45,7 +45,7 @@ from ilc.lifted import TimeVaryingModel
 from ilc.linearise import lifted_reference, linearise
 from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.reference import Reference
-from ilc.stepsize import ModelLineSearch, noise_bias, noise_sigma
+from ilc.stepsize import ModelLineSearch, gain_correction, noise_bias, noise_sigma
 from ilc.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.update import LiftedSolver, RiccatiSolver, Weights
@@ -87,6 +87,7 @@ class LearningStep:
     u_next: np.ndarray      #: (N,) 1/s, the feedforward of the next cycle
     diverged: str = ""      #: why learning diverged, "" if it did not
     eta: float = float("nan")   #: the step taken (eq. 10); NaN if not learned from; 0: eta auto kept u
+    gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
 
 
 class Learner:
@@ -102,6 +103,9 @@ class Learner:
         self.solver: LiftedSolver | RiccatiSolver | None = None
         self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
         self._qp: ConstrainedSolver | None = None
+        # eta auto: the last cycle's outputs and the model's change for the step sent after it
+        self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
         self.weights: Weights | None = None
         self.k_cost: int | None = None
         self.last_linearised: int | None = None
@@ -110,13 +114,25 @@ class Learner:
 
     # -- state ---------------------------------------------------------------
 
-    def resume(self, history, load_cycle) -> None:
-        """Rebuild the state from a run's summary and its stored trials (``load_cycle(j)``)."""
+    def resume(self, history, load_cycle, load_feedforward=None) -> None:
+        """Rebuild the state from a run's summary and its stored trials (``load_cycle(j)``).
+
+        With ``eta: auto`` also the model's predicted change for the step sent
+        after the last cycle (from ``load_feedforward(j + 1)``), which the
+        next cycle's gain correction compares with what the machine does.
+        """
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         if lin:
             self._linearise(load_cycle(lin[-1]), lin[-1])
+        if "gain_x" in history and len(history) and np.isfinite(float(history["gain_x"].iloc[-1])):
+            self.gain = (float(history["gain_x"].iloc[-1]), float(history["gain_p"].iloc[-1]))
+        if self.c.ilc.eta == "auto" and self._learned and self._learned[-1] and load_feedforward is not None:
+            j = int(history["cycle"].iloc[-1]) if hasattr(history["cycle"], "iloc") else int(history["cycle"][-1])
+            last = load_cycle(j)
+            dx, dp = self._search().model_change(last.u_ff, load_feedforward(j + 1))
+            self._pred = (last.x[1:], last.p[1:], dx, dp)
 
     def weights_for(self, k_cost: int) -> Weights:
         il = self.c.ilc
@@ -140,11 +156,14 @@ class Learner:
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
             m = cycle_metrics(trial, self.weights)
+        if not learned:
+            self._pred = None      # the next cycle repeats this feedforward: nothing to compare
         u_next, eta = self._update(j, trial) if learned else (trial.u_ff.copy(), float("nan"))
         self._J.append(m.J)
         self._learned.append(learned)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
-                            u_next=u_next, diverged=self._divergence(j, m.J, learned), eta=eta)
+                            u_next=u_next, diverged=self._divergence(j, m.J, learned), eta=eta,
+                            gain=self.gain if il.eta == "auto" else (float("nan"), float("nan")))
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
         """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
@@ -224,22 +243,34 @@ class Learner:
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
         ls = il.line_search
         bias = 0.0
+        sig_x = noise_sigma(e_x[self.weights.r >= 0.5])
+        sig_p = noise_sigma(e_p[self.weights.s > 0.5])
+        if self._pred is not None:   # what the model predicted for the last step, against what the machine did
+            x0, p0, dx, dp = self._pred
+            sx, sp = TO_ENG["x"], TO_ENG["p"]
+            self.gain = (gain_correction(dx * sx, (trial.x[1:] - x0) * sx, self.weights.w_x, sig_x, self.gain[0]),
+                         gain_correction(dp * sp, (trial.p[1:] - p0) * sp, self.weights.w_p, sig_p, self.gain[1]))
+        gain = self.gain
         if ls.noise:
             zero = np.zeros(self.ref.N)
-            sig_x = noise_sigma(e_x[self.weights.r >= 0.5])
-            sig_p = noise_sigma(e_p[self.weights.s > 0.5])
 
             def change(g_eng):
                 pe = self.solver.predicted_errors(zero, zero, g_eng)
                 return -pe.e_x, -pe.e_p
             bias = noise_bias(lambda n_x, n_p: self.solver.step(n_x, n_p, zero), change, self.weights,
                               sig_x, sig_p, seed=j)
-        cons = il.constraints
-        search = ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
-                                 ls.candidates, ls.model_iterations, u_limits=u_lim,
-                                 p_max=cons.p_max if cons is not None else None)
-        choice = search.choose(trial, g, self._model_step, bias=bias)
+        choice = self._search().choose(trial, g, self._model_step, bias=bias, gain=gain)
+        self._pred = (trial.x[1:], trial.p[1:], choice.dx_model, choice.dp_model)
         return choice.u_next, choice.eta
+
+    def _search(self) -> ModelLineSearch:
+        il, ctl = self.c.ilc, self.c.controller
+        cons = il.constraints
+        u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
+        return ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
+                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                               p_max=cons.p_max if cons is not None else None,
+                               min_decrease=il.line_search.min_decrease)
 
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""

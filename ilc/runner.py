@@ -130,6 +130,7 @@ def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: 
         "k_cost": step.k_cost if step else None,
         "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
         "eta": step.eta if step else nan,
+        "gain_x": step.gain[0] if step else nan, "gain_p": step.gain[1] if step else nan,
         "wall_s": dt, "status": trial.status,
     }
 
@@ -164,7 +165,7 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     try:
         done = store.completed_cycles()
         if done:
-            learner.resume(store.summary(), store.load_cycle)
+            learner.resume(store.summary(), store.load_cycle, store.load_feedforward)
             u_ff = store.load_feedforward(done + 1)
         else:
             u_ff = np.zeros(ref.N)

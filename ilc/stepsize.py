@@ -20,6 +20,15 @@ the measured error minus the model's predicted change (eq. 2's model error
 The predicted cost is the tracking cost of eq. (19) with the cost's phase
 weights, :math:`\hat J = \hat e_x^T Q_x \hat e_x + \hat e_p^T Q_p \hat e_p`.
 
+**The model's gain is corrected too.**  A model whose drive is 25 % weak
+predicts 25 % too little change, and the step it judges best then
+overshoots.  So the change the model predicted for the step just taken is
+compared with the change the machine showed (:func:`gain_correction`), one
+factor :math:`\alpha` per output, and the predictions are
+:math:`e_j - \alpha (y_{model}(u_j + \eta g_j) - y_{model}(u_j))`.  The
+factor is a ridge estimate pulled towards 1 by the noise the measured change
+carries, and bounded to [0.5, 2].
+
 **Several steps on the model per cycle.**  After the first candidate is
 chosen, the model is re-linearised along its own trial with it and a new
 step is searched from there (``model_iterations``): a Gauss-Newton
@@ -51,7 +60,10 @@ from ilc.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.update import Weights
 
-__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias"]
+__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction"]
+
+#: the bounds of the gain correction
+GAIN_BOUNDS = (0.5, 2.0)
 
 
 def noise_sigma(e: np.ndarray) -> float:
@@ -88,6 +100,27 @@ def noise_bias(step: Callable[[np.ndarray, np.ndarray], np.ndarray],
     return float(np.mean(out))
 
 
+def gain_correction(predicted: np.ndarray, actual: np.ndarray, w: np.ndarray, sigma: float,
+                    prior: float = 1.0) -> float:
+    r"""The factor :math:`\alpha` with ``actual ~ alpha * predicted``: weighted least squares, pulled to ``prior``.
+
+    .. math::
+
+        \alpha = \frac{\langle a, p \rangle_w + \lambda \alpha_0}{\langle p, p \rangle_w + \lambda},
+        \quad \lambda = 2 \sigma^2 \textstyle\sum w,
+
+    ``lambda`` being what the two noise draws in a measured change weigh, so
+    a change smaller than the noise (or none: the step was 0) leaves the
+    previous estimate :math:`\alpha_0` as it is; bounded to :data:`GAIN_BOUNDS`.
+    """
+    lam = max(2.0 * sigma ** 2 * float(np.sum(w)), 1e-12 * float(w @ (predicted * predicted)), 1e-300)
+    num = float(w @ (actual * predicted)) + lam * prior
+    den = float(w @ (predicted * predicted)) + lam
+    if not den > 0:
+        return 1.0
+    return float(np.clip(num / den, *GAIN_BOUNDS))
+
+
 @dataclass(frozen=True)
 class StepChoice:
     """What the line search sent to the machine, and why."""
@@ -99,6 +132,8 @@ class StepChoice:
     J_pred: float          #: the predicted J of u_next (noise-corrected)
     p_peak: float          #: Pa, the predicted peak pressure of u_next
     model_trials: int      #: trials run on the model
+    dx_model: np.ndarray   #: (N,) m, the model's change of x(1..N) from the last feedforward to u_next
+    dp_model: np.ndarray   #: (N,) Pa, the same for p
 
 
 class ModelLineSearch:
@@ -125,15 +160,22 @@ class ModelLineSearch:
     p_max : float or None
         Pa; a candidate whose predicted peak pressure exceeds
         ``max(p_max, last trial's peak)`` is refused (never raise the peak above the ceiling).
+    min_decrease : float
+        A step is taken only if it is predicted to lower J by at least this
+        fraction: smaller gains are within what the prediction cannot see
+        (the switch moving by a whole sample, the model's error), and
+        risking a worse cycle for them does not pay.
     """
 
     def __init__(self, model, controller, ref, parameters, weights: Weights, candidates, model_iterations: int,
-                 u_limits: tuple[float, float] | None = None, p_max: float | None = None):
+                 u_limits: tuple[float, float] | None = None, p_max: float | None = None,
+                 min_decrease: float = 0.01):
         self.model, self.controller, self.ref, self.parameters = model, controller, ref, parameters
         self.weights = weights
         self.candidates = tuple(float(c) for c in candidates)
         self.model_iterations = int(model_iterations)
         self.u_limits, self.p_max = u_limits, p_max
+        self.min_decrease = float(min_decrease)
 
     def _model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref
@@ -144,13 +186,15 @@ class ModelLineSearch:
 
     def choose(self, trial: TrialResult, g: np.ndarray,
                step_along: Callable[[TrialResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
-               bias: float = 0.0) -> StepChoice:
+               bias: float = 0.0, gain: tuple[float, float] = (1.0, 1.0)) -> StepChoice:
         """The next feedforward after ``trial`` along the learning step ``g`` (1/s).
 
         ``step_along(model_trial, e_x, e_p, u, p)`` gives the next model
         iteration's step (1/s) from the model's trial with feedforward ``u``,
         the predicted errors (mm, bar) and the predicted pressure (Pa, 1..N).
-        ``bias`` is the noise correction per unit of step (:func:`noise_bias`).
+        ``bias`` is the noise correction per unit of step (:func:`noise_bias`),
+        ``gain`` the factors on the model's change of ``x`` and ``p``
+        (:func:`gain_correction`).
         """
         base = self._model_trial(trial.u_ff)
         if not base.ok:
@@ -176,13 +220,13 @@ class ModelLineSearch:
                 trials += 1
                 if not mt.ok:
                     continue
-                px = e_x - (mt.x[1:] - base.x[1:]) * sx
-                pp = e_p - (mt.p[1:] - base.p[1:]) * sp
-                p_pred = p_meas + (mt.p[1:] - base.p[1:])
+                px = e_x - gain[0] * (mt.x[1:] - base.x[1:]) * sx
+                pp = e_p - gain[1] * (mt.p[1:] - base.p[1:]) * sp
+                p_pred = p_meas + gain[1] * (mt.p[1:] - base.p[1:])
                 if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
                     continue
                 J = self._J(px, pp) + 2.0 * (total + eta) * bias
-                if J < J_cur and (best is None or J < best[0]):
+                if J < J_cur * (1.0 - self.min_decrease) and (best is None or J < best[0]):
                     best = (J, eta, cand, mt, px, pp, p_pred)
             if best is None:
                 break
@@ -190,4 +234,12 @@ class ModelLineSearch:
             etas.append(eta)
             total += eta
         return StepChoice(u_next=u, eta=etas[0] if etas else 0.0, etas=tuple(etas), J_last=J_last, J_pred=J_cur,
-                          p_peak=float(np.max(p_cur)), model_trials=trials)
+                          p_peak=float(np.max(p_cur)), model_trials=trials,
+                          dx_model=mt_cur.x[1:] - base.x[1:], dp_model=mt_cur.p[1:] - base.p[1:])
+
+    def model_change(self, u_from: np.ndarray, u_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model's change of ``(x, p)`` over samples 1..N from feedforward ``u_from`` to ``u_to`` (SI)."""
+        a, b = self._model_trial(u_from), self._model_trial(u_to)
+        if not (a.ok and b.ok):
+            raise LearningError(f"eta auto: the learning model failed ({a.message or b.message})")
+        return b.x[1:] - a.x[1:], b.p[1:] - a.p[1:]

@@ -80,7 +80,9 @@ def test_paper_resolves_to_si():
     assert (ilc.q_x, ilc.q_p, ilc.q_u, ilc.eta) == (1.0, 0.1, 1e-6, 0.15)  # bare, the paper's scaling
     assert ilc.transition == pytest.approx(0.02, rel=REL)
     assert (ilc.cycles, ilc.relinearise, ilc.solver, ilc.reject, ilc.divergence) == (100, 5, "riccati", None, 10.0)
-    assert ilc.linearisation.model_dump() == {"method": "fast", "central": False, "rel_step": 1e-6}
+    assert ilc.linearisation.model_dump() == {"method": "fast", "central": False, "rel_step": 1e-6, "switch": "fixed"}
+    # the paper's step and guard: fixed eta, no constraints, the first cycle over the factor stops
+    assert (ilc.constraints, ilc.divergence_cycles) == (None, 1)
     assert tr.x.kind == "piecewise" and tr.x.start == 0.0
     assert [(s.kind, s.rate, s.until) for s in tr.x.segments] == [("ramp", pytest.approx(0.055), 4.0)]
     assert tr.x.smooth == pytest.approx(0.05)
@@ -331,7 +333,7 @@ def test_line_comes_from_the_file_that_defined_the_key(tmp_path):
     """)
     problems = problems_of(child)
     assert len(problems) == 2, problems
-    assert "parent.yaml:4: ilc.eta: expected a value greater than 0, found -1" in problems[1]
+    assert "parent.yaml:4: ilc.eta: expected a learning gain > 0 or 'auto', found -1" in problems[1]
     assert "child.yaml:4: ilc.q_x: expected a valid number, found oops" in problems[0]
 
 
@@ -682,3 +684,20 @@ def test_describe_schema_documents_every_key():
     paper = yaml.safe_load(PAPER.read_text())
     missing = [k for k in keys(paper) if k not in table and not k.startswith("trajectories.")]
     assert missing == []
+
+
+def test_learning_keys_resolve_to_si():
+    c = load_campaign(PAPER, overrides={"ilc": {"eta": "auto", "linearisation": {"switch": "aware"},
+                                                "constraints": {"p_max": "99 bar", "du_max": "50 1/min/ms"}}})
+    assert c.ilc.eta == "auto" and c.ilc.linearisation.switch == "aware"
+    assert c.ilc.constraints.p_max == pytest.approx(99e5, rel=REL)
+    assert c.ilc.constraints.du_max == pytest.approx(50 / 60 / 1e-3, rel=REL)   # (1/s) per s
+    assert c.ilc.constraints.u_limits is True
+    assert c.ilc.line_search.candidates == (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08)
+    with pytest.raises(CampaignError) as err:
+        load_campaign(PAPER, overrides={"ilc": {"eta": "fast", "constraints": {"p_max": "99 mm"},
+                                                "line_search": {"candidates": [1.5]}}})
+    text = str(err.value)
+    assert "ilc.eta: expected a learning gain > 0 or 'auto', found fast" in text
+    assert "ilc.constraints.p_max: expected a pressure, found 99 mm" in text
+    assert "ilc.line_search.candidates" in text

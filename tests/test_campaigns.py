@@ -93,6 +93,19 @@ def test_frozen_sprue_recovers_within_15_cycles(tmp_path, injection_fmu):
     assert (J[46:] <= 10 * J[44]).all()   # no divergence afterwards
 
 
+def test_frozen_sprue_learned_from_recovers_cycle_by_cycle(tmp_path, injection_fmu):
+    """The paper's Figure 7: the blocked cycle is learned from, the guard survives it, J falls back."""
+    res = run(CAMPAIGNS / "frozen_sprue_learn.yaml", out=tmp_path / "run", cycles=82)
+    assert not res.stopped, res.stopped
+    df = res.summary.set_index("cycle")
+    J = df.J_ex + df.J_ep
+    assert J[45] > 100 * J[44] and df.loc[45, "learned"]
+    # measured: J rises once more after the blocked cycle (47 -> 48), then falls every cycle
+    assert all(J[j + 1] < J[j] for j in range(48, 82)), J[46:].tolist()
+    # back to the pre-disturbance level (measured: from cycle 79)
+    assert J[82] <= J[44], J[70:].tolist()
+
+
 def test_machine_converges_above_the_simulations_floor(paper_run, tmp_path, injection_fmu):
     res = run(CAMPAIGNS / "machine.yaml", out=tmp_path / "run", cycles=60)
     assert not res.stopped

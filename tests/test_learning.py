@@ -27,3 +27,166 @@ def test_cost_switch_follows_the_switch_over_position_or_a_time():
     assert cost_switch(timed, ref, trial) == 1450
     with pytest.raises(CampaignError, match=r"switch\.cost: .*never"):
         cost_switch(c, ref, SimpleNamespace(k_switch=None, x=ref.w_x))
+
+
+# --------------------------------------------------------------------------- the policy on a small linear FMU
+#
+# An FMI 2.0 LTI FMU (tests/fmus/build.py) as a stand-in injection unit: the ram
+# x1 [m] driven through a first-order drive by the speed command u [1/s],
+# dx1 = x2, dx2 = -20 x2 + b u, and a "cavity" p = 1e9 Pa/m * x1 (77 bar at
+# 7.7 mm).  Linear, so the linearisation is exact except at the switch, and a
+# cycle of 80 samples takes about a millisecond.
+
+from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: E402,F401  (the fixture)
+
+LTI = {"a_11": 0, "a_12": 1, "a_21": 0, "a_22": -20, "b_1": 0, "b_2": 0.4,
+       "c_11": 1, "c_12": 0, "c_21": 1e9, "c_22": 0}
+
+
+def _lti_campaign(tmp_path, fmu, ilc=None, model=None):
+    from ilc.campaign import load_campaign as load
+
+    text = {
+        "name": "lti",
+        "plant": {"fmu": str(fmu), "roles": {"u": "u", "x": "y1", "p": "y2"}, "record": [],
+                  "parameters": LTI},
+        "model": model,
+        "mould": {"name": "lti", "parameters": {}},
+        "trajectories": {"T_a": "5 ms", "duration": "0.4 s",
+                         "x": {"start": "0 mm", "segments": [{"ramp": "30 mm/s", "until": "0.4 s"}],
+                               "smooth": "20 ms"},
+                         "p": {"start": "77 bar", "steps": [{"t": "0.3 s", "value": "90 bar"}], "rise": "20 ms"}},
+        "switch": {"sp": "77 bar", "cost": "auto"},
+        "controller": {"K_px": "90 1/min/mm", "K_pp": "10 1/min/bar", "u_min": "-2496 1/min",
+                       "u_max": "2496 1/min"},
+        "ilc": {"q_x": 1, "q_p": 0.1, "q_u": 1e-6, "relinearise": 1, "cycles": 6, **(ilc or {})},
+    }
+    if model is None:
+        del text["model"]
+    path = tmp_path / "lti.yaml"
+    import yaml as _yaml
+
+    path.write_text(_yaml.safe_dump(text))
+    return load(path)
+
+
+def _learn(c, cycles):
+    """Trial -> Learner.observe for ``cycles`` cycles; the steps and the trials."""
+    from ilc.controller import SwitchedController
+    from ilc.learning import Learner
+    from ilc.runner import open_plant
+    from ilc.trial import run_trial
+
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                             c.controller.u_max)
+    steps, trials = [], []
+    with open_plant(c.plant, ref.T_a) as plant, open_plant(c.model, ref.T_a) as model:
+        learner = Learner(c, ref, model, ctl)
+        u = np.zeros(ref.N)
+        for j in range(1, cycles + 1):
+            trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, u, parameters=c.plant.parameters)
+            assert trial.ok and trial.k_switch is not None, trial.message
+            step = learner.observe(j, trial)
+            steps.append(step), trials.append(trial)
+            u = step.u_next
+    return steps, trials, learner
+
+
+def test_eta_auto_lowers_J_every_cycle_on_an_exact_model(tmp_path, linear_fmi2_fmu):
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto"})
+    steps, _, _ = _learn(c, 5)
+    J = [s.metrics.J for s in steps]
+    print("J per cycle:", " ".join(f"{v:.4g}" for v in J), "eta:", [s.eta for s in steps])
+    # the model is the plant: what the line search predicts is what the next cycle does,
+    # so J never rises (1e-9: rounding), and it falls by orders of magnitude
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(J, J[1:])), J
+    assert J[-1] < 1e-2 * J[0]
+    assert steps[0].eta in c.ilc.line_search.candidates
+    assert all(s.eta == 0 or s.eta in c.ilc.line_search.candidates for s in steps)
+
+
+def test_eta_auto_corrects_a_mismatched_model_by_the_measured_error(tmp_path, linear_fmi2_fmu):
+    """The model's drive is 25 % weaker than the plant's (b = 0.3 against 0.4)."""
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto"},
+                      model={"parameters": {**LTI, "b_2": 0.3}})
+    steps, _, learner = _learn(c, 6)
+    J = [s.metrics.J for s in steps]
+    print("J per cycle:", " ".join(f"{v:.4g}" for v in J), "eta:", [s.eta for s in steps],
+          "gain:", learner.gain)
+    # the measured error carries what the model gets wrong: J falls 90-fold (the exact model's
+    # run 190-fold) and then holds: no step predicted to gain 1 % is risked
+    assert J[-1] < 2e-2 * J[0], J
+    assert min(J[1:]) == J[-1] or J[-1] <= 1.01 * min(J[1:])
+    # the plant responds more strongly than the model: the gain correction sees it, but the
+    # feedback in the loop makes the closed loop's ratio smaller than the drives' 0.4/0.3
+    assert 1.05 < learner.gain[0] < 0.4 / 0.3, learner.gain
+
+
+def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
+    """eta = 0.5: u_{j+1} = u_j + eta g_j (eq. 10), g from the Riccati solver, clipped to the input limits."""
+    from ilc.metrics import errors_eng
+
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": 0.5})
+    steps, trials, learner = _learn(c, 2)
+    e_x, e_p = errors_eng(trials[1])
+    g = learner.solver.step(e_x, e_p, trials[1].u_ff * 60) / 60
+    expected = np.clip(trials[1].u_ff + 0.5 * g, c.controller.u_min, c.controller.u_max)
+    np.testing.assert_allclose(steps[1].u_next, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    assert [s.eta for s in steps] == [0.5, 0.5]
+
+
+def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
+    """A pressure ceiling 0.2 bar above the packing level, a rate limit and the input limits, with eta: auto."""
+    from ilc.controller import SwitchedController
+    from ilc.runner import open_plant
+    from ilc.trial import run_trial
+
+    fmu = linear_fmi2_fmu(n=2, q=2)
+    ref = references(_lti_campaign(tmp_path, fmu))
+
+    def peaks_and_steps(ilc):
+        c = _lti_campaign(tmp_path, fmu, ilc)
+        steps, trials, _ = _learn(c, 4)
+        ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                                 c.controller.u_max)
+        with open_plant(c.plant, ref.T_a) as plant:
+            last = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, steps[-1].u_next, parameters=c.plant.parameters)
+        return [float(np.max(t.p)) / 1e5 for t in trials[1:] + [last]], steps
+
+    free, _ = peaks_and_steps({"eta": "auto"})
+    cons = {"p_max": "90.2 bar", "du_max": "2 1/min/ms", "u_limits": True}
+    peaks, steps = peaks_and_steps({"eta": "auto", "constraints": cons})
+    rates = [float(np.abs(np.diff(s.u_next)).max()) * 60 / 5 for s in steps]   # 1/min per ms
+    print("peaks [bar]: free", free, "constrained", peaks, "largest rate [1/min/ms]:", rates)
+    assert max(free) > 90.4                       # the ceiling matters here
+    # linear plant, exact model: the prediction (measured p + the model's change) is the next p,
+    # up to the switch moving by whole samples; 0.1 bar covers that here
+    assert max(peaks) <= 90.2 + 0.1
+    assert max(rates) <= 2.0 * (1 + 1e-6)
+    assert all(np.all(np.abs(s.u_next) <= 2496 / 60 * (1 + 1e-9)) for s in steps)
+    J = [s.metrics.J for s in steps]
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(J, J[1:])) and J[-1] < 0.2 * J[0], J
+
+
+def test_divergence_needs_the_configured_cycles_and_a_rise(tmp_path, linear_fmi2_fmu):
+    """One faulty shot (J x 1e5, then falling) trips the paper's guard but not divergence_cycles: 3."""
+    from ilc.learning import Learner
+
+    c1 = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2))
+    c3 = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"divergence_cycles": 3})
+    ref = references(c1)
+    shot = [10.0, 5.0, 2.0, 2e5, 7e4, 5e4, 5.4e4, 4e4]     # the frozen sprue at the 4th cycle
+    rising = [10.0, 5.0, 2.0, 30.0, 60.0, 200.0]            # diverging: above 10 x best and rising
+
+    def verdicts(c, Js):
+        learner = Learner(c, ref, None, None)
+        out = []
+        for j, J in enumerate(Js, start=1):
+            learner._J.append(J), learner._learned.append(True)
+            out.append(bool(learner._divergence(j, J, True)))
+        return out
+    assert verdicts(c1, shot).index(True) == 3               # the paper's guard stops at the shot
+    assert not any(verdicts(c3, shot))                        # survives it: J falls over every 3 cycles
+    assert verdicts(c3, rising).index(True) == 5              # but stops 2 cycles later than c1 would
+    assert verdicts(c1, rising).index(True) == 3

@@ -207,6 +207,8 @@ class LineSearch(_Resolved):
     """Steps on the model per machine cycle."""
     noise: bool
     """Correct the prediction for learned measurement noise."""
+    min_decrease: float
+    """Smallest predicted relative decrease of J worth a step."""
 
 
 class Constraints(_Resolved):

@@ -265,6 +265,8 @@ class RawLineSearch(_Raw):
     """Steps taken on the model per machine cycle: after the first, the model is re-linearised along its own trial with the chosen feedforward and searched again."""
     noise: bool = True
     """Correct the predicted J for the measurement noise the step would learn (estimated from the errors' first differences); off = trust the measured errors."""
+    min_decrease: float = Field(0.01, ge=0, lt=1)
+    """A step is taken only if predicted to lower J by at least this fraction (smaller gains are within what the prediction cannot see: the switch moving by a whole sample, the model's error)."""
 
 
 class RawConstraints(_Raw):
@@ -310,7 +312,7 @@ class RawIlc(_Raw):
     divergence: float = Field(10.0, gt=1)
     """Stop when J exceeds divergence × the best J so far."""
     divergence_cycles: int = Field(1, ge=1)
-    """How many consecutive learned cycles must exceed divergence × the best J without falling below the cycle before to stop: 1 = the first such cycle; 2 survives one faulty shot that learning recovers from."""
+    """Stop only when the last this-many learned cycles all exceed divergence × the best J and J has not fallen over them (the last >= the first): 1 = the first such cycle (the paper's guard); 3 survives a faulty shot that learning recovers from, and still stops a run whose J keeps rising."""
     line_search: RawLineSearch = RawLineSearch()
     """Step-size control of ``eta: auto``."""
     constraints: RawConstraints | None = None
