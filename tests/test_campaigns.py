@@ -149,6 +149,20 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_
     np.testing.assert_array_equal(a.load_feedforward(14), b.load_feedforward(14))
 
 
+def test_eta_auto_resumed_equals_uninterrupted(tmp_path, injection_fmu):
+    """eta auto carries state between cycles (the gain correction, the last prediction): resumed from disk."""
+    from ilc.runner import resume
+
+    ov = {"ilc": {"eta": "auto", "relinearise": 1}}
+    full = run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "full", cycles=4)
+    run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "part", cycles=2)
+    resume(tmp_path / "part", cycles=4)
+    pd.testing.assert_frame_equal(_rows(tmp_path / "part"), _rows(full.run_dir))
+    assert full.summary["eta"].notna().all()
+    np.testing.assert_array_equal(RunStore.open(tmp_path / "part").load_feedforward(5),
+                                  RunStore.open(full.run_dir).load_feedforward(5))
+
+
 def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
     # the learning model believes the pump 5x smaller than it is, and eta = 1:
     # every update overshoots fivefold, so the cost grows geometrically
