@@ -123,7 +123,7 @@ def bench_campaigns() -> dict:
         res, t = timed(lambda: run(CAMPAIGNS / file, overrides=ov, cycles=cycles))
         df = res.summary
         J = (df.J_ex + df.J_ep).to_numpy(dtype=float)
-        tail = 20 if cycles >= 50 else 10
+        tail = 20 if cycles >= 50 else min(10, len(J) // 2)
         floor = float(np.median(J[-tail:]))
         mono, reach = _monotone_until_floor(J, floor)
         peaks = []

@@ -239,15 +239,18 @@ class ConstrainedSolver:
         if str(sol.status).split(".")[-1] == "PrimalInfeasible" and limits.p_max is not None:
             sol, P, q_s, A, b, names, soft = self._solve(q, limits, u, d, p, J0, soft=True)
         status = str(sol.status).split(".")[-1]
-        if status not in ("Solved", "AlmostSolved"):
+        n_ineq = sum(c for _, c in names)
+        x = np.asarray(sol.x)
+        polished = False
+        if n_ineq and status in ("Solved", "AlmostSolved", "MaxIterations", "InsufficientProgress"):
+            xp = self._polish(x, np.asarray(sol.z)[N * n:], P, q_s, A, b, N * n)
+            polished, x = xp is not x, xp
+        if not (status in ("Solved", "AlmostSolved") or polished):
+            # an unfinished interior point whose active set still gives the KKT point is kept (polished)
             which = ", ".join(sorted({nm for nm, _ in names})) or "none"
             raise ValueError(f"ConstrainedSolver: the QP was not solved (Clarabel status {status}, "
                              f"{sol.iterations} iterations; constraints: {which}); loosen ilc.constraints "
                              "or check that the last feedforward satisfies them")
-        n_ineq = sum(c for _, c in names)
-        x = np.asarray(sol.x)
-        if n_ineq:
-            x = self._polish(x, np.asarray(sol.z)[N * n:], P, q_s, A, b, N * n)
         g = x[:N]
         zeta = x[N:N + N * n].reshape(N, n)
         dz_p = np.einsum("mi,mi->m", self._Cp, zeta)

@@ -102,6 +102,7 @@ class Learner:
         self.c, self.ref, self.model, self.controller = campaign, ref, model, controller
         self.solver: LiftedSolver | RiccatiSolver | None = None
         self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
+        self._own = None    # eta auto, model != plant: (eng, solver) along the model's own trial
         self._qp: ConstrainedSolver | None = None
         # eta auto: the last cycle's outputs and the model's change for the step sent after it
         self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -198,7 +199,27 @@ class Learner:
             self.eng = None
         else:
             self.eng, self.solver = self._solver_along(trial, **how)
+            own = self._own_trial(trial)
+            self._own = self._solver_along(own, **how) if own is not None else None
         self.last_linearised = j
+
+    def _own_trial(self, trial: TrialResult) -> TrialResult | None:
+        """With ``eta: auto``, the model's own closed-loop trial with the trial's feedforward (else None).
+
+        The line search predicts changes around the model's closed loop with
+        ``u_ff`` (its own switch).  A step computed along the machine's
+        trajectory (the machine's switch, the model's states) fits another
+        trajectory when the two switch far apart; one computed along the
+        model's own fits the prediction but not the machine.  Either can be
+        the one that helps, so eta auto searches along both.
+        """
+        if self.c.ilc.eta != "auto" or self.c.model == self.c.plant:
+            return None
+        from ilc.trial import run_trial
+
+        own = run_trial(self.model, self.controller, self.ref.t, self.ref.w_x, self.ref.w_p, trial.u_ff,
+                        parameters=self.c.model.parameters)
+        return own if own.ok and own.k_switch is not None else None
 
     def _solver_along(self, trial: TrialResult, **how):
         """The linearisation along ``trial`` in the cost's units, and its unconstrained solver."""
@@ -212,8 +233,8 @@ class Learner:
 
     # -- the step ------------------------------------------------------------
 
-    def limits(self) -> Limits | None:
-        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None."""
+    def limits(self, margin: float = 0.0) -> Limits | None:
+        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None; ``p_max - margin`` (Pa)."""
         cons, ctl = self.c.ilc.constraints, self.c.controller
         if cons is None:
             return None
@@ -221,12 +242,12 @@ class Learner:
         return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
                       u_max=ctl.u_max * su if cons.u_limits else None,
                       du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
-                      p_max=cons.p_max * sp if cons.p_max is not None else None)
+                      p_max=(cons.p_max - margin) * sp if cons.p_max is not None else None)
 
-    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
+    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray, margin: float = 0.0):
         """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
         su, sp = TO_ENG["u"], TO_ENG["p"]
-        lim = self.limits()
+        lim = self.limits(margin)
         if lim is None:
             return solver.step(e_x, e_p, u * su) / su, qp
         qp = qp or ConstrainedSolver(eng, self.weights)
@@ -236,11 +257,22 @@ class Learner:
         """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13) and the step eta taken."""
         il, ctl = self.c.ilc, self.c.controller
         e_x, e_p = errors_eng(trial)
-        g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
         u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
         if il.eta != "auto":
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
             u_next = trial.u_ff + il.eta * g
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
+        # eta auto: the directions to search along (see _own_trial).  With a ceiling and a model that
+        # is not the machine, the QP along the machine's trajectory (where the model's pressure is least
+        # right) was predicted best and was far worse on machine.yaml (J 1.99e4 against 1.91e4, then
+        # stuck at 1.4e3); along the model's own trajectory it converged: only that one, then
+        directions = []
+        if self._own is None or self.limits() is None:
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
+            directions.append(g)
+        if self._own is not None:
+            eng_own, solver_own = self._own
+            directions.append(self._g(solver_own, eng_own, None, e_x, e_p, trial.u_ff, trial.p[1:])[0])
         ls = il.line_search
         bias = 0.0
         sig_x = noise_sigma(e_x[self.weights.r >= 0.5])
@@ -259,7 +291,8 @@ class Learner:
                 return -pe.e_x, -pe.e_p
             bias = noise_bias(lambda n_x, n_p: self.solver.step(n_x, n_p, zero), change, self.weights,
                               sig_x, sig_p, seed=j)
-        choice = self._search().choose(trial, g, self._model_step, bias=bias, gain=gain)
+        search = self._search()
+        choice = search.choose(trial, directions, self._model_step, bias=bias, gain=gain)
         self._pred = (trial.x[1:], trial.p[1:], choice.dx_model, choice.dp_model)
         return choice.u_next, choice.eta
 

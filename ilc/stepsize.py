@@ -134,6 +134,7 @@ class StepChoice:
     model_trials: int      #: trials run on the model
     dx_model: np.ndarray   #: (N,) m, the model's change of x(1..N) from the last feedforward to u_next
     dp_model: np.ndarray   #: (N,) Pa, the same for p
+    ceiling_excess: float | None = None   #: Pa, the least excess of a first-iteration candidate refused by the ceiling
 
 
 class ModelLineSearch:
@@ -184,10 +185,10 @@ class ModelLineSearch:
     def _J(self, e_x: np.ndarray, e_p: np.ndarray) -> float:
         return float(self.weights.w_x @ e_x ** 2 + self.weights.w_p @ e_p ** 2)
 
-    def choose(self, trial: TrialResult, g: np.ndarray,
+    def choose(self, trial: TrialResult, g: np.ndarray | list[np.ndarray],
                step_along: Callable[[TrialResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
                bias: float = 0.0, gain: tuple[float, float] = (1.0, 1.0)) -> StepChoice:
-        """The next feedforward after ``trial`` along the learning step ``g`` (1/s).
+        """The next feedforward after ``trial`` along the learning step ``g`` (1/s), or the best of several.
 
         ``step_along(model_trial, e_x, e_p, u, p)`` gives the next model
         iteration's step (1/s) from the model's trial with feedforward ``u``,
@@ -208,12 +209,14 @@ class ModelLineSearch:
         u, J_cur, p_cur, mt_cur = trial.u_ff.copy(), self._J(e_x, e_p), p_meas, base
         ecx, ecp = e_x, e_p
         J_last, etas, total, trials = J_cur, [], 0.0, 1
+        excess = None
+        directions = list(g) if isinstance(g, (list, tuple)) else [g]
         for it in range(self.model_iterations):
             if it > 0:
-                g = step_along(mt_cur, ecx, ecp, u, p_cur)
+                directions = [step_along(mt_cur, ecx, ecp, u, p_cur)]
             best = None
-            for eta in self.candidates:
-                cand = u + eta * g
+            for eta, d in ((eta, d) for d in directions for eta in self.candidates):
+                cand = u + eta * d
                 if self.u_limits is not None:
                     cand = np.clip(cand, *self.u_limits)
                 mt = self._model_trial(cand)
@@ -224,6 +227,9 @@ class ModelLineSearch:
                 pp = e_p - gain[1] * (mt.p[1:] - base.p[1:]) * sp
                 p_pred = p_meas + gain[1] * (mt.p[1:] - base.p[1:])
                 if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
+                    if it == 0:
+                        over = float(np.max(p_pred)) - peak_allowed
+                        excess = over if excess is None else min(excess, over)
                     continue
                 J = self._J(px, pp) + 2.0 * (total + eta) * bias
                 if J < J_cur * (1.0 - self.min_decrease) and (best is None or J < best[0]):
@@ -235,7 +241,8 @@ class ModelLineSearch:
             total += eta
         return StepChoice(u_next=u, eta=etas[0] if etas else 0.0, etas=tuple(etas), J_last=J_last, J_pred=J_cur,
                           p_peak=float(np.max(p_cur)), model_trials=trials,
-                          dx_model=mt_cur.x[1:] - base.x[1:], dp_model=mt_cur.p[1:] - base.p[1:])
+                          dx_model=mt_cur.x[1:] - base.x[1:], dp_model=mt_cur.p[1:] - base.p[1:],
+                          ceiling_excess=excess)
 
     def model_change(self, u_from: np.ndarray, u_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The model's change of ``(x, p)`` over samples 1..N from feedforward ``u_from`` to ``u_to`` (SI)."""
