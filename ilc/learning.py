@@ -233,8 +233,8 @@ class Learner:
 
     # -- the step ------------------------------------------------------------
 
-    def limits(self, margin: float = 0.0) -> Limits | None:
-        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None; ``p_max - margin`` (Pa)."""
+    def limits(self) -> Limits | None:
+        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None."""
         cons, ctl = self.c.ilc.constraints, self.c.controller
         if cons is None:
             return None
@@ -242,12 +242,12 @@ class Learner:
         return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
                       u_max=ctl.u_max * su if cons.u_limits else None,
                       du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
-                      p_max=(cons.p_max - margin) * sp if cons.p_max is not None else None)
+                      p_max=cons.p_max * sp if cons.p_max is not None else None)
 
-    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray, margin: float = 0.0):
+    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
         """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
         su, sp = TO_ENG["u"], TO_ENG["p"]
-        lim = self.limits(margin)
+        lim = self.limits()
         if lim is None:
             return solver.step(e_x, e_p, u * su) / su, qp
         qp = qp or ConstrainedSolver(eng, self.weights)

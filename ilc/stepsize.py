@@ -33,7 +33,13 @@ carries, and bounded to [0.5, 2].
 chosen, the model is re-linearised along its own trial with it and a new
 step is searched from there (``model_iterations``): a Gauss-Newton
 iteration on the model's nonlinear cost, still corrected by the measured
-error.
+error.  The first iteration may search along several directions (the
+learner passes the step along the machine's trajectory and along the
+model's own, see :mod:`ilc.learning`); the best candidate of all wins.
+
+**The pressure ceiling.**  A candidate whose predicted peak pressure is
+above ``max(p_max, the last trial's peak)`` is refused, whatever the QP
+(linear) predicted for it.
 
 **Noise.**  The measured error contains the sensor noise :math:`n`; a step
 learns it (:math:`g = L e`), and the prediction above rewards that, although
@@ -134,7 +140,6 @@ class StepChoice:
     model_trials: int      #: trials run on the model
     dx_model: np.ndarray   #: (N,) m, the model's change of x(1..N) from the last feedforward to u_next
     dp_model: np.ndarray   #: (N,) Pa, the same for p
-    ceiling_excess: float | None = None   #: Pa, the least excess of a first-iteration candidate refused by the ceiling
 
 
 class ModelLineSearch:
@@ -209,7 +214,6 @@ class ModelLineSearch:
         u, J_cur, p_cur, mt_cur = trial.u_ff.copy(), self._J(e_x, e_p), p_meas, base
         ecx, ecp = e_x, e_p
         J_last, etas, total, trials = J_cur, [], 0.0, 1
-        excess = None
         directions = list(g) if isinstance(g, (list, tuple)) else [g]
         for it in range(self.model_iterations):
             if it > 0:
@@ -227,9 +231,6 @@ class ModelLineSearch:
                 pp = e_p - gain[1] * (mt.p[1:] - base.p[1:]) * sp
                 p_pred = p_meas + gain[1] * (mt.p[1:] - base.p[1:])
                 if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
-                    if it == 0:
-                        over = float(np.max(p_pred)) - peak_allowed
-                        excess = over if excess is None else min(excess, over)
                     continue
                 J = self._J(px, pp) + 2.0 * (total + eta) * bias
                 if J < J_cur * (1.0 - self.min_decrease) and (best is None or J < best[0]):
@@ -241,8 +242,7 @@ class ModelLineSearch:
             total += eta
         return StepChoice(u_next=u, eta=etas[0] if etas else 0.0, etas=tuple(etas), J_last=J_last, J_pred=J_cur,
                           p_peak=float(np.max(p_cur)), model_trials=trials,
-                          dx_model=mt_cur.x[1:] - base.x[1:], dp_model=mt_cur.p[1:] - base.p[1:],
-                          ceiling_excess=excess)
+                          dx_model=mt_cur.x[1:] - base.x[1:], dp_model=mt_cur.p[1:] - base.p[1:])
 
     def model_change(self, u_from: np.ndarray, u_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The model's change of ``(x, p)`` over samples 1..N from feedforward ``u_from`` to ``u_to`` (SI)."""
