@@ -180,6 +180,10 @@ def main(argv: list[str] | None = None) -> int:
         data["qp"] = bench_qp()
     if "campaigns" in args.parts:
         data["campaigns"] = bench_campaigns()
+    for row in data.get("qp", []):   # the headline figures bench/run.py merges
+        data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]
+    if "campaigns" in data:
+        data["paper_eta_auto_cycles_to_tolerance"] = data["campaigns"]["paper, eta auto"]["first_within_tolerance"]
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(data, indent=2) + "\n")
     print(f"wrote {OUT.relative_to(ROOT)}")

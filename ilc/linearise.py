@@ -46,6 +46,17 @@ Three sources of the same Jacobians, which must agree (tests check):
   column of the lifted matrix per simulation, ``N^2/2`` samples in all.
   Slow; for tests on small ``N``.  It gives the lifted matrices directly
   (:class:`LiftedMatrices`), not a state-space model.
+
+With events (state, time or step events of the FMU), ``fast`` perturbs the
+event-aware sample map: every perturbed one-sample integration starts from the
+nominal trajectory's full state at its sample (the FMU's discrete state,
+restored with setFMUState) and goes through the same event location and event
+iteration as the trial, so an event inside a sample moves with the
+perturbation and its state jump enters the Jacobian (see
+:meth:`ilc.plant.Plant.sample_jacobians`).  The column reference then
+re-simulates each column from the nominal's full state at sample ``l``,
+carrying its discrete state along.  ``directional`` differentiates the smooth
+RK4 map and is refused for FMUs with events.
 """
 
 from __future__ import annotations
@@ -133,6 +144,10 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
         hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
         raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
     _check_switch(switch)
+    if getattr(plant, "cosimulation", False):
+        raise ValueError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
+                         "linearise it column by column (ilc.linearisation.method: reference), or give a "
+                         "model-exchange model for the linearisation (model: {fmu: ...})")
     Z = _along(plant, trial, parameters, check_stiffness)
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
@@ -148,6 +163,9 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
         if plant.integrator.method != "rk4":
             raise ValueError("directional linearisation differentiates the RK4 sample map; "
                              "set the integrator to rk4")
+        if getattr(plant, "has_events", False):
+            raise ValueError(f"{plant.fmu_path.name} has events: directional linearisation differentiates "
+                             "the smooth RK4 map and would miss them; use linearisation method 'fast'")
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
             _, _, C[k] = plant.directional_jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
@@ -201,36 +219,65 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     (perturbed) pressure reaches ``sp``.  ``du`` is the pulse (default
     ``rel_step`` times the largest input); a switch moves only under a pulse
     large enough, so the free columns are secants, meant for noise-free trials.
+    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.column_responses`),
+    with the schedule fixed.
     """
     _check_switch(switch)
     free_switch = switch == "aware"
+    if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
+        if not trial.ok:
+            raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+        M = plant.column_responses(controller, trial, _modes(trial), _input_step(trial, rel_step), parameters)
+        return LiftedMatrices(M_x=M["x"], M_p=M["p"])
     Z = _along(plant, trial, parameters, check_stiffness)
     N = trial.N
     modes = _modes(trial)
-    Y = np.array([plant.outputs_at(z, 0.0, t) for z, t in zip(Z, trial.t)])  # true nominal outputs
+    # with events: each sample's outputs in its own discrete state, the FMU holding the input
+    # applied before it, as in the trial (input events); the columns carry the discrete state
+    # along from the nominal's full state at l (Plant.restore_along)
+    events = getattr(plant, "has_events", False)
+    Y = np.empty((N + 1, 2))  # true nominal outputs
+    for k in range(N + 1):
+        if events:
+            plant.restore_along(k)
+        Y[k] = plant.outputs_at(Z[k], trial.u[k - 1] if events and k else 0.0, trial.t[k])
     du = _input_step(trial, rel_step) if du is None else float(du)
+    # the RK4 map, as for fast (Plant.sample_jacobians); a CVODE plant's nominal column is
+    # re-propagated with it too, so that the difference holds the perturbation only
+    rk4 = plant.integrator.method == "rk4"
     M = {"x": np.zeros((N, N)), "p": np.zeros((N, N))}
     for l in range(N):
-        z = Z[l].copy()
-        y = Y[l]
+        if events and not rk4:  # the nominal column first, carrying its own discrete state
+            plant.restore_along(l)
+            z0, Y0 = Z[l].copy(), [Y[l]]
+            for k in range(l, N):
+                z0 = plant.rk4_sample(trial.t[k], z0, trial.u[k])
+                Y0.append(plant.outputs_at(z0, trial.u[k], trial.t[k + 1]))
+        if events:
+            plant.restore_along(l)
+        z, z0 = Z[l].copy(), Z[l].copy()
+        y = y0 = Y[l]
         mode = modes[l]
         for k in range(l, N):
             if free_switch:
                 mode = PRESSURE if (mode == PRESSURE or y[1] >= controller.sp) else POSITION
-                if mode != modes[k]:   # the other controller, on the perturbed outputs
-                    u_other = controller.feedback(mode, trial.w_x[k], trial.w_p[k], y[0], y[1])
-                    u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + u_other)
-                    z = plant.sample(trial.t[k], z, u)
-                    y = plant.outputs_at(z, 0.0, trial.t[k + 1])
-                    M["x"][k, l], M["p"][k, l] = (y - Y[k + 1]) / du
-                    continue
-            G = np.array(controller.gain_row(modes[k]))
-            # the P controller is linear: its output moves by G (y - y_nom)
-            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - Y[k]))
-            z = plant.sample(trial.t[k], z, u)
-            y = plant.outputs_at(z, 0.0, trial.t[k + 1])
-            d = (y - Y[k + 1]) / du
-            M["x"][k, l], M["p"][k, l] = d
+            if free_switch and mode != modes[k]:   # the other controller, on the perturbed outputs
+                u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0)
+                                     + controller.feedback(mode, trial.w_x[k], trial.w_p[k], y[0], y[1]))
+            else:
+                G = np.array(controller.gain_row(modes[k]))
+                # the P controller is linear: its output moves by G (y - y_nom)
+                u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - y0))
+            z = plant.rk4_sample(trial.t[k], z, u)  # with events: from the FMU's discrete state, carried
+            y = plant.outputs_at(z, u if events else 0.0, trial.t[k + 1])
+            if rk4:
+                y0 = Y[k + 1]
+            elif events:
+                y0 = Y0[k - l + 1]
+            else:
+                z0 = plant.rk4_sample(trial.t[k], z0, trial.u[k])
+                y0 = plant.outputs_at(z0, 0.0, trial.t[k + 1])
+            M["x"][k, l], M["p"][k, l] = (y - y0) / du
     return LiftedMatrices(M_x=M["x"], M_p=M["p"])
 
 

@@ -48,7 +48,9 @@ def _lti_campaign(tmp_path, fmu, ilc=None, model=None):
 
     text = {
         "name": "lti",
-        "plant": {"fmu": str(fmu), "roles": {"u": "u", "x": "y1", "p": "y2"}, "record": [],
+        "plant": {"fmu": str(fmu), "record": [],
+                  "roles": {"u": {"name": "u", "unit": "1/s"}, "x": {"name": "y1", "unit": "m"},
+                            "p": {"name": "y2", "unit": "Pa"}},
                   "parameters": LTI},
         "model": model,
         "mould": {"name": "lti", "parameters": {}},

@@ -44,7 +44,7 @@ from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, unit_scale
 from .resolve import load_campaign
 from .resolved import (Campaign, Controller, DriftDisturbance, FmuVariable, IlcSettings, IntegratorSpec,
                        Linearisation, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec,
-                       Roles, Segment, Staircase, Step, Switch, Table, Trajectories)
+                       Roles, Segment, Staircase, Step, StoreSpec, Switch, Table, Trajectories)
 from .schema import RawCampaign
 from .sources import display_path
 
@@ -52,6 +52,6 @@ __all__ = [
     "load_campaign", "validate_campaign", "describe_schema",
     "Campaign", "PlantSpec", "Roles", "FmuVariable", "IntegratorSpec", "Mould", "Trajectories",
     "Piecewise", "Segment", "Staircase", "Step", "Table", "Switch", "Controller", "IlcSettings",
-    "Linearisation", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
+    "Linearisation", "StoreSpec", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
     "RawCampaign", "quantity_to_si", "unit_scale", "QuantityProblem", "KINDS", "UREG", "display_path",
 ]

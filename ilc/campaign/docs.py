@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, get_args, get_origin
 
-from pydantic import (
-    BaseModel,
-    Tag,
-)
+from pydantic import BaseModel, Tag
 
-from .quantities import KINDS, _Q, _check_cost, _check_cycle, _check_name, _show
-from .schema import RawCampaign, RawVariable
 from .messages import _is_model, _is_union, _unwrap
+from .quantities import _Q, KINDS, _check_cost, _check_cycle, _check_name, _show
+from .schema import RawCampaign, RawVariable, _check_trajectories
 
 
 def _validator_funcs(meta: tuple) -> list:
@@ -35,6 +32,8 @@ def _type_label(tp: Any) -> str:
         return "auto | time [SI: s]"
     if _check_cycle in funcs:
         return "cycle number or 'a-b' range"
+    if _check_trajectories in funcs:
+        return "all | first_last | none | {every: k}"
     bounds = "".join(f", {op} {getattr(m, attr)}" for m in meta for attr, op in
                      (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")) if hasattr(m, attr))
     return _type_label_plain(_unwrap(tp), tp) + bounds

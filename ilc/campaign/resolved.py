@@ -9,12 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-)
-
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Resolved(BaseModel):
@@ -26,8 +21,8 @@ class FmuVariable(_Resolved):
 
     name: str
     """Name in the FMU."""
-    scale: float
-    """FMU value × scale = SI value (1 for SI; 1/60 for 1/min)."""
+    scale: float | None = None
+    """FMU value × scale = SI value (1 for SI; 1/60 for 1/min); None = from the FMU's declared unit."""
 
 
 class Roles(_Resolved):
@@ -67,6 +62,8 @@ class PlantSpec(_Resolved):
     """Integrator settings."""
     isolate: bool = False
     """Whether the FMU runs in a worker process."""
+    parameter_map: dict[str, FmuVariable] = {}
+    """Campaign parameter name → this FMU's parameter (and its unit scale, None = the FMU's)."""
 
 
 class Mould(_Resolved):
@@ -294,6 +291,17 @@ class DriftDisturbance(_Resolved):
     """First cycle changed, 1-based."""
 
 
+class StoreSpec(_Resolved):
+    """What the run directory keeps (see :class:`ilc.store.StoreOptions`)."""
+
+    trajectories: Literal["all", "first_last", "none"] | int = "all"
+    """``all``, ``first_last``, ``none``, or k: every k-th cycle (and the first and the last)."""
+    figures: bool = True
+    """Draw the PNG figures."""
+    fsync: bool = True
+    """fsync every file."""
+
+
 class Campaign(_Resolved):
     """A resolved campaign: everything a run needs, in SI.  See the module docstring."""
 
@@ -323,3 +331,5 @@ class Campaign(_Resolved):
         Annotated[Union[ParameterDisturbance, NoiseDisturbance, DriftDisturbance],
                   Field(discriminator="kind")], ...]
     """Disturbances."""
+    store: StoreSpec = StoreSpec()
+    """What the run keeps on disk (absent in run directories written before the key existed: all)."""

@@ -10,17 +10,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    TypeAdapter,
-)
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, TypeAdapter
 
-from .quantities import CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength, NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveSpeedRate, PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, _show
+from .quantities import (CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength,
+                         NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveSpeedRate,
+                         PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, _show)
 
 
 class _Raw(BaseModel):
@@ -33,7 +27,7 @@ class RawVariable(_Raw):
     name: str
     """Name of the variable in the FMU's modelDescription.xml."""
     unit: str | None = None
-    """Unit of the FMU's value (e.g. ``1/min``, ``bar``); absent = SI."""
+    """Unit of the FMU's value (e.g. ``1/min``, ``bar``); absent = the FMU's declared unit (an error if it declares none)."""
 
 
 Variable = Annotated[RawVariable, BeforeValidator(_shorthand)]
@@ -70,11 +64,13 @@ class RawPlant(_Raw):
     fmu: str = "default"
     """``default`` = the project's ``fmus/InjectionUnit.fmu``; else a path relative to the campaign file."""
     roles: RawRoles = RawRoles()
-    """Role → FMU variable; ``x: x`` means SI units, ``{name: nCmd, unit: 1/min}`` a vendor's unit."""
+    """Role → FMU variable; ``x: x`` takes the FMU's declared unit, ``{name: nCmd, unit: 1/min}`` gives it (an element of an array: ``u[2]``)."""
     record: list[Variable] = Field(default_factory=lambda: [RawVariable(name=n) for n in _DEFAULT_RECORD])
-    """Extra FMU variables recorded each sample (SI assumed unless ``{name, unit}``)."""
+    """Extra FMU variables recorded each sample (the FMU's declared unit unless ``{name, unit}``)."""
     parameters: dict[str, ParameterValue] = Field(default_factory=dict)
     """FMU parameter → quantity with unit (e.g. ``mould.K_melt: 1.8 GPa``); dimensionless may be bare. Overrides the mould's."""
+    parameter_map: dict[str, Variable] = Field(default_factory=dict)
+    """Parameter name as the campaign writes it (the mould's, ``parameters``', the disturbances') → this FMU's name, or ``{name, unit}`` where the FMU declares no unit: one mould for FMUs that name their parameters differently (e.g. ``mould.K_melt: Melt.BulkModulus``)."""
     integrator: RawIntegrator = RawIntegrator()
     """``{method: rk4, substeps: 4}`` or ``{method: cvode, rtol: 1e-6}``."""
     isolate: bool = False
@@ -92,6 +88,8 @@ class RawModel(_Raw):
     """As plant.record; absent = the plant's."""
     parameters: dict[str, ParameterValue] | None = None
     """As plant.parameters (over the mould's), replacing the plant's; absent = the plant's. ``{}`` = the mould's nominal values."""
+    parameter_map: dict[str, Variable] | None = None
+    """As plant.parameter_map; absent = the plant's when the model uses the plant's FMU, else none."""
     integrator: RawIntegrator | None = None
     """As plant.integrator; absent = the plant's."""
     isolate: bool | None = None
@@ -377,6 +375,30 @@ Disturbance = Annotated[
 ]
 
 
+TRAJECTORY_MODES = ("all", "first_last", "none")
+
+
+def _check_trajectories(value: Any) -> Any:
+    if isinstance(value, str) and value in TRAJECTORY_MODES:
+        return value
+    if isinstance(value, dict) and list(value) == ["every"]:
+        k = value["every"]
+        if isinstance(k, int) and not isinstance(k, bool) and k >= 1:
+            return value
+    raise _custom(f"expected all, first_last, none or {{every: k}} with an integer k >= 1, found {_show(value)}")
+
+
+class RawStore(_Raw):
+    """What the run directory keeps (:mod:`ilc.store`, "Lean runs"); the summary always has every cycle."""
+
+    trajectories: Annotated[Union[str, dict], BeforeValidator(_check_trajectories)] = "all"
+    """Cycle trajectories kept: ``all``, ``first_last``, ``{every: k}`` or ``none`` (besides, until the run ends, the trajectory last linearised along and the next feedforward: what a resume needs)."""
+    figures: bool = True
+    """Draw the PNG figures (and embed them in the report); the report's tables are written either way."""
+    fsync: bool = True
+    """fsync every file; false keeps the atomic renames (no half-written file is ever read) but a power cut may lose the last files."""
+
+
 class RawCampaign(_Raw):
     """A campaign file as written (after ``extends`` and overrides are merged)."""
 
@@ -402,6 +424,8 @@ class RawCampaign(_Raw):
     """Learning settings."""
     disturbances: list[Disturbance] = Field(default_factory=list)
     """Disturbances: ``{kind: parameters, ...}``, ``{kind: noise, ...}``, ``{kind: drift, ...}``."""
+    store: RawStore = RawStore()
+    """What the run keeps on disk: ``{trajectories, figures, fsync}`` (a sweep's variants default to ``{trajectories: none, figures: false, fsync: false}``)."""
 
 
 #: each top-level section's type, to validate the sections one by one
@@ -417,6 +441,7 @@ _SECTION_TYPES = {
     "controller": RawController,
     "ilc": RawIlc,
     "disturbances": list[Disturbance],
+    "store": RawStore,
 }
 _SECTION_ADAPTERS = {k: TypeAdapter(t) for k, t in _SECTION_TYPES.items()}
 _MOULD_ADAPTER = TypeAdapter(RawMould)

@@ -43,6 +43,13 @@ class PlantStruct(ctypes.Structure):
         ("nrec", ctypes.c_size_t), ("rec_vr", c_uint_p), ("rec_scale", c_double_p),
         ("substeps", ctypes.c_int), ("T_a", ctypes.c_double),
         ("work", c_double_p),
+        ("events", ctypes.c_int), ("nz", ctypes.c_size_t), ("needs_cis", ctypes.c_int),
+        ("get_z", ctypes.c_void_p), ("enter_event", ctypes.c_void_p), ("update", ctypes.c_void_p),
+        ("enter_cont", ctypes.c_void_p), ("completed", ctypes.c_void_p), ("get_x", ctypes.c_void_p),
+        ("set_state", ctypes.c_void_p), ("get_state", ctypes.c_void_p),
+        ("ev", ctypes.c_void_p),  # ilc.events.EventState
+        ("zwork", c_double_p), ("event_tol", ctypes.c_double),
+        ("max_iterations", ctypes.c_int), ("max_events", ctypes.c_int),
     ]
 
 
@@ -54,7 +61,23 @@ class ControllerStruct(ctypes.Structure):
 
 
 #: kernel.c's status codes
-OK, FMI_ERROR, NOT_FINITE = 0, 1, 2
+OK, FMI_ERROR, NOT_FINITE, TERMINATE, NO_CONVERGENCE, CHATTER, TIME_EVENT_PAST, NOT_REPRODUCED = range(8)
+
+_MESSAGES = {
+    FMI_ERROR: "an FMI call returned an error",
+    NOT_FINITE: "the state became non-finite",
+    TERMINATE: "the FMU asked to terminate the simulation (terminateSimulation), which a trial cannot do",
+    NO_CONVERGENCE: "the event iteration did not converge (newDiscreteStatesNeeded stayed true)",
+    CHATTER: "too many events in one sample (chattering)",
+    TIME_EVENT_PAST: "the FMU's next time event is not after the current event",
+    NOT_REPRODUCED: ("re-simulating the nominal trajectory from the restored FMU state did not reproduce "
+                     "it bit for bit (the FMU's state save/restore or its arithmetic is not deterministic)"),
+}
+
+
+def kernel_message(status: int) -> str:
+    """What a kernel status code means, in words."""
+    return _MESSAGES.get(status, f"kernel status {status}")
 
 
 def _cache_dir() -> Path:
@@ -94,14 +117,16 @@ def load():
     P = ctypes.POINTER(PlantStruct)
     lib.ilc_rk4_sample.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p]
     lib.ilc_sample_jacobian.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p,
-                                        ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p]
+                                        ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p,
+                                        ctypes.c_void_p, ctypes.c_void_p]
     lib.ilc_trial.argtypes = [P, ctypes.POINTER(ControllerStruct), ctypes.c_size_t, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
                               c_double_p, c_double_p, c_long_p, c_long_p]
     lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
     lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
-                                  ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p]
+                                  ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p,
+                                  ctypes.c_int, ctypes.c_void_p]
     sz, d = ctypes.c_size_t, ctypes.c_double
     lib.ilc_riccati_gains.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, d,
                                       c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]
@@ -138,8 +163,17 @@ class Binding:
         p.rec_vr = self._rec_vr.ctypes.data_as(c_uint_p)
         p.rec_scale = ptr(self._rec_scale)
         p.substeps, p.T_a = plant.integrator.substeps, plant.T_a
-        self._work = np.zeros(6 * max(plant.n_states, 1))
+        self._work = np.zeros(8 * max(plant.n_states, 1))
         p.work = ptr(self._work)
+        c = plant._calls  # the event calls (ilc.events.EventCalls), with their tolerances
+        p.events, p.nz, p.needs_cis = int(plant.has_events), c.nz, int(c.needs_cis)
+        p.get_z, p.enter_event, p.update = addr(c._get_z), addr(c._enter_event), addr(c._update)
+        p.enter_cont, p.completed, p.get_x = addr(c._enter_cont), addr(c._completed), addr(f._get_x)
+        p.set_state, p.get_state = addr(c._set_state), addr(c._get_state)
+        p.ev = ctypes.addressof(c.state)
+        self._zwork = np.zeros(3 * max(c.nz, 1))
+        p.zwork = ptr(self._zwork)
+        p.event_tol, p.max_iterations, p.max_events = c.event_tol, c.max_iterations, c.max_events
         self.lib = lib
         self.struct = p
         self.ref = ctypes.byref(p)
