@@ -21,7 +21,11 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
    up where the inverter saturates; or, with ``eta: auto``, by trying
-   candidate steps on the model FMU first (:mod:`ilc.stepsize`);
+   candidate steps on the model FMU first (:mod:`ilc.stepsize`), along the
+   step linearised along the machine's trial and, when the model is not the
+   machine, along the model's own trial with the same feedforward (only
+   that one under a pressure ceiling), with the model's gain corrected by
+   what the last step did;
 6. says whether learning diverged: ``J > ilc.divergence`` × the best
    learned ``J`` so far, in ``ilc.divergence_cycles`` consecutive learned
    cycles without falling over them (more than one survives a faulty shot
