@@ -37,6 +37,14 @@ error.  The first iteration may search along several directions (the
 learner passes the step along the machine's trajectory and along the
 model's own, see :mod:`ilc.learning`); the best candidate of all wins.
 
+**Near the floor, the paper's step.**  Where the best candidate is predicted
+to gain less than ``near_floor`` (10 %) of J, what is left is mostly what
+the prediction cannot see (noise the next cycle draws anew, the model's
+error), and a large step learns it into the feedforward, where it stays: on
+machine.yaml the floor was 1.7 % higher with eta 0.35 there than with the
+paper's 0.15.  So there the step is at most ``floor_eta`` (0.15, the
+paper's averaging gain).
+
 **The pressure ceiling.**  A candidate whose predicted peak pressure is
 above ``max(p_max, the last trial's peak)`` is refused, whatever the QP
 (linear) predicted for it.
@@ -171,17 +179,21 @@ class ModelLineSearch:
         fraction: smaller gains are within what the prediction cannot see
         (the switch moving by a whole sample, the model's error), and
         risking a worse cycle for them does not pay.
+    near_floor, floor_eta : float
+        Where the best candidate gains less than ``near_floor`` × J, the step
+        is the best one of at most ``floor_eta`` (module docstring).
     """
 
     def __init__(self, model, controller, ref, parameters, weights: Weights, candidates, model_iterations: int,
                  u_limits: tuple[float, float] | None = None, p_max: float | None = None,
-                 min_decrease: float = 0.01):
+                 min_decrease: float = 0.01, near_floor: float = 0.1, floor_eta: float = 0.15):
         self.model, self.controller, self.ref, self.parameters = model, controller, ref, parameters
         self.weights = weights
         self.candidates = tuple(float(c) for c in candidates)
         self.model_iterations = int(model_iterations)
         self.u_limits, self.p_max = u_limits, p_max
         self.min_decrease = float(min_decrease)
+        self.near_floor, self.floor_eta = float(near_floor), float(floor_eta)
 
     def _model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref
@@ -218,7 +230,7 @@ class ModelLineSearch:
         for it in range(self.model_iterations):
             if it > 0:
                 directions = [step_along(mt_cur, ecx, ecp, u, p_cur)]
-            best = None
+            best, tried = None, []
             for eta, d in ((eta, d) for d in directions for eta in self.candidates):
                 cand = u + eta * d
                 if self.u_limits is not None:
@@ -233,8 +245,13 @@ class ModelLineSearch:
                 if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
                     continue
                 J = self._J(px, pp) + 2.0 * (total + eta) * bias
-                if J < J_cur * (1.0 - self.min_decrease) and (best is None or J < best[0]):
-                    best = (J, eta, cand, mt, px, pp, p_pred)
+                if J < J_cur * (1.0 - self.min_decrease):
+                    tried.append((J, eta, cand, mt, px, pp, p_pred))
+                    if best is None or J < best[0]:
+                        best = tried[-1]
+            if best is not None and best[1] > self.floor_eta and J_cur - best[0] < self.near_floor * J_cur:
+                small = [c for c in tried if c[1] <= self.floor_eta]
+                best = min(small, key=lambda c: c[0]) if small else None
             if best is None:
                 break
             J_cur, eta, u, mt_cur, ecx, ecp, p_cur = best

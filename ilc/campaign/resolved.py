@@ -206,6 +206,10 @@ class LineSearch(_Resolved):
     """Correct the prediction for learned measurement noise."""
     min_decrease: float
     """Smallest predicted relative decrease of J worth a step."""
+    near_floor: float
+    """Relative predicted decrease below which the step is capped."""
+    floor_eta: float
+    """The cap near the floor."""
 
 
 class Constraints(_Resolved):
