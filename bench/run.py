@@ -35,6 +35,8 @@ SUITES = {
     "scaling": ("bench_scaling.py", lambda a: ["--repeat", str(a.repeat)]),
     "events": ("bench_events.py", lambda a: ["--repeat", str(a.repeat)]),
     "report": ("bench_report.py", lambda a: ["--repeat", str(a.repeat)]),
+    # the constrained QP only; its campaigns part takes minutes: bench_learning.py campaigns
+    "learning": ("bench_learning.py", lambda a: ["qp"]),
 }
 
 #: the headline keys: (key, source file stem, key there, unit, what it is)
@@ -61,6 +63,11 @@ HEADLINE = (
      "compiled trial of the end-stop fixture (state events) / real time"),
     ("event_machinery_on_smooth_over_fast_path", "events", "event_machinery_on_smooth_over_fast_path", "",
      "the injection unit forced through the event path / its fast path, compiled"),
+    ("qp_constrained_update_s_N4000", "learning", "qp_constrained_update_s_N4000", "s",
+     "constrained update (sparse QP: input and rate limits, 99 bar ceiling), build + solve, N = 4000"),
+    ("qp_constrained_update_s_N16000", "learning", "qp_constrained_update_s_N16000", "s", "the same at N = 16 000"),
+    ("paper_eta_auto_cycles_to_tolerance", "learning", "paper_eta_auto_cycles_to_tolerance", "cycles",
+     "paper.yaml with eta: auto: first cycle within 0.1 mm and 1 bar (bench_learning.py campaigns)"),
 )
 
 #: (what, value key, test, target text)

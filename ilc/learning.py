@@ -13,12 +13,23 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 3. re-linearises the closed loop along it when due (after the first
    learned cycle, then every ``ilc.relinearise`` cycles); the cost's phase
    switch (eq. 8) follows that trial (:func:`cost_switch`);
-4. computes ``u_{j+1} = u_j + eta g_j`` (eqs. 10, 13) in the paper's
-   engineering scaling (errors in mm and bar, feedforward in 1/min: that is
-   where ``q_x``, ``q_p``, ``q_u`` are defined), projected onto the input
-   limits so that learning does not wind up where the inverter saturates;
-5. says whether learning diverged: ``J > ilc.divergence`` × the best
-   learned ``J`` so far.
+4. computes the learning step ``g_j`` (eq. 13) in the paper's engineering
+   scaling (errors in mm and bar, feedforward in 1/min: that is where
+   ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
+   or, with ``ilc.constraints``, within the input, rate and pressure limits
+   (a sparse QP, :mod:`ilc.constrained`);
+5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
+   (eq. 10), projected onto the input limits so that learning does not wind
+   up where the inverter saturates; or, with ``eta: auto``, by trying
+   candidate steps on the model FMU first (:mod:`ilc.stepsize`), along the
+   step linearised along the machine's trial and, when the model is not the
+   machine, along the model's own trial with the same feedforward (only
+   that one under a pressure ceiling), with the model's gain corrected by
+   what the last step did;
+6. says whether learning diverged: ``J > ilc.divergence`` × the best
+   learned ``J`` so far, in ``ilc.divergence_cycles`` consecutive learned
+   cycles without falling over them (more than one survives a faulty shot
+   that learning recovers from).
 
 It returns a :class:`LearningStep`; the runner stores it.  The state is a
 function of what a run directory holds (:meth:`Learner.resume`), so a
@@ -32,11 +43,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ilc.campaign import Campaign
+from ilc.constrained import ConstrainedSolver, Limits
 from ilc.errors import CampaignError
 from ilc.lifted import TimeVaryingModel
 from ilc.linearise import lifted_reference, linearise
 from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.reference import Reference
+from ilc.stepsize import ModelLineSearch, gain_correction, noise_bias, noise_sigma
 from ilc.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.update import LiftedSolver, RiccatiSolver, Weights
@@ -77,6 +90,8 @@ class LearningStep:
     k_cost: int | None      #: the cost's phase-switch sample in force
     u_next: np.ndarray      #: (N,) 1/s, the feedforward of the next cycle
     diverged: str = ""      #: why learning diverged, "" if it did not
+    eta: float = float("nan")   #: the step taken (eq. 10); NaN if not learned from; 0: eta auto kept u
+    gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
 
 
 class Learner:
@@ -90,6 +105,12 @@ class Learner:
     def __init__(self, campaign: Campaign, ref: Reference, model, controller):
         self.c, self.ref, self.model, self.controller = campaign, ref, model, controller
         self.solver: LiftedSolver | RiccatiSolver | None = None
+        self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
+        self._own = None    # eta auto, model != plant: (eng, solver) along the model's own trial
+        self._qp: ConstrainedSolver | None = None
+        # eta auto: the last cycle's outputs and the model's change for the step sent after it
+        self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
         self.weights: Weights | None = None
         self.k_cost: int | None = None
         self.last_linearised: int | None = None
@@ -98,17 +119,30 @@ class Learner:
 
     # -- state ---------------------------------------------------------------
 
-    def resume(self, history, load_cycle) -> None:
-        """Rebuild the state from a run's summary and its stored trials (``load_cycle(j)``)."""
+    def resume(self, history, load_cycle, load_feedforward=None) -> None:
+        """Rebuild the state from a run's summary and its stored trials (``load_cycle(j)``).
+
+        With ``eta: auto`` also the model's predicted change for the step sent
+        after the last cycle (from ``load_feedforward(j + 1)``), which the
+        next cycle's gain correction compares with what the machine does.
+        """
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         if lin:
             self._linearise(load_cycle(lin[-1]), lin[-1])
+        if "gain_x" in history and len(history) and np.isfinite(float(history["gain_x"].iloc[-1])):
+            self.gain = (float(history["gain_x"].iloc[-1]), float(history["gain_p"].iloc[-1]))
+        if self.c.ilc.eta == "auto" and self._learned and self._learned[-1] and load_feedforward is not None:
+            j = int(history["cycle"].iloc[-1]) if hasattr(history["cycle"], "iloc") else int(history["cycle"][-1])
+            last = load_cycle(j)
+            dx, dp = self._search().model_change(last.u_ff, load_feedforward(j + 1))
+            self._pred = (last.x[1:], last.p[1:], dx, dp)
 
     def weights_for(self, k_cost: int) -> Weights:
         il = self.c.ilc
-        return Weights.phased(il.q_x, il.q_p, il.q_u, il.eta, self.ref.N, k_cost,
+        eta = 1.0 if il.eta == "auto" else il.eta     # eta auto: the step is the line search's
+        return Weights.phased(il.q_x, il.q_p, il.q_u, eta, self.ref.N, k_cost,
                               il.transition / self.ref.T_a)
 
     # -- one cycle -----------------------------------------------------------
@@ -127,20 +161,29 @@ class Learner:
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
             m = cycle_metrics(trial, self.weights)
-        u_next = self._update(trial) if learned else trial.u_ff.copy()
+        if not learned:
+            self._pred = None      # the next cycle repeats this feedforward: nothing to compare
+        u_next, eta = self._update(j, trial) if learned else (trial.u_ff.copy(), float("nan"))
         self._J.append(m.J)
         self._learned.append(learned)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
-                            u_next=u_next, diverged=self._divergence(j, m.J, learned))
+                            u_next=u_next, diverged=self._divergence(j, m.J, learned), eta=eta,
+                            gain=self.gain if il.eta == "auto" else (float("nan"), float("nan")))
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
+        """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
         il = self.c.ilc
-        best = min((J for J, ok in zip(self._J, self._learned) if ok), default=J)
-        if learned and j > 1 and J > il.divergence * best:
-            return (f"learning diverged at cycle {j}: J = {J:.4g} is more than ilc.divergence = "
-                    f"{il.divergence:g} times the best J = {best:.4g} (lower ilc.eta, raise ilc.q_u, "
-                    "or re-linearise more often)")
-        return ""
+        learned_J = [v for v, ok in zip(self._J, self._learned) if ok]
+        best = min(learned_J, default=J)
+        k = il.divergence_cycles
+        last = learned_J[-k:]
+        if not (learned and j > 1 and len(last) == k and all(v > il.divergence * best for v in last)
+                and last[-1] >= last[0]):
+            return ""
+        over = "" if k == 1 else f" in each of the last {k} learned cycles, without falling,"
+        return (f"learning diverged at cycle {j}: J = {J:.4g} is more than ilc.divergence = "
+                f"{il.divergence:g} times the best J = {best:.4g}{over} (lower ilc.eta, raise ilc.q_u, "
+                "or re-linearise more often)")
 
     def _linearise(self, trial: TrialResult, j: int, check_stiffness: bool = False) -> None:
         il = self.c.ilc
@@ -149,20 +192,127 @@ class Learner:
         su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
                    check_stiffness=check_stiffness)
+        self._qp = None
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
-            M = lifted_reference(self.model, self.controller, trial, **how)
+            if il.constraints is not None:
+                raise CampaignError(self.c.source, [
+                    "ilc.constraints: expected a state-space linearisation (the QP is sparse in the states), "
+                    "found ilc.linearisation.method 'reference'; use 'fast' or 'directional'"])
+            M = lifted_reference(self.model, self.controller, trial, switch=il.linearisation.switch, **how)
             self.solver = LiftedSolver(M.M_x * sx / su, M.M_p * sp / su, self.weights)
+            self.eng = None
         else:
-            lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
-                                              central=il.linearisation.central, **how)
-            eng = lin.scaled(su, {"x": sx, "p": sp})
-            self.solver = (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
-                           else LiftedSolver.from_model(eng, self.weights))
+            self.eng, self.solver = self._solver_along(trial, **how)
+            own = self._own_trial(trial)
+            self._own = self._solver_along(own, **how) if own is not None else None
         self.last_linearised = j
 
-    def _update(self, trial: TrialResult) -> np.ndarray:
-        """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13), within the input limits."""
+    def _own_trial(self, trial: TrialResult) -> TrialResult | None:
+        """With ``eta: auto``, the model's own closed-loop trial with the trial's feedforward (else None).
+
+        The line search predicts changes around the model's closed loop with
+        ``u_ff`` (its own switch).  A step computed along the machine's
+        trajectory (the machine's switch, the model's states) fits another
+        trajectory when the two switch far apart; one computed along the
+        model's own fits the prediction but not the machine.  Either can be
+        the one that helps, so eta auto searches along both.
+        """
+        if self.c.ilc.eta != "auto" or self.c.model == self.c.plant:
+            return None
+        from ilc.trial import run_trial
+
+        own = run_trial(self.model, self.controller, self.ref.t, self.ref.w_x, self.ref.w_p, trial.u_ff,
+                        parameters=self.c.model.parameters)
+        return own if own.ok and own.k_switch is not None else None
+
+    def _solver_along(self, trial: TrialResult, **how):
+        """The linearisation along ``trial`` in the cost's units, and its unconstrained solver."""
+        il = self.c.ilc
+        su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
+        lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
+                                          central=il.linearisation.central, switch=il.linearisation.switch, **how)
+        eng = lin.scaled(su, {"x": sx, "p": sp})
+        return eng, (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
+                     else LiftedSolver.from_model(eng, self.weights))
+
+    # -- the step ------------------------------------------------------------
+
+    def limits(self) -> Limits | None:
+        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None."""
+        cons, ctl = self.c.ilc.constraints, self.c.controller
+        if cons is None:
+            return None
+        su, sp = TO_ENG["u"], TO_ENG["p"]
+        return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
+                      u_max=ctl.u_max * su if cons.u_limits else None,
+                      du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
+                      p_max=cons.p_max * sp if cons.p_max is not None else None)
+
+    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
+        """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
+        su, sp = TO_ENG["u"], TO_ENG["p"]
+        lim = self.limits()
+        if lim is None:
+            return solver.step(e_x, e_p, u * su) / su, qp
+        qp = qp or ConstrainedSolver(eng, self.weights)
+        return qp.step(e_x, e_p, u * su, lim, p=p * sp).g / su, qp
+
+    def _update(self, j: int, trial: TrialResult) -> tuple[np.ndarray, float]:
+        """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13) and the step eta taken."""
+        il, ctl = self.c.ilc, self.c.controller
         e_x, e_p = errors_eng(trial)
-        su = TO_ENG["u"]
-        u_next = self.solver.update(e_x, e_p, trial.u_ff * su) / su
-        return np.clip(u_next, self.c.controller.u_min, self.c.controller.u_max)
+        u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
+        if il.eta != "auto":
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
+            u_next = trial.u_ff + il.eta * g
+            return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
+        # eta auto: the directions to search along (see _own_trial).  With a ceiling and a model that
+        # is not the machine, the QP along the machine's trajectory (where the model's pressure is least
+        # right) was predicted best and was far worse on machine.yaml (J 1.99e4 against 1.91e4, then
+        # stuck at 1.4e3); along the model's own trajectory it converged: only that one, then
+        directions = []
+        if self._own is None or self.limits() is None:
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
+            directions.append(g)
+        if self._own is not None:
+            eng_own, solver_own = self._own
+            directions.append(self._g(solver_own, eng_own, None, e_x, e_p, trial.u_ff, trial.p[1:])[0])
+        ls = il.line_search
+        bias = 0.0
+        sig_x = noise_sigma(e_x[self.weights.r >= 0.5])
+        sig_p = noise_sigma(e_p[self.weights.s > 0.5])
+        if self._pred is not None:   # what the model predicted for the last step, against what the machine did
+            x0, p0, dx, dp = self._pred
+            sx, sp = TO_ENG["x"], TO_ENG["p"]
+            self.gain = (gain_correction(dx * sx, (trial.x[1:] - x0) * sx, self.weights.w_x, sig_x, self.gain[0]),
+                         gain_correction(dp * sp, (trial.p[1:] - p0) * sp, self.weights.w_p, sig_p, self.gain[1]))
+        gain = self.gain
+        if ls.noise:
+            zero = np.zeros(self.ref.N)
+
+            def change(g_eng):
+                pe = self.solver.predicted_errors(zero, zero, g_eng)
+                return -pe.e_x, -pe.e_p
+            bias = noise_bias(lambda n_x, n_p: self.solver.step(n_x, n_p, zero), change, self.weights,
+                              sig_x, sig_p, seed=j)
+        search = self._search()
+        choice = search.choose(trial, directions, self._model_step, bias=bias, gain=gain)
+        self._pred = (trial.x[1:], trial.p[1:], choice.dx_model, choice.dp_model)
+        return choice.u_next, choice.eta
+
+    def _search(self) -> ModelLineSearch:
+        il, ctl = self.c.ilc, self.c.controller
+        cons = il.constraints
+        u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
+        return ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
+                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                               p_max=cons.p_max if cons is not None else None,
+                               min_decrease=il.line_search.min_decrease,
+                               near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
+
+    def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
+        il = self.c.ilc
+        eng, solver = self._solver_along(model_trial, rel_step=il.linearisation.rel_step,
+                                         parameters=self.c.model.parameters)
+        return self._g(solver, eng, None, e_x, e_p, u, p)[0]

@@ -15,6 +15,23 @@ controller's ``du_r/dy`` in its mode at ``k`` (``(-K_px, 0)`` or
 clipped.  That is a :class:`ilc.lifted.TimeVaryingModel`; its lifted
 matrices are ``M_s,x`` and ``M_s,p``.
 
+The switching instant.  The mode schedule above is the trial's: a change of
+``u_ff`` that makes ``p`` reach ``sp`` earlier or later moves the switch,
+which the fixed schedule does not see.  With ``switch="aware"`` the model
+adds that sensitivity.  The switch is the first sample with ``p >= sp``;
+linearised, it moves by ``δk_s = -δp(k_s) / ṗ`` samples (``ṗ`` the
+pressure's rise per sample there), and every sample it moves over gets the
+other controller's output, so the applied input changes by
+
+    δu(k_s) = -Δu δk_s = (Δu / ṗ) C_p,k_s δz(k_s),   Δu = u(k_s) - limit(u_ff(k_s) + K_px (w_x - x)(k_s)),
+
+the jump of the (limited) controller output at the switch times the switch
+sample's derivative: a rank-one term ``F_u (Δu / ṗ) C_p`` in ``A`` at
+``k_s``.  ``switch="fixed"`` (the paper's linearisation) leaves it out.  It
+is a first-order model: right while the switch moves by less than the
+pressure loop's time constant, an over-estimate beyond (the other
+controller acts over those samples, not a pulse at ``k_s``).
+
 Three sources of the same Jacobians, which must agree (tests check):
 
 * ``fast``: per sample, perturb each state and the input and integrate one
@@ -54,6 +71,8 @@ from ilc.plant import Plant
 from ilc.trial import TrialResult
 
 METHODS = ("fast", "directional", "reference")
+#: how the switching instant enters the model: fixed at the trial's, or moving with p (module docstring)
+SWITCH_MODES = ("fixed", "aware")
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,17 +130,20 @@ def _along(plant: Plant, trial: TrialResult, parameters, check_stiffness: bool) 
 
 def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast",
               central: bool = False, rel_step: float = 1e-6, parameters=None,
-              check_stiffness: bool = False) -> TimeVaryingModel:
+              check_stiffness: bool = False, switch: str = "fixed") -> TimeVaryingModel:
     """The closed loop's time-varying linear model along ``trial``, outputs ``("x", "p")`` (SI).
 
     ``method`` is ``fast`` or ``directional`` (see the module docstring; the
     column reference is :func:`lifted_reference`).  ``check_stiffness`` first
     checks the plant's fixed step against the stiffest eigenvalue along the
-    trajectory (:meth:`Plant.check_stiffness`).
+    trajectory (:meth:`Plant.check_stiffness`).  ``switch``: ``"fixed"``
+    keeps the trial's mode schedule (the paper); ``"aware"`` adds the
+    sensitivity of the switching instant (module docstring).
     """
     if method not in ("fast", "directional"):
         hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
         raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
+    _check_switch(switch)
     if getattr(plant, "cosimulation", False):
         raise ValueError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
                          "linearise it column by column (ilc.linearisation.method: reference), or give a "
@@ -154,16 +176,54 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     G = np.array([controller.gain_row(POSITION), controller.gain_row(PRESSURE)])[modes[:N]]  # (N, 2)
     GC = np.einsum("kj,kjn->kn", G, C[:N])
     A = A + sigma[:, None, None] * B[:, :, None] * GC[:, None, :]
+    if switch == "aware" and trial.k_switch is not None and 1 <= trial.k_switch < N:
+        k_s, row = switch_sensitivity(plant, controller, trial, Z, C)
+        A[k_s] = A[k_s] + np.outer(B[k_s], row)   # F_u, not σ F_u: Δu is of the limited output
     B = sigma[:, None] * B
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
 
 
-def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: float = 1e-6,
-                     parameters=None, check_stiffness: bool = False) -> LiftedMatrices:
-    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l (mode schedule fixed).
+def _check_switch(switch: str) -> None:
+    if switch not in SWITCH_MODES:
+        raise ValueError(f"linearisation switch: expected one of {', '.join(SWITCH_MODES)}, found {switch!r}")
 
-    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.column_responses`).
+
+def switch_sensitivity(plant: Plant, controller, trial: TrialResult, Z: np.ndarray,
+                       C: np.ndarray) -> tuple[int, np.ndarray]:
+    """The switch's effect on the applied input: ``δu(k_s) = row @ δz(k_s)`` (module docstring).
+
+    ``row = (Δu / ṗ) C_p,k_s``: ``Δu`` is the jump of the limited controller
+    output at the trial's switch sample ``k_s`` (pressure controller minus the
+    position controller it replaced, each with the trial's ``u_ff``); ``ṗ``
+    the model's pressure rise over the sample before ``k_s`` (noise-free,
+    along ``Z``), or the measured one where the model's does not rise.
     """
+    k_s = trial.k_switch
+    u_x = controller.limit(trial.u_ff[k_s] + controller.feedback(POSITION, trial.w_x[k_s], trial.w_p[k_s],
+                                                                  trial.x[k_s], trial.p[k_s]))
+    du = trial.u[k_s] - u_x
+    p_now, p_before = (plant.outputs_at(Z[k], 0.0, trial.t[k])[1] for k in (k_s, k_s - 1))
+    rise = p_now - p_before
+    if not rise > 0:   # the measured p rose through sp here by definition of k_s
+        rise = trial.p[k_s] - trial.p[k_s - 1]
+    return k_s, (du / rise) * C[k_s, 1]
+
+
+def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: float = 1e-6,
+                     parameters=None, check_stiffness: bool = False, switch: str = "fixed",
+                     du: float | None = None) -> LiftedMatrices:
+    """Lifted matrices column by column: perturb u_ff(l), simulate on from sample l.
+
+    ``switch="fixed"`` forces the trial's mode schedule; ``"aware"`` lets the
+    switch move: the controller switches at the first sample whose
+    (perturbed) pressure reaches ``sp``.  ``du`` is the pulse (default
+    ``rel_step`` times the largest input); a switch moves only under a pulse
+    large enough, so the free columns are secants, meant for noise-free trials.
+    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.column_responses`),
+    with the schedule fixed.
+    """
+    _check_switch(switch)
+    free_switch = switch == "aware"
     if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
         if not trial.ok:
             raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
@@ -181,7 +241,7 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
         if events:
             plant.restore_along(k)
         Y[k] = plant.outputs_at(Z[k], trial.u[k - 1] if events and k else 0.0, trial.t[k])
-    du = _input_step(trial, rel_step)
+    du = _input_step(trial, rel_step) if du is None else float(du)
     # the RK4 map, as for fast (Plant.sample_jacobians); a CVODE plant's nominal column is
     # re-propagated with it too, so that the difference holds the perturbation only
     rk4 = plant.integrator.method == "rk4"
@@ -197,10 +257,17 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
             plant.restore_along(l)
         z, z0 = Z[l].copy(), Z[l].copy()
         y = y0 = Y[l]
+        mode = modes[l]
         for k in range(l, N):
-            G = np.array(controller.gain_row(modes[k]))
-            # the P controller is linear: its output moves by G (y - y_nom)
-            u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - y0))
+            if free_switch:
+                mode = PRESSURE if (mode == PRESSURE or y[1] >= controller.sp) else POSITION
+            if free_switch and mode != modes[k]:   # the other controller, on the perturbed outputs
+                u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0)
+                                     + controller.feedback(mode, trial.w_x[k], trial.w_p[k], y[0], y[1]))
+            else:
+                G = np.array(controller.gain_row(modes[k]))
+                # the P controller is linear: its output moves by G (y - y_nom)
+                u = controller.limit(trial.u_ff[k] + (du if k == l else 0.0) + trial.u_r[k] + G @ (y - y0))
             z = plant.rk4_sample(trial.t[k], z, u)  # with events: from the FMU's discrete state, carried
             y = plant.outputs_at(z, u if events else 0.0, trial.t[k + 1])
             if rk4:

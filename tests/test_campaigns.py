@@ -102,6 +102,19 @@ def test_frozen_sprue_recovers_within_15_cycles(tmp_path, injection_fmu):
     assert (J[46:] <= 10 * J[44]).all()   # no divergence afterwards
 
 
+def test_frozen_sprue_learned_from_recovers_cycle_by_cycle(tmp_path, injection_fmu):
+    """The paper's Figure 7: the blocked cycle is learned from, the guard survives it, J falls back."""
+    res = run(CAMPAIGNS / "frozen_sprue_learn.yaml", out=tmp_path / "run", cycles=82)
+    assert not res.stopped, res.stopped
+    df = res.summary.set_index("cycle")
+    J = df.J_ex + df.J_ep
+    assert J[45] > 100 * J[44] and df.loc[45, "learned"]
+    # measured: J rises once more after the blocked cycle (47 -> 48), then falls every cycle
+    assert all(J[j + 1] < J[j] for j in range(48, 82)), J[46:].tolist()
+    # back to the pre-disturbance level (measured: from cycle 79)
+    assert J[82] <= J[44], J[70:].tolist()
+
+
 def test_machine_converges_above_the_simulations_floor(paper_run, tmp_path, injection_fmu):
     res = run(CAMPAIGNS / "machine.yaml", out=tmp_path / "run", cycles=60)
     assert not res.stopped
@@ -144,6 +157,20 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_
         np.testing.assert_array_equal(ta.x, tb.x)
         np.testing.assert_array_equal(ta.u_ff, tb.u_ff)
     np.testing.assert_array_equal(a.load_feedforward(14), b.load_feedforward(14))
+
+
+def test_eta_auto_resumed_equals_uninterrupted(tmp_path, injection_fmu):
+    """eta auto carries state between cycles (the gain correction, the last prediction): resumed from disk."""
+    from ilc.runner import resume
+
+    ov = {"ilc": {"eta": "auto", "relinearise": 1}}
+    full = run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "full", cycles=4)
+    run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "part", cycles=2)
+    resume(tmp_path / "part", cycles=4)
+    pd.testing.assert_frame_equal(_rows(tmp_path / "part"), _rows(full.run_dir))
+    assert full.summary["eta"].notna().all()
+    np.testing.assert_array_equal(RunStore.open(tmp_path / "part").load_feedforward(5),
+                                  RunStore.open(full.run_dir).load_feedforward(5))
 
 
 def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
