@@ -23,7 +23,7 @@ LAYERS = [
     ["lifted", "update", "constrained"],
     ["linearise"],
     ["metrics"],
-    ["learning"],
+    ["stepsize", "learning"],
     ["store"],
     ["runner", "expect"],
     ["plots", "report"],
