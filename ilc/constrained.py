@@ -329,7 +329,7 @@ class ConstrainedSolver:
         rows = sp.vstack([A[:n_eq], A[n_eq:][act]], format="csc")
         rhs = np.concatenate([b[:n_eq], b[n_eq:][act]])
         Pf = (P + P.T - sp.diags(P.diagonal())).tocsc()
-        nv, m = Pf.shape[0], rows.shape[0]
+        nv = Pf.shape[0]
         K = sp.bmat([[Pf, rows.T], [rows, None]], format="csc")
         try:
             sol = spla.spsolve(K, np.concatenate([-q, rhs]))

@@ -38,7 +38,7 @@ from ilc.controller import SwitchedController
 from ilc.errors import CampaignError, DivergenceError, RunError, TrialError
 from ilc.expect import Outcome, evaluate
 from ilc.learning import Learner, LearningStep
-from ilc.plant import Integrator, Plant, VarSpec
+from ilc.plant import Integrator, VarSpec
 from ilc.reference import references
 from ilc.store import MemoryStore, RunStore, sha256_file
 from ilc.trial import Noise, TrialResult, run_trial

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 from pathlib import Path
 from typing import Sequence
 
@@ -32,7 +31,7 @@ from ilc import plots
 from ilc.errors import RunError
 from ilc.report import E_P_TOL_BAR, E_X_TOL_MM, _Figure, _fmt, _html, _markdown, _Section, _Table
 from ilc.store import atomic_write_bytes, atomic_write_text
-from ilc.sweep.results import OUTCOME_COLUMNS, RESULTS_DIR, read_records, read_table
+from ilc.sweep.results import OUTCOME_COLUMNS, read_records, read_table
 
 SWEEP_JSON = "sweep.json"
 FIGURES = "figures"
