@@ -39,6 +39,21 @@ the old or the new version, never a mix.  ``summary.csv`` is the commit
 marker: a cycle counts only once its row is there.  A crash before that
 leaves, at most, an uncommitted parquet and ``.npy`` (and perhaps a stray
 temporary file) that nothing reads and that the resumed run overwrites.
+Files get the mode any file the user creates gets (``0o666 & ~umask``), not
+the ``0o600`` of :func:`tempfile.mkstemp`, so a run can be shared.
+
+Damage
+------
+The row of cycle ``j`` records the sha256 of ``cycles/cycle_<j>.parquet``
+(``cycle_sha256``) and of ``feedforward/u_ff_<j+1>.npy`` (``u_ff_sha256``,
+empty if none was saved).  :meth:`RunStore.open` checks every row of
+``summary.csv`` (number of cells, the type of each known cell, a final
+newline) and every committed cycle file against its checksum, and
+:meth:`RunStore.load_cycle` and :meth:`RunStore.load_feedforward` check the
+bytes they read.  A truncated, emptied or edited file is a
+:class:`~ilc.errors.RunError` naming the file, the cycle, what was expected
+and what was found, so that ``report``, ``plot``, ``compare`` and
+``--resume`` never read damage as a missing value.
 """
 
 from __future__ import annotations
@@ -51,6 +66,7 @@ import json
 import math
 import os
 import platform
+import re
 import socket
 import subprocess
 import tempfile
@@ -79,6 +95,25 @@ SUMMARY_COLUMNS = (
     "cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "t_switch",
     "learned", "linearised", "wall_s", "status",
 )
+#: the columns the store adds to every row: checksums of the cycle's files
+CHECKSUM_COLUMNS = ("cycle_sha256", "u_ff_sha256")
+
+#: how each known summary cell must read (an empty cell is always allowed
+#: except for ``cycle`` and ``status``: it is a missing value, e.g. no switch)
+_FLOAT_CELL = re.compile(r"-?(inf|nan|(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)")
+_CELL_KINDS = {
+    "cycle": ("an integer", re.compile(r"\d+")),
+    "J_ex": ("a number", _FLOAT_CELL), "J_ep": ("a number", _FLOAT_CELL),
+    "e_x_max": ("a number", _FLOAT_CELL), "e_p_max": ("a number", _FLOAT_CELL),
+    "k_switch": ("an integer", re.compile(r"\d+")), "t_switch": ("a number", _FLOAT_CELL),
+    "learned": ("True or False", re.compile(r"True|False")),
+    "linearised": ("True or False", re.compile(r"True|False")),
+    "wall_s": ("a number", _FLOAT_CELL),
+    "status": ("a status word such as ok", re.compile(r"[a-z][a-z_]*")),
+    "cycle_sha256": ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
+    "u_ff_sha256": ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
+}
+_REQUIRED_CELLS = ("cycle", "status")
 
 #: trajectory columns of a cycle file and their SI units
 OUTPUT_COLUMNS = {"t": "s", "w_x": "m", "w_p": "Pa", "x": "m", "p": "Pa"}
@@ -92,6 +127,20 @@ _FORMAT_VERSION = 1
 
 # --------------------------------------------------------------------------
 # atomic file writes
+
+def _umask() -> int:
+    """The process umask, read without changing it where the OS allows."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)      # elsewhere: the classic read-by-setting (not thread-safe)
+    os.umask(mask)
+    return mask
+
 
 def _fsync_dir(directory: Path) -> None:
     """Make a rename in ``directory`` durable (POSIX; a no-op where unsupported)."""
@@ -118,6 +167,8 @@ def atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp makes 0o600; a run file is shared like any other file the user creates
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -145,6 +196,11 @@ def atomic_write_text(path: Path, text: str) -> Path:
 
 # --------------------------------------------------------------------------
 # provenance
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex SHA-256 of a byte string."""
+    return hashlib.sha256(data).hexdigest()
+
 
 def sha256_file(path: Path) -> str:
     """Hex SHA-256 of a file (e.g. an FMU) for ``meta.json``."""
@@ -371,14 +427,32 @@ class RunStore:
             meta = json.loads((path / META_FILE).read_text(encoding="utf-8"))
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise RunError(f"{path}: cannot parse the run's {CAMPAIGN_FILE}/{META_FILE}: {exc}") from exc
+        if not isinstance(resolved, dict) or not isinstance(meta, dict):
+            raise RunError(f"{path}: the run's {CAMPAIGN_FILE} and {META_FILE} must each hold a "
+                           "mapping; they were altered by hand (restore them from a copy of the run)")
         store = cls(path, resolved, meta)
-        n = store.completed_cycles()
-        lost = [j for j in range(1, n + 1) if not store._cycle_path(j).is_file()]
-        if lost:
-            raise RunError(f"{path}: {SUMMARY_FILE} lists {n} completed cycles but "
-                           f"{', '.join(str(store._cycle_path(j).relative_to(path)) for j in lost)} "
-                           "missing; the run directory was altered by hand")
+        store.verify()
         return store
+
+    def verify(self) -> None:
+        """Check ``summary.csv`` and every committed cycle file against its checksum.
+
+        A :class:`RunError` names the first damaged file: missing, truncated,
+        emptied or edited after its cycle was committed.  Rows written before
+        the store recorded checksums are checked by reading the parquet footer.
+        """
+        _, rows = self._rows()
+        n = len(rows)
+        lost = [j for j in range(1, n + 1) if not self._cycle_path(j).is_file()]
+        if lost:
+            raise RunError(f"{self.path}: {SUMMARY_FILE} lists {n} completed cycles but "
+                           f"{', '.join(str(self._cycle_path(j).relative_to(self.path)) for j in lost)} "
+                           "missing; the run directory was altered by hand")
+        for j, row in enumerate(rows, start=1):
+            self._read_cycle_bytes(j, row)
+            if row.get("u_ff_sha256"):
+                self._read_checked(self._feedforward_path(j + 1), row["u_ff_sha256"],
+                                   f"the feedforward for cycle {j + 1}", j)
 
     # -- paths --------------------------------------------------------------
 
@@ -406,19 +480,82 @@ class RunStore:
     # -- summary ------------------------------------------------------------
 
     def _rows(self) -> tuple[list[str], list[dict[str, str]]]:
-        """summary.csv as text cells: (header, rows).  Validates cycle = 1..n."""
+        """summary.csv as text cells: (header, rows).
+
+        Validates what a damaged or hand-edited file would break: a final
+        newline (a row cut short by a truncation has none), the number of
+        cells of each row, cycle = 1..n and the form of every known cell.
+        """
         path = self.path / SUMMARY_FILE
         if not path.is_file():
             return list(SUMMARY_COLUMNS), []
-        with open(path, newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(f)
-            rows = list(reader)
-            header = list(reader.fieldnames or SUMMARY_COLUMNS)
-        for i, row in enumerate(rows, start=1):
-            if row.get("cycle") != str(i):
-                raise RunError(f"{path}: row {i} has cycle {row.get('cycle')!r}, expected {i}; "
+        fix = ("the file was truncated or edited after the run wrote it; restore it from a "
+               "copy of the run, or run the campaign again")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RunError(f"{path}: cannot be read as UTF-8 text ({exc}); {fix}") from exc
+        if not text.strip():
+            raise RunError(f"{path}: empty, expected a header line and one row per completed "
+                           f"cycle; {fix}")
+        if not text.endswith("\n"):
+            last = text.count("\n") + 1
+            raise RunError(f"{path}: line {last} is cut short (no newline at its end): "
+                           f"{text.splitlines()[-1][:60]!r}; {fix}")
+        reader = csv.reader(io.StringIO(text, newline=""))
+        header = next(reader)
+        missing = [c for c in _REQUIRED_CELLS if c not in header]
+        if missing or len(set(header)) != len(header):
+            raise RunError(f"{path}: line 1: expected a header with the columns "
+                           f"{', '.join(SUMMARY_COLUMNS)}, found {','.join(header)[:80]!r}; {fix}")
+        rows = []
+        for i, cells in enumerate(reader, start=1):
+            line = i + 1
+            if len(cells) != len(header):
+                raise RunError(f"{path}: line {line} (cycle {i}): expected {len(header)} cells, "
+                               f"found {len(cells)}; {fix}")
+            row = dict(zip(header, cells))
+            for col, cell in row.items():
+                kind = _CELL_KINDS.get(col)
+                if kind is None or (cell == "" and col not in _REQUIRED_CELLS):
+                    continue
+                if not kind[1].fullmatch(cell):
+                    raise RunError(f"{path}: line {line} (cycle {i}): {col}: expected {kind[0]}, "
+                                   f"found {cell[:40]!r}; {fix}")
+            if row["cycle"] != str(i):
+                raise RunError(f"{path}: row {i} has cycle {row['cycle']!r}, expected {i}; "
                                "the summary is not a consecutive record of cycles 1..n")
+            rows.append(row)
         return header, rows
+
+    def _read_checked(self, path: Path, expected: str, what: str, j: int) -> bytes:
+        """The bytes of ``path``, checked against the sha256 the row of cycle ``j`` recorded."""
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise RunError(f"{path}: missing: {what} was committed with cycle {j}; the run "
+                           "directory was altered by hand (restore the file from a copy)") from None
+        found = sha256_bytes(data)
+        if found != expected:
+            raise RunError(
+                f"{path}: {what} is damaged: {len(data)} bytes with sha256 {found[:16]}..., "
+                f"but {SUMMARY_FILE} (cycle {j}) records sha256 {expected[:16]}...; it was "
+                f"truncated or altered after cycle {j} was stored. Restore it from a copy of "
+                f"the run, or keep cycles 1..{j - 1} (delete the later rows of {SUMMARY_FILE}) "
+                "and resume")
+        return data
+
+    def _read_cycle_bytes(self, j: int, row: Mapping[str, str]) -> bytes:
+        path = self._cycle_path(j)
+        if row.get("cycle_sha256"):
+            return self._read_checked(path, row["cycle_sha256"], f"cycle {j}'s trajectories", j)
+        data = path.read_bytes()          # a run from before checksums: at least a readable parquet
+        try:
+            pq.read_metadata(pa.BufferReader(data))
+        except (OSError, pa.ArrowException) as exc:
+            raise RunError(f"{path}: cannot read cycle {j} ({len(data)} bytes): {exc}; the file "
+                           "was truncated or altered. Restore it from a copy of the run") from exc
+        return data
 
     def completed_cycles(self) -> int:
         """The number of committed cycles: the rows of ``summary.csv``."""
@@ -469,15 +606,24 @@ class RunStore:
             raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
         row["cycle"] = j
 
-        table = _trial_table(j, trial)
-        atomic_write(self._cycle_path(j), lambda f: pq.write_table(table, f))
+        sink = pa.BufferOutputStream()
+        pq.write_table(_trial_table(j, trial), sink)
+        data = sink.getvalue().to_pybytes()
+        u_ff_data = None
         if u_ff_next is not None:
             u_next = np.asarray(u_ff_next)
             if u_next.shape != (trial.N,):
                 raise RunError(f"{self.path}: cycle {j}: next feedforward has shape "
                                f"{u_next.shape}, expected ({trial.N},)")
-            atomic_write(self._feedforward_path(j + 1),
-                         lambda f: np.save(f, u_next, allow_pickle=False))
+            buf = io.BytesIO()
+            np.save(buf, u_next, allow_pickle=False)
+            u_ff_data = buf.getvalue()
+        atomic_write_bytes(self._cycle_path(j), data)
+        row["cycle_sha256"] = sha256_bytes(data)
+        row["u_ff_sha256"] = ""
+        if u_ff_data is not None:
+            atomic_write_bytes(self._feedforward_path(j + 1), u_ff_data)
+            row["u_ff_sha256"] = sha256_bytes(u_ff_data)
 
         header = header + [k for k in row if k not in header]
         rows.append({k: _csv_cell(v) for k, v in row.items()})
@@ -496,10 +642,14 @@ class RunStore:
     def load_cycle(self, j: int) -> TrialResult:
         """The :class:`~ilc.trial.TrialResult` of completed cycle ``j``, exactly as stored."""
         j = _check_cycle_number(j)
-        self._require_completed(j, "cannot load the cycle")
+        _, rows = self._rows()
+        if j > len(rows):
+            raise RunError(f"{self.path}: cannot load the cycle: cycle {j} is not completed "
+                           f"(completed: {len(rows)})")
         path = self._cycle_path(j)
+        data = self._read_cycle_bytes(j, rows[j - 1])
         try:
-            table = pq.read_table(path)
+            table = pq.read_table(pa.BufferReader(data))
         except (OSError, pa.ArrowException) as exc:
             raise RunError(f"{path}: cannot read cycle {j}: {exc}") from exc
         return _table_trial(table, path)
@@ -509,20 +659,33 @@ class RunStore:
 
         Cycle 1's comes from ``cycles/cycle_0001.parquet``; for ``j > 1`` it is
         ``feedforward/u_ff_<j>.npy``, saved after cycle ``j-1`` (so ``j`` may
-        be ``completed_cycles() + 1``: the cycle a resumed run starts with).
+        be ``completed_cycles() + 1``: the cycle a resumed run starts with),
+        checked against the sha256 in cycle ``j-1``'s row.
         If that file is absent but cycle ``j`` is completed, its stored u_ff.
         """
         j = _check_cycle_number(j)
         if j == 1:
             self._require_completed(1, "the feedforward of cycle 1 is stored with cycle 1")
             return self.load_cycle(1).u_ff
-        done = self.completed_cycles()
+        _, rows = self._rows()
+        done = len(rows)
         if j - 1 > done:
             raise RunError(f"{self.path}: no feedforward for cycle {j}: it is computed after "
                            f"cycle {j - 1}, which is not completed (completed: {done})")
         path = self._feedforward_path(j)
-        if path.is_file():
-            return np.load(path, allow_pickle=False)
+        expected = rows[j - 2].get("u_ff_sha256")     # None: a run from before checksums
+        if path.is_file() and expected != "":          # "": none committed; a file is a leftover
+            data = (self._read_checked(path, expected, f"the feedforward for cycle {j}", j - 1)
+                    if expected else path.read_bytes())
+            try:
+                u = np.load(io.BytesIO(data), allow_pickle=False)
+            except (OSError, ValueError, EOFError) as exc:
+                raise RunError(f"{path}: cannot read the feedforward for cycle {j}: {exc}; "
+                               "restore it from a copy of the run") from exc
+            if not np.all(np.isfinite(u)):
+                raise RunError(f"{path}: the feedforward for cycle {j} holds NaN or inf; a "
+                               "learning step that produced it should have stopped the run")
+            return u
         if j <= done:
             return self.load_cycle(j).u_ff
         raise RunError(f"{path}: missing: cycle {j - 1} was stored without a next feedforward")

@@ -200,7 +200,8 @@ def test_summary_types_and_values(tmp_path):
     store = synthetic_run(tmp_path, cycles=4)
     df = store.summary()
     assert list(df.columns) == ["cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch",
-                                "t_switch", "learned", "linearised", "wall_s", "status"]
+                                "t_switch", "learned", "linearised", "wall_s", "status",
+                                "cycle_sha256", "u_ff_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]
     expected = summary_row(3, synthetic_trial(3))
     # floats are written in shortest round-trip form: equality is exact
@@ -342,3 +343,115 @@ def test_bad_trial_shapes_are_rejected(tmp_path):
     with pytest.raises(RunError, match=r"trial.t has shape \(401,\), expected \(400,\) \(N\+1 outputs for N = 399"):
         store.write_cycle(1, bad, summary_row(1, good), None)
     assert store.completed_cycles() == 0
+
+
+# -------------------------------------------------------------------------- damage (issue 8, item 6)
+# Every damage is found when the run is opened (what report, plot, compare and
+# --resume all do first), and named: the file, the cycle, expected, found, a fix.
+
+def _damage_message(path: Path) -> str:
+    with pytest.raises(RunError) as info:
+        RunStore.open(path)
+    message = str(info.value)
+    assert "\n" not in message          # one line, as the CLI prints it
+    return message
+
+
+def test_truncated_parquet_in_the_middle_of_a_run_is_named(tmp_path):
+    store = synthetic_run(tmp_path, cycles=5)
+    f = store.path / "cycles" / "cycle_0003.parquet"
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) // 2])
+    message = _damage_message(store.path)
+    assert "cycle_0003.parquet: cycle 3's trajectories is damaged" in message
+    assert f"{len(data) // 2} bytes" in message and "summary.csv (cycle 3) records sha256" in message
+    assert "Restore it from a copy of the run, or keep cycles 1..2" in message
+
+
+def test_empty_parquet_in_the_middle_of_a_run_is_named(tmp_path):
+    store = synthetic_run(tmp_path, cycles=5)
+    (store.path / "cycles" / "cycle_0002.parquet").write_bytes(b"")
+    assert "cycle_0002.parquet: cycle 2's trajectories is damaged: 0 bytes" in _damage_message(store.path)
+
+
+def test_a_parquet_of_a_run_before_checksums_is_still_checked(tmp_path):
+    """A summary.csv without the checksum columns (an older run): the parquet must at least read."""
+    store = synthetic_run(tmp_path, cycles=3)
+    summary = store.path / "summary.csv"
+    lines = [",".join(line.split(",")[:-2]) for line in summary.read_text().splitlines()]
+    summary.write_text("\n".join(lines) + "\n")
+    assert RunStore.open(store.path).completed_cycles() == 3
+    (store.path / "cycles" / "cycle_0002.parquet").write_bytes(b"PAR1")
+    assert "cycle_0002.parquet: cannot read cycle 2 (4 bytes)" in _damage_message(store.path)
+
+
+def test_garbage_cell_in_summary_is_named(tmp_path):
+    store = synthetic_run(tmp_path, cycles=4)
+    summary = store.path / "summary.csv"
+    lines = summary.read_text().splitlines()
+    cells = lines[3].split(",")
+    cells[1] = "1.2x3"                                 # J_ex of cycle 3
+    lines[3] = ",".join(cells)
+    summary.write_text("\n".join(lines) + "\n")
+    message = _damage_message(store.path)
+    assert "summary.csv: line 4 (cycle 3): J_ex: expected a number, found '1.2x3'" in message
+    assert "restore it from a copy of the run" in message
+
+
+def test_truncated_row_in_summary_is_named(tmp_path):
+    store = synthetic_run(tmp_path, cycles=4)
+    summary = store.path / "summary.csv"
+    text = summary.read_text()
+    summary.write_text(text[: len(text) - 40])       # the last row cut inside its checksum
+    assert "summary.csv: line 5 is cut short (no newline at its end)" in _damage_message(store.path)
+    summary.write_text(text[: len(text) - 100].rsplit(",", 1)[0] + "\n")   # cut, newline added
+    assert "summary.csv: line 5 (cycle 4): expected 13 cells, found" in _damage_message(store.path)
+
+
+def test_empty_summary_is_named(tmp_path):
+    store = synthetic_run(tmp_path, cycles=2)
+    (store.path / "summary.csv").write_text("")
+    assert "summary.csv: empty, expected a header line" in _damage_message(store.path)
+
+
+def test_damaged_feedforward_is_named_where_resume_reads_it(tmp_path):
+    store = synthetic_run(tmp_path, cycles=3)
+    u = store.path / "feedforward" / "u_ff_0003.npy"
+    u.write_bytes(u.read_bytes()[:-8])
+    message = _damage_message(store.path)        # open checks every committed file
+    assert "u_ff_0003.npy: the feedforward for cycle 3 is damaged" in message
+
+
+@pytest.mark.parametrize("command", ["report", "plot", "compare"])
+def test_the_cli_names_the_damage_and_writes_nothing(tmp_path, command):
+    import subprocess
+    import sys
+
+    store = synthetic_run(tmp_path / "runs", cycles=4)
+    f = store.path / "cycles" / "cycle_0002.parquet"
+    f.write_bytes(f.read_bytes()[:100])
+    before = sorted(p.name for p in store.path.rglob("*"))
+    args = [store.path] + ([store.path, "--out", tmp_path / "cmp"] if command == "compare" else [])
+    r = subprocess.run([sys.executable, "-m", "ilc.cli", command, *map(str, args)],
+                       capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "cycle_0002.parquet: cycle 2's trajectories is damaged: 100 bytes" in r.stderr
+    assert sorted(p.name for p in store.path.rglob("*")) == before     # nothing written, nothing lost
+    assert not (tmp_path / "cmp").exists()
+
+
+# -------------------------------------------------------------------------- modes (issue 8, item 7)
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_run_files_respect_the_umask(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        store = synthetic_run(tmp_path, cycles=2)
+        store.write_text("report.md", "# r\n")
+    finally:
+        os.umask(old)
+    files = [p for p in store.path.rglob("*") if p.is_file()]
+    assert len(files) >= 7
+    for p in files:     # what open(path, "w") would have made: 0o666 & ~umask
+        assert p.stat().st_mode & 0o777 == 0o666 & ~umask, p
