@@ -1,23 +1,45 @@
-"""A plant in a worker process, so that a crashing FMU cannot take a campaign down.
+"""A plant in a worker process, so that a crashing or hanging FMU cannot take a campaign down.
 
 Vendor FMUs are binaries we did not write: one that dereferences a null
-pointer or calls ``abort()`` kills the process that loaded it.
+pointer or calls ``abort()`` kills the process that loaded it, and one that
+loops forever inside its C code cannot be interrupted in that process (not
+even by Ctrl-C: Python handles signals only between its own bytecodes).
 :class:`IsolatedPlant` runs the :class:`~ilc.plant.Plant` in a child process
 (``spawn``: a clean interpreter, no inherited library state) and forwards the
 narrow stepping interface to it over a pipe.  Whole trials and whole
 linearisations are single calls (the compiled kernel does the loop inside the
 worker), so the pipe costs little.
 
-If the worker dies, the call raises :class:`~ilc.errors.FmuError` naming the
-signal and the call.  A trial then ends with status ``integration_failed``
-and the campaign stops cleanly with every completed cycle on disk.  The next
-call starts a fresh worker.
+What can go wrong, and what happens:
+
+* the worker dies (a signal, an exit): the call raises
+  :class:`~ilc.errors.FmuError` naming the signal and the call;
+* a call does not answer within ``timeout`` seconds (``plant.timeout`` in a
+  campaign; per call, and a whole trial is one call): the worker is killed
+  and the call raises :class:`~ilc.errors.FmuTimeoutError`;
+* Ctrl-C in the campaign: the worker ignores SIGINT; the parent kills it
+  and the ``KeyboardInterrupt`` goes on, so Ctrl-C works even while the FMU
+  hangs;
+* the campaign's process is killed (SIGKILL): the worker follows it.  On
+  Linux the kernel sends it SIGKILL when its parent dies
+  (``prctl(PR_SET_PDEATHSIG)``); everywhere, a watchdog thread in the worker
+  exits the process once its parent's pid changes (it runs while the FMU
+  hangs: ctypes releases the GIL during foreign calls).
+
+In the first two cases a trial ends with status ``integration_failed`` and
+the campaign stops cleanly with every completed cycle on disk.  The next call
+starts a fresh worker.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
 import signal
+import sys
+import threading
+import time
 from typing import Any
 
 from ilc.errors import FmuError, FmuTimeoutError, NonFiniteError
@@ -26,9 +48,35 @@ from ilc.errors import FmuError, FmuTimeoutError, NonFiniteError
 _STATIC = ("fmu_path", "T_a", "integrator", "n_states", "state_names", "record_names", "compiled",
            "provides_directional", "can_save_fmu_state", "fmi_version")
 
+#: seconds between the watchdog's looks at the parent
+_WATCH_PERIOD = 0.5
+#: PR_SET_PDEATHSIG of <linux/prctl.h>
+_PR_SET_PDEATHSIG = 1
 
-def _serve(conn, args, kwargs) -> None:
+
+def _follow_parent(parent_pid: int) -> None:
+    """Make this worker die with the process that started it (see the module docstring)."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass                      # the watchdog below still covers it
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent_pid:     # re-parented: the campaign is gone
+                os._exit(1)
+            time.sleep(_WATCH_PERIOD)
+
+    # also catches a parent that died before prctl took effect
+    threading.Thread(target=watch, name="ilc-plant-watchdog", daemon=True).start()
+
+
+def _serve(conn, parent_pid, args, kwargs) -> None:
     """The worker's loop: build the plant, then answer (method, args, kwargs) requests."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
+    _follow_parent(parent_pid)
     from ilc.plant import Plant
 
     try:
@@ -56,38 +104,62 @@ def _serve(conn, args, kwargs) -> None:
 class IsolatedPlant:
     """The :class:`~ilc.plant.Plant` interface, served by a worker process.
 
-    Takes the same arguments as :class:`~ilc.plant.Plant`.  Use it where the
-    FMU is not trusted (``plant.isolate: true`` in a campaign).
+    Takes the same arguments as :class:`~ilc.plant.Plant`, and ``timeout``:
+    the seconds one call may take before the worker is killed (``None``: no
+    limit).  Use it where the FMU is not trusted (``plant.isolate`` in a
+    campaign).
     """
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, timeout: float | None = None, **kwargs):
+        if timeout is not None and not timeout > 0:
+            raise ValueError(f"IsolatedPlant: timeout must be > 0 seconds or None, got {timeout!r}")
         self._args, self._kwargs = args, kwargs
+        self.timeout = timeout
         self._proc = None
         self._conn = None
         self._start()
 
+    @property
+    def worker_pid(self) -> int | None:
+        """The pid of the worker process now serving the plant (None between workers)."""
+        return self._proc.pid if self._proc is not None else None
+
     def _start(self) -> None:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self._args, self._kwargs), daemon=True,
-                                 name="ilc-plant")
+        self._proc = ctx.Process(target=_serve, args=(child, os.getpid(), self._args, self._kwargs),
+                                 daemon=True, name="ilc-plant")
         self._proc.start()
         child.close()
         self._conn = parent
         status = self._receive("starting the plant")
         self.__dict__.update(status)
 
+    def _kill(self) -> None:
+        """End the worker now (it may be spinning inside the FMU) and forget it."""
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            proc.kill()
+            proc.join(5)
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
     def _receive(self, what: str) -> Any:
         try:
+            if self.timeout is not None and not self._conn.poll(self.timeout):
+                self._kill()
+                raise FmuTimeoutError(
+                    f"{self._fmu_name()}: no answer within {self.timeout:g} s while {what} "
+                    "(plant.timeout); the FMU hangs or is slower than that, so its worker process "
+                    "was killed. Raise plant.timeout if the FMU is just slow")
             reply = self._conn.recv()
         except (EOFError, ConnectionResetError, OSError):
-            self._proc.join(5)
-            code = self._proc.exitcode
-            how = (f"signal {signal.Signals(-code).name}" if code is not None and code < 0
-                   else f"exit code {code}")
-            self._proc = None
-            raise FmuError(f"the FMU's worker process died ({how}) while {what}; "
-                           "the FMU crashed, the campaign did not") from None
+            self._died(what)
+        except BaseException as exc:
+            if not isinstance(exc, FmuTimeoutError):
+                self._kill()          # Ctrl-C while the FMU runs (perhaps hangs): end its worker too
+            raise
         if reply[0] == "ok":
             return reply[1]
         kind, message = reply[1], reply[2]
@@ -95,6 +167,19 @@ class IsolatedPlant:
         if kind in typed:
             raise typed[kind](message)
         raise FmuError(f"{kind} in the plant worker while {what}: {message}")
+
+    def _fmu_name(self) -> str:
+        return str(self.__dict__.get("fmu_path") or (self._args or [self._kwargs.get("fmu_path")])[0])
+
+    def _died(self, what: str) -> None:
+        """The worker is gone without a reply: raise an FmuError saying how it died."""
+        self._proc.join(5)
+        code = self._proc.exitcode
+        how = (f"signal {signal.Signals(-code).name}" if code is not None and code < 0
+               else f"exit code {code}")
+        self._proc = None
+        raise FmuError(f"the FMU's worker process died ({how}) while {what}; "
+                       "the FMU crashed, the campaign did not") from None
 
     def _call(self, name: str, *args, **kwargs) -> Any:
         if self._proc is None or not self._proc.is_alive():

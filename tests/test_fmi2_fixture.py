@@ -194,7 +194,7 @@ def test_model_description_declares_the_lti_structure(linear_fmi2_fmu, n, q):
     assert (u.causality, u.variability) == ("input", "continuous")
     pars = {v.name for v in md.modelVariables if v.causality == "parameter"}
     assert pars == set(linear_start_values(np.eye(n), np.ones(n), np.ones((q, n)), np.zeros(n))) \
-        | {"n", "q", "nan_after", "crash_after"}
+        | {"n", "q", "nan_after", "crash_after", "hang_after"}
 
 
 def test_model_description_start_values_are_the_binary_defaults(linear_fmi2_fmu, tmp_path):

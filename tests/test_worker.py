@@ -82,3 +82,126 @@ disturbances:
     df = store.summary()
     assert list(df.cycle) == [1, 2, 3] and list(df.status) == ["ok", "ok", "integration_failed"]
     assert (tmp_path / "run" / "report.html").exists()
+
+
+# ------------------------------------------------------------- hangs (issue 8, item 1)
+
+HANG = linear_start_values(-np.eye(2), [1.0, 1.0], np.eye(2)) | {"hang_after": 0.5}
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs (a zombie waiting for its reaper does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_gone(pid: int, limit: float = 20.0) -> bool:
+    """Wait (not a timed assert: the limit only bounds a failing test) until ``pid`` is gone."""
+    import time
+
+    end = time.monotonic() + limit
+    while time.monotonic() < end:
+        if not _alive(pid):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_a_hanging_fmu_times_out_and_the_worker_restarts(linear_fmi2_fmu):
+    fmu = linear_fmi2_fmu(n=2, q=2)
+    with IsolatedPlant(fmu, ROLES, T_A, timeout=3.0) as plant:
+        hung = plant.worker_pid
+        tr = trial(plant, HANG)            # der(x) spins forever after t = 0.5 s
+        assert tr.status == INTEGRATION_FAILED
+        assert f"{fmu}: no answer within 3 s while calling closed_loop (plant.timeout)" in tr.message
+        assert "its worker process was killed. Raise plant.timeout if the FMU is just slow" in tr.message
+        assert not _alive(hung)                                   # killed, not left spinning
+        ok = trial(plant, HANG | {"hang_after": 1e300})           # a fresh worker serves the next trial
+        assert ok.status == OK and plant.worker_pid != hung
+
+
+def test_timeout_is_typed_outside_a_trial(linear_fmi2_fmu):
+    from ilc.errors import FmuTimeoutError
+
+    with IsolatedPlant(linear_fmi2_fmu(n=2, q=2), ROLES, T_A, timeout=2.0) as plant:
+        plant.reset(HANG | {"hang_after": -1.0})
+        with pytest.raises(FmuTimeoutError, match="no answer within 2 s while calling step"):
+            plant.step(0.0)
+    with pytest.raises(ValueError, match="timeout must be > 0 seconds or None, got 0"):
+        IsolatedPlant(linear_fmi2_fmu(n=2, q=2), ROLES, T_A, timeout=0)
+
+
+_PARENT = """
+import sys, numpy as np
+sys.path.insert(0, {root!r})
+from ilc.plant import VarSpec
+from ilc.worker import IsolatedPlant
+plant = IsolatedPlant({fmu!r}, {{"u": VarSpec("u"), "x": VarSpec("y1"), "p": VarSpec("y2")}}, 0.01)
+plant.reset({params!r})
+print(plant.worker_pid, flush=True)
+try:
+    plant.step(0.0)                       # never returns: the FMU spins
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+    sys.exit(130)
+"""
+
+
+def _hanging_parent(fmu):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = _PARENT.format(root=str(Path(__file__).resolve().parents[1]), fmu=str(fmu),
+                          params=HANG | {"hang_after": -1.0})
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    assert _alive(worker)
+    return parent, worker
+
+
+def test_a_killed_parent_leaves_no_worker(linear_fmi2_fmu):
+    """SIGKILL the campaign while its FMU spins in the worker: the worker must not outlive it."""
+    import signal
+
+    parent, worker = _hanging_parent(linear_fmi2_fmu(n=2, q=2))
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(30)
+    assert _wait_gone(worker), f"worker {worker} survived its parent"
+
+
+def test_ctrl_c_works_while_the_fmu_hangs(linear_fmi2_fmu):
+    import signal
+    import time
+
+    parent, worker = _hanging_parent(linear_fmi2_fmu(n=2, q=2))
+    time.sleep(0.5)                        # let the step reach the FMU
+    parent.send_signal(signal.SIGINT)
+    assert parent.wait(30) == 130 and parent.stdout.read() == "interrupted\n"
+    assert _wait_gone(worker)
+
+
+def _orphan(conn):
+    from ilc.worker import _follow_parent
+
+    conn.send("started")
+    _follow_parent(parent_pid=-1)          # not our parent: as if it had died and we were re-parented
+    import time
+    time.sleep(60)                         # the watchdog must end this with exit code 1
+
+
+def test_the_watchdog_ends_an_orphaned_worker():
+    """Without PR_SET_PDEATHSIG (not Linux), the watchdog thread alone ends the worker."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    a, b = ctx.Pipe()
+    proc = ctx.Process(target=_orphan, args=(b,))
+    proc.start()
+    b.close()
+    assert a.recv() == "started"
+    proc.join(20)
+    assert proc.exitcode == 1

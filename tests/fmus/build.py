@@ -46,6 +46,7 @@ QMAX = 4
 VR_U = 1
 VR_NAN_AFTER = 2
 VR_CRASH_AFTER = 5
+VR_HANG_AFTER = 6
 VR_INT_N = 3
 VR_INT_Q = 4
 VR_Y = 10
@@ -118,6 +119,7 @@ def _variables(n: int, q: int) -> list[dict]:
                   type="Real", start=0.0, description="input"))
     par("nan_after", VR_NAN_AFTER, NAN_AFTER_DEFAULT, "der(x) returns NaN while time > nan_after")
     par("crash_after", VR_CRASH_AFTER, NAN_AFTER_DEFAULT, "the process aborts when der(x) is asked for after this time")
+    par("hang_after", VR_HANG_AFTER, NAN_AFTER_DEFAULT, "der(x) never returns (spins) when asked for after this time")
     for i in range(1, n + 1):
         for j in range(1, n + 1):
             par(f"a_{i}{j}", vr_a(i, j), -1.0 if i == j else 0.0, f"A[{i},{j}]")

@@ -17,6 +17,7 @@
  *     u            1        input
  *     nan_after    2        parameter: der(x) is NaN while time > nan_after
  *     crash_after  5        parameter: the process aborts when der(x) is asked for after it
+ *     hang_after   6        parameter: der(x) never returns (spins at 100 % CPU) after it
  *     n, q         3, 4     Integer parameters
  *     y_j         10 + (j-1)                  j = 1..q
  *     x_i         20 + (i-1)                  continuous states
@@ -47,6 +48,7 @@
 #define VR_U 1
 #define VR_NAN_AFTER 2
 #define VR_CRASH_AFTER 5
+#define VR_HANG_AFTER 6
 #define VR_INT_N 3
 #define VR_INT_Q 4
 #define VR_Y 10
@@ -78,6 +80,7 @@ typedef struct {
     double u;
     double nan_after;
     double crash_after;
+    double hang_after;
     double A[NMAX][NMAX];
     double B[NMAX];
     double C[QMAX][NMAX];
@@ -145,6 +148,7 @@ static void set_defaults(Instance *inst) {
     d->u = 0.0;
     d->nan_after = 1e300;
     d->crash_after = 1e300;
+    d->hang_after = 1e300;
     /* defaults (mirrored as start values in modelDescription.xml):
        A = -I, B = 1, C = [I 0], x0 = 0 */
     for (int i = 0; i < NMAX; i++) {
@@ -165,6 +169,10 @@ static void derivatives(const ModelData *d, const double *x, double u, double *d
 static double derivative_i(const ModelData *d, int i) {
     double dx[NMAX];
     if (d->time > d->crash_after) abort();  /* a broken vendor FMU: takes its process down */
+    if (d->time > d->hang_after) {          /* a broken vendor FMU: never returns */
+        volatile unsigned long spin = 0;
+        for (;;) spin++;
+    }
     if (d->time > d->nan_after) return NAN;
     derivatives(d, d->x, d->u, dx);
     return dx[i];
@@ -184,6 +192,7 @@ static int decode_vr(const ModelData *d, fmi2ValueReference vr, char *kind, int 
     if (vr == VR_U) { *kind = 'u'; return 1; }
     if (vr == VR_NAN_AFTER) { *kind = 'N'; return 1; }
     if (vr == VR_CRASH_AFTER) { *kind = 'K'; return 1; }
+    if (vr == VR_HANG_AFTER) { *kind = 'H'; return 1; }
     if (vr >= VR_Y && vr < VR_Y + QMAX) { *kind = 'y'; *i = vr - VR_Y; return *i < d->q; }
     if (vr >= VR_X && vr < VR_X + NMAX) { *kind = 'x'; *i = vr - VR_X; return *i < d->n; }
     if (vr >= VR_DER && vr < VR_DER + NMAX) { *kind = 'd'; *i = vr - VR_DER; return *i < d->n; }
@@ -324,6 +333,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         case 'u': value[k] = d->u; break;
         case 'N': value[k] = d->nan_after; break;
         case 'K': value[k] = d->crash_after; break;
+        case 'H': value[k] = d->hang_after; break;
         case 'y': value[k] = output_j(d, i); break;
         case 'x': value[k] = d->x[i]; break;
         case 'd': value[k] = derivative_i(d, i); break;
@@ -357,6 +367,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         switch (kind) {
         case 'N': d->nan_after = value[k]; break;
         case 'K': d->crash_after = value[k]; break;
+        case 'H': d->hang_after = value[k]; break;
         case '0': d->x0[i] = value[k]; d->x[i] = value[k]; break;
         case 'b': d->B[i] = value[k]; break;
         case 'a': d->A[i][j] = value[k]; break;
