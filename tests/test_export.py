@@ -237,3 +237,53 @@ def test_errors_name_file_construct_or_variable(tmp_path, model, match):
 def test_unknown_model_name_is_a_modelica_error(tmp_path):
     with pytest.raises(ModelicaError, match="Circuit.NoSuchModel"):
         build_fmu(MODELS / "Circuit", "Circuit.NoSuchModel", tmp_path / "x.fmu")
+
+
+# --- units (issue 8, item 3): the FMU declares what the Modelica types say ----------------------
+
+@pytest.fixture(scope="module")
+def units_fmu(fmu_dir):
+    return build_fmu(MODELS / "UnitsTank.mo", "UnitsTank", fmu_dir / "units.fmu")
+
+
+def test_units_of_the_modelica_types_reach_the_model_description(units_fmu):
+    md = fmpy.read_model_description(units_fmu)
+    v = {x.name: x for x in md.modelVariables}
+    assert (v["p"].unit, v["p"].displayUnit) == ("Pa", "bar")
+    assert (v["n"].unit, v["n"].displayUnit) == ("1/s", "1/min")
+    assert (v["G"].unit, v["V"].unit, v["open"].unit, v["time"].unit) == ("m5/(N.s)", "m3", "1", "s")
+    assert v["plain"].unit is None and v["G"].displayUnit is None
+    units = {u.name: u for u in md.unitDefinitions}
+    assert set(units) == {"Pa", "m5/(N.s)", "1/s", "m3", "1", "s"}
+
+    def exponents(name):
+        b = units[name].baseUnit
+        return {k: getattr(b, k) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad") if getattr(b, k)}
+
+    # by hand: Pa = kg m^-1 s^-2; m^5/(N s) = m^5 / (kg m s^-2 s) = kg^-1 m^4 s
+    assert exponents("Pa") == {"kg": 1, "m": -1, "s": -2}
+    assert exponents("m5/(N.s)") == {"kg": -1, "m": 4, "s": 1}
+    assert exponents("1/s") == {"s": -1} and exponents("1") == {} and exponents("m3") == {"m": 3}
+    assert all(u.baseUnit.factor == 1 and u.baseUnit.offset == 0 for u in units.values())   # all SI
+    display = {d.name: d for u in units.values() for d in u.displayUnits}
+    # 1 Pa = 1e-5 bar, 1 1/s = 60 1/min, 1 m3 = 1e6 cm3 (value_display = factor * value_unit)
+    assert display["bar"].factor == pytest.approx(1e-5, rel=1e-15)
+    assert display["1/min"].factor == pytest.approx(60.0, rel=1e-15)
+    assert display["cm3"].factor == pytest.approx(1e6, rel=1e-15)
+    assert validate_fmu(str(units_fmu)) == []
+
+
+def test_the_project_fmu_declares_its_units(injection_fmu):
+    v = {x.name: x for x in fmpy.read_model_description(injection_fmu).modelVariables}
+    assert (v["mould.K_melt"].unit, v["mould.K_melt"].displayUnit) == ("Pa", "bar")
+    assert (v["x"].unit, v["x"].displayUnit) == ("m", "mm")
+    assert (v["u"].unit, v["u"].displayUnit) == ("1/s", "1/min")
+    assert v["mould.open"].unit == "1"
+
+
+def test_a_unit_the_exporter_cannot_read_is_named(tmp_path):
+    bad = tmp_path / "BadUnit.mo"
+    bad.write_text('model BadUnit\n  parameter Real k(unit="furlong.fortnight-") = 1;\n'
+                   '  output Real x(start = 0, fixed = true);\nequation\n  der(x) = -k*x;\nend BadUnit;\n')
+    with pytest.raises(ModelicaError, match="unit 'furlong.fortnight-' is not a Modelica unit string"):
+        build_fmu(bad, "BadUnit", tmp_path / "bad.fmu")

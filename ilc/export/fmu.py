@@ -15,7 +15,11 @@ this module fixes what casadi 3.8.2 gets wrong for fmpy (design note,
   ``initial="exact"`` as initial unknowns: both are fixed in the XML so that
   ``fmpy.validation`` passes;
 * the source hash is written to ``resources/ilc_source_hash.txt`` and into
-  ``generationTool`` so that :mod:`ilc.export.build` can skip rebuilds.
+  ``generationTool`` so that :mod:`ilc.export.build` can skip rebuilds;
+* casadi writes no units: each variable gets the ``unit`` and
+  ``displayUnit`` of its Modelica type, and ``<UnitDefinitions>`` declares
+  them (:mod:`ilc.export.units`), so that a campaign's parameters can be
+  checked against the FMU's dimensions.
 
 Not provided by the FMU: ``getFMUState`` (save and restore ``t, x, u`` with
 setTime/setContinuousStates; complete for a model without discrete states).
@@ -37,6 +41,7 @@ import casadi as ca
 from ilc.errors import ModelicaError
 
 from .explicit import ExplicitOde
+from .units import unit_definitions
 
 HASH_RESOURCE = "resources/ilc_source_hash.txt"
 GENERATION_TOOL = "ilc.export (pymoca + casadi DaeBuilder)"
@@ -91,11 +96,32 @@ def _patch_wrapper(path: Path) -> None:
     path.write_text(text)
 
 
-def _fix_model_description(path: Path, source_hash: str, description: str) -> None:
+def _add_units(root, units: dict[str, tuple[str, str | None]]) -> None:
+    """Give each variable its unit (and display unit) and declare them in ``<UnitDefinitions>``."""
+    used = {}
+    for var in root.find("ModelVariables"):
+        name = var.get("name")
+        if var.tag == "Float64" and name in units:
+            unit, display = units[name]
+            var.set("unit", unit)
+            if display and display != unit:
+                var.set("displayUnit", display)
+            used[name] = (unit, display)
+    if not used:
+        return
+    # schema order: ModelExchange / CoSimulation first, then UnitDefinitions
+    position = max(i for i, child in enumerate(root)
+                   if child.tag in ("ModelExchange", "CoSimulation", "ScheduledExecution")) + 1
+    root.insert(position, unit_definitions(used))
+
+
+def _fix_model_description(path: Path, source_hash: str, description: str,
+                           units: dict[str, tuple[str, str | None]] | None = None) -> None:
     tree = ElementTree.parse(path)
     root = tree.getroot()
     root.set("generationTool", GENERATION_TOOL)
     root.set("description", f"{description} [ilc source sha256 {source_hash}]")
+    _add_units(root, units or {})
     exact = set()
     for var in root.find("ModelVariables"):
         name = var.get("name")
@@ -136,8 +162,13 @@ def _compile(build: Path, identifier: str, sources: list[str]) -> Path:
 
 
 def write_fmu(ode: ExplicitOde, model_name: str, build: Path, fmu_path: Path,
-              source_hash: str, description: str = "") -> Path:
-    """Export ``ode`` as an FMU at ``fmu_path``, using the empty directory ``build``."""
+              source_hash: str, description: str = "",
+              units: dict[str, tuple[str, str | None]] | None = None) -> Path:
+    """Export ``ode`` as an FMU at ``fmu_path``, using the empty directory ``build``.
+
+    ``units`` maps variable names to ``(unit, displayUnit)``
+    (:func:`ilc.export.parse.variable_units`); without it the FMU declares none.
+    """
     if sys.platform != "linux":
         raise ModelicaError(f"FMU export builds linux binaries only, this is {sys.platform}")
     identifier = model_identifier(model_name)
@@ -146,7 +177,7 @@ def write_fmu(ode: ExplicitOde, model_name: str, build: Path, fmu_path: Path,
         files = d.export_fmu({"no_warning": True, "with_serialization": False})
     _patch_wrapper(build / f"{identifier}_wrap.c")
     _fix_model_description(build / "modelDescription.xml", source_hash,
-                           description or f"{model_name}, exported from Modelica")
+                           description or f"{model_name}, exported from Modelica", units)
     lib = _compile(build, identifier, [f for f in files if f.endswith(".c")])
     (build / "ilc_source_hash.txt").write_text(source_hash + "\n")
     files = {**files, lib.name: f"binaries/x86_64-linux/{lib.name}",

@@ -106,10 +106,31 @@ def load_tree(source: Path, model_name: str | None = None):
     return tree
 
 
-def generate(source: Path, model_name: str):
-    """The pymoca casadi model of ``model_name`` in ``source``.
+def _literal(attribute) -> str | None:
+    """A string attribute (``unit``, ``displayUnit``) as written, or None if absent or empty."""
+    value = getattr(attribute, "value", attribute)
+    return value.strip('"') or None if isinstance(value, str) else None
 
-    Any failure inside pymoca becomes a :class:`ModelicaError` naming the
+
+def variable_units(flat, model_name: str) -> dict[str, tuple[str, str | None]]:
+    """``{flattened name: (unit, displayUnit or None)}`` of every variable that declares a unit.
+
+    Flattening applies the types' modifiers (``Units.Pressure`` is
+    ``Real(unit="Pa", displayUnit="bar")``), so each symbol carries its own.
+    """
+    units = {"time": ("s", None)}
+    for name, symbol in flat.classes[model_name].symbols.items():
+        unit = _literal(symbol.unit)
+        if unit:
+            units[name] = (unit, _literal(symbol.displayUnit))
+    return units
+
+
+def generate(source: Path, model_name: str):
+    """The pymoca casadi model of ``model_name`` in ``source``, and the units of its variables.
+
+    Returns ``(model, units)``, ``units`` as :func:`variable_units`.  Any
+    failure inside pymoca becomes a :class:`ModelicaError` naming the
     model, since pymoca raises bare exceptions and ``KeyError`` for an
     unknown class.
     """
@@ -132,6 +153,7 @@ def generate(source: Path, model_name: str):
     except Exception as exc:  # pymoca raises bare Exception; re-raise it as ours
         raise ModelicaError(f"{source}: pymoca cannot flatten '{model_name}': "
                             f"{type(exc).__name__}: {exc}") from exc
+    units = variable_units(flat, model_name)
     for cls in flat.classes.values():
         if cls.type == "function":
             cls.name = cls.name.replace(".", "_")
@@ -143,4 +165,4 @@ def generate(source: Path, model_name: str):
     except Exception as exc:  # pymoca raises bare Exception/AssertionError
         raise ModelicaError(f"{source}: pymoca cannot translate '{model_name}': "
                             f"{type(exc).__name__}: {exc}") from exc
-    return model
+    return model, units
