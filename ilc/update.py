@@ -40,7 +40,9 @@ M_3` of eq. (14), and the new feedforward :math:`u_{j+1} = u_j + \eta g`
 Two solvers compute the same :math:`g`:
 
 * :class:`LiftedSolver` forms :math:`H` (``N x N``) once and factorises it
-  once (Cholesky); each step is then :math:`O(N^2)`.  Memory :math:`O(N^2)`.
+  once (Cholesky); each step is then :math:`O(N^2)`.  Memory :math:`O(N^2)`:
+  :func:`lifted_memory_problem` refuses, up front, an ``N`` whose matrices
+  would not fit in the memory available.
 * :class:`RiccatiSolver` never forms an ``N x N`` matrix: it solves the same
   problem as a time-varying LQ tracking problem (backward Riccati recursion
   plus forward pass, Amann, Owens & Rogers 1996), :math:`O(N n^3)` time and
@@ -59,12 +61,12 @@ Appl. 143(2), 1996.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg.blas import dsyrk
 from scipy.linalg.lapack import dpocon
 
 from .lifted import TimeVaryingModel, lifted_matrices
@@ -76,7 +78,13 @@ __all__ = [
     "LiftedSolver",
     "RiccatiSolver",
     "delta_matrix",
+    "lifted_bytes",
+    "available_memory",
+    "lifted_memory_problem",
 ]
+
+#: the side of the square tiles in which H is formed (see :func:`_gram_upper`)
+_TILE = 1024
 
 
 # --------------------------------------------------------------------------- weights
@@ -249,6 +257,118 @@ def _sym_norm1_from_upper(H: np.ndarray, block: int = 512) -> float:
     return float(col.max())
 
 
+def _gram_upper(terms, N: int, tile: int = _TILE) -> np.ndarray:
+    r"""The upper triangle of :math:`\sum_i M_i^T \operatorname{diag}(w_i) M_i`, formed in tiles.
+
+    ``terms`` is a sequence of ``(M, w)`` with ``M`` ``(N, N)`` and ``w``
+    ``(N,)``.  Tile ``(I, J)``, ``I <= J``, is :math:`M_I^T (w \circ M_J)`
+    over the rows where both column blocks have a non-zero weighted entry:
+    for the lower-triangular lifted matrices that skips the zero rows above
+    the block (about a third of the flops of a full product), and the zero
+    phase weights after (``r``) or before (``s``) the switch.
+
+    Why tiles and not one ``dsyrk`` (half the flops): scipy 1.17.1's bundled
+    OpenBLAS 0.3.31 segfaults in ``dsyrk`` for an ``N = 16000`` output with
+    an inner dimension of 1024 or more, and kills the process without a
+    word.  The tiles are ``tile x tile`` products of numpy's ``matmul``,
+    the size of call that was verified not to crash.
+    """
+    H = np.zeros((N, N), order="F")
+    blocks = [slice(c, min(c + tile, N)) for c in range(0, N, tile)]
+    for M, w in terms:
+        if not np.any(w):
+            continue
+        rows = []          # per column block: the row range [lo, hi) of its non-zero weighted entries
+        for b in blocks:
+            live = np.flatnonzero((w != 0) & np.any(M[:, b] != 0, axis=1))
+            rows.append((int(live[0]), int(live[-1]) + 1) if live.size else (0, 0))
+        for jb, J in enumerate(blocks):
+            lo_j, hi_j = rows[jb]
+            if lo_j >= hi_j:
+                continue
+            WJ = w[lo_j:hi_j, None] * M[lo_j:hi_j, J]
+            for ib, I in enumerate(blocks[: jb + 1]):
+                lo, hi = max(lo_j, rows[ib][0]), min(hi_j, rows[ib][1])
+                if lo < hi:
+                    H[I, J] += M[lo:hi, I].T @ WJ[lo - lo_j:hi - lo_j]
+    return H
+
+
+def _cho_factor_upper(H: np.ndarray, tile: int = _TILE) -> np.ndarray:
+    r"""Cholesky factor :math:`H = U^T U` in place, in tiles: ``H``'s upper triangle becomes ``U``.
+
+    Reads only the upper triangle.  Right-looking, tile by tile: factorise
+    the diagonal tile (LAPACK ``dpotrf`` on ``tile x tile``), solve the
+    tiles right of it (:math:`U_{kj} = U_{kk}^{-T} H_{kj}`), update the
+    trailing tiles (:math:`H_{ij} \mathrel{-}= U_{ki}^T U_{kj}`).  One
+    ``dpotrf`` on the whole ``H`` would do the same, but for ``N = 16000``
+    both OpenBLAS copies here (scipy's and numpy's, 0.3.31) segfault in it
+    (its ``dsyrk``); tiles keep every BLAS call at a size that does not.
+    Returns ``H`` (F-ordered), the upper factor as ``scipy.linalg.cho_solve``
+    takes it with ``lower=False``.
+    """
+    N = H.shape[0]
+    blocks = [slice(c, min(c + tile, N)) for c in range(0, N, tile)]
+    for kb, K in enumerate(blocks):
+        U = scipy.linalg.cholesky(H[K, K], lower=False, check_finite=False)
+        H[K, K] = U
+        rest = blocks[kb + 1:]
+        for J in rest:
+            H[K, J] = scipy.linalg.solve_triangular(U, H[K, J], trans="T", lower=False,
+                                                    check_finite=False)
+        for ib, I in enumerate(rest):
+            UI_T = H[K, I].T
+            for J in rest[ib:]:
+                H[I, J] -= UI_T @ H[K, J]
+    return H
+
+
+def lifted_bytes(N: int, outputs: int = 2) -> int:
+    """The memory the lifted path holds at its peak, in bytes: the lifted
+    matrices of ``outputs`` outputs, ``H`` (factorised in place), and one
+    weighted column tile per output while ``H`` is formed."""
+    return (outputs + 1) * N * N * 8 + outputs * N * _TILE * 8
+
+
+def available_memory() -> int | None:
+    """Memory available to a new allocation without swapping, in bytes (None if unknown).
+
+    Linux's ``MemAvailable`` (free memory plus what the page cache can give
+    back); elsewhere the free physical pages from ``os.sysconf``.
+    """
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def lifted_memory_problem(N: int, outputs: int = 2, available: int | None = None,
+                          fraction: float = 0.8) -> str | None:
+    """Why the ``N x N`` lifted matrices cannot be built here, or None if they fit.
+
+    They fit if :func:`lifted_bytes` is at most ``fraction`` of the available
+    memory (:func:`available_memory` unless given): the rest is left to the
+    plant, the trial and the other processes.  The text names the sizes and
+    the way out (the O(N) Riccati solver, or a longer sample time).
+    """
+    need = lifted_bytes(N, outputs)
+    have = available_memory() if available is None else available
+    if have is None or need <= fraction * have:
+        return None
+    gib = 1024 ** 3
+    return (f"the lifted matrices at N = {N} samples need about {need / gib:.1f} GiB "
+            f"({outputs + 1} matrices of N x N x 8 B = {N * N * 8 / gib:.1f} GiB each), "
+            f"but {have / gib:.1f} GiB of memory is available; use solver: riccati "
+            "(O(N) memory, the same update), or fewer samples (a longer T_a or a shorter duration)")
+
+
 class PredictedErrors(NamedTuple):
     """The model's prediction of the next trial's shifted-output errors."""
 
@@ -304,27 +424,29 @@ class LiftedSolver:
                 raise ValueError(f"LiftedSolver: {name} must be (N, N) = ({N}, {N}) to match the "
                                  f"weights, got {M.shape}")
         self.Mx, self.Mp, self.weights = Mx, Mp, weights
-        # H = Sx^T Sx + Sp^T Sp + q_u MD^T MD with S = sqrt(Q) M.  dsyrk forms only
-        # the upper triangle (half the flops of a matmul); a C-ordered S is the
-        # Fortran-ordered S^T, so asking for (S^T)(S^T)^T avoids a copy.
-        H = np.zeros((N, N), order="F")
-        for M, w in ((Mx, weights.w_x), (Mp, weights.w_p)):
-            if np.any(w):
-                S = np.ascontiguousarray(np.sqrt(w)[:, None] * M)
-                H = dsyrk(1.0, S.T, beta=1.0, c=H, trans=0, lower=0, overwrite_c=1)
-                del S
+        # H = Mx^T Qx Mx + Mp^T Qp Mp + q_u MD^T MD; only its upper triangle is formed and read
+        H = _gram_upper(((Mx, weights.w_x), (Mp, weights.w_p)), N, tile=_TILE)
         i = np.arange(N)
         H[i, i] += weights.q_u * np.r_[np.full(N - 1, 2.0), 1.0]
         H[i[:-1], i[1:]] -= weights.q_u
         self._anorm = _sym_norm1_from_upper(H)
-        self._chol = scipy.linalg.cho_factor(H, lower=False, overwrite_a=True, check_finite=False)
+        self._chol = (_cho_factor_upper(H, tile=_TILE), False)
         self._cond: float | None = None
 
     @classmethod
     def from_model(cls, model: TimeVaryingModel, weights: Weights,
                    outputs: tuple[str, str] = ("x", "p")) -> LiftedSolver:
-        """Build from a time-varying model via :func:`ilc.lifted.lifted_matrices`."""
+        """Build from a time-varying model via :func:`ilc.lifted.lifted_matrices`.
+
+        Raises :class:`~ilc.errors.LearningError` before any ``N x N``
+        allocation if the matrices would not fit (:func:`lifted_memory_problem`).
+        """
+        from .errors import LearningError
+
         ix, ip = model.output(outputs[0]), model.output(outputs[1])   # fail before the O(N^2) work
+        problem = lifted_memory_problem(model.N, outputs=len(model.outputs))
+        if problem:
+            raise LearningError(f"the lifted solver: {problem}")
         M = lifted_matrices(model)
         return cls(M[model.outputs[ix]], M[model.outputs[ip]], weights)
 
@@ -420,7 +542,7 @@ class RiccatiSolver:
     not in a random sweep at 2e11 (3e-8).  Against a long-double reference
     the error is the lifted solver's (it rounds :math:`H`, squaring the
     condition of the weighted least-squares problem); this solver stayed
-    about 50 times closer.  The tests use ``max(1e-8, cond * eps)`` and
+    about 7 times closer.  The tests use ``max(1e-8, cond * eps)`` and
     report the condition number.
 
     Parameters
