@@ -18,7 +18,11 @@ A worker-process proxy (:mod:`ilc.worker`) implements the same methods, and
 the compiled kernel (:mod:`ilc.kernel`) runs the sample loops in C.
 
 Everything crossing this interface is SI: each mapped variable has a
-``scale`` with ``SI = FMU * scale`` (:class:`ilc.fmi.BoundVariable`).
+``scale`` and an ``offset`` with ``SI = FMU * scale + offset``
+(:class:`ilc.fmi.BoundVariable`; where units come from: :mod:`ilc.fmi`).
+Elements of FMI 3.0 arrays (``u[2]``) are set and read through whole-array
+calls, on the Python path; the compiled kernel takes scalar roles without
+offsets (recorded variables may have offsets).
 
 Integration: ``rk4`` holds the input and takes ``substeps`` classical
 Runge-Kutta steps per sample (deterministic, cheap, and smooth in the initial
@@ -28,8 +32,14 @@ there.  The fixed step is checked against the model's stiffness by
 :meth:`Plant.check_stiffness`: RK4 past its stability limit can settle on a
 spurious fixed point while the outputs still look plausible.
 
-Limitations, by design: state events (event indicators) are not located;
-models are expected to be smooth, as ours is.
+Events (state, time and step events, FMI 2.0 and 3.0) are handled inside
+the samples by :mod:`ilc.events` (Python) and the kernel (C), for RK4 and
+CVODE.  An FMU without event indicators, without time events after its
+initialisation and without the need for ``completedIntegratorStep`` takes the
+event-free fast path, as before.  With events, the plant state includes the
+FMU's own state (``getFMUState``), and the linearisation's perturbed samples
+start from the nominal trajectory's full state at each sample: its Jacobian
+is that of the event-aware sample map (see :meth:`Plant.sample_jacobians`).
 """
 
 from __future__ import annotations
@@ -42,7 +52,7 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.fmi import BoundVariable, FmuDescription, VarSpec, closest_names  # noqa: F401 (re-exported)
+from ilc.fmi import BoundVariable, FmuDescription, VarSpec  # noqa: F401 (VarSpec re-exported)
 from ilc.instance import FmuInstance
 
 #: real stability interval of classical RK4 on the negative real axis
@@ -68,14 +78,30 @@ class Integrator:
 class PlantState:
     """The complete state of the plant at one instant.
 
-    ``(t, z)`` is complete for an FMU without discrete states, which is what
-    the linearisation saves thousands of times; ``fmu_state`` is an opaque
-    FMU snapshot, taken only when asked for and offered by the FMU.
+    ``(t, z)`` is complete for an FMU without events, which is what the
+    linearisation saves thousands of times; ``fmu_state`` is an opaque FMU
+    snapshot (:class:`ilc.events.Snapshot`), taken when asked for, and always
+    for an FMU with events, if the FMU offers it.  ``complete`` is False for
+    the state of an FMU with events that cannot save its state: it cannot
+    be restored.
     """
 
     t: float
     z: np.ndarray
     fmu_state: object | None = field(default=None, compare=False)
+    complete: bool = field(default=True, compare=False)
+
+
+@dataclass
+class _Along:
+    """The last nominal trajectory of an FMU with events: its times, inputs, states and kept full states."""
+
+    t: np.ndarray
+    u: np.ndarray
+    Z: np.ndarray
+    kept: dict  # sample -> PlantState with the FMU state: the start and the latest re-made
+
+
 
 
 class Plant:
@@ -100,11 +126,16 @@ class Plant:
 
     The FMU is extracted and instantiated once; :meth:`reset` re-initialises
     it for each trial.  Use as a context manager, or call :meth:`close`.
+    A co-simulation-only FMU is stepped by :class:`ilc.cosim.CoSimPlant`
+    instead (:func:`ilc.cosim.plant_for` picks).
     """
+
+    cosimulation = False
 
     def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
                  record: Mapping[str, VarSpec] | None = None,
-                 integrator: Integrator = Integrator(), compiled: bool | None = None):
+                 integrator: Integrator = Integrator(), compiled: bool | None = None,
+                 parameter_map: Mapping[str, VarSpec] | None = None):
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
         self._integrator = integrator
@@ -117,30 +148,56 @@ class Plant:
         if missing:
             raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
         self.roles: dict[str, BoundVariable] = {
-            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output") for r, s in roles.items()}
+            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output", role=r) for r, s in roles.items()}
         self.record_names = tuple((record or {}).keys())
         self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
+        self.parameter_map = dict(parameter_map or {})
         self.n_states = desc.n_states
         self.state_names = desc.state_names
         self.provides_directional = desc.provides_directional
         self.can_save_fmu_state = desc.can_save_state
+        clocks = [v.name for v in desc.md.modelVariables if v.type == "Clock"]
+        if clocks:  # clocked partitions need an importer that activates them; we do not
+            raise FmuError(f"{self.fmu_path.name} declares FMI 3.0 clocks ({', '.join(clocks[:3])}), which the "
+                           "workbench does not activate: clocked (synchronous) FMUs are not supported; "
+                           "export the model without clocks")
         self._fmi = FmuInstance(desc)
+        from ilc.events import EventCalls
+
+        self.n_event_indicators = int(desc.md.numberOfEventIndicators or 0)
+        self.needs_completed_step = bool(desc.md.modelExchange.needsCompletedIntegratorStep)
+        self._calls = EventCalls(self._fmi, self.n_event_indicators, self.needs_completed_step,
+                                 self.fmu_path.name)
+        #: whether the event machinery runs (decided again at every reset, see :meth:`reset`)
+        self.has_events = self.n_event_indicators > 0 or self.needs_completed_step
+        self._time_events = False
+        self._along: _Along | None = None
         vrt = self._fmi.vr_t
         self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
         self._meas_buf = (ctypes.c_double * 2)()
         self._meas_scale = np.array([self.roles["x"].scale, self.roles["p"].scale])
+        self._meas_offset = np.array([self.roles["x"].offset, self.roles["p"].offset])
         nrec = max(len(self._record), 1)
         self._rec_vrs = (vrt * nrec)(*[r.vr for r in self._record])
         self._rec_buf = (ctypes.c_double * nrec)()
         self._rec_scale = np.array([r.scale for r in self._record]) if self._record else np.zeros(0)
-        self._kernel = None
-        if integrator.method == "rk4" and compiled is not False:
+        self._rec_offset = np.array([r.offset for r in self._record]) if self._record else np.zeros(0)
+        # FMI 3.0 array elements go through whole-array Get/Set, which the kernel does not do
+        self._elements = any(b.index is not None for b in [*self.roles.values(), *self._record])
+        kernel_ok = not self._elements and not any(b.offset for b in self.roles.values())
+        if compiled and not kernel_ok:
+            raise FmuError(f"{self.fmu_path.name}: the compiled kernel takes scalar roles without unit offsets; "
+                           "this mapping needs compiled=None or False")
+        # _map_kernel: the RK4 sample map in C; _kernel: also the trials (rk4 plants only)
+        self._map_kernel = None
+        if compiled is not False and kernel_ok:
             from ilc import kernel
 
-            self._kernel = kernel.bind(self)
-            if compiled and self._kernel is None:
+            self._map_kernel = kernel.bind(self)
+            if compiled and self._map_kernel is None:
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
-        self._param_vrs: dict[str, tuple[int, float]] = {}
+        self._kernel = self._map_kernel if integrator.method == "rk4" else None
+        self._param_vrs: dict[str, tuple] = {}  # name -> (vr, Conversion, FMI type)
         self._cvode = None
 
     # -- construction -------------------------------------------------------
@@ -156,6 +213,9 @@ class Plant:
         return self._kernel is not None
 
     def close(self):
+        self._along = None
+        if getattr(self, "_calls", None) is not None:
+            self._calls.alive = False  # snapshots still held elsewhere are freed with the instance
         if getattr(self, "_fmi", None) is not None:
             self._fmi.close()
             self._fmi = None
@@ -180,10 +240,16 @@ class Plant:
 
         def set_parameters():
             for name, value in params.items():
-                vr, scale = self._parameter(name)
-                self._fmi.set_real(vr, float(value) / scale)
+                vr, conv, type_ = self._parameter(name)
+                self._fmi.set_parameter(vr, type_, conv.from_si(float(value)), name)
 
-        self._fmi.initialise(set_parameters)
+        self._fmi.initialise(set_parameters, self._initial_event_iteration)
+        # events at all?  State and step events are declared; time events show at initialisation
+        self._time_events = bool(self._calls.state.next_defined)
+        self.has_events = self.n_event_indicators > 0 or self.needs_completed_step or self._time_events
+        self._along = None
+        if self._map_kernel is not None:
+            self._map_kernel.struct.events = int(self.has_events)
         self._t, self._k = 0.0, 0
         self._u_last = 0.0
         self._z = self._fmi.get_states()
@@ -192,11 +258,33 @@ class Plant:
             raise NonFiniteError(f"{self.fmu_path.name}: the initial state is not finite: {self._z}")
         return self.save()
 
-    def _parameter(self, name: str) -> tuple[int, float]:
+    def _initial_event_iteration(self):
+        """The event iteration after initialisation, keeping the first time event."""
+        ev = self._calls.state
+        ev.next_defined, ev.next_time, ev.n_events, ev.nominals_changed = 0, 0.0, 0, 0
+        self._calls.iterate(0.0)
+
+    def _parameter(self, name: str):
+        """``(vr, Conversion, type)`` of the FMU parameter that campaign name ``name`` maps to.
+
+        :attr:`parameter_map` renames (a mould written for another FMU) and may
+        give a unit; else the FMU's declared unit; a parameter that declares
+        none takes the SI value as it is (the campaign checks have matched
+        its dimension: :mod:`ilc.campaign.checks`).
+        """
+        from ilc.fmi import Conversion, conversion
+
         hit = self._param_vrs.get(name)
         if hit is None:
-            b = self.description.bind("parameter", VarSpec(name), "parameter")
-            hit = self._param_vrs[name] = (b.vr, b.scale)
+            spec = self.parameter_map.get(name, VarSpec(name))
+            what = f"parameter {name}" + (f" (mapped to {spec.name})" if spec.name != name else "")
+            problem = self.description.problem(spec.name, "parameter")
+            if problem is not None:
+                raise FmuError(f"{what}: {problem}")
+            v = self.description.variables[spec.name]
+            conv = (Conversion("", float(spec.scale), 0.0, (), "campaign") if spec.scale is not None
+                    else conversion(self.model_description, v) or Conversion(""))
+            hit = self._param_vrs[name] = (v.valueReference, conv, v.type)
         return hit
 
     # -- state ----------------------------------------------------------------
@@ -210,13 +298,55 @@ class Plant:
         return self._z.copy()
 
     def save(self, full: bool = False) -> PlantState:
-        """The current state; ``full`` also snapshots the FMU if it can."""
-        snap = self._fmi.get_fmu_state() if full and self.can_save_fmu_state else None
-        return PlantState(self._t, self._z.copy(), snap)
+        """The current state; with events (or ``full``) it includes the FMU's own state if it can."""
+        snap = None
+        if (full or self.has_events) and self.can_save_fmu_state:
+            snap = self._calls.snapshot()
+        return PlantState(self._t, self._z.copy(), snap,
+                          complete=snap is not None or not self.has_events or self._watch_step_events)
+
+    @property
+    def _watch_step_events(self) -> bool:
+        """Only step events are possible and the FMU cannot save its state.
+
+        An FMI 2.0 FMU that does not declare ``completedIntegratorStepNotNeeded``
+        must be asked after every step, which makes it an FMU with (step) events;
+        many are smooth.  Such an FMU is linearised without FMU snapshots as long
+        as no step event fires: the event counter is checked after every
+        re-simulation and every batch of perturbed samples.
+        """
+        return (not self.can_save_fmu_state and self.n_event_indicators == 0 and self.needs_completed_step
+                and not self._time_events)
+
+    def _check_no_step_event(self, n_before: int, what: str) -> None:
+        if self._watch_step_events and self._calls.state.n_events > n_before:
+            raise FmuError(f"{self.fmu_path.name}: a step event (completedIntegratorStep asked for event "
+                           f"mode) fired while {what}, and the FMU cannot get and set its state "
+                           "(canGetAndSetFMUState is not true), so the perturbed samples cannot restore its "
+                           "discrete state; re-export the FMU with FMU-state support, or give a smooth FMU "
+                           "for linearisation under `model:` in the campaign")
+
+    def _no_fmu_state(self, what: str) -> str:
+        return (f"{self.fmu_path.name} has events ({self.n_event_indicators} event indicators"
+                f"{', time events' if self._calls.state.next_defined else ''}"
+                f"{', step events' if self.needs_completed_step else ''}) but cannot get and set its "
+                f"state (canGetAndSetFMUState is not true), so {what} cannot restore its discrete "
+                "state; re-export the FMU with FMU-state support, or give a smooth FMU for "
+                "linearisation under `model:` in the campaign")
 
     def restore(self, state: PlantState) -> None:
+        if not state.complete:
+            if self.can_save_fmu_state:  # e.g. a state that came through the worker's pipe without its FMU state
+                raise FmuError(f"{self.fmu_path.name} has events and this saved state carries no FMU state "
+                               "(FMU states cannot cross process boundaries), so its discrete state cannot "
+                               "be restored; save and restore within one process (an isolated plant "
+                               "linearises inside its worker)")
+            raise FmuError(self._no_fmu_state("restoring a saved plant state"))
         if state.fmu_state is not None:
-            self._fmi.set_fmu_state(state.fmu_state)
+            self._calls.restore(state.fmu_state)
+        elif self.has_events and not self._watch_step_events:
+            raise FmuError(f"{self.fmu_path.name} has events: restoring a state needs its FMU state; "
+                           "use a state from save(), not one built from (t, z) alone")
         self._t = float(state.t)
         self._k = int(round(self._t / self.T_a))
         self._z = np.array(state.z, dtype=float)
@@ -224,11 +354,26 @@ class Plant:
 
     # -- model functions ------------------------------------------------------
 
+    def _set_input(self, u: float):
+        b = self.roles["u"]
+        if b.index is None:
+            self._fmi.set_real(b.vr, b.from_si(u))
+        else:
+            self._fmi.set_element(b.vr, b.index, b.size, b.from_si(u))
+
+    def _get(self, bound: list[BoundVariable], vrs, buf) -> np.ndarray:
+        """The values of ``bound`` (FMU units), one Get call unless some are array elements."""
+        if not self._elements:
+            self._fmi.get_reals(vrs, buf)
+            return np.array(buf[: len(bound)])
+        return np.array([self._fmi.get_element(b.vr, b.index, b.size) if b.index is not None
+                         else self._fmi.get_element(b.vr, 0, 1) for b in bound])
+
     def _set(self, t: float, z: np.ndarray, u: float):
         f = self._fmi
         f.set_time(t)
         f.set_states(z)
-        f.set_real(self.roles["u"].vr, u / self.roles["u"].scale)
+        self._set_input(u)
 
     def derivatives(self, z: np.ndarray, u: float, t: float | None = None) -> np.ndarray:
         """dz/dt of the model at state ``z`` and input ``u`` (SI)."""
@@ -238,8 +383,8 @@ class Plant:
     def outputs_at(self, z: np.ndarray, u: float = 0.0, t: float | None = None) -> np.ndarray:
         """``[x, p]`` (SI) at state ``z``."""
         self._set(self._t if t is None else t, z, u)
-        self._fmi.get_reals(self._meas_vrs, self._meas_buf)
-        return np.array(self._meas_buf[:]) * self._meas_scale
+        y = self._get([self.roles["x"], self.roles["p"]], self._meas_vrs, self._meas_buf)
+        return y * self._meas_scale + self._meas_offset
 
     def measure(self) -> np.ndarray:
         """``[x, p]`` (SI) at the current state."""
@@ -256,8 +401,7 @@ class Plant:
         """The recorded extras (SI) at the current state, after :meth:`measure`."""
         if not self._record:
             return np.zeros(0)
-        self._fmi.get_reals(self._rec_vrs, self._rec_buf)
-        return np.array(self._rec_buf[: len(self._record)]) * self._rec_scale
+        return self._get(self._record, self._rec_vrs, self._rec_buf) * self._rec_scale + self._rec_offset
 
     def directional_jacobian(self, z: np.ndarray, u: float, t: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(df/dz, df/du, dy/dz)`` from the FMU's directional derivatives (SI)."""
@@ -299,21 +443,54 @@ class Plant:
             raise NonFiniteError(f"state not finite after the sample ending at t = {self._t:.6g} s")
 
     def rk4_sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
-        """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held."""
-        if self._kernel is not None:
+        """One sample of ``substeps`` RK4 steps from ``(t, z)`` with ``u`` held.
+
+        The trial's map for ``rk4`` plants, and the map the linearisation
+        differentiates for every plant (:meth:`sample_jacobians`).
+        """
+        if self._map_kernel is not None:
             from ilc.kernel import ptr
 
             z0 = np.ascontiguousarray(z, dtype=float)
             out = np.empty(self.n_states)
-            status = self._kernel.lib.ilc_rk4_sample(self._kernel.ref, t, ptr(z0), u, ptr(out))
+            status = self._map_kernel.lib.ilc_rk4_sample(self._map_kernel.ref, t, ptr(z0), u, ptr(out))
             if status == 1:
-                raise FmuError(f"an FMI call failed in the sample starting at t = {t:.6g} s")
-            return out  # a non-finite state is reported by the caller
+                raise self.failure_detail(t, z0, u)
+            if status > 2:  # the event handling refused (2, non-finite, is reported by the caller)
+                from ilc.kernel import kernel_message
+
+                raise FmuError(f"{self.fmu_path.name}: {kernel_message(status)} in the sample starting "
+                               f"at t = {t:.6g} s{self._fmi.log.said()}")
+            return out
+        return self._rk4_python(t, z, u)
+
+    def failure_detail(self, t: float, z: np.ndarray, u: float) -> FmuError:
+        """Why the sample from ``(t, z)`` failed in the kernel: replayed in Python, which names the call.
+
+        The kernel only returns a status; the sample is deterministic, so the
+        Python path fails at the same FMI call and says which, with the
+        variable, the time and the FMU's own log messages.
+        """
+        where = f" (in the sample starting at t = {t:.6g} s)"
+        logged = list(self._fmi.log.messages)
+        self._fmi.log.clear()  # the replay says it again
+        try:
+            self._rk4_python(t, np.array(z, dtype=float), u)
+        except FmuError as exc:
+            return type(exc)(f"{exc}{where}")
+        self._fmi.log.messages.extend(logged)
+        return FmuError(f"{self.fmu_path.name}: an FMI call failed in the compiled kernel{where}, "
+                        f"but not when replayed{self._fmi.log.said()}")
+
+    def _rk4_python(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
         m = self.integrator.substeps
         h = self.T_a / m
         f = self._fmi
-        uvr, us = self.roles["u"].vr, self.roles["u"].scale
-        f.set_real(uvr, u / us)
+        if self.has_events:
+            from ilc import events
+
+            return events.rk4_sample(f, self._calls, t, z, lambda: self._set_input(u), m, self.T_a)
+        self._set_input(u)
         z = np.array(z, dtype=float)
         for i in range(m):
             ti = t + i * h
@@ -325,30 +502,77 @@ class Plant:
         return z
 
     def _cvode_sample(self, u: float) -> np.ndarray:
+        """One sample with CVODE; with events, CVODE's root finding on the event indicators.
+
+        The same calling sequence as :func:`ilc.events.rk4_sample` (input event at
+        the sample's start, time events as stop times, step events after each
+        return of CVODE), as in fmpy's ``simulateME``; CVODE restarts after
+        every event, re-reading the states and their nominals.
+        """
         from fmpy.sundials import CVodeSolver
 
-        f = self._fmi
-        f.set_real(self.roles["u"].vr, u / self.roles["u"].scale)
-        f.set_time(self._t)
-        f.set_states(self._z)
+        from ilc.events import EVENT_TOL, MAX_EVENTS_PER_SAMPLE, crossed
+
+        f, calls = self._fmi, self._calls
+        ev, nz = calls.state, (calls.nz if self.has_events else 0)
+        t0, t_end = self._t, self._t + self.T_a
+        z = self._z
+        if nz:
+            zi_old = calls.indicators(t0, z)
+        self._set_input(u)
+        if nz and crossed(zi_old, calls.indicators(t0, z)):  # an input event
+            z = calls.handle(t0, z)
+        f.set_time(t0)
+        f.set_states(z)
         n = self.n_states
         if self._cvode is None:
+            class _NoInput:  # fmpy's root function applies inputs; ours are held by the plant
+                @staticmethod
+                def apply(*args, **kwargs):
+                    return None
+
             self._cvode = CVodeSolver(
-                nx=n, nz=0,
+                nx=n, nz=calls.nz,
                 get_x=lambda x, nx: f._check(f._get_x(f.inst, x, nx), "GetContinuousStates"),
                 set_x=lambda x, nx: f._check(f._set_x(f.inst, x, nx), "SetContinuousStates"),
                 get_dx=lambda dx, nx: f._check(f._get_dx(f.inst, dx, nx), "GetDerivatives"),
-                get_z=lambda z, nz: None,
+                get_z=lambda zz, k: calls._check(calls._get_z(f.inst, zz, k), "GetEventIndicators", self._t),
                 get_nominals=lambda x, nx: f._check(f._get_nom(f.inst, x, nx), "GetNominals"),
                 set_time=lambda t: f.set_time(t),
-                input=None, startTime=self._t, maxStep=self.T_a,
+                input=_NoInput(), startTime=t0, maxStep=self.T_a,
                 relativeTolerance=self.integrator.rtol, maxNumSteps=5000)
         else:
             # the input jumps at the sample: restart the multistep method here
-            self._cvode.reset(self._t)
+            self._cvode.reset(t0)
+        tol = EVENT_TOL * self.T_a
+        t = t0
         try:
-            self._cvode.step(self._t, self._t + self.T_a)
+            for _ in range(MAX_EVENTS_PER_SAMPLE + 1):
+                time_event = self.has_events and bool(ev.next_defined) and ev.next_time <= t_end + tol
+                t_stop = t_end if not time_event or ev.next_time >= t_end - tol else max(ev.next_time, t)
+                state_event, t_ret = False, t
+                if t_stop > t:
+                    state_event, _, t_ret = self._cvode.step(t, t_stop)
+                z = f.get_states()
+                f.set_time(t_ret)
+                time_event = time_event and not state_event
+                step_event = self.has_events and calls.needs_cis and calls.completed_step(t_ret, z)
+                t = t_end if t_ret >= t_end - tol else t_ret
+                if state_event or time_event or step_event:
+                    calls.handle(t, z)
+                    self._cvode.reset(t)
+                if t >= t_end:
+                    break
+            else:
+                raise FmuError(f"{self.fmu_path.name}: more than {MAX_EVENTS_PER_SAMPLE} events in the sample "
+                               f"starting at t = {t0:.6g} s (chattering)")
         except RuntimeError as exc:
+            if isinstance(exc, FmuError):
+                raise
+            # CVODE gives up on NaN derivatives as on any other failure: say which it was
+            if not np.all(np.isfinite(f.derivatives())):
+                raise NonFiniteError(f"state not finite (NaN derivatives) in the sample starting at "
+                                     f"t = {self._t:.6g} s, where CVode failed: {exc}") from exc
             raise FmuError(f"CVode failed in the sample starting at t = {self._t:.6g} s: {exc}") from exc
         return f.get_states()
 
@@ -356,28 +580,34 @@ class Plant:
                         central: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(dF/dz, dF/du)`` of the one-sample map by finite perturbation of sizes ``dz``, ``du``."""
         n = self.n_states
-        if self._kernel is not None:
-            from ilc.kernel import ptr
+        if self._map_kernel is not None:
+            from ilc.kernel import kernel_message, ptr
 
             Fz, Fu, scratch = np.empty((n, n)), np.empty(n), np.empty(2 * n)
             z0, d = np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(dz, dtype=float)
-            status = self._kernel.lib.ilc_sample_jacobian(self._kernel.ref, t, ptr(z0), u, ptr(d), du,
-                                                       int(central), ptr(Fz), ptr(Fu), ptr(scratch))
+            snap = self._along_at(t).fmu_state if self.has_events else None
+            status = self._map_kernel.lib.ilc_sample_jacobian(
+                self._map_kernel.ref, t, ptr(z0), u, ptr(d), du, int(central), ptr(Fz), ptr(Fu), ptr(scratch),
+                snap.ptr if snap is not None else None, ctypes.byref(snap.ev) if snap is not None else None)
             if status:
-                raise FmuError(f"perturbed sample at t = {t:.6g} s failed (status {status})")
+                raise FmuError(f"{self.fmu_path.name}: a perturbed sample at t = {t:.6g} s failed: "
+                               f"{kernel_message(status)}{self._fmi.log.said()}")
             return Fz, Fu
+        # the fixed-step map, whatever the trial's integrator (see sample_jacobians); with events
+        # from the nominal's full state at t
+        F = self._rk4_from_along if self.has_events else self.rk4_sample
         Fz = np.empty((n, n))
         if central:
             for i in range(n):
                 e = np.zeros(n); e[i] = dz[i]
-                Fz[:, i] = (self.sample(t, z + e, u) - self.sample(t, z - e, u)) / (2 * dz[i])
-            Fu = (self.sample(t, z, u + du) - self.sample(t, z, u - du)) / (2 * du)
+                Fz[:, i] = (F(t, z + e, u) - F(t, z - e, u)) / (2 * dz[i])
+            Fu = (F(t, z, u + du) - F(t, z, u - du)) / (2 * du)
         else:
-            f0 = self.sample(t, z, u)
+            f0 = F(t, z, u)
             for i in range(n):
                 e = np.zeros(n); e[i] = dz[i]
-                Fz[:, i] = (self.sample(t, z + e, u) - f0) / dz[i]
-            Fu = (self.sample(t, z, u + du) - f0) / du
+                Fz[:, i] = (F(t, z + e, u) - f0) / dz[i]
+            Fu = (F(t, z, u + du) - f0) / du
         return Fz, Fu
 
     def states_along(self, t: np.ndarray, z0: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -387,6 +617,8 @@ class Plant:
         """
         N, n = len(u), self.n_states
         Z = np.empty((N + 1, n))
+        if self.has_events:
+            return self._states_along_with_events(t, z0, u)
         if self._kernel is not None:
             from ilc.kernel import ptr
 
@@ -403,24 +635,161 @@ class Plant:
             Z[k + 1] = self._z
         return Z
 
+    def _states_along_with_events(self, t, z0, u) -> np.ndarray:
+        """:meth:`states_along` of an FMU with events: stepped from the plant's current full state.
+
+        Keeps that full state and the inputs (:class:`_Along`), so that the full
+        state at any sample can be re-made by stepping on (:meth:`_along_at`):
+        memory for two FMU states, not one per sample (a vendor FMU's state may
+        be large), at the cost of one nominal sample per sample in
+        :meth:`sample_jacobians`.
+        """
+        if not self.can_save_fmu_state and not self._watch_step_events:
+            raise FmuError(self._no_fmu_state("linearisation by finite perturbation"))
+        if abs(self._t - float(t[0])) > 1e-9 * self.T_a or not np.array_equal(self._z, np.asarray(z0, float)):
+            raise FmuError(f"{self.fmu_path.name} has events: its nominal trajectory starts from the "
+                           f"plant's current state (t = {self._t:.6g} s), not from t = {float(t[0]):.6g} s "
+                           "and a given z0; reset() the plant first")
+        N = len(u)
+        Z = np.empty((N + 1, self.n_states))
+        n_before = self._calls.state.n_events
+        start = self.save()
+        if self._kernel is not None:
+            from ilc.kernel import NOT_FINITE, kernel_message, ptr
+
+            tt, uu, z = (np.ascontiguousarray(a, dtype=float) for a in (t, u, self._z))
+            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+            if status:
+                error = NonFiniteError if status == NOT_FINITE else FmuError
+                raise error(f"{self.fmu_path.name}: re-simulating the nominal trajectory failed: "
+                            f"{kernel_message(status)}")
+            self._at_sample(N, Z[N], u)
+        else:
+            Z[0] = self._z
+            for k in range(N):
+                self.step(u[k])
+                Z[k + 1] = self._z
+        self._check_no_step_event(n_before, "re-simulating the nominal trajectory")
+        self._along = _Along(np.array(t, dtype=float), np.array(u, dtype=float), Z.copy(), {0: start})
+        return Z
+
+    def _at_sample(self, k: int, z: np.ndarray, u) -> None:
+        """The plant's bookkeeping after the kernel stepped the FMU to sample ``k`` of inputs ``u``."""
+        self._k, self._t = k, k * self.T_a
+        self._z = np.array(z, dtype=float)
+        if k:
+            self._u_last = float(u[k - 1])
+
+    def _along_at(self, t: float) -> PlantState:
+        """The nominal's full state at sample time ``t`` (FMUs with events), re-made by stepping on.
+
+        From the latest kept state at or before ``t``; the re-made states must
+        equal the nominal bit for bit (the plant is deterministic), else the FMU's
+        state save/restore is broken and that is said.
+        """
+        along = self._along
+        k = int(round((t - along.t[0]) / self.T_a)) if along is not None else -1
+        if along is None or not (0 <= k < len(along.t)) or abs(along.t[k] - t) > 1e-9 * self.T_a:
+            raise FmuError(f"{self.fmu_path.name} has events: a sample from an arbitrary state at "
+                           f"t = {t:.6g} s needs the discrete state there; compute the nominal "
+                           "trajectory (states_along()) through that time first")
+        if k in along.kept:
+            return along.kept[k]
+        k0 = max(j for j in along.kept if j <= k)
+        self.restore(along.kept[k0])
+        for j in range(k0, k):
+            self.step(along.u[j])
+        if not np.array_equal(self._z, along.Z[k]):
+            from ilc.kernel import kernel_message, NOT_REPRODUCED
+
+            raise FmuError(f"{self.fmu_path.name}: at sample {k}: {kernel_message(NOT_REPRODUCED)}")
+        state = self.save()
+        along.kept = {0: along.kept[0], k: state}  # the start and the latest: two FMU states at most
+        return state
+
+    def restore_along(self, k: int) -> None:
+        """Restore the full state of sample ``k`` of the last :meth:`states_along` (FMUs with events)."""
+        if self._along is None or not (0 <= k < len(self._along.t)):
+            raise FmuError(f"{self.fmu_path.name}: no nominal state at sample {k} "
+                           f"(the last nominal has {0 if self._along is None else len(self._along.t)})")
+        self.restore(self._along_at(float(self._along.t[k])))
+
+    def _rk4_from_along(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
+        """The RK4 sample map from ``(t, z)`` with the nominal's discrete state at ``t``, not moving the plant."""
+        saved = self.save()
+        self.restore(PlantState(t, np.array(z, dtype=float), self._along_at(t).fmu_state))
+        try:
+            return self.rk4_sample(t, self._z, u)
+        finally:
+            self.restore(saved)
+
     def sample_jacobians(self, t, Z, u, dz, du: float, central: bool = False):
         """Per-sample ``(A, B, C)``: sample-map and output Jacobians along ``Z``.
 
         Finite differences of sizes ``dz``, ``du`` (forward or central) of the
         sample map (:meth:`sample_jacobian`) and of the outputs
         (:meth:`outputs_at`), for every sample: one kernel call when compiled.
+
+        The map differentiated is always the fixed-step RK4 map
+        (:meth:`rk4_sample`, ``substeps`` per sample), also when the trials
+        run on CVODE.  Finite differences through a variable-step integrator
+        measure its error control, not the model: perturbations of 1e-6 of
+        a state lie below CVODE's tolerance (rtol times the FMU's nominal),
+        where its Newton iteration stops before it has corrected them, and
+        the quotient is off by O(1) (measured on our FMU: B 16x too large in
+        the ram position), and it depends on the FMU's state nominals.  The
+        RK4 map's Jacobian is smooth and agrees with the flow's to O(h^4).
+
+        With events, every perturbed sample starts from the nominal's full
+        state at its sample (the FMU's discrete state and pending time event,
+        from :meth:`states_along`) and goes through the same event handling as the
+        trial: the Jacobian is that of the event-aware sample map, in which an
+        event inside the sample moves with the perturbation (the saltation
+        of the state jump included).  It is exact as long as no perturbation
+        moves an event across a sample boundary.
         """
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
-        if self._kernel is not None:
+        if self.has_events and self._kernel is not None:
+            from ilc.kernel import kernel_message, ptr
+
+            n_before = self._calls.state.n_events
+            self.restore(self._along_at(float(t[0])))  # the rolling pass starts from the nominal's start
+            slot = ctypes.c_void_p() if self.can_save_fmu_state else None  # None: watched step events
+            args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
+            scratch = np.empty(3 * n + 4)
+            try:
+                status = self._kernel.lib.ilc_jacobians(
+                    self._kernel.ref, N, *[ptr(a) for a in args], du, int(central), ptr(A), ptr(B), ptr(C),
+                    ptr(scratch), 1, ctypes.byref(slot) if slot is not None else None)
+            finally:
+                if slot is not None and slot.value:
+                    self._calls.free_state(slot)
+            if status:
+                raise FmuError(f"{self.fmu_path.name}: a perturbed sample failed during linearisation: "
+                               f"{kernel_message(status)}")
+            self._at_sample(N, Z[N], u)  # the FMU is at the nominal's last sample now
+            self._check_no_step_event(n_before, "computing the perturbed samples")
+            return A, B, C
+        if self.has_events:
+            n_before = self._calls.state.n_events
+            for k in range(N + 1):
+                self.restore(self._along_at(float(t[k])))
+                C[k] = self._output_jacobian(Z[k], t[k], dz, central)
+                if k < N:
+                    A[k], B[k] = self.sample_jacobian(t[k], Z[k], u[k], dz, du, central)
+            self._check_no_step_event(n_before, "computing the perturbed samples")
+            return A, B, C
+        if self._map_kernel is not None:
             from ilc.kernel import ptr
 
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
-            status = self._kernel.lib.ilc_jacobians(self._kernel.ref, N, *[ptr(a) for a in args], du, int(central),
-                                                ptr(A), ptr(B), ptr(C), ptr(scratch))
+            status = self._map_kernel.lib.ilc_jacobians(self._map_kernel.ref, N, *[ptr(a) for a in args], du,
+                                                        int(central), ptr(A), ptr(B), ptr(C), ptr(scratch), 0, None)
             if status:
-                raise FmuError(f"a perturbed sample failed during linearisation (status {status})")
+                raise FmuError(f"a perturbed sample failed during linearisation (status {status})"
+                               f"{self._fmi.log.said()}")
             return A, B, C
         for k in range(N + 1):
             C[k] = self._output_jacobian(Z[k], t[k], dz, central)
@@ -469,6 +838,11 @@ class Plant:
             kernel.ptr(out["rec"]), kernel.ptr(out["u_r"]), kernel.ptr(out["u"]),
             ctypes.byref(ks), ctypes.byref(ke))
         k_end = int(ke.value)
+        if self._record:
+            out["rec"][:, : len(self._record)] += self._rec_offset  # the kernel applies scales only
+        if status == kernel.FMI_ERROR:  # name the failing call, the variable and what the FMU said
+            u_k = out["u"][k_end] if k_end < N else 0.0
+            out["detail"] = str(self.failure_detail(float(t[k_end]), z, u_k))
         self._k += min(k_end, N)
         self._t = self._k * self.T_a
         self._z = z
@@ -476,7 +850,21 @@ class Plant:
         return out
 
     def sample(self, t: float, z: np.ndarray, u: float) -> np.ndarray:
-        """The one-sample map ``z(k+1) = F(z(k), u(k))`` from an arbitrary state, without moving the plant."""
+        """The one-sample map ``z(k+1) = F(z(k), u(k))`` from an arbitrary state, without moving the plant.
+
+        With events, the FMU's discrete state is that of the nominal trajectory
+        at ``t`` (see :meth:`sample_jacobians`).
+        """
+        if self.has_events:
+            saved = self.save()
+            start = self._along_at(t)
+            self.restore(PlantState(t, np.array(z, dtype=float), start.fmu_state))
+            try:
+                if self.integrator.method == "rk4":
+                    return self.rk4_sample(t, self._z, u)
+                return self._cvode_sample(u)
+            finally:
+                self.restore(saved)
         if self.integrator.method == "rk4":
             return self.rk4_sample(t, z, u)
         saved = self.save()
@@ -502,9 +890,11 @@ class Plant:
         """Check the RK4 step against the stiffest eigenvalue along a trajectory.
 
         Returns ``max |lambda| * h``; raises :class:`FmuError` with the number
-        of substeps needed when it exceeds RK4's stability interval.
+        of substeps needed when it exceeds RK4's stability interval.  Also for
+        ``cvode`` plants: their linearisation differentiates the RK4 map
+        (:meth:`sample_jacobians`), which must be stable too.
         """
-        if self.integrator.method != "rk4" or self.n_states == 0:
+        if self.n_states == 0:
             return 0.0
         h = self.T_a / self.integrator.substeps
         states = np.asarray(states, dtype=float)
@@ -521,5 +911,7 @@ class Plant:
             raise FmuError(
                 f"{self.fmu_path.name}: RK4 with {self.integrator.substeps} substeps per sample is "
                 f"near or past its stability limit: |lambda|*h = {worst:.2f} at t = {t_worst:.3f} s "
-                f"(limit {RK4_STABILITY}); use substeps >= {need} or integrator method cvode")
+                f"(limit {RK4_STABILITY}); use substeps >= {need}"
+                + (" (the linearisation of a cvode plant differentiates the RK4 map)"
+                   if self.integrator.method == "cvode" else " or integrator method cvode"))
         return worst

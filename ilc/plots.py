@@ -33,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .errors import RunError
+from .metrics import fit_rate
 from .store import RunStore
 from .trial import TrialResult
 from .units import ENG_UNIT, TO_ENG
@@ -45,48 +46,18 @@ DPI = 120
 # --------------------------------------------------------------------------
 # learning rate
 
-def fit_rate(J: np.ndarray) -> tuple[float, int, int]:
-    """The per-cycle factor of an exponentially decreasing cost.
-
-    ``J[i]`` is the cost of cycle ``i+1``.  The fit is least squares of
-    ``log J_j = a + j log r`` over the decreasing part: from cycle 2 (cycle 1
-    has no learned feedforward yet) to the first cycle within 2x the minimum,
-    where learning stops.  If that part has fewer than two cycles (a cost
-    that never decreases), it is widened to all cycles from 2 (from 1 if
-    there are only two), so a diverging run shows a rate > 1.  Cycles with a
-    non-finite or non-positive cost are left out of the fit.
-
-    Returns ``(r, first, last)``: ``r = J_{j+1}/J_j`` (NaN if fewer than two
-    usable cycles) and the first and last cycle (1-based, inclusive) of the
-    range used.
-    """
-    J = np.asarray(J, dtype=float)
-    n = len(J)
-    good = np.isfinite(J) & (J > 0)
-    if n == 0 or not good.any():
-        return float("nan"), 1, max(n, 1)
-    first = 2 if n >= 3 else 1
-    j_min = float(np.min(J[good]))
-    within = np.flatnonzero(good & (J <= 2 * j_min) & (np.arange(1, n + 1) >= first))
-    last = int(within[0]) + 1 if within.size else n
-    cycles = np.arange(1, n + 1)
-    use = good & (cycles >= first) & (cycles <= last)
-    if use.sum() < 2:
-        first = 2 if n >= 3 else 1
-        last = n
-        use = good & (cycles >= first)
-    if use.sum() < 2:
-        return float("nan"), first, last
-    slope = np.polyfit(cycles[use].astype(float), np.log(J[use]), 1)[0]
-    return float(np.exp(slope)), first, last
-
-
 # --------------------------------------------------------------------------
 # shared pieces
 
-def _new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+def _new_figure(width: float, height: float, top: float = 0.9, **margins) -> Figure:
+    """A figure with fixed margins (in inches from each edge, so any size gets the same room for
+    labels) instead of the constrained layout, which draws every figure twice: the report's
+    four figures render in about half the time."""
+    fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
+    m = {"left": 0.85, "right": 0.25, "bottom": 0.6, **margins}
+    fig.subplots_adjust(left=m["left"] / width, right=1 - m["right"] / width, bottom=m["bottom"] / height,
+                        top=1 - top / height, hspace=m.get("hspace", 0.25), wspace=m.get("wspace", 0.2))
     return fig
 
 
@@ -107,7 +78,14 @@ def choose_cycles(store: RunStore, cycles: Sequence[int] | None = None) -> list[
     if done == 0:
         raise RunError(f"{store.path}: no completed cycles; nothing to plot")
     if cycles is None:
-        return sorted({c for c in DEFAULT_CYCLES if c <= done} | {done})
+        wanted = {c for c in DEFAULT_CYCLES if c <= done} | {done}
+        if getattr(store, "options", None) is not None and store.options.lean:  # a lean run keeps some trajectories only (ilc.store, "Lean runs")
+            stored = store.stored_cycles()
+            wanted = (wanted & set(stored)) or set(stored[-1:])
+            if not wanted:
+                raise RunError(f"{store.path}: no trajectories kept (store.trajectories: none); "
+                               "nothing to plot")
+        return sorted(wanted)
     chosen = sorted({int(c) for c in cycles})
     bad = [c for c in chosen if not 1 <= c <= done]
     if bad or not chosen:
@@ -166,7 +144,7 @@ def figure_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Fig
     """
     chosen = choose_cycles(store, cycles)
     colours = _colours(chosen, store.completed_cycles())
-    fig = _new_figure(13, 8)
+    fig = _new_figure(13, 8, top=0.95, hspace=0.18, wspace=0.16)
     (ax_x, ax_p), (ax_ex, ax_ep) = fig.subplots(2, 2, sharex="col")
     ref_x = ref_p = None          # reference over the widest before / after range
     for j in chosen:
@@ -359,9 +337,29 @@ def plot_feedforward(store: RunStore, cycles: Sequence[int] | None = None) -> Pa
 
 
 def plot_all(store: RunStore) -> list[Path]:
-    """Every figure with its defaults: tracking, transition, SSE, feedforward."""
+    """Every figure with its defaults: tracking, transition, SSE, feedforward.
+
+    None if the run's store options say ``figures: false``."""
+    if getattr(store, "options", None) is not None and not store.options.figures:
+        return []
+    store = _ReadOnce(store)   # three figures draw the same cycles: read each cycle file once
     return [plot_tracking(store), plot_transition(store), plot_sse(store),
             plot_feedforward(store)]
+
+
+class _ReadOnce:
+    """A store whose cycles are read from disk once (the rest is the store's own)."""
+
+    def __init__(self, store):
+        self._store, self._trials = store, {}
+
+    def load_cycle(self, j: int) -> TrialResult:
+        if j not in self._trials:
+            self._trials[j] = self._store.load_cycle(j)
+        return self._trials[j]
+
+    def __getattr__(self, name):
+        return getattr(self._store, name)
 
 
 # --------------------------------------------------------------------------
@@ -375,7 +373,7 @@ def figure_sse_overlay(stores: Sequence[RunStore], labels: Sequence[str]) -> Fig
     from matplotlib import colormaps
 
     cmap = colormaps["tab10"]
-    fig = _new_figure(13, 5.5)
+    fig = _new_figure(13, 5.5, top=0.85, wspace=0.18)
     axes = fig.subplots(1, 2, sharex=True)
     for i, (store, label) in enumerate(zip(stores, labels)):
         df = store.summary()

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import yaml
 
-import ilc.campaign as campaign_module
+import ilc.paths as paths_module
 from ilc.campaign import Campaign, describe_schema, load_campaign, validate_campaign
-from ilc.campaign import _display as shown
+from ilc.campaign import display_path as shown
 from ilc.errors import CampaignError
-from ilc.reference import cost_switch_sample, references
+from ilc.reference import references
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGNS = ROOT / "campaigns"
@@ -94,7 +94,8 @@ def test_paper_resolves_to_si():
 def test_paper_plant_is_the_project_fmu_with_the_technical_part():
     c = load_campaign(PAPER)
     assert c.plant.fmu == str(ROOT / "fmus" / "InjectionUnit.fmu")
-    assert {r: (v.name, v.scale) for r, v in c.plant.roles} == {"u": ("u", 1.0), "x": ("x", 1.0), "p": ("p", 1.0)}
+    # no unit in the campaign: the FMU's declared one (ours: SI by rule, ilc.fmi.si_by_rule)
+    assert {r: (v.name, v.scale) for r, v in c.plant.roles} == {"u": ("u", None), "x": ("x", None), "p": ("p", None)}
     assert [v.name for v in c.plant.record] == ["n", "p_melt", "p_cav", "V_fill"]
     assert c.plant.integrator.method == "rk4" and c.plant.integrator.substeps == 4
     assert c.mould.name == "technical_part"
@@ -260,16 +261,6 @@ def test_csv_reference_interpolated_and_carried_in_the_campaign(tmp_path):
     # refs.csv: x 0 -> 2 mm over 0..4 ms, then 2 mm; p 0 -> 40 bar over 0..4 ms, -> 100 bar at 10 ms
     np.testing.assert_allclose(r.w_x * 1e3, [0, 0.5, 1, 1.5, 2, 2, 2, 2, 2, 2, 2], atol=1e-12)
     np.testing.assert_allclose(r.w_p / 1e5, [0, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100], atol=1e-9)
-
-
-def test_cost_switch_sample(tmp_path):
-    c = load_campaign(PAPER)
-    assert cost_switch_sample(c, 1432) == 1432
-    timed = load_campaign(PAPER, overrides={"switch": {"cost": "1.45 s"}})
-    assert timed.switch.cost == pytest.approx(1.45)
-    assert cost_switch_sample(timed, 1432) == 1450
-    with pytest.raises(CampaignError, match=r"switch\.cost: .*never"):
-        cost_switch_sample(c, None)
 
 
 # ---------------------------------------------------------------------------
@@ -471,7 +462,7 @@ def test_role_units(tmp_path):
     """)
     c = load_campaign(path)
     assert (c.plant.roles.u.name, c.plant.roles.u.scale) == ("nCmd", pytest.approx(1 / 60))
-    assert c.plant.roles.p.scale == pytest.approx(1e5) and c.plant.roles.x.scale == 1.0
+    assert c.plant.roles.p.scale == pytest.approx(1e5) and c.plant.roles.x.scale is None
     assert c.model.roles == c.plant.roles
     bad = on_paper(tmp_path, "plant:\n  roles:\n    x: {name: x, unit: bar}\n", name="bad.yaml")
     assert one_problem(bad).endswith("bad.yaml:5: plant.roles.x.unit: expected a unit of a length, found bar")
@@ -651,18 +642,22 @@ def test_model_fmu_checked_separately(tmp_path, lag_fmu):
 
 
 def test_co_simulation_only_fmu(tmp_path):
+    # accepted (stepped by doStep), but one that cannot save its state needs a model for the linearisation
     fmu = _xml_only_fmu(tmp_path / "cs.fmu", "CoSimulation")
-    path = on_paper(tmp_path, "mould: {name: none}\nplant: {fmu: cs.fmu, record: []}\n")
+    path = on_paper(tmp_path, "mould: {name: none}\nplant: {fmu: cs.fmu, record: [],\n"
+                              "  roles: {u: {name: u, unit: 1/s}, x: {name: x, unit: m}, p: {name: p, unit: Pa}}}\n")
     assert validate_campaign(path) == [
-        f"{shown(path)}:4: plant.fmu: expected a model-exchange FMU (the workbench integrates the model itself), "
-        f"found a co-simulation-only FMU {shown(fmu)}"]
+        f"{shown(path)}:4: plant.fmu: expected a plant the learning can linearise, found {shown(fmu)}, a "
+        "co-simulation-only FMU that cannot get and set its state (canGetAndSetFMUstate is false), so it cannot "
+        "be perturbed along a trial; give a model-exchange FMU of the same machine for the linearisation: "
+        "model: {fmu: <model-exchange FMU>}"]
 
 
 def test_missing_fmu_files(tmp_path, monkeypatch):
     path = on_paper(tmp_path, "plant: {fmu: nothere.fmu}\n")
     assert validate_campaign(path) == [
         f"{shown(path)}:3: plant.fmu: expected an FMU at {shown(tmp_path / 'nothere.fmu')}, found no file"]
-    monkeypatch.setattr(campaign_module, "DEFAULT_FMU", tmp_path / "fmus" / "InjectionUnit.fmu")
+    monkeypatch.setattr(paths_module, "DEFAULT_FMU", tmp_path / "fmus" / "InjectionUnit.fmu")
     (problem,) = validate_campaign(PAPER)
     assert "paper.yaml:8: plant.fmu: expected the project's FMU at" in problem
     assert "run `ilc build-fmu` (or make fmu) first" in problem

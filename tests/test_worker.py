@@ -12,7 +12,7 @@ from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
 T_A, N = 0.01, 100
-ROLES = {"u": VarSpec("u"), "x": VarSpec("y1"), "p": VarSpec("y2")}
+ROLES = {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}
 CTL = SwitchedController(1.0, 1.0, 1e9, -10.0, 10.0)
 
 
@@ -44,12 +44,12 @@ def test_a_crashing_fmu_ends_the_trial_and_the_worker_restarts(linear_fmi2_fmu):
 
 def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
     with pytest.raises(FmuError, match="role x: expected a variable of .*found 'nope'"):
-        IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope")}, T_A)
+        IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope", 1.0)}, T_A)
 
 
 def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):
     """A vendor FMU (FMI 2.0, its own names) swapped in by YAML, isolated; it crashes in cycle 3."""
-    from ilc.runner import run_campaign_file
+    from ilc.api import run
     from ilc.store import RunStore
 
     fmu = linear_fmi2_fmu(n=2, q=2)
@@ -61,7 +61,7 @@ name: vendor
 mould: {{name: none, parameters: {{}}}}
 plant:
   fmu: {fmu}
-  roles: {{u: u, x: y1, p: y2}}
+  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
   record: []
   isolate: true
   parameters:
@@ -76,7 +76,7 @@ ilc: {{cycles: 5}}
 disturbances:
   - {{kind: parameters, cycles: [3], parameters: {{crash_after: 0.5}}}}
 """)
-    res = run_campaign_file(campaign, out=tmp_path / "run", progress=False)
+    res = run(campaign, out=tmp_path / "run", report=True)
     assert "cycle 3" in res.stopped and "worker process died (signal SIGABRT)" in res.stopped
     store = RunStore.open(tmp_path / "run")
     df = store.summary()
@@ -139,7 +139,7 @@ import sys, numpy as np
 sys.path.insert(0, {root!r})
 from ilc.plant import VarSpec
 from ilc.worker import IsolatedPlant
-plant = IsolatedPlant({fmu!r}, {{"u": VarSpec("u"), "x": VarSpec("y1"), "p": VarSpec("y2")}}, 0.01)
+plant = IsolatedPlant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
 plant.reset({params!r})
 print(plant.worker_pid, flush=True)
 try:
