@@ -94,8 +94,11 @@ def open_plant(spec: PlantSpec, T_a: float):
     record = {v.name: VarSpec(v.name, v.scale) for v in spec.record}
     pmap = {k: VarSpec(v.name, v.scale) for k, v in spec.parameter_map.items()}
     integ = Integrator(spec.integrator.method, spec.integrator.substeps, spec.integrator.rtol)
-    make = IsolatedPlant if spec.isolate else plant_for  # plant_for: Plant, or CoSimPlant for co-simulation only
-    return make(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap)
+    if spec.isolate:
+        return IsolatedPlant(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap,
+                             timeout=spec.timeout)
+    # plant_for: Plant, or CoSimPlant for co-simulation only
+    return plant_for(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap)
 
 
 def plant_parameters(campaign: Campaign, cycle: int) -> dict[str, float]:
@@ -158,7 +161,8 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     plant = open_plant(campaign.plant, ref.T_a)
     # a learning model that differs from the machine only in parameters shares its FMU instance
     same = (campaign.model.fmu == campaign.plant.fmu and campaign.model.integrator == campaign.plant.integrator
-            and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate)
+            and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate
+            and campaign.model.timeout == campaign.plant.timeout)
     model = plant if same else open_plant(campaign.model, ref.T_a)
     learner = Learner(campaign, ref, model, ctl)
     stopped = ""

@@ -1,5 +1,7 @@
 """A crashing FMU in a worker process ends the trial, not the campaign."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -47,16 +49,11 @@ def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
         IsolatedPlant(linear_fmi2_fmu(n=2, q=2), {**ROLES, "x": VarSpec("nope", 1.0)}, T_A)
 
 
-def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):
-    """A vendor FMU (FMI 2.0, its own names) swapped in by YAML, isolated; it crashes in cycle 3."""
-    from ilc.api import run
-    from ilc.store import RunStore
-
-    fmu = linear_fmi2_fmu(n=2, q=2)
+def _vendor_campaign(fmu, path, extra: str = "") -> Path:
+    """A vendor FMU (FMI 2.0, its own names) swapped in by YAML, isolated."""
     system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
     params = "\n".join(f"    {k}: {v}" for k, v in system.items())
-    campaign = tmp_path / "vendor.yaml"
-    campaign.write_text(f"""
+    path.write_text(f"""
 name: vendor
 mould: {{name: none, parameters: {{}}}}
 plant:
@@ -64,7 +61,7 @@ plant:
   roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
   record: []
   isolate: true
-  parameters:
+{extra}  parameters:
 {params}
 trajectories:
   T_a: 10 ms
@@ -74,8 +71,18 @@ trajectories:
 switch: {{sp: 77 bar, cost: 0.5 s}}
 ilc: {{cycles: 5}}
 disturbances:
-  - {{kind: parameters, cycles: [3], parameters: {{crash_after: 0.5}}}}
+  - {{kind: parameters, cycles: [3], parameters: {{crash_after: 0.5, hang_after: 0.5}}}}
 """)
+    return path
+
+
+def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):
+    """The vendor FMU crashes in cycle 3."""
+    from ilc.api import run
+    from ilc.store import RunStore
+
+    campaign = _vendor_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "vendor.yaml")
+    campaign.write_text(campaign.read_text().replace(", hang_after: 0.5", ""))
     res = run(campaign, out=tmp_path / "run", report=True)
     assert "cycle 3" in res.stopped and "worker process died (signal SIGABRT)" in res.stopped
     store = RunStore.open(tmp_path / "run")
@@ -205,3 +212,26 @@ def test_the_watchdog_ends_an_orphaned_worker():
     assert a.recv() == "started"
     proc.join(20)
     assert proc.exitcode == 1
+
+
+def test_campaign_with_a_vendor_fmu_that_hangs_stops_within_its_time_limit(linear_fmi2_fmu, tmp_path):
+    """The vendor FMU spins forever in cycle 3; plant.timeout: 3 s ends the trial, the campaign stops
+    cleanly with cycles 1-3 on disk, exit 1 through the CLI (that the killed worker is gone is
+    test_a_hanging_fmu_times_out_and_the_worker_restarts)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from ilc.store import RunStore
+
+    campaign = _vendor_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "vendor.yaml",
+                                extra="  timeout: 3 s\n")
+    campaign.write_text(campaign.read_text().replace("crash_after: 0.5, ", ""))
+    r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(tmp_path / "run"),
+                        "--quiet"], capture_output=True, text=True, timeout=300,     # bounds a failing test only
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "cycle 3" in r.stderr and "no answer within 3 s while calling closed_loop (plant.timeout)" in r.stderr
+    df = RunStore.open(tmp_path / "run").summary()
+    assert list(df.cycle) == [1, 2, 3] and list(df.status) == ["ok", "ok", "integration_failed"]
+    assert (tmp_path / "run" / "report.html").exists()

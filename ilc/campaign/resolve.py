@@ -181,7 +181,8 @@ class _Resolver:
     def spec(self, fmu: tuple[str, KeyPath], roles: tuple[RawRoles, KeyPath],
              record: tuple[list[RawVariable], KeyPath], parameters: dict[str, float],
              integrator: RawIntegrator, isolate: bool = False,
-             parameter_map: tuple[dict[str, RawVariable], KeyPath] | None = None) -> PlantSpec | None:
+             parameter_map: tuple[dict[str, RawVariable], KeyPath] | None = None,
+             timeout: str = "300 s") -> PlantSpec | None:
         """A plant or model; each part comes with the key path it was written at."""
         r = {role: self.variable(getattr(roles[0], role), ROLE_KINDS[role], roles[1] + (role,))
              for role in ROLE_KINDS}
@@ -192,13 +193,13 @@ class _Resolver:
             return None
         return PlantSpec(fmu=self.fmu_path(*fmu), roles=Roles(**r), record=tuple(rec),
                          parameters=parameters, integrator=IntegratorSpec(**integrator.model_dump()),
-                         isolate=isolate, parameter_map=pmap)
+                         isolate=isolate, parameter_map=pmap, timeout=quantity_to_si(timeout, "time"))
 
     def plant(self, raw: RawPlant, mould: Mould) -> PlantSpec | None:
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in raw.parameters.items()}
         return self.spec((raw.fmu, ("plant", "fmu")), (raw.roles, ("plant", "roles")),
                          (raw.record, ("plant", "record")), params, raw.integrator, raw.isolate,
-                         (raw.parameter_map, ("plant", "parameter_map")))
+                         (raw.parameter_map, ("plant", "parameter_map")), raw.timeout)
 
     def model(self, raw: RawModel | None, plant: RawPlant, mould: Mould) -> PlantSpec | None:
         raw = raw or RawModel()
@@ -210,7 +211,7 @@ class _Resolver:
         params, _ = pick("parameters")
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in params.items()}
         return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
-                         pick("isolate")[0], model_parameter_map(raw, plant))
+                         pick("isolate")[0], model_parameter_map(raw, plant), pick("timeout")[0])
 
     def trajectories(self, raw: RawTrajectories) -> Trajectories | None:
         T_a, duration = quantity_to_si(raw.T_a, "time"), quantity_to_si(raw.duration, "time")

@@ -62,6 +62,8 @@ class PlantSpec(_Resolved):
     """Integrator settings."""
     isolate: bool = False
     """Whether the FMU runs in a worker process."""
+    timeout: float = 300.0
+    """Seconds one call to an isolated FMU's worker may take (SI)."""
     parameter_map: dict[str, FmuVariable] = {}
     """Campaign parameter name → this FMU's parameter (and its unit scale, None = the FMU's)."""
 

@@ -74,7 +74,9 @@ class RawPlant(_Raw):
     integrator: RawIntegrator = RawIntegrator()
     """``{method: rk4, substeps: 4}`` or ``{method: cvode, rtol: 1e-6}``."""
     isolate: bool = False
-    """Run the FMU in a worker process, so that a crashing (vendor) FMU ends the trial with a message instead of taking the campaign down."""
+    """Run the FMU in a worker process, so that a crashing or hanging (vendor) FMU ends the trial with a message instead of taking the campaign down (in-process, a hang inside the FMU's C code cannot be interrupted, not even by Ctrl-C)."""
+    timeout: PositiveTime = "300 s"
+    """With ``isolate: true``: the longest one call to the FMU's worker may take (a whole trial or a whole linearisation is one call) before the worker is killed and the trial fails."""
 
 
 class RawModel(_Raw):
@@ -94,6 +96,8 @@ class RawModel(_Raw):
     """As plant.integrator; absent = the plant's."""
     isolate: bool | None = None
     """As plant.isolate; absent = the plant's."""
+    timeout: PositiveTime | None = None
+    """As plant.timeout; absent = the plant's."""
 
 
 class RawMould(_Raw):
@@ -258,10 +262,10 @@ class RawIlc(_Raw):
     """Weight of the squared position error, for errors in mm (bare number, eq. 8)."""
     q_p: float = Field(0.1, ge=0)
     """Weight of the squared pressure error, for errors in bar (bare number, eq. 8)."""
-    q_u: float = Field(1e-6, ge=0)
-    """Weight of the squared change of the feedforward, in 1/min (bare number, eq. 8)."""
-    eta: float = Field(0.15, gt=0)
-    """Learning gain η of eq. (10) (typically <= 1)."""
+    q_u: float = Field(1e-6, gt=0)
+    """Weight of the squared change of the feedforward, in 1/min (bare number, eq. 8); > 0 keeps the minimisation well posed."""
+    eta: float = Field(0.15, gt=0, le=1)
+    """Learning gain η of eq. (10), 0 < η <= 1."""
     transition: NonNegativeTime = "20 ms"
     """Width of the smoothing of the phase weights at the switch."""
     cycles: int = Field(100, ge=1)
