@@ -20,6 +20,12 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 5. says whether learning diverged: ``J > ilc.divergence`` × the best
    learned ``J`` so far.
 
+Every number it produces is checked before the runner stores or applies
+it: a linearisation that is not finite or has no effect on the outputs
+(a zero or singular model, e.g. ``ilc.linearisation.rel_step: 1e-300``) and
+a feedforward with NaN or inf (e.g. ``q_x: 1e308`` overflows the cost) are
+a :class:`~ilc.errors.LearningError` naming the learning step as the cause.
+
 It returns a :class:`LearningStep`; the runner stores it.  The state is a
 function of what a run directory holds (:meth:`Learner.resume`), so a
 resumed run continues exactly as the uninterrupted one.
@@ -32,14 +38,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ilc.campaign import Campaign
-from ilc.errors import CampaignError
+from ilc.errors import CampaignError, LearningError
 from ilc.lifted import TimeVaryingModel
 from ilc.linearise import lifted_reference, linearise
 from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.reference import Reference
 from ilc.trial import TrialResult
 from ilc.units import TO_ENG
-from ilc.update import LiftedSolver, RiccatiSolver, Weights
+from ilc.update import LiftedSolver, RiccatiSolver, Weights, lifted_memory_problem
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
@@ -150,19 +156,57 @@ class Learner:
         how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
                    check_stiffness=check_stiffness)
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
+            # M_x, M_p, their scaled copies and H (see ilc.update.lifted_bytes)
+            problem = lifted_memory_problem(self.ref.N, matrices=5)
+            if problem:
+                raise LearningError(f"ilc.linearisation.method: reference: {problem}")
             M = lifted_reference(self.model, self.controller, trial, **how)
+            self._check_model(j, (("M_x", M.M_x[np.diag_indices(self.ref.N)]),
+                                  ("M_p", M.M_p[np.diag_indices(self.ref.N)])), (M.M_x, M.M_p))
             self.solver = LiftedSolver(M.M_x * sx / su, M.M_p * sp / su, self.weights)
         else:
-            lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
-                                              central=il.linearisation.central, **how)
+            try:
+                lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
+                                                  central=il.linearisation.central, **how)
+            except ValueError as exc:   # TimeVaryingModel refuses NaN/inf matrices
+                raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} holds "
+                                    f"NaN or inf ({exc}), expected a finite model; ilc.linearisation.rel_step "
+                                    f"= {il.linearisation.rel_step:g} is outside what the FMU's differences "
+                                    "resolve; use the default 1e-6") from exc
+            # the diagonal of each lifted matrix: C(k+1) B(k), the direct effect of u(k)
+            first = np.einsum("kqn,kn->kq", lin.C[1:], lin.B)
+            self._check_model(j, tuple((f"M_{o}", first[:, lin.output(o)]) for o in ("x", "p")),
+                              (lin.A, lin.B, lin.C))
             eng = lin.scaled(su, {"x": sx, "p": sp})
             self.solver = (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
                            else LiftedSolver.from_model(eng, self.weights))
         self.last_linearised = j
+
+    def _check_model(self, j: int, diagonals, arrays) -> None:
+        """A linearisation must be finite and move the outputs, or learning silently does nothing."""
+        step = self.c.ilc.linearisation.rel_step
+        fix = (f"ilc.linearisation.rel_step = {step:g} is outside what the FMU's differences resolve; "
+               "use the default 1e-6")
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} holds NaN or "
+                                f"inf, expected a finite model; {fix}")
+        if not any(np.any(d != 0) for _, d in diagonals):
+            raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} is zero "
+                                f"(u has no effect on x or p: {', '.join(n for n, _ in diagonals)} vanish), "
+                                f"expected a model the update can invert; {fix}")
 
     def _update(self, trial: TrialResult) -> np.ndarray:
         """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13), within the input limits."""
         e_x, e_p = errors_eng(trial)
         su = TO_ENG["u"]
         u_next = self.solver.update(e_x, e_p, trial.u_ff * su) / su
+        bad = ~np.isfinite(u_next)
+        if bad.any():
+            il = self.c.ilc
+            k = int(np.argmax(bad))
+            raise LearningError(
+                f"learning step: the feedforward computed for the next cycle has {int(bad.sum())} of "
+                f"{bad.size} values NaN or inf (first at sample {k}, t = {k * self.ref.T_a:g} s), expected "
+                f"finite values; the update overflowed (q_x = {il.q_x:g}, q_p = {il.q_p:g}, q_u = {il.q_u:g}): "
+                "use weights of moderate size (the errors are in mm and bar, the feedforward in 1/min)")
         return np.clip(u_next, self.c.controller.u_min, self.c.controller.u_max)

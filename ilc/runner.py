@@ -35,12 +35,15 @@ import pandas as pd
 from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance, PlantSpec,
                           load_campaign, validate_campaign)
 from ilc.controller import SwitchedController
-from ilc.errors import CampaignError, DivergenceError, RunError, TrialError
+from ilc.errors import CampaignError, DivergenceError, LearningError, RunError, TrialError
 from ilc.learning import Learner, LearningStep
 from ilc.plant import Integrator, Plant, VarSpec
 from ilc.reference import references
 from ilc.store import MemoryStore, RunStore, sha256_file
 from ilc.trial import Noise, TrialResult, run_trial
+
+#: the status of a cycle whose trial completed but whose learning step failed (LearningError)
+LEARNING_FAILED = "learning_failed"
 
 
 @dataclass(frozen=True)
@@ -181,7 +184,14 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a), None)
                 raise TrialError(f"cycle {j}: {trial.message}; the campaign stops here"
                                  + (f" (completed cycles are kept in {store.path})" if store.path else ""))
-            step = learner.observe(j, trial)
+            try:
+                step = learner.observe(j, trial)
+            except LearningError as exc:  # the trial is kept; nothing the learner made is stored or applied
+                row = _row(j, None, trial, time.perf_counter() - t0, ref.T_a) | {"status": LEARNING_FAILED}
+                store.write_cycle(j, trial, row, None)
+                raise LearningError(f"cycle {j}: {exc}; the campaign stops here"
+                                    + (f" (completed cycles are kept in {store.path})" if store.path else "")
+                                    ) from exc
             row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a)
             store.write_cycle(j, trial, row, step.u_next)
             if on_cycle is not None:
@@ -190,7 +200,7 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 raise DivergenceError(step.diverged + "; the run stops here"
                                       + (f", every completed cycle is kept in {store.path}" if store.path else ""))
             u_ff = step.u_next
-    except (DivergenceError, TrialError) as exc:
+    except (DivergenceError, TrialError, LearningError) as exc:
         stopped = str(exc)
     finally:
         if model is not plant:

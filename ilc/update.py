@@ -323,11 +323,11 @@ def _cho_factor_upper(H: np.ndarray, tile: int = _TILE) -> np.ndarray:
     return H
 
 
-def lifted_bytes(N: int, outputs: int = 2) -> int:
-    """The memory the lifted path holds at its peak, in bytes: the lifted
-    matrices of ``outputs`` outputs, ``H`` (factorised in place), and one
-    weighted column tile per output while ``H`` is formed."""
-    return (outputs + 1) * N * N * 8 + outputs * N * _TILE * 8
+def lifted_bytes(N: int, matrices: int = 3) -> int:
+    """The memory the lifted path holds at its peak, in bytes: ``matrices``
+    ``N x N`` arrays (the lifted matrices of x and p and ``H``, factorised in
+    place: 3) and a weighted column tile per output while ``H`` is formed."""
+    return matrices * N * N * 8 + 2 * N * _TILE * 8
 
 
 def available_memory() -> int | None:
@@ -349,7 +349,7 @@ def available_memory() -> int | None:
         return None
 
 
-def lifted_memory_problem(N: int, outputs: int = 2, available: int | None = None,
+def lifted_memory_problem(N: int, matrices: int = 3, available: int | None = None,
                           fraction: float = 0.8) -> str | None:
     """Why the ``N x N`` lifted matrices cannot be built here, or None if they fit.
 
@@ -358,13 +358,13 @@ def lifted_memory_problem(N: int, outputs: int = 2, available: int | None = None
     plant, the trial and the other processes.  The text names the sizes and
     the way out (the O(N) Riccati solver, or a longer sample time).
     """
-    need = lifted_bytes(N, outputs)
+    need = lifted_bytes(N, matrices)
     have = available_memory() if available is None else available
     if have is None or need <= fraction * have:
         return None
     gib = 1024 ** 3
     return (f"the lifted matrices at N = {N} samples need about {need / gib:.1f} GiB "
-            f"({outputs + 1} matrices of N x N x 8 B = {N * N * 8 / gib:.1f} GiB each), "
+            f"({matrices} matrices of N x N x 8 B = {N * N * 8 / gib:.1f} GiB each), "
             f"but {have / gib:.1f} GiB of memory is available; use solver: riccati "
             "(O(N) memory, the same update), or fewer samples (a longer T_a or a shorter duration)")
 
@@ -444,7 +444,7 @@ class LiftedSolver:
         from .errors import LearningError
 
         ix, ip = model.output(outputs[0]), model.output(outputs[1])   # fail before the O(N^2) work
-        problem = lifted_memory_problem(model.N, outputs=len(model.outputs))
+        problem = lifted_memory_problem(model.N, matrices=len(model.outputs) + 1)
         if problem:
             raise LearningError(f"the lifted solver: {problem}")
         M = lifted_matrices(model)
