@@ -228,7 +228,12 @@ def ensure_default_fmu(campaign: Campaign) -> None:
 
 def prepare(path: Path | str, overrides: dict | None = None) -> Campaign:
     """Load a campaign file, build the project's FMU if it needs it, and check it as ``ilc validate`` does."""
-    campaign = load_campaign(path, overrides=overrides)
+    try:
+        campaign = load_campaign(path, overrides=overrides)
+    except CampaignError as exc:
+        # the same list as `ilc validate` (the FMU's names too), not only what stopped the resolve
+        problems = validate_campaign(path, check_fmu=True, overrides=overrides)
+        raise CampaignError(exc.source, problems or exc.problems) from None
     ensure_default_fmu(campaign)
     problems = validate_campaign(path, check_fmu=True, overrides=overrides)
     if problems:

@@ -82,6 +82,7 @@ import math
 import os
 import platform
 import re
+import shutil
 import socket
 import subprocess
 import tempfile
@@ -482,14 +483,26 @@ class RunStore:
             if any(run_dir.iterdir()):
                 raise RunError(f"{run_dir}: directory exists and is not empty; a new run needs "
                                "an empty or new directory (to continue a run, open it instead)")
-        for sub in (CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
-            (run_dir / sub).mkdir(parents=True, exist_ok=True)
         resolved = _plain(resolved)
         meta = _plain({**environment_meta(), **dict(meta), "campaign": name, "store": options.to_dict()})
-        atomic_write_text(run_dir / CAMPAIGN_FILE,
-                          yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True), fsync=options.fsync)
-        # meta.json last: with it, the directory is a run directory
-        atomic_write_text(run_dir / META_FILE, json.dumps(meta, indent=2) + "\n", fsync=options.fsync)
+        # the first folder that does not exist yet: removed again if the creation fails half-way
+        made = next((d for d in reversed([run_dir, *run_dir.parents]) if not d.exists()), None)
+        try:
+            for sub in (CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
+                (run_dir / sub).mkdir(parents=True, exist_ok=True)
+            atomic_write_text(run_dir / CAMPAIGN_FILE,
+                              yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True), fsync=options.fsync)
+            # meta.json last: with it, the directory is a run directory
+            atomic_write_text(run_dir / META_FILE, json.dumps(meta, indent=2) + "\n", fsync=options.fsync)
+        except OSError as exc:
+            if made is not None:
+                shutil.rmtree(made, ignore_errors=True)
+            else:
+                for f in (CAMPAIGN_FILE, META_FILE, CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
+                    shutil.rmtree(run_dir / f, ignore_errors=True) if (run_dir / f).is_dir() else \
+                        (run_dir / f).unlink(missing_ok=True)
+            raise RunError(f"{run_dir}: cannot create the run directory: {exc.strerror or exc} "
+                           f"({exc.filename or run_dir}); choose a folder you can write to (--out DIR)") from None
         return cls(run_dir, resolved, meta, options)
 
     @classmethod

@@ -75,3 +75,87 @@ def test_run_plot_report_compare(tmp_path, injection_fmu):
     assert ilc("report", a).returncode == 0
     r = ilc("compare", a, b, "--out", tmp_path / "cmp")
     assert r.returncode == 0 and (tmp_path / "cmp" / "compare.html").exists()
+
+
+# ----------------------------- what `ilc validate` accepts, `ilc run` runs (issue 8, items 2, 8)
+
+def _paper_variant(tmp_path, text: str, name: str = "v") -> Path:
+    f = tmp_path / f"{name}.yaml"
+    f.write_text(f"name: {name}\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n" + text)
+    return f
+
+
+def _both(tmp_path, campaign):
+    """validate and run of one file: (validate, run) results; the run must leave no folder."""
+    v = ilc("validate", campaign)
+    r = ilc("run", campaign, "--out", tmp_path / "run")
+    assert v.returncode == 1 and r.returncode == 1
+    assert "Traceback" not in v.stderr + r.stderr
+    assert not (tmp_path / "run").exists()          # nothing half-made
+    return v, r
+
+
+def test_the_schema_refuses_what_the_solver_refuses(tmp_path, injection_fmu):
+    v, r = _both(tmp_path, _paper_variant(tmp_path, "ilc: {eta: 5, q_u: 0}\n"))
+    for out in (v.stderr, r.stderr):
+        assert "v.yaml:3: ilc.eta: expected a value less than or equal to 1, found 5" in out
+        assert "v.yaml:3: ilc.q_u: expected a value greater than 0, found 0" in out
+
+
+def test_a_lifted_run_that_cannot_fit_is_refused_before_the_run_folder(tmp_path, injection_fmu):
+    campaign = _paper_variant(tmp_path, "trajectories:\n  duration: 60 s\n"
+                                        "  x: {start: 0 mm, segments: [{ramp: 55 mm/s, until: 60 s}]}\n"
+                                        "ilc: {solver: lifted}\n")
+    v, r = _both(tmp_path, campaign)
+    for out in (v.stderr, r.stderr):
+        assert "v.yaml:6: ilc.solver: expected a size this machine can hold for solver: lifted, found N = 60000" in out
+        assert "need about 81.4 GiB" in out and "use solver: riccati" in out
+
+
+def test_run_reports_every_problem_validate_reports(tmp_path, injection_fmu):
+    """A schema problem used to stop the run before the FMU's names were checked."""
+    campaign = _paper_variant(tmp_path, "ilc: {etta: 1}\nplant:\n  roles: {p: p_hyd}\n")
+    v, r = _both(tmp_path, campaign)
+    problems = [line for line in v.stderr.splitlines() if line.startswith("  * ")]
+    assert len(problems) == 2 and "2 problems" in v.stderr and "2 problems" in r.stderr
+    for p in problems:
+        assert p in r.stderr
+
+
+def test_a_parameter_of_the_wrong_dimension_is_refused(tmp_path, injection_fmu):
+    """The project's FMU declares its units, so a length where a pressure is due is caught."""
+    v, r = _both(tmp_path, _paper_variant(tmp_path, "plant: {parameters: {mould.K_melt: 1.5 mm}}\n"))
+    for out in (v.stderr, r.stderr):
+        assert ("v.yaml:3: plant.parameters[\"mould.K_melt\"]: expected a quantity of kg m^-1 s^-2 (the unit "
+                "'Pa' of 'mould.K_melt' in fmus/InjectionUnit.fmu), found 1.5 mm (m)") in out
+
+
+def test_a_nul_byte_in_the_yaml_is_named(tmp_path):
+    f = tmp_path / "nul.yaml"
+    f.write_bytes(b"name: nul\nilc: {cycles: 3}\ndescription: a\x00b\n")
+    v, r = _both(tmp_path, f)
+    for out in (v.stderr, r.stderr):
+        assert "nul.yaml:3: expected printable text, found the character #x0000 at column 15" in out
+
+
+@pytest.mark.parametrize("text, line, note", [
+    ("name: s\nplant:\n  roles: {u: u\ntrajectories:\n  T_a: 1 ms\n", 3,
+     "while parsing a flow mapping at line 3, noticed at line 4"),
+    ("name: s\ndescription: \"open\nilc: {cycles: 2}\n", 2, "while scanning a quoted scalar at line 2"),
+    ("name: s\nilc:\n  cycles: 2\n   eta: 0.1\n", 4, ""),
+])
+def test_a_yaml_syntax_error_points_at_the_line_that_broke(tmp_path, text, line, note):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    v, _ = _both(tmp_path, f)
+    assert f"s.yaml:{line}: expected valid YAML, found a syntax error" in v.stderr
+    assert note in v.stderr
+
+
+def test_an_out_that_cannot_be_written_is_one_line(tmp_path, injection_fmu):
+    (tmp_path / "file").write_text("not a folder")
+    r = ilc("run", ROOT / "campaigns" / "paper.yaml", "--cycles", "1", "--out", tmp_path / "file" / "run")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "file/run: cannot create the run directory: Not a directory" in r.stderr
+    assert "choose a folder you can write to (--out DIR)" in r.stderr
+    assert (tmp_path / "file").read_text() == "not a folder"

@@ -455,3 +455,26 @@ def test_run_files_respect_the_umask(tmp_path, umask):
     assert len(files) >= 7
     for p in files:     # what open(path, "w") would have made: 0o666 & ~umask
         assert p.stat().st_mode & 0o777 == 0o666 & ~umask, p
+
+
+def test_a_creation_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch):
+    """PermissionError (or a full disk) while the run folder is made: one RunError, no half-made folder."""
+    from ilc import store as store_module
+
+    real = store_module.atomic_write_text
+
+    def refuse(path, text, fsync=True):
+        if Path(path).name == "meta.json":
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, text, fsync=fsync)
+
+    monkeypatch.setattr(store_module, "atomic_write_text", refuse)
+    with pytest.raises(RunError, match=r"new/run: cannot create the run directory: Permission denied "
+                                       r"\(.*meta\.json\); choose a folder you can write to"):
+        RunStore.create(tmp_path, "c", RESOLVED, {}, run_dir=tmp_path / "new" / "run")
+    assert list(tmp_path.iterdir()) == []
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(RunError):
+        RunStore.create(tmp_path, "c", RESOLVED, {}, run_dir=empty)
+    assert empty.is_dir() and list(empty.iterdir()) == []     # the user's folder stays, emptied of ours

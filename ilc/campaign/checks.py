@@ -30,10 +30,28 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
     (the mould's and the disturbances' included) must be one of its
     variables.  An empty list means the campaign is good.
     """
-    _, resolver = _resolve(path, overrides)
+    campaign, resolver = _resolve(path, overrides)
+    if campaign is not None:
+        _check_memory(campaign, resolver.p)
     if check_fmu:
         _check_fmus(resolver)
     return resolver.p.sorted()
+
+
+def _check_memory(c, problems: _Problems) -> None:
+    """The lifted solver and the reference linearisation hold N x N matrices: refuse an N that cannot fit."""
+    from ilc.update import lifted_memory_problem
+
+    N = int(round(c.trajectories.duration / c.trajectories.T_a))
+    if c.ilc.linearisation.method == "reference":   # M_x, M_p, their scaled copies, H
+        at, what, matrices = ("ilc", "linearisation", "method"), "linearisation.method: reference", 5
+    elif c.ilc.solver == "lifted":                    # M_x, M_p, H
+        at, what, matrices = ("ilc", "solver"), "solver: lifted", 3
+    else:
+        return
+    problem = lifted_memory_problem(N, matrices=matrices)
+    if problem:
+        problems.add(at, f"expected a size this machine can hold for {what}, found N = {N} samples: {problem}")
 
 
 

@@ -79,6 +79,31 @@ class _Problems:
             self.items.append(text)
 
 
+def _syntax_error_line(text: str, exc: yaml.MarkedYAMLError) -> tuple[int, str]:
+    """The line that broke (1-based) and a note on where PyYAML noticed it.
+
+    PyYAML marks where it *noticed* the error, which is often the next token:
+    an unclosed ``{`` or quote is noticed on a later line.  The line that broke
+    is where the construct it was parsing began (the context mark), or, for
+    an error noticed at the very start of a line, the last line with content
+    before it.
+    """
+    problem, context = exc.problem_mark, exc.context_mark
+    if problem is None:
+        return (context.line + 1 if context else 1), ""
+    noticed = problem.line + 1
+    if context is not None and context.line < problem.line:
+        return context.line + 1, f" ({exc.context} at line {context.line + 1}, noticed at line {noticed})"
+    lines = text.splitlines()
+    current = lines[problem.line] if problem.line < len(lines) else ""
+    if problem.column <= len(current) - len(current.lstrip()):
+        prev = next((i for i in range(problem.line - 1, -1, -1)
+                     if lines[i].strip() and not lines[i].lstrip().startswith("#")), None)
+        if prev is not None:
+            return prev + 1, f" (noticed at the start of line {noticed})"
+    return noticed, ""
+
+
 def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
     """Compose and construct one YAML file; map every key path to the line of its key."""
     display = display_path(path)
@@ -88,20 +113,28 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
         reason = "no such file" if isinstance(exc, FileNotFoundError) else str(exc)
         problems.raw(f"{display}: expected a readable YAML file, found {reason}")
         return None
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)      # checks the characters first (a NUL byte, ...)
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
+    except yaml.reader.ReaderError as exc:
+        line = text.count("\n", 0, exc.position) + 1
+        column = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
+        problems.raw(f"{display}:{line}: expected printable text, found the character #x{exc.character:04x} "
+                     f"at column {column} (a NUL byte or another control character); remove it", display, line)
+        return None
     except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = mark.line + 1 if mark else 1
-        problems.raw(f"{display}:{line}: expected valid YAML, found a syntax error: {exc.problem}", display, line)
+        line, where = _syntax_error_line(text, exc)
+        problems.raw(f"{display}:{line}: expected valid YAML, found a syntax error: {exc.problem}{where}",
+                     display, line)
         return None
     except yaml.YAMLError as exc:
         problems.raw(f"{display}: expected valid YAML, found {exc}")
         return None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     if not isinstance(data, dict):
         problems.raw(f"{display}:1: expected a mapping of keys, found {_show(data)}")
         return None
