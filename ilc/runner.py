@@ -24,6 +24,8 @@ A failed trial or divergence stops the run with everything so far kept; the
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -247,17 +249,101 @@ def create_store(campaign: Campaign, out: Path | None = None) -> RunStore:
 
     from ilc.store import StoreOptions
 
-    meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)}}
+    meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)},
+            "campaign_sha256": campaign_digest(campaign), "resolved": _comparable(campaign)}
     return RunStore.create(runs_dir(), campaign.name, campaign.model_dump(mode="json"), meta, run_dir=out,
                            options=StoreOptions.of(campaign))
 
 
+def _comparable(campaign: Campaign) -> dict:
+    """The resolved campaign as plain JSON values, without ``ilc.cycles`` (a resume may extend a run)."""
+    d = campaign.model_dump(mode="json")
+    d["ilc"] = {k: v for k, v in d["ilc"].items() if k != "cycles"}
+    return d
+
+
+def campaign_digest(campaign: Campaign) -> str:
+    """sha256 of everything a run's results depend on in its campaign (all but ``ilc.cycles``)."""
+    text = json.dumps(_comparable(campaign), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _changes(old: object, new: object, at: str = "") -> list[str]:
+    """``key: old -> new`` for each leaf that differs (at most a few)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            key = f"{at}.{k}" if at else str(k)
+            if k not in old or k not in new:
+                out.append(f"{key}: {'added' if k not in old else 'removed'}")
+            else:
+                out += _changes(old[k], new[k], key)
+        return out
+    return [] if old == new else [f"{at}: {old!r} -> {new!r}"[:120]]
+
+
+def _checked_campaign(store: RunStore) -> Campaign:
+    """The run's campaign, refused if campaign.yaml is no longer what the run started with."""
+    import pydantic
+
+    path = store.path / "campaign.yaml"
+    try:
+        campaign = Campaign.model_validate(dict(store.resolved))
+    except (pydantic.ValidationError, ValueError, TypeError) as exc:
+        first = exc.errors()[0] if isinstance(exc, pydantic.ValidationError) else None
+        what = (f"{'.'.join(str(x) for x in first['loc'])}: {first['msg']}" if first else str(exc))
+        raise RunError(f"{path}: expected the resolved campaign the run was started with, found an edited "
+                       f"file that no longer reads ({what}); restore it, or start a new run with "
+                       "`ilc run CAMPAIGN`") from None
+    recorded = store.meta.get("campaign_sha256")
+    if recorded is not None and campaign_digest(campaign) != recorded:
+        changed = _changes(store.meta.get("resolved") or {}, _comparable(campaign))
+        raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
+                       f"{'; ...' if len(changed) > 3 else ''}); a resume continues the same campaign, so the "
+                       "results would silently mix two campaigns. Restore the file, or start a new run with "
+                       "the edited campaign (`ilc run FILE`)")
+    return campaign
+
+
 def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult:
-    """Continue an interrupted run from its directory (its resolved campaign and completed cycles)."""
+    """Continue an interrupted run from its directory (its resolved campaign and completed cycles).
+
+    Refused, with what changed, when ``campaign.yaml`` or an FMU differs from
+    what the run started with (``meta.json`` records their sha256), when
+    ``cycles`` would not extend the run, and when the run stopped because
+    learning diverged.
+    """
     store = RunStore.open(run_dir)
-    resolved = dict(store.resolved)
+    campaign = _checked_campaign(store)
+    done = store.completed_cycles()
+    total = cycles or campaign.ilc.cycles
+    if total <= done:
+        ask = f"--cycles {cycles}" if cycles else f"ilc.cycles = {campaign.ilc.cycles}"
+        raise RunError(f"{store.path}: {ask} asks for {total} cycles, but {done} are complete; nothing to "
+                       f"resume: give --cycles N with N > {done} to extend the run")
     if cycles:
-        resolved["ilc"] = {**resolved["ilc"], "cycles": cycles}
-    campaign = Campaign.model_validate(resolved)
+        campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
     ensure_default_fmu(campaign)
+    for fmu, sha in (store.meta.get("fmu_sha256") or {}).items():
+        now = sha256_file(Path(fmu)) if Path(fmu).is_file() else None
+        if now != sha:
+            found = f"sha256 {now[:12]}..." if now else "no file"
+            raise RunError(f"{fmu}: expected the FMU the run started with (sha256 {sha[:12]}...), found {found}; "
+                           "a resume with another FMU would mix two machines in one run. Restore it, or "
+                           "start a new run (`ilc run CAMPAIGN`)")
+    if done:
+        df = store.summary()
+        status = str(df["status"].iloc[-1])
+        if status != "ok":
+            raise RunError(f"{store.path}: cycle {done} ended with status {status}, and the run stopped there; "
+                           "a resume would carry on from a cycle that has no learned feedforward. Start a new "
+                           "run (`ilc run CAMPAIGN`)")
+        learned = df[df["learned"].fillna(False).astype(bool)]
+        J = (df["J_ex"] + df["J_ep"]).astype(float)
+        best = float((learned["J_ex"] + learned["J_ep"]).min()) if len(learned) else float("nan")
+        if done > 1 and bool(df["learned"].iloc[-1]) and J.iloc[-1] > campaign.ilc.divergence * best:
+            raise RunError(f"{store.path}: the run stopped at cycle {done} because learning diverged "
+                           f"(J = {J.iloc[-1]:.4g} > ilc.divergence = {campaign.ilc.divergence:g} x the best "
+                           f"J = {best:.4g}); a resume would carry on past the divergence. Start a new run "
+                           "with a lower ilc.eta or a higher ilc.q_u")
     return run_campaign(campaign, store, on_cycle=on_cycle)

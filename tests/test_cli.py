@@ -159,3 +159,90 @@ def test_an_out_that_cannot_be_written_is_one_line(tmp_path, injection_fmu):
     assert "file/run: cannot create the run directory: Not a directory" in r.stderr
     assert "choose a folder you can write to (--out DIR)" in r.stderr
     assert (tmp_path / "file").read_text() == "not a folder"
+
+
+# ------------------------------------------------------ --resume trusts nothing edited (issue 8, item 5)
+
+@pytest.fixture
+def linear_run(linear_fmi2_fmu, tmp_path):
+    """A complete 3-cycle run of the linear test FMU (in process: fast), its FMU a copy of its own."""
+    import shutil
+
+    from ilc.api import run
+    from tests.test_learning import _linear_campaign
+
+    fmu = tmp_path / "linear.fmu"
+    shutil.copy(linear_fmi2_fmu(n=2, q=2), fmu)
+    campaign = _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 3}")
+    run(campaign, out=tmp_path / "run")
+    return tmp_path / "run"
+
+
+def _resume_refused(run_dir, *args):
+    """``ilc run --resume``: exit 1, one line, and the run folder exactly as it was."""
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    r = ilc("run", "--resume", run_dir, *args)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    return r.stderr
+
+
+def _edit(run_dir, old, new):
+    f = run_dir / "campaign.yaml"
+    text = f.read_text()
+    assert old in text
+    f.write_text(text.replace(old, new, 1))
+
+
+def test_resume_refuses_a_valid_edit_and_says_what_changed(linear_run):
+    _edit(linear_run, "eta: 0.15", "eta: 0.3")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert "campaign.yaml: edited after the run started (ilc.eta: 0.15 -> 0.3)" in err
+    assert "Restore the file, or start a new run with the edited campaign" in err
+
+
+def test_resume_refuses_an_edited_sample_time(linear_run):
+    _edit(linear_run, "T_a: 0.01", "T_a: 0.02")
+    assert "edited after the run started (trajectories.T_a: 0.01 -> 0.02" in _resume_refused(linear_run, "--cycles", "5")
+
+
+def test_resume_of_an_edit_that_no_longer_reads_is_one_line(linear_run):
+    _edit(linear_run, "eta: 0.15", "eta: lots")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert "campaign.yaml: expected the resolved campaign the run was started with, found an edited file" in err
+    assert "ilc.eta: Input should be a valid number" in err
+
+
+def test_resume_with_fewer_cycles_than_done_says_so(linear_run):
+    err = _resume_refused(linear_run, "--cycles", "2")
+    assert "--cycles 2 asks for 2 cycles, but 3 are complete; nothing to resume: give --cycles N with N > 3" in err
+    assert "ilc.cycles = 3 asks for 3 cycles, but 3 are complete" in _resume_refused(linear_run)
+
+
+def test_resume_refuses_a_changed_fmu(linear_run):
+    fmu = linear_run.parent / "linear.fmu"
+    fmu.write_bytes(fmu.read_bytes() + b"\0")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert f"{fmu}: expected the FMU the run started with (sha256 " in err and "found sha256 " in err
+
+
+def test_resume_does_not_carry_on_past_a_divergence(linear_run):
+    """The last row as a diverged run leaves it (J far above ilc.divergence x the best J)."""
+    summary = linear_run / "summary.csv"
+    lines = summary.read_text().splitlines()
+    cells = lines[-1].split(",")
+    cells[1] = "1e+30"                                    # J_ex of cycle 3
+    lines[-1] = ",".join(cells)
+    summary.write_text("\n".join(lines) + "\n")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert "the run stopped at cycle 3 because learning diverged (J = 1e+30 > ilc.divergence = 10" in err
+
+
+def test_an_unedited_run_resumes(linear_run):
+    r = ilc("run", "--resume", linear_run, "--cycles", "4")
+    assert r.returncode == 0, r.stderr
+    import pandas as pd
+    assert list(pd.read_csv(linear_run / "summary.csv").cycle) == [1, 2, 3, 4]
+
+
+from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: E402,F401 (fixture)
