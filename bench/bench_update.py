@@ -7,9 +7,11 @@ everything that depends only on the model and weights (for the lifted
 solver: the lifted matrices, H and its Cholesky factor; for Riccati: the
 backward Riccati recursion); "step" is one learning step g for new errors.
 
-The lifted solver is skipped where its memory would not fit: it holds the
-two lifted matrices and H, 3 * N^2 * 8 B (6 GB at N = 16000), plus one
-weighted copy while H is formed.
+The lifted solver is skipped where its memory would not fit
+(:func:`ilc.memory.lifted_memory_problem`): it holds the two lifted
+matrices and H, 3 * N^2 * 8 B (6 GB at N = 16000).  At N = 16000 it used to
+die in OpenBLAS's dsyrk (a segfault); H is now formed and factorised in
+tiles (:mod:`ilc.update`).
 
 Usage::
 
@@ -34,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ilc.lifted import TimeVaryingModel, lifted_matrices  # noqa: E402
+from ilc.memory import lifted_memory_problem  # noqa: E402
 from ilc.update import LiftedSolver, RiccatiSolver, Weights  # noqa: E402
 
 SIZES = (1000, 4000, 16000)
@@ -54,22 +57,6 @@ def random_model(rng: np.random.Generator, N: int, n: int) -> TimeVaryingModel:
     )
 
 
-def available_bytes() -> int | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
-
-
-def lifted_bytes(N: int) -> int:
-    # Mx, Mp, H, plus one weighted copy of a lifted matrix while H is formed
-    return 4 * N * N * 8
-
-
 def timed(f):
     t0 = time.perf_counter()
     out = f()
@@ -84,7 +71,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     rows = []
-    avail = available_bytes()
     for N in SIZES + RICCATI_ONLY:
         rng = np.random.default_rng(args.seed)
         model = random_model(rng, N, N_STATES)
@@ -101,9 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             skip = "Riccati only at this N"
         elif N > args.max_lifted:
             skip = f"N > --max-lifted {args.max_lifted}"
-        elif avail is not None and lifted_bytes(N) > 0.8 * avail:
-            skip = (f"needs ~{lifted_bytes(N) / 1e9:.1f} GB (N^2 * 8 B = {N * N * 8 / 1e9:.1f} GB per "
-                    f"matrix), {avail / 1e9:.1f} GB available")
+        elif lifted_memory_problem(N):    # the same refusal as ilc validate's
+            skip = lifted_memory_problem(N)
         if skip is None:
             M, t_m = timed(lambda: lifted_matrices(model))
             lifted, t_h = timed(lambda: LiftedSolver(M["x"], M["p"], w))

@@ -8,10 +8,14 @@ the model on top of it.  Everything here is in the FMU's own units.
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import os
 import shutil
 import tempfile
+import time
 import weakref
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 
@@ -109,44 +113,120 @@ def instantiate(fmu, v3: bool, log: FmuLog) -> None:
         fmu.instantiate(callbacks=cb)
 
 
+#: unpacked FMUs kept in the cache at most; older ones beyond this are removed (not in use for a day)
+_CACHE_ENTRIES = 64
+
+
+def fmu_cache_dir() -> Path:
+    """Where unpacked FMUs live: ``$ILC_FMU_CACHE``, else ``$XDG_CACHE_HOME/ilc/fmus`` (``~/.cache``)."""
+    if os.environ.get("ILC_FMU_CACHE"):
+        return Path(os.environ["ILC_FMU_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "ilc" / "fmus"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _tidy(root: Path) -> None:
+    """Remove half-made entries of dead processes, and the oldest entries beyond :data:`_CACHE_ENTRIES`."""
+    entries = []
+    for d in root.iterdir():
+        if d.name.startswith("."):             # .<sha>.<pid>.<random>: an unpacking in progress
+            parts = d.name.split(".")
+            if len(parts) >= 3 and parts[2].isdigit() and not _pid_alive(int(parts[2])):
+                shutil.rmtree(d, ignore_errors=True)
+        elif d.is_dir():
+            entries.append(d)
+    if len(entries) > _CACHE_ENTRIES:
+        day_ago = time.time() - 86400
+        for d in sorted(entries, key=lambda d: d.stat().st_mtime)[: len(entries) - _CACHE_ENTRIES]:
+            if d.stat().st_mtime < day_ago:
+                shutil.rmtree(d, ignore_errors=True)
+
+
+def unpacked(fmu_path) -> Path:
+    """The FMU unpacked once into a folder named by its sha256 (:func:`fmu_cache_dir`), shared by processes.
+
+    Nothing is extracted to the temporary directory, so a process killed with
+    SIGKILL leaves no folder behind, and a second plant of the same FMU skips
+    the unzip.  An unpacking is made in a hidden folder and renamed into place
+    (atomic), so a reader never sees half an FMU; a dead process's half-made
+    folder is removed by the next one.
+    """
+    from fmpy import extract
+
+    h = hashlib.sha256()
+    with open(fmu_path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    digest = h.hexdigest()
+    root = fmu_cache_dir()
+    target = root / digest
+    if target.is_dir():
+        os.utime(target)                        # recently used: kept by _tidy
+        return target
+    root.mkdir(parents=True, exist_ok=True)
+    _tidy(root)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{digest[:16]}.{os.getpid()}.", dir=root))
+    try:
+        extract(str(fmu_path), str(tmp))
+        try:
+            os.rename(tmp, target)
+        except OSError:                         # another process put it there first
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
 class FmuInstance:
     """An instantiated model-exchange FMU and the FMI functions the plant calls.
 
-    Built from an :class:`~ilc.fmi.FmuDescription`: the FMU is extracted to a
-    temporary folder and instantiated once; :meth:`initialise` (re)starts it
-    at ``t = 0`` for each trial; :meth:`close` frees it and removes the folder.
+    Built from an :class:`~ilc.fmi.FmuDescription`: the FMU is unpacked once
+    into the FMU cache (:func:`unpacked`) and instantiated once; :meth:`initialise`
+    (re)starts it at ``t = 0`` for each trial; :meth:`close` frees it.
     The hot functions are called through ``fmu._functions[...]`` with
     preallocated ctypes buffers and the status checked here, so the
     sample loop allocates nothing (fmpy's Python wrappers allocate on every call).
     """
 
     def __init__(self, description, instance_name: str = "plant", cosimulation: bool = False):
-        from fmpy import extract
         from fmpy.fmi2 import FMU2Model, FMU2Slave
         from fmpy.fmi3 import FMU3Model, FMU3Slave
 
         md = description.md
         self.description = description
         self.cosimulation = cosimulation
-        self.unzipdir = tempfile.mkdtemp(prefix="ilc-fmu-")
-        extract(str(description.path), self.unzipdir)
+        self.unzipdir = str(unpacked(description.path))
         interface = md.coSimulation if cosimulation else md.modelExchange
         common = dict(guid=md.guid, unzipDirectory=self.unzipdir,
                       modelIdentifier=interface.modelIdentifier, instanceName=instance_name)
         version = md.fmiVersion
-        if version.startswith("3"):
-            fmu = (FMU3Slave if cosimulation else FMU3Model)(**common)
-        elif version.startswith("2"):
-            fmu = (FMU2Slave if cosimulation else FMU2Model)(**common)
-        else:
-            shutil.rmtree(self.unzipdir, ignore_errors=True)
+        if not version.startswith(("2", "3")):
             raise FmuError(f"{description.path}: FMI {version} is not supported (2.0 or 3.0)")
+        try:   # loads the shared library: fmpy raises a plain Exception if it is missing or broken
+            if version.startswith("3"):
+                fmu = (FMU3Slave if cosimulation else FMU3Model)(**common)
+            else:
+                fmu = (FMU2Slave if cosimulation else FMU2Model)(**common)
+        except Exception as exc:
+            raise FmuError(f"{description.path}: expected a binary for this platform that loads, found: "
+                           f"{exc}; the FMU's binaries/ folder lacks it or it is damaged: rebuild the FMU "
+                           "(`ilc build-fmu` for the project's) or get one built for this platform") from None
         self.log = FmuLog()
         self.v3 = version.startswith("3")
         try:
             instantiate(fmu, self.v3, self.log)
         except Exception as exc:  # fmpy raises a plain Exception when instantiate returns NULL
-            shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise FmuError(f"{description.name}: instantiating the FMU failed{self.log.said()}") from exc
         self.initialised = False
         self.time = 0.0
@@ -240,7 +320,6 @@ class FmuInstance:
             except Exception:  # already broken: freeing is best effort
                 pass
             self.fmu = None
-        shutil.rmtree(self.unzipdir, ignore_errors=True)
 
     # -- the hot calls ----------------------------------------------------------
 

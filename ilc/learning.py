@@ -45,7 +45,8 @@ from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.reference import Reference
 from ilc.trial import TrialResult
 from ilc.units import TO_ENG
-from ilc.update import LiftedSolver, RiccatiSolver, Weights, lifted_memory_problem
+from ilc.memory import lifted_memory_problem
+from ilc.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5

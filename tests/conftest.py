@@ -10,6 +10,20 @@ MODEL = "InjectionMoulding.InjectionUnit"
 FMU_PATH = ROOT / "fmus" / "InjectionUnit.fmu"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def fmu_cache(tmp_path_factory):
+    """The tests' FMUs are unpacked into a cache of their own (ilc.instance.unpacked), not the user's."""
+    import os
+
+    old = os.environ.get("ILC_FMU_CACHE")
+    os.environ["ILC_FMU_CACHE"] = str(tmp_path_factory.mktemp("fmu-cache"))
+    yield Path(os.environ["ILC_FMU_CACHE"])
+    if old is None:
+        os.environ.pop("ILC_FMU_CACHE", None)
+    else:
+        os.environ["ILC_FMU_CACHE"] = old
+
+
 @pytest.fixture(scope="session")
 def injection_fmu() -> Path:
     """Path to fmus/InjectionUnit.fmu, rebuilt only if modelica/ or the exporter changed."""

@@ -14,7 +14,7 @@ from pathlib import Path
 ILC = Path(__file__).resolve().parents[1] / "ilc"
 
 LAYERS = [
-    ["errors", "units", "paths"],
+    ["errors", "units", "paths", "memory"],
     ["fmi", "export"],
     ["instance", "kernel"],
     ["plant", "controller", "events", "cosim"],

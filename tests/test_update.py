@@ -276,7 +276,9 @@ def test_lifted_memory_is_refused_before_anything_is_allocated(monkeypatch):
     N = 60_000
     model = TimeVaryingModel(A=np.full((N, 1, 1), 0.5), B=np.ones((N, 1)), C=np.ones((N + 1, 2, 1)),
                              outputs=("x", "p"), T_a=1e-3)
-    monkeypatch.setattr(update, "available_memory", lambda: 8 * 1024 ** 3)
+    from ilc import memory
+
+    monkeypatch.setattr(memory, "available_memory", lambda: 8 * 1024 ** 3)
     monkeypatch.setattr(update, "lifted_matrices", lambda m: pytest.fail("allocated N x N"))
     w = Weights.phased(1.0, 1.0, 1e-3, 1.0, N, N // 2)
     with pytest.raises(LearningError, match="the lifted solver: the lifted matrices at N = 60000 "

@@ -235,3 +235,44 @@ def test_campaign_with_a_vendor_fmu_that_hangs_stops_within_its_time_limit(linea
     df = RunStore.open(tmp_path / "run").summary()
     assert list(df.cycle) == [1, 2, 3] and list(df.status) == ["ok", "ok", "integration_failed"]
     assert (tmp_path / "run" / "report.html").exists()
+
+
+# ------------------------------------------- no unpacked FMU left behind (issue 8, item 1)
+
+def test_a_killed_process_leaves_no_unpacked_fmu_in_the_temp_directory(linear_fmi2_fmu, tmp_path, fmu_cache):
+    """The FMU is unpacked once into the cache, named by its sha256: SIGKILL leaves nothing in TMPDIR,
+    and the next plant of the same FMU reuses the folder."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from ilc.fmi import FmuDescription
+    from ilc.instance import unpacked
+
+    fmu = linear_fmi2_fmu(n=2, q=2)
+    tmp = tmp_path / "tmpdir"
+    tmp.mkdir()
+    parent = subprocess.Popen([sys.executable, "-c", _IN_PROCESS.format(root=str(Path(__file__).resolve().parents[1]),
+                                                                         fmu=str(fmu))],
+                              stdout=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(tmp)})
+    folder = Path(parent.stdout.readline().strip())
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(30)
+    assert list(tmp.iterdir()) == []                      # nothing in the temp directory
+    assert folder.parent == fmu_cache and folder.name == __import__("hashlib").sha256(fmu.read_bytes()).hexdigest()
+    assert (folder / "modelDescription.xml").is_file()
+    assert unpacked(FmuDescription(fmu).path) == folder   # reused, not unpacked again
+    assert not [d for d in fmu_cache.iterdir() if d.name.startswith(".")]
+
+
+_IN_PROCESS = """
+import sys, time
+sys.path.insert(0, {root!r})
+from ilc.plant import Plant, VarSpec
+plant = Plant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
+import ilc.instance, gc
+inst = next(o for o in gc.get_objects() if isinstance(o, ilc.instance.FmuInstance))
+print(inst.unzipdir, flush=True)
+time.sleep(60)
+"""

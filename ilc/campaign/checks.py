@@ -40,7 +40,7 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
 
 def _check_memory(c, problems: _Problems) -> None:
     """The lifted solver and the reference linearisation hold N x N matrices: refuse an N that cannot fit."""
-    from ilc.update import lifted_memory_problem
+    from ilc.memory import lifted_memory_problem
 
     N = int(round(c.trajectories.duration / c.trajectories.T_a))
     if c.ilc.linearisation.method == "reference":   # M_x, M_p, their scaled copies, H
