@@ -22,7 +22,7 @@ from typing import Callable
 
 from ilc.campaign import Campaign, load_campaign, validate_campaign
 from ilc.errors import RunError
-from ilc.runner import RunResult, create_store, ensure_default_fmu, prepare, run_campaign
+from ilc.runner import RunResult, ensure_default_fmu, prepare, run_campaign, run_new
 from ilc.store import RunStore
 
 
@@ -62,8 +62,8 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
         if cycles:
             merged["ilc"] = {**merged.get("ilc", {}), "cycles": cycles}
         campaign = prepare(campaign_or_path, overrides=merged or None)
-    store = None if out is None else create_store(campaign, Path(out))
-    result = run_campaign(campaign, store, on_cycle=on_cycle)
+    result = (run_campaign(campaign, None, on_cycle=on_cycle) if out is None
+              else run_new(campaign, Path(out), on_cycle=on_cycle))
     if report:
         from ilc.report import write_report
 

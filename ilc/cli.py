@@ -143,7 +143,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
     from rich.console import Console
 
     from ilc.report import write_report
-    from ilc.runner import create_store, prepare, progress_line, resume as resume_run, run_campaign
+    from ilc.runner import prepare, progress_line, resume as resume_run, run_new
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
@@ -154,8 +154,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
             progress_line(row, cycles or row["cycle"])))
     else:
         c = prepare(campaign, overrides={"ilc": {"cycles": cycles}} if cycles else None)
-        result = run_campaign(c, create_store(c, out),
-                              on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)))
+        result = run_new(c, out, on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)))
     if result.stopped:
         console.print(f"[red]{result.stopped}[/red]")
     md, html = write_report(result.store)

@@ -243,6 +243,22 @@ def prepare(path: Path | str, overrides: dict | None = None) -> Campaign:
     return campaign
 
 
+def run_new(campaign: Campaign, out: Path | None = None, on_cycle=None) -> RunResult:
+    """Run ``campaign`` into a new run directory; if it fails before its first cycle is stored (the
+    FMU does not load, ...), the directory is removed again: no run folder without a cycle."""
+    import shutil
+
+    existed = out is not None and Path(out).is_dir()       # an empty folder the user gave: keep it
+    store = create_store(campaign, out)
+    try:
+        return run_campaign(campaign, store, on_cycle=on_cycle)
+    except BaseException:
+        if store.completed_cycles() == 0:
+            for f in ([*store.path.iterdir()] if existed else [store.path]):
+                shutil.rmtree(f, ignore_errors=True) if f.is_dir() else f.unlink(missing_ok=True)
+        raise
+
+
 def create_store(campaign: Campaign, out: Path | None = None) -> RunStore:
     """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``)."""
     from ilc.paths import runs_dir

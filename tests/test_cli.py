@@ -246,3 +246,49 @@ def test_an_unedited_run_resumes(linear_run):
 
 
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: E402,F401 (fixture)
+
+
+def _with_binary(tmp_path, src, replace: bytes | None):
+    """A copy of ``src`` whose binaries are deleted (None) or replaced by ``replace``."""
+    import zipfile
+
+    out = tmp_path / "vendor.fmu"
+    with zipfile.ZipFile(src) as zi, zipfile.ZipFile(out, "w") as zo:
+        for item in zi.infolist():
+            data = zi.read(item)
+            if item.filename.startswith("binaries/"):
+                if replace is None:
+                    continue
+                data = replace
+            zo.writestr(item, data)
+    return out
+
+
+@pytest.mark.parametrize("replace, found", [
+    (None, "expected the binary binaries/linux64/Linear_n2_q2.so in .*vendor.fmu, found no binaries"),
+    (b"garbage, not a library", "expected binaries/linux64/Linear_n2_q2.so in .*vendor.fmu to be a shared "
+                                "library, found 4 bytes starting b'garb': it is damaged"),
+])
+def test_an_fmu_whose_binary_is_missing_or_broken_is_refused_by_validate_and_run(
+        linear_fmi2_fmu, tmp_path, replace, found):
+    import re
+
+    from tests.test_learning import _linear_campaign
+
+    fmu = _with_binary(tmp_path, linear_fmi2_fmu(n=2, q=2), replace)
+    v, r = _both(tmp_path, _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 2}"))
+    for out in (v.stderr, r.stderr):
+        assert re.search(r"c\.yaml:\d+: plant\.fmu: " + found + "; get the FMU built for this platform", out), out
+
+
+def test_a_binary_that_does_not_load_leaves_no_run_folder(linear_fmi2_fmu, tmp_path):
+    """One that passes the look of a library (ELF magic) but does not load: FmuError at run, no folder."""
+    from tests.test_learning import _linear_campaign
+
+    fmu = _with_binary(tmp_path, linear_fmi2_fmu(n=2, q=2), b"\x7fELF truncated")
+    campaign = _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 2}")
+    assert ilc("validate", campaign).returncode == 0        # it looks like a library
+    r = ilc("run", campaign, "--out", tmp_path / "run")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "vendor.fmu: expected a binary for this platform that loads, found:" in r.stderr
+    assert not (tmp_path / "run").exists()

@@ -210,4 +210,41 @@ def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) ->
         problems.add(at, f"expected an FMU with model exchange or co-simulation, found {display_path(path)}, "
                          "which offers neither")
         return None
+    binary = _binary_problem(path, desc)
+    if binary:
+        fix = "run `ilc build-fmu --force`" if fmu == "default" else "get the FMU built for this platform"
+        problems.add(at, f"{binary}; {fix}")
+        return None
     return desc
+
+
+#: what a shared library starts with, per platform
+_LIBRARY_MAGIC = {"linux": b"\x7fELF", "darwin": (b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe"), "win32": b"MZ"}
+
+
+def _binary_problem(path: Path, desc: FmuDescription) -> str | None:
+    """Why the FMU's binary for this platform is missing or not a library (None if it looks loadable)."""
+    import sys
+    import zipfile
+
+    import fmpy
+
+    md = desc.md
+    interface = md.modelExchange or md.coSimulation
+    folder = fmpy.platform_tuple if md.fmiVersion.startswith("3") else fmpy.platform
+    member = f"binaries/{folder}/{interface.modelIdentifier}{fmpy.sharedLibraryExtension}"
+    try:
+        with zipfile.ZipFile(path) as z:
+            try:
+                with z.open(member) as f:
+                    head = f.read(4)
+            except KeyError:
+                return (f"expected the binary {member} in {display_path(path)}, found "
+                        f"{', '.join(n for n in z.namelist() if n.startswith('binaries/')) or 'no binaries'}")
+    except (OSError, zipfile.BadZipFile, RuntimeError) as exc:  # RuntimeError: encrypted member
+        return f"expected a readable binary {member} in {display_path(path)}, found: {exc}"
+    magic = _LIBRARY_MAGIC.get(sys.platform)
+    if magic is not None and not head.startswith(magic):
+        return (f"expected {member} in {display_path(path)} to be a shared library, found "
+                f"{len(head)} bytes starting {head!r}: it is damaged")
+    return None
