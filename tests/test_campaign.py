@@ -577,12 +577,14 @@ _VARIABLES_XML = """
 
 
 def _xml_only_fmu(path: Path, interface: str) -> Path:
-    """An FMU holding only modelDescription.xml: enough for read_model_description."""
+    """An FMU holding modelDescription.xml and a stand-in binary (ELF magic only): enough for
+    read_model_description and for validate's look at the binary, not for loading."""
     xml = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="3.0" modelName="Lag" '
            f'instantiationToken="{{00000000-0000-0000-0000-000000000000}}">\n'
            f'  <{interface} modelIdentifier="Lag"/>{_VARIABLES_XML}</fmiModelDescription>\n')
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("modelDescription.xml", xml)
+        z.writestr("binaries/x86_64-linux/Lag.so", b"\x7fELF stand-in")
     return path
 
 

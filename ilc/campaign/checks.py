@@ -211,10 +211,9 @@ def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) ->
                          "which offers neither")
         return None
     binary = _binary_problem(path, desc)
-    if binary:
+    if binary:      # the names are still checked: every problem at once
         fix = "run `ilc build-fmu --force`" if fmu == "default" else "get the FMU built for this platform"
         problems.add(at, f"{binary}; {fix}")
-        return None
     return desc
 
 
