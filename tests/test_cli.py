@@ -292,3 +292,33 @@ def test_a_binary_that_does_not_load_leaves_no_run_folder(linear_fmi2_fmu, tmp_p
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert "vendor.fmu: expected a binary for this platform that loads, found:" in r.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi2_fmu, tmp_path):
+    """In-process the FMU's C code cannot be interrupted, but Ctrl-C takes effect as soon as it
+    returns: exit 130, the completed cycles kept and readable, the run resumable."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import pandas as pd
+
+    from ilc.store import RunStore
+    from tests.test_learning import _linear_campaign
+
+    campaign = _linear_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "c.yaml", "{cycles: 5000}")
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(run_dir),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120                # bounds a failing test only
+    while time.monotonic() < deadline:
+        if (run_dir / "summary.csv").exists() and len(pd.read_csv(run_dir / "summary.csv")) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err
+    assert "interrupted: completed cycles are kept on disk" in err
+    done = RunStore.open(run_dir).completed_cycles()
+    assert 3 <= done < 5000
