@@ -322,3 +322,21 @@ def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi
     assert "interrupted: completed cycles are kept on disk" in err
     done = RunStore.open(run_dir).completed_cycles()
     assert 3 <= done < 5000
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("parquet", "cycle_0002.parquet: cycle 2's trajectories is damaged"),
+    ("cell", "summary.csv: line 3 (cycle 2): J_ep: expected a number, found 'x'"),
+])
+def test_resume_of_a_damaged_run_names_the_damage(linear_run, damage, message):
+    if damage == "parquet":
+        f = linear_run / "cycles" / "cycle_0002.parquet"
+        f.write_bytes(f.read_bytes()[:-10])
+    else:
+        summary = linear_run / "summary.csv"
+        lines = summary.read_text().splitlines()
+        cells = lines[2].split(",")
+        cells[2] = "x"
+        lines[2] = ",".join(cells)
+        summary.write_text("\n".join(lines) + "\n")
+    assert message in _resume_refused(linear_run, "--cycles", "5")
