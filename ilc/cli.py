@@ -129,9 +129,13 @@ def validate(campaign: Path, no_fmu: bool):
 @click.option("--cycles", type=click.IntRange(min=1), default=None, help="Override ilc.cycles.")
 @click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
               help="Continue an interrupted run in this directory.")
+@click.option("--branch", is_flag=True,
+              help="With --resume: continue an edited campaign.yaml as a new run folder (--out) seeded "
+                   "with the old cycles; the old folder is left as it is.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @_errors
-def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, quiet: bool):
+def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, branch: bool,
+        quiet: bool):
     """Run a campaign: cycles of trial + learning update, then figures and a report.
 
     \b
@@ -139,6 +143,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
       ilc run campaigns/paper.yaml
       ilc run campaigns/frozen_sprue.yaml --cycles 60
       ilc run --resume runs/paper/20261213-101500
+      ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
     from rich.console import Console
 
@@ -148,7 +153,15 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
     console = Console(stderr=True, highlight=False, quiet=quiet, soft_wrap=True)
-    if resume_dir is not None:
+    if branch and resume_dir is None:
+        raise click.UsageError("--branch continues a run: give it with --resume DIR")
+    if branch:
+        from ilc.runner import branch as branch_run
+
+        console.print(f"branching from {resume_dir}")
+        result = branch_run(resume_dir, out=out, cycles=cycles, on_cycle=lambda row: console.print(
+            progress_line(row, cycles or row["cycle"])))
+    elif resume_dir is not None:
         console.print(f"resuming {resume_dir}")
         result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
             progress_line(row, cycles or row["cycle"])))

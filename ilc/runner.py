@@ -259,14 +259,14 @@ def run_new(campaign: Campaign, out: Path | None = None, on_cycle=None) -> RunRe
         raise
 
 
-def create_store(campaign: Campaign, out: Path | None = None) -> RunStore:
-    """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``)."""
+def create_store(campaign: Campaign, out: Path | None = None, meta: dict | None = None) -> RunStore:
+    """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``); ``meta`` adds to meta.json."""
     from ilc.paths import runs_dir
 
     from ilc.store import StoreOptions
 
     meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)},
-            "campaign_sha256": campaign_digest(campaign), "resolved": _comparable(campaign)}
+            "campaign_sha256": campaign_digest(campaign), "resolved": _comparable(campaign), **(meta or {})}
     return RunStore.create(runs_dir(), campaign.name, campaign.model_dump(mode="json"), meta, run_dir=out,
                            options=StoreOptions.of(campaign))
 
@@ -316,9 +316,70 @@ def _checked_campaign(store: RunStore) -> Campaign:
         changed = _changes(store.meta.get("resolved") or {}, _comparable(campaign))
         raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
                        f"{'; ...' if len(changed) > 3 else ''}); a resume continues the same campaign, so the "
-                       "results would silently mix two campaigns. Restore the file, or start a new run with "
-                       "the edited campaign (`ilc run FILE`)")
+                       "results would silently mix two campaigns. Restore the file, continue the edited "
+                       "campaign as a new run from these cycles (`--resume DIR --branch`), or start a new "
+                       "run with it (`ilc run FILE`)")
     return campaign
+
+
+def branch(run_dir: Path, out: Path | None = None, cycles: int | None = None, on_cycle=None) -> RunResult:
+    """Continue a run with its *edited* ``campaign.yaml`` as a new run directory.
+
+    The new directory (``out``, or ``runs/<name>/<time>``) starts with copies
+    of the old run's completed cycles, their summary rows and feedforwards,
+    and continues with the edited settings; its ``meta.json`` says where it
+    branched from (``branched_from``).  The old directory is not written to.
+    What a resume refuses for other reasons (a failed or diverged last cycle,
+    too few ``--cycles``) is refused here too.
+    """
+    import pydantic
+
+    old = RunStore.open(run_dir)
+    try:
+        campaign = Campaign.model_validate(dict(old.resolved))
+    except (pydantic.ValidationError, ValueError, TypeError):
+        _checked_campaign(old)            # words the same refusal
+        raise
+    if old.options.lean:
+        raise RunError(f"{old.path}: a lean run (store.trajectories: {old.options.to_dict()['trajectories']}) "
+                       "does not keep every cycle, so it cannot be branched; run the edited campaign anew")
+    done = old.completed_cycles()
+    if cycles:
+        campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
+    if campaign.ilc.cycles <= done:
+        raise RunError(f"{old.path}: {campaign.ilc.cycles} cycles asked for, {done} are complete; give "
+                       f"--cycles N with N > {done} to branch")
+    _refuse_stopped(old, campaign)
+    ensure_default_fmu(campaign)
+    new = create_store(campaign, out, meta={"branched_from": {"run": str(old.path), "after_cycle": done,
+                                                              "campaign_sha256": old.meta.get("campaign_sha256")}})
+    _, rows = old._rows()
+    for j, row in enumerate(rows, start=1):       # the old cycles, as they were (text cells kept exactly)
+        nxt = old.load_feedforward(j + 1) if old.has_feedforward(j + 1) else None
+        new.write_cycle(j, old.load_cycle(j), {k: v for k, v in row.items()
+                                               if k not in ("cycle", "cycle_sha256", "u_ff_sha256")}, nxt)
+    return run_campaign(campaign, new, on_cycle=on_cycle)
+
+
+def _refuse_stopped(store: RunStore, campaign: Campaign) -> None:
+    """A run whose last cycle failed or diverged is not continued (see :func:`resume`)."""
+    done = store.completed_cycles()
+    if not done:
+        return
+    df = store.summary()
+    status = str(df["status"].iloc[-1])
+    if status != "ok":
+        raise RunError(f"{store.path}: cycle {done} ended with status {status}, and the run stopped there; "
+                       "a resume would carry on from a cycle that has no learned feedforward. Start a new "
+                       "run (`ilc run CAMPAIGN`)")
+    learned = df[df["learned"].fillna(False).astype(bool)]
+    J = (df["J_ex"] + df["J_ep"]).astype(float)
+    best = float((learned["J_ex"] + learned["J_ep"]).min()) if len(learned) else float("nan")
+    if done > 1 and bool(df["learned"].iloc[-1]) and J.iloc[-1] > campaign.ilc.divergence * best:
+        raise RunError(f"{store.path}: the run stopped at cycle {done} because learning diverged "
+                       f"(J = {J.iloc[-1]:.4g} > ilc.divergence = {campaign.ilc.divergence:g} x the best "
+                       f"J = {best:.4g}); a resume would carry on past the divergence. Start a new run "
+                       "with a lower ilc.eta or a higher ilc.q_u")
 
 
 def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult:
@@ -347,19 +408,5 @@ def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult
             raise RunError(f"{fmu}: expected the FMU the run started with (sha256 {sha[:12]}...), found {found}; "
                            "a resume with another FMU would mix two machines in one run. Restore it, or "
                            "start a new run (`ilc run CAMPAIGN`)")
-    if done:
-        df = store.summary()
-        status = str(df["status"].iloc[-1])
-        if status != "ok":
-            raise RunError(f"{store.path}: cycle {done} ended with status {status}, and the run stopped there; "
-                           "a resume would carry on from a cycle that has no learned feedforward. Start a new "
-                           "run (`ilc run CAMPAIGN`)")
-        learned = df[df["learned"].fillna(False).astype(bool)]
-        J = (df["J_ex"] + df["J_ep"]).astype(float)
-        best = float((learned["J_ex"] + learned["J_ep"]).min()) if len(learned) else float("nan")
-        if done > 1 and bool(df["learned"].iloc[-1]) and J.iloc[-1] > campaign.ilc.divergence * best:
-            raise RunError(f"{store.path}: the run stopped at cycle {done} because learning diverged "
-                           f"(J = {J.iloc[-1]:.4g} > ilc.divergence = {campaign.ilc.divergence:g} x the best "
-                           f"J = {best:.4g}); a resume would carry on past the divergence. Start a new run "
-                           "with a lower ilc.eta or a higher ilc.q_u")
+    _refuse_stopped(store, campaign)
     return run_campaign(campaign, store, on_cycle=on_cycle)

@@ -198,7 +198,7 @@ def test_resume_refuses_a_valid_edit_and_says_what_changed(linear_run):
     _edit(linear_run, "eta: 0.15", "eta: 0.3")
     err = _resume_refused(linear_run, "--cycles", "5")
     assert "campaign.yaml: edited after the run started (ilc.eta: 0.15 -> 0.3)" in err
-    assert "Restore the file, or start a new run with the edited campaign" in err
+    assert "Restore the file, continue the edited campaign as a new run from these cycles (`--resume DIR --branch`)" in err
 
 
 def test_resume_refuses_an_edited_sample_time(linear_run):
@@ -340,3 +340,25 @@ def test_resume_of_a_damaged_run_names_the_damage(linear_run, damage, message):
         lines[2] = ",".join(cells)
         summary.write_text("\n".join(lines) + "\n")
     assert message in _resume_refused(linear_run, "--cycles", "5")
+
+
+def test_branch_continues_an_edited_campaign_as_a_new_run(linear_run, tmp_path):
+    """--resume DIR --branch: the edit goes on in a new folder seeded with the old cycles; DIR untouched."""
+    import json
+
+    import pandas as pd
+
+    _edit(linear_run, "eta: 0.15", "eta: 0.3")
+    before = {p: p.read_bytes() for p in linear_run.rglob("*") if p.is_file()}
+    new = tmp_path / "branch"
+    r = ilc("run", "--resume", linear_run, "--branch", "--cycles", "5", "--out", new, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert {p: p.read_bytes() for p in linear_run.rglob("*") if p.is_file()} == before
+    old_rows, new_rows = pd.read_csv(linear_run / "summary.csv"), pd.read_csv(new / "summary.csv")
+    assert list(new_rows.cycle) == [1, 2, 3, 4, 5]
+    # the first three cycles are the old ones, bit for bit (same trajectories: same checksums)
+    pd.testing.assert_frame_equal(new_rows.iloc[:3], old_rows)
+    meta = json.loads((new / "meta.json").read_text())
+    assert meta["branched_from"]["run"] == str(linear_run) and meta["branched_from"]["after_cycle"] == 3
+    assert meta["resolved"]["ilc"]["eta"] == 0.3
+    assert ilc("run", "--resume", new, "--cycles", "6", "--quiet").returncode == 0   # the branch is a run of its own
