@@ -24,7 +24,7 @@ from typing import Callable
 
 from ilc.campaign import Campaign, load_campaign, validate_campaign
 from ilc.errors import RunError
-from ilc.runner import RunResult, create_store, ensure_default_fmu, prepare, run_campaign, with_cycles
+from ilc.runner import RunResult, ensure_default_fmu, prepare, run_campaign, run_new, with_cycles
 from ilc.store import RunStore
 
 
@@ -62,8 +62,9 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
     planned = campaign.ilc.cycles     # what the expectations were written for
     if cycles:
         campaign = with_cycles(campaign, cycles)
-    store = None if out is None else create_store(campaign, Path(out), planned_cycles=planned)
-    result = replace(run_campaign(campaign, store, on_cycle=on_cycle), planned_cycles=planned)
+    result = (run_campaign(campaign, None, on_cycle=on_cycle) if out is None
+              else run_new(campaign, Path(out), on_cycle=on_cycle, planned_cycles=planned))
+    result = replace(result, planned_cycles=planned)
     if report:
         from ilc.report import write_report
 

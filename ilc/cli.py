@@ -131,13 +131,16 @@ def validate(campaign: Path, no_fmu: bool):
 @click.option("--cycles", type=click.IntRange(min=1), default=None, help="Override ilc.cycles.")
 @click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
               help="Continue an interrupted run in this directory.")
+@click.option("--branch", is_flag=True,
+              help="With --resume: continue an edited campaign.yaml as a new run folder (--out) seeded "
+                   "with the old cycles; the old folder is left as it is.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("--junit", type=click.Path(path_type=Path), default=None,
               help="Write the campaign's expectations as JUnit XML, one test case each (for CI).")
 @click.option("--no-report", is_flag=True, help="Draw no figures and write no report (ilc report DIR does later).")
 @_errors
-def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, quiet: bool,
-        junit: Path | None, no_report: bool):
+def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, branch: bool,
+        quiet: bool, junit: Path | None, no_report: bool):
     """Run a campaign: cycles of trial + learning update, then figures and a report.
 
     The campaign's `expect:` is then checked: exit 1 when an expectation fails
@@ -149,19 +152,28 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
       ilc run campaigns/paper.yaml --junit results/paper.xml
       ilc run campaigns/frozen_sprue.yaml --cycles 60
       ilc run --resume runs/paper/20261213-101500
+      ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
     from dataclasses import replace
 
     from rich.console import Console
 
     from ilc.report import write_report
-    from ilc.runner import create_store, prepare, progress_line, resume as resume_run, run_campaign, with_cycles
+    from ilc.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
     console = Console(stderr=True, highlight=False, quiet=quiet, soft_wrap=True)
+    if branch and resume_dir is None:
+        raise click.UsageError("--branch continues a run: give it with --resume DIR")
     try:
-        if resume_dir is not None:
+        if branch:
+            from ilc.runner import branch as branch_run
+
+            console.print(f"branching from {resume_dir}")
+            result = branch_run(resume_dir, out=out, cycles=cycles, on_cycle=lambda row: console.print(
+                progress_line(row, cycles or row["cycle"])))
+        elif resume_dir is not None:
             console.print(f"resuming {resume_dir}")
             result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
                 progress_line(row, cycles or row["cycle"])))
@@ -169,9 +181,8 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
             c = prepare(campaign)
             planned = c.ilc.cycles        # what the campaign's expectations were written for
             c = with_cycles(c, cycles) if cycles else c
-            result = replace(run_campaign(c, create_store(c, out, planned_cycles=planned),
-                                          on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles))),
-                             planned_cycles=planned)
+            result = replace(run_new(c, out, on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)),
+                                     planned_cycles=planned), planned_cycles=planned)
     except (IlcError, FileNotFoundError) as exc:
         if junit is not None:       # the CI report says why there are no expectations to show
             from ilc.expect import FAILED, Outcome, write_junit

@@ -31,6 +31,12 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
    cycles without falling over them (more than one survives a faulty shot
    that learning recovers from).
 
+Every number it produces is checked before the runner stores or applies
+it: a linearisation that is not finite or has no effect on the outputs
+(a zero or singular model, e.g. ``ilc.linearisation.rel_step: 1e-300``) and
+a feedforward with NaN or inf (e.g. ``q_x: 1e308`` overflows the cost) are
+a :class:`~ilc.errors.LearningError` naming the learning step as the cause.
+
 It returns a :class:`LearningStep`; the runner stores it.  The state is a
 function of what a run directory holds (:meth:`Learner.resume`), so a
 resumed run continues exactly as the uninterrupted one.
@@ -44,7 +50,7 @@ import numpy as np
 
 from ilc.campaign import Campaign
 from ilc.constrained import ConstrainedSolver, Limits
-from ilc.errors import CampaignError
+from ilc.errors import CampaignError, LearningError
 from ilc.lifted import TimeVaryingModel
 from ilc.linearise import lifted_reference, linearise
 from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
@@ -52,6 +58,7 @@ from ilc.reference import Reference
 from ilc.stepsize import ModelLineSearch, gain_correction, noise_bias, noise_sigma
 from ilc.trial import TrialResult
 from ilc.units import TO_ENG
+from ilc.memory import lifted_memory_problem
 from ilc.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
@@ -198,13 +205,19 @@ class Learner:
                 raise CampaignError(self.c.source, [
                     "ilc.constraints: expected a state-space linearisation (the QP is sparse in the states), "
                     "found ilc.linearisation.method 'reference'; use 'fast' or 'directional'"])
+            # M_x, M_p, their scaled copies and H (see ilc.update.lifted_bytes)
+            problem = lifted_memory_problem(self.ref.N, matrices=5)
+            if problem:
+                raise LearningError(f"ilc.linearisation.method: reference: {problem}")
             M = lifted_reference(self.model, self.controller, trial, switch=il.linearisation.switch, **how)
+            self._check_model(j, (("M_x", M.M_x[np.diag_indices(self.ref.N)]),
+                                  ("M_p", M.M_p[np.diag_indices(self.ref.N)])), (M.M_x, M.M_p))
             self.solver = LiftedSolver(M.M_x * sx / su, M.M_p * sp / su, self.weights)
             self.eng = None
         else:
-            self.eng, self.solver = self._solver_along(trial, **how)
+            self.eng, self.solver = self._solver_along(trial, j, **how)
             own = self._own_trial(trial)
-            self._own = self._solver_along(own, **how) if own is not None else None
+            self._own = self._solver_along(own, j, **how) if own is not None else None
         self.last_linearised = j
 
     def _own_trial(self, trial: TrialResult) -> TrialResult | None:
@@ -225,15 +238,52 @@ class Learner:
                         parameters=self.c.model.parameters)
         return own if own.ok and own.k_switch is not None else None
 
-    def _solver_along(self, trial: TrialResult, **how):
-        """The linearisation along ``trial`` in the cost's units, and its unconstrained solver."""
+    def _solver_along(self, trial: TrialResult, j: int, **how):
+        """The linearisation along ``trial`` (after cycle ``j``) in the cost's units, and its unconstrained solver."""
         il = self.c.ilc
         su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
-        lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
-                                          central=il.linearisation.central, switch=il.linearisation.switch, **how)
+        try:
+            lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
+                                              central=il.linearisation.central, switch=il.linearisation.switch,
+                                              **how)
+        except ValueError as exc:   # TimeVaryingModel refuses NaN/inf matrices
+            raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} holds "
+                                f"NaN or inf ({exc}), expected a finite model; ilc.linearisation.rel_step "
+                                f"= {il.linearisation.rel_step:g} is outside what the FMU's differences "
+                                "resolve; use the default 1e-6") from exc
+        # the diagonal of each lifted matrix: C(k+1) B(k), the direct effect of u(k)
+        first = np.einsum("kqn,kn->kq", lin.C[1:], lin.B)
+        self._check_model(j, tuple((f"M_{o}", first[:, lin.output(o)]) for o in ("x", "p")),
+                          (lin.A, lin.B, lin.C))
         eng = lin.scaled(su, {"x": sx, "p": sp})
         return eng, (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
                      else LiftedSolver.from_model(eng, self.weights))
+
+    def _check_model(self, j: int, diagonals, arrays) -> None:
+        """A linearisation must be finite and move the outputs, or learning silently does nothing."""
+        step = self.c.ilc.linearisation.rel_step
+        fix = (f"ilc.linearisation.rel_step = {step:g} is outside what the FMU's differences resolve; "
+               "use the default 1e-6")
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} holds NaN or "
+                                f"inf, expected a finite model; {fix}")
+        if not any(np.any(d != 0) for _, d in diagonals):
+            raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} is zero "
+                                f"(u has no effect on x or p: {', '.join(n for n, _ in diagonals)} vanish), "
+                                f"expected a model the update can invert; {fix}")
+
+    def _finite(self, u_next: np.ndarray) -> np.ndarray:
+        """``u_next`` if every value is finite, else a :class:`LearningError` naming the learning step."""
+        bad = ~np.isfinite(u_next)
+        if bad.any():
+            il = self.c.ilc
+            k = int(np.argmax(bad))
+            raise LearningError(
+                f"learning step: the feedforward computed for the next cycle has {int(bad.sum())} of "
+                f"{bad.size} values NaN or inf (first at sample {k}, t = {k * self.ref.T_a:g} s), expected "
+                f"finite values; the update overflowed (q_x = {il.q_x:g}, q_p = {il.q_p:g}, q_u = {il.q_u:g}): "
+                "use weights of moderate size (the errors are in mm and bar, the feedforward in 1/min)")
+        return u_next
 
     # -- the step ------------------------------------------------------------
 
@@ -264,7 +314,7 @@ class Learner:
         u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
         if il.eta != "auto":
             g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
-            u_next = trial.u_ff + il.eta * g
+            u_next = self._finite(trial.u_ff + il.eta * g)
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
         # eta auto: the directions to search along (see _own_trial).  With a ceiling and a model that
         # is not the machine, the QP along the machine's trajectory (where the model's pressure is least
@@ -298,7 +348,7 @@ class Learner:
         search = self._search()
         choice = search.choose(trial, directions, self._model_step, bias=bias, gain=gain)
         self._pred = (trial.x[1:], trial.p[1:], choice.dx_model, choice.dp_model)
-        return choice.u_next, choice.eta
+        return self._finite(choice.u_next), choice.eta
 
     def _search(self) -> ModelLineSearch:
         il, ctl = self.c.ilc, self.c.controller
@@ -313,6 +363,6 @@ class Learner:
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
         il = self.c.ilc
-        eng, solver = self._solver_along(model_trial, rel_step=il.linearisation.rel_step,
+        eng, solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
                                          parameters=self.c.model.parameters)
         return self._g(solver, eng, None, e_x, e_p, u, p)[0]

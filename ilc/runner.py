@@ -24,6 +24,8 @@ A failed trial or divergence stops the run with everything so far kept; the
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -35,13 +37,16 @@ import pandas as pd
 from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance, PlantSpec,
                           load_campaign, validate_campaign)
 from ilc.controller import SwitchedController
-from ilc.errors import CampaignError, DivergenceError, RunError, TrialError
+from ilc.errors import CampaignError, DivergenceError, LearningError, RunError, TrialError
 from ilc.expect import Outcome, evaluate
 from ilc.learning import Learner, LearningStep
 from ilc.plant import Integrator, VarSpec
 from ilc.reference import references
 from ilc.store import MemoryStore, RunStore, sha256_file
 from ilc.trial import Noise, TrialResult, run_trial
+
+#: the status of a cycle whose trial completed but whose learning step failed (LearningError)
+LEARNING_FAILED = "learning_failed"
 
 
 @dataclass(frozen=True)
@@ -107,8 +112,11 @@ def open_plant(spec: PlantSpec, T_a: float):
     record = {v.name: VarSpec(v.name, v.scale) for v in spec.record}
     pmap = {k: VarSpec(v.name, v.scale) for k, v in spec.parameter_map.items()}
     integ = Integrator(spec.integrator.method, spec.integrator.substeps, spec.integrator.rtol)
-    make = IsolatedPlant if spec.isolate else plant_for  # plant_for: Plant, or CoSimPlant for co-simulation only
-    return make(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap)
+    if spec.isolate:
+        return IsolatedPlant(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap,
+                             timeout=spec.timeout)
+    # plant_for: Plant, or CoSimPlant for co-simulation only
+    return plant_for(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap)
 
 
 def plant_parameters(campaign: Campaign, cycle: int) -> dict[str, float]:
@@ -173,7 +181,8 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     plant = open_plant(campaign.plant, ref.T_a)
     # a learning model that differs from the machine only in parameters shares its FMU instance
     same = (campaign.model.fmu == campaign.plant.fmu and campaign.model.integrator == campaign.plant.integrator
-            and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate)
+            and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate
+            and campaign.model.timeout == campaign.plant.timeout)
     model = plant if same else open_plant(campaign.model, ref.T_a)
     learner = Learner(campaign, ref, model, ctl)
     stopped = ""
@@ -192,7 +201,14 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a), None)
                 raise TrialError(f"cycle {j}: {trial.message}; the campaign stops here"
                                  + (f" (completed cycles are kept in {store.path})" if store.path else ""))
-            step = learner.observe(j, trial)
+            try:
+                step = learner.observe(j, trial)
+            except LearningError as exc:  # the trial is kept; nothing the learner made is stored or applied
+                row = _row(j, None, trial, time.perf_counter() - t0, ref.T_a) | {"status": LEARNING_FAILED}
+                store.write_cycle(j, trial, row, None)
+                raise LearningError(f"cycle {j}: {exc}; the campaign stops here"
+                                    + (f" (completed cycles are kept in {store.path})" if store.path else "")
+                                    ) from exc
             row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a)
             store.write_cycle(j, trial, row, step.u_next)
             if on_cycle is not None:
@@ -201,7 +217,7 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 raise DivergenceError(step.diverged + "; the run stops here"
                                       + (f", every completed cycle is kept in {store.path}" if store.path else ""))
             u_ff = step.u_next
-    except (DivergenceError, TrialError) as exc:
+    except (DivergenceError, TrialError, LearningError) as exc:
         stopped = str(exc)
     finally:
         if model is not plant:
@@ -229,7 +245,12 @@ def ensure_default_fmu(campaign: Campaign) -> None:
 
 def prepare(path: Path | str, overrides: dict | None = None) -> Campaign:
     """Load a campaign file, build the project's FMU if it needs it, and check it as ``ilc validate`` does."""
-    campaign = load_campaign(path, overrides=overrides)
+    try:
+        campaign = load_campaign(path, overrides=overrides)
+    except CampaignError as exc:
+        # the same list as `ilc validate` (the FMU's names too), not only what stopped the resolve
+        problems = validate_campaign(path, check_fmu=True, overrides=overrides)
+        raise CampaignError(exc.source, problems or exc.problems) from None
     ensure_default_fmu(campaign)
     problems = validate_campaign(path, check_fmu=True, overrides=overrides)
     if problems:
@@ -244,8 +265,26 @@ def with_cycles(campaign: Campaign, cycles: int) -> Campaign:
     return campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
 
 
-def create_store(campaign: Campaign, out: Path | None = None, planned_cycles: int | None = None) -> RunStore:
-    """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``).
+def run_new(campaign: Campaign, out: Path | None = None, on_cycle=None,
+            planned_cycles: int | None = None) -> RunResult:
+    """Run ``campaign`` into a new run directory; if it fails before its first cycle is stored (the
+    FMU does not load, ...), the directory is removed again: no run folder without a cycle."""
+    import shutil
+
+    existed = out is not None and Path(out).is_dir()       # an empty folder the user gave: keep it
+    store = create_store(campaign, out, planned_cycles=planned_cycles)
+    try:
+        return run_campaign(campaign, store, on_cycle=on_cycle)
+    except BaseException:
+        if store.completed_cycles() == 0:
+            for f in ([*store.path.iterdir()] if existed else [store.path]):
+                shutil.rmtree(f, ignore_errors=True) if f.is_dir() else f.unlink(missing_ok=True)
+        raise
+
+
+def create_store(campaign: Campaign, out: Path | None = None, planned_cycles: int | None = None,
+                 meta: dict | None = None) -> RunStore:
+    """A new run directory for ``campaign`` (``out``, or ``./runs/<name>/<time>``); ``meta`` adds to meta.json.
 
     ``planned_cycles``: the cycles the campaign file asks for, when ``campaign``
     runs fewer (``--cycles``); kept in ``meta.json`` so that a resumed or
@@ -255,20 +294,151 @@ def create_store(campaign: Campaign, out: Path | None = None, planned_cycles: in
 
     from ilc.store import StoreOptions
 
-    meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)}}
+    meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)},
+            "campaign_sha256": campaign_digest(campaign), "resolved": _comparable(campaign), **(meta or {})}
     if planned_cycles is not None:
         meta["planned_cycles"] = int(planned_cycles)
     return RunStore.create(runs_dir(), campaign.name, campaign.model_dump(mode="json"), meta, run_dir=out,
                            options=StoreOptions.of(campaign))
 
 
-def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult:
-    """Continue an interrupted run from its directory (its resolved campaign and completed cycles)."""
-    store = RunStore.open(run_dir)
-    resolved = dict(store.resolved)
+def _comparable(campaign: Campaign) -> dict:
+    """The resolved campaign as plain JSON values, without ``ilc.cycles`` (a resume may extend a run)."""
+    d = campaign.model_dump(mode="json")
+    d["ilc"] = {k: v for k, v in d["ilc"].items() if k != "cycles"}
+    return d
+
+
+def campaign_digest(campaign: Campaign) -> str:
+    """sha256 of everything a run's results depend on in its campaign (all but ``ilc.cycles``)."""
+    text = json.dumps(_comparable(campaign), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _changes(old: object, new: object, at: str = "") -> list[str]:
+    """``key: old -> new`` for each leaf that differs (at most a few)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            key = f"{at}.{k}" if at else str(k)
+            if k not in old or k not in new:
+                out.append(f"{key}: {'added' if k not in old else 'removed'}")
+            else:
+                out += _changes(old[k], new[k], key)
+        return out
+    return [] if old == new else [f"{at}: {old!r} -> {new!r}"[:120]]
+
+
+def _checked_campaign(store: RunStore) -> Campaign:
+    """The run's campaign, refused if campaign.yaml is no longer what the run started with."""
+    import pydantic
+
+    path = store.path / "campaign.yaml"
+    try:
+        campaign = Campaign.model_validate(dict(store.resolved))
+    except (pydantic.ValidationError, ValueError, TypeError) as exc:
+        first = exc.errors()[0] if isinstance(exc, pydantic.ValidationError) else None
+        what = (f"{'.'.join(str(x) for x in first['loc'])}: {first['msg']}" if first else str(exc))
+        raise RunError(f"{path}: expected the resolved campaign the run was started with, found an edited "
+                       f"file that no longer reads ({what}); restore it, or start a new run with "
+                       "`ilc run CAMPAIGN`") from None
+    recorded = store.meta.get("campaign_sha256")
+    if recorded is not None and campaign_digest(campaign) != recorded:
+        changed = _changes(store.meta.get("resolved") or {}, _comparable(campaign))
+        raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
+                       f"{'; ...' if len(changed) > 3 else ''}); a resume continues the same campaign, so the "
+                       "results would silently mix two campaigns. Restore the file, continue the edited "
+                       "campaign as a new run from these cycles (`--resume DIR --branch`), or start a new "
+                       "run with it (`ilc run FILE`)")
+    return campaign
+
+
+def branch(run_dir: Path, out: Path | None = None, cycles: int | None = None, on_cycle=None) -> RunResult:
+    """Continue a run with its *edited* ``campaign.yaml`` as a new run directory.
+
+    The new directory (``out``, or ``runs/<name>/<time>``) starts with copies
+    of the old run's completed cycles, their summary rows and feedforwards,
+    and continues with the edited settings; its ``meta.json`` says where it
+    branched from (``branched_from``).  The old directory is not written to.
+    What a resume refuses for other reasons (a failed or diverged last cycle,
+    too few ``--cycles``) is refused here too.
+    """
+    import pydantic
+
+    old = RunStore.open(run_dir)
+    try:
+        campaign = Campaign.model_validate(dict(old.resolved))
+    except (pydantic.ValidationError, ValueError, TypeError):
+        _checked_campaign(old)            # words the same refusal
+        raise
+    if old.options.lean:
+        raise RunError(f"{old.path}: a lean run (store.trajectories: {old.options.to_dict()['trajectories']}) "
+                       "does not keep every cycle, so it cannot be branched; run the edited campaign anew")
+    done = old.completed_cycles()
     if cycles:
-        resolved["ilc"] = {**resolved["ilc"], "cycles": cycles}
-    campaign = Campaign.model_validate(resolved)
+        campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
+    if campaign.ilc.cycles <= done:
+        raise RunError(f"{old.path}: {campaign.ilc.cycles} cycles asked for, {done} are complete; give "
+                       f"--cycles N with N > {done} to branch")
+    _refuse_stopped(old, campaign)
     ensure_default_fmu(campaign)
+    new = create_store(campaign, out, meta={"branched_from": {"run": str(old.path), "after_cycle": done,
+                                                              "campaign_sha256": old.meta.get("campaign_sha256")}})
+    _, rows = old._rows()
+    for j, row in enumerate(rows, start=1):       # the old cycles, as they were (text cells kept exactly)
+        nxt = old.load_feedforward(j + 1) if old.has_feedforward(j + 1) else None
+        new.write_cycle(j, old.load_cycle(j), {k: v for k, v in row.items()
+                                               if k not in ("cycle", "cycle_sha256", "u_ff_sha256")}, nxt)
+    return run_campaign(campaign, new, on_cycle=on_cycle)
+
+
+def _refuse_stopped(store: RunStore, campaign: Campaign) -> None:
+    """A run whose last cycle failed or diverged is not continued (see :func:`resume`)."""
+    done = store.completed_cycles()
+    if not done:
+        return
+    df = store.summary()
+    status = str(df["status"].iloc[-1])
+    if status != "ok":
+        raise RunError(f"{store.path}: cycle {done} ended with status {status}, and the run stopped there; "
+                       "a resume would carry on from a cycle that has no learned feedforward. Start a new "
+                       "run (`ilc run CAMPAIGN`)")
+    learned = df[df["learned"].fillna(False).astype(bool)]
+    J = (df["J_ex"] + df["J_ep"]).astype(float)
+    best = float((learned["J_ex"] + learned["J_ep"]).min()) if len(learned) else float("nan")
+    if done > 1 and bool(df["learned"].iloc[-1]) and J.iloc[-1] > campaign.ilc.divergence * best:
+        raise RunError(f"{store.path}: the run stopped at cycle {done} because learning diverged "
+                       f"(J = {J.iloc[-1]:.4g} > ilc.divergence = {campaign.ilc.divergence:g} x the best "
+                       f"J = {best:.4g}); a resume would carry on past the divergence. Start a new run "
+                       "with a lower ilc.eta or a higher ilc.q_u")
+
+
+def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult:
+    """Continue an interrupted run from its directory (its resolved campaign and completed cycles).
+
+    Refused, with what changed, when ``campaign.yaml`` or an FMU differs from
+    what the run started with (``meta.json`` records their sha256), when
+    ``cycles`` would not extend the run, and when the run stopped because
+    learning diverged.
+    """
+    store = RunStore.open(run_dir)
+    campaign = _checked_campaign(store)
+    done = store.completed_cycles()
+    total = cycles or campaign.ilc.cycles
+    if total <= done:
+        ask = f"--cycles {cycles}" if cycles else f"ilc.cycles = {campaign.ilc.cycles}"
+        raise RunError(f"{store.path}: {ask} asks for {total} cycles, but {done} are complete; nothing to "
+                       f"resume: give --cycles N with N > {done} to extend the run")
+    if cycles:
+        campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
+    ensure_default_fmu(campaign)
+    for fmu, sha in (store.meta.get("fmu_sha256") or {}).items():
+        now = sha256_file(Path(fmu)) if Path(fmu).is_file() else None
+        if now != sha:
+            found = f"sha256 {now[:12]}..." if now else "no file"
+            raise RunError(f"{fmu}: expected the FMU the run started with (sha256 {sha[:12]}...), found {found}; "
+                           "a resume with another FMU would mix two machines in one run. Restore it, or "
+                           "start a new run (`ilc run CAMPAIGN`)")
+    _refuse_stopped(store, campaign)
     return replace(run_campaign(campaign, store, on_cycle=on_cycle),
                    planned_cycles=store.meta.get("planned_cycles"))

@@ -334,7 +334,7 @@ def test_line_comes_from_the_file_that_defined_the_key(tmp_path):
     """)
     problems = problems_of(child)
     assert len(problems) == 2, problems
-    assert "parent.yaml:4: ilc.eta: expected a learning gain > 0 or 'auto', found -1" in problems[1]
+    assert "parent.yaml:4: ilc.eta: expected a learning gain 0 < eta <= 1 or 'auto', found -1" in problems[1]
     assert "child.yaml:4: ilc.q_x: expected a valid number, found oops" in problems[0]
 
 
@@ -579,12 +579,14 @@ _VARIABLES_XML = """
 
 
 def _xml_only_fmu(path: Path, interface: str) -> Path:
-    """An FMU holding only modelDescription.xml: enough for read_model_description."""
+    """An FMU holding modelDescription.xml and a stand-in binary (ELF magic only): enough for
+    read_model_description and for validate's look at the binary, not for loading."""
     xml = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="3.0" modelName="Lag" '
            f'instantiationToken="{{00000000-0000-0000-0000-000000000000}}">\n'
            f'  <{interface} modelIdentifier="Lag"/>{_VARIABLES_XML}</fmiModelDescription>\n')
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("modelDescription.xml", xml)
+        z.writestr("binaries/x86_64-linux/Lag.so", b"\x7fELF stand-in")
     return path
 
 
@@ -750,6 +752,6 @@ def test_learning_keys_resolve_to_si():
         load_campaign(PAPER, overrides={"ilc": {"eta": "fast", "constraints": {"p_max": "99 mm"},
                                                 "line_search": {"candidates": [1.5]}}})
     text = str(err.value)
-    assert "ilc.eta: expected a learning gain > 0 or 'auto', found fast" in text
+    assert "ilc.eta: expected a learning gain 0 < eta <= 1 or 'auto', found fast" in text
     assert "ilc.constraints.p_max: expected a pressure, found 99 mm" in text
     assert "ilc.line_search.candidates" in text

@@ -136,3 +136,290 @@ def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(cli, tmp_p
     # the same judgement of the stored run, without running it again
     r = cli("check", tmp_path / "run")
     assert r.exit_code == 1 and "FAILED  expect.within" in r.stdout
+
+
+# ----------------------------- what `ilc validate` accepts, `ilc run` runs (issue 8, items 2, 8)
+
+def _paper_variant(tmp_path, text: str, name: str = "v") -> Path:
+    f = tmp_path / f"{name}.yaml"
+    f.write_text(f"name: {name}\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n" + text)
+    return f
+
+
+def _both(tmp_path, campaign):
+    """validate and run of one file: (validate, run) results; the run must leave no folder."""
+    v = ilc("validate", campaign)
+    r = ilc("run", campaign, "--out", tmp_path / "run")
+    assert v.returncode == 1 and r.returncode == 1
+    assert "Traceback" not in v.stderr + r.stderr
+    assert not (tmp_path / "run").exists()          # nothing half-made
+    return v, r
+
+
+def test_the_schema_refuses_what_the_solver_refuses(tmp_path, injection_fmu):
+    v, r = _both(tmp_path, _paper_variant(tmp_path, "ilc: {eta: 5, q_u: 0}\n"))
+    for out in (v.stderr, r.stderr):
+        assert "v.yaml:3: ilc.eta: expected a learning gain 0 < eta <= 1 or 'auto', found 5" in out
+        assert "v.yaml:3: ilc.q_u: expected a value greater than 0, found 0" in out
+
+
+def test_a_lifted_run_that_cannot_fit_is_refused_before_the_run_folder(tmp_path, injection_fmu):
+    campaign = _paper_variant(tmp_path, "trajectories:\n  duration: 60 s\n"
+                                        "  x: {start: 0 mm, segments: [{ramp: 55 mm/s, until: 60 s}]}\n"
+                                        "ilc: {solver: lifted}\n")
+    v, r = _both(tmp_path, campaign)
+    for out in (v.stderr, r.stderr):
+        assert "v.yaml:6: ilc.solver: expected a size this machine can hold for solver: lifted, found N = 60000" in out
+        assert "need about 81.4 GiB" in out and "use solver: riccati" in out
+
+
+def test_run_reports_every_problem_validate_reports(tmp_path, injection_fmu):
+    """A schema problem used to stop the run before the FMU's names were checked."""
+    campaign = _paper_variant(tmp_path, "ilc: {etta: 1}\nplant:\n  roles: {p: p_hyd}\n")
+    v, r = _both(tmp_path, campaign)
+    problems = [line for line in v.stderr.splitlines() if line.startswith("  * ")]
+    assert len(problems) == 2 and "2 problems" in v.stderr and "2 problems" in r.stderr
+    for p in problems:
+        assert p in r.stderr
+
+
+def test_a_parameter_of_the_wrong_dimension_is_refused(tmp_path, injection_fmu):
+    """The project's FMU declares its units, so a length where a pressure is due is caught."""
+    v, r = _both(tmp_path, _paper_variant(tmp_path, "plant: {parameters: {mould.K_melt: 1.5 mm}}\n"))
+    for out in (v.stderr, r.stderr):
+        assert ("v.yaml:3: plant.parameters[\"mould.K_melt\"]: expected a quantity of kg m^-1 s^-2 (the unit "
+                "'Pa' of 'mould.K_melt' in fmus/InjectionUnit.fmu), found 1.5 mm (m)") in out
+
+
+def test_a_nul_byte_in_the_yaml_is_named(tmp_path):
+    f = tmp_path / "nul.yaml"
+    f.write_bytes(b"name: nul\nilc: {cycles: 3}\ndescription: a\x00b\n")
+    v, r = _both(tmp_path, f)
+    for out in (v.stderr, r.stderr):
+        assert "nul.yaml:3: expected printable text, found the character #x0000 at column 15" in out
+
+
+@pytest.mark.parametrize("text, line, note", [
+    ("name: s\nplant:\n  roles: {u: u\ntrajectories:\n  T_a: 1 ms\n", 3,
+     "while parsing a flow mapping at line 3, noticed at line 4"),
+    ("name: s\ndescription: \"open\nilc: {cycles: 2}\n", 2, "while scanning a quoted scalar at line 2"),
+    ("name: s\nilc:\n  cycles: 2\n   eta: 0.1\n", 4, ""),
+])
+def test_a_yaml_syntax_error_points_at_the_line_that_broke(tmp_path, text, line, note):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    v, _ = _both(tmp_path, f)
+    assert f"s.yaml:{line}: expected valid YAML, found a syntax error" in v.stderr
+    assert note in v.stderr
+
+
+def test_an_out_that_cannot_be_written_is_one_line(tmp_path, injection_fmu):
+    (tmp_path / "file").write_text("not a folder")
+    r = ilc("run", ROOT / "campaigns" / "paper.yaml", "--cycles", "1", "--out", tmp_path / "file" / "run")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "file/run: cannot create the run directory: Not a directory" in r.stderr
+    assert "choose a folder you can write to (--out DIR)" in r.stderr
+    assert (tmp_path / "file").read_text() == "not a folder"
+
+
+# ------------------------------------------------------ --resume trusts nothing edited (issue 8, item 5)
+
+@pytest.fixture
+def linear_run(linear_fmi2_fmu, tmp_path):
+    """A complete 3-cycle run of the linear test FMU (in process: fast), its FMU a copy of its own."""
+    import shutil
+
+    from ilc.api import run
+    from tests.test_learning import _linear_campaign
+
+    fmu = tmp_path / "linear.fmu"
+    shutil.copy(linear_fmi2_fmu(n=2, q=2), fmu)
+    campaign = _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 3}")
+    run(campaign, out=tmp_path / "run")
+    return tmp_path / "run"
+
+
+def _resume_refused(run_dir, *args):
+    """``ilc run --resume``: exit 1, one line, and the run folder exactly as it was."""
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    r = ilc("run", "--resume", run_dir, *args)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    return r.stderr
+
+
+def _edit(run_dir, old, new):
+    f = run_dir / "campaign.yaml"
+    text = f.read_text()
+    assert old in text
+    f.write_text(text.replace(old, new, 1))
+
+
+def test_resume_refuses_a_valid_edit_and_says_what_changed(linear_run):
+    _edit(linear_run, "eta: 0.15", "eta: 0.3")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert "campaign.yaml: edited after the run started (ilc.eta: 0.15 -> 0.3)" in err
+    assert "Restore the file, continue the edited campaign as a new run from these cycles (`--resume DIR --branch`)" in err
+
+
+def test_resume_refuses_an_edited_sample_time(linear_run):
+    _edit(linear_run, "T_a: 0.01", "T_a: 0.02")
+    assert "edited after the run started (trajectories.T_a: 0.01 -> 0.02" in _resume_refused(linear_run, "--cycles", "5")
+
+
+def test_resume_of_an_edit_that_no_longer_reads_is_one_line(linear_run):
+    _edit(linear_run, "eta: 0.15", "eta: lots")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert "campaign.yaml: expected the resolved campaign the run was started with, found an edited file" in err
+    assert "ilc.eta: Input should be a valid number" in err
+
+
+def test_resume_with_fewer_cycles_than_done_says_so(linear_run):
+    err = _resume_refused(linear_run, "--cycles", "2")
+    assert "--cycles 2 asks for 2 cycles, but 3 are complete; nothing to resume: give --cycles N with N > 3" in err
+    assert "ilc.cycles = 3 asks for 3 cycles, but 3 are complete" in _resume_refused(linear_run)
+
+
+def test_resume_refuses_a_changed_fmu(linear_run):
+    fmu = linear_run.parent / "linear.fmu"
+    fmu.write_bytes(fmu.read_bytes() + b"\0")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert f"{fmu}: expected the FMU the run started with (sha256 " in err and "found sha256 " in err
+
+
+def test_resume_does_not_carry_on_past_a_divergence(linear_run):
+    """The last row as a diverged run leaves it (J far above ilc.divergence x the best J)."""
+    summary = linear_run / "summary.csv"
+    lines = summary.read_text().splitlines()
+    cells = lines[-1].split(",")
+    cells[1] = "1e+30"                                    # J_ex of cycle 3
+    lines[-1] = ",".join(cells)
+    summary.write_text("\n".join(lines) + "\n")
+    err = _resume_refused(linear_run, "--cycles", "5")
+    assert "the run stopped at cycle 3 because learning diverged (J = 1e+30 > ilc.divergence = 10" in err
+
+
+def test_an_unedited_run_resumes(linear_run):
+    r = ilc("run", "--resume", linear_run, "--cycles", "4")
+    assert r.returncode == 0, r.stderr
+    import pandas as pd
+    assert list(pd.read_csv(linear_run / "summary.csv").cycle) == [1, 2, 3, 4]
+
+
+from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: E402,F401 (fixture)
+
+
+def _with_binary(tmp_path, src, replace: bytes | None):
+    """A copy of ``src`` whose binaries are deleted (None) or replaced by ``replace``."""
+    import zipfile
+
+    out = tmp_path / "vendor.fmu"
+    with zipfile.ZipFile(src) as zi, zipfile.ZipFile(out, "w") as zo:
+        for item in zi.infolist():
+            data = zi.read(item)
+            if item.filename.startswith("binaries/"):
+                if replace is None:
+                    continue
+                data = replace
+            zo.writestr(item, data)
+    return out
+
+
+@pytest.mark.parametrize("replace, found", [
+    (None, "expected the binary binaries/linux64/Linear_n2_q2.so in .*vendor.fmu, found no binaries"),
+    (b"garbage, not a library", "expected binaries/linux64/Linear_n2_q2.so in .*vendor.fmu to be a shared "
+                                "library, found 4 bytes starting b'garb': it is damaged"),
+])
+def test_an_fmu_whose_binary_is_missing_or_broken_is_refused_by_validate_and_run(
+        linear_fmi2_fmu, tmp_path, replace, found):
+    import re
+
+    from tests.test_learning import _linear_campaign
+
+    fmu = _with_binary(tmp_path, linear_fmi2_fmu(n=2, q=2), replace)
+    v, r = _both(tmp_path, _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 2}"))
+    for out in (v.stderr, r.stderr):
+        assert re.search(r"c\.yaml:\d+: plant\.fmu: " + found + "; get the FMU built for this platform", out), out
+
+
+def test_a_binary_that_does_not_load_leaves_no_run_folder(linear_fmi2_fmu, tmp_path):
+    """One that passes the look of a library (ELF magic) but does not load: FmuError at run, no folder."""
+    from tests.test_learning import _linear_campaign
+
+    fmu = _with_binary(tmp_path, linear_fmi2_fmu(n=2, q=2), b"\x7fELF truncated")
+    campaign = _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 2}")
+    assert ilc("validate", campaign).returncode == 0        # it looks like a library
+    r = ilc("run", campaign, "--out", tmp_path / "run")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "vendor.fmu: expected a binary for this platform that loads, found:" in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi2_fmu, tmp_path):
+    """In-process the FMU's C code cannot be interrupted, but Ctrl-C takes effect as soon as it
+    returns: exit 130, the completed cycles kept and readable, the run resumable."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import pandas as pd
+
+    from ilc.store import RunStore
+    from tests.test_learning import _linear_campaign
+
+    campaign = _linear_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "c.yaml", "{cycles: 5000}")
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(run_dir),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120                # bounds a failing test only
+    while time.monotonic() < deadline:
+        if (run_dir / "summary.csv").exists() and len(pd.read_csv(run_dir / "summary.csv")) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err
+    assert "interrupted: completed cycles are kept on disk" in err
+    done = RunStore.open(run_dir).completed_cycles()
+    assert 3 <= done < 5000
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("parquet", "cycle_0002.parquet: cycle 2's trajectories is damaged"),
+    ("cell", "summary.csv: line 3 (cycle 2): J_ep: expected a number, found 'x'"),
+])
+def test_resume_of_a_damaged_run_names_the_damage(linear_run, damage, message):
+    if damage == "parquet":
+        f = linear_run / "cycles" / "cycle_0002.parquet"
+        f.write_bytes(f.read_bytes()[:-10])
+    else:
+        summary = linear_run / "summary.csv"
+        lines = summary.read_text().splitlines()
+        cells = lines[2].split(",")
+        cells[2] = "x"
+        lines[2] = ",".join(cells)
+        summary.write_text("\n".join(lines) + "\n")
+    assert message in _resume_refused(linear_run, "--cycles", "5")
+
+
+def test_branch_continues_an_edited_campaign_as_a_new_run(linear_run, tmp_path):
+    """--resume DIR --branch: the edit goes on in a new folder seeded with the old cycles; DIR untouched."""
+    import json
+
+    import pandas as pd
+
+    _edit(linear_run, "eta: 0.15", "eta: 0.3")
+    before = {p: p.read_bytes() for p in linear_run.rglob("*") if p.is_file()}
+    new = tmp_path / "branch"
+    r = ilc("run", "--resume", linear_run, "--branch", "--cycles", "5", "--out", new, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert {p: p.read_bytes() for p in linear_run.rglob("*") if p.is_file()} == before
+    old_rows, new_rows = pd.read_csv(linear_run / "summary.csv"), pd.read_csv(new / "summary.csv")
+    assert list(new_rows.cycle) == [1, 2, 3, 4, 5]
+    # the first three cycles are the old ones, bit for bit (same trajectories: same checksums)
+    pd.testing.assert_frame_equal(new_rows.iloc[:3], old_rows)
+    meta = json.loads((new / "meta.json").read_text())
+    assert meta["branched_from"]["run"] == str(linear_run) and meta["branched_from"]["after_cycle"] == 3
+    assert meta["resolved"]["ilc"]["eta"] == 0.3
+    assert ilc("run", "--resume", new, "--cycles", "6", "--quiet").returncode == 0   # the branch is a run of its own

@@ -14,7 +14,7 @@ from pathlib import Path
 ILC = Path(__file__).resolve().parents[1] / "ilc"
 
 LAYERS = [
-    ["errors", "units", "paths", "shipped"],
+    ["errors", "units", "paths", "shipped", "memory"],
     ["fmi", "export"],
     ["instance", "kernel"],
     ["plant", "controller", "events", "cosim"],

@@ -30,10 +30,28 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
     (the mould's and the disturbances' included) must be one of its
     variables.  An empty list means the campaign is good.
     """
-    _, resolver = _resolve(path, overrides)
+    campaign, resolver = _resolve(path, overrides)
+    if campaign is not None:
+        _check_memory(campaign, resolver.p)
     if check_fmu:
         _check_fmus(resolver)
     return resolver.p.sorted()
+
+
+def _check_memory(c, problems: _Problems) -> None:
+    """The lifted solver and the reference linearisation hold N x N matrices: refuse an N that cannot fit."""
+    from ilc.memory import lifted_memory_problem
+
+    N = int(round(c.trajectories.duration / c.trajectories.T_a))
+    if c.ilc.linearisation.method == "reference":   # M_x, M_p, their scaled copies, H
+        at, what, matrices = ("ilc", "linearisation", "method"), "linearisation.method: reference", 5
+    elif c.ilc.solver == "lifted":                    # M_x, M_p, H
+        at, what, matrices = ("ilc", "solver"), "solver: lifted", 3
+    else:
+        return
+    problem = lifted_memory_problem(N, matrices=matrices)
+    if problem:
+        problems.add(at, f"expected a size this machine can hold for {what}, found N = {N} samples: {problem}")
 
 
 
@@ -192,4 +210,40 @@ def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) ->
         problems.add(at, f"expected an FMU with model exchange or co-simulation, found {display_path(path)}, "
                          "which offers neither")
         return None
+    binary = _binary_problem(path, desc)
+    if binary:      # the names are still checked: every problem at once
+        fix = "run `ilc build-fmu --force`" if fmu == "default" else "get the FMU built for this platform"
+        problems.add(at, f"{binary}; {fix}")
     return desc
+
+
+#: what a shared library starts with, per platform
+_LIBRARY_MAGIC = {"linux": b"\x7fELF", "darwin": (b"\xcf\xfa\xed\xfe", b"\xca\xfe\xba\xbe"), "win32": b"MZ"}
+
+
+def _binary_problem(path: Path, desc: FmuDescription) -> str | None:
+    """Why the FMU's binary for this platform is missing or not a library (None if it looks loadable)."""
+    import sys
+    import zipfile
+
+    import fmpy
+
+    md = desc.md
+    interface = md.modelExchange or md.coSimulation
+    folder = fmpy.platform_tuple if md.fmiVersion.startswith("3") else fmpy.platform
+    member = f"binaries/{folder}/{interface.modelIdentifier}{fmpy.sharedLibraryExtension}"
+    try:
+        with zipfile.ZipFile(path) as z:
+            try:
+                with z.open(member) as f:
+                    head = f.read(4)
+            except KeyError:
+                return (f"expected the binary {member} in {display_path(path)}, found "
+                        f"{', '.join(n for n in z.namelist() if n.startswith('binaries/')) or 'no binaries'}")
+    except (OSError, zipfile.BadZipFile, RuntimeError) as exc:  # RuntimeError: encrypted member
+        return f"expected a readable binary {member} in {display_path(path)}, found: {exc}"
+    magic = _LIBRARY_MAGIC.get(sys.platform)
+    if magic is not None and not head.startswith(magic):
+        return (f"expected {member} in {display_path(path)} to be a shared library, found "
+                f"{len(head)} bytes starting {head!r}: it is damaged")
+    return None

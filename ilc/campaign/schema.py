@@ -74,7 +74,9 @@ class RawPlant(_Raw):
     integrator: RawIntegrator = RawIntegrator()
     """``{method: rk4, substeps: 4}`` or ``{method: cvode, rtol: 1e-6}``."""
     isolate: bool = False
-    """Run the FMU in a worker process, so that a crashing (vendor) FMU ends the trial with a message instead of taking the campaign down."""
+    """Run the FMU in a worker process, so that a crashing or hanging (vendor) FMU ends the trial with a message instead of taking the campaign down (in-process, a hang inside the FMU's C code cannot be interrupted, not even by Ctrl-C)."""
+    timeout: PositiveTime = "300 s"
+    """With ``isolate: true``: the longest one call to the FMU's worker may take (a whole trial or a whole linearisation is one call) before the worker is killed and the trial fails."""
 
 
 class RawModel(_Raw):
@@ -94,6 +96,8 @@ class RawModel(_Raw):
     """As plant.integrator; absent = the plant's."""
     isolate: bool | None = None
     """As plant.isolate; absent = the plant's."""
+    timeout: PositiveTime | None = None
+    """As plant.timeout; absent = the plant's."""
 
 
 class RawMould(_Raw):
@@ -283,9 +287,9 @@ class RawConstraints(_Raw):
 
 
 def _eta(value: Any) -> Any:
-    if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
+    if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1):
         return value
-    raise _custom(f"expected a learning gain > 0 or 'auto', found {_show(value)}")
+    raise _custom(f"expected a learning gain 0 < eta <= 1 or 'auto', found {_show(value)}")
 
 
 class RawIlc(_Raw):
@@ -295,10 +299,10 @@ class RawIlc(_Raw):
     """Weight of the squared position error, for errors in mm (bare number, eq. 8)."""
     q_p: float = Field(0.1, ge=0)
     """Weight of the squared pressure error, for errors in bar (bare number, eq. 8)."""
-    q_u: float = Field(1e-6, ge=0)
-    """Weight of the squared change of the feedforward, in 1/min (bare number, eq. 8)."""
+    q_u: float = Field(1e-6, gt=0)
+    """Weight of the squared change of the feedforward, in 1/min (bare number, eq. 8); > 0 keeps the minimisation well posed."""
     eta: Annotated[Union[float, Literal["auto"]], BeforeValidator(_eta)] = 0.15
-    """Learning gain η of eq. (10) (typically <= 1), or ``auto``: chosen per cycle by trying candidate steps on the model FMU (``ilc.line_search``)."""
+    """Learning gain η of eq. (10), 0 < η <= 1, or ``auto``: chosen per cycle by trying candidate steps on the model FMU (``ilc.line_search``)."""
     transition: NonNegativeTime = "20 ms"
     """Width of the smoothing of the phase weights at the switch."""
     cycles: int = Field(100, ge=1)
