@@ -329,6 +329,10 @@ def _changes(old: object, new: object, at: str = "") -> list[str]:
     return [] if old == new else [f"{at}: {old!r} -> {new!r}"[:120]]
 
 
+#: the member tags pydantic puts into an error's location inside a union
+_TYPE_TAGS = ("float", "int", "str", "bool", "none", "dict", "list", "tuple")
+
+
 def _checked_campaign(store: RunStore) -> Campaign:
     """The run's campaign, refused if campaign.yaml is no longer what the run started with."""
     import pydantic
@@ -338,7 +342,10 @@ def _checked_campaign(store: RunStore) -> Campaign:
         campaign = Campaign.model_validate(dict(store.resolved))
     except (pydantic.ValidationError, ValueError, TypeError) as exc:
         first = exc.errors()[0] if isinstance(exc, pydantic.ValidationError) else None
-        what = (f"{'.'.join(str(x) for x in first['loc'])}: {first['msg']}" if first else str(exc))
+        # the key path without pydantic's union-member tags (ilc.eta.float -> ilc.eta)
+        loc = [str(x) for x in first["loc"] if not (isinstance(x, str) and (x in _TYPE_TAGS or "[" in x))] \
+            if first else []
+        what = (f"{'.'.join(loc)}: {first['msg']}" if first else str(exc))
         raise RunError(f"{path}: expected the resolved campaign the run was started with, found an edited "
                        f"file that no longer reads ({what}); restore it, or start a new run with "
                        "`ilc run CAMPAIGN`") from None

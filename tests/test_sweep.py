@@ -68,7 +68,7 @@ extra: 1
     problems = validate_sweep(p, check_fmu=False)
     f = "s.yaml"
     expect = [(1, "name: expected a name"), (3, "ilc.cycles: expected a value greater than or equal to 1"),
-              (5, "ilc.eta: expected a value greater than 0, found -1"),
+              (5, "ilc.eta: expected a learning gain 0 < eta <= 1 or 'auto', found -1"),
               (6, "ilc.bogus: expected one of the keys"),
               (8, "expected a quantity in the same dimension as 40 cm^3/s, found 6 bar"),
               (9, "expected one of {uniform: [a, b]}"), (10, "samples: expected an integer >= 1"),
@@ -199,7 +199,7 @@ def test_cli_validates_and_runs_a_sweep(tmp_path, injection_fmu):
 
     bad = write(tmp_path, f"name: bad\nbase: {MACHINE}\ngrid:\n  ilc.eta: [0.1, -1]\n", "bad.yaml")
     r = CliRunner().invoke(cli, ["validate", str(bad), "--no-fmu"])
-    assert r.exit_code == 1 and "bad.yaml:4: ilc.eta: expected a value greater than 0" in r.output
+    assert r.exit_code == 1 and "bad.yaml:4: ilc.eta: expected a learning gain 0 < eta <= 1 or 'auto', found -1" in r.output
     good = write(tmp_path, f"name: one\nbase: {MACHINE}\n{SHORT}grid:\n  ilc.eta: [0.15]\n", "one.yaml")
     assert CliRunner().invoke(cli, ["validate", str(good)]).exit_code == 0
     r = CliRunner().invoke(cli, ["sweep", str(good), "--workers", "0", "--out", str(tmp_path / "o"), "--quiet"])
