@@ -61,7 +61,8 @@ def write_run(root: Path) -> RunStore:
     for j in range(1, CYCLES + 1):
         trial = synthetic_trial(j)
         row = {"cycle": j, "J_ex": 100 * 0.64 ** j, "J_ep": 10 * 0.64 ** j, "e_x_max": 2 * 0.8 ** j,
-               "e_p_max": 5 * 0.8 ** j, "k_switch": 1450, "learned": True, "linearised": j == 1}
+               "e_p_max": 5 * 0.8 ** j, "k_switch": 1450, "t_switch": 1.45, "k_cost": 1440,
+               "learned": True, "linearised": j == 1, "wall_s": 0.05, "status": "ok"}
         store.write_cycle(j, trial, row, trial.u_ff if j < CYCLES else None)
     return store
 

@@ -707,6 +707,11 @@ class RunStore:
         if "cycle" in row and row["cycle"] != j:
             raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
         row["cycle"] = j
+        for col in _REQUIRED_CELLS:  # what reading would call a damaged file is refused before it is written
+            cell = _csv_cell(row.get(col))
+            if not _CELL_KINDS[col][1].fullmatch(cell):
+                raise RunError(f"{self.path}: summary row for cycle {j}: {col}: expected "
+                               f"{_CELL_KINDS[col][0]}, found {cell[:40]!r}")
 
         opt = self.options
         before = set(self._stored(rows)) if opt.lean else set()

@@ -478,3 +478,13 @@ def test_a_creation_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(RunError):
         RunStore.create(tmp_path, "c", RESOLVED, {}, run_dir=empty)
     assert empty.is_dir() and list(empty.iterdir()) == []     # the user's folder stays, emptied of ours
+
+
+def test_a_row_without_a_status_is_refused_before_it_is_written(tmp_path):
+    """Reading would call such a summary damaged: the store does not write one."""
+    store = RunStore.create(tmp_path, "c", RESOLVED, {"fmu_sha256": {}})
+    row = summary_row(1, synthetic_trial(1))
+    row.pop("status")
+    with pytest.raises(RunError, match=r"summary row for cycle 1: status: expected a status word such as ok, found ''"):
+        store.write_cycle(1, synthetic_trial(1), row, None)
+    assert store.completed_cycles() == 0 and not (store.path / "summary.csv").exists()
