@@ -81,6 +81,7 @@ def test_run_error_is_one_red_line(cli, tmp_path, injection_fmu):
     assert "ilc.etta" in case.find("failure").get("message")
 
 
+@pytest.mark.slow
 def test_an_error_is_one_line_and_debug_shows_the_traceback(tmp_path):
     """As a user runs it (a new process; `campaigns` imports little, so this is quick)."""
     (tmp_path / "paper.yaml").write_text("mine\n")
@@ -156,6 +157,7 @@ def _both(tmp_path, campaign):
     return v, r
 
 
+@pytest.mark.slow
 def test_the_schema_refuses_what_the_solver_refuses(tmp_path, injection_fmu):
     v, r = _both(tmp_path, _paper_variant(tmp_path, "ilc: {eta: 5, q_u: 0}\n"))
     for out in (v.stderr, r.stderr):
@@ -163,6 +165,7 @@ def test_the_schema_refuses_what_the_solver_refuses(tmp_path, injection_fmu):
         assert "v.yaml:3: ilc.q_u: expected a value greater than 0, found 0" in out
 
 
+@pytest.mark.slow
 def test_a_lifted_run_that_cannot_fit_is_refused_before_the_run_folder(tmp_path, injection_fmu):
     campaign = _paper_variant(tmp_path, "trajectories:\n  duration: 60 s\n"
                                         "  x: {start: 0 mm, segments: [{ramp: 55 mm/s, until: 60 s}]}\n"
@@ -173,6 +176,7 @@ def test_a_lifted_run_that_cannot_fit_is_refused_before_the_run_folder(tmp_path,
         assert "need about 81.4 GiB" in out and "use solver: riccati" in out
 
 
+@pytest.mark.slow
 def test_run_reports_every_problem_validate_reports(tmp_path, injection_fmu):
     """A schema problem used to stop the run before the FMU's names were checked."""
     campaign = _paper_variant(tmp_path, "ilc: {etta: 1}\nplant:\n  roles: {p: p_hyd}\n")
@@ -183,6 +187,7 @@ def test_run_reports_every_problem_validate_reports(tmp_path, injection_fmu):
         assert p in r.stderr
 
 
+@pytest.mark.slow
 def test_a_parameter_of_the_wrong_dimension_is_refused(tmp_path, injection_fmu):
     """The project's FMU declares its units, so a length where a pressure is due is caught."""
     v, r = _both(tmp_path, _paper_variant(tmp_path, "plant: {parameters: {mould.K_melt: 1.5 mm}}\n"))
@@ -191,6 +196,7 @@ def test_a_parameter_of_the_wrong_dimension_is_refused(tmp_path, injection_fmu):
                 "'Pa' of 'mould.K_melt' in fmus/InjectionUnit.fmu), found 1.5 mm (m)") in out
 
 
+@pytest.mark.slow
 def test_a_nul_byte_in_the_yaml_is_named(tmp_path):
     f = tmp_path / "nul.yaml"
     f.write_bytes(b"name: nul\nilc: {cycles: 3}\ndescription: a\x00b\n")
@@ -199,6 +205,7 @@ def test_a_nul_byte_in_the_yaml_is_named(tmp_path):
         assert "nul.yaml:3: expected printable text, found the character #x0000 at column 15" in out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text, line, note", [
     ("name: s\nplant:\n  roles: {u: u\ntrajectories:\n  T_a: 1 ms\n", 3,
      "while parsing a flow mapping at line 3, noticed at line 4"),
@@ -213,6 +220,7 @@ def test_a_yaml_syntax_error_points_at_the_line_that_broke(tmp_path, text, line,
     assert note in v.stderr
 
 
+@pytest.mark.slow
 def test_an_out_that_cannot_be_written_is_one_line(tmp_path, injection_fmu):
     (tmp_path / "file").write_text("not a folder")
     r = ilc("run", ROOT / "campaigns" / "paper.yaml", "--cycles", "1", "--out", tmp_path / "file" / "run")
@@ -255,6 +263,7 @@ def _edit(run_dir, old, new):
     f.write_text(text.replace(old, new, 1))
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_valid_edit_and_says_what_changed(linear_run):
     _edit(linear_run, "eta: 0.15", "eta: 0.3")
     err = _resume_refused(linear_run, "--cycles", "5")
@@ -262,11 +271,13 @@ def test_resume_refuses_a_valid_edit_and_says_what_changed(linear_run):
     assert "Restore the file, continue the edited campaign as a new run from these cycles (`--resume DIR --branch`)" in err
 
 
+@pytest.mark.slow
 def test_resume_refuses_an_edited_sample_time(linear_run):
     _edit(linear_run, "T_a: 0.01", "T_a: 0.02")
     assert "edited after the run started (trajectories.T_a: 0.01 -> 0.02" in _resume_refused(linear_run, "--cycles", "5")
 
 
+@pytest.mark.slow
 def test_resume_of_an_edit_that_no_longer_reads_is_one_line(linear_run):
     _edit(linear_run, "eta: 0.15", "eta: lots")
     err = _resume_refused(linear_run, "--cycles", "5")
@@ -274,12 +285,14 @@ def test_resume_of_an_edit_that_no_longer_reads_is_one_line(linear_run):
     assert "ilc.eta: Input should be a valid number" in err
 
 
+@pytest.mark.slow
 def test_resume_with_fewer_cycles_than_done_says_so(linear_run):
     err = _resume_refused(linear_run, "--cycles", "2")
     assert "--cycles 2 asks for 2 cycles, but 3 are complete; nothing to resume: give --cycles N with N > 3" in err
     assert "ilc.cycles = 3 asks for 3 cycles, but 3 are complete" in _resume_refused(linear_run)
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_changed_fmu(linear_run):
     fmu = linear_run.parent / "linear.fmu"
     fmu.write_bytes(fmu.read_bytes() + b"\0")
@@ -287,6 +300,7 @@ def test_resume_refuses_a_changed_fmu(linear_run):
     assert f"{fmu}: expected the FMU the run started with (sha256 " in err and "found sha256 " in err
 
 
+@pytest.mark.slow
 def test_resume_does_not_carry_on_past_a_divergence(linear_run):
     """The last row as a diverged run leaves it (J far above ilc.divergence x the best J)."""
     summary = linear_run / "summary.csv"
@@ -299,6 +313,7 @@ def test_resume_does_not_carry_on_past_a_divergence(linear_run):
     assert "the run stopped at cycle 3 because learning diverged (J = 1e+30 > ilc.divergence = 10" in err
 
 
+@pytest.mark.slow
 def test_an_unedited_run_resumes(linear_run):
     r = ilc("run", "--resume", linear_run, "--cycles", "4")
     assert r.returncode == 0, r.stderr
@@ -325,6 +340,7 @@ def _with_binary(tmp_path, src, replace: bytes | None):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("replace, found", [
     (None, "expected the binary binaries/linux64/Linear_n2_q2.so in .*vendor.fmu, found no binaries"),
     (b"garbage, not a library", "expected binaries/linux64/Linear_n2_q2.so in .*vendor.fmu to be a shared "
@@ -342,6 +358,7 @@ def test_an_fmu_whose_binary_is_missing_or_broken_is_refused_by_validate_and_run
         assert re.search(r"c\.yaml:\d+: plant\.fmu: " + found + "; get the FMU built for this platform", out), out
 
 
+@pytest.mark.slow
 def test_a_binary_that_does_not_load_leaves_no_run_folder(linear_fmi2_fmu, tmp_path):
     """One that passes the look of a library (ELF magic) but does not load: FmuError at run, no folder."""
     from tests.test_learning import _linear_campaign
@@ -385,6 +402,7 @@ def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi
     assert 3 <= done < 5000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage, message", [
     ("parquet", "cycle_0002.parquet: cycle 2's trajectories is damaged"),
     ("cell", "summary.csv: line 3 (cycle 2): J_ep: expected a number, found 'x'"),
@@ -403,6 +421,7 @@ def test_resume_of_a_damaged_run_names_the_damage(linear_run, damage, message):
     assert message in _resume_refused(linear_run, "--cycles", "5")
 
 
+@pytest.mark.slow
 def test_branch_continues_an_edited_campaign_as_a_new_run(linear_run, tmp_path):
     """--resume DIR --branch: the edit goes on in a new folder seeded with the old cycles; DIR untouched."""
     import json

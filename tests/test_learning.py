@@ -222,6 +222,7 @@ ilc: {ilc}
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ilc, message", [
     ("{cycles: 4, q_x: 1.0e+308}",
      r"cycle 1: learning step: the feedforward computed for the next cycle has \d+ of 100 values NaN or inf "

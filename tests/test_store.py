@@ -422,6 +422,7 @@ def test_damaged_feedforward_is_named_where_resume_reads_it(tmp_path):
     assert "u_ff_0003.npy: the feedforward for cycle 3 is damaged" in message
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["report", "plot", "compare"])
 def test_the_cli_names_the_damage_and_writes_nothing(tmp_path, command):
     import subprocess

@@ -117,6 +117,7 @@ def _wait_gone(pid: int, limit: float = 20.0) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_a_hanging_fmu_times_out_and_the_worker_restarts(linear_fmi2_fmu):
     fmu = linear_fmi2_fmu(n=2, q=2)
     with IsolatedPlant(fmu, ROLES, T_A, timeout=3.0) as plant:
@@ -130,6 +131,7 @@ def test_a_hanging_fmu_times_out_and_the_worker_restarts(linear_fmi2_fmu):
         assert ok.status == OK and plant.worker_pid != hung
 
 
+@pytest.mark.slow
 def test_timeout_is_typed_outside_a_trial(linear_fmi2_fmu):
     from ilc.errors import FmuTimeoutError
 
@@ -214,6 +216,7 @@ def test_the_watchdog_ends_an_orphaned_worker():
     assert proc.exitcode == 1
 
 
+@pytest.mark.slow
 def test_campaign_with_a_vendor_fmu_that_hangs_stops_within_its_time_limit(linear_fmi2_fmu, tmp_path):
     """The vendor FMU spins forever in cycle 3; plant.timeout: 3 s ends the trial, the campaign stops
     cleanly with cycles 1-3 on disk, exit 1 through the CLI (that the killed worker is gone is
