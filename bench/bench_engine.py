@@ -71,6 +71,20 @@ def main(argv=None) -> int:
             out[label] = {"trial_s": t_trial, "trial_over_cycle": t_trial / out["cycle_s"],
                           "linearise_s": t_lin, "linearise_over_trial": t_lin / t_trial,
                           "states": plant.n_states}
+    # isolation: the same trial and linearisation through the worker process (plant.isolate: true)
+    from ilc.worker import IsolatedPlant
+
+    s = c.plant
+    roles = {r: VarSpec(getattr(s.roles, r).name, getattr(s.roles, r).scale) for r in ("u", "x", "p")}
+    record = {v.name: VarSpec(v.name, v.scale) for v in s.record}
+    with IsolatedPlant(s.fmu, roles, ref.T_a, record=record,
+                       integrator=Integrator(s.integrator.method, s.integrator.substeps)) as iso:
+        t_iso, trial_iso = best(lambda: run_trial(iso, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), params),
+                                args.repeat)
+        t_iso_lin, _ = best(lambda: linearise(iso, ctl, trial_iso, parameters=params), args.repeat)
+    out["isolated"] = {"trial_s": t_iso, "linearise_s": t_iso_lin,
+                       "trial_over_in_process": t_iso / out["compiled"]["trial_s"],
+                       "linearise_over_in_process": t_iso_lin / out["compiled"]["linearise_s"]}
     out["python_over_compiled_trial"] = out["python"]["trial_s"] / out["compiled"]["trial_s"]
     out["python_over_compiled_linearise"] = out["python"]["linearise_s"] / out["compiled"]["linearise_s"]
 
@@ -96,6 +110,9 @@ def main(argv=None) -> int:
           f"linearisation x{out['python_over_compiled_linearise']:.1f}")
     print(f"linearisation / trial (compiled): {out['compiled']['linearise_over_trial']:.1f} "
           f"(aim <= states + 2 = {n + 2}; the Python path {out['python']['linearise_over_trial']:.1f})")
+    iso = out["isolated"]
+    print(f"isolated (worker process): trial x{iso['trial_over_in_process']:.2f}, "
+          f"linearisation x{iso['linearise_over_in_process']:.2f} of in-process")
     r = out["reference_N500"]
     print(f"fast vs reference at N = 500: {r['fast_s']:.3f} s vs {r['reference_s']:.2f} s, x{r['speedup']:.0f}; "
           f"extrapolated to N = 4000: x{r['speedup_extrapolated_N4000']:.0f}")
