@@ -27,7 +27,7 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.fmi import BoundVariable, Conversion, FmuDescription, VarSpec, conversion
+from ilc.fmi import BoundVariable, Conversion, FmuDescription, VarSpec
 from ilc.instance import FmuInstance
 
 from ilc.plant import Integrator, PlantState
@@ -107,14 +107,7 @@ class CoSimPlant:
     def _parameter(self, name: str) -> tuple[int, Conversion, str]:
         hit = self._param.get(name)
         if hit is None:
-            spec = self.parameter_map.get(name, VarSpec(name))
-            problem = self.description.problem(spec.name, "parameter")
-            if problem is not None:
-                raise FmuError(f"parameter {name}: {problem}")
-            v = self.description.variables[spec.name]
-            conv = (Conversion("", float(spec.scale)) if spec.scale is not None
-                    else conversion(self.model_description, v) or Conversion(""))
-            hit = self._param[name] = (v.valueReference, conv, v.type)
+            hit = self._param[name] = self.description.parameter(name, self.parameter_map)
         return hit
 
     # -- state --------------------------------------------------------------

@@ -43,7 +43,7 @@ import zipfile
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 from ilc.errors import FmuError
 from ilc.paths import display_path
@@ -445,6 +445,25 @@ class FmuDescription:
             return Conversion("", float(campaign_scale), 0.0, (), "campaign")
         return resolve(self.md, hit[0], what, expected=expected,
                        how=how or f"{what}: {{name: {name}, unit: <unit>}}")
+
+    def parameter(self, name: str, parameter_map: Mapping[str, VarSpec] | None = None) -> tuple[int, Conversion, str]:
+        """``(vr, Conversion, FMI type)`` of the parameter that campaign name ``name`` maps to.
+
+        ``parameter_map`` renames (a mould written for another FMU) and may
+        give a unit; else the FMU's declared unit; a parameter that declares
+        none takes the SI value as it is (the campaign checks have matched its
+        dimension: :mod:`ilc.campaign.checks`).  :class:`FmuError` names the
+        campaign name and the FMU's when it is not a parameter.
+        """
+        spec = (parameter_map or {}).get(name, VarSpec(name))
+        problem = self.problem(spec.name, "parameter")
+        if problem is not None:
+            what = f"parameter {name}" + (f" (mapped to {spec.name})" if spec.name != name else "")
+            raise FmuError(f"{what}: {problem}")
+        v = self.variables[spec.name]
+        conv = (Conversion("", float(spec.scale), 0.0, (), "campaign") if spec.scale is not None
+                else conversion(self.md, v) or Conversion(""))
+        return v.valueReference, conv, v.type
 
     def bind(self, what: str, spec: VarSpec, kind: str, role: str | None = None, how: str = "") -> BoundVariable:
         """Find ``spec`` as ``kind`` with its unit; :class:`FmuError` naming ``what`` if it is not there.

@@ -265,26 +265,10 @@ class Plant:
         self._calls.iterate(0.0)
 
     def _parameter(self, name: str):
-        """``(vr, Conversion, type)`` of the FMU parameter that campaign name ``name`` maps to.
-
-        :attr:`parameter_map` renames (a mould written for another FMU) and may
-        give a unit; else the FMU's declared unit; a parameter that declares
-        none takes the SI value as it is (the campaign checks have matched
-        its dimension: :mod:`ilc.campaign.checks`).
-        """
-        from ilc.fmi import Conversion, conversion
-
+        """``(vr, Conversion, type)`` of the FMU parameter that campaign name ``name`` maps to (cached)."""
         hit = self._param_vrs.get(name)
         if hit is None:
-            spec = self.parameter_map.get(name, VarSpec(name))
-            what = f"parameter {name}" + (f" (mapped to {spec.name})" if spec.name != name else "")
-            problem = self.description.problem(spec.name, "parameter")
-            if problem is not None:
-                raise FmuError(f"{what}: {problem}")
-            v = self.description.variables[spec.name]
-            conv = (Conversion("", float(spec.scale), 0.0, (), "campaign") if spec.scale is not None
-                    else conversion(self.model_description, v) or Conversion(""))
-            hit = self._param_vrs[name] = (v.valueReference, conv, v.type)
+            hit = self._param_vrs[name] = self.description.parameter(name, self.parameter_map)
         return hit
 
     # -- state ----------------------------------------------------------------
