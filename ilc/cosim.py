@@ -27,13 +27,13 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.fmi import BoundVariable, Conversion, FmuDescription, VarSpec
+from ilc.fmi import BoundVariable, FmuDescription, VarSpec
 from ilc.instance import FmuInstance
 
-from ilc.plant import Integrator, PlantState
+from ilc.plant import FmuPlant, Integrator, PlantState
 
 
-class CoSimPlant:
+class CoSimPlant(FmuPlant):
     """A co-simulation FMU (FMI 2.0 or 3.0) stepped at the controller's sample time.
 
     Takes :class:`ilc.plant.Plant`'s arguments; ``integrator`` and
@@ -56,59 +56,17 @@ class CoSimPlant:
         desc = FmuDescription(self.fmu_path, require_model_exchange=False)
         if desc.md.coSimulation is None:
             raise FmuError(f"{desc.name}: offers no co-simulation; use ilc.plant.Plant for model exchange")
-        self.description = desc
-        self.model_description = desc.md
-        self.fmi_version = desc.fmi_version
-        missing = [r for r in ("u", "x", "p") if r not in roles]
-        if missing:
-            raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
-        self.roles: dict[str, BoundVariable] = {
-            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output", role=r) for r, s in roles.items()}
-        self.record_names = tuple((record or {}).keys())
-        self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
-        self.parameter_map = dict(parameter_map or {})
-        self.can_save_fmu_state = desc.can_save_state
+        self._describe(desc, roles, record, parameter_map)
         self._fmi = FmuInstance(desc, cosimulation=True)
-        self._param: dict[str, tuple[int, Conversion]] = {}
         self._t, self._k = 0.0, 0
 
     # -- lifecycle ----------------------------------------------------------
 
-    def close(self):
-        if getattr(self, "_fmi", None) is not None:
-            self._fmi.close()
-            self._fmi = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        self.close()
-
-    def parameter_names(self) -> list[str]:
-        return self.description.parameter_names
-
     def reset(self, parameters: Mapping[str, float] | None = None) -> PlantState:
         """Re-initialise at ``t = 0`` with ``parameters`` (SI, by campaign name) set first."""
-        params = dict(parameters or {})
-
-        def set_parameters():
-            for name, value in params.items():
-                vr, conv, type_ = self._parameter(name)
-                self._fmi.set_parameter(vr, type_, conv.from_si(float(value)), name)
-
-        self._fmi.initialise(set_parameters)
+        self._fmi.initialise(self._parameter_setter(parameters))
         self._t, self._k = 0.0, 0
         return self.save()
-
-    def _parameter(self, name: str) -> tuple[int, Conversion, str]:
-        hit = self._param.get(name)
-        if hit is None:
-            hit = self._param[name] = self.description.parameter(name, self.parameter_map)
-        return hit
 
     # -- state --------------------------------------------------------------
 

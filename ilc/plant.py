@@ -104,7 +104,67 @@ class _Along:
 
 
 
-class Plant:
+class FmuPlant:
+    """What every plant shares, model exchange (:class:`Plant`) or co-simulation (:class:`ilc.cosim.CoSimPlant`).
+
+    The FMU's description, the role and record bindings (one rule set,
+    :class:`ilc.fmi.FmuDescription`), the parameter lookup with its map,
+    setting parameters before initialisation, and the instance's life.
+    """
+
+    def _describe(self, desc: FmuDescription, roles: Mapping[str, VarSpec],
+                  record: Mapping[str, VarSpec] | None, parameter_map: Mapping[str, VarSpec] | None) -> None:
+        self.description = desc
+        self.model_description = desc.md
+        self.fmi_version = desc.fmi_version
+        missing = [r for r in ("u", "x", "p") if r not in roles]
+        if missing:
+            raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
+        self.roles: dict[str, BoundVariable] = {
+            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output", role=r) for r, s in roles.items()}
+        self.record_names = tuple((record or {}).keys())
+        self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
+        self.parameter_map = dict(parameter_map or {})
+        self.can_save_fmu_state = desc.can_save_state
+        self._param_vrs: dict[str, tuple] = {}  # name -> (vr, Conversion, FMI type)
+
+    def parameter_names(self) -> list[str]:
+        return self.description.parameter_names
+
+    def _parameter(self, name: str):
+        """``(vr, Conversion, type)`` of the FMU parameter that campaign name ``name`` maps to (cached)."""
+        hit = self._param_vrs.get(name)
+        if hit is None:
+            hit = self._param_vrs[name] = self.description.parameter(name, self.parameter_map)
+        return hit
+
+    def _parameter_setter(self, parameters: Mapping[str, float] | None):
+        """A function that sets ``parameters`` (SI, by campaign name) in the FMU, for :meth:`FmuInstance.initialise`."""
+        params = dict(parameters or {})
+
+        def set_parameters():
+            for name, value in params.items():
+                vr, conv, type_ = self._parameter(name)
+                self._fmi.set_parameter(vr, type_, conv.from_si(float(value)), name)
+
+        return set_parameters
+
+    def close(self):
+        if getattr(self, "_fmi", None) is not None:
+            self._fmi.close()
+            self._fmi = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        self.close()
+
+
+class Plant(FmuPlant):
     """A model-exchange FMU stepped at the controller's sample time.
 
     Parameters
@@ -141,21 +201,10 @@ class Plant:
         self._integrator = integrator
         self._fmi = None
         desc = FmuDescription(self.fmu_path)
-        self.description = desc
-        self.model_description = desc.md
-        self.fmi_version = desc.fmi_version
-        missing = [r for r in ("u", "x", "p") if r not in roles]
-        if missing:
-            raise FmuError(f"role mapping for {self.fmu_path.name} lacks {', '.join(missing)}")
-        self.roles: dict[str, BoundVariable] = {
-            r: desc.bind(f"role {r}", s, "input" if r == "u" else "output", role=r) for r, s in roles.items()}
-        self.record_names = tuple((record or {}).keys())
-        self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
-        self.parameter_map = dict(parameter_map or {})
+        self._describe(desc, roles, record, parameter_map)
         self.n_states = desc.n_states
         self.state_names = desc.state_names
         self.provides_directional = desc.provides_directional
-        self.can_save_fmu_state = desc.can_save_state
         clocks = [v.name for v in desc.md.modelVariables if v.type == "Clock"]
         if clocks:  # clocked partitions need an importer that activates them; we do not
             raise FmuError(f"{self.fmu_path.name} declares FMI 3.0 clocks ({', '.join(clocks[:3])}), which the "
@@ -197,7 +246,6 @@ class Plant:
             if compiled and self._map_kernel is None:
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
         self._kernel = self._map_kernel if integrator.method == "rk4" else None
-        self._param_vrs: dict[str, tuple] = {}  # name -> (vr, Conversion, FMI type)
         self._cvode = None
 
     # -- construction -------------------------------------------------------
@@ -216,34 +264,13 @@ class Plant:
         self._along = None
         if getattr(self, "_calls", None) is not None:
             self._calls.alive = False  # snapshots still held elsewhere are freed with the instance
-        if getattr(self, "_fmi", None) is not None:
-            self._fmi.close()
-            self._fmi = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        self.close()
+        super().close()
 
     # -- lifecycle ----------------------------------------------------------
 
-    def parameter_names(self) -> list[str]:
-        return self.description.parameter_names
-
     def reset(self, parameters: Mapping[str, float] | None = None) -> PlantState:
-        """Re-initialise at ``t = 0`` with ``parameters`` (SI, by FMU name) set first."""
-        params = dict(parameters or {})
-
-        def set_parameters():
-            for name, value in params.items():
-                vr, conv, type_ = self._parameter(name)
-                self._fmi.set_parameter(vr, type_, conv.from_si(float(value)), name)
-
-        self._fmi.initialise(set_parameters, self._initial_event_iteration)
+        """Re-initialise at ``t = 0`` with ``parameters`` (SI, by campaign name) set first."""
+        self._fmi.initialise(self._parameter_setter(parameters), self._initial_event_iteration)
         # events at all?  State and step events are declared; time events show at initialisation
         self._time_events = bool(self._calls.state.next_defined)
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step or self._time_events
@@ -263,13 +290,6 @@ class Plant:
         ev = self._calls.state
         ev.next_defined, ev.next_time, ev.n_events, ev.nominals_changed = 0, 0.0, 0, 0
         self._calls.iterate(0.0)
-
-    def _parameter(self, name: str):
-        """``(vr, Conversion, type)`` of the FMU parameter that campaign name ``name`` maps to (cached)."""
-        hit = self._param_vrs.get(name)
-        if hit is None:
-            hit = self._param_vrs[name] = self.description.parameter(name, self.parameter_map)
-        return hit
 
     # -- state ----------------------------------------------------------------
 
