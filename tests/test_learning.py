@@ -198,27 +198,9 @@ def test_divergence_needs_the_configured_cycles_and_a_rise(tmp_path, linear_fmi2
 
 def _linear_campaign(fmu, path, ilc: str):
     """A 1 s campaign on the linear FMI 2.0 test FMU (a damped oscillator), in process: fast."""
-    from tests.fmus.build import linear_start_values
+    from tests.fmus.build import linear_campaign_yaml
 
-    system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
-    params = "\n".join(f"    {k}: {v}" for k, v in system.items())
-    path.write_text(f"""
-name: linear
-mould: {{name: none, parameters: {{}}}}
-plant:
-  fmu: {fmu}
-  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
-  record: []
-  parameters:
-{params}
-trajectories:
-  T_a: 10 ms
-  duration: 1 s
-  x: {{start: 0 mm, segments: [{{ramp: 20 mm/s, until: 1 s}}]}}
-  p: {{start: 0 bar, steps: []}}
-switch: {{sp: 77 bar, cost: 0.5 s}}
-ilc: {ilc}
-""")
+    path.write_text(linear_campaign_yaml(fmu, "linear", ilc))
     return path
 
 

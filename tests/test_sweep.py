@@ -4,7 +4,6 @@ import shutil
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -213,28 +212,10 @@ def test_cli_validates_and_runs_a_sweep(tmp_path, injection_fmu):
 def test_a_crashing_fmu_kills_its_worker_and_is_recorded(tmp_path, linear_fmi2_fmu):
     """abort() inside the FMU (not isolated) kills the Dask worker process running that variant:
     the variant is recorded as failed, the others complete on the restarted worker."""
-    from tests.fmus.build import linear_start_values
+    from tests.fmus.build import linear_campaign_yaml
 
     fmu = linear_fmi2_fmu(n=2, q=2)
-    system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
-    params = "\n".join(f"    {k}: {v}" for k, v in system.items())
-    base = write(tmp_path, f"""\
-name: vendor
-mould: {{name: none, parameters: {{}}}}
-plant:
-  fmu: {fmu}
-  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
-  record: []
-  parameters:
-{params}
-trajectories:
-  T_a: 10 ms
-  duration: 1 s
-  x: {{start: 0 mm, segments: [{{ramp: 20 mm/s, until: 1 s}}]}}
-  p: {{start: 0 bar, steps: []}}
-switch: {{sp: 77 bar, cost: 0.5 s}}
-ilc: {{cycles: 3}}
-""", "vendor.yaml")
+    base = write(tmp_path, linear_campaign_yaml(fmu, "vendor"), "vendor.yaml")
     s = load_sweep(write(tmp_path, f"name: crash\nbase: {base}\ngrid:\n"
                                    "  plant.parameters.crash_after: [1.0e300, 0.5, 1.0e299]\n"))
     t = run_sweep(s, out=tmp_path / "out", workers=2, progress=False, report=False).table

@@ -10,7 +10,7 @@ from ilc.errors import FmuError
 from ilc.plant import Plant, VarSpec
 from ilc.trial import INTEGRATION_FAILED, OK, run_trial
 from ilc.worker import IsolatedPlant
-from tests.fmus.build import linear_start_values
+from tests.fmus.build import linear_campaign_yaml, linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
 T_A, N = 0.01, 100
@@ -51,28 +51,9 @@ def test_errors_in_the_worker_keep_their_message(linear_fmi2_fmu):
 
 def _vendor_campaign(fmu, path, extra: str = "") -> Path:
     """A vendor FMU (FMI 2.0, its own names) swapped in by YAML, isolated."""
-    system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
-    params = "\n".join(f"    {k}: {v}" for k, v in system.items())
-    path.write_text(f"""
-name: vendor
-mould: {{name: none, parameters: {{}}}}
-plant:
-  fmu: {fmu}
-  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
-  record: []
-  isolate: true
-{extra}  parameters:
-{params}
-trajectories:
-  T_a: 10 ms
-  duration: 1 s
-  x: {{start: 0 mm, segments: [{{ramp: 20 mm/s, until: 1 s}}]}}
-  p: {{start: 0 bar, steps: []}}
-switch: {{sp: 77 bar, cost: 0.5 s}}
-ilc: {{cycles: 5}}
-disturbances:
-  - {{kind: parameters, cycles: [3], parameters: {{crash_after: 0.5, hang_after: 0.5}}}}
-""")
+    path.write_text(linear_campaign_yaml(
+        fmu, "vendor", "{cycles: 5}", plant_extra="  isolate: true\n" + extra,
+        tail="disturbances:\n  - {kind: parameters, cycles: [3], parameters: {crash_after: 0.5, hang_after: 0.5}}\n"))
     return path
 
 

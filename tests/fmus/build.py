@@ -392,3 +392,32 @@ __all__: Sequence[str] = [
     "vr_y", "vr_x", "vr_der", "vr_x0", "vr_b", "vr_a", "vr_c",
     "VR_U", "VR_NAN_AFTER", "VR_INT_N", "VR_INT_Q", "NMAX", "QMAX",
 ]
+
+
+def linear_campaign_yaml(fmu, name: str, ilc: str = "{cycles: 3}", plant_extra: str = "", tail: str = "") -> str:
+    """A campaign on the (n=2, q=2) linear FMU as a damped oscillator: 1 s of 10 ms samples, in SI.
+
+    u -> y1 (role x, m) and y2 (role p, Pa); y2 never reaches sp, so position
+    control runs throughout and the cost switches at 0.5 s.  ``plant_extra``
+    is inserted into ``plant:`` (indented lines ending in a newline), ``tail``
+    after the ``ilc`` line (e.g. ``disturbances:``).
+    """
+    system = linear_start_values([[0.0, 1.0], [-4.0, -1.0]], [0.0, 1.0], np.eye(2))
+    params = "\n".join(f"    {k}: {v}" for k, v in system.items())
+    return f"""
+name: {name}
+mould: {{name: none, parameters: {{}}}}
+plant:
+  fmu: {fmu}
+  roles: {{u: {{name: u, unit: 1/s}}, x: {{name: y1, unit: m}}, p: {{name: y2, unit: Pa}}}}
+  record: []
+{plant_extra}  parameters:
+{params}
+trajectories:
+  T_a: 10 ms
+  duration: 1 s
+  x: {{start: 0 mm, segments: [{{ramp: 20 mm/s, until: 1 s}}]}}
+  p: {{start: 0 bar, steps: []}}
+switch: {{sp: 77 bar, cost: 0.5 s}}
+ilc: {ilc}
+{tail}"""
