@@ -383,7 +383,7 @@ def branch(run_dir: Path, out: Path | None = None, cycles: int | None = None, on
                        "does not keep every cycle, so it cannot be branched; run the edited campaign anew")
     done = old.completed_cycles()
     if cycles:
-        campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
+        campaign = with_cycles(campaign, cycles)
     if campaign.ilc.cycles <= done:
         raise RunError(f"{old.path}: {campaign.ilc.cycles} cycles asked for, {done} are complete; give "
                        f"--cycles N with N > {done} to branch")
@@ -437,7 +437,7 @@ def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult
         raise RunError(f"{store.path}: {ask} asks for {total} cycles, but {done} are complete; nothing to "
                        f"resume: give --cycles N with N > {done} to extend the run")
     if cycles:
-        campaign = campaign.model_copy(update={"ilc": campaign.ilc.model_copy(update={"cycles": cycles})})
+        campaign = with_cycles(campaign, cycles)
     ensure_default_fmu(campaign)
     for fmu, sha in (store.meta.get("fmu_sha256") or {}).items():
         now = sha256_file(Path(fmu)) if Path(fmu).is_file() else None
