@@ -41,11 +41,11 @@ def _dir_bytes(d: Path) -> int:
 
 def engine(repeat: int) -> dict:
     from ilc.campaign import load_campaign
-    from ilc.controller import SwitchedController
-    from ilc.linearise import linearise
-    from ilc.reference import references
-    from ilc.runner import open_plant
-    from ilc.trial import run_trial
+    from ilc.loop.controller import SwitchedController
+    from ilc.learning.linearise import linearise
+    from ilc.loop.reference import references
+    from ilc.runs.runner import open_plant
+    from ilc.loop.trial import run_trial
 
     c = load_campaign(PAPER)
     ref = references(c)
@@ -77,13 +77,13 @@ def full_run(repeat: int, tmp: Path) -> dict:
         work.append(float(pd.read_csv(out / "summary.csv")["wall_s"].sum()))
         stores.append(_dir_bytes(out))
     # where the rest goes: figures and report of the last run, redrawn in this process
-    from ilc.report import write_report
-    from ilc.store import RunStore
+    from ilc.report.pages import write_report
+    from ilc.runs.store import RunStore
 
     store = RunStore.open(tmp / f"full{repeat - 1}")
     write_report(store)  # warm the imports
     t_report, reports, _ = median_time(lambda: write_report(store), repeat)
-    t_import = median_time(lambda: subprocess.run([env_py, "-c", "import ilc.runner, ilc.report, ilc.plots"],
+    t_import = median_time(lambda: subprocess.run([env_py, "-c", "import ilc.runs.runner, ilc.report.pages, ilc.report.figures"],
                                                   cwd=ROOT, check=True), repeat)[0]
     return {"campaign_paper_s": float(np.median(walls)), "campaign_paper_s_all": walls,
             "cycles_work_s": float(np.median(work)), "report_and_figures_s": t_report,
@@ -92,8 +92,8 @@ def full_run(repeat: int, tmp: Path) -> dict:
 
 def lean_run(repeat: int, tmp: Path) -> dict:
     from ilc.campaign import load_campaign
-    from ilc.runner import run_campaign
-    from ilc.store import RunStore, StoreOptions
+    from ilc.runs.runner import run_campaign
+    from ilc.runs.store import RunStore, StoreOptions
 
     walls, work, sizes = [], [], []
     for i in range(repeat):

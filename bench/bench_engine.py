@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from ilc.campaign import load_campaign
-from ilc.controller import SwitchedController
-from ilc.linearise import lifted_reference, linearise
-from ilc.reference import references
-from ilc.runner import open_plant
-from ilc.plant import Plant, VarSpec, Integrator
-from ilc.trial import run_trial
+from ilc.loop.controller import SwitchedController
+from ilc.learning.linearise import lifted_reference, linearise
+from ilc.loop.reference import references
+from ilc.runs.runner import open_plant
+from ilc.plant.model_exchange import Plant, VarSpec, Integrator
+from ilc.loop.trial import run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
                           "linearise_s": t_lin, "linearise_over_trial": t_lin / t_trial,
                           "states": plant.n_states}
     # isolation: the same trial and linearisation through the worker process (plant.isolate: true)
-    from ilc.worker import IsolatedPlant
+    from ilc.plant.isolated import IsolatedPlant
 
     s = c.plant
     roles = {r: VarSpec(getattr(s.roles, r).name, getattr(s.roles, r).scale) for r in ("u", "x", "p")}

@@ -34,11 +34,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ilc.campaign import load_campaign  # noqa: E402
-from ilc.controller import SwitchedController  # noqa: E402
-from ilc.reference import references  # noqa: E402
-from ilc.linearise import linearise  # noqa: E402
-from ilc.plant import Plant, VarSpec  # noqa: E402
-from ilc.trial import run_trial  # noqa: E402
+from ilc.loop.controller import SwitchedController  # noqa: E402
+from ilc.loop.reference import references  # noqa: E402
+from ilc.learning.linearise import linearise  # noqa: E402
+from ilc.plant.model_exchange import Plant, VarSpec  # noqa: E402
+from ilc.loop.trial import run_trial  # noqa: E402
 
 T_A, N = 1e-3, 4000
 

@@ -43,14 +43,14 @@ sys.path.insert(0, str(ROOT))
 
 from ilc.api import run  # noqa: E402
 from ilc.campaign import load_campaign  # noqa: E402
-from ilc.constrained import ConstrainedSolver, Limits  # noqa: E402
-from ilc.controller import SwitchedController  # noqa: E402
-from ilc.linearise import linearise  # noqa: E402
-from ilc.metrics import errors_eng, first_within_tolerance  # noqa: E402
-from ilc.reference import references  # noqa: E402
-from ilc.runner import open_plant  # noqa: E402
-from ilc.trial import run_trial  # noqa: E402
-from ilc.update import RiccatiSolver, Weights  # noqa: E402
+from ilc.learning.constrained import ConstrainedSolver, Limits  # noqa: E402
+from ilc.loop.controller import SwitchedController  # noqa: E402
+from ilc.learning.linearise import linearise  # noqa: E402
+from ilc.learning.metrics import errors_eng, first_within_tolerance  # noqa: E402
+from ilc.loop.reference import references  # noqa: E402
+from ilc.runs.runner import open_plant  # noqa: E402
+from ilc.loop.trial import run_trial  # noqa: E402
+from ilc.learning.update import RiccatiSolver, Weights  # noqa: E402
 
 OUT = ROOT / "bench" / "results" / "learning.json"
 CAMPAIGNS = ROOT / "campaigns"

@@ -1,4 +1,4 @@
-"""Time the figures of a report: as ilc.plots draws them now, against the way they were drawn.
+"""Time the figures of a report: as ilc.report.figures draws them now, against the way they were drawn.
 
 A synthetic run of the paper's size (N = 4000 samples, 100 cycles, the
 recorded extras) is written once.  Both ways draw the same four figures of
@@ -7,7 +7,7 @@ the same cycles and encode them as PNG, in this process, alternately:
 * **before**: each figure read the run directory itself (the summary and
   its cycles: 12 parquet reads for the four figures) and was laid out by
   matplotlib's constrained layout;
-* **now**: :func:`ilc.plots.run_data` reads the summary and each drawn cycle
+* **now**: :func:`ilc.report.figures.run_data` reads the summary and each drawn cycle
   once (4 reads), and the figures have fixed margins.
 
 CPU time (``time.process_time``), best of ``--repeat``; the ratio is what
@@ -34,9 +34,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ilc import plots  # noqa: E402
-from ilc.store import RunStore  # noqa: E402
-from ilc.trial import OK, TrialResult  # noqa: E402
+from ilc.report import figures as plots  # noqa: E402
+from ilc.runs.store import RunStore  # noqa: E402
+from ilc.loop.trial import OK, TrialResult  # noqa: E402
 from ilc.units import BAR, MM, RPM  # noqa: E402
 
 N, CYCLES, T_A = 4000, 100, 1e-3

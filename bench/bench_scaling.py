@@ -55,9 +55,9 @@ def peak(f):
 
 
 def measure(plant, ctl, t, w_x, w_p, params, k_cost: int, repeat: int) -> dict:
-    from ilc.linearise import linearise
+    from ilc.learning.linearise import linearise
     from ilc.units import TO_ENG
-    from ilc.update import RiccatiSolver, Weights
+    from ilc.learning.update import RiccatiSolver, Weights
 
     N = len(t) - 1
     run = lambda: run_trial_(plant, ctl, t, w_x, w_p, params)  # noqa: E731
@@ -82,15 +82,15 @@ def measure(plant, ctl, t, w_x, w_p, params, k_cost: int, repeat: int) -> dict:
 
 
 def run_trial_(plant, ctl, t, w_x, w_p, params):
-    from ilc.trial import run_trial
+    from ilc.loop.trial import run_trial
     return run_trial(plant, ctl, t, w_x, w_p, np.zeros(len(t) - 1), params)
 
 
 def with_n(repeat: int) -> list[dict]:
     from ilc.campaign import load_campaign
-    from ilc.controller import SwitchedController
-    from ilc.reference import references
-    from ilc.runner import open_plant
+    from ilc.loop.controller import SwitchedController
+    from ilc.loop.reference import references
+    from ilc.runs.runner import open_plant
 
     rows = []
     for N in SIZES:
@@ -112,9 +112,9 @@ def with_n(repeat: int) -> list[dict]:
 
 
 def with_states(repeat: int) -> dict:
-    from ilc.controller import SwitchedController
+    from ilc.loop.controller import SwitchedController
     from ilc.export import build_fmu
-    from ilc.plant import Integrator, Plant, VarSpec
+    from ilc.plant.model_exchange import Integrator, Plant, VarSpec
     from ilc.units import BAR, MM, RPM
 
     fmu = build_fmu(CHAIN_MO, "Chain50", CHAIN_FMU)

@@ -93,7 +93,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             with LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None,
                               silence_logs=40) as cluster, Client(cluster) as client:
-                client.run(lambda: __import__("ilc.runner") and None)   # warm: import ilc in every worker
+                client.run(lambda: __import__("ilc.runs.runner") and None)   # warm: import ilc in every worker
                 startup[k] = time.perf_counter() - t0
                 for i in range(args.repeat):
                     runs[str(k)].append(timed_sweep(sweep, tmp / f"w{k}_{i}", client=client))

@@ -25,9 +25,9 @@ __version__ = "0.1.0"
 #: ``import ilc`` stays cheap and the exporter can import ``ilc.errors`` alone)
 _PUBLIC = {
     "run": "ilc.api", "validate": "ilc.api", "open_run": "ilc.api", "load_campaign": "ilc.api",
-    "RunResult": "ilc.runner", "TrialResult": "ilc.trial", "Campaign": "ilc.campaign",
-    "figure_tracking": "ilc.plots", "figure_transition": "ilc.plots", "figure_sse": "ilc.plots",
-    "figure_feedforward": "ilc.plots", "figures": "ilc.plots", "RunData": "ilc.plots",
+    "RunResult": "ilc.runs.runner", "TrialResult": "ilc.loop.trial", "Campaign": "ilc.campaign",
+    "figure_tracking": "ilc.report.figures", "figure_transition": "ilc.report.figures", "figure_sse": "ilc.report.figures",
+    "figure_feedforward": "ilc.report.figures", "figures": "ilc.report.figures", "RunData": "ilc.report.figures",
 }
 
 __all__ = ["__version__", *_PUBLIC]

@@ -24,14 +24,14 @@ from typing import Callable
 
 from ilc.campaign import Campaign, load_campaign, validate_campaign
 from ilc.errors import RunError
-from ilc.runner import RunResult, ensure_default_fmu, prepare, run_campaign, run_new, with_cycles
-from ilc.store import RunStore
+from ilc.runs.runner import RunResult, ensure_default_fmu, prepare, run_campaign, run_new, with_cycles
+from ilc.runs.store import RunStore
 
 
 def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None = None,
         cycles: int | None = None, out: str | os.PathLike | None = None, report: bool = False,
         on_cycle: Callable[[dict], None] | None = None) -> RunResult:
-    """Run a campaign and return its :class:`~ilc.runner.RunResult`.
+    """Run a campaign and return its :class:`~ilc.runs.runner.RunResult`.
 
     Parameters
     ----------
@@ -66,7 +66,7 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
               else run_new(campaign, Path(out), on_cycle=on_cycle, planned_cycles=planned))
     result = replace(result, planned_cycles=planned)
     if report:
-        from ilc.report import write_report
+        from ilc.report.pages import write_report
 
         write_report(result.store)
     return result
@@ -78,7 +78,7 @@ def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | 
 
 
 def open_run(run_dir: str | os.PathLike) -> RunResult:
-    """A run directory on disk as a :class:`~ilc.runner.RunResult` (summary, trajectories, ...)."""
+    """A run directory on disk as a :class:`~ilc.runs.runner.RunResult` (summary, trajectories, ...)."""
     store = RunStore.open(Path(run_dir))
     return RunResult(campaign=Campaign.model_validate(store.resolved), store=store,
                      planned_cycles=store.meta.get("planned_cycles"))

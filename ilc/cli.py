@@ -72,7 +72,7 @@ def inspect_cmd(fmu: Path):
     Example:
       ilc inspect fmus/VendorInjection.fmu
     """
-    from ilc.inspect import render, summarise
+    from ilc.plant.inspection import render, summarise
 
     click.echo(render(summarise(fmu)))
 
@@ -158,8 +158,8 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
 
     from rich.console import Console
 
-    from ilc.report import write_report
-    from ilc.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
+    from ilc.report.pages import write_report
+    from ilc.runs.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
@@ -168,7 +168,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
         raise click.UsageError("--branch continues a run: give it with --resume DIR")
     try:
         if branch:
-            from ilc.runner import branch as branch_run
+            from ilc.runs.runner import branch as branch_run
 
             console.print(f"branching from {resume_dir}")
             result = branch_run(resume_dir, out=out, cycles=cycles, on_cycle=lambda row: console.print(
@@ -185,7 +185,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
                                      planned_cycles=planned), planned_cycles=planned)
     except (IlcError, FileNotFoundError) as exc:
         if junit is not None:       # the CI report says why there are no expectations to show
-            from ilc.expect import FAILED, Outcome, write_junit
+            from ilc.runs.expect import FAILED, Outcome, write_junit
 
             name = Path(campaign).stem if campaign is not None else Path(resume_dir).name
             write_junit(junit, name, [Outcome("run", "the campaign loads and runs", FAILED, str(exc))])
@@ -208,7 +208,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
 
 def _check(result, junit: Path | None) -> list:
     """Judge the campaign's expectations, list them, write JUnit; returns the failed ones."""
-    from ilc.expect import FAILED, PASSED, failures, write_junit
+    from ilc.runs.expect import FAILED, PASSED, failures, write_junit
 
     outcomes = result.check()
     if result.campaign.expect is not None:
@@ -227,7 +227,7 @@ def _print_summary(console, result) -> None:
     """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
     import numpy as np
 
-    from ilc.metrics import first_within_tolerance, fit_rate
+    from ilc.learning.metrics import first_within_tolerance, fit_rate
 
     df = result.summary
     if not len(df):
@@ -322,7 +322,7 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
       ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob
       ilc sweep my_sweep.yaml --scheduler tcp://10.0.0.5:8786
     """
-    from ilc.runner import ensure_default_fmu
+    from ilc.runs.runner import ensure_default_fmu
     from ilc.sweep import load_sweep
     from ilc.sweep.execute import run_sweep
 
@@ -343,8 +343,8 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
 @_errors
 def plot(run_dir: Path):
     """(Re)draw the figures of a run directory."""
-    from ilc.plots import plot_all
-    from ilc.store import RunStore
+    from ilc.report.figures import plot_all
+    from ilc.runs.store import RunStore
 
     for p in plot_all(RunStore.open(run_dir)):
         click.echo(str(p))
@@ -355,8 +355,8 @@ def plot(run_dir: Path):
 @_errors
 def report(run_dir: Path):
     """(Re)draw the figures and (re)write report.html and report.md of a run directory."""
-    from ilc.report import write_report
-    from ilc.store import RunStore
+    from ilc.report.pages import write_report
+    from ilc.runs.store import RunStore
 
     for p in write_report(RunStore.open(run_dir)):
         click.echo(str(p))
@@ -369,7 +369,7 @@ def report(run_dir: Path):
 @_errors
 def compare(run_dirs: tuple[Path, ...], out: Path):
     """Overlay the cost curves of several runs (or sweeps), with a table of final errors."""
-    from ilc.report import compare as compare_runs
+    from ilc.report.pages import compare as compare_runs
     from ilc.sweep.report import compare_sweeps, is_sweep_dir
 
     sweeps = [is_sweep_dir(d) for d in run_dirs]

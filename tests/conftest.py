@@ -12,7 +12,7 @@ FMU_PATH = ROOT / "fmus" / "InjectionUnit.fmu"
 
 @pytest.fixture(scope="session", autouse=True)
 def fmu_cache(tmp_path_factory):
-    """The tests' FMUs are unpacked into a cache of their own (ilc.instance.unpacked), not the user's."""
+    """The tests' FMUs are unpacked into a cache of their own (ilc.plant.instance.unpacked), not the user's."""
     import os
 
     old = os.environ.get("ILC_FMU_CACHE")

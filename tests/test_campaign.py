@@ -1,4 +1,4 @@
-"""Campaign files (ilc.campaign) and their references (ilc.reference).
+"""Campaign files (ilc.campaign) and their references (ilc.loop.reference).
 
 The expected SI numbers are worked out by hand from the paper's section 5
 (K_px = 90 1/min/mm = 90/60/1e-3 (1/s)/m, ...), not taken from pint, so a
@@ -22,7 +22,7 @@ import ilc.paths as paths_module
 from ilc.campaign import Campaign, describe_schema, load_campaign, validate_campaign
 from ilc.campaign import display_path as shown
 from ilc.errors import CampaignError
-from ilc.reference import references
+from ilc.loop.reference import references
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGNS = ROOT / "campaigns"
@@ -96,7 +96,7 @@ def test_paper_resolves_to_si():
 def test_paper_plant_is_the_project_fmu_with_the_technical_part():
     c = load_campaign(PAPER)
     assert c.plant.fmu == str(ROOT / "fmus" / "InjectionUnit.fmu")
-    # no unit in the campaign: the FMU's declared one (ours: SI by rule, ilc.fmi.si_by_rule)
+    # no unit in the campaign: the FMU's declared one (ours: SI by rule, ilc.plant.description.si_by_rule)
     assert {r: (v.name, v.scale) for r, v in c.plant.roles} == {"u": ("u", None), "x": ("x", None), "p": ("p", None)}
     assert [v.name for v in c.plant.record] == ["n", "p_melt", "p_cav", "V_fill"]
     assert c.plant.integrator.method == "rk4" and c.plant.integrator.substeps == 4
@@ -694,7 +694,7 @@ def test_describe_schema_documents_every_key():
 
 
 # ---------------------------------------------------------------------------
-# expect: what a run must show (judged by ilc.expect)
+# expect: what a run must show (judged by ilc.runs.expect)
 # ---------------------------------------------------------------------------
 
 def test_expect_resolves_to_si(tmp_path):

@@ -18,8 +18,8 @@ import pandas as pd
 import pytest
 
 from ilc.api import run
-from ilc.metrics import first_within_tolerance, fit_rate
-from ilc.store import RunStore
+from ilc.learning.metrics import first_within_tolerance, fit_rate
+from ilc.runs.store import RunStore
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGNS = ROOT / "campaigns"
@@ -161,7 +161,7 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_
 
 def test_eta_auto_resumed_equals_uninterrupted(tmp_path, injection_fmu):
     """eta auto carries state between cycles (the gain correction, the last prediction): resumed from disk."""
-    from ilc.runner import resume
+    from ilc.runs.runner import resume
 
     ov = {"ilc": {"eta": "auto", "relinearise": 1}}
     full = run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "full", cycles=4)

@@ -382,7 +382,7 @@ def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi
 
     import pandas as pd
 
-    from ilc.store import RunStore
+    from ilc.runs.store import RunStore
     from tests.test_learning import _linear_campaign
 
     campaign = _linear_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "c.yaml", "{cycles: 5000}")

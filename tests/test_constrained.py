@@ -1,7 +1,7 @@
 """The constrained norm-optimal update (sparse QP on the time-varying model).
 
 Checked against two independent answers: without constraints the Riccati
-recursion of ilc.update (same minimiser of eq. 11); with constraints a dense
+recursion of ilc.learning.update (same minimiser of eq. 11); with constraints a dense
 SLSQP solve of the lifted problem on a short trial.
 """
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from ilc.constrained import ConstrainedSolver, Limits
-from ilc.lifted import TimeVaryingModel, lifted_matrices
-from ilc.update import RiccatiSolver, Weights
+from ilc.learning.constrained import ConstrainedSolver, Limits
+from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
+from ilc.learning.update import RiccatiSolver, Weights
 
 
 def _random_model(N, n, seed=0):
@@ -46,12 +46,12 @@ def test_unconstrained_equals_riccati(q_u):
 def test_unconstrained_equals_riccati_on_the_injection_unit(injection_fmu):
     """The real linearised closed loop (6 states, 1.6 s, through the switch), in mm, bar and 1/min."""
     from ilc.campaign import load_campaign
-    from ilc.controller import SwitchedController
-    from ilc.linearise import linearise
-    from ilc.reference import references
-    from ilc.metrics import errors_eng
-    from ilc.runner import open_plant
-    from ilc.trial import run_trial
+    from ilc.loop.controller import SwitchedController
+    from ilc.learning.linearise import linearise
+    from ilc.loop.reference import references
+    from ilc.learning.metrics import errors_eng
+    from ilc.runs.runner import open_plant
+    from ilc.loop.trial import run_trial
 
     c = load_campaign("campaigns/paper.yaml", overrides={"trajectories": {
         "duration": "1.6 s", "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}})

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ilc.api import run
-from ilc.plant import Integrator, Plant, VarSpec
+from ilc.plant.model_exchange import Integrator, Plant, VarSpec
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 from tests.test_vendor_campaign import SHORT, VENDOR_PLANT, _write
 
@@ -63,9 +63,9 @@ def test_column_reference_of_a_cvode_plant_uses_the_rk4_map(injection_fmu):
     # linearise along nominal states that differ by CVODE's error (rtol 1e-8): measured 3e-8 of the
     # largest entry in M_x, 2e-7 in M_p; 1e-6 of the largest entry is asked.  Through CVODE itself
     # (before) the columns were off by O(1).
-    from ilc.controller import SwitchedController
-    from ilc.linearise import lifted_reference
-    from ilc.trial import run_trial
+    from ilc.loop.controller import SwitchedController
+    from ilc.learning.linearise import lifted_reference
+    from ilc.loop.trial import run_trial
 
     T_a, N = 1e-3, 40
     t = np.arange(N + 1) * T_a

@@ -12,12 +12,12 @@ import pytest
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
-from ilc.controller import SwitchedController
+from ilc.loop.controller import SwitchedController
 from ilc.errors import FmuError, NonFiniteError
-from ilc.lifted import lifted_matrices
-from ilc.linearise import lifted_reference, linearise
-from ilc.plant import Integrator, Plant, VarSpec
-from ilc.trial import NOT_FINITE, run_trial
+from ilc.learning.lifted import lifted_matrices
+from ilc.learning.linearise import lifted_reference, linearise
+from ilc.plant.model_exchange import Integrator, Plant, VarSpec
+from ilc.loop.trial import NOT_FINITE, run_trial
 from tests.fmus.fixtures import event_fmu  # noqa: F401 (fixture)
 
 T_A = 0.01
@@ -402,7 +402,7 @@ def test_step_events_without_fmu_state_are_watched_during_linearisation(event_fm
 
 def test_an_event_fmu_in_a_worker_process_gives_the_same_trial_and_linearisation(event_fmu):
     """The FMU snapshots stay in the worker; trials and linearisations are whole calls there."""
-    from ilc.worker import IsolatedPlant
+    from ilc.plant.isolated import IsolatedPlant
 
     N = 120
     fmu = event_fmu("ball", 3)
@@ -420,7 +420,7 @@ def test_an_event_fmu_in_a_worker_process_gives_the_same_trial_and_linearisation
 def test_a_campaign_learns_on_an_fmu_with_an_end_stop(event_fmu, tmp_path):
     """ilc run on the end stop (FMI 3.0, state events): the ram never passes the stop and J_ex falls."""
     from ilc.api import run
-    from ilc.store import RunStore
+    from ilc.runs.store import RunStore
 
     campaign = tmp_path / "endstop.yaml"
     campaign.write_text(f"""

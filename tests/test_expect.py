@@ -1,4 +1,4 @@
-"""ilc.expect: expectations judged on hand-made summary tables, and their JUnit XML (no FMU)."""
+"""ilc.runs.expect: expectations judged on hand-made summary tables, and their JUnit XML (no FMU)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from ilc.campaign import Bound, Expectations, Final, Within
-from ilc.expect import FAILED, PASSED, SKIPPED, evaluate, failures, junit_xml, write_junit
+from ilc.runs.expect import FAILED, PASSED, SKIPPED, evaluate, failures, junit_xml, write_junit
 from ilc.units import BAR, MM
 
 

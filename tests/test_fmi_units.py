@@ -12,7 +12,7 @@ import pytest
 from fmpy import read_model_description
 
 from ilc.errors import FmuError
-from ilc.fmi import conversion, from_pint, resolve, ROLE_DIMENSIONS, si_by_rule
+from ilc.plant.description import conversion, from_pint, resolve, ROLE_DIMENSIONS, si_by_rule
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 
 UREG = pint.UnitRegistry()

@@ -4,7 +4,7 @@ import yaml
 from click.testing import CliRunner
 
 from ilc.cli import cli
-from ilc.inspect import guess_roles, plant_block, summarise
+from ilc.plant.inspection import guess_roles, plant_block, summarise
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 
 

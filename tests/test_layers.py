@@ -1,9 +1,10 @@
 """The package's layering: no module imports one above it in the data flow.
 
-The flow, bottom to top (a module may import from its own layer or below):
-what an FMU is, how it is stepped, what a campaign says, one trial, its
-linearisation and the update, the learning policy, storage, a run, and the
-faces of it all (figures, reports, the API and the CLI).
+The flow, bottom to top (a package or base module may import from its own
+layer or below): the base modules, the exporter, the plant (what an FMU is
+and how it is stepped), what a campaign says, one closed-loop trial, its
+linearisation, the update and the learning policy, a run and its storage,
+and the faces of it all (figures and reports, sweeps, the API and the CLI).
 """
 
 from __future__ import annotations
@@ -15,19 +16,14 @@ ILC = Path(__file__).resolve().parents[1] / "ilc"
 
 LAYERS = [
     ["errors", "units", "paths", "shipped", "memory"],
-    ["fmi", "export"],
-    ["instance", "kernel"],
-    ["plant", "controller", "events", "cosim"],
-    ["worker", "campaign"],
-    ["reference", "trial"],
-    ["lifted", "update", "constrained"],
-    ["linearise"],
-    ["metrics"],
-    ["stepsize", "learning"],
-    ["store"],
-    ["runner", "expect"],
-    ["plots", "report"],
-    ["api", "sweep", "inspect"],
+    ["export"],
+    ["plant"],
+    ["campaign"],
+    ["loop"],
+    ["learning"],
+    ["runs"],
+    ["report"],
+    ["api", "sweep"],
     ["cli"],
 ]
 RANK = {name: i for i, layer in enumerate(LAYERS) for name in layer}
@@ -60,10 +56,10 @@ def _imports(path: Path, package: str) -> set[str]:
 
 def test_the_import_reader_sees_absolute_relative_and_local_imports():
     # runner: absolute imports; plots: relative ones; cli: imports inside functions
-    assert {"learning", "store", "trial", "worker"} <= _imports(ILC / "runner.py", "ilc")
-    assert {"store", "metrics", "errors"} <= _imports(ILC / "plots.py", "ilc")
-    assert {"report", "runner"} <= _imports(ILC / "cli.py", "ilc")
-    assert "fmi" in _imports(ILC / "campaign" / "checks.py", "ilc.campaign")
+    assert {"learning", "loop", "plant"} <= _imports(ILC / "runs" / "runner.py", "ilc.runs")
+    assert {"runs", "learning", "errors"} <= _imports(ILC / "report" / "figures.py", "ilc.report")
+    assert {"report", "runs"} <= _imports(ILC / "cli.py", "ilc")
+    assert "plant" in _imports(ILC / "campaign" / "checks.py", "ilc.campaign")
 
 
 def test_every_module_has_a_layer():

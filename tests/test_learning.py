@@ -1,4 +1,4 @@
-"""ilc.learning: the learning policy, on a small linear FMU in milliseconds (no campaign runs)."""
+"""ilc.learning.policy: the learning policy, on a small linear FMU in milliseconds (no campaign runs)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 
 from ilc.campaign import load_campaign
 from ilc.errors import CampaignError
-from ilc.learning import cost_switch
-from ilc.reference import references
+from ilc.learning.policy import cost_switch
+from ilc.loop.reference import references
 
 from tests.test_campaign import PAPER
 
@@ -74,10 +74,10 @@ def _lti_campaign(tmp_path, fmu, ilc=None, model=None):
 
 def _learn(c, cycles):
     """Trial -> Learner.observe for ``cycles`` cycles; the steps and the trials."""
-    from ilc.controller import SwitchedController
-    from ilc.learning import Learner
-    from ilc.runner import open_plant
-    from ilc.trial import run_trial
+    from ilc.loop.controller import SwitchedController
+    from ilc.learning.policy import Learner
+    from ilc.runs.runner import open_plant
+    from ilc.loop.trial import run_trial
 
     ref = references(c)
     ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
@@ -127,7 +127,7 @@ def test_eta_auto_corrects_a_mismatched_model_by_the_measured_error(tmp_path, li
 
 def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
     """eta = 0.5: u_{j+1} = u_j + eta g_j (eq. 10), g from the Riccati solver, clipped to the input limits."""
-    from ilc.metrics import errors_eng
+    from ilc.learning.metrics import errors_eng
 
     c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": 0.5})
     steps, trials, learner = _learn(c, 2)
@@ -140,9 +140,9 @@ def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
 
 def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
     """A pressure ceiling 0.2 bar above the packing level, a rate limit and the input limits, with eta: auto."""
-    from ilc.controller import SwitchedController
-    from ilc.runner import open_plant
-    from ilc.trial import run_trial
+    from ilc.loop.controller import SwitchedController
+    from ilc.runs.runner import open_plant
+    from ilc.loop.trial import run_trial
 
     fmu = linear_fmi2_fmu(n=2, q=2)
     ref = references(_lti_campaign(tmp_path, fmu))
@@ -173,7 +173,7 @@ def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
 
 def test_divergence_needs_the_configured_cycles_and_a_rise(tmp_path, linear_fmi2_fmu):
     """One faulty shot (J x 1e5, then falling) trips the paper's guard but not divergence_cycles: 3."""
-    from ilc.learning import Learner
+    from ilc.learning.policy import Learner
 
     c1 = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2))
     c3 = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"divergence_cycles": 3})
@@ -217,7 +217,7 @@ def test_a_learning_step_that_makes_nan_or_nothing_stops_the_run(linear_fmi2_fmu
     import sys
     from pathlib import Path
 
-    from ilc.store import RunStore
+    from ilc.runs.store import RunStore
 
     campaign = _linear_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "c.yaml", ilc)
     r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(tmp_path / "run"),
@@ -234,9 +234,9 @@ def test_a_learning_step_that_makes_nan_or_nothing_stops_the_run(linear_fmi2_fmu
 @pytest.mark.parametrize("value, found", [(0.0, "is zero"), (np.nan, "holds NaN or inf")])
 def test_a_zero_or_broken_linearisation_is_a_learning_error(monkeypatch, value, found):
     """rel_step: 1e-300 made the injection unit's differences vanish: 8 cycles without learning, exit 0."""
-    from ilc import learning
+    from ilc.learning import policy as learning
     from ilc.errors import LearningError
-    from ilc.lifted import TimeVaryingModel
+    from ilc.learning.lifted import TimeVaryingModel
 
     c = load_campaign(PAPER, overrides={"ilc": {"linearisation": {"rel_step": 1e-300}}})
     ref = references(c)

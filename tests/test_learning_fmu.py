@@ -5,7 +5,7 @@ injection unit) show of the policy, each in a fraction of a second: 100
 samples of a second-order linear plant (FMI 2.0, tests/fmus), in memory.
 Outlier rejection, the re-linearisation schedule, the input limits, the
 divergence guard and resume are checked against what the policy says
-(:mod:`ilc.learning`), not against recorded numbers.
+(:mod:`ilc.learning.policy`), not against recorded numbers.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import pandas as pd
 import pytest
 
 from ilc.campaign import load_campaign
-from ilc.runner import resume, run_campaign
-from ilc.store import RunStore
+from ilc.runs.runner import resume, run_campaign
+from ilc.runs.store import RunStore
 from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 

@@ -11,13 +11,13 @@ import pytest
 from scipy.signal import cont2discrete
 
 from ilc.campaign import load_campaign
-from ilc.controller import SwitchedController
-from ilc.lifted import TimeVaryingModel, lifted_matrices
-from ilc.linearise import lifted_reference, linearise
-from ilc.plant import Plant, VarSpec
-from ilc.reference import references
-from ilc.runner import open_plant
-from ilc.trial import run_trial
+from ilc.loop.controller import SwitchedController
+from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
+from ilc.learning.linearise import lifted_reference, linearise
+from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.loop.reference import references
+from ilc.runs.runner import open_plant
+from ilc.loop.trial import run_trial
 
 M, K, D = 2.0, 8.0, 1.6
 A = np.array([[0.0, 1.0], [-K / M, -D / M]])

@@ -12,11 +12,11 @@ reference run with the switch free (lifted_reference(switch="aware")).
 import numpy as np
 import pytest
 
-from ilc.controller import SwitchedController
-from ilc.lifted import lifted_matrices
-from ilc.linearise import lifted_reference, linearise
-from ilc.plant import Plant, VarSpec
-from ilc.trial import run_trial
+from ilc.loop.controller import SwitchedController
+from ilc.learning.lifted import lifted_matrices
+from ilc.learning.linearise import lifted_reference, linearise
+from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.loop.trial import run_trial
 
 T_A, N = 0.01, 120
 

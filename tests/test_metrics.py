@@ -1,12 +1,12 @@
-"""ilc.metrics: errors in the paper's units, J_ex / J_ep (eq. 19), the fitted learning rate."""
+"""ilc.learning.metrics: errors in the paper's units, J_ex / J_ep (eq. 19), the fitted learning rate."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ilc.metrics import cycle_metrics, errors_eng, fit_rate
-from ilc.update import Weights
+from ilc.learning.metrics import cycle_metrics, errors_eng, fit_rate
+from ilc.learning.update import Weights
 from .test_store import synthetic_trial
 
 

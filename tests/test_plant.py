@@ -10,7 +10,7 @@ import pytest
 from scipy.signal import cont2discrete
 
 from ilc.errors import FmuError
-from ilc.plant import Integrator, Plant, VarSpec
+from ilc.plant.model_exchange import Integrator, Plant, VarSpec
 from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 

@@ -1,4 +1,4 @@
-"""ilc.plots: the figures, on a synthetic run (no FMU)."""
+"""ilc.report.figures: the figures, on a synthetic run (no FMU)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import pytest
 
-from ilc import plots
+from ilc.report import figures as plots
 from ilc.errors import RunError
 from ilc.units import BAR, MM
 from .test_store import RATE, SP as SP_PA, synthetic_run, synthetic_trial
@@ -178,7 +178,7 @@ def test_run_data_errors():
 
 def test_plot_all_reads_each_cycle_and_the_summary_once(tmp_path, monkeypatch):
     """The report's figures load each drawn cycle once, not once per figure."""
-    from ilc.store import RunStore
+    from ilc.runs.store import RunStore
 
     store = synthetic_run(tmp_path, cycles=12)
     loads, summaries = [], []
@@ -201,7 +201,7 @@ def synthetic_summary(cycles: int):
 def test_a_lean_run_draws_the_cycles_it_kept_and_no_figures_when_told(tmp_path, monkeypatch):
     """store.trajectories: first_last keeps cycles 1 and 12 of 12: the default cycles are
     those of 1, 10, 45, last that exist on disk; store.figures: false draws nothing."""
-    from ilc.store import RunStore, StoreOptions
+    from ilc.runs.store import RunStore, StoreOptions
 
     from .test_store import RESOLVED, summary_row
 

@@ -1,4 +1,4 @@
-"""ilc.report: the run report and the comparison of runs, on synthetic runs (no FMU)."""
+"""ilc.report.pages: the run report and the comparison of runs, on synthetic runs (no FMU)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import re
 import pytest
 
 from ilc.errors import RunError
-from ilc.report import compare, first_within_tolerance, write_report
-from ilc.store import RunStore
+from ilc.report.pages import compare, first_within_tolerance, write_report
+from ilc.runs.store import RunStore
 from .test_plots import PNG_MAGIC
 from .test_store import RESOLVED, synthetic_run
 
@@ -29,7 +29,7 @@ def report(run):
 
 
 def expected_first_within(df) -> int:
-    """Independent of ilc.report: scan the rows in order."""
+    """Independent of ilc.report.pages: scan the rows in order."""
     for _, rec in df.iterrows():
         if rec["e_x_max"] <= 0.1 and rec["e_p_max"] <= 1.0:
             return int(rec["cycle"])
@@ -92,7 +92,7 @@ def test_report_tolerates_a_sparse_campaign(tmp_path):
 
 
 def test_tolerance_not_reached(tmp_path, monkeypatch):
-    from ilc import plots
+    from ilc.report import figures as plots
 
     monkeypatch.setattr(plots, "_png", lambda fig: PNG_MAGIC)     # the text is the question here
     store = synthetic_run(tmp_path, cycles=8, rate=0.95)
@@ -117,7 +117,7 @@ def test_compare(tmp_path, run):
 
 
 def test_compare_figure_labels(tmp_path, run):
-    from ilc.plots import figure_sse_overlay
+    from ilc.report.figures import figure_sse_overlay
 
     fig = figure_sse_overlay([run, run], ["a", "b"])
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]

@@ -1,4 +1,4 @@
-"""ilc.store: the run directory, its atomic commit protocol and exact round trip.
+"""ilc.runs.store: the run directory, its atomic commit protocol and exact round trip.
 
 The synthetic run built here (no FMU) is also used by test_plots and
 test_report: a ramp position reference and a staircase pressure reference,
@@ -17,8 +17,8 @@ import pytest
 import yaml
 
 from ilc.errors import RunError
-from ilc.store import RunStore
-from ilc.trial import NOT_FINITE, OK, TrialResult
+from ilc.runs.store import RunStore
+from ilc.loop.trial import NOT_FINITE, OK, TrialResult
 from ilc.units import BAR, MM, RPM
 
 N = 400
@@ -311,7 +311,7 @@ def test_failed_write_leaves_previous_file(tmp_path):
     class Boom(Exception):
         pass
 
-    from ilc import store as store_module
+    from ilc.runs import store as store_module
 
     def bad(f):
         f.write(b"half")
@@ -460,7 +460,7 @@ def test_run_files_respect_the_umask(tmp_path, umask):
 
 def test_a_creation_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch):
     """PermissionError (or a full disk) while the run folder is made: one RunError, no half-made folder."""
-    from ilc import store as store_module
+    from ilc.runs import store as store_module
 
     real = store_module.atomic_write_text
 

@@ -1,4 +1,4 @@
-"""ilc.store lean runs: what each store.trajectories mode keeps, figures off, resume from a lean run."""
+"""ilc.runs.store lean runs: what each store.trajectories mode keeps, figures off, resume from a lean run."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ilc.errors import RunError
-from ilc.store import RunStore, StoreOptions
+from ilc.runs.store import RunStore, StoreOptions
 from tests.test_store import RESOLVED, assert_trials_identical, summary_row, synthetic_trial
 
 
@@ -68,7 +68,7 @@ def test_bad_options_are_named():
 
 
 def test_no_figures_means_no_png_and_a_report_without_them(tmp_path):
-    from ilc.report import write_report
+    from ilc.report.pages import write_report
 
     store = lean_run(tmp_path, StoreOptions(trajectories="none", figures=False, fsync=False))
     md, html = write_report(store)
@@ -84,7 +84,7 @@ def test_a_lean_run_resumes_to_the_uninterrupted_result(tmp_path, injection_fmu)
     continues from the kept feedforward, the same numbers as without a stop.
     """
     from ilc.campaign import load_campaign
-    from ilc.runner import resume, run_campaign
+    from ilc.runs.runner import resume, run_campaign
 
     over = {"ilc": {"cycles": 4, "relinearise": 1}, "plant": {"integrator": {"substeps": 16}},
             "trajectories": {"T_a": "4 ms", "duration": "1.6 s",

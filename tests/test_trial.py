@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from ilc.controller import SwitchedController
-from ilc.plant import Plant, VarSpec
-from ilc.trial import INTEGRATION_FAILED, NOT_FINITE, OK, Noise, run_trial
+from ilc.loop.controller import SwitchedController
+from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.loop.trial import INTEGRATION_FAILED, NOT_FINITE, OK, Noise, run_trial
 from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
@@ -92,4 +92,4 @@ def test_references_must_have_n_plus_one_samples(linear_fmi2_fmu):
                       np.zeros(100), np.zeros(N), PARAMS)
 
 
-assert INTEGRATION_FAILED != NOT_FINITE  # both are reported distinctly (see ilc.trial)
+assert INTEGRATION_FAILED != NOT_FINITE  # both are reported distinctly (see ilc.loop.trial)

@@ -1,4 +1,4 @@
-"""Tests of the norm-optimal update (ilc.update) against independent solutions.
+"""Tests of the norm-optimal update (ilc.learning.update) against independent solutions.
 
 Tolerances: a Cholesky solve of H g = b is backward stable, so its relative
 forward error is at most ~ cond(H) * eps (eps = 2.2e-16).  Each comparison
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from ilc.lifted import TimeVaryingModel, lifted_matrices
-from ilc.update import (
+from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
+from ilc.learning.update import (
     LiftedSolver,
     RiccatiSolver,
     Weights,
@@ -215,7 +215,7 @@ def test_H_in_tiles_is_the_dense_product(tile, lower):
     """H is formed in tiles (dsyrk segfaults at N = 16000): the same upper triangle as
     Mx^T Qx Mx + Mp^T Qp Mp written out densely, whatever the tile, for triangular
     lifted matrices and full ones, with the zero phase weights of a hard switch."""
-    from ilc.update import _gram_upper
+    from ilc.learning.update import _gram_upper
 
     rng = np.random.default_rng(tile)
     N = 150
@@ -236,7 +236,7 @@ def test_cholesky_in_tiles_is_lapacks(tile):
     """The tiled factor (dpotrf segfaults at N = 16000) equals LAPACK's on the whole matrix."""
     import scipy.linalg
 
-    from ilc.update import _cho_factor_upper
+    from ilc.learning.update import _cho_factor_upper
 
     rng = np.random.default_rng(tile)
     N = 131
@@ -252,7 +252,7 @@ def test_cholesky_in_tiles_is_lapacks(tile):
 
 def test_lifted_solver_in_many_tiles_is_the_same_solver(random_problem, monkeypatch):
     """The whole lifted path in 37-sample tiles (as N = 16000 runs in 1024-sample ones)."""
-    from ilc import update
+    from ilc.learning import update
 
     _, M, w, e_x, e_p, u = random_problem
     one = LiftedSolver(M["x"], M["p"], w)
@@ -265,7 +265,7 @@ def test_lifted_solver_in_many_tiles_is_the_same_solver(random_problem, monkeypa
 
 def test_lifted_memory_is_refused_before_anything_is_allocated(monkeypatch):
     """At N = 60 000 the lifted matrices need 3 x 26.8 GiB and tiles: refused up front, with the way out."""
-    from ilc import update
+    from ilc.learning import update
     from ilc.errors import LearningError
 
     problem = update.lifted_memory_problem(60_000, available=23 * 1024 ** 3)
@@ -486,8 +486,8 @@ def test_riccati_runs_at_N_100000():
 
 
 def test_compiled_riccati_equals_the_python_recursion():
-    """ilc/kernel/riccati.c runs the same recursions in the same order: equal to rounding."""
-    from ilc.update import RiccatiSolver
+    """ilc/plant/kernel/riccati.c runs the same recursions in the same order: equal to rounding."""
+    from ilc.learning.update import RiccatiSolver
 
     rng = np.random.default_rng(5)
     N, n = 300, 5

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from ilc.campaign import load_campaign
-from ilc.controller import SwitchedController
-from ilc.linearise import linearise
-from ilc.plant import Plant, VarSpec
-from ilc.reference import references
-from ilc.metrics import errors_eng
-from ilc.runner import open_plant
-from ilc.trial import run_trial
-from ilc.update import LiftedSolver, RiccatiSolver, Weights
+from ilc.loop.controller import SwitchedController
+from ilc.learning.linearise import linearise
+from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.loop.reference import references
+from ilc.learning.metrics import errors_eng
+from ilc.runs.runner import open_plant
+from ilc.loop.trial import run_trial
+from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
 T_A, N = 0.01, 150
 

@@ -8,13 +8,13 @@ own log message text.
 import numpy as np
 import pytest
 
-from ilc.controller import SwitchedController
-from ilc.cosim import CoSimPlant, plant_for
+from ilc.loop.controller import SwitchedController
+from ilc.plant.co_simulation import CoSimPlant, plant_for
 from ilc.errors import FmuError
-from ilc.linearise import lifted_reference
-from ilc.plant import Plant, VarSpec
-from ilc.trial import run_trial
-from ilc.worker import IsolatedPlant
+from ilc.learning.linearise import lifted_reference
+from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.loop.trial import run_trial
+from ilc.plant.isolated import IsolatedPlant
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 
 T_A = 1e-3
@@ -168,7 +168,7 @@ def test_fmi3_log_is_buffered_with_the_call(vendor_fmus):  # noqa: F811
 
 
 def test_an_isolated_cosimulation_plant(vendor_fmus):  # noqa: F811
-    # the worker builds a CoSimPlant for a co-simulation-only FMU (ilc.cosim.plant_for): same outputs
+    # the worker builds a CoSimPlant for a co-simulation-only FMU (ilc.plant.co_simulation.plant_for): same outputs
     with IsolatedPlant(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as iso, \
             CoSimPlant(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as cs:
         assert iso.cosimulation and not iso.compiled

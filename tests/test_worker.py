@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ilc.controller import SwitchedController
+from ilc.loop.controller import SwitchedController
 from ilc.errors import FmuError
-from ilc.plant import Plant, VarSpec
-from ilc.trial import INTEGRATION_FAILED, OK, run_trial
-from ilc.worker import IsolatedPlant
+from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.loop.trial import INTEGRATION_FAILED, OK, run_trial
+from ilc.plant.isolated import IsolatedPlant
 from tests.fmus.build import linear_campaign_yaml, linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
@@ -60,7 +60,7 @@ def _vendor_campaign(fmu, path, extra: str = "") -> Path:
 def test_campaign_with_a_vendor_fmu_that_crashes_stops_cleanly(linear_fmi2_fmu, tmp_path):
     """The vendor FMU crashes in cycle 3."""
     from ilc.api import run
-    from ilc.store import RunStore
+    from ilc.runs.store import RunStore
 
     campaign = _vendor_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "vendor.yaml")
     campaign.write_text(campaign.read_text().replace(", hang_after: 0.5", ""))
@@ -127,8 +127,8 @@ def test_timeout_is_typed_outside_a_trial(linear_fmi2_fmu):
 _PARENT = """
 import sys, numpy as np
 sys.path.insert(0, {root!r})
-from ilc.plant import VarSpec
-from ilc.worker import IsolatedPlant
+from ilc.plant.model_exchange import VarSpec
+from ilc.plant.isolated import IsolatedPlant
 plant = IsolatedPlant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
 plant.reset({params!r})
 print(plant.worker_pid, flush=True)
@@ -175,7 +175,7 @@ def test_ctrl_c_works_while_the_fmu_hangs(linear_fmi2_fmu):
 
 
 def _orphan(conn):
-    from ilc.worker import _follow_parent
+    from ilc.plant.isolated import _follow_parent
 
     conn.send("started")
     _follow_parent(parent_pid=-1)          # not our parent: as if it had died and we were re-parented
@@ -206,7 +206,7 @@ def test_campaign_with_a_vendor_fmu_that_hangs_stops_within_its_time_limit(linea
     import sys
     from pathlib import Path
 
-    from ilc.store import RunStore
+    from ilc.runs.store import RunStore
 
     campaign = _vendor_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "vendor.yaml",
                                 extra="  timeout: 3 s\n")
@@ -231,8 +231,8 @@ def test_a_killed_process_leaves_no_unpacked_fmu_in_the_temp_directory(linear_fm
     import subprocess
     import sys
 
-    from ilc.fmi import FmuDescription
-    from ilc.instance import unpacked
+    from ilc.plant.description import FmuDescription
+    from ilc.plant.instance import unpacked
 
     fmu = linear_fmi2_fmu(n=2, q=2)
     tmp = tmp_path / "tmpdir"
@@ -253,10 +253,10 @@ def test_a_killed_process_leaves_no_unpacked_fmu_in_the_temp_directory(linear_fm
 _IN_PROCESS = """
 import sys, time
 sys.path.insert(0, {root!r})
-from ilc.plant import Plant, VarSpec
+from ilc.plant.model_exchange import Plant, VarSpec
 plant = Plant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
-import ilc.instance, gc
-inst = next(o for o in gc.get_objects() if isinstance(o, ilc.instance.FmuInstance))
+import ilc.plant.instance, gc
+inst = next(o for o in gc.get_objects() if isinstance(o, ilc.plant.instance.FmuInstance))
 print(inst.unzipdir, flush=True)
 time.sleep(60)
 """

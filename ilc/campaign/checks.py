@@ -1,6 +1,6 @@
 """Campaign names checked against the FMU's ``modelDescription.xml`` (:func:`validate_campaign`).
 
-The rules are those of :class:`ilc.fmi.FmuDescription`, which the plant
+The rules are those of :class:`ilc.plant.description.FmuDescription`, which the plant
 binds with too, so ``ilc validate`` and ``ilc run`` agree.
 """
 
@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
-from ilc.fmi import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+from ilc.plant.description import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
 
 from .messages import _valid_fields
 from .quantities import ROLE_KINDS, UREG, _show

@@ -298,7 +298,7 @@ class DriftDisturbance(_Resolved):
 
 
 class StoreSpec(_Resolved):
-    """What the run directory keeps (see :class:`ilc.store.StoreOptions`)."""
+    """What the run directory keeps (see :class:`ilc.runs.store.StoreOptions`)."""
 
     trajectories: Literal["all", "first_last", "none"] | int = "all"
     """``all``, ``first_last``, ``none``, or k: every k-th cycle (and the first and the last)."""
@@ -342,7 +342,7 @@ class Final(_Resolved):
 
 
 class Expectations(_Resolved):
-    """What the run must show, judged by :func:`ilc.expect.evaluate`."""
+    """What the run must show, judged by :func:`ilc.runs.expect.evaluate`."""
 
     within: Within | None
     """Within tolerances by a cycle, or None."""

@@ -248,7 +248,7 @@ class RawLinearisation(_Raw):
     """How the time-varying linear model of eq. (2) is obtained."""
 
     method: Literal["fast", "directional", "reference"] = "fast"
-    """``fast``, ``directional`` or ``reference`` (see :mod:`ilc.lifted`)."""
+    """``fast``, ``directional`` or ``reference`` (see :mod:`ilc.learning.lifted`)."""
     central: bool = False
     """Central instead of forward differences."""
     rel_step: float = Field(1e-6, gt=0)
@@ -258,7 +258,7 @@ class RawLinearisation(_Raw):
 
 
 class RawLineSearch(_Raw):
-    """How ``eta: auto`` chooses the step on the model (:mod:`ilc.stepsize`)."""
+    """How ``eta: auto`` chooses the step on the model (:mod:`ilc.learning.stepsize`)."""
 
     candidates: list[Annotated[float, Field(gt=0, le=1)]] = Field(
         default_factory=lambda: [1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.08], min_length=1)
@@ -276,7 +276,7 @@ class RawLineSearch(_Raw):
 
 
 class RawConstraints(_Raw):
-    """Limits the learning update is optimised within (a sparse QP, :mod:`ilc.constrained`)."""
+    """Limits the learning update is optimised within (a sparse QP, :mod:`ilc.learning.constrained`)."""
 
     u_limits: bool = True
     """Keep the feedforward within controller.u_min .. u_max."""
@@ -397,7 +397,7 @@ def _check_trajectories(value: Any) -> Any:
 
 
 class RawStore(_Raw):
-    """What the run directory keeps (:mod:`ilc.store`, "Lean runs"); the summary always has every cycle."""
+    """What the run directory keeps (:mod:`ilc.runs.store`, "Lean runs"); the summary always has every cycle."""
 
     trajectories: Annotated[Union[str, dict], BeforeValidator(_check_trajectories)] = "all"
     """Cycle trajectories kept: ``all``, ``first_last``, ``{every: k}`` or ``none`` (besides, until the run ends, the trajectory last linearised along and the next feedforward: what a resume needs)."""

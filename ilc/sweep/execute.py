@@ -36,7 +36,7 @@ import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.errors import IlcError
-from ilc.store import RunStore, StoreOptions, atomic_write_text
+from ilc.runs.store import RunStore, StoreOptions, atomic_write_text
 from ilc.sweep.results import (read_records, results_table, variant_record, write_record, write_table)
 from ilc.sweep.spec import Sweep, Variant
 
@@ -84,7 +84,7 @@ def run_variant(payload: dict) -> dict:
     exception's type and message).  An unexpected exception is recorded too:
     one variant's bug must not cost the sweep the others.
     """
-    from ilc.runner import run_campaign
+    from ilc.runs.runner import run_campaign
 
     t0, c0 = time.perf_counter(), time.process_time()
     v = _V(payload["label"], payload["index"], payload["key"], payload["shown"])

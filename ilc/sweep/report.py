@@ -27,10 +27,10 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from ilc import plots
+from ilc.report import figures as plots
 from ilc.errors import RunError
-from ilc.report import E_P_TOL_BAR, E_X_TOL_MM, _Figure, _fmt, _html, _markdown, _Section, _Table
-from ilc.store import atomic_write_bytes, atomic_write_text
+from ilc.report.pages import E_P_TOL_BAR, E_X_TOL_MM, _Figure, _fmt, _html, _markdown, _Section, _Table
+from ilc.runs.store import atomic_write_bytes, atomic_write_text
 from ilc.sweep.results import OUTCOME_COLUMNS, read_records, read_table
 
 SWEEP_JSON = "sweep.json"

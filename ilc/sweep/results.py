@@ -20,8 +20,8 @@ varied columns         each varied key in its column's unit (``plant.parameters.
 ``cycle_within``       the first cycle with e_x_max <= 0.1 mm and e_p_max <= 1 bar; <NA> if none
 ``monotone``           J = J_ex + J_ep never rose during learning: from cycle 1 to the first cycle
                        within 2x its minimum (where a noisy run reaches its floor, see
-                       :func:`ilc.metrics.fit_rate`)
-``rate``               fitted J_{j+1}/J_j per cycle over that range (:func:`ilc.metrics.fit_rate`)
+                       :func:`ilc.learning.metrics.fit_rate`)
+``rate``               fitted J_{j+1}/J_j per cycle over that range (:func:`ilc.learning.metrics.fit_rate`)
 ``wall_s``             the variant's wall time, in the worker
 =====================  =====================================================================
 """
@@ -38,7 +38,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ilc.store import atomic_write, atomic_write_text
+from ilc.runs.store import atomic_write, atomic_write_text
 
 RESULTS_DIR = "results"
 TABLE_PARQUET = "results.parquet"
@@ -65,7 +65,7 @@ def monotone(J: np.ndarray) -> bool | None:
 def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | None,
                    wall_s: float) -> dict:
     """The record of one variant: its values, its outcome, its per-cycle costs."""
-    from ilc.metrics import first_within_tolerance, fit_rate
+    from ilc.learning.metrics import first_within_tolerance, fit_rate
 
     if status not in STATUSES:
         raise ValueError(f"status must be one of {STATUSES}, not {status!r}")

@@ -57,7 +57,7 @@ from ilc.campaign.resolve import _Resolver
 from ilc.campaign.sources import _load_chain, _Loc, _merge, _Problems, _read_yaml, format_path
 from ilc.campaign.sources import display_path as _display
 from ilc.errors import CampaignError, RunError
-from ilc.store import StoreOptions, sha256_file
+from ilc.runs.store import StoreOptions, sha256_file
 
 #: what a sweep variant keeps unless the sweep file says otherwise: the summary, not the
 #: trajectories, no figures, and no fsync (the sweep's result file is the fsynced commit marker)

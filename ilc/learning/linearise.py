@@ -12,7 +12,7 @@ trial with states ``z_k`` and applied inputs ``u_k`` the sampled plant is
 with ``F_z, F_u`` the one-sample Jacobians, ``C_k = dg/dz``, ``G_k`` the
 controller's ``du_r/dy`` in its mode at ``k`` (``(-K_px, 0)`` or
 ``(0, -K_pp)``) and ``σ_k`` 1 where the limit was inactive, 0 where it
-clipped.  That is a :class:`ilc.lifted.TimeVaryingModel`; its lifted
+clipped.  That is a :class:`ilc.learning.lifted.TimeVaryingModel`; its lifted
 matrices are ``M_s,x`` and ``M_s,p``.
 
 The switching instant.  The mode schedule above is the trial's: a change of
@@ -53,7 +53,7 @@ nominal trajectory's full state at its sample (the FMU's discrete state,
 restored with setFMUState) and goes through the same event location and event
 iteration as the trial, so an event inside a sample moves with the
 perturbation and its state jump enters the Jacobian (see
-:meth:`ilc.plant.Plant.sample_jacobians`).  The column reference then
+:meth:`ilc.plant.model_exchange.Plant.sample_jacobians`).  The column reference then
 re-simulates each column from the nominal's full state at sample ``l``,
 carrying its discrete state along.  ``directional`` differentiates the smooth
 RK4 map and is refused for FMUs with events.
@@ -65,10 +65,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ilc.controller import POSITION, PRESSURE
-from ilc.lifted import TimeVaryingModel
-from ilc.plant import Plant
-from ilc.trial import TrialResult
+from ilc.loop.controller import POSITION, PRESSURE
+from ilc.learning.lifted import TimeVaryingModel
+from ilc.plant.model_exchange import Plant
+from ilc.loop.trial import TrialResult
 
 METHODS = ("fast", "directional", "reference")
 #: how the switching instant enters the model: fixed at the trial's, or moving with p (module docstring)
@@ -219,7 +219,7 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     (perturbed) pressure reaches ``sp``.  ``du`` is the pulse (default
     ``rel_step`` times the largest input); a switch moves only under a pulse
     large enough, so the free columns are secants, meant for noise-free trials.
-    A co-simulation plant does it from its saved FMU states (:meth:`ilc.cosim.CoSimPlant.column_responses`),
+    A co-simulation plant does it from its saved FMU states (:meth:`ilc.plant.co_simulation.CoSimPlant.column_responses`),
     with the schedule fixed.
     """
     _check_switch(switch)

@@ -1,11 +1,11 @@
 r"""The norm-optimal update with constraints, as a sparse quadratic programme (paper, eq. 11).
 
 The unconstrained minimiser of the next-iteration cost (eq. 11, see
-:mod:`ilc.update`) clipped to the input limits afterwards is no longer the
+:mod:`ilc.learning.update`) clipped to the input limits afterwards is no longer the
 minimiser, and it knows nothing of the pressure the next trial will reach.
 Here the same cost is minimised *subject to* the limits, in the sparse
 time-varying state-space form of the linearised closed loop
-(:class:`ilc.lifted.TimeVaryingModel`): the decision variables are the
+(:class:`ilc.learning.lifted.TimeVaryingModel`): the decision variables are the
 learning step :math:`g(0..N-1)` and the state change
 :math:`\delta z(1..N)` it causes, tied by the model's equations as equality
 constraints.  No ``N x N`` matrix is formed: the KKT system is banded, with
@@ -38,7 +38,7 @@ exists, and the least violating one (``QPResult.p_excess``) when the last
 trial was so far above the ceiling that no step reaches it.
 
 Without constraints the minimiser is the one of eq. (13), which
-:class:`ilc.update.RiccatiSolver` computes by a Riccati recursion; the tests
+:class:`ilc.learning.update.RiccatiSolver` computes by a Riccati recursion; the tests
 check the two agree to 1e-6.  The QP is solved by Clarabel (an interior-point
 solver for sparse conic programmes, Goulart & Chen 2024), with its sparse
 LDL^T factorisation of the banded KKT matrix.
@@ -62,8 +62,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ilc.lifted import TimeVaryingModel
-from ilc.update import Weights, _check_signals, _cost
+from ilc.learning.lifted import TimeVaryingModel
+from ilc.learning.update import Weights, _check_signals, _cost
 
 __all__ = ["Limits", "QPResult", "ConstrainedSolver"]
 

@@ -2,7 +2,7 @@
 
 Vendors often export co-simulation only: the FMU brings its own solver and
 the importer can only set inputs, advance time and read outputs.
-:class:`CoSimPlant` offers the part of :class:`ilc.plant.Plant`'s interface
+:class:`CoSimPlant` offers the part of :class:`ilc.plant.model_exchange.Plant`'s interface
 that this allows:
 
 * ``step(u)`` holds ``u`` (SI) and calls ``doStep(t_k, T_a)``: one
@@ -27,16 +27,16 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.fmi import BoundVariable, FmuDescription, VarSpec
-from ilc.instance import FmuInstance
+from ilc.plant.description import BoundVariable, FmuDescription, VarSpec
+from ilc.plant.instance import FmuInstance
 
-from ilc.plant import FmuPlant, Integrator, PlantState
+from ilc.plant.model_exchange import FmuPlant, Integrator, PlantState
 
 
 class CoSimPlant(FmuPlant):
     """A co-simulation FMU (FMI 2.0 or 3.0) stepped at the controller's sample time.
 
-    Takes :class:`ilc.plant.Plant`'s arguments; ``integrator`` and
+    Takes :class:`ilc.plant.model_exchange.Plant`'s arguments; ``integrator`` and
     ``compiled`` are accepted and unused (the FMU integrates itself).
     """
 
@@ -55,7 +55,7 @@ class CoSimPlant(FmuPlant):
         self._fmi = None
         desc = FmuDescription(self.fmu_path, require_model_exchange=False)
         if desc.md.coSimulation is None:
-            raise FmuError(f"{desc.name}: offers no co-simulation; use ilc.plant.Plant for model exchange")
+            raise FmuError(f"{desc.name}: offers no co-simulation; use ilc.plant.model_exchange.Plant for model exchange")
         self._describe(desc, roles, record, parameter_map)
         self._fmi = FmuInstance(desc, cosimulation=True)
         self._t, self._k = 0.0, 0
@@ -135,7 +135,7 @@ class CoSimPlant(FmuPlant):
     def column_responses(self, controller, trial, modes, du: float, parameters=None) -> dict[str, np.ndarray]:
         """The closed loop's lifted matrices along ``trial``, column by column from saved FMU states.
 
-        For :func:`ilc.linearise.lifted_reference` (which computes ``modes``
+        For :func:`ilc.learning.linearise.lifted_reference` (which computes ``modes``
         and the perturbation ``du``): save the FMU's state at every sample of
         the trial, then for each sample ``l`` restore it, perturb ``u_ff(l)``
         by ``du`` and step on to the end with the mode schedule fixed and the
@@ -172,8 +172,8 @@ class CoSimPlant(FmuPlant):
 
 
 def plant_for(fmu_path: Path | str, *args, **kwargs):
-    """A :class:`~ilc.plant.Plant` for a model-exchange FMU, a :class:`CoSimPlant` for a co-simulation-only one."""
-    from ilc.plant import Plant
+    """A :class:`~ilc.plant.model_exchange.Plant` for a model-exchange FMU, a :class:`CoSimPlant` for a co-simulation-only one."""
+    from ilc.plant.model_exchange import Plant
 
     desc = FmuDescription(fmu_path, require_model_exchange=False)
     return (CoSimPlant if desc.cosimulation_only else Plant)(fmu_path, *args, **kwargs)

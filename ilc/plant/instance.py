@@ -1,7 +1,7 @@
 """An instantiated FMU: the raw FMI C calls the plant needs, through ctypes.
 
 As in FMPy, two layers: this one binds the handful of FMI 2.0 / 3.0
-functions and calls them with preallocated buffers; :mod:`ilc.plant` steps
+functions and calls them with preallocated buffers; :mod:`ilc.plant.model_exchange` steps
 the model on top of it.  Everything here is in the FMU's own units.
 """
 
@@ -191,7 +191,7 @@ def unpacked(fmu_path) -> Path:
 class FmuInstance:
     """An instantiated model-exchange FMU and the FMI functions the plant calls.
 
-    Built from an :class:`~ilc.fmi.FmuDescription`: the FMU is unpacked once
+    Built from an :class:`~ilc.plant.description.FmuDescription`: the FMU is unpacked once
     into the FMU cache (:func:`unpacked`) and instantiated once; :meth:`initialise`
     (re)starts it at ``t = 0`` for each trial; :meth:`close` frees it.
     The hot functions are called through ``fmu._functions[...]`` with
@@ -262,7 +262,7 @@ class FmuInstance:
         """Reset if needed, call ``set_parameters()`` before initialisation, then enter continuous time.
 
         ``event_iteration()`` replaces the initial event iteration (the plant's
-        keeps the first time event, :meth:`ilc.events.EventCalls.iterate`).
+        keeps the first time event, :meth:`ilc.plant.events.EventCalls.iterate`).
         """
         from fmpy.fmi1 import FMICallException
 

@@ -127,7 +127,7 @@ def run_trial(plant, controller, t: np.ndarray, w_x: np.ndarray, w_p: np.ndarray
 
 def _kernel_status(code: int, k_end: int, t, N: int, T_a: float, detail: str = "") -> tuple[str, str]:
     """The kernel's status code as the trial's status and message (as the Python loop words them)."""
-    from ilc.kernel import NOT_FINITE as K_NOT_FINITE, OK as K_OK, kernel_message
+    from ilc.plant.kernel import NOT_FINITE as K_NOT_FINITE, OK as K_OK, kernel_message
 
     if code == K_OK:
         return OK, ""
@@ -139,7 +139,7 @@ def _kernel_status(code: int, k_end: int, t, N: int, T_a: float, detail: str = "
 
 def _python_loop(plant, controller, t, w_x, w_p, u_ff, eps, force_switch):
     """The reference implementation of the closed loop (the kernel does the same in C)."""
-    from ilc.controller import POSITION, PRESSURE
+    from ilc.loop.controller import POSITION, PRESSURE
 
     N = len(u_ff)
     nrec = len(plant.record_names)

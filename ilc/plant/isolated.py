@@ -4,7 +4,7 @@ Vendor FMUs are binaries we did not write: one that dereferences a null
 pointer or calls ``abort()`` kills the process that loaded it, and one that
 loops forever inside its C code cannot be interrupted in that process (not
 even by Ctrl-C: Python handles signals only between its own bytecodes).
-:class:`IsolatedPlant` runs the :class:`~ilc.plant.Plant` in a child process
+:class:`IsolatedPlant` runs the :class:`~ilc.plant.model_exchange.Plant` in a child process
 (``spawn``: a clean interpreter, no inherited library state) and forwards the
 narrow stepping interface to it over a pipe.  Whole trials and whole
 linearisations are single calls (the compiled kernel does the loop inside the
@@ -77,8 +77,8 @@ def _serve(conn, parent_pid, args, kwargs) -> None:
     """The worker's loop: build the plant, then answer (method, args, kwargs) requests."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
     _follow_parent(parent_pid)
-    from ilc.cosim import plant_for
-    from ilc.plant import PlantState
+    from ilc.plant.co_simulation import plant_for
+    from ilc.plant.model_exchange import PlantState
 
     try:
         plant = plant_for(*args, **kwargs)  # model exchange, or co-simulation only
@@ -107,9 +107,9 @@ def _serve(conn, parent_pid, args, kwargs) -> None:
 
 
 class IsolatedPlant:
-    """The :class:`~ilc.plant.Plant` interface, served by a worker process.
+    """The :class:`~ilc.plant.model_exchange.Plant` interface, served by a worker process.
 
-    Takes the same arguments as :class:`~ilc.plant.Plant`, and ``timeout``:
+    Takes the same arguments as :class:`~ilc.plant.model_exchange.Plant`, and ``timeout``:
     the seconds one call may take before the worker is killed (``None``: no
     limit).  Use it where the FMU is not trusted (``plant.isolate`` in a
     campaign).
@@ -192,7 +192,7 @@ class IsolatedPlant:
         self._conn.send((name, args, kwargs))
         return self._receive(f"calling {name}")
 
-    # the narrow stepping interface (see ilc.plant)
+    # the narrow stepping interface (see ilc.plant.model_exchange)
     def reset(self, parameters=None):
         return self._call("reset", parameters)
 

@@ -11,7 +11,7 @@
   applied input ``u``.
 
 Each ``figure_*`` draws from plain data: a run directory
-(:class:`~ilc.store.RunStore`), an in-memory run result (anything with a
+(:class:`~ilc.runs.store.RunStore`), an in-memory run result (anything with a
 ``summary`` DataFrame and ``trial(j)``, :class:`Run`), or a
 :class:`RunData` built by hand; it returns a
 :class:`matplotlib.figure.Figure` (no pyplot, no global state, the Agg
@@ -40,11 +40,11 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .errors import RunError
-from .metrics import fit_rate
-from .store import RunStore
-from .trial import TrialResult
-from .units import ENG_UNIT, TO_ENG
+from ilc.errors import RunError
+from ilc.learning.metrics import fit_rate
+from ilc.runs.store import RunStore
+from ilc.loop.trial import TrialResult
+from ilc.units import ENG_UNIT, TO_ENG
 
 #: cycles shown by default, as in the paper's Figure 5 (those that exist)
 DEFAULT_CYCLES = (1, 10, 45)
@@ -60,14 +60,14 @@ class RunData:
 
     ``summary`` has one row per completed cycle, with the columns of
     ``summary.csv`` (``cycle``, ``J_ex``, ``J_ep`` in the paper's units,
-    ``learned``, ...; see :mod:`ilc.store`).  ``trials`` maps a cycle ``j``
-    to its :class:`~ilc.trial.TrialResult` (SI): only the cycles to draw need
+    ``learned``, ...; see :mod:`ilc.runs.store`).  ``trials`` maps a cycle ``j``
+    to its :class:`~ilc.loop.trial.TrialResult` (SI): only the cycles to draw need
     be there, and a figure given a ``RunData`` without ``cycles`` draws every
     trial it holds.  ``title`` goes under each figure's title; ``sp`` is the
     switching pressure in Pa (the transition figure's dotted line, None: not
     drawn); ``source`` names where the data came from, for error messages.
 
-    Build one with :func:`run_data` from a :class:`~ilc.store.RunStore` or
+    Build one with :func:`run_data` from a :class:`~ilc.runs.store.RunStore` or
     an in-memory run result, or by hand from a DataFrame and trials.
     """
 
@@ -161,7 +161,7 @@ def choose_cycles(source: RunSource, cycles: Sequence[int] | None = None) -> lis
     if isinstance(source, RunStore):
         done, where = source.completed_cycles(), str(source.path)
         options = getattr(source, "options", None)
-        if options is not None and options.lean:  # some trajectories only (ilc.store, "Lean runs")
+        if options is not None and options.lean:  # some trajectories only (ilc.runs.store, "Lean runs")
             held = source.stored_cycles()
             if done and not held:
                 raise RunError(f"{where}: no trajectories kept (store.trajectories: none); nothing to plot")

@@ -21,11 +21,11 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
-from . import plots
-from .errors import RunError
-from .metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance, fit_rate
-from .store import RunStore, atomic_write_bytes, atomic_write_text
-from .units import TO_ENG
+from ilc.report import figures as plots
+from ilc.errors import RunError
+from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance, fit_rate
+from ilc.runs.store import RunStore, atomic_write_bytes, atomic_write_text
+from ilc.units import TO_ENG
 
 #: cycles listed in the report's table (those that exist, and the last)
 TABLE_CYCLES = (1, 10, 45)
@@ -273,12 +273,12 @@ def _html(title: str, sections: list[_Section]) -> str:
 # public
 
 def write_report(store: RunStore) -> tuple[Path, Path]:
-    """Draw the figures (:func:`ilc.plots.plot_all`) and write ``report.md``
+    """Draw the figures (:func:`ilc.report.figures.plot_all`) and write ``report.md``
     and a self-contained ``report.html`` into the run directory.
 
     Returns ``(report.md, report.html)``.  A run without completed cycles
     gets a report without results or figures.  The summary is read once and
-    each drawn cycle loaded once (:func:`ilc.plots.run_data`).
+    each drawn cycle loaded once (:func:`ilc.report.figures.run_data`).
     """
     df = store.summary()
     figures: list[Path] = []

@@ -35,8 +35,8 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from .store import atomic_write_text
-from .units import ENG_UNIT, TO_ENG
+from ilc.runs.store import atomic_write_text
+from ilc.units import ENG_UNIT, TO_ENG
 
 PASSED, FAILED, SKIPPED = "passed", "failed", "skipped"
 

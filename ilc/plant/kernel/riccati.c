@@ -1,4 +1,4 @@
-/* The loops of ilc.update.RiccatiSolver in C: the same recursions, in the same
+/* The loops of ilc.learning.update.RiccatiSolver in C: the same recursions, in the same
  * order, on the augmented state of dimension m = n + 1 (see the docstring of
  * RiccatiSolver for the maths).  All arrays are row-major float64.
  *

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ilc.trial import TrialResult
+from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
-from ilc.update import Weights
+from ilc.learning.update import Weights
 
 #: the paper's tracking target (section 5)
 E_X_TOL_MM = 0.1

@@ -1,7 +1,7 @@
 """What an FMU says about itself: its model description, capabilities, units and variables.
 
 The layer under everything that touches an FMU, and pure: nothing here
-instantiates one.  The plant (:mod:`ilc.plant`) binds its roles through it,
+instantiates one.  The plant (:mod:`ilc.plant.model_exchange`) binds its roles through it,
 and the campaign checks (:mod:`ilc.campaign.checks`) validate names against
 it, so both apply the same rules:
 
@@ -110,7 +110,7 @@ def read_model_description(fmu_path: Path | str, require_model_exchange: bool = 
         raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
     if require_model_exchange and md.modelExchange is None:
         kinds = [k for k in ("coSimulation", "scheduledExecution") if getattr(md, k, None)]
-        hint = ("; a co-simulation FMU is stepped by ilc.cosim.CoSimPlant (ilc.cosim.plant_for picks; "
+        hint = ("; a co-simulation FMU is stepped by ilc.plant.co_simulation.CoSimPlant (ilc.plant.co_simulation.plant_for picks; "
                 "a campaign does so by itself)" if md.coSimulation is not None
                 else ": re-export it with model exchange or co-simulation enabled")
         raise FmuError(f"{fmu_path}: the FMU offers no model exchange (only {', '.join(kinds) or 'nothing'}){hint}")
@@ -352,7 +352,7 @@ class FmuDescription:
 
     @property
     def cosimulation_only(self) -> bool:
-        """Offers co-simulation and no model exchange: stepped by ``doStep`` (:mod:`ilc.cosim`)."""
+        """Offers co-simulation and no model exchange: stepped by ``doStep`` (:mod:`ilc.plant.co_simulation`)."""
         return self.md.modelExchange is None and self.md.coSimulation is not None
 
     @property

@@ -35,7 +35,7 @@ step is searched from there (``model_iterations``): a Gauss-Newton
 iteration on the model's nonlinear cost, still corrected by the measured
 error.  The first iteration may search along several directions (the
 learner passes the step along the machine's trajectory and along the
-model's own, see :mod:`ilc.learning`); the best candidate of all wins.
+model's own, see :mod:`ilc.learning.policy`); the best candidate of all wins.
 
 **Near the floor, the paper's step.**  Where the best candidate is predicted
 to gain less than ``near_floor`` (10 %) of J, what is left is mostly what
@@ -69,10 +69,10 @@ from typing import Callable
 import numpy as np
 
 from ilc.errors import LearningError
-from ilc.metrics import errors_eng
-from ilc.trial import TrialResult, run_trial
+from ilc.learning.metrics import errors_eng
+from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
-from ilc.update import Weights
+from ilc.learning.update import Weights
 
 __all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction"]
 

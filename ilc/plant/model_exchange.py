@@ -1,8 +1,8 @@
 """A model-exchange FMU driven sample by sample: the plant of a trial.
 
 :class:`Plant` is the narrow stepping interface everything else uses, on
-top of :mod:`ilc.fmi` (what the FMU declares: variables, units,
-capabilities) and :mod:`ilc.instance` (the raw FMI calls):
+top of :mod:`ilc.plant.description` (what the FMU declares: variables, units,
+capabilities) and :mod:`ilc.plant.instance` (the raw FMI calls):
 
 * ``reset(parameters)``: re-initialise at ``t = 0`` with the given parameters;
 * ``save()`` / ``restore(state)``: the exact plant state;
@@ -14,12 +14,12 @@ capabilities) and :mod:`ilc.instance` (the raw FMI calls):
 * ``derivatives(z, u)``, ``directional_jacobian(z, u)``: the model's
   right-hand side and its Jacobian from the FMU's directional derivatives.
 
-A worker-process proxy (:mod:`ilc.worker`) implements the same methods, and
-the compiled kernel (:mod:`ilc.kernel`) runs the sample loops in C.
+A worker-process proxy (:mod:`ilc.plant.isolated`) implements the same methods, and
+the compiled kernel (:mod:`ilc.plant.kernel`) runs the sample loops in C.
 
 Everything crossing this interface is SI: each mapped variable has a
 ``scale`` and an ``offset`` with ``SI = FMU * scale + offset``
-(:class:`ilc.fmi.BoundVariable`; where units come from: :mod:`ilc.fmi`).
+(:class:`ilc.plant.description.BoundVariable`; where units come from: :mod:`ilc.plant.description`).
 Elements of FMI 3.0 arrays (``u[2]``) are set and read through whole-array
 calls, on the Python path; the compiled kernel takes scalar roles without
 offsets (recorded variables may have offsets).
@@ -33,7 +33,7 @@ there.  The fixed step is checked against the model's stiffness by
 spurious fixed point while the outputs still look plausible.
 
 Events (state, time and step events, FMI 2.0 and 3.0) are handled inside
-the samples by :mod:`ilc.events` (Python) and the kernel (C), for RK4 and
+the samples by :mod:`ilc.plant.events` (Python) and the kernel (C), for RK4 and
 CVODE.  An FMU without event indicators, without time events after its
 initialisation and without the need for ``completedIntegratorStep`` takes the
 event-free fast path, as before.  With events, the plant state includes the
@@ -52,8 +52,8 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.fmi import BoundVariable, FmuDescription, VarSpec  # noqa: F401 (VarSpec re-exported)
-from ilc.instance import FmuInstance
+from ilc.plant.description import BoundVariable, FmuDescription, VarSpec  # noqa: F401 (VarSpec re-exported)
+from ilc.plant.instance import FmuInstance
 
 #: real stability interval of classical RK4 on the negative real axis
 RK4_STABILITY = 2.785
@@ -80,7 +80,7 @@ class PlantState:
 
     ``(t, z)`` is complete for an FMU without events, which is what the
     linearisation saves thousands of times; ``fmu_state`` is an opaque FMU
-    snapshot (:class:`ilc.events.Snapshot`), taken when asked for, and always
+    snapshot (:class:`ilc.plant.events.Snapshot`), taken when asked for, and always
     for an FMU with events, if the FMU offers it.  ``complete`` is False for
     the state of an FMU with events that cannot save its state: it cannot
     be restored.
@@ -105,10 +105,10 @@ class _Along:
 
 
 class FmuPlant:
-    """What every plant shares, model exchange (:class:`Plant`) or co-simulation (:class:`ilc.cosim.CoSimPlant`).
+    """What every plant shares, model exchange (:class:`Plant`) or co-simulation (:class:`ilc.plant.co_simulation.CoSimPlant`).
 
     The FMU's description, the role and record bindings (one rule set,
-    :class:`ilc.fmi.FmuDescription`), the parameter lookup with its map,
+    :class:`ilc.plant.description.FmuDescription`), the parameter lookup with its map,
     setting parameters before initialisation, and the instance's life.
     """
 
@@ -181,13 +181,13 @@ class Plant(FmuPlant):
     integrator
         :class:`Integrator`.
     compiled
-        Use the compiled kernel (:mod:`ilc.kernel`) for RK4: ``None`` (default)
+        Use the compiled kernel (:mod:`ilc.plant.kernel`) for RK4: ``None`` (default)
         when it can be built, ``False`` for the Python reference path.
 
     The FMU is extracted and instantiated once; :meth:`reset` re-initialises
     it for each trial.  Use as a context manager, or call :meth:`close`.
-    A co-simulation-only FMU is stepped by :class:`ilc.cosim.CoSimPlant`
-    instead (:func:`ilc.cosim.plant_for` picks).
+    A co-simulation-only FMU is stepped by :class:`ilc.plant.co_simulation.CoSimPlant`
+    instead (:func:`ilc.plant.co_simulation.plant_for` picks).
     """
 
     cosimulation = False
@@ -211,7 +211,7 @@ class Plant(FmuPlant):
                            "workbench does not activate: clocked (synchronous) FMUs are not supported; "
                            "export the model without clocks")
         self._fmi = FmuInstance(desc)
-        from ilc.events import EventCalls
+        from ilc.plant.events import EventCalls
 
         self.n_event_indicators = int(desc.md.numberOfEventIndicators or 0)
         self.needs_completed_step = bool(desc.md.modelExchange.needsCompletedIntegratorStep)
@@ -240,7 +240,7 @@ class Plant(FmuPlant):
         # _map_kernel: the RK4 sample map in C; _kernel: also the trials (rk4 plants only)
         self._map_kernel = None
         if compiled is not False and kernel_ok:
-            from ilc import kernel
+            from ilc.plant import kernel
 
             self._map_kernel = kernel.bind(self)
             if compiled and self._map_kernel is None:
@@ -453,7 +453,7 @@ class Plant(FmuPlant):
         differentiates for every plant (:meth:`sample_jacobians`).
         """
         if self._map_kernel is not None:
-            from ilc.kernel import ptr
+            from ilc.plant.kernel import ptr
 
             z0 = np.ascontiguousarray(z, dtype=float)
             out = np.empty(self.n_states)
@@ -461,7 +461,7 @@ class Plant(FmuPlant):
             if status == 1:
                 raise self.failure_detail(t, z0, u)
             if status > 2:  # the event handling refused (2, non-finite, is reported by the caller)
-                from ilc.kernel import kernel_message
+                from ilc.plant.kernel import kernel_message
 
                 raise FmuError(f"{self.fmu_path.name}: {kernel_message(status)} in the sample starting "
                                f"at t = {t:.6g} s{self._fmi.log.said()}")
@@ -491,7 +491,7 @@ class Plant(FmuPlant):
         h = self.T_a / m
         f = self._fmi
         if self.has_events:
-            from ilc import events
+            from ilc.plant import events
 
             return events.rk4_sample(f, self._calls, t, z, lambda: self._set_input(u), m, self.T_a)
         self._set_input(u)
@@ -508,14 +508,14 @@ class Plant(FmuPlant):
     def _cvode_sample(self, u: float) -> np.ndarray:
         """One sample with CVODE; with events, CVODE's root finding on the event indicators.
 
-        The same calling sequence as :func:`ilc.events.rk4_sample` (input event at
+        The same calling sequence as :func:`ilc.plant.events.rk4_sample` (input event at
         the sample's start, time events as stop times, step events after each
         return of CVODE), as in fmpy's ``simulateME``; CVODE restarts after
         every event, re-reading the states and their nominals.
         """
         from fmpy.sundials import CVodeSolver
 
-        from ilc.events import EVENT_TOL, MAX_EVENTS_PER_SAMPLE, crossed
+        from ilc.plant.events import EVENT_TOL, MAX_EVENTS_PER_SAMPLE, crossed
 
         f, calls = self._fmi, self._calls
         ev, nz = calls.state, (calls.nz if self.has_events else 0)
@@ -585,7 +585,7 @@ class Plant(FmuPlant):
         """``(dF/dz, dF/du)`` of the one-sample map by finite perturbation of sizes ``dz``, ``du``."""
         n = self.n_states
         if self._map_kernel is not None:
-            from ilc.kernel import kernel_message, ptr
+            from ilc.plant.kernel import kernel_message, ptr
 
             Fz, Fu, scratch = np.empty((n, n)), np.empty(n), np.empty(2 * n)
             z0, d = np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(dz, dtype=float)
@@ -624,7 +624,7 @@ class Plant(FmuPlant):
         if self.has_events:
             return self._states_along_with_events(t, z0, u)
         if self._kernel is not None:
-            from ilc.kernel import ptr
+            from ilc.plant.kernel import ptr
 
             tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
             status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
@@ -659,7 +659,7 @@ class Plant(FmuPlant):
         n_before = self._calls.state.n_events
         start = self.save()
         if self._kernel is not None:
-            from ilc.kernel import NOT_FINITE, kernel_message, ptr
+            from ilc.plant.kernel import NOT_FINITE, kernel_message, ptr
 
             tt, uu, z = (np.ascontiguousarray(a, dtype=float) for a in (t, u, self._z))
             status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
@@ -704,7 +704,7 @@ class Plant(FmuPlant):
         for j in range(k0, k):
             self.step(along.u[j])
         if not np.array_equal(self._z, along.Z[k]):
-            from ilc.kernel import kernel_message, NOT_REPRODUCED
+            from ilc.plant.kernel import kernel_message, NOT_REPRODUCED
 
             raise FmuError(f"{self.fmu_path.name}: at sample {k}: {kernel_message(NOT_REPRODUCED)}")
         state = self.save()
@@ -755,7 +755,7 @@ class Plant(FmuPlant):
         N, n = len(u), self.n_states
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         if self.has_events and self._kernel is not None:
-            from ilc.kernel import kernel_message, ptr
+            from ilc.plant.kernel import kernel_message, ptr
 
             n_before = self._calls.state.n_events
             self.restore(self._along_at(float(t[0])))  # the rolling pass starts from the nominal's start
@@ -785,7 +785,7 @@ class Plant(FmuPlant):
             self._check_no_step_event(n_before, "computing the perturbed samples")
             return A, B, C
         if self._map_kernel is not None:
-            from ilc.kernel import ptr
+            from ilc.plant.kernel import ptr
 
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
@@ -816,11 +816,11 @@ class Plant(FmuPlant):
     def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None) -> dict:
         """A whole closed-loop trial in the compiled kernel, from the current state.
 
-        The same loop as :func:`ilc.trial.run_trial` (which calls this when
+        The same loop as :func:`ilc.loop.trial.run_trial` (which calls this when
         :attr:`compiled`); ``noise`` is an (N+1, 2) array added to the
         measured ``x, p``.  Returns the arrays and how the trial ended.
         """
-        from ilc import kernel
+        from ilc.plant import kernel
 
         if self._kernel is None:
             raise FmuError("closed_loop needs the compiled kernel")

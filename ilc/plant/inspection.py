@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ilc.errors import FmuError
-from ilc.fmi import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, interface_flags, si_by_rule
+from ilc.plant.description import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, interface_flags, si_by_rule
 
 _INTERFACES = ("ModelExchange", "CoSimulation", "ScheduledExecution")
 

@@ -11,8 +11,8 @@ completes, so that a killed run keeps every completed cycle and can resume::
       summary.csv                 one row per completed cycle (the commit marker)
       cycles/cycle_0001.parquet   that cycle's trajectories, N+1 rows
       feedforward/u_ff_0002.npy   u_ff of cycle j+1, saved after cycle j
-      figures/*.png               written by :mod:`ilc.plots`
-      report.html, report.md      written by :mod:`ilc.report`
+      figures/*.png               written by :mod:`ilc.report.figures`
+      report.html, report.md      written by :mod:`ilc.report.pages`
 
 If two runs of one campaign start within the same second, the second folder
 gets a suffix (``20250101-120000-2``).
@@ -26,8 +26,8 @@ all in SI.  Each field carries its unit in the Arrow field metadata
 the last row: ``u(k)`` is held over ``[t_k, t_{k+1})`` (see :mod:`ilc`), so
 there is no input after the last sample.  ``k_switch``, ``k_end``,
 ``status``, ``message``, ``N`` and the extras' names are kept as JSON in the
-schema metadata under ``b"ilc.trial"``, so :meth:`RunStore.load_cycle` gives
-back the :class:`~ilc.trial.TrialResult` bit for bit.
+schema metadata under ``b"ilc.loop.trial"``, so :meth:`RunStore.load_cycle` gives
+back the :class:`~ilc.loop.trial.TrialResult` bit for bit.
 
 Commit protocol
 ---------------
@@ -96,9 +96,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
-from . import __version__
-from .errors import RunError
-from .trial import TrialResult
+from ilc import __version__
+from ilc.errors import RunError
+from ilc.loop.trial import TrialResult
 
 CAMPAIGN_FILE = "campaign.yaml"
 META_FILE = "meta.json"
@@ -144,7 +144,7 @@ _EXTRA_UNITS = {"n": "1/s"}
 PARQUET_COMPRESSION = "snappy"
 TRAJECTORY_MODES = ("all", "first_last", "none")
 
-_TRIAL_META_KEY = b"ilc.trial"
+_TRIAL_META_KEY = b"ilc.loop.trial"
 _FORMAT_VERSION = 1
 
 
@@ -418,7 +418,7 @@ def _table_trial(table: pa.Table, source: Path) -> TrialResult:
     meta = table.schema.metadata or {}
     if _TRIAL_META_KEY not in meta:
         raise RunError(f"{source}: no {_TRIAL_META_KEY.decode()!r} schema metadata; "
-                       "not a cycle file written by ilc.store")
+                       "not a cycle file written by ilc.runs.store")
     info = json.loads(meta[_TRIAL_META_KEY])
     n = info["N"]
 
@@ -789,7 +789,7 @@ class RunStore:
                            f"(completed: {done})")
 
     def load_cycle(self, j: int) -> TrialResult:
-        """The :class:`~ilc.trial.TrialResult` of completed cycle ``j``, exactly as stored."""
+        """The :class:`~ilc.loop.trial.TrialResult` of completed cycle ``j``, exactly as stored."""
         j = _check_cycle_number(j)
         _, rows = self._rows()
         if j > len(rows):

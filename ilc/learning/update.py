@@ -1,6 +1,6 @@
 r"""The norm-optimal ILC update (paper, eqs. 3-14).
 
-After trial ``j`` the errors of the shifted outputs (see :mod:`ilc.lifted`)
+After trial ``j`` the errors of the shifted outputs (see :mod:`ilc.learning.lifted`)
 
 .. math::
 
@@ -50,7 +50,7 @@ Two solvers compute the same :math:`g`:
 
 Both take all signals in one consistent set of units; to evaluate the cost
 in the paper's engineering units (mm, bar, 1/min) build them from
-:meth:`ilc.lifted.TimeVaryingModel.scaled` and pass scaled errors and inputs.
+:meth:`ilc.learning.lifted.TimeVaryingModel.scaled` and pass scaled errors and inputs.
 
 References
 ----------
@@ -68,8 +68,8 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dpocon
 
-from .lifted import TimeVaryingModel, lifted_matrices
-from .memory import TILE, available_memory, lifted_bytes, lifted_memory_problem  # noqa: F401 (re-exported)
+from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
+from ilc.memory import TILE, available_memory, lifted_bytes, lifted_memory_problem  # noqa: F401 (re-exported)
 
 __all__ = [
     "phase_weights",
@@ -364,7 +364,7 @@ class LiftedSolver:
     ----------
     Mx, Mp : (N, N) arrays
         Lifted matrices ``u(0..N-1) -> x(1..N)``, ``-> p(1..N)``
-        (:func:`ilc.lifted.lifted_matrices`).
+        (:func:`ilc.learning.lifted.lifted_matrices`).
     weights : Weights
         With ``weights.N == N``.
     """
@@ -390,12 +390,12 @@ class LiftedSolver:
     @classmethod
     def from_model(cls, model: TimeVaryingModel, weights: Weights,
                    outputs: tuple[str, str] = ("x", "p")) -> LiftedSolver:
-        """Build from a time-varying model via :func:`ilc.lifted.lifted_matrices`.
+        """Build from a time-varying model via :func:`ilc.learning.lifted.lifted_matrices`.
 
         Raises :class:`~ilc.errors.LearningError` before any ``N x N``
         allocation if the matrices would not fit (:func:`lifted_memory_problem`).
         """
-        from .errors import LearningError
+        from ilc.errors import LearningError
 
         ix, ip = model.output(outputs[0]), model.output(outputs[1])   # fail before the O(N^2) work
         problem = lifted_memory_problem(model.N, matrices=len(model.outputs) + 1)
@@ -508,7 +508,7 @@ class RiccatiSolver:
     outputs : (str, str)
         Names of the position and pressure outputs in ``model``.
     compiled : bool or None
-        Run the recursions in the compiled kernel (``ilc/kernel/riccati.c``):
+        Run the recursions in the compiled kernel (``ilc/plant/kernel/riccati.c``):
         ``None`` (default) when it can be built, ``False`` for these Python
         loops, which are the reference the tests compare it with.
     """
@@ -544,7 +544,7 @@ class RiccatiSolver:
         Pc = np.empty((N, m))         # last column of P_{k+1}: carries c_k = u(k) e_v
         Phi = np.empty((N, m, m))     # (Abar - Bbar K)^T: propagates p backwards
 
-        from ilc import kernel
+        from ilc.plant import kernel
 
         self._lib = kernel.load() if compiled is not False else None
         if compiled and self._lib is None:
@@ -588,7 +588,7 @@ class RiccatiSolver:
 
         kappa = np.empty(N)
         if self._lib is not None:
-            from ilc.kernel import ptr
+            from ilc.plant.kernel import ptr
 
             g = np.empty(N)
             uu = np.ascontiguousarray(u, dtype=float)

@@ -1,7 +1,7 @@
 /* The compiled stepping kernel: RK4 samples, one-sample Jacobians and whole
  * closed-loop trials, called straight against an FMU's C functions.
  *
- * The Python layer (ilc/plant.py, ilc/trial.py) is the reference
+ * The Python layer (ilc/plant/model_exchange.py, ilc/loop/trial.py) is the reference
  * implementation; this file does the same arithmetic in the same order, so
  * tests can compare the two to rounding.  Conventions as in ilc/__init__.py:
  * u(k) is held over [t_k, t_k+1); a trial of N samples records y(0..N).
@@ -10,7 +10,7 @@
  * the number of values again) and in the event calls, selected by `v3`.
  *
  * Events (`events` set): ilc_rk4_sample goes through event_sample, the same
- * algorithm as ilc/events.py (read its docstring): input events at the
+ * algorithm as ilc/plant/events.py (read its docstring): input events at the
  * sample's start, time events as substep ends, state events located by
  * bisection on the RK4 step from the substep's start, step events from
  * completedIntegratorStep, then the event iteration.  `events` 0 is the
@@ -38,7 +38,7 @@ typedef int (*update3_t)(void *, bool *, bool *, bool *, bool *, bool *, double 
 typedef int (*completed2_t)(void *, int, int *, int *);
 typedef int (*completed3_t)(void *, bool, bool *, bool *);
 
-/* Mirror of ilc.events.EventState: the importer's bookkeeping between events. */
+/* Mirror of ilc.plant.events.EventState: the importer's bookkeeping between events. */
 typedef struct {
     int next_defined;
     double next_time;
@@ -191,7 +191,7 @@ static int handle(const ilc_plant *p, double t, double *z) {
     return ILC_OK;
 }
 
-/* One sample with events, as ilc.events.rk4_sample. */
+/* One sample with events, as ilc.plant.events.rk4_sample. */
 static int event_sample(const ilc_plant *p, double t0, const double *z0, double u, double *z) {
     size_t n = p->n, nz = p->nz, i;
     int m = p->substeps, s, st, events = 0;
@@ -332,7 +332,7 @@ static int measure(const ilc_plant *p, double t, const double *z, double *y, dou
     return ILC_OK;
 }
 
-/* A whole closed-loop trial, as ilc.trial.run_trial does it (see there).
+/* A whole closed-loop trial, as ilc.loop.trial.run_trial does it (see there).
  * Outputs are pre-filled with NaN by the caller; on failure *k_end is the sample
  * where it happened and the status says why.  `noise` is (N+1) x 2 or NULL. */
 int ilc_trial(const ilc_plant *p, const ilc_controller *c, size_t N, const double *t,
@@ -377,7 +377,7 @@ int ilc_nominal(const ilc_plant *p, size_t N, const double *t, const double *z0,
     return ILC_OK;
 }
 
-/* Per-sample Jacobians along nominal states Z (as ilc.linearise does it sample by
+/* Per-sample Jacobians along nominal states Z (as ilc.learning.linearise does it sample by
  * sample): A (N x n x n), B (N x n) of the sample map, C (N+1 x 2 x n) of the
  * outputs [x, p], by forward or central differences of sizes dz, du.
  * `scratch` holds 3 n + 4 doubles.

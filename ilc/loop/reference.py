@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .campaign import Campaign, Piecewise, Staircase, Table
+from ilc.campaign import Campaign, Piecewise, Staircase, Table
 
 #: slack, in samples, when a step time lies on a sample (1.45 s / 1 ms is 1449.9999999999998)
 _ON_SAMPLE = 1e-9

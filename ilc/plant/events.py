@@ -1,6 +1,6 @@
 """Events of a model-exchange FMU inside the plant's samples (FMI 2.0 and 3.0).
 
-This is the Python reference implementation; ``ilc/kernel/kernel.c``
+This is the Python reference implementation; ``ilc/plant/kernel/kernel.c``
 (``event_sample``) does the same arithmetic in the same order.  fmpy's own
 ``simulateME`` loop is the model for the calling sequence.
 

@@ -5,7 +5,7 @@ trial: the learning model (an FMU), its linearisation along a trial, the cost
 weights, and the history that outlier rejection and the divergence guard
 judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 
-1. measures the cycle in the paper's units (:mod:`ilc.metrics`), with the
+1. measures the cycle in the paper's units (:mod:`ilc.learning.metrics`), with the
    weights of the current cost switch;
 2. decides whether to learn from it: a cycle whose ``J`` exceeds
    ``ilc.reject`` × the median ``J`` of the last learned cycles is an
@@ -17,11 +17,11 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
    scaling (errors in mm and bar, feedforward in 1/min: that is where
    ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
    or, with ``ilc.constraints``, within the input, rate and pressure limits
-   (a sparse QP, :mod:`ilc.constrained`);
+   (a sparse QP, :mod:`ilc.learning.constrained`);
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
    up where the inverter saturates; or, with ``eta: auto``, by trying
-   candidate steps on the model FMU first (:mod:`ilc.stepsize`), along the
+   candidate steps on the model FMU first (:mod:`ilc.learning.stepsize`), along the
    step linearised along the machine's trial and, when the model is not the
    machine, along the model's own trial with the same feedforward (only
    that one under a pressure ceiling), with the model's gain corrected by
@@ -49,17 +49,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from ilc.campaign import Campaign
-from ilc.constrained import ConstrainedSolver, Limits
+from ilc.learning.constrained import ConstrainedSolver, Limits
 from ilc.errors import CampaignError, LearningError
-from ilc.lifted import TimeVaryingModel
-from ilc.linearise import lifted_reference, linearise
-from ilc.metrics import CycleMetrics, cycle_metrics, errors_eng
-from ilc.reference import Reference
-from ilc.stepsize import ModelLineSearch, gain_correction, noise_bias, noise_sigma
-from ilc.trial import TrialResult
+from ilc.learning.lifted import TimeVaryingModel
+from ilc.learning.linearise import lifted_reference, linearise
+from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
+from ilc.loop.reference import Reference
+from ilc.learning.stepsize import ModelLineSearch, gain_correction, noise_bias, noise_sigma
+from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
-from ilc.update import LiftedSolver, RiccatiSolver, Weights
+from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
@@ -205,7 +205,7 @@ class Learner:
                 raise CampaignError(self.c.source, [
                     "ilc.constraints: expected a state-space linearisation (the QP is sparse in the states), "
                     "found ilc.linearisation.method 'reference'; use 'fast' or 'directional'"])
-            # M_x, M_p, their scaled copies and H (see ilc.update.lifted_bytes)
+            # M_x, M_p, their scaled copies and H (see ilc.learning.update.lifted_bytes)
             problem = lifted_memory_problem(self.ref.N, matrices=5)
             if problem:
                 raise LearningError(f"ilc.linearisation.method: reference: {problem}")
@@ -232,7 +232,7 @@ class Learner:
         """
         if self.c.ilc.eta != "auto" or self.c.model == self.c.plant:
             return None
-        from ilc.trial import run_trial
+        from ilc.loop.trial import run_trial
 
         own = run_trial(self.model, self.controller, self.ref.t, self.ref.w_x, self.ref.w_p, trial.u_ff,
                         parameters=self.c.model.parameters)

@@ -11,15 +11,15 @@ One cycle ``j``:
 
 1. the plant's parameters for this cycle (mould, disturbances, drift);
 2. a trial with feedforward ``u_j`` and the feedback controller in the loop
-   (:func:`ilc.trial.run_trial`);
-3. the learning step (:class:`ilc.learning.Learner`): metrics, outlier
+   (:func:`ilc.loop.trial.run_trial`);
+3. the learning step (:class:`ilc.learning.policy.Learner`): metrics, outlier
    rejection, re-linearisation, the update ``u_{j+1}``, the divergence guard;
-4. the cycle, its summary row and ``u_{j+1}`` stored (:mod:`ilc.store`: a run
-   directory, written atomically, or a :class:`~ilc.store.MemoryStore`).
+4. the cycle, its summary row and ``u_{j+1}`` stored (:mod:`ilc.runs.store`: a run
+   directory, written atomically, or a :class:`~ilc.runs.store.MemoryStore`).
 
 A failed trial or divergence stops the run with everything so far kept; the
 :class:`RunResult` says why.  Figures and reports are drawn by the caller
-(:mod:`ilc.report`), not here.
+(:mod:`ilc.report.pages`), not here.
 """
 
 from __future__ import annotations
@@ -36,14 +36,14 @@ import pandas as pd
 
 from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance, PlantSpec,
                           load_campaign, validate_campaign)
-from ilc.controller import SwitchedController
+from ilc.loop.controller import SwitchedController
 from ilc.errors import CampaignError, DivergenceError, LearningError, RunError, TrialError
-from ilc.expect import Outcome, evaluate
-from ilc.learning import Learner, LearningStep
-from ilc.plant import Integrator, VarSpec
-from ilc.reference import references
-from ilc.store import MemoryStore, RunStore, sha256_file
-from ilc.trial import Noise, TrialResult, run_trial
+from ilc.runs.expect import Outcome, evaluate
+from ilc.learning.policy import Learner, LearningStep
+from ilc.plant.model_exchange import Integrator, VarSpec
+from ilc.loop.reference import references
+from ilc.runs.store import MemoryStore, RunStore, sha256_file
+from ilc.loop.trial import Noise, TrialResult, run_trial
 
 #: the status of a cycle whose trial completed but whose learning step failed (LearningError)
 LEARNING_FAILED = "learning_failed"
@@ -85,10 +85,10 @@ class RunResult:
 
     def check(self) -> list[Outcome]:
         """The campaign's expectations (``expect:``) judged on this run, one
-        :class:`~ilc.expect.Outcome` each, after ``run`` (did it complete).
+        :class:`~ilc.runs.expect.Outcome` each, after ``run`` (did it complete).
 
         A run shortened below ``planned_cycles`` skips what it did not reach
-        (:func:`ilc.expect.evaluate`).
+        (:func:`ilc.runs.expect.evaluate`).
         """
         return evaluate(self.summary, self.campaign.expect, planned=self.planned_cycles,
                         stopped=self.stopped)
@@ -105,8 +105,8 @@ class RunResult:
 
 def open_plant(spec: PlantSpec, T_a: float):
     """The plant of ``spec``: in this process, or in a worker process if ``spec.isolate``."""
-    from ilc.cosim import plant_for
-    from ilc.worker import IsolatedPlant
+    from ilc.plant.co_simulation import plant_for
+    from ilc.plant.isolated import IsolatedPlant
 
     roles = {r: VarSpec(getattr(spec.roles, r).name, getattr(spec.roles, r).scale) for r in ("u", "x", "p")}
     record = {v.name: VarSpec(v.name, v.scale) for v in spec.record}
@@ -292,7 +292,7 @@ def create_store(campaign: Campaign, out: Path | None = None, planned_cycles: in
     """
     from ilc.paths import runs_dir
 
-    from ilc.store import StoreOptions
+    from ilc.runs.store import StoreOptions
 
     meta = {"fmu_sha256": {str(p): sha256_file(p) for p in fmu_paths(campaign)},
             "campaign_sha256": campaign_digest(campaign), "resolved": _comparable(campaign), **(meta or {})}

@@ -49,7 +49,7 @@ class PlantStruct(ctypes.Structure):
         ("get_z", ctypes.c_void_p), ("enter_event", ctypes.c_void_p), ("update", ctypes.c_void_p),
         ("enter_cont", ctypes.c_void_p), ("completed", ctypes.c_void_p), ("get_x", ctypes.c_void_p),
         ("set_state", ctypes.c_void_p), ("get_state", ctypes.c_void_p),
-        ("ev", ctypes.c_void_p),  # ilc.events.EventState
+        ("ev", ctypes.c_void_p),  # ilc.plant.events.EventState
         ("zwork", c_double_p), ("event_tol", ctypes.c_double),
         ("max_iterations", ctypes.c_int), ("max_events", ctypes.c_int),
     ]
@@ -162,7 +162,7 @@ class Binding:
         p.substeps, p.T_a = plant.integrator.substeps, plant.T_a
         self._work = np.zeros(8 * max(plant.n_states, 1))
         p.work = ptr(self._work)
-        c = plant._calls  # the event calls (ilc.events.EventCalls), with their tolerances
+        c = plant._calls  # the event calls (ilc.plant.events.EventCalls), with their tolerances
         p.events, p.nz, p.needs_cis = int(plant.has_events), c.nz, int(c.needs_cis)
         p.get_z, p.enter_event, p.update = addr(c._get_z), addr(c._enter_event), addr(c._update)
         p.enter_cont, p.completed, p.get_x = addr(c._enter_cont), addr(c._completed), addr(f._get_x)
