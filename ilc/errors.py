@@ -45,6 +45,10 @@ class LearningError(IlcError, RuntimeError):
     """The learning step produced something that must not be applied (NaN, a singular model)."""
 
 
+class LinearisationError(IlcError, ValueError):
+    """The closed loop cannot be linearised along a trial as asked (no directional derivatives, CVODE, events)."""
+
+
 class DivergenceError(IlcError, RuntimeError):
     """Learning diverged; everything computed so far is kept on disk."""
 

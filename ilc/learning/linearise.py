@@ -65,6 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ilc.errors import FmuError, LinearisationError
 from ilc.loop.controller import POSITION, PRESSURE
 from ilc.learning.lifted import TimeVaryingModel
 from ilc.plant.model_exchange import Plant
@@ -90,7 +91,7 @@ def nominal_states(plant: Plant, trial: TrialResult, parameters=None) -> np.ndar
     the linearisation a function of a stored trial, not of a live simulation.
     """
     if not trial.ok:
-        raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+        raise LinearisationError(f"cannot linearise along a trial that ended early ({trial.message})")
     plant.reset(parameters)
     return plant.states_along(trial.t, plant.z, trial.u)
 
@@ -142,13 +143,23 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
     """
     if method not in ("fast", "directional"):
         hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
-        raise ValueError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
+        raise LinearisationError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
     _check_switch(switch)
     if getattr(plant, "cosimulation", False):
-        raise ValueError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
+        raise LinearisationError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
                          "linearise it column by column (ilc.linearisation.method: reference), or give a "
                          "model-exchange model for the linearisation (model: {fmu: ...})")
-    Z = _along(plant, trial, parameters, check_stiffness)
+    Z = _along(plant, trial, parameters, check_stiffness)   # the stiffness check's FmuError says what to change
+    try:
+        return _linearise(plant, controller, trial, Z, method, rel_step, central, switch)
+    except LinearisationError:
+        raise
+    except FmuError as exc:     # CVODE, events, a missing derivative: the FMU's own words, typed
+        raise LinearisationError(f"{plant.fmu_path.name}: linearisation ({method}) along the trial failed: "
+                                 f"{exc}") from exc
+
+
+def _linearise(plant, controller, trial, Z, method, rel_step, central, switch):
     N, n = trial.N, plant.n_states
     T_a = plant.T_a
     t = trial.t
@@ -158,13 +169,13 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
                                   central)
     else:
         if not plant.provides_directional:
-            raise ValueError(f"{plant.fmu_path.name} provides no directional derivatives; "
+            raise LinearisationError(f"{plant.fmu_path.name} provides no directional derivatives; "
                              "use linearisation method 'fast'")
         if plant.integrator.method != "rk4":
-            raise ValueError("directional linearisation differentiates the RK4 sample map; "
+            raise LinearisationError("directional linearisation differentiates the RK4 sample map; "
                              "set the integrator to rk4")
         if getattr(plant, "has_events", False):
-            raise ValueError(f"{plant.fmu_path.name} has events: directional linearisation differentiates "
+            raise LinearisationError(f"{plant.fmu_path.name} has events: directional linearisation differentiates "
                              "the smooth RK4 map and would miss them; use linearisation method 'fast'")
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
@@ -185,7 +196,7 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
 
 def _check_switch(switch: str) -> None:
     if switch not in SWITCH_MODES:
-        raise ValueError(f"linearisation switch: expected one of {', '.join(SWITCH_MODES)}, found {switch!r}")
+        raise LinearisationError(f"linearisation switch: expected one of {', '.join(SWITCH_MODES)}, found {switch!r}")
 
 
 def switch_sensitivity(plant: Plant, controller, trial: TrialResult, Z: np.ndarray,
@@ -226,7 +237,7 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     free_switch = switch == "aware"
     if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
         if not trial.ok:
-            raise ValueError(f"cannot linearise along a trial that ended early ({trial.message})")
+            raise LinearisationError(f"cannot linearise along a trial that ended early ({trial.message})")
         M = plant.column_responses(controller, trial, _modes(trial), _input_step(trial, rel_step), parameters)
         return LiftedMatrices(M_x=M["x"], M_p=M["p"])
     Z = _along(plant, trial, parameters, check_stiffness)

@@ -50,7 +50,7 @@ import numpy as np
 
 from ilc.campaign import Campaign
 from ilc.learning.constrained import ConstrainedSolver, Limits
-from ilc.errors import CampaignError, LearningError
+from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
@@ -246,6 +246,8 @@ class Learner:
             lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
                                               central=il.linearisation.central, switch=il.linearisation.switch,
                                               **how)
+        except LinearisationError as exc:   # the method cannot be applied here: its real cause
+            raise LearningError(f"learning step after cycle {j}: {exc}") from exc
         except ValueError as exc:   # TimeVaryingModel refuses NaN/inf matrices
             raise LearningError(f"learning step after cycle {j}: the linearisation along cycle {j} holds "
                                 f"NaN or inf ({exc}), expected a finite model; ilc.linearisation.rel_step "
