@@ -44,7 +44,7 @@ resumed run continues exactly as the uninterrupted one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -55,7 +55,9 @@ from ilc.learning.lifted import TimeVaryingModel
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
-from ilc.learning.stepsize import ModelLineSearch, gain_correction, noise_bias, noise_sigma
+from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
+from ilc.learning.stepsize import (RULES, ModelLineSearch, Verdict, gain_correction, judge, noise_bias,
+                                   noise_margin, noise_sigma)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
@@ -99,6 +101,31 @@ class LearningStep:
     diverged: str = ""      #: why learning diverged, "" if it did not
     eta: float = float("nan")   #: the step taken (eq. 10); NaN if not learned from; 0: eta auto kept u
     gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
+    control: dict = field(default_factory=dict)  #: the step control's summary columns (:data:`CONTROL_COLUMNS`)
+
+
+#: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
+#: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
+#: predicted peak pressure of the next cycle and the ceiling's back-off learned from the plant (bar)
+CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar")
+
+
+@dataclass
+class _Trust:
+    """eta auto's state between cycles (resumable from the summary's :data:`CONTROL_COLUMNS`)."""
+
+    radius: float = 1.0
+    base: TrialResult | None = None         # the last accepted cycle: the next step starts there
+    base_cycle: int | None = None
+    base_model: TrialResult | None = None   # the model's trial with base.u_ff
+    sent_model: TrialResult | None = None   # the model's trial with the feedforward sent after the base
+    J_pred: float | None = None             # its predicted J
+    p_pred: float | None = None             # Pa, its predicted peak pressure
+    eta: float = float("nan")               # the step sent
+    backoff: float = 0.0                    # Pa, what the ceiling is lowered by (measured above predicted)
+    rejects: int = 0                        # consecutive rejected cycles
+    rule: str = ""                          # the rule that chose the last step
+    bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
 
 
 class Learner:
@@ -123,6 +150,7 @@ class Learner:
         self.last_linearised: int | None = None
         self._J: list[float] = []
         self._learned: list[bool] = []
+        self._trust = _Trust()
 
     # -- state ---------------------------------------------------------------
 
@@ -157,25 +185,37 @@ class Learner:
     def observe(self, j: int, trial: TrialResult) -> LearningStep:
         """Measure cycle ``j``, learn from it (or not) and return the next feedforward."""
         il = self.c.ilc
+        auto = il.eta == "auto"
         # outlier rejection judges the cycle before it may be linearised along
         weights = self.weights or self.weights_for(cost_switch(self.c, self.ref, trial))
         m = cycle_metrics(trial, weights)
         recent = [J for J, ok in zip(self._J, self._learned) if ok][-REJECT_WINDOW:]
         learned = not (il.reject is not None and recent and m.J > il.reject * float(np.median(recent)))
+        verdict = self._judge(trial, m) if (auto and learned) else None
         due = self.solver is None or (il.relinearise > 0 and self.last_linearised is not None
                                       and j - self.last_linearised >= il.relinearise)
+        if verdict is not None:
+            # a rejected cycle is not linearised along (it may be a faulty shot); one the model
+            # mispredicted is, at once: the model is re-linearised along the new trial
+            due = verdict.accepted and (due or verdict.rule == "shrink")
         relin = learned and due
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
             m = cycle_metrics(trial, self.weights)
         if not learned:
             self._pred = None      # the next cycle repeats this feedforward: nothing to compare
-        u_next, eta = self._update(j, trial) if learned else (trial.u_ff.copy(), float("nan"))
+        control = {"step_rule": "kept" if not learned else "fixed"}
+        if not learned:
+            u_next, eta = trial.u_ff.copy(), float("nan")
+        elif auto:
+            u_next, eta, control = self._update_auto(j, trial, verdict, relin)
+        else:
+            u_next, eta = self._update(j, trial)
         self._J.append(m.J)
         self._learned.append(learned)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, learned), eta=eta,
-                            gain=self.gain if il.eta == "auto" else (float("nan"), float("nan")))
+                            gain=self.gain if auto else (float("nan"), float("nan")), control=control)
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
         """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
@@ -290,7 +330,12 @@ class Learner:
     # -- the step ------------------------------------------------------------
 
     def limits(self) -> Limits | None:
-        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None."""
+        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None.
+
+        With eta auto the ceiling is lowered by the back-off learned from the
+        plant (its measured peak above the predicted one), so that it holds on
+        the plant, not only on the model.
+        """
         cons, ctl = self.c.ilc.constraints, self.c.controller
         if cons is None:
             return None
@@ -298,7 +343,7 @@ class Learner:
         return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
                       u_max=ctl.u_max * su if cons.u_limits else None,
                       du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
-                      p_max=cons.p_max * sp if cons.p_max is not None else None)
+                      p_max=(cons.p_max - self._trust.backoff) * sp if cons.p_max is not None else None)
 
     def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
         """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
@@ -318,39 +363,152 @@ class Learner:
             g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
             u_next = self._finite(trial.u_ff + il.eta * g)
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
-        # eta auto: the directions to search along (see _own_trial).  With a ceiling and a model that
-        # is not the machine, the QP along the machine's trajectory (where the model's pressure is least
-        # right) was predicted best and was far worse on machine.yaml (J 1.99e4 against 1.91e4, then
-        # stuck at 1.4e3); along the model's own trajectory it converged: only that one, then
-        directions = []
+        raise AssertionError("eta auto steps through _update_auto")
+
+    # -- eta auto: the step control (ilc.learning.stepsize) ------------------
+
+    def _sigmas(self, e_x, e_p) -> tuple[float, float]:
+        w = self.weights
+        return noise_sigma(e_x[w.r >= 0.5]), noise_sigma(e_p[w.s > 0.5])
+
+    def _judge(self, trial: TrialResult, m: CycleMetrics) -> Verdict:
+        """The trust-region test of the step that produced ``trial`` (:func:`ilc.learning.stepsize.judge`)."""
+        tr = self._trust
+        if tr.base is None:
+            return judge(None, None, m.J, tr.eta, tr.radius)
+        weights = self.weights
+        bm = cycle_metrics(tr.base, weights)
+        e_x, e_p = errors_eng(tr.base)
+        margin = max(0.01 * bm.J, noise_margin(e_x, e_p, weights, *self._sigmas(e_x, e_p)))
+        v = judge(bm.J, tr.J_pred, m.J, tr.eta, tr.radius, margin)
+        if not v.accepted and tr.rejects >= 2:
+            # three cycles in a row above the base: the plant has changed, not the step; start from here
+            return Verdict(True, v.radius, "rebase", v.ratio)
+        return v
+
+    def _peak_bound(self, base: TrialResult) -> float:
+        """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
+
+        The ceiling lowered by what the plant showed above the prediction;
+        without one, 110 % of the reference's peak.  A base already above
+        it may not rise further.
+        """
+        cons = self.c.ilc.constraints
+        if cons is not None and cons.p_max is not None:
+            bound = cons.p_max - self._trust.backoff
+        else:
+            bound = 1.10 * float(np.max(self.ref.w_p))
+        return max(bound, float(np.max(base.p[1:])))
+
+    def _learn_backoff(self, trial: TrialResult) -> None:
+        """What the plant's peak showed above the predicted one lowers the ceiling for the next step."""
+        tr, cons = self._trust, self.c.ilc.constraints
+        if cons is None or cons.p_max is None or tr.p_pred is None:
+            return
+        peak = float(np.max(trial.p[1:]))
+        d = peak - tr.p_pred
+        b = max(0.0, d, 0.7 * tr.backoff)
+        if peak > cons.p_max:     # an observed violation: back off by it at least
+            b = max(b, tr.backoff + (peak - cons.p_max))
+        tr.backoff = b
+
+    def _directions(self, base: TrialResult) -> list[np.ndarray]:
+        """The steps to search along from ``base`` (1/s): along the machine's trajectory and the model's own.
+
+        With a ceiling and a model that is not the machine, the QP along the
+        machine's trajectory (where the model's pressure is least right) was
+        predicted best and was far worse on machine.yaml (J 1.99e4 against
+        1.91e4, then stuck at 1.4e3); along the model's own trajectory it
+        converged: only that one, then.
+        """
+        e_x, e_p = errors_eng(base)
+        out = []
         if self._own is None or self.limits() is None:
-            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
-            directions.append(g)
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, base.u_ff, base.p[1:])
+            out.append(g)
         if self._own is not None:
             eng_own, solver_own = self._own
-            directions.append(self._g(solver_own, eng_own, None, e_x, e_p, trial.u_ff, trial.p[1:])[0])
-        ls = il.line_search
-        bias = 0.0
-        sig_x = noise_sigma(e_x[self.weights.r >= 0.5])
-        sig_p = noise_sigma(e_p[self.weights.s > 0.5])
-        if self._pred is not None:   # what the model predicted for the last step, against what the machine did
-            x0, p0, dx, dp = self._pred
-            sx, sp = TO_ENG["x"], TO_ENG["p"]
-            self.gain = (gain_correction(dx * sx, (trial.x[1:] - x0) * sx, self.weights.w_x, sig_x, self.gain[0]),
-                         gain_correction(dp * sp, (trial.p[1:] - p0) * sp, self.weights.w_p, sig_p, self.gain[1]))
-        gain = self.gain
-        if ls.noise:
+            out.append(self._g(solver_own, eng_own, None, e_x, e_p, base.u_ff, base.p[1:])[0])
+        return out
+
+    def _bias(self, sig_x: float, sig_p: float) -> float:
+        """The noise bias per unit step (:func:`noise_bias`), its trace estimated once per linearisation."""
+        if not self.c.ilc.line_search.noise or (sig_x == 0 and sig_p == 0):
+            return 0.0
+        tr = self._trust
+        if tr.bias is None or tr.bias[0] != self.last_linearised:
             zero = np.zeros(self.ref.N)
 
             def change(g_eng):
                 pe = self.solver.predicted_errors(zero, zero, g_eng)
                 return -pe.e_x, -pe.e_p
-            bias = noise_bias(lambda n_x, n_p: self.solver.step(n_x, n_p, zero), change, self.weights,
-                              sig_x, sig_p, seed=j)
+            step = lambda n_x, n_p: self.solver.step(n_x, n_p, zero)   # noqa: E731
+            seed = int(self.last_linearised or 0)
+            tr.bias = (self.last_linearised, noise_bias(step, change, self.weights, 1.0, 0.0, seed=seed),
+                       noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
+        return sig_x ** 2 * tr.bias[1] + sig_p ** 2 * tr.bias[2]
+
+    def _tolerance_cost(self) -> float:
+        """J of an error at the paper's tolerance (0.1 mm, 1 bar) everywhere: far above it, iterate on the model."""
+        w = self.weights
+        return float(np.sum(w.w_x) * E_X_TOL_MM ** 2 + np.sum(w.w_p) * E_P_TOL_BAR ** 2)
+
+    def _update_auto(self, j: int, trial: TrialResult, verdict: Verdict, linearised: bool):
+        """eta auto: ``(u_next, eta, control)`` by the trust-region step control (:mod:`ilc.learning.stepsize`)."""
+        il, tr = self.c.ilc, self._trust
+        ls = il.line_search
         search = self._search()
-        choice = search.choose(trial, directions, self._model_step, bias=bias, gain=gain)
-        self._pred = (trial.x[1:], trial.p[1:], choice.dx_model, choice.dp_model)
-        return self._finite(choice.u_next), choice.eta
+        rule = verdict.rule
+        tr.radius = verdict.radius
+        if verdict.accepted:
+            if self._pred is not None:   # what the model predicted for the last step, against what the machine did
+                x0, p0, dx, dp = self._pred
+                sx, sp = TO_ENG["x"], TO_ENG["p"]
+                sig_x, sig_p = self._sigmas(*errors_eng(trial))
+                self.gain = (gain_correction(dx * sx, (trial.x[1:] - x0) * sx, self.weights.w_x, sig_x, self.gain[0]),
+                             gain_correction(dp * sp, (trial.p[1:] - p0) * sp, self.weights.w_p, sig_p,
+                                             self.gain[1]))
+            self._learn_backoff(trial)
+            same = tr.sent_model is not None and np.array_equal(tr.sent_model.u_ff, trial.u_ff)
+            tr.base, tr.base_cycle = trial, j
+            tr.base_model = tr.sent_model if same else search.base(trial.u_ff)
+            tr.rejects = 0
+        else:
+            tr.rejects += 1
+        base = tr.base
+        e_x, e_p = errors_eng(base)
+        sig_x, sig_p = self._sigmas(e_x, e_p)
+        peak = self._peak_bound(base)
+        J_far = 0.01 * self._tolerance_cost()   # iterate on the model until the prediction is well within it
+        directions = self._directions(base)
+        choice = search.choose(base, tr.base_model, directions, self._model_step, radius=tr.radius,
+                               peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
+        fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
+        if not choice.found and not linearised and not fresh and verdict.accepted \
+                and tr.rule not in ("relinearise", "fallback", "floor"):
+            # nothing helps along the old linearisation: renew it along this cycle and search again
+            self._linearise(base, j)
+            rule = "relinearise"
+            directions = self._directions(base)
+            choice = search.choose(base, tr.base_model, directions, self._model_step, radius=tr.radius,
+                                   peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
+        if choice.found:
+            eta, u_next, mt, J_pred, p_pred = choice.eta, choice.u_next, choice.model_trial, choice.J_pred, \
+                choice.p_peak
+        else:
+            within = (float(np.max(np.abs(e_x))) <= E_X_TOL_MM and float(np.max(np.abs(e_p))) <= E_P_TOL_BAR)
+            rule = "floor" if within else "fallback"
+            eta, u_next, mt, J_pred, p_pred = search.bounded(base, tr.base_model, directions[0],
+                                                             min(ls.floor_eta, tr.radius), peak, self.gain)
+            if eta == 0:
+                rule = "ceiling"
+        tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
+        self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
+        sp = TO_ENG["p"]
+        control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
+                   "p_backoff_bar": tr.backoff * sp}
+        assert rule in RULES
+        return self._finite(u_next), eta, control
 
     def _search(self) -> ModelLineSearch:
         il, ctl = self.c.ilc, self.c.controller
@@ -358,7 +516,6 @@ class Learner:
         u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
         return ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
                                il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
-                               p_max=cons.p_max if cons is not None else None,
                                min_decrease=il.line_search.min_decrease,
                                near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
 

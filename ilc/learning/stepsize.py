@@ -76,6 +76,9 @@ from ilc.learning.update import Weights
 
 __all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction"]
 
+import os
+_DEBUG = bool(os.environ.get("ILC_DEBUG_STEP"))
+
 #: the bounds of the gain correction
 GAIN_BOUNDS = (0.5, 2.0)
 
@@ -135,23 +138,108 @@ def gain_correction(predicted: np.ndarray, actual: np.ndarray, w: np.ndarray, si
     return float(np.clip(num / den, *GAIN_BOUNDS))
 
 
+#: the rules that choose a step (the summary's ``step_rule`` column), in the order they are tried
+RULES = {
+    "first": "the first learned cycle: no step to judge yet; the best candidate on the model",
+    "trust": "the last step did what the model predicted (ratio >= 0.25): the best candidate within the radius",
+    "expand": "the last step did what was predicted and used the whole radius (ratio > 0.75): radius doubled",
+    "shrink": "the last step gained less than a quarter of its prediction: radius halved, model re-linearised",
+    "reject": "the last step raised the measured J: it is undone (the next step starts from the last accepted "
+              "cycle) and the radius is a quarter of that step",
+    "relinearise": "no candidate was predicted to lower J along the old linearisation: re-linearised along the "
+                   "cycle and searched again",
+    "fallback": "no candidate was predicted to lower J: the paper's fixed step (at most the radius)",
+    "floor": "within the tolerance and no candidate predicted to help: the paper's fixed step, averaging",
+    "rebase": "a third cycle in a row above the last accepted one: the plant changed, not the step; "
+              "the step starts from this cycle",
+    "ceiling": "every step was predicted above the pressure bound: the largest step that keeps below it",
+}
+
+#: trust-region ratio thresholds (Nocedal & Wright, Algorithm 4.1)
+RATIO_SHRINK, RATIO_EXPAND = 0.25, 0.75
+#: the smallest trust radius (a step this small is still a step: the guarantee never keeps u)
+MIN_RADIUS = 0.04
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the measured cycle says of the step that produced it (:func:`judge`)."""
+
+    accepted: bool     #: False: J rose beyond the noise: undo the step
+    radius: float      #: the trust radius for the next step
+    rule: str          #: "first", "trust", "expand", "shrink" or "reject"
+    ratio: float       #: actual / predicted decrease (NaN if nothing was predicted)
+
+
+def judge(J_base: float | None, J_pred: float | None, J_new: float, eta: float, radius: float,
+          margin: float = 0.0, min_predicted: float = 0.01) -> Verdict:
+    r"""The trust-region test of the last step (Nocedal & Wright, ch. 4), on the machine's measured cost.
+
+    ``J_base`` is the measured cost of the cycle the step started from,
+    ``J_pred`` what the model predicted for the step's cycle, ``J_new`` what
+    it measured, ``eta`` the step, ``radius`` the trust radius it was chosen
+    within, ``margin`` what noise alone can move J by.  The ratio
+
+    .. math:: \rho = \frac{J_{base} - J_{new}}{J_{base} - J_{pred}}
+
+    shrinks the radius below 1/4 and doubles it above 3/4 when the step used
+    the whole radius; a step that raised J by more than ``margin`` is
+    rejected (undone), and the radius becomes a quarter of it.  A step
+    predicted to gain less than ``min_predicted`` × J (or the margin) is
+    judged only by the rise: its ratio is noise over noise.
+    """
+    if J_base is None or J_pred is None or not np.isfinite(J_pred):
+        return Verdict(True, radius, "first", float("nan"))
+    if J_new > J_base + margin:
+        return Verdict(False, max(MIN_RADIUS, 0.25 * eta), "reject", float("nan"))
+    predicted = J_base - J_pred
+    actual = J_base - J_new
+    ratio = actual / predicted if predicted > 0 else (1.0 if actual >= 0 else -np.inf)
+    if predicted <= max(margin, min_predicted * J_base):
+        # a step predicted to gain (next to) nothing, e.g. the fallback: its ratio is noise over noise
+        return Verdict(True, radius, "trust", float(ratio))
+    if ratio < RATIO_SHRINK:
+        return Verdict(True, max(MIN_RADIUS, 0.5 * min(radius, eta)), "shrink", float(ratio))
+    if ratio > RATIO_EXPAND and eta >= 0.99 * radius and radius < 1.0:
+        return Verdict(True, min(1.0, 2.0 * radius), "expand", float(ratio))
+    return Verdict(True, radius, "trust", float(ratio))
+
+
+def noise_margin(e_x: np.ndarray, e_p: np.ndarray, weights: Weights, sigma_x: float, sigma_p: float) -> float:
+    r"""How much sensor noise alone moves the measured J between two cycles (three standard deviations).
+
+    For :math:`J = \sum w (s + n)^2` with white :math:`n`, the variance is
+    :math:`4 \sigma^2 \sum w^2 s^2 + 2 \sigma^4 \sum w^2` per output; the
+    difference of two cycles has twice that.
+    """
+    var = 0.0
+    for w, e, s in ((weights.w_x, e_x, sigma_x), (weights.w_p, e_p, sigma_p)):
+        var += 4.0 * s ** 2 * float(w ** 2 @ e ** 2) + 2.0 * s ** 4 * float(np.sum(w ** 2))
+    return 3.0 * float(np.sqrt(2.0 * var))
+
+
 @dataclass(frozen=True)
 class StepChoice:
-    """What the line search sent to the machine, and why."""
+    """What the search sent to the machine, and why."""
 
     u_next: np.ndarray     #: (N,) 1/s, the next feedforward
-    eta: float             #: the first step's η (0: no candidate was predicted to lower J; u kept)
+    eta: float             #: the first step's η (NaN: no candidate was predicted to lower J)
     etas: tuple            #: the η chosen in each model iteration
-    J_last: float          #: the last trial's J (measured)
+    J_last: float          #: the base trial's J (measured)
     J_pred: float          #: the predicted J of u_next (noise-corrected)
     p_peak: float          #: Pa, the predicted peak pressure of u_next
     model_trials: int      #: trials run on the model
+    model_trial: TrialResult   #: the model's trial with u_next (the next cycle's base on the model)
     dx_model: np.ndarray   #: (N,) m, the model's change of x(1..N) from the last feedforward to u_next
     dp_model: np.ndarray   #: (N,) Pa, the same for p
 
+    @property
+    def found(self) -> bool:
+        return bool(self.etas)
+
 
 class ModelLineSearch:
-    """Choose the step by trying candidates on the model (module docstring).
+    """Choose the step within a trust radius by trying candidates on the model (module docstring).
 
     Parameters
     ----------
@@ -164,106 +252,165 @@ class ModelLineSearch:
     parameters : mapping
         The model's parameters.
     weights : Weights
-        The cost's phase weights (``eta`` unused).
+        The cost's phase weights.
     candidates : sequence of float
-        Steps tried, each in (0, 1].
+        Steps tried, each in (0, 1]; those above the trust radius are replaced by the radius.
     model_iterations : int
-        Steps on the model per cycle.
+        Most steps on the model per cycle (further ones only while the
+        predicted J is above ``J_far``).
     u_limits : (float, float) or None
         Candidates are clipped to these feedforward limits (1/s).
-    p_max : float or None
-        Pa; a candidate whose predicted peak pressure exceeds
-        ``max(p_max, last trial's peak)`` is refused (never raise the peak above the ceiling).
     min_decrease : float
-        A step is taken only if it is predicted to lower J by at least this
-        fraction: smaller gains are within what the prediction cannot see
-        (the switch moving by a whole sample, the model's error), and
-        risking a worse cycle for them does not pay.
+        A step is taken only if it is predicted to lower J by at least this fraction.
     near_floor, floor_eta : float
         Where the best candidate gains less than ``near_floor`` × J, the step
         is the best one of at most ``floor_eta`` (module docstring).
     """
 
     def __init__(self, model, controller, ref, parameters, weights: Weights, candidates, model_iterations: int,
-                 u_limits: tuple[float, float] | None = None, p_max: float | None = None,
-                 min_decrease: float = 0.01, near_floor: float = 0.1, floor_eta: float = 0.15):
+                 u_limits: tuple[float, float] | None = None, min_decrease: float = 0.01,
+                 near_floor: float = 0.1, floor_eta: float = 0.15):
         self.model, self.controller, self.ref, self.parameters = model, controller, ref, parameters
         self.weights = weights
-        self.candidates = tuple(float(c) for c in candidates)
+        self.candidates = tuple(sorted({float(c) for c in candidates}, reverse=True))
         self.model_iterations = int(model_iterations)
-        self.u_limits, self.p_max = u_limits, p_max
+        self.u_limits = u_limits
         self.min_decrease = float(min_decrease)
         self.near_floor, self.floor_eta = float(near_floor), float(floor_eta)
+        self.trials = 0
 
-    def _model_trial(self, u: np.ndarray) -> TrialResult:
+    def model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref
+        self.trials += 1
         return run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, u, parameters=self.parameters)
 
     def _J(self, e_x: np.ndarray, e_p: np.ndarray) -> float:
         return float(self.weights.w_x @ e_x ** 2 + self.weights.w_p @ e_p ** 2)
 
-    def choose(self, trial: TrialResult, g: np.ndarray | list[np.ndarray],
-               step_along: Callable[[TrialResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
-               bias: float = 0.0, gain: tuple[float, float] = (1.0, 1.0)) -> StepChoice:
-        """The next feedforward after ``trial`` along the learning step ``g`` (1/s), or the best of several.
-
-        ``step_along(model_trial, e_x, e_p, u, p)`` gives the next model
-        iteration's step (1/s) from the model's trial with feedforward ``u``,
-        the predicted errors (mm, bar) and the predicted pressure (Pa, 1..N).
-        ``bias`` is the noise correction per unit of step (:func:`noise_bias`),
-        ``gain`` the factors on the model's change of ``x`` and ``p``
-        (:func:`gain_correction`).
-        """
-        base = self._model_trial(trial.u_ff)
+    def base(self, u: np.ndarray) -> TrialResult:
+        """The model's trial with the base feedforward ``u``; a :class:`LearningError` if it fails."""
+        base = self.model_trial(u)
         if not base.ok:
             raise LearningError(f"eta auto: the learning model failed on the last feedforward ({base.message}); "
                                 "the model cannot judge candidate steps: check model.parameters, or set ilc.eta "
                                 "to a number")
+        return base
+
+    def _candidate(self, u, d, eta, base, e_x, e_p, p_meas, gain):
+        cand = u + eta * d
+        if self.u_limits is not None:
+            cand = np.clip(cand, *self.u_limits)
+        mt = self.model_trial(cand)
+        if not mt.ok:
+            return None
         sx, sp = TO_ENG["x"], TO_ENG["p"]
+        px = e_x - gain[0] * (mt.x[1:] - base.x[1:]) * sx
+        pp = e_p - gain[1] * (mt.p[1:] - base.p[1:]) * sp
+        p_pred = p_meas + gain[1] * (mt.p[1:] - base.p[1:])
+        return cand, mt, px, pp, p_pred
+
+    def choose(self, trial: TrialResult, base: TrialResult, g: np.ndarray | list[np.ndarray],
+               step_along: Callable[[TrialResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+               radius: float = 1.0, peak_allowed: float | None = None, J_far: float = np.inf,
+               bias: float = 0.0, gain: tuple[float, float] = (1.0, 1.0)) -> StepChoice:
+        """The next feedforward after ``trial`` (the base: the last accepted cycle) along ``g`` (1/s).
+
+        ``base`` is the model's trial with ``trial.u_ff``.  Candidates are the
+        configured steps up to ``radius`` (the radius itself included), tried
+        largest first; the search along a direction stops once a candidate
+        is predicted worse than a larger one (J is unimodal along a
+        direction to first order), so two or three model trials do.  A
+        candidate whose predicted peak pressure is above ``peak_allowed``
+        (Pa) is refused.  ``step_along(model_trial, e_x, e_p, u, p)`` gives
+        a further iteration's step (1/s), taken while the predicted J is
+        above ``J_far``.  ``bias`` is the noise correction per unit of step
+        (:func:`noise_bias`), ``gain`` the factors on the model's change of
+        ``x`` and ``p`` (:func:`gain_correction`).
+        """
+        trials0 = self.trials
+        # the iterations on the model may pass above the bound (only the model sees them): the sent
+        # step is the last iterate within it; if none is, the search again with the bound on every candidate
+        chain = self._chain(trial, base, g, step_along, radius, None, J_far, bias, gain)
+        ok = [c for c in chain if peak_allowed is None or c[6] <= peak_allowed]
+        if peak_allowed is not None and not ok:
+            chain = self._chain(trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain)
+            ok = chain
+        e_x, e_p = errors_eng(trial)
+        if ok:
+            J, etas, u, mt, p_peak = ok[-1][0], ok[-1][1], ok[-1][2], ok[-1][3], ok[-1][6]
+        else:
+            J, etas, u, mt, p_peak = self._J(e_x, e_p), (), trial.u_ff.copy(), base, float(np.max(trial.p[1:]))
+        return StepChoice(u_next=u, eta=etas[0] if etas else float("nan"), etas=tuple(etas),
+                          J_last=self._J(e_x, e_p), J_pred=J, p_peak=p_peak, model_trials=self.trials - trials0,
+                          model_trial=mt, dx_model=mt.x[1:] - base.x[1:], dp_model=mt.p[1:] - base.p[1:])
+
+    def _chain(self, trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain) -> list[tuple]:
+        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak), ...]``, one per iteration taken."""
         e_x, e_p = errors_eng(trial)
         p_meas = trial.p[1:]
-        peak_allowed = None if self.p_max is None else max(self.p_max, float(np.max(p_meas)))
         u, J_cur, p_cur, mt_cur = trial.u_ff.copy(), self._J(e_x, e_p), p_meas, base
         ecx, ecp = e_x, e_p
-        J_last, etas, total, trials = J_cur, [], 0.0, 1
+        etas, total, chain = [], 0.0, []
         directions = list(g) if isinstance(g, (list, tuple)) else [g]
+        steps = [c for c in self.candidates if c < radius * (1 - 1e-9)]
+        steps = [min(radius, 1.0)] + steps
         for it in range(self.model_iterations):
             if it > 0:
+                if not J_cur > J_far:
+                    break
                 directions = [step_along(mt_cur, ecx, ecp, u, p_cur)]
             best, tried = None, []
-            for eta, d in ((eta, d) for d in directions for eta in self.candidates):
-                cand = u + eta * d
-                if self.u_limits is not None:
-                    cand = np.clip(cand, *self.u_limits)
-                mt = self._model_trial(cand)
-                trials += 1
-                if not mt.ok:
-                    continue
-                px = e_x - gain[0] * (mt.x[1:] - base.x[1:]) * sx
-                pp = e_p - gain[1] * (mt.p[1:] - base.p[1:]) * sp
-                p_pred = p_meas + gain[1] * (mt.p[1:] - base.p[1:])
-                if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
-                    continue
-                J = self._J(px, pp) + 2.0 * (total + eta) * bias
-                if J < J_cur * (1.0 - self.min_decrease):
-                    tried.append((J, eta, cand, mt, px, pp, p_pred))
-                    if best is None or J < best[0]:
-                        best = tried[-1]
+            for d in directions:
+                prev = None
+                for eta in steps:
+                    c = self._candidate(u, d, eta, base, e_x, e_p, p_meas, gain)
+                    if c is None:
+                        continue
+                    cand, mt, px, pp, p_pred = c
+                    if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
+                        continue
+                    J = self._J(px, pp) + 2.0 * (total + eta) * bias
+                    if _DEBUG:
+                        print(f"  it {it} eta {eta:.3g}: J {J:.5g} (J_cur {J_cur:.5g}) peak {np.max(p_pred)/1e5:.5g}")
+                    if J < J_cur * (1.0 - self.min_decrease):
+                        tried.append((J, eta, cand, mt, px, pp, p_pred))
+                        if best is None or J < best[0]:
+                            best = tried[-1]
+                    if prev is not None and J > prev and best is not None:
+                        break       # past an acceptable minimum along d
+                    prev = J
             if best is not None and best[1] > self.floor_eta and J_cur - best[0] < self.near_floor * J_cur:
                 small = [c for c in tried if c[1] <= self.floor_eta]
+                if not small:     # near the floor: the paper's averaging step, tried now
+                    for d in directions:
+                        c = self._candidate(u, d, self.floor_eta, base, e_x, e_p, p_meas, gain)
+                        if c is None or (peak_allowed is not None and float(np.max(c[4])) > peak_allowed):
+                            continue
+                        J = self._J(c[2], c[3]) + 2.0 * (total + self.floor_eta) * bias
+                        if J < J_cur * (1.0 - self.min_decrease):
+                            small.append((J, self.floor_eta, c[0], c[1], c[2], c[3], c[4]))
                 best = min(small, key=lambda c: c[0]) if small else None
             if best is None:
                 break
             J_cur, eta, u, mt_cur, ecx, ecp, p_cur = best
             etas.append(eta)
             total += eta
-        return StepChoice(u_next=u, eta=etas[0] if etas else 0.0, etas=tuple(etas), J_last=J_last, J_pred=J_cur,
-                          p_peak=float(np.max(p_cur)), model_trials=trials,
-                          dx_model=mt_cur.x[1:] - base.x[1:], dp_model=mt_cur.p[1:] - base.p[1:])
+            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, float(np.max(p_cur))))
+        return chain
 
-    def model_change(self, u_from: np.ndarray, u_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The model's change of ``(x, p)`` over samples 1..N from feedforward ``u_from`` to ``u_to`` (SI)."""
-        a, b = self._model_trial(u_from), self._model_trial(u_to)
-        if not (a.ok and b.ok):
-            raise LearningError(f"eta auto: the learning model failed ({a.message or b.message})")
-        return b.x[1:] - a.x[1:], b.p[1:] - a.p[1:]
+    def bounded(self, trial: TrialResult, base: TrialResult, d: np.ndarray, eta: float,
+                peak_allowed: float | None, gain: tuple[float, float] = (1.0, 1.0), halvings: int = 4):
+        """The step ``eta`` along ``d`` (the fallback), halved until its predicted peak is below ``peak_allowed``.
+
+        Returns ``(eta, u, model_trial, J_pred, p_peak)``; ``eta`` is 0 when
+        no halving keeps below the bound.
+        """
+        e_x, e_p = errors_eng(trial)
+        for _ in range(halvings + 1):
+            c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
+            if c is not None:
+                cand, mt, px, pp, p_pred = c
+                if peak_allowed is None or float(np.max(p_pred)) <= peak_allowed:
+                    return eta, cand, mt, self._J(px, pp), float(np.max(p_pred))
+            eta *= 0.5
+        return 0.0, trial.u_ff.copy(), base, self._J(e_x, e_p), float(np.max(trial.p[1:]))

@@ -155,6 +155,7 @@ def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: 
         "eta": step.eta if step else nan,
         "gain_x": step.gain[0] if step else nan, "gain_p": step.gain[1] if step else nan,
         "wall_s": dt, "status": trial.status,
+        **(step.control if step else {}),   # which rule chose the step, and the step control's state
     }
 
 
