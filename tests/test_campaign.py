@@ -747,7 +747,7 @@ def test_learning_keys_resolve_to_si():
     assert c.ilc.constraints.p_max == pytest.approx(99e5, rel=REL)
     assert c.ilc.constraints.du_max == pytest.approx(50 / 60 / 1e-3, rel=REL)   # (1/s) per s
     assert c.ilc.constraints.u_limits is True
-    assert c.ilc.line_search.candidates == (1.0, 0.5, 0.25, 0.15)
+    assert c.ilc.line_search.candidates == (1.0, 0.5, 0.25, 0.15, 0.08)
     with pytest.raises(CampaignError) as err:
         load_campaign(PAPER, overrides={"ilc": {"eta": "fast", "constraints": {"p_max": "99 mm"},
                                                 "line_search": {"candidates": [1.5]}}})

@@ -261,7 +261,7 @@ class RawLineSearch(_Raw):
     """How ``eta: auto`` chooses the step on the model (:mod:`ilc.learning.stepsize`)."""
 
     candidates: list[Annotated[float, Field(gt=0, le=1)]] = Field(
-        default_factory=lambda: [1.0, 0.5, 0.25, 0.15], min_length=1)
+        default_factory=lambda: [1.0, 0.5, 0.25, 0.15, 0.08], min_length=1)
     """Steps η tried on the model FMU, each 0 < η <= 1, largest first and at most the trust radius; the one with the lowest predicted J wins (none lower: the paper's fixed step, ``floor_eta``, at most the radius)."""
     model_iterations: int = Field(3, ge=1)
     """Steps taken on the model per machine cycle: after the first, the model is re-linearised along its own trial with the chosen feedforward and searched again."""

@@ -56,7 +56,7 @@ from ilc.learning.linearise import lifted_reference, linearise
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (RULES, ModelLineSearch, Verdict, gain_correction, judge, noise_bias,
+from ilc.learning.stepsize import (MIN_RADIUS, RULES, ModelLineSearch, Verdict, gain_correction, judge, noise_bias,
                                    noise_margin, noise_sigma)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
@@ -151,6 +151,7 @@ class Learner:
         self._J: list[float] = []
         self._learned: list[bool] = []
         self._trust = _Trust()
+        self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
 
     # -- state ---------------------------------------------------------------
 
@@ -194,6 +195,9 @@ class Learner:
         verdict = self._judge(trial, m) if (auto and learned) else None
         due = self.solver is None or (il.relinearise > 0 and self.last_linearised is not None
                                       and j - self.last_linearised >= il.relinearise)
+        if verdict is not None and self._lin_u is not None and all(
+                np.array_equal(a, b) for a, b in zip(self._lin_u, (trial.u_ff, trial.x, trial.p))):
+            due = False    # the same trial again (the feedforward kept, no noise): the same linearisation
         if verdict is not None:
             # a rejected cycle is not linearised along (it may be a faulty shot); one the model
             # mispredicted is, at once: the model is re-linearised along the new trial
@@ -259,6 +263,7 @@ class Learner:
             own = self._own_trial(trial)
             self._own = self._solver_along(own, j, **how) if own is not None else None
         self.last_linearised = j
+        self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
 
     def _own_trial(self, trial: TrialResult) -> TrialResult | None:
         """With ``eta: auto``, the model's own closed-loop trial with the trial's feedforward (else None).
@@ -412,7 +417,12 @@ class Learner:
             b = max(b, tr.backoff + (peak - cons.p_max))
         tr.backoff = b
 
-    def _directions(self, base: TrialResult) -> list[np.ndarray]:
+    def _free_first(self) -> bool:
+        """With a ceiling but no rate limit, the unconstrained steps are tried first (the model checks the ceiling)."""
+        cons = self.c.ilc.constraints
+        return cons is not None and cons.du_max is None
+
+    def _directions(self, base: TrialResult, constrained: bool = True) -> list[np.ndarray]:
         """The steps to search along from ``base`` (1/s): along the machine's trajectory and the model's own.
 
         With a ceiling and a model that is not the machine, the QP along the
@@ -423,6 +433,12 @@ class Learner:
         """
         e_x, e_p = errors_eng(base)
         out = []
+        if not constrained:
+            su = TO_ENG["u"]
+            out.append(self.solver.step(e_x, e_p, base.u_ff * su) / su)
+            if self._own is not None:
+                out.append(self._own[1].step(e_x, e_p, base.u_ff * su) / su)
+            return out
         if self._own is None or self.limits() is None:
             g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, base.u_ff, base.p[1:])
             out.append(g)
@@ -447,6 +463,26 @@ class Learner:
             tr.bias = (self.last_linearised, noise_bias(step, change, self.weights, 1.0, 0.0, seed=seed),
                        noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
         return sig_x ** 2 * tr.bias[1] + sig_p ** 2 * tr.bias[2]
+
+    def _linear_gain(self, base: TrialResult) -> float:
+        """The largest decrease of J the linearisation predicts along its unconstrained step from ``base``.
+
+        :math:`J(\\eta) = \\lVert e - \\eta M g \\rVert_W^2` is a parabola; its
+        drop at the best :math:`\\eta \\in (0, 1]` is :math:`b^2 / a` (or
+        :math:`2b - a` at 1), :math:`a = \\lVert M g \\rVert_W^2`, :math:`b =
+        \\langle e, M g \\rangle_W`.
+        """
+        su = TO_ENG["u"]
+        e_x, e_p = errors_eng(base)
+        g = self.solver.step(e_x, e_p, base.u_ff * su)
+        zero = np.zeros(self.ref.N)
+        pe = self.solver.predicted_errors(zero, zero, g)
+        w = self.weights
+        a = float(w.w_x @ pe.e_x ** 2 + w.w_p @ pe.e_p ** 2)
+        b = -float(w.w_x @ (e_x * pe.e_x) + w.w_p @ (e_p * pe.e_p))
+        if not (a > 0 and b > 0):
+            return 0.0
+        return b * b / a if b < a else 2 * b - a
 
     def _tolerance_cost(self) -> float:
         """J of an error at the paper's tolerance (0.1 mm, 1 bar) everywhere: far above it, iterate on the model."""
@@ -480,28 +516,48 @@ class Learner:
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
         J_far = 0.01 * self._tolerance_cost()   # iterate on the model until the prediction is well within it
-        directions = self._directions(base)
-        choice = search.choose(base, tr.base_model, directions, self._model_step, radius=tr.radius,
+        def search_from(constrained: bool = True):
+            free = self._free_first()
+            dirs = self._directions(base, constrained=not free)
+            self._free = free
+            ch = search.choose(base, tr.base_model, dirs, self._model_step, radius=tr.radius,
                                peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
+            if free and not ch.found:     # the unconstrained steps break the ceiling: the QP's, then
+                self._free = False
+                dirs = self._directions(base)
+                ch = search.choose(base, tr.base_model, dirs, self._model_step, radius=tr.radius,
+                                   peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
+            return dirs, ch
+
+        screened = self._linear_gain(base) < il.line_search.min_decrease * cycle_metrics(base, self.weights).J
+        if screened:     # the linearisation, which overrates a step's gain, sees none: no trials on the model
+            directions, choice = self._directions(base, constrained=not self._free_first()), None
+        else:
+            directions, choice = search_from()
         fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
-        if not choice.found and not linearised and not fresh and verdict.accepted \
+        if (choice is None or not choice.found) and not linearised and not fresh and verdict.accepted \
                 and tr.rule not in ("relinearise", "fallback", "floor"):
             # nothing helps along the old linearisation: renew it along this cycle and search again
             self._linearise(base, j)
             rule = "relinearise"
-            directions = self._directions(base)
-            choice = search.choose(base, tr.base_model, directions, self._model_step, radius=tr.radius,
-                                   peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
-        if choice.found:
+            directions, choice = search_from()
+        if choice is not None and choice.found:
             eta, u_next, mt, J_pred, p_pred = choice.eta, choice.u_next, choice.model_trial, choice.J_pred, \
                 choice.p_peak
         else:
-            within = (float(np.max(np.abs(e_x))) <= E_X_TOL_MM and float(np.max(np.abs(e_p))) <= E_P_TOL_BAR)
+            bm = cycle_metrics(base, self.weights)
+            within = bm.e_x_max <= E_X_TOL_MM and bm.e_p_max <= E_P_TOL_BAR
             rule = "floor" if within else "fallback"
             eta, u_next, mt, J_pred, p_pred = search.bounded(base, tr.base_model, directions[0],
-                                                             min(ls.floor_eta, tr.radius), peak, self.gain)
+                                                             min(ls.floor_eta, tr.radius), peak, self.gain,
+                                                             smallest=MIN_RADIUS)
             if eta == 0:
                 rule = "ceiling"
+            elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
+                eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
+                    float(np.max(base.p[1:]))
+        if verdict.rule in ("reject", "rebase"):
+            rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
         sp = TO_ENG["p"]
@@ -524,4 +580,6 @@ class Learner:
         il = self.c.ilc
         eng, solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
                                          parameters=self.c.model.parameters)
+        if getattr(self, "_free", False):    # the ceiling is the model's to check (see _free_first)
+            return solver.step(e_x, e_p, u * TO_ENG["u"]) / TO_ENG["u"]
         return self._g(solver, eng, None, e_x, e_p, u, p)[0]

@@ -196,7 +196,10 @@ def judge(J_base: float | None, J_pred: float | None, J_new: float, eta: float, 
     actual = J_base - J_new
     ratio = actual / predicted if predicted > 0 else (1.0 if actual >= 0 else -np.inf)
     if predicted <= max(margin, min_predicted * J_base):
-        # a step predicted to gain (next to) nothing, e.g. the fallback: its ratio is noise over noise
+        # a step predicted to gain (next to) nothing, e.g. the fallback: its ratio is noise over noise;
+        # that it helped on the machine says the radius may grow again
+        if actual > max(margin, min_predicted * J_base) and radius < 1.0:
+            return Verdict(True, min(1.0, 2.0 * radius), "expand", float(ratio))
         return Verdict(True, radius, "trust", float(ratio))
     if ratio < RATIO_SHRINK:
         return Verdict(True, max(MIN_RADIUS, 0.5 * min(radius, eta)), "shrink", float(ratio))
@@ -399,18 +402,25 @@ class ModelLineSearch:
         return chain
 
     def bounded(self, trial: TrialResult, base: TrialResult, d: np.ndarray, eta: float,
-                peak_allowed: float | None, gain: tuple[float, float] = (1.0, 1.0), halvings: int = 4):
-        """The step ``eta`` along ``d`` (the fallback), halved until its predicted peak is below ``peak_allowed``.
+                peak_allowed: float | None, gain: tuple[float, float] = (1.0, 1.0), halvings: int = 2,
+                smallest: float = 0.0):
+        """The step ``eta`` along ``d`` (the fallback), halved while the model predicts it above
+        ``peak_allowed`` or raising J, but not below ``smallest`` for J alone.
 
         Returns ``(eta, u, model_trial, J_pred, p_peak)``; ``eta`` is 0 when
-        no halving keeps below the bound.
+        no halving keeps below the peak bound.
         """
         e_x, e_p = errors_eng(trial)
+        J0, last = self._J(e_x, e_p), None
         for _ in range(halvings + 1):
             c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
             if c is not None:
                 cand, mt, px, pp, p_pred = c
                 if peak_allowed is None or float(np.max(p_pred)) <= peak_allowed:
-                    return eta, cand, mt, self._J(px, pp), float(np.max(p_pred))
+                    last = (eta, cand, mt, self._J(px, pp), float(np.max(p_pred)))
+                    if last[3] <= J0 or eta * 0.5 < smallest:
+                        return last
             eta *= 0.5
-        return 0.0, trial.u_ff.copy(), base, self._J(e_x, e_p), float(np.max(trial.p[1:]))
+        if last is not None:
+            return last
+        return 0.0, trial.u_ff.copy(), base, J0, float(np.max(trial.p[1:]))
