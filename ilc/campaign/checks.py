@@ -33,9 +33,36 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
     campaign, resolver = _resolve(path, overrides)
     if campaign is not None:
         _check_memory(campaign, resolver.p)
+        _check_ceiling(campaign, resolver.p)
     if check_fmu:
         _check_fmus(resolver)
     return resolver.p.sorted()
+
+
+def reference_peak(ref) -> float:
+    """The largest value of a resolved reference (a staircase, a piecewise profile or a table), SI."""
+    if ref.kind == "table":
+        return float(max(ref.values))
+    if ref.kind == "staircase":
+        return float(max([ref.start] + [s.value for s in ref.steps]))
+    t, v, peak = 0.0, ref.start, ref.start
+    for seg in ref.segments:
+        v = v + seg.rate * (seg.until - t) if seg.kind == "ramp" else (seg.value if seg.kind == "to" else v)
+        t, peak = seg.until, max(peak, v)
+    return float(peak)
+
+
+def _check_ceiling(c, problems: _Problems) -> None:
+    """A pressure ceiling below the reference's own peak cannot be met: tracking would have to break it."""
+    cons = c.ilc.constraints
+    if cons is None or cons.p_max is None:
+        return
+    peak = reference_peak(c.trajectories.p)
+    if cons.p_max < peak:
+        problems.add(("ilc", "constraints", "p_max"),
+                     f"expected a ceiling at or above the pressure reference's peak, {peak / 1e5:g} bar "
+                     f"(trajectories.p), found {cons.p_max / 1e5:g} bar: tracking the reference would break it; "
+                     "raise ilc.constraints.p_max or lower the staircase")
 
 
 def _check_memory(c, problems: _Problems) -> None:

@@ -151,6 +151,11 @@ class Learner:
         self._J: list[float] = []
         self._learned: list[bool] = []
         self._trust = _Trust()
+        cons = campaign.ilc.constraints
+        if cons is not None and cons.p_max is not None and cons.p_max < float(np.max(ref.w_p)):
+            raise CampaignError(campaign.source, [
+                f"ilc.constraints.p_max: expected a ceiling at or above the pressure reference's peak, "
+                f"{float(np.max(ref.w_p)) / 1e5:g} bar, found {cons.p_max / 1e5:g} bar"])
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
 
     # -- state ---------------------------------------------------------------
