@@ -144,6 +144,222 @@ def bench_campaigns() -> dict:
     return out
 
 
+# --------------------------------------------------------------------------- robustness (issue 17)
+
+def _staircase(sp_bar: float, t1: float, scale: float = 1.0) -> dict:
+    """The paper's packing staircase (96, 80, 64 bar after a start at sp), moved to start at ``t1`` and scaled."""
+    return {"start": f"{sp_bar:g} bar",
+            "steps": [{"t": f"{t1:.3f} s", "value": f"{96 * scale:.4g} bar"},
+                      {"t": f"{t1 + 1.02:.3f} s", "value": f"{80 * scale:.4g} bar"},
+                      {"t": f"{t1 + 1.82:.3f} s", "value": f"{64 * scale:.4g} bar"}],
+            "rise": "80 ms"}
+
+
+def _ramp(v: float) -> dict:
+    """A ramp of ``v`` mm/s with the staircase moved to where the cavity is full (74.4 mm, 27 ms later)."""
+    t1 = 74.4 / v + 0.027
+    return {"trajectories": {"duration": f"{t1 + 2.62:.3f} s",
+                             "x": {"start": "0 mm", "segments": [{"ramp": f"{v:g} mm/s", "until": f"{t1 + 2.62:.3f} s"}],
+                                   "smooth": "50 ms"},
+                             "p": _staircase(77, t1)}}
+
+
+def _switch(sp: float) -> dict:
+    """Switch-over at ``sp`` bar, the staircase scaled so that sp stays 80 % of the packing level."""
+    return {"switch": {"sp": f"{sp:g} bar"}, "trajectories": {"p": _staircase(sp, 1.38, sp / 77)}}
+
+
+def _plant(**params) -> dict:
+    """The machine's parameters differ from the learning model's (the nominal ones)."""
+    return {"plant": {"parameters": params}, "model": {"parameters": {}}}
+
+
+def _merge(*parts: dict) -> dict:
+    out: dict = {}
+    for p in parts:
+        for k, v in p.items():
+            out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+_NOISE = lambda x_mm, p_bar: {"disturbances": [{"kind": "noise", "x": f"{x_mm:g} mm", "p": f"{p_bar:g} bar",  # noqa: E731
+                                                 "seed": 1}]}
+_BLOCK = lambda j: {"ilc": {"reject": None, "divergence": 10, "divergence_cycles": 3},  # noqa: E731
+                    "disturbances": [{"kind": "parameters", "cycles": [j], "parameters": {"mould.open": 0}}]}
+_CEIL = lambda bar: {"ilc": {"constraints": {"p_max": f"{bar:g} bar", "u_limits": True}}}  # noqa: E731
+T0, T1 = 20.0, 30.0   # the drive's time constants in the FMU (drive.T_0, drive.T_1), ms
+
+
+def _drive(factor: float) -> dict:
+    return {"drive.T_0": f"{T0 * factor:g} ms", "drive.T_1": f"{T1 * factor:g} ms"}
+
+#: name: (overrides of paper.yaml, the cycle of a blocked shot or None)
+ROBUST_POINTS = {
+    "paper": ({}, None),
+    "ramp 30 mm/s": (_ramp(30), None),
+    "ramp 40 mm/s": (_ramp(40), None),
+    "ramp 70 mm/s": (_ramp(70), None),
+    "ramp 90 mm/s": (_ramp(90), None),
+    "switch 60 bar": (_switch(60), None),
+    "switch 70 bar": (_switch(70), None),
+    "switch 90 bar": (_switch(90), None),
+    "drive x0.5": (_plant(**_drive(0.5)), None),
+    "drive x2": (_plant(**_drive(2)), None),
+    "melt -30 %": (_plant(**{"mould.K_melt": "1.05 GPa"}), None),
+    "melt +30 %": (_plant(**{"mould.K_melt": "1.95 GPa"}), None),
+    "pump -10 %": (_plant(**{"pump.V_g": "45.54 cm^3"}), None),
+    "leakage x3": (_plant(**{"pump.G_p": "2.79e-11 m^5/(N*s)"}), None),
+    "noise 0.1 bar": (_NOISE(0.005, 0.1), None),
+    "noise 1 bar": (_NOISE(0.03, 1.0), None),
+    "machine (melt +20 %, flow -20 %, noise)": (_merge(_plant(**{"mould.K_melt": "1.8 GPa", "mould.Q_ref": "40 cm^3/s"}),
+                                                       _NOISE(0.02, 0.3)), None),
+    "ceiling 97 bar": (_CEIL(97), None),
+    "ceiling 97 bar, melt +20 %": (_merge(_CEIL(97), _plant(**{"mould.K_melt": "1.8 GPa"})), None),
+    "ceiling 99 bar, melt -15 %": (_merge(_CEIL(99), _plant(**{"mould.K_melt": "1.275 GPa"})), None),
+    "blocked shot, cycle 4": (_BLOCK(4), 4),
+    "blocked shot, cycle 12": (_BLOCK(12), 12),
+}
+#: points never looked at while the step control was written: reported apart
+HOLDOUT_POINTS = {
+    "ramp 50 mm/s, switch 70 bar": (_merge(_ramp(50), {"switch": {"sp": "70 bar"}},
+                                           {"trajectories": {"p": _staircase(70, 74.4 / 50 + 0.027, 70 / 77)}}), None),
+    "drive x1.5, melt -15 %": (_plant(**_drive(1.5), **{"mould.K_melt": "1.275 GPa"}),
+                               None),
+    "noise 0.5 bar, leakage x2": (_merge(_plant(**{"pump.G_p": "1.86e-11 m^5/(N*s)"}), _NOISE(0.015, 0.5)), None),
+    "ceiling 98 bar, drive x2": (_merge(_CEIL(98), _plant(**_drive(2))), None),
+}
+FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 3
+
+
+def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | None, block: int | None) -> dict:
+    """One run in memory, cycle by cycle (trial, then the learner), stopped early for eta auto."""
+    from ilc.learning.policy import Learner
+    from ilc.runs.runner import noise_for, plant_parameters, prepare
+
+    ov = _merge(overrides, {"ilc": {"eta": eta, "cycles": cycles}})
+    c = prepare(CAMPAIGNS / "paper.yaml", overrides=ov)
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                             c.controller.u_max)
+    cons = c.ilc.constraints
+    p_max = cons.p_max / 1e5 if cons is not None and cons.p_max is not None else None
+    rows, u = [], np.zeros(ref.N)
+    with open_plant(c.plant, ref.T_a) as plant:
+        model = plant if c.model == c.plant else open_plant(c.model, ref.T_a)
+        try:
+            learner = Learner(c, ref, model, ctl)
+            within_at = None
+            for j in range(1, cycles + 1):
+                t0 = time.perf_counter()
+                trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, u, parameters=plant_parameters(c, j),
+                                  noise=noise_for(c, j), cycle=j)
+                if not trial.ok:
+                    rows.append({"cycle": j, "failed": trial.message})
+                    break
+                step = learner.observe(j, trial)
+                dt = time.perf_counter() - t0
+                m = step.metrics
+                p_true = trial.extras.get("p_true", trial.p) if hasattr(trial, "extras") else trial.p
+                rows.append({"cycle": j, "J": m.J, "e_x_max": m.e_x_max, "e_p_max": m.e_p_max, "eta": step.eta,
+                             "rule": step.control.get("step_rule", ""), "peak_bar": float(np.max(p_true)) / 1e5,
+                             "p_pred_bar": step.control.get("p_pred_bar"), "backoff": step.control.get("p_backoff_bar"),
+                             "wall_s": dt})
+                u = step.u_next
+                if step.diverged:
+                    rows[-1]["diverged"] = step.diverged
+                    break
+                if within_at is None and m.e_x_max <= 0.1 and m.e_p_max <= 1.0:
+                    within_at = j
+                if (stop_after_tolerance is not None and within_at is not None
+                        and j >= within_at + stop_after_tolerance and (block is None or j >= block + 10)):
+                    break
+        finally:
+            if model is not plant:
+                model.close()
+    return {"rows": rows, "p_max": p_max, "ref_peak_bar": float(np.max(ref.w_p)) / 1e5}
+
+
+def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dict:
+    def first(rows):
+        return next((r["cycle"] for r in rows if "J" in r and r["e_x_max"] <= 0.1 and r["e_p_max"] <= 1.0), None)
+
+    ra, rf = [r for r in auto["rows"] if "J" in r], [r for r in fixed["rows"] if "J" in r]
+    Ja, Jf = np.array([r["J"] for r in ra]), np.array([r["J"] for r in rf])
+    skip = set() if block is None else {block, block + 1}    # the blocked shot and the one after it
+    rises = sum(1 for k in range(1, len(Ja)) if Ja[k] > 1.01 * Ja[k - 1] and ra[k]["cycle"] not in skip)
+    stalls = sum(1 for r in ra if r["eta"] == 0 and (r["e_x_max"] > 0.1 or r["e_p_max"] > 1.0))
+    behind = [r["cycle"] for r, J in zip(ra, Ja) if r["cycle"] >= 3 and r["cycle"] <= len(Jf)
+              and J > Jf[r["cycle"] - 1] * 1.01 and r["cycle"] not in skip]
+    p_max = auto["p_max"]
+    excess = max((r["peak_bar"] - p_max for r in ra if r["cycle"] >= 2), default=0.0) if p_max else None
+    out = {"name": name, "auto_first_within": first(ra), "fixed_first_within": first(rf),
+           "auto_cycles": len(ra), "auto_stalls": stalls, "auto_rises": rises, "auto_behind_fixed_at": behind,
+           "auto_peak_bar": max(r["peak_bar"] for r in ra[1:]) if len(ra) > 1 else None,
+           "fixed_peak_bar": max(r["peak_bar"] for r in rf[1:]) if len(rf) > 1 else None,
+           "ceiling_excess_bar": excess, "auto_floor": float(Ja[-3:].min()), "fixed_floor": float(Jf[-3:].min()),
+           "fixed_J_at_auto_last": float(Jf[min(len(Ja), len(Jf)) - 1]),
+           "auto_wall_per_cycle_s": float(np.mean([r["wall_s"] for r in ra])),
+           "fixed_wall_per_cycle_s": float(np.mean([r["wall_s"] for r in rf])),
+           "auto_rules": [r["rule"] for r in ra], "auto_J": Ja.tolist(), "auto_eta": [r["eta"] for r in ra],
+           "stopped": next((r.get("diverged") or r.get("failed") for r in auto["rows"]
+                            if r.get("diverged") or r.get("failed")), "")}
+    if block is not None:
+        before = float(Ja[block - 2]) if len(Ja) >= block - 1 else float("nan")
+        after = [r for r in ra if r["cycle"] > block]
+        rec = next((r["cycle"] - block for r in after if r["J"] <= 1.01 * before), None)
+        out.update({"block_cycle": block, "recovery_cycles": rec,
+                    "peak_after_block_bar": max((r["peak_bar"] for r in after), default=None)})
+    return out
+
+
+def bench_robustness(points: dict) -> list[dict]:
+    out = []
+    for name, (ov, block) in points.items():
+        fixed = _run_point(ov, 0.15, FIXED_CYCLES, None, block)
+        auto = _run_point(ov, "auto", max(AUTO_MAX_CYCLES, (block or 0) + 11), AUTO_AFTER_TOLERANCE, block)
+        s = _point_summary(name, auto, fixed, block)
+        out.append(s)
+        print(f"{name:42s} within: auto {s['auto_first_within']}, 0.15 {s['fixed_first_within']}; stalls "
+              f"{s['auto_stalls']}, rises {s['auto_rises']}, behind {s['auto_behind_fixed_at']}; peak "
+              f"{s['auto_peak_bar']:.1f} bar; floor {s['auto_floor']:.3g} (0.15: {s['fixed_J_at_auto_last']:.3g} at "
+              f"the same cycle, {s['fixed_floor']:.3g} at {FIXED_CYCLES}); wall {s['auto_wall_per_cycle_s']:.3f} / "
+              f"{s['fixed_wall_per_cycle_s']:.3f} s per cycle {s['stopped']}", flush=True)
+    return out
+
+
+def robust_keys(rows: list[dict]) -> dict:
+    """The headline figures of the robustness benchmark (bench/run.py merges them)."""
+    reach = [r for r in rows if r["fixed_first_within"] is not None]
+    within8 = [r for r in reach if r["auto_first_within"] is not None and r["auto_first_within"] <= 8]
+    ceil = [r["ceiling_excess_bar"] for r in rows if r["ceiling_excess_bar"] is not None]
+    free = [r for r in rows if r["ceiling_excess_bar"] is None]
+    capped = [r for r in rows if r["ceiling_excess_bar"] is not None]
+
+    def ratio(rs):
+        a = sum(r["auto_wall_per_cycle_s"] * r["auto_cycles"] for r in rs) / sum(r["auto_cycles"] for r in rs)
+        f = float(np.mean([r["fixed_wall_per_cycle_s"] for r in rs]))
+        return a / f
+    return {"learning_robust_points": len(rows),
+            "learning_robust_within8": len(within8) / len(reach) if reach else float("nan"),
+            "learning_stalls": int(sum(r["auto_stalls"] for r in rows)),
+            "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
+            "eta_auto_cost_ratio": ratio(free),
+            "eta_auto_cost_ratio_ceiling": ratio(capped) if capped else float("nan")}
+
+
+def robust_table(rows: list[dict]) -> str:
+    """The robustness table as Markdown (docs/learning.md)."""
+    head = ("| operating point | first within 0.1 mm / 1 bar: auto | 0.15 | stalls | rises > 1 % | "
+            "peak from cycle 2 [bar] | J at auto's last cycle: auto | 0.15 | auto / 0.15 wall per cycle |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for r in rows:
+        lines.append(f"| {r['name']} | {r['auto_first_within']} | {r['fixed_first_within']} | {r['auto_stalls']} | "
+                     f"{r['auto_rises']} | {r['auto_peak_bar']:.1f} | {r['auto_floor']:.3g} | "
+                     f"{r['fixed_J_at_auto_last']:.3g} | {r['auto_wall_per_cycle_s'] / r['fixed_wall_per_cycle_s']:.1f} |")
+    return head + "\n".join(lines) + "\n"
+
+
 def figure(data: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -170,7 +386,8 @@ def figure(data: dict, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns"])
+    ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns", "robustness"])
+    ap.add_argument("--only", help="robustness: only the points whose name contains this")
     ap.add_argument("--figure", type=Path, help="draw J per cycle from the stored campaign results")
     args = ap.parse_args(argv)
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
@@ -180,6 +397,16 @@ def main(argv: list[str] | None = None) -> int:
         data["qp"] = bench_qp()
     if "campaigns" in args.parts:
         data["campaigns"] = bench_campaigns()
+    if "robustness" in args.parts:
+        pick = lambda pts: {k: v for k, v in pts.items() if not args.only or args.only in k}  # noqa: E731
+        rows = bench_robustness(pick(ROBUST_POINTS))
+        held = bench_robustness(pick(HOLDOUT_POINTS))
+        if not args.only:
+            data["robustness"], data["robustness_holdout"] = rows, held
+            data.update(robust_keys(rows))
+            data["holdout"] = robust_keys(held)
+            print(robust_table(rows) + "\nheld out:\n" + robust_table(held))
+            print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]
     if "campaigns" in data:

@@ -174,11 +174,34 @@ class Learner:
             self._linearise(load_cycle(lin[-1]), lin[-1])
         if "gain_x" in history and len(history) and np.isfinite(float(history["gain_x"].iloc[-1])):
             self.gain = (float(history["gain_x"].iloc[-1]), float(history["gain_p"].iloc[-1]))
-        if self.c.ilc.eta == "auto" and self._learned and self._learned[-1] and load_feedforward is not None:
-            j = int(history["cycle"].iloc[-1]) if hasattr(history["cycle"], "iloc") else int(history["cycle"][-1])
-            last = load_cycle(j)
-            dx, dp = self._search().model_change(last.u_ff, load_feedforward(j + 1))
-            self._pred = (last.x[1:], last.p[1:], dx, dp)
+        if self.c.ilc.eta == "auto" and "step_rule" in history and load_feedforward is not None:
+            self._resume_trust(history, load_cycle, load_feedforward)
+
+    def _resume_trust(self, history, load_cycle, load_feedforward) -> None:
+        """eta auto's state from the summary's :data:`CONTROL_COLUMNS` and the stored trials."""
+        rows = list(zip(history["cycle"], history["learned"], history["step_rule"]))
+        accepted = [int(c) for c, ok, r in rows if bool(ok) and r not in ("reject", "kept")]
+        if not accepted:
+            return
+        tr, search = self._trust, self._search()
+        last = history.iloc[-1]
+        j = int(last["cycle"])
+        tr.base_cycle = accepted[-1]
+        tr.base = load_cycle(tr.base_cycle)
+        tr.base_model = search.base(tr.base.u_ff)
+        tr.radius, tr.J_pred, tr.eta = float(last["radius"]), float(last["J_pred"]), float(last["eta"])
+        sp = TO_ENG["p"]
+        tr.p_pred, tr.backoff = float(last["p_pred_bar"]) / sp, float(last["p_backoff_bar"]) / sp
+        tr.rule = str(last["step_rule"])
+        tr.rejects = 0
+        for _, ok, r in reversed(rows):
+            if r != "reject":
+                break
+            tr.rejects += 1
+        tr.sent_model = search.base(load_feedforward(j + 1))
+        if bool(last["learned"]):
+            self._pred = (tr.base.x[1:], tr.base.p[1:], tr.sent_model.x[1:] - tr.base_model.x[1:],
+                          tr.sent_model.p[1:] - tr.base_model.p[1:])
 
     def weights_for(self, k_cost: int) -> Weights:
         il = self.c.ilc
@@ -217,7 +240,9 @@ class Learner:
         if not learned:
             u_next, eta = trial.u_ff.copy(), float("nan")
         elif auto:
+            self._relinearised = False
             u_next, eta, control = self._update_auto(j, trial, verdict, relin)
+            relin = relin or self._relinearised    # the row says so: resume re-linearises along it
         else:
             u_next, eta = self._update(j, trial)
         self._J.append(m.J)
@@ -544,6 +569,7 @@ class Learner:
                 and tr.rule not in ("relinearise", "fallback", "floor"):
             # nothing helps along the old linearisation: renew it along this cycle and search again
             self._linearise(base, j)
+            self._relinearised = True
             rule = "relinearise"
             directions, choice = search_from()
         if choice is not None and choice.found:
