@@ -312,13 +312,23 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
     return out
 
 
-def bench_robustness(points: dict) -> list[dict]:
+def _point(item) -> dict:
+    name, (ov, block) = item
+    fixed = _run_point(ov, 0.15, FIXED_CYCLES, None, block)
+    auto = _run_point(ov, "auto", max(AUTO_MAX_CYCLES, (block or 0) + 11), AUTO_AFTER_TOLERANCE, block)
+    return _point_summary(name, auto, fixed, block)
+
+
+def bench_robustness(points: dict, workers: int = 2) -> list[dict]:
+    """Each point's two runs in one worker process (so their wall times compare), ``workers`` points at a time."""
+    from concurrent.futures import ProcessPoolExecutor
+
     out = []
-    for name, (ov, block) in points.items():
-        fixed = _run_point(ov, 0.15, FIXED_CYCLES, None, block)
-        auto = _run_point(ov, "auto", max(AUTO_MAX_CYCLES, (block or 0) + 11), AUTO_AFTER_TOLERANCE, block)
-        s = _point_summary(name, auto, fixed, block)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        results = list(pool.map(_point, points.items()))
+    for s in results:
         out.append(s)
+        name = s["name"]
         print(f"{name:42s} within: auto {s['auto_first_within']}, 0.15 {s['fixed_first_within']}; stalls "
               f"{s['auto_stalls']}, rises {s['auto_rises']}, behind {s['auto_behind_fixed_at']}; peak "
               f"{s['auto_peak_bar']:.1f} bar; floor {s['auto_floor']:.3g} (0.15: {s['fixed_J_at_auto_last']:.3g} at "
@@ -388,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns", "robustness"])
     ap.add_argument("--only", help="robustness: only the points whose name contains this")
+    ap.add_argument("--workers", type=int, default=2, help="robustness: points run at the same time")
     ap.add_argument("--figure", type=Path, help="draw J per cycle from the stored campaign results")
     args = ap.parse_args(argv)
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
@@ -399,8 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         data["campaigns"] = bench_campaigns()
     if "robustness" in args.parts:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or args.only in k}  # noqa: E731
-        rows = bench_robustness(pick(ROBUST_POINTS))
-        held = bench_robustness(pick(HOLDOUT_POINTS))
+        rows = bench_robustness(pick(ROBUST_POINTS), args.workers)
+        held = bench_robustness(pick(HOLDOUT_POINTS), args.workers)
         if not args.only:
             data["robustness"], data["robustness_holdout"] = rows, held
             data.update(robust_keys(rows))

@@ -56,8 +56,8 @@ from ilc.learning.linearise import lifted_reference, linearise
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (MIN_RADIUS, RULES, ModelLineSearch, Verdict, gain_correction, judge, noise_bias,
-                                   noise_margin, noise_sigma)
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, RULES, ModelLineSearch, Verdict, gain_correction, judge, noise_bias,
+                                   noise_margin, noise_sigma, peak_rise)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
@@ -106,8 +106,9 @@ class LearningStep:
 
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
-#: predicted peak pressure of the next cycle and the ceiling's back-off learned from the plant (bar)
-CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar")
+#: predicted peak pressure of the next cycle, the ceiling's back-off learned from the plant (bar) and the factor
+#: the plant's peak rose by against the predicted rise
+CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise")
 
 
 @dataclass
@@ -124,6 +125,7 @@ class _Trust:
     eta: float = float("nan")               # the step sent
     backoff: float = 0.0                    # Pa, what the ceiling is lowered by (measured above predicted)
     rejects: int = 0                        # consecutive rejected cycles
+    kappa: float = 1.0                      # the plant's peak rise over the predicted (stepsize.peak_rise)
     rule: str = ""                          # the rule that chose the last step
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
 
@@ -193,6 +195,7 @@ class Learner:
         sp = TO_ENG["p"]
         tr.p_pred, tr.backoff = float(last["p_pred_bar"]) / sp, float(last["p_backoff_bar"]) / sp
         tr.rule = str(last["step_rule"])
+        tr.kappa = float(last["peak_rise"])
         tr.rejects = 0
         for _, ok, r in reversed(rows):
             if r != "reject":
@@ -436,13 +439,14 @@ class Learner:
         return max(bound, float(np.max(base.p[1:])))
 
     def _learn_backoff(self, trial: TrialResult) -> None:
-        """What the plant's peak showed above the predicted one lowers the ceiling for the next step."""
+        """What the plant's peak showed against the predicted one: the rise factor, and a back-off after a violation."""
         tr, cons = self._trust, self.c.ilc.constraints
+        if tr.p_pred is not None and tr.base is not None:
+            tr.kappa = peak_rise(float(np.max(tr.base.p[1:])), tr.p_pred, float(np.max(trial.p[1:])), tr.kappa)
         if cons is None or cons.p_max is None or tr.p_pred is None:
             return
         peak = float(np.max(trial.p[1:]))
-        d = peak - tr.p_pred
-        b = max(0.0, d, 0.7 * tr.backoff)
+        b = 0.7 * tr.backoff
         if peak > cons.p_max:     # an observed violation: back off by it at least
             b = max(b, tr.backoff + (peak - cons.p_max))
         tr.backoff = b
@@ -526,6 +530,9 @@ class Learner:
         search = self._search()
         rule = verdict.rule
         tr.radius = verdict.radius
+        if tr.base is None and self.c.model != self.c.plant:
+            # before the plant has shown how its peak answers a step: the gain correction's bound
+            tr.kappa = GAIN_BOUNDS[1]
         if verdict.accepted:
             if self._pred is not None:   # what the model predicted for the last step, against what the machine did
                 x0, p0, dx, dp = self._pred
@@ -542,6 +549,7 @@ class Learner:
         else:
             tr.rejects += 1
         base = tr.base
+        search.peak_rise = tr.kappa
         e_x, e_p = errors_eng(base)
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
@@ -593,7 +601,7 @@ class Learner:
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
         sp = TO_ENG["p"]
         control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
-                   "p_backoff_bar": tr.backoff * sp}
+                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa}
         assert rule in RULES
         return self._finite(u_next), eta, control
 

@@ -221,6 +221,21 @@ def noise_margin(e_x: np.ndarray, e_p: np.ndarray, weights: Weights, sigma_x: fl
     return 3.0 * float(np.sqrt(2.0 * var))
 
 
+def peak_rise(P0: float, P_pred: float, P: float, prior: float) -> float:
+    r"""What the plant's peak pressure rose by against the predicted rise: :math:`\kappa \ge 1`.
+
+    ``P0`` is the peak of the cycle the step started from, ``P_pred`` the
+    predicted and ``P`` the measured peak of the step's cycle (Pa).  A rise
+    of less than 0.1 bar says nothing (``prior`` stays, relaxing towards 1);
+    otherwise :math:`\kappa = \max(1, (P - P_0) / (\hat P - P_0), 1 + 0.7 (\kappa_0 - 1))`: an
+    underestimate is learned at once, an overestimate forgotten slowly.
+    """
+    relaxed = 1.0 + 0.7 * (prior - 1.0)
+    if not P_pred - P0 > 1e4:     # 0.1 bar
+        return max(1.0, relaxed)
+    return float(min(max(1.0, (P - P0) / (P_pred - P0), relaxed), 5.0))
+
+
 @dataclass(frozen=True)
 class StepChoice:
     """What the search sent to the machine, and why."""
@@ -281,6 +296,17 @@ class ModelLineSearch:
         self.min_decrease = float(min_decrease)
         self.near_floor, self.floor_eta = float(near_floor), float(floor_eta)
         self.trials = 0
+        self.peak_rise = 1.0
+
+    def checked_peak(self, p_pred: np.ndarray, p_meas: np.ndarray) -> float:
+        r"""Pa: the peak the bound judges, :math:`P_0 + \kappa (\hat P - P_0)` when the step raises it.
+
+        :math:`P_0` is the last trial's measured peak, :math:`\hat P` the
+        predicted one, :math:`\kappa` = :attr:`peak_rise` what the plant's
+        peak rose by against the prediction (learned, :func:`peak_rise`).
+        """
+        P0, P = float(np.max(p_meas)), float(np.max(p_pred))
+        return P if P <= P0 else P0 + self.peak_rise * (P - P0)
 
     def model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref
@@ -334,7 +360,7 @@ class ModelLineSearch:
         # the iterations on the model may pass above the bound (only the model sees them): the sent
         # step is the last iterate within it; if none is, the search again with the bound on every candidate
         chain = self._chain(trial, base, g, step_along, radius, None, J_far, bias, gain)
-        ok = [c for c in chain if peak_allowed is None or c[6] <= peak_allowed]
+        ok = [c for c in chain if peak_allowed is None or c[7] <= peak_allowed]
         if peak_allowed is not None and not ok:
             chain = self._chain(trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain)
             ok = chain
@@ -348,7 +374,7 @@ class ModelLineSearch:
                           model_trial=mt, dx_model=mt.x[1:] - base.x[1:], dp_model=mt.p[1:] - base.p[1:])
 
     def _chain(self, trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain) -> list[tuple]:
-        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak), ...]``, one per iteration taken."""
+        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak, checked peak), ...]``, one each."""
         e_x, e_p = errors_eng(trial)
         p_meas = trial.p[1:]
         u, J_cur, p_cur, mt_cur = trial.u_ff.copy(), self._J(e_x, e_p), p_meas, base
@@ -370,7 +396,7 @@ class ModelLineSearch:
                     if c is None:
                         continue
                     cand, mt, px, pp, p_pred = c
-                    if peak_allowed is not None and float(np.max(p_pred)) > peak_allowed:
+                    if peak_allowed is not None and self.checked_peak(p_pred, p_meas) > peak_allowed:
                         continue
                     J = self._J(px, pp) + 2.0 * (total + eta) * bias
                     if _DEBUG:
@@ -387,7 +413,7 @@ class ModelLineSearch:
                 if not small:     # near the floor: the paper's averaging step, tried now
                     for d in directions:
                         c = self._candidate(u, d, self.floor_eta, base, e_x, e_p, p_meas, gain)
-                        if c is None or (peak_allowed is not None and float(np.max(c[4])) > peak_allowed):
+                        if c is None or (peak_allowed is not None and self.checked_peak(c[4], p_meas) > peak_allowed):
                             continue
                         J = self._J(c[2], c[3]) + 2.0 * (total + self.floor_eta) * bias
                         if J < J_cur * (1.0 - self.min_decrease):
@@ -398,7 +424,8 @@ class ModelLineSearch:
             J_cur, eta, u, mt_cur, ecx, ecp, p_cur = best
             etas.append(eta)
             total += eta
-            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, float(np.max(p_cur))))
+            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, float(np.max(p_cur)),
+                          self.checked_peak(p_cur, p_meas)))
         return chain
 
     def bounded(self, trial: TrialResult, base: TrialResult, d: np.ndarray, eta: float,
@@ -416,7 +443,7 @@ class ModelLineSearch:
             c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
             if c is not None:
                 cand, mt, px, pp, p_pred = c
-                if peak_allowed is None or float(np.max(p_pred)) <= peak_allowed:
+                if peak_allowed is None or self.checked_peak(p_pred, trial.p[1:]) <= peak_allowed:
                     last = (eta, cand, mt, self._J(px, pp), float(np.max(p_pred)))
                     if last[3] <= J0 or eta * 0.5 < smallest:
                         return last
