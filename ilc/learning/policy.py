@@ -419,8 +419,9 @@ class Learner:
         e_x, e_p = errors_eng(tr.base)
         margin = max(0.01 * bm.J, noise_margin(e_x, e_p, weights, *self._sigmas(e_x, e_p)))
         v = judge(bm.J, tr.J_pred, m.J, tr.eta, tr.radius, margin)
-        if not v.accepted and tr.rejects >= 2:
-            # three cycles in a row above the base: the plant has changed, not the step; start from here
+        if not v.accepted and (tr.rejects >= 2 or tr.eta <= MIN_RADIUS * (1 + 1e-9)):
+            # three cycles in a row above the base, or the smallest step raised J: the plant has changed
+            # or its cost jumps (the switch moving by samples), not the step's size; start from here
             return Verdict(True, v.radius, "rebase", v.ratio)
         return v
 

@@ -150,8 +150,9 @@ RULES = {
                    "cycle and searched again",
     "fallback": "no candidate was predicted to lower J: the paper's fixed step (at most the radius)",
     "floor": "within the tolerance and no candidate predicted to help: the paper's fixed step, averaging",
-    "rebase": "a third cycle in a row above the last accepted one: the plant changed, not the step; "
-              "the step starts from this cycle",
+    "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
+              "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "
+              "from this cycle",
     "ceiling": "every step was predicted above the pressure bound: the largest step that keeps below it",
 }
 

@@ -1,0 +1,150 @@
+"""The step control of ``eta: auto`` (ilc.learning.stepsize): the trust-region rule, then the policy on a small LTI FMU.
+
+The rule is checked against its definition (Nocedal & Wright, Algorithm 4.1:
+ratio of the measured to the predicted decrease; shrink below 1/4, expand
+above 3/4 at the radius, reject a rise), the policy on the linear FMU of
+tests/test_learning.py against what the rule promises: no cycle keeps the
+feedforward while the errors are above the tolerance, a rise is undone, a
+faulty shot is never followed by a full step, a ceiling below the reference
+is refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ilc.learning.stepsize import MIN_RADIUS, RULES, judge, noise_margin, peak_rise
+from ilc.learning.update import Weights
+from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
+from tests.test_learning import LTI, _learn, _lti_campaign
+
+
+# --------------------------------------------------------------------------- the rule
+
+
+def test_the_ratio_decides_the_radius():
+    # predicted 100 -> 10 (a decrease of 90); measured as predicted: ratio 1, at the radius: doubled
+    v = judge(100.0, 10.0, 10.0, eta=0.5, radius=0.5)
+    assert v.accepted and v.rule == "expand" and v.radius == 1.0 and v.ratio == pytest.approx(1.0)
+    # the same ratio but the step inside the radius: the radius holds
+    v = judge(100.0, 10.0, 10.0, eta=0.25, radius=0.5)
+    assert v.accepted and v.rule == "trust" and v.radius == 0.5
+    # measured 90 against the predicted 10: ratio 10/90 < 1/4: accepted (J fell) but halved
+    v = judge(100.0, 10.0, 90.0, eta=0.5, radius=1.0)
+    assert v.accepted and v.rule == "shrink" and v.radius == 0.25 and v.ratio == pytest.approx(10 / 90)
+    # J rose beyond the margin: rejected, a quarter of the step, never below MIN_RADIUS
+    v = judge(100.0, 10.0, 103.0, eta=0.5, radius=1.0, margin=2.0)
+    assert not v.accepted and v.rule == "reject" and v.radius == 0.125
+    assert judge(100.0, 10.0, 200.0, eta=0.08, radius=0.08).radius == MIN_RADIUS
+    # ... but not within it (noise)
+    assert judge(100.0, 10.0, 101.5, eta=0.5, radius=1.0, margin=2.0).accepted
+    # a step predicted to gain nothing (the fallback) is judged by the rise alone; if it helped, the radius grows
+    v = judge(100.0, 100.5, 99.8, eta=0.15, radius=0.25)
+    assert v.accepted and v.rule == "trust" and v.radius == 0.25
+    v = judge(100.0, 100.5, 80.0, eta=0.15, radius=0.25)
+    assert v.accepted and v.rule == "expand" and v.radius == 0.5
+    assert judge(None, None, 5.0, eta=float("nan"), radius=1.0).rule == "first"
+    assert all(r in RULES for r in ("first", "trust", "expand", "shrink", "reject", "relinearise", "fallback",
+                                    "floor", "ceiling", "rebase"))
+
+
+def test_noise_margin_is_three_sigma_of_the_difference_of_two_cycles():
+    """Against a Monte-Carlo of J = sum w (s + n)^2 over two independent noise draws."""
+    rng = np.random.default_rng(0)
+    N = 400
+    w = Weights.phased(1.0, 0.1, 1e-6, 1.0, N, 200, 0.0)
+    s_x, s_p = 0.05 * np.sin(np.arange(N) / 30), 0.5 * np.cos(np.arange(N) / 50)
+    sig_x, sig_p = 0.01, 0.2
+    J = lambda: float(w.w_x @ (s_x + rng.normal(0, sig_x, N)) ** 2   # noqa: E731
+                      + w.w_p @ (s_p + rng.normal(0, sig_p, N)) ** 2)
+    diffs = np.array([J() - J() for _ in range(4000)])
+    assert noise_margin(s_x, s_p, w, sig_x, sig_p) == pytest.approx(3 * diffs.std(), rel=0.1)
+
+
+def test_peak_rise_learns_an_underestimate_at_once_and_forgets_slowly():
+    bar = 1e5
+    assert peak_rise(94 * bar, 96 * bar, 100 * bar, 1.0) == pytest.approx(3.0)    # rose 6 where 2 was predicted
+    assert peak_rise(94 * bar, 96 * bar, 95 * bar, 3.0) == pytest.approx(1 + 0.7 * 2)
+    assert peak_rise(94 * bar, 94.05 * bar, 99 * bar, 2.0) == pytest.approx(1.7)  # a 0.05 bar rise says nothing
+    assert peak_rise(94 * bar, 96 * bar, 93 * bar, 1.0) == 1.0
+
+
+# --------------------------------------------------------------------------- the policy on the LTI FMU
+
+
+def _rules(steps):
+    return [s.control["step_rule"] for s in steps]
+
+
+def test_eta_auto_never_keeps_the_feedforward_above_the_tolerance(tmp_path, linear_fmi2_fmu):
+    """Exact and mismatched models (the drive 25 % weak, and 40 % strong): every cycle above 0.1 mm / 1 bar steps.
+
+    The mismatched ones are hard on purpose: the switch to pressure control moves by 5 samples under a
+    step of 0.04, so J jumps (0.76 -> 5.9); the rule undoes such a step and, when even the smallest
+    step does it, takes the new trial as the plant's."""
+    fmu = linear_fmi2_fmu(n=2, q=2)
+    for model in (None, {"parameters": {**LTI, "b_2": 0.3}}, {"parameters": {**LTI, "b_2": 0.56}}):
+        c = _lti_campaign(tmp_path, fmu, {"eta": "auto", "relinearise": 5}, model=model)
+        steps, _, _ = _learn(c, 12)
+        for s in steps:
+            above = s.metrics.e_x_max > 0.1 or s.metrics.e_p_max > 1.0
+            assert s.control["step_rule"] in RULES
+            assert not (above and not s.eta > 0), (model, _rules(steps), [t.eta for t in steps])
+        # the switch moving by samples makes J jump under a small step (b_2 = 0.3: 0.76 -> 5.9 at eta 0.04):
+        # the smallest step that raises J is taken as the plant's, and learning goes on from it
+        J = [s.metrics.J for s in steps]
+        assert J[-1] < 0.05 * J[0], (model, J, _rules(steps))
+        # a rejected cycle is undone: within two cycles learning is back at the cost of the cycle before it
+        rules = _rules(steps)
+        for k in range(1, len(J) - 2):
+            if rules[k] == "reject" and rules[k - 1] != "reject":
+                assert min(J[k + 1:k + 3]) <= 1.01 * J[k - 1], (model, k, J, rules)
+
+
+def test_a_rise_is_undone_and_a_faulty_shot_is_not_followed_by_a_full_step(tmp_path, linear_fmi2_fmu):
+    """A shot that barely moved (x and p at a tenth of the learned trial's) in cycle 4: rejected, small step after."""
+    from dataclasses import replace
+
+    from ilc.learning.policy import Learner
+    from ilc.loop.controller import SwitchedController
+    from ilc.loop.reference import references
+    from ilc.loop.trial import run_trial
+    from ilc.runs.runner import open_plant
+
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto"})
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                             c.controller.u_max)
+    with open_plant(c.plant, ref.T_a) as plant:
+        learner = Learner(c, ref, plant, ctl)
+        u, steps = np.zeros(ref.N), []
+        for j in range(1, 7):
+            trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, u, parameters=c.plant.parameters)
+            if j == 4:
+                trial = replace(trial, x=0.1 * trial.x, p=0.1 * trial.p)
+            steps.append(learner.observe(j, trial))
+            u = steps[-1].u_next
+    rules = _rules(steps)
+    assert rules[3] == "reject", rules
+    u3, u4, u5 = steps[1].u_next, steps[2].u_next, steps[3].u_next
+    # the step after the faulty shot starts from cycle 3's feedforward, not cycle 4's, and is at most a
+    # quarter of the step that led to cycle 4 (or the smallest radius)
+    assert steps[3].eta <= max(MIN_RADIUS, 0.25 * steps[2].eta) + 1e-12, [s.eta for s in steps]
+    assert np.abs(u5 - u3).max() < np.abs(u4 - u3).max(), "not a smaller step from the last accepted cycle"
+    # the shot that follows is back at (or below) the cost before the faulty one
+    J = [s.metrics.J for s in steps]
+    assert J[4] <= J[2] * 1.01, J
+    # and its predicted peak stays below 110 % of the reference's peak
+    assert steps[3].control["p_pred_bar"] <= 1.1 * float(np.max(ref.w_p)) / 1e5
+
+
+def test_a_ceiling_below_the_reference_peak_is_refused(tmp_path, linear_fmi2_fmu):
+    from ilc.campaign import validate_campaign
+
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto", "constraints": {"p_max": "89 bar"}})
+    problems = validate_campaign(c.source, check_fmu=False)
+    assert any("ilc.constraints.p_max: expected a ceiling at or above the pressure reference's peak, 90 bar "
+               "(trajectories.p), found 89 bar" in p for p in problems), problems
+    ok = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto", "constraints": {"p_max": "90 bar"}})
+    assert not any("p_max" in p for p in validate_campaign(ok.source, check_fmu=False))
