@@ -195,3 +195,31 @@ def test_thin_wall_mould_converges_with_the_papers_settings(tmp_path, injection_
     assert first is not None and first <= 45, f"first cycle within 0.1 mm / 1 bar: {first}"
     # a harder mould: the cavity fills earlier (52.6 mm of stroke), so the switch is earlier
     assert res.summary.t_switch.iloc[-1] < 1.1
+
+
+def test_eta_auto_at_the_default_relinearise_no_longer_stalls(injection_fmu):
+    """paper.yaml with eta auto and relinearise 5 was stuck at 0.105 mm from cycle 7 (eta 0 ever after)."""
+    res = run(CAMPAIGNS / "paper.yaml", overrides={"ilc": {"eta": "auto"}}, cycles=10)
+    df = res.summary
+    within = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
+    assert within is not None and within <= 8, df[["cycle", "e_x_max", "e_p_max", "eta", "step_rule"]]
+    above = (df.e_x_max > 0.1) | (df.e_p_max > 1.0)
+    assert not ((df.eta == 0) & above).any(), "the feedforward was kept with the errors above the tolerance"
+    J = (df.J_ex + df.J_ep).to_numpy()
+    assert all(b <= a * 1.01 for a, b in zip(J, J[1:])), J     # no noise: J never rises by more than 1 %
+
+
+def test_eta_auto_learning_from_a_blocked_shot_stays_safe_and_recovers(injection_fmu):
+    """frozen_sprue_learn.yaml with eta auto went 0.15, 1, 1 after the blocked cycle, to 250 bar."""
+    ov = {"ilc": {"eta": "auto"}, "disturbances": [{"kind": "parameters", "cycles": [8],
+                                                     "parameters": {"mould.open": 0}}]}
+    res = run(CAMPAIGNS / "frozen_sprue_learn.yaml", overrides=ov, cycles=18)
+    assert not res.stopped, res.stopped
+    df = res.summary.set_index("cycle")
+    J = df.J_ex + df.J_ep
+    assert J[8] > 100 * J[7] and df.loc[8, "step_rule"] == "reject"
+    assert df.loc[8, "eta"] < 1.0, "a full step after a shot far from the prediction"
+    peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(9, 19)]
+    assert max(peaks) < 1.10 * 96, peaks               # 110 % of the reference's peak (96 bar)
+    recovered = [j for j in range(9, 19) if J[j] <= 1.01 * J[7]]
+    assert recovered and recovered[0] <= 18, J.tolist()
