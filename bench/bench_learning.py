@@ -84,7 +84,7 @@ def bench_qp() -> list[dict]:
             trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), c.plant.parameters)
             lin, t_lin = timed(lambda: linearise(plant, ctl, trial, parameters=c.plant.parameters))
         eng = lin.scaled(60.0, {"x": 1e3, "p": 1e-5})
-        w = Weights.phased(1.0, 0.1, 1e-6, 1.0, ref.N, trial.k_switch, 0.02 / ref.T_a)
+        w = Weights.phased(1.0, 0.1, 1e-6, ref.N, trial.k_switch, 0.02 / ref.T_a)
         e_x, e_p = errors_eng(trial)
         u, p = trial.u_ff * 60, trial.p[1:] * 1e-5
         ric, t_rb = timed(lambda: RiccatiSolver(eng, w))

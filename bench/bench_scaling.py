@@ -67,7 +67,7 @@ def measure(plant, ctl, t, w_x, w_p, params, k_cost: int, repeat: int) -> dict:
     t_lin, _, lin = median_time(lambda: linearise(plant, ctl, trial, parameters=params), lin_rep)
     _, lin_bytes = peak(lambda: linearise(plant, ctl, trial, parameters=params)) if N <= 16000 else (None, None)
     eng = lin.scaled(TO_ENG["u"], {"x": TO_ENG["x"], "p": TO_ENG["p"]})
-    w = Weights.phased(1.0, 0.1, 1e-6, 0.15, N, k_cost, 20)
+    w = Weights.phased(1.0, 0.1, 1e-6, N, k_cost, 20)
     e = np.zeros(N)
 
     def update():

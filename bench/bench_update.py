@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     for N in SIZES + RICCATI_ONLY:
         rng = np.random.default_rng(args.seed)
         model = random_model(rng, N, N_STATES)
-        w = Weights.phased(1.0, 1.0, 1e-3, 1.0, N, k_switch=N // 2, width=N // 50)
+        w = Weights.phased(1.0, 1.0, 1e-3, N, k_switch=N // 2, width=N // 50)
         e_x, e_p, u = rng.standard_normal((3, N))
         row: dict = {"N": N, "n": N_STATES}
 

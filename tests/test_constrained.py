@@ -29,7 +29,7 @@ def _random_model(N, n, seed=0):
 def test_unconstrained_equals_riccati(q_u):
     N, n = 300, 7
     model, rng = _random_model(N, n)
-    w = Weights.phased(1.0, 0.1, q_u, 1.0, N, 150, 20)
+    w = Weights.phased(1.0, 0.1, q_u, N, 150, 20)
     e_x, e_p, u = rng.standard_normal(N), rng.standard_normal(N) * 10, rng.standard_normal(N)
     g_ric = RiccatiSolver(model, w, compiled=False).step(e_x, e_p, u)
     res = ConstrainedSolver(model, w).step(e_x, e_p, u)
@@ -62,7 +62,7 @@ def test_unconstrained_equals_riccati_on_the_injection_unit(injection_fmu):
         trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), c.plant.parameters)
         lin = linearise(plant, ctl, trial, parameters=c.plant.parameters)
     eng = lin.scaled(60.0, {"x": 1e3, "p": 1e-5})
-    w = Weights.phased(1.0, 0.1, 1e-6, 0.15, ref.N, trial.k_switch, 20)
+    w = Weights.phased(1.0, 0.1, 1e-6, ref.N, trial.k_switch, 20)
     e_x, e_p = errors_eng(trial)
     u = trial.u_ff * 60
     g_ric = RiccatiSolver(eng, w).step(e_x, e_p, u)
@@ -75,7 +75,7 @@ def test_unconstrained_equals_riccati_on_the_injection_unit(injection_fmu):
 def test_constrained_matches_a_dense_solve_and_holds_every_limit():
     N, n = 40, 3
     model, rng = _random_model(N, n, seed=3)
-    w = Weights.phased(1.0, 0.5, 1e-3, 1.0, N, 20, 4)
+    w = Weights.phased(1.0, 0.5, 1e-3, N, 20, 4)
     e_x, e_p = rng.standard_normal(N) * 3, rng.standard_normal(N) * 3
     u = 0.2 * rng.standard_normal(N)
     p = rng.standard_normal(N)
@@ -119,7 +119,7 @@ def test_an_unreachable_ceiling_gives_the_least_violating_step():
     """A ceiling below anything a bounded feedforward reaches: the exact penalty's slack says by how much."""
     N, n = 30, 2
     model, rng = _random_model(N, n, seed=1)
-    w = Weights.phased(1.0, 0.1, 1e-3, 1.0, N, 15, 0)
+    w = Weights.phased(1.0, 0.1, 1e-3, N, 15, 0)
     e_x, e_p = rng.standard_normal(N), rng.standard_normal(N)
     p = np.full(N, 5.0)
     lim = Limits(u_min=-1.0, u_max=1.0, p_max=-1e3)

@@ -12,7 +12,7 @@ from .test_store import synthetic_trial
 
 def test_cycle_metrics_are_eq_19_in_mm_and_bar():
     trial = synthetic_trial(3)
-    w = Weights.phased(q_x=1.0, q_p=0.1, q_u=1e-6, eta=0.15, N=trial.N, k_switch=trial.N // 2, width=4)
+    w = Weights.phased(q_x=1.0, q_p=0.1, q_u=1e-6, N=trial.N, k_switch=trial.N // 2, width=4)
     m = cycle_metrics(trial, w)
     e_x = (trial.w_x[1:] - trial.x[1:]) * 1e3        # m -> mm, independently of ilc.units
     e_p = (trial.w_p[1:] - trial.p[1:]) * 1e-5       # Pa -> bar

@@ -53,7 +53,7 @@ def test_noise_margin_is_three_sigma_of_the_difference_of_two_cycles():
     """Against a Monte-Carlo of J = sum w (s + n)^2 over two independent noise draws."""
     rng = np.random.default_rng(0)
     N = 400
-    w = Weights.phased(1.0, 0.1, 1e-6, 1.0, N, 200, 0.0)
+    w = Weights.phased(1.0, 0.1, 1e-6, N, 200, 0.0)
     s_x, s_p = 0.05 * np.sin(np.arange(N) / 30), 0.5 * np.cos(np.arange(N) / 50)
     sig_x, sig_p = 0.01, 0.2
     J = lambda: float(w.w_x @ (s_x + rng.normal(0, sig_x, N)) ** 2   # noqa: E731

@@ -116,26 +116,24 @@ def test_phase_weights_rejects_bad_arguments(args, match):
         ("q_x", -0.1, "q_x: must be >= 0, got -0.1"),
         ("q_p", np.nan, "q_p: must be >= 0"),
         ("q_u", 0.0, "q_u: must be > 0"),
-        ("eta", 0.0, "eta: must satisfy 0 < eta <= 1, got 0.0"),
-        ("eta", 1.5, "eta: must satisfy 0 < eta <= 1"),
         ("r", np.full(5, 2.0), r"r: entries must lie in \[0, 1\]"),
         ("s", np.ones(4), "r, s: must have the same length, got 5 and 4"),
     ],
 )
 def test_weights_validation_names_the_field(field, value, match):
-    kw = dict(q_x=1.0, q_p=1.0, q_u=1e-3, eta=1.0, r=np.ones(5), s=np.zeros(5))
+    kw = dict(q_x=1.0, q_p=1.0, q_u=1e-3, r=np.ones(5), s=np.zeros(5))
     kw[field] = value
     with pytest.raises(ValueError, match=match):
         Weights(**kw)
 
 
 def test_weights_reports_all_problems_at_once():
-    with pytest.raises(ValueError, match="3 problems.*q_x.*q_u.*eta"):
-        Weights(q_x=-1, q_p=1, q_u=0, eta=2, r=np.ones(3), s=np.zeros(3))
+    with pytest.raises(ValueError, match="2 problems.*q_x.*q_u"):
+        Weights(q_x=-1, q_p=1, q_u=0, r=np.ones(3), s=np.zeros(3))
 
 
 def test_weights_phased_and_read_only():
-    w = Weights.phased(2.0, 3.0, 1e-3, 0.5, N=20, k_switch=8, width=4)
+    w = Weights.phased(2.0, 3.0, 1e-3, N=20, k_switch=8, width=4)
     r, s = phase_weights(20, 8, 4)
     np.testing.assert_array_equal(w.w_x, 2.0 * r)
     np.testing.assert_array_equal(w.w_p, 3.0 * s)
@@ -152,7 +150,7 @@ def random_problem():
     rng = np.random.default_rng(7)
     N, n = 120, 3
     model = _random_model(rng, N, n)
-    w = Weights.phased(1.3, 0.7, 1e-3, 1.0, N, k_switch=50, width=12)
+    w = Weights.phased(1.3, 0.7, 1e-3, N, k_switch=50, width=12)
     M = lifted_matrices(model)
     e_x, e_p, u = rng.standard_normal((3, N))
     return model, M, w, e_x, e_p, u
@@ -201,7 +199,7 @@ def test_condition_number_estimate(N):
     rng = np.random.default_rng(N)
     Mx = np.tril(rng.standard_normal((N, N))) + 5 * np.eye(N)
     Mp = np.tril(rng.standard_normal((N, N))) + 5 * np.eye(N)
-    w = Weights.phased(1.0, 2.0, 1e-3, 1.0, N, N // 3, 20)
+    w = Weights.phased(1.0, 2.0, 1e-3, N, N // 3, 20)
     solver = LiftedSolver(Mx, Mp, w)
     exact = np.linalg.cond(_hessian(Mx, Mp, w), 1)
     # dpocon: exact ||H||_1 times a lower-bound estimate of ||H^-1||_1, in
@@ -280,7 +278,7 @@ def test_lifted_memory_is_refused_before_anything_is_allocated(monkeypatch):
 
     monkeypatch.setattr(memory, "available_memory", lambda: 8 * 1024 ** 3)
     monkeypatch.setattr(update, "lifted_matrices", lambda m: pytest.fail("allocated N x N"))
-    w = Weights.phased(1.0, 1.0, 1e-3, 1.0, N, N // 2)
+    w = Weights.phased(1.0, 1.0, 1e-3, N, N // 2)
     with pytest.raises(LearningError, match="the lifted solver: the lifted matrices at N = 60000 "
                                             r"samples need about 81\.4 GiB .* 8\.0 GiB of memory is available"):
         LiftedSolver.from_model(model, w)
@@ -296,7 +294,10 @@ def test_predicted_errors_and_cost(random_problem):
     J = (pred.e_x @ np.diag(w.w_x) @ pred.e_x + pred.e_p @ np.diag(w.w_p) @ pred.e_p
          + w.q_u * (D @ (u + g)) @ (D @ (u + g)))
     assert solver.cost(e_x, e_p, u, g) == pytest.approx(J, rel=1e-12)
-    np.testing.assert_allclose(solver.update(e_x, e_p, u), u + w.eta * g, rtol=1e-15)
+    np.testing.assert_allclose(solver.update(e_x, e_p, u, 0.5), u + 0.5 * g, rtol=1e-15)
+    for bad in (0.0, 1.5, float("nan")):     # eq. 10's gain is the caller's, checked where it is used
+        with pytest.raises(ValueError, match="update: eta must satisfy 0 < eta <= 1"):
+            solver.update(e_x, e_p, u, bad)
 
 
 def test_lifted_from_model_uses_the_named_outputs(random_problem):
@@ -329,7 +330,7 @@ def _learn(solver_cls, eta, q_u, trials):
     N = 250
     model = _msd_model(N)
     M = lifted_matrices(model)
-    w = Weights.phased(1.0, 1.0, q_u, eta, N, k_switch=150, width=20)
+    w = Weights.phased(1.0, 1.0, q_u, N, k_switch=150, width=20)
     # a reachable, smooth reference: the response to a smooth input, plus y0
     t = np.arange(N) * model.T_a
     u_ref = 50.0 * np.sin(np.pi * t / t[-1]) ** 2
@@ -345,7 +346,7 @@ def _learn(solver_cls, eta, q_u, trials):
         es.append(np.concatenate([e["x"], e["p"]]))
         errs.append(np.sqrt(w.w_x @ e["x"] ** 2 + w.w_p @ e["p"] ** 2))
         costs.append(solver.cost(e["x"], e["p"], u, np.zeros(N)))
-        u = solver.update(e["x"], e["p"], u)
+        u = solver.update(e["x"], e["p"], u, eta)
     return np.array(errs), np.array(costs), es
 
 
@@ -401,7 +402,7 @@ def test_riccati_equals_lifted(seed, n, N, q_u, radius):
     rng = np.random.default_rng(seed)
     model = _random_model(rng, N, n, radius)
     k_sw = int(rng.integers(1, N))
-    w = Weights.phased(float(rng.uniform(0.1, 2)), float(rng.uniform(0.1, 2)), q_u, 1.0,
+    w = Weights.phased(float(rng.uniform(0.1, 2)), float(rng.uniform(0.1, 2)), q_u, 
                        N, k_sw, float(rng.uniform(1, 30)))
     M = lifted_matrices(model)
     lifted = LiftedSolver(M["x"], M["p"], w)
@@ -431,7 +432,7 @@ def test_riccati_is_the_accurate_one_when_ill_conditioned():
     rng = np.random.default_rng(11)
     N, n, q_u = 300, 3, 1e-6
     model = _random_model(rng, N, n, 0.99)
-    w = Weights.phased(1.0, 1.0, q_u, 1.0, N, 100, 10.0)
+    w = Weights.phased(1.0, 1.0, q_u, N, 100, 10.0)
     LD = np.longdouble
     A, B, C = model.A.astype(LD), model.B.astype(LD), model.C.astype(LD)
     Mx, Mp, Z = np.zeros((N, N), LD), np.zeros((N, N), LD), np.zeros((n, N), LD)
@@ -465,9 +466,9 @@ def test_riccati_rejects_mismatched_weights_and_outputs():
     rng = np.random.default_rng(0)
     model = _random_model(rng, 20, 2)
     with pytest.raises(ValueError, match="weights are for N = 19 samples, the model has N = 20"):
-        RiccatiSolver(model, Weights.phased(1, 1, 1e-3, 1, 19, 5))
+        RiccatiSolver(model, Weights.phased(1, 1, 1e-3, 19, 5))
     with pytest.raises(ValueError, match="no output named 'pressure'"):
-        RiccatiSolver(model, Weights.phased(1, 1, 1e-3, 1, 20, 5), outputs=("x", "pressure"))
+        RiccatiSolver(model, Weights.phased(1, 1, 1e-3, 20, 5), outputs=("x", "pressure"))
 
 
 @pytest.mark.slow
@@ -476,7 +477,7 @@ def test_riccati_runs_at_N_100000():
     rng = np.random.default_rng(1)
     N, n = 100_000, 7
     model = _random_model(rng, N, n, radius=0.99, variation=0.01)
-    w = Weights.phased(1.0, 1.0, 1e-3, 1.0, N, N // 2, 200)
+    w = Weights.phased(1.0, 1.0, 1e-3, N, N // 2, 200)
     solver = RiccatiSolver(model, w)
     e_x, e_p, u = rng.standard_normal((3, N))
     g = solver.step(e_x, e_p, u)
@@ -494,7 +495,7 @@ def test_compiled_riccati_equals_the_python_recursion():
     A = np.array([np.eye(n) * 0.9 + 0.05 * rng.standard_normal((n, n)) for _ in range(N)])
     model = TimeVaryingModel(A=A, B=rng.standard_normal((N, n)), C=rng.standard_normal((N + 1, 2, n)),
                              outputs=("x", "p"), T_a=1e-3)
-    w = Weights.phased(1.0, 0.1, 1e-4, 0.5, N, N // 2, 10)
+    w = Weights.phased(1.0, 0.1, 1e-4, N, N // 2, 10)
     e_x, e_p, u = rng.standard_normal((3, N))
     fast, ref = RiccatiSolver(model, w), RiccatiSolver(model, w, compiled=False)
     assert fast._lib is not None and ref._lib is None

@@ -30,7 +30,7 @@ def test_exact_linear_fmu_learns_to_1e_6_with_non_increasing_cost(msd_fmi3):
         u = np.zeros(N)
         trial = run_trial(plant, ctl, t, w_x, w_p, u)
         lin = linearise(plant, ctl, trial)
-        w = Weights.phased(q_x=1.0, q_p=0.0, q_u=1e-12, eta=1.0, N=N, k_switch=N + 1)
+        w = Weights.phased(q_x=1.0, q_p=0.0, q_u=1e-12, N=N, k_switch=N + 1)
         solver = RiccatiSolver(lin, w)
         e0 = np.abs(w_x[1:] - trial.x[1:]).max()
         costs, errs = [], []
@@ -59,7 +59,7 @@ def test_riccati_equals_lifted_on_the_injection_unit(injection_fmu):
         trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), c.plant.parameters)
         lin = linearise(plant, ctl, trial, parameters=c.plant.parameters)
     eng = lin.scaled(60.0, {"x": 1e3, "p": 1e-5})     # the cost in mm, bar and 1/min
-    w = Weights.phased(1.0, 0.1, 1e-6, 0.15, ref.N, trial.k_switch, 20)
+    w = Weights.phased(1.0, 0.1, 1e-6, ref.N, trial.k_switch, 20)
     e_x, e_p = errors_eng(trial)
     u = trial.u_ff * 60
     lifted, riccati = LiftedSolver.from_model(eng, w), RiccatiSolver(eng, w)

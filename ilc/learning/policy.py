@@ -208,8 +208,7 @@ class Learner:
 
     def weights_for(self, k_cost: int) -> Weights:
         il = self.c.ilc
-        eta = 1.0 if il.eta == "auto" else il.eta     # eta auto: the step is the line search's
-        return Weights.phased(il.q_x, il.q_p, il.q_u, eta, self.ref.N, k_cost,
+        return Weights.phased(il.q_x, il.q_p, il.q_u, self.ref.N, k_cost,
                               il.transition / self.ref.T_a)
 
     # -- one cycle -----------------------------------------------------------

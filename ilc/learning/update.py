@@ -146,7 +146,7 @@ def phase_weights(N: int, k_switch: int, width: float = 0.0) -> tuple[np.ndarray
 
 @dataclass(frozen=True, eq=False)
 class Weights:
-    r"""Weights of the cost (eqs. 7, 8) and the learning gain (eq. 10).
+    r"""Weights of the cost (eqs. 7, 8); the learning gain of eq. 10 is the caller's (``update(..., eta)``).
 
     Attributes
     ----------
@@ -157,8 +157,6 @@ class Weights:
     q_u : float
         Weight of the input change :math:`\Delta u`, ``> 0`` (makes the
         minimisation well posed).
-    eta : float
-        Learning gain, ``0 < eta <= 1``.
     r, s : (N,) arrays
         Phase weights over the shifted outputs (entry ``i`` is sample
         ``i+1``), each in ``[0, 1]``; see :func:`phase_weights` and
@@ -168,7 +166,6 @@ class Weights:
     q_x: float
     q_p: float
     q_u: float
-    eta: float
     r: np.ndarray
     s: np.ndarray
 
@@ -180,8 +177,6 @@ class Weights:
                 problems.append(f"{name}: must be >= 0, got {v!r}")
         if not (np.isfinite(self.q_u) and self.q_u > 0):
             problems.append(f"q_u: must be > 0 (it keeps the minimisation well posed), got {self.q_u!r}")
-        if not (np.isfinite(self.eta) and 0 < self.eta <= 1):
-            problems.append(f"eta: must satisfy 0 < eta <= 1, got {self.eta!r}")
         r = np.asarray(self.r, dtype=float)
         s = np.asarray(self.s, dtype=float)
         for name, a in (("r", r), ("s", s)):
@@ -198,15 +193,15 @@ class Weights:
             a = a.copy()
             a.setflags(write=False)
             object.__setattr__(self, name, a)
-        for name in ("q_x", "q_p", "q_u", "eta"):
+        for name in ("q_x", "q_p", "q_u"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
     @classmethod
-    def phased(cls, q_x: float, q_p: float, q_u: float, eta: float,
+    def phased(cls, q_x: float, q_p: float, q_u: float,
                N: int, k_switch: int, width: float = 0.0) -> Weights:
         """Weights with ``r, s = phase_weights(N, k_switch, width)``."""
         r, s = phase_weights(N, k_switch, width)
-        return cls(q_x=q_x, q_p=q_p, q_u=q_u, eta=eta, r=r, s=s)
+        return cls(q_x=q_x, q_p=q_p, q_u=q_u, r=r, s=s)
 
     @property
     def N(self) -> int:
@@ -221,6 +216,12 @@ class Weights:
     def w_p(self) -> np.ndarray:
         """Diagonal of :math:`Q_p = q_p \\operatorname{diag}(s)`."""
         return self.q_p * self.s
+
+
+def _eta(eta: float) -> float:
+    if not (np.isfinite(eta) and 0 < eta <= 1):
+        raise ValueError(f"update: eta must satisfy 0 < eta <= 1 (eq. 10), got {eta!r}")
+    return float(eta)
 
 
 def delta_matrix(N: int) -> np.ndarray:
@@ -432,9 +433,9 @@ class LiftedSolver:
         e_x, e_p, u = _check_signals(self.N, "LiftedSolver.step", e_x=e_x, e_p=e_p, u=u)
         return scipy.linalg.cho_solve(self._chol, self.rhs(e_x, e_p, u), check_finite=False)
 
-    def update(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The next trial's feedforward ``u + eta g`` (eq. 10)."""
-        return np.asarray(u, dtype=float) + self.weights.eta * self.step(e_x, e_p, u)
+    def update(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray, eta: float = 1.0) -> np.ndarray:
+        """The next trial's feedforward ``u + eta g`` (eq. 10), ``0 < eta <= 1``."""
+        return np.asarray(u, dtype=float) + _eta(eta) * self.step(e_x, e_p, u)
 
     def predicted_errors(self, e_x: np.ndarray, e_p: np.ndarray, g: np.ndarray) -> PredictedErrors:
         """``e - M g``: the errors the model predicts after adding ``g`` to the input."""
@@ -610,9 +611,9 @@ class RiccatiSolver:
             xi[-1] += u[k]
         return g
 
-    def update(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The next trial's feedforward ``u + eta g`` (eq. 10)."""
-        return np.asarray(u, dtype=float) + self.weights.eta * self.step(e_x, e_p, u)
+    def update(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray, eta: float = 1.0) -> np.ndarray:
+        """The next trial's feedforward ``u + eta g`` (eq. 10), ``0 < eta <= 1``."""
+        return np.asarray(u, dtype=float) + _eta(eta) * self.step(e_x, e_p, u)
 
     def predicted_errors(self, e_x: np.ndarray, e_p: np.ndarray, g: np.ndarray) -> PredictedErrors:
         """``e - M g`` by simulating the model with input ``g`` (no lifted matrix)."""
