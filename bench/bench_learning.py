@@ -300,6 +300,11 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
            "fixed_J_at_auto_last": float(Jf[min(len(Ja), len(Jf)) - 1]),
            "auto_wall_per_cycle_s": float(np.mean([r["wall_s"] for r in ra])),
            "fixed_wall_per_cycle_s": float(np.mean([r["wall_s"] for r in rf])),
+           "auto_wall_s": [r["wall_s"] for r in ra],
+           # over a campaign of FIXED_CYCLES: the cycles run, then its last three (at the floor) for the rest
+           "auto_campaign_over_fixed": (sum(r["wall_s"] for r in ra) + max(0, len(rf) - len(ra))
+                                        * float(np.mean([r["wall_s"] for r in ra[-3:]])))
+                                       / sum(r["wall_s"] for r in rf),
            "auto_rules": [r["rule"] for r in ra], "auto_J": Ja.tolist(), "auto_eta": [r["eta"] for r in ra],
            "stopped": next((r.get("diverged") or r.get("failed") for r in auto["rows"]
                             if r.get("diverged") or r.get("failed")), "")}
@@ -325,16 +330,21 @@ def bench_robustness(points: dict, workers: int = 2) -> list[dict]:
 
     out = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        results = list(pool.map(_point, points.items()))
-    for s in results:
-        out.append(s)
+        for s in pool.map(_point, points.items()):   # in order, each as soon as it and those before are done
+            out.append(s)
+            _print_point(s)
+    return out
+
+
+def _print_point(s: dict) -> None:
+    if True:
         name = s["name"]
         print(f"{name:42s} within: auto {s['auto_first_within']}, 0.15 {s['fixed_first_within']}; stalls "
               f"{s['auto_stalls']}, rises {s['auto_rises']}, behind {s['auto_behind_fixed_at']}; peak "
               f"{s['auto_peak_bar']:.1f} bar; floor {s['auto_floor']:.3g} (0.15: {s['fixed_J_at_auto_last']:.3g} at "
               f"the same cycle, {s['fixed_floor']:.3g} at {FIXED_CYCLES}); wall {s['auto_wall_per_cycle_s']:.3f} / "
-              f"{s['fixed_wall_per_cycle_s']:.3f} s per cycle {s['stopped']}", flush=True)
-    return out
+              f"{s['fixed_wall_per_cycle_s']:.3f} s per cycle, over {FIXED_CYCLES} cycles "
+              f"{s['auto_campaign_over_fixed']:.2f} x {s['stopped']}", flush=True)
 
 
 def robust_keys(rows: list[dict]) -> dict:
@@ -345,28 +355,35 @@ def robust_keys(rows: list[dict]) -> dict:
     free = [r for r in rows if r["ceiling_excess_bar"] is None]
     capped = [r for r in rows if r["ceiling_excess_bar"] is not None]
 
-    def ratio(rs):
+    def early(rs):   # per cycle over the cycles eta auto ran (to the tolerance + 3: its dearest ones)
         a = sum(r["auto_wall_per_cycle_s"] * r["auto_cycles"] for r in rs) / sum(r["auto_cycles"] for r in rs)
-        f = float(np.mean([r["fixed_wall_per_cycle_s"] for r in rs]))
-        return a / f
+        return a / float(np.mean([r["fixed_wall_per_cycle_s"] for r in rs]))
+
+    def campaign(rs):   # over a campaign of FIXED_CYCLES cycles, the median point
+        return float(np.median([r["auto_campaign_over_fixed"] for r in rs]))
     return {"learning_robust_points": len(rows),
             "learning_robust_within8": len(within8) / len(reach) if reach else float("nan"),
             "learning_stalls": int(sum(r["auto_stalls"] for r in rows)),
             "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
-            "eta_auto_cost_ratio": ratio(free),
-            "eta_auto_cost_ratio_ceiling": ratio(capped) if capped else float("nan")}
+            "eta_auto_cost_ratio": campaign(free),
+            "eta_auto_cost_ratio_ceiling": campaign(capped) if capped else float("nan"),
+            "eta_auto_cost_ratio_first_cycles": early(free),
+            "eta_auto_cost_ratio_first_cycles_ceiling": early(capped) if capped else float("nan")}
 
 
 def robust_table(rows: list[dict]) -> str:
     """The robustness table as Markdown (docs/learning.md)."""
     head = ("| operating point | first within 0.1 mm / 1 bar: auto | 0.15 | stalls | rises > 1 % | "
-            "peak from cycle 2 [bar] | J at auto's last cycle: auto | 0.15 | auto / 0.15 wall per cycle |\n"
-            "|---|---|---|---|---|---|---|---|---|\n")
+            "peak from cycle 2 [bar] | J at auto's last cycle: auto | 0.15 | 0.15 at 60 | "
+            "wall auto / 0.15: its cycles | a 60-cycle campaign |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
         lines.append(f"| {r['name']} | {r['auto_first_within']} | {r['fixed_first_within']} | {r['auto_stalls']} | "
                      f"{r['auto_rises']} | {r['auto_peak_bar']:.1f} | {r['auto_floor']:.3g} | "
-                     f"{r['fixed_J_at_auto_last']:.3g} | {r['auto_wall_per_cycle_s'] / r['fixed_wall_per_cycle_s']:.1f} |")
+                     f"{r['fixed_J_at_auto_last']:.3g} | {r['fixed_floor']:.3g} | "
+                     f"{r['auto_wall_per_cycle_s'] / r['fixed_wall_per_cycle_s']:.1f} | "
+                     f"{r['auto_campaign_over_fixed']:.1f} |")
     return head + "\n".join(lines) + "\n"
 
 
@@ -410,8 +427,9 @@ def main(argv: list[str] | None = None) -> int:
         data["campaigns"] = bench_campaigns()
     if "robustness" in args.parts:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or args.only in k}  # noqa: E731
-        rows = bench_robustness(pick(ROBUST_POINTS), args.workers)
-        held = bench_robustness(pick(HOLDOUT_POINTS), args.workers)
+        both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS)}, args.workers)
+        rows = [r for r in both if r["name"] in ROBUST_POINTS]
+        held = [r for r in both if r["name"] in HOLDOUT_POINTS]
         if not args.only:
             data["robustness"], data["robustness_holdout"] = rows, held
             data.update(robust_keys(rows))

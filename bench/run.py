@@ -37,6 +37,8 @@ SUITES = {
     "report": ("bench_report.py", lambda a: ["--repeat", str(a.repeat)]),
     # the constrained QP only; its campaigns part takes minutes: bench_learning.py campaigns
     "learning": ("bench_learning.py", lambda a: ["qp"]),
+    # eta auto against the paper's 0.15 over >= 20 operating points, 2 worker processes (a few minutes)
+    "learning_robust": ("bench_learning.py", lambda a: ["robustness"]),
 }
 
 #: the headline keys: (key, source file stem, key there, unit, what it is)
@@ -68,6 +70,18 @@ HEADLINE = (
     ("qp_constrained_update_s_N16000", "learning", "qp_constrained_update_s_N16000", "s", "the same at N = 16 000"),
     ("paper_eta_auto_cycles_to_tolerance", "learning", "paper_eta_auto_cycles_to_tolerance", "cycles",
      "paper.yaml with eta: auto: first cycle within 0.1 mm and 1 bar (bench_learning.py campaigns)"),
+    ("learning_robust_points", "learning", "learning_robust_points", "",
+     "operating points of bench_learning.py robustness (eta auto against 0.15)"),
+    ("learning_robust_within8", "learning", "learning_robust_within8", "",
+     "of the points where 0.15 reaches 0.1 mm / 1 bar in 60 cycles, the fraction eta auto reaches in <= 8"),
+    ("learning_stalls", "learning", "learning_stalls", "cycles",
+     "eta auto cycles that kept the feedforward with the errors above the tolerance, all points"),
+    ("learning_ceiling_excess_bar", "learning", "learning_ceiling_excess_bar", "bar",
+     "largest plant peak above p_max from cycle 2, the ceiling points"),
+    ("eta_auto_cost_ratio", "learning", "eta_auto_cost_ratio", "",
+     "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
+    ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",
+     "the same on the points with a ceiling (0.15 solves the QP every cycle there too)"),
 )
 
 #: (what, value key, test, target text)
@@ -78,6 +92,13 @@ TARGETS = (
     ("2 workers >= 1.8 x the variants/min of 1", "sweep_two_over_one", lambda v, r: v >= 1.8),
     ("scheduling overhead < 5 % of a variant", "sweep_overhead_fraction", lambda v, r: v < 0.05),
     ("1000 lean 30-cycle variants <= 1 GB", "sweep_1000_lean_30_cycle_variants_bytes", lambda v, r: v <= 1e9),
+    (">= 20 robustness points", "learning_robust_points", lambda v, r: v >= 20),
+    ("eta auto within tolerance in <= 8 cycles wherever 0.15 is in 60", "learning_robust_within8",
+     lambda v, r: v >= 1.0),
+    ("no stall of eta auto", "learning_stalls", lambda v, r: v == 0),
+    ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
+    ("eta auto <= 3 x a fixed-step cycle", "eta_auto_cost_ratio", lambda v, r: v <= 3.0),
+    ("eta auto <= 5 x a fixed-step cycle with a ceiling", "eta_auto_cost_ratio_ceiling", lambda v, r: v <= 5.0),
 )
 
 

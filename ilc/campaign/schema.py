@@ -268,7 +268,7 @@ class RawLineSearch(_Raw):
     noise: bool = True
     """Correct the predicted J for the measurement noise the step would learn (estimated from the errors' first differences); off = trust the measured errors."""
     min_decrease: float = Field(0.01, ge=0, lt=1)
-    """A step is taken only if predicted to lower J by at least this fraction (smaller gains are within what the prediction cannot see: the switch moving by a whole sample, the model's error)."""
+    """A candidate counts only if predicted to lower J by at least this fraction (smaller gains are within what the prediction cannot see: the switch moving by a whole sample, the model's error); when none does, the step control re-linearises or falls back to floor_eta (:mod:`ilc.learning.stepsize`)."""
     near_floor: float = Field(0.1, ge=0, lt=1)
     """Where the best candidate is predicted to lower J by less than this fraction, the step is at most floor_eta: near its floor, a large step learns noise into the feedforward."""
     floor_eta: float = Field(0.15, gt=0, le=1)
