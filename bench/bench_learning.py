@@ -228,7 +228,7 @@ HOLDOUT_POINTS = {
     "noise 0.5 bar, leakage x2": (_merge(_plant(**{"pump.G_p": "1.86e-11 m^5/(N*s)"}), _NOISE(0.015, 0.5)), None),
     "ceiling 98 bar, drive x2": (_merge(_CEIL(98), _plant(**_drive(2))), None),
 }
-FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 3
+FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 
 
 def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | None, block: int | None) -> dict:

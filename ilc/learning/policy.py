@@ -249,8 +249,10 @@ class Learner:
             u_next, eta = self._update(j, trial)
         self._J.append(m.J)
         self._learned.append(learned)
+        # a cycle the step control rejected is undone by the next step: no divergence by itself
+        judged = learned and control.get("step_rule") != "reject"
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
-                            u_next=u_next, diverged=self._divergence(j, m.J, learned), eta=eta,
+                            u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control)
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
