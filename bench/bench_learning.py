@@ -317,10 +317,17 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
     return out
 
 
+#: the points whose eta auto run goes the whole FIXED_CYCLES: the cost over a campaign, measured
+COST_POINTS = ("paper", "machine (melt +20 %, flow -20 %, noise)", "ceiling 97 bar, melt +20 %")
+
+
 def _point(item) -> dict:
     name, (ov, block) = item
     fixed = _run_point(ov, 0.15, FIXED_CYCLES, None, block)
-    auto = _run_point(ov, "auto", max(AUTO_MAX_CYCLES, (block or 0) + 11), AUTO_AFTER_TOLERANCE, block)
+    if name in COST_POINTS:
+        auto = _run_point(ov, "auto", FIXED_CYCLES, None, block)
+    else:
+        auto = _run_point(ov, "auto", max(AUTO_MAX_CYCLES, (block or 0) + 11), AUTO_AFTER_TOLERANCE, block)
     return _point_summary(name, auto, fixed, block)
 
 
@@ -359,8 +366,9 @@ def robust_keys(rows: list[dict]) -> dict:
         a = sum(r["auto_wall_per_cycle_s"] * r["auto_cycles"] for r in rs) / sum(r["auto_cycles"] for r in rs)
         return a / float(np.mean([r["fixed_wall_per_cycle_s"] for r in rs]))
 
-    def campaign(rs):   # over a campaign of FIXED_CYCLES cycles, the median point
-        return float(np.median([r["auto_campaign_over_fixed"] for r in rs]))
+    def campaign(rs):   # over a campaign of FIXED_CYCLES cycles, both run whole (COST_POINTS)
+        rs = [r for r in rs if r["name"] in COST_POINTS] or rs
+        return float(max(r["auto_campaign_over_fixed"] for r in rs))
     return {"learning_robust_points": len(rows),
             "learning_robust_within8": len(within8) / len(reach) if reach else float("nan"),
             "learning_stalls": int(sum(r["auto_stalls"] for r in rows)),
@@ -368,7 +376,8 @@ def robust_keys(rows: list[dict]) -> dict:
             "eta_auto_cost_ratio": campaign(free),
             "eta_auto_cost_ratio_ceiling": campaign(capped) if capped else float("nan"),
             "eta_auto_cost_ratio_first_cycles": early(free),
-            "eta_auto_cost_ratio_first_cycles_ceiling": early(capped) if capped else float("nan")}
+            "eta_auto_cost_ratio_first_cycles_ceiling": early(capped) if capped else float("nan"),
+            "eta_auto_cost_ratio_extrapolated_median": float(np.median([r["auto_campaign_over_fixed"] for r in free]))}
 
 
 def robust_table(rows: list[dict]) -> str:

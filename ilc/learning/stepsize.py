@@ -45,9 +45,28 @@ machine.yaml the floor was 1.7 % higher with eta 0.35 there than with the
 paper's 0.15.  So there the step is at most ``floor_eta`` (0.15, the
 paper's averaging gain).
 
-**The pressure ceiling.**  A candidate whose predicted peak pressure is
-above ``max(p_max, the last trial's peak)`` is refused, whatever the QP
-(linear) predicted for it.
+**The trust region.**  The model's prediction is trusted only as far as
+the machine confirms it (Nocedal and Wright, ch. 4; parameter-optimal ILC,
+Owens and Feng 2003, is the monotone special case).  Each measured cycle
+judges the step that produced it by :func:`judge`, the ratio of the
+measured to the predicted decrease of J: a step that raised J beyond what
+noise explains (:func:`noise_margin`) is undone, and the radius (the
+largest eta a candidate may take) shrinks below a ratio of 1/4 and grows
+above 3/4.  When no candidate is predicted to help, the learner
+re-linearises and searches again, then takes the paper's step
+(``floor_eta``, at most the radius): it never keeps the feedforward while
+the errors are above the tolerance.  :data:`RULES` names every rule; the
+summary's ``step_rule`` says which one chose each step.
+
+**The pressure bound.**  A candidate whose predicted peak pressure is
+above the bound is refused: the ceiling ``p_max`` lowered by what the
+plant showed above it, or, without one, 110 % of the reference's peak
+(never raising a peak already above it).  The predicted rise of the peak
+is scaled by :func:`peak_rise`, what the plant's peak rose by against the
+prediction; before any step was measured, a model that is not the plant
+gets the gain correction's bound.  The model iterations may pass above the
+bound (only the model sees them); the step sent is the last iterate within
+it.
 
 **Noise.**  The measured error contains the sensor noise :math:`n`; a step
 learns it (:math:`g = L e`), and the prediction above rewards that, although
@@ -75,9 +94,6 @@ from ilc.units import TO_ENG
 from ilc.learning.update import Weights
 
 __all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction"]
-
-import os
-_DEBUG = bool(os.environ.get("ILC_DEBUG_STEP"))
 
 #: the bounds of the gain correction
 GAIN_BOUNDS = (0.5, 2.0)
@@ -400,8 +416,6 @@ class ModelLineSearch:
                     if peak_allowed is not None and self.checked_peak(p_pred, p_meas) > peak_allowed:
                         continue
                     J = self._J(px, pp) + 2.0 * (total + eta) * bias
-                    if _DEBUG:
-                        print(f"  it {it} eta {eta:.3g}: J {J:.5g} (J_cur {J_cur:.5g}) peak {np.max(p_pred)/1e5:.5g}")
                     if J < J_cur * (1.0 - self.min_decrease):
                         tried.append((J, eta, cand, mt, px, pp, p_pred))
                         if best is None or J < best[0]:
