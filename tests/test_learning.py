@@ -259,3 +259,32 @@ def test_a_zero_or_broken_linearisation_is_a_learning_error(monkeypatch, value, 
     assert learner.solver is None          # nothing was built from it
 
 
+
+
+def test_a_linearisation_that_cannot_be_done_is_reported_with_its_cause(monkeypatch, tmp_path, linear_fmi2_fmu):
+    """No directional derivatives, CVODE, events: a LinearisationError, reported as such (not 'NaN ... rel_step')."""
+    from ilc.errors import FmuError, LearningError, LinearisationError
+    from ilc.learning import linearise as lin
+    from ilc.learning import policy as learning
+    from ilc.loop.controller import SwitchedController
+    from ilc.loop.trial import run_trial
+    from ilc.runs.runner import open_plant
+
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"linearisation": {"method": "fast"}})
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                             c.controller.u_max)
+    with open_plant(c.plant, ref.T_a) as plant:
+        trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), parameters=c.plant.parameters)
+
+        def cvode_fails(*a, **k):
+            raise FmuError("CVode failed in the sample starting at t = 0.1 s: too much work")
+        monkeypatch.setattr(plant, "sample_jacobians", cvode_fails)
+        with pytest.raises(LinearisationError, match="linearisation \\(fast\\) along the trial failed: CVode failed"):
+            lin.linearise(plant, ctl, trial)
+        learner = learning.Learner(c, ref, plant, ctl)
+        with pytest.raises(LearningError) as err:
+            learner._linearise(trial, 1)
+    text = str(err.value)
+    assert "learning step after cycle 1:" in text and "CVode failed" in text and "rel_step" not in text, text
+    assert isinstance(err.value.__cause__, LinearisationError)
