@@ -46,7 +46,7 @@ def test_the_ratio_decides_the_radius():
     assert v.accepted and v.rule == "expand" and v.radius == 0.5
     assert judge(None, None, 5.0, eta=float("nan"), radius=1.0).rule == "first"
     assert all(r in RULES for r in ("first", "trust", "expand", "shrink", "reject", "relinearise", "fallback",
-                                    "floor", "ceiling", "rebase"))
+                                    "floor", "ceiling", "rebase", "hold"))
 
 
 def test_noise_margin_is_three_sigma_of_the_difference_of_two_cycles():

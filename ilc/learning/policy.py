@@ -126,6 +126,7 @@ class _Trust:
     backoff: float = 0.0                    # Pa, what the ceiling is lowered by (measured above predicted)
     rejects: int = 0                        # consecutive rejected cycles
     kappa: float = 1.0                      # the plant's peak rise over the predicted (stepsize.peak_rise)
+    hold_u: np.ndarray | None = None        # within tolerance, the smallest step from this feedforward raised J
     rule: str = ""                          # the rule that chose the last step
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
 
@@ -250,7 +251,7 @@ class Learner:
         self._J.append(m.J)
         self._learned.append(learned)
         # a cycle the step control rejected is undone by the next step: no divergence by itself
-        judged = learned and control.get("step_rule") != "reject"
+        judged = learned and (verdict is None or verdict.accepted)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control)
@@ -420,11 +421,20 @@ class Learner:
         e_x, e_p = errors_eng(tr.base)
         margin = max(0.01 * bm.J, noise_margin(e_x, e_p, weights, *self._sigmas(e_x, e_p)))
         v = judge(bm.J, tr.J_pred, m.J, tr.eta, tr.radius, margin)
+        if not v.accepted and tr.eta <= MIN_RADIUS * (1 + 1e-9) and tr.rejects < 2:
+            # even the smallest step raised J (the switch moving by samples): no smaller step helps; the
+            # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from
+            tr.hold_u = tr.base.u_ff.copy()
+            return v
         if not v.accepted and (tr.rejects >= 2 or tr.eta <= MIN_RADIUS * (1 + 1e-9)):
             # three cycles in a row above the base, or the smallest step raised J: the plant has changed
             # or its cost jumps (the switch moving by samples), not the step's size; start from here
             return Verdict(True, v.radius, "rebase", v.ratio)
         return v
+
+    def _within(self, trial: TrialResult) -> bool:
+        m = cycle_metrics(trial, self.weights)
+        return m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR
 
     def _peak_bound(self, base: TrialResult) -> float:
         """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
@@ -569,14 +579,17 @@ class Learner:
                                    peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
             return dirs, ch
 
-        screened = self._linear_gain(base) < il.line_search.min_decrease * cycle_metrics(base, self.weights).J
-        if screened:     # the linearisation, which overrates a step's gain, sees none: no trials on the model
+        held = tr.hold_u is not None and np.array_equal(tr.hold_u, base.u_ff)
+        screened = held or self._linear_gain(base) < il.line_search.min_decrease * cycle_metrics(base, self.weights).J
+        if held:      # the smallest step from here raised J (see _judge): the feedforward stays
+            directions, choice = [np.zeros(self.ref.N)], None
+        elif screened:     # the linearisation, which overrates a step's gain, sees none: no trials on the model
             directions, choice = self._directions(base, constrained=not self._free_first()), None
         else:
             directions, choice = search_from()
         fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
         if (choice is None or not choice.found) and not linearised and not fresh and verdict.accepted \
-                and tr.rule not in ("relinearise", "fallback", "floor"):
+                and not held and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
             # nothing helps along the old linearisation: renew it along this cycle and search again
             self._linearise(base, j)
             self._relinearised = True
@@ -589,15 +602,21 @@ class Learner:
             bm = cycle_metrics(base, self.weights)
             within = bm.e_x_max <= E_X_TOL_MM and bm.e_p_max <= E_P_TOL_BAR
             rule = "floor" if within else "fallback"
-            eta, u_next, mt, J_pred, p_pred = search.bounded(base, tr.base_model, directions[0],
-                                                             min(ls.floor_eta, tr.radius), peak, self.gain,
-                                                             smallest=MIN_RADIUS)
-            if eta == 0:
+            if held:
+                eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
+                    float(np.max(base.p[1:]))
+            else:
+                eta, u_next, mt, J_pred, p_pred = search.bounded(base, tr.base_model, directions[0],
+                                                                 min(ls.floor_eta, tr.radius), peak, self.gain,
+                                                                 smallest=MIN_RADIUS)
+            if held:
+                rule = "hold"
+            elif eta == 0:
                 rule = "ceiling"
             elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
                 eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
                     float(np.max(base.p[1:]))
-        if verdict.rule in ("reject", "rebase"):
+        if verdict.rule in ("reject", "rebase") and not held:
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])

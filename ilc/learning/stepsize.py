@@ -169,6 +169,9 @@ RULES = {
     "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
               "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "
               "from this cycle",
+    "hold": "even the smallest step (MIN_RADIUS) from the last accepted cycle raised J: no smaller step helps, "
+            "so its feedforward stays (a worse trial is not learned from) until a new cycle is accepted with "
+            "another feedforward",
     "ceiling": "every step was predicted above the pressure bound: the largest step that keeps below it",
 }
 
