@@ -78,7 +78,8 @@ def _rules(steps):
 
 
 def test_eta_auto_never_keeps_the_feedforward_above_the_tolerance(tmp_path, linear_fmi2_fmu):
-    """Exact and mismatched models (the drive 25 % weak, and 40 % strong): every cycle above 0.1 mm / 1 bar steps.
+    """Exact and mismatched models (the drive 25 % weak, and 40 % strong): every cycle above 0.1 mm / 1 bar steps,
+    unless even the smallest step was shown to raise J (rule hold).
 
     The mismatched ones are hard on purpose: the switch to pressure control moves by 5 samples under a
     step of 0.04, so J jumps (0.76 -> 5.9); the rule undoes such a step and, when even the smallest
@@ -87,10 +88,17 @@ def test_eta_auto_never_keeps_the_feedforward_above_the_tolerance(tmp_path, line
     for model in (None, {"parameters": {**LTI, "b_2": 0.3}}, {"parameters": {**LTI, "b_2": 0.56}}):
         c = _lti_campaign(tmp_path, fmu, {"eta": "auto", "relinearise": 5}, model=model)
         steps, _, _ = _learn(c, 12)
-        for s in steps:
+        rules = _rules(steps)
+        for k, s in enumerate(steps):
             above = s.metrics.e_x_max > 0.1 or s.metrics.e_p_max > 1.0
             assert s.control["step_rule"] in RULES
-            assert not (above and not s.eta > 0), (model, _rules(steps), [t.eta for t in steps])
+            if above and not s.eta > 0:
+                # only where even the smallest step was tried and raised J: the first hold is the cycle
+                # that a step of MIN_RADIUS made worse than the one it started from
+                assert rules[k] == "hold", (model, rules, [t.eta for t in steps])
+                first = rules.index("hold")
+                assert steps[first - 1].eta <= MIN_RADIUS + 1e-12, (rules, [t.eta for t in steps])
+                assert steps[first].metrics.J > steps[first - 1].metrics.J, rules
         # the switch moving by samples makes J jump under a small step (b_2 = 0.3: 0.76 -> 5.9 at eta 0.04):
         # the smallest step that raises J is taken as the plant's, and learning goes on from it
         J = [s.metrics.J for s in steps]
