@@ -15,3 +15,9 @@ ilc:
 
 disturbances:
   - {kind: parameters, cycles: [45], parameters: {mould.open: 0}}
+
+expect:                           # the paper's, with the blocked shot [measured in brackets]
+  # within: paper.yaml's, by cycle 45, before the blockage [cycle 41]
+  # final: paper.yaml's: back to the pre-disturbance level by cycle 100 [J_ex 0.093, J_ep 0.30]
+  monotone_from: 55               # the blocked shot is a rise and its learning a transient of a few
+                                  # cycles; from 10 cycles after it J falls again [every cycle from 48]

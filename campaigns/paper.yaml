@@ -5,7 +5,7 @@ name: paper
 description: Section 5 of the paper
 
 plant:
-  fmu: default                    # fmus/InjectionUnit.fmu (make fmu)
+  fmu: default                    # the shipped model InjectionUnit, built when first needed
   roles:
     u: u
     x: x

@@ -8,13 +8,22 @@ from __future__ import annotations
 
 import functools
 import sys
+import time
 from pathlib import Path
 
 import click
 
+from ilc import __version__
 from ilc.errors import IlcError
 
 from ilc.paths import DEFAULT_FMU, DEFAULT_MODEL, DEFAULT_PACKAGE
+
+
+class Interrupted(Exception):
+    """Ctrl-C during a run, with the directory that keeps its completed cycles (None: nothing kept)."""
+
+    def __init__(self, run_dir: Path | None):
+        self.run_dir = run_dir
 
 
 def _errors(fn):
@@ -30,17 +39,85 @@ def _errors(fn):
                 raise
             click.secho(f"error: {exc}", fg="red", err=True)
             sys.exit(1)
+        except Interrupted as exc:
+            if exc.run_dir is None:
+                click.secho("interrupted before the first cycle completed; nothing was kept", fg="yellow",
+                            err=True)
+            else:
+                click.secho(f"interrupted: completed cycles are kept in {exc.run_dir}; continue with "
+                            f"`ilc run --resume {exc.run_dir}`", fg="yellow", err=True)
+            sys.exit(130)
         except KeyboardInterrupt:
-            click.secho("interrupted: completed cycles are kept on disk; continue with "
-                        "`ilc run --resume DIR`", fg="yellow", err=True)
+            click.secho("interrupted", fg="yellow", err=True)
             sys.exit(130)
 
     return wrapper
 
 
+# --------------------------------------------------------------------------
+# options shared by several commands, each a small function
+
+def _level() -> int:
+    """The verbosity: 0 normal, -1 per -q (-1: no progress, -2: failures and paths only), +1 per -v."""
+    ctx = click.get_current_context(silent=True)
+    return int((ctx.find_root().obj or {}).get("level", 0)) if ctx is not None else 0
+
+
+def _set_option(fn):
+    """``--set KEY=VALUE`` (repeatable): a campaign key overridden for this run, checked like the file."""
+    return click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
+                        help="Override a campaign key, e.g. --set ilc.eta=0.3 --set 'switch.sp=80 bar' "
+                             "(repeatable; checked like the file; the run's campaign.yaml records it).")(fn)
+
+
+def parse_settings(settings: tuple[str, ...] | list[str]) -> dict | None:
+    """``("ilc.eta=0.3", "switch.sp=80 bar")`` -> ``{"ilc": {"eta": 0.3}, "switch": {"sp": "80 bar"}}``.
+
+    The value is read as YAML (``0.3`` a number, ``[1, 2]`` a list, ``null``
+    removes an inherited key), so it means what it would in the file.
+    """
+    import yaml
+
+    out: dict = {}
+    for item in settings:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key or any(not part for part in key.split(".")):
+            raise click.BadParameter(f"expected KEY=VALUE with a dotted campaign key (ilc.eta=0.3), "
+                                     f"found {item!r}", param_hint="--set")
+        if "[" in key:
+            raise click.BadParameter(f"{key}: list items cannot be set one by one; set the whole list, "
+                                     f"e.g. --set 'disturbances=[...]'", param_hint="--set")
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as exc:
+            raise click.BadParameter(f"{key}: the value {text!r} is not YAML ({exc.problem})",
+                                     param_hint="--set") from None
+        node = out
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise click.BadParameter(f"{key}: {part} was set to a value before", param_hint="--set")
+        node[leaf] = value
+    return out or None
+
+
+def _strict_option(fn):
+    return click.option("--strict", is_flag=True,
+                        help="Fail (exit 1) when an expectation is skipped, e.g. on a run shortened with "
+                             "--cycles: for CI jobs that must judge everything.")(fn)
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="ilc", message="%(prog)s %(version)s")
 @click.option("--debug", is_flag=True, help="Show tracebacks for errors.")
-def cli(debug: bool):
+@click.option("-v", "--verbose", count=True, help="More output: -v the files read and the run directory "
+              "at the start, -vv also the libraries' log (fmpy).")
+@click.option("-q", "--quiet", count=True, help="Less output: -q no progress, -qq only failures, errors "
+              "and the paths written.")
+@click.pass_context
+def cli(ctx, debug: bool, verbose: int, quiet: int):
     """Norm-optimal iterative learning control for injection-moulding machines.
 
     \b
@@ -51,12 +128,18 @@ def cli(debug: bool):
       ilc validate campaigns/paper.yaml     # check a campaign and its FMU
       ilc run campaigns/paper.yaml          # run it; prints where the report is
       ilc run campaigns/paper.yaml --cycles 5 --out /tmp/try
-      ilc run campaigns/paper.yaml --junit paper.xml   # expect: checked, as JUnit for CI
+      ilc run campaigns/paper.yaml --junit paper.xml --strict   # expect: checked, JUnit for CI
+      ilc run campaigns/paper.yaml --set ilc.eta=0.3 --cycles 10  # a quick try of a setting
       ilc run --resume runs/paper/20261213-101500
       ilc plot runs/paper/20261213-101500
       ilc compare runs/paper/A runs/machine/B
       ilc sweep campaigns/sweeps/robustness.yaml --workers 2
     """
+    ctx.obj = {"level": verbose - quiet}
+    if verbose >= 2:
+        import logging
+
+        logging.basicConfig(level=logging.DEBUG, format="%(name)s: %(message)s")
 
 
 @cli.command("inspect")
@@ -104,17 +187,28 @@ def build_fmu_cmd(package_dir: Path, model: str, out: Path, force: bool):
 @cli.command()
 @click.argument("campaign", type=click.Path(path_type=Path))
 @click.option("--no-fmu", is_flag=True, help="Check the file only, not the FMU's variables.")
+@_set_option
 @_errors
-def validate(campaign: Path, no_fmu: bool):
+def validate(campaign: Path, no_fmu: bool, settings: tuple[str, ...]):
     """Check a campaign (or sweep) file and, unless --no-fmu, its FMU mapping; list every problem.
 
     A sweep file (one with a base: key) is checked with every variant it makes.
+
+    \b
+    Examples:
+      ilc validate campaigns/paper.yaml
+      ilc validate campaigns/paper.yaml --set ilc.cycles=10   # would its expect: still fit?
     """
     from ilc.campaign import validate_campaign
     from ilc.sweep.spec import is_sweep_file, validate_sweep
 
-    check = validate_sweep if is_sweep_file(campaign) else validate_campaign
-    problems = check(campaign, check_fmu=not no_fmu)
+    overrides = parse_settings(settings)
+    if is_sweep_file(campaign):
+        if overrides:
+            raise click.UsageError("--set applies to campaign files; a sweep sets its keys under grid:")
+        problems = validate_sweep(campaign, check_fmu=not no_fmu)
+    else:
+        problems = validate_campaign(campaign, check_fmu=not no_fmu, overrides=overrides)
     if problems:
         click.secho(f"{campaign}: {len(problems)} problem{'s' if len(problems) != 1 else ''}",
                     fg="red", err=True)
@@ -128,19 +222,22 @@ def validate(campaign: Path, no_fmu: bool):
 @click.argument("campaign", type=click.Path(path_type=Path), required=False)
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Run directory (default runs/<campaign>/<timestamp>/).")
-@click.option("--cycles", type=click.IntRange(min=1), default=None, help="Override ilc.cycles.")
+@click.option("--cycles", type=click.IntRange(min=1), default=None,
+              help="Override ilc.cycles for a try-out: expectations beyond it are skipped.")
+@_set_option
 @click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
               help="Continue an interrupted run in this directory.")
 @click.option("--branch", is_flag=True,
               help="With --resume: continue an edited campaign.yaml as a new run folder (--out) seeded "
                    "with the old cycles; the old folder is left as it is.")
-@click.option("--quiet", is_flag=True, help="No progress display.")
+@click.option("--quiet", is_flag=True, help="No progress display (as ilc -q).")
 @click.option("--junit", type=click.Path(path_type=Path), default=None,
               help="Write the campaign's expectations as JUnit XML, one test case each (for CI).")
+@_strict_option
 @click.option("--no-report", is_flag=True, help="Draw no figures and write no report (ilc report DIR does later).")
 @_errors
-def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir: Path | None, branch: bool,
-        quiet: bool, junit: Path | None, no_report: bool):
+def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: tuple[str, ...],
+        resume_dir: Path | None, branch: bool, quiet: bool, junit: Path | None, strict: bool, no_report: bool):
     """Run a campaign: cycles of trial + learning update, then figures and a report.
 
     The campaign's `expect:` is then checked: exit 1 when an expectation fails
@@ -149,85 +246,128 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
     \b
     Examples:
       ilc run campaigns/paper.yaml
-      ilc run campaigns/paper.yaml --junit results/paper.xml
+      ilc run campaigns/paper.yaml --junit results/paper.xml --strict
+      ilc run campaigns/paper.yaml --set ilc.eta=0.3 --set ilc.cycles=20
       ilc run campaigns/frozen_sprue.yaml --cycles 60
       ilc run --resume runs/paper/20261213-101500
       ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
-    from dataclasses import replace
-
     from rich.console import Console
 
     from ilc.report.pages import write_report
-    from ilc.runs.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
-    console = Console(stderr=True, highlight=False, quiet=quiet, soft_wrap=True)
     if branch and resume_dir is None:
         raise click.UsageError("--branch continues a run: give it with --resume DIR")
+    if settings and resume_dir is not None:
+        raise click.UsageError("--set changes a campaign file; to continue a run with other settings, edit "
+                               "its campaign.yaml and use --resume DIR --branch")
+    level = _level() - quiet
+    console = Console(stderr=True, highlight=False, quiet=level < 0, soft_wrap=True)
+    started = time.perf_counter()
+    try:
+        result = _run_or_resume(console, campaign, out, cycles, parse_settings(settings), resume_dir, branch,
+                                verbose=level > 0)
+    except (IlcError, FileNotFoundError) as exc:
+        if junit is not None:       # the CI report says why there are no expectations to show
+            from ilc.runs.expect import ERROR, Outcome, write_junit
+
+            name = Path(campaign).stem if campaign is not None else Path(resume_dir).name
+            write_junit(junit, name, [Outcome("run", "the campaign loads and runs", ERROR, str(exc),
+                                              time.perf_counter() - started)])
+        raise
+    if result.stopped:
+        console.print(f"[red]{result.stopped}[/red]")
+    if level >= -1:
+        _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
+    if not no_report:
+        md, html = write_report(result.store)
+        click.echo(f"report: {html}")
+    failed = _check(result, junit, strict, level)
+    if result.stopped:  # diverged or a trial failed: the report shows what was computed
+        click.secho(f"error: {result.stopped}", fg="red", err=True)
+        sys.exit(1)
+    _exit_on_failures(result, failed, strict)
+
+
+def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int | None,
+                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool):
+    """The run of ``ilc run``: new, resumed or branched, with a progress line per cycle.
+
+    Ctrl-C becomes :class:`Interrupted` with the directory that keeps the completed cycles.
+    """
+    from dataclasses import replace
+
+    from ilc.paths import display_path, runs_dir
+    from ilc.runs.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
+
+    def show(total):
+        return lambda row: console.print(progress_line(row, total or row["cycle"]))
+
+    t0 = time.time()
+    where: Path | None = resume_dir if not branch else out
+    name = None                       # the campaign's, once it is loaded
     try:
         if branch:
             from ilc.runs.runner import branch as branch_run
 
             console.print(f"branching from {resume_dir}")
-            result = branch_run(resume_dir, out=out, cycles=cycles, on_cycle=lambda row: console.print(
-                progress_line(row, cycles or row["cycle"])))
-        elif resume_dir is not None:
+            return branch_run(resume_dir, out=out, cycles=cycles, on_cycle=show(cycles))
+        if resume_dir is not None:
             console.print(f"resuming {resume_dir}")
-            result = resume_run(resume_dir, cycles=cycles, on_cycle=lambda row: console.print(
-                progress_line(row, cycles or row["cycle"])))
-        else:
-            c = prepare(campaign)
-            planned = c.ilc.cycles        # what the campaign's expectations were written for
-            c = with_cycles(c, cycles) if cycles else c
-            result = replace(run_new(c, out, on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)),
-                                     planned_cycles=planned), planned_cycles=planned)
-    except (IlcError, FileNotFoundError) as exc:
-        if junit is not None:       # the CI report says why there are no expectations to show
-            from ilc.runs.expect import FAILED, Outcome, write_junit
-
-            name = Path(campaign).stem if campaign is not None else Path(resume_dir).name
-            write_junit(junit, name, [Outcome("run", "the campaign loads and runs", FAILED, str(exc))])
-        raise
-    if result.stopped:
-        console.print(f"[red]{result.stopped}[/red]")
-    _print_summary(console, result)
-    if not no_report:
-        md, html = write_report(result.store)
-        click.echo(f"report: {html}")
-    failed = _check(result, junit)
-    if result.stopped:  # diverged or a trial failed: the report shows what was computed
-        click.secho(f"error: {result.stopped}", fg="red", err=True)
-        sys.exit(1)
-    if failed:
-        click.secho(f"error: {len(failed)} expectation{'s' if len(failed) != 1 else ''} of "
-                    f"{result.campaign.name} failed: {', '.join(o.key for o in failed)}", fg="red", err=True)
-        sys.exit(1)
+            return resume_run(resume_dir, cycles=cycles, on_cycle=show(cycles))
+        c = prepare(campaign, overrides=overrides)
+        name = c.name
+        if verbose:
+            console.print("campaign: " + ", ".join(display_path(p) for p in c.sources))
+            console.print("FMU: " + display_path(c.plant.fmu))
+        planned = c.ilc.cycles        # what the campaign's expectations were written for
+        c = with_cycles(c, cycles) if cycles else c
+        where = out
+        result = run_new(c, out, on_cycle=show(c.ilc.cycles), planned_cycles=planned)
+        return replace(result, planned_cycles=planned)
+    except KeyboardInterrupt:
+        if where is None and name is not None:     # the run folder the store chose, if it is still there
+            made = [d for d in (runs_dir() / name).glob("*")
+                    if (d / "meta.json").is_file() and (d / "meta.json").stat().st_mtime >= t0 - 1]
+            where = max(made, key=lambda d: d.stat().st_mtime) if made else None
+        if where is not None and not (Path(where) / "summary.csv").is_file():
+            where = None        # no cycle completed: run_new removed the folder again
+        raise Interrupted(Path(where) if where is not None else None) from None
 
 
-def _check(result, junit: Path | None) -> list:
-    """Judge the campaign's expectations, list them, write JUnit; returns the failed ones."""
-    from ilc.runs.expect import FAILED, PASSED, failures, write_junit
+def _check(result, junit: Path | None, strict: bool = False, level: int = 0) -> list:
+    """Judge the campaign's expectations, list them, write JUnit; returns the failed ones
+    (with ``strict``, the skipped ones count as failed)."""
+    from ilc.runs.expect import FAILED, PASSED, failures, strict as strictly, write_junit
 
     outcomes = result.check()
+    if strict:
+        outcomes = strictly(outcomes)
     if result.campaign.expect is not None:
         colour = {PASSED: "green", FAILED: "red"}
         for o in outcomes:
-            click.secho(o.line(), fg=colour.get(o.status, "yellow"))
+            if level >= -1 or o.status != PASSED:
+                click.secho(o.line(), fg=colour.get(o.status, "yellow"))
     if junit is not None:
-        df = result.summary
-        wall = float(df["wall_s"].sum()) if "wall_s" in df and len(df) else 0.0
         props = {"campaign": result.campaign.source, "run_dir": str(result.run_dir or "in memory")}
-        click.echo(f"junit: {write_junit(junit, result.campaign.name, outcomes, wall, props)}")
+        click.echo(f"junit: {write_junit(junit, result.campaign.name, outcomes, properties=props)}")
     return failures(outcomes)
+
+
+def _exit_on_failures(result, failed: list, strict: bool) -> None:
+    if failed:
+        what = "failed or skipped (--strict)" if strict else "failed"
+        click.secho(f"error: {len(failed)} expectation{'s' if len(failed) != 1 else ''} of "
+                    f"{result.campaign.name} {what}: {', '.join(o.key for o in failed)}", fg="red", err=True)
+        sys.exit(1)
 
 
 def _print_summary(console, result) -> None:
     """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
-    import numpy as np
-
-    from ilc.learning.metrics import first_within_tolerance, fit_rate
+    from ilc.learning.metrics import first_within_tolerance
+    from ilc.report.rates import exponential_rate
 
     df = result.summary
     if not len(df):
@@ -238,10 +378,7 @@ def _print_summary(console, result) -> None:
     reached = first_within_tolerance(df)
     console.print(f"within 0.1 mm and 1 bar from cycle: {reached if reached else 'not reached'}")
     for col in ("J_ex", "J_ep"):
-        J = df[col].to_numpy(dtype=float)
-        if np.isfinite(J).sum() >= 3:
-            rate, a, b = fit_rate(J)
-            console.print(f"{col}: x{rate:.3f} per cycle (fitted over cycles {a}-{b})")
+        console.print(f"{col}: {exponential_rate(df[col].to_numpy(dtype=float)).text()}")
 
 
 @cli.command()
@@ -283,8 +420,9 @@ def campaigns(copy_to: Path | None):
 @click.argument("run_dir", type=click.Path(path_type=Path))
 @click.option("--junit", type=click.Path(path_type=Path), default=None,
               help="Write the outcomes as JUnit XML, one test case each.")
+@_strict_option
 @_errors
-def check(run_dir: Path, junit: Path | None):
+def check(run_dir: Path, junit: Path | None, strict: bool):
     """Judge a run directory against its campaign's expectations (`expect:`); exit 1 if one fails.
 
     \b
@@ -297,11 +435,7 @@ def check(run_dir: Path, junit: Path | None):
     if result.campaign.expect is None and junit is None:
         click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
         return
-    failed = _check(result, junit)
-    if failed:
-        click.secho(f"error: {len(failed)} expectation{'s' if len(failed) != 1 else ''} of "
-                    f"{result.campaign.name} failed: {', '.join(o.key for o in failed)}", fg="red", err=True)
-        sys.exit(1)
+    _exit_on_failures(result, _check(result, junit, strict, _level()), strict)
 
 
 @cli.command()
@@ -330,7 +464,7 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
     if s.variants:
         ensure_default_fmu(s.variants[0].campaign)
     s = load_sweep(sweep_file, check_fmu=True)
-    result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet)
+    result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet and _level() >= 0)
     counts = result.table["status"].value_counts()
     click.echo(f"{len(result.table)} variants ({len(result.ran)} run now, {len(result.skipped)} done before): "
                + ", ".join(f"{int(counts.get(k, 0))} {k}" for k in ("ok", "diverged", "failed")))

@@ -22,7 +22,8 @@ from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, Fmu
 from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
                      RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
                      RawPlant, RawRoles, RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
-from .sources import KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path
+from .sources import (KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path,
+                      format_path as format_key)
 
 
 def _quantity_kind(annotation: Any) -> _Q | None:
@@ -137,6 +138,8 @@ class _Resolver:
             store=self.store(s["store"]) if "store" in s else None,
         )
         expect = self.expect(s["expect"]) if s.get("expect") is not None else None
+        if expect is not None and parts["ilc"] is not None:
+            self.expect_fits(expect, parts["ilc"].cycles)
         if self.p.items or "name" not in s or any(v is None for v in parts.values()):
             return None
         sources = [str(p) for p in self.chain] + ([str(self.mould_source)] if self.mould_source else [])
@@ -396,6 +399,26 @@ class _Resolver:
                        f"expected a fraction >= 0 and < 1 (e.g. 0.1 %), found {_show(raw.monotone_slack)}")
             ok = False
         return Expectations(**e) if ok else None
+
+    def expect_fits(self, expect: Expectations, cycles: int) -> None:
+        """An expectation about a cycle the campaign never runs cannot pass: say so before the run.
+
+        This is most often an ``expect:`` inherited through ``extends:`` from a
+        longer campaign; the message names the file it came from.
+        """
+        checks = []
+        if expect.within is not None and expect.within.by_cycle > cycles:
+            checks.append((("expect", "within", "by_cycle"), expect.within.by_cycle, "at most"))
+        if expect.monotone_from is not None and expect.monotone_from >= cycles:
+            checks.append((("expect", "monotone_from"), expect.monotone_from, "less than"))
+        for at, value, rel in checks:
+            loc = self.p.loc(at)
+            inherited = loc.path is not None and loc.path.resolve() != self.top.resolve()
+            where = f" in {display_path(self.top)}" if inherited else ""
+            self.p.add(at, f"expected a cycle {rel} ilc.cycles = {cycles}, found {value}"
+                       f"{' (inherited through extends:)' if inherited else ''}; set {format_key(at)}{where} "
+                       f"for its {cycles} cycles, or null to drop it (--cycles shortens a try-out without "
+                       "this error)")
 
     def disturbances(self, raw: list) -> list:
         out = []

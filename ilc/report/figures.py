@@ -41,7 +41,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ilc.errors import RunError
-from ilc.learning.metrics import fit_rate
+from ilc.report.rates import MIN_POINTS, Rate, exponential_rate
 from ilc.runs.store import RunStore
 from ilc.loop.trial import TrialResult
 from ilc.units import ENG_UNIT, TO_ENG
@@ -209,13 +209,41 @@ def _save(fig: Figure, store: RunStore, name: str) -> Path:
     return store.write_bytes(Path(store.figures_dir.name) / name, _png(fig))
 
 
+#: the cycle colours: a perceptual map without its palest end (pale lines vanish on white)
+CYCLE_CMAP, CYCLE_CMAP_RANGE = "plasma", (0.0, 0.85)
+
+
+def _cycle_norm(last: int):
+    """Cycle -> [0, 1] on a log scale: learning changes most in the first cycles, so cycles 1, 10
+    and 45 of a 100-cycle run sit at 0, 0.5 and 0.83 of the map, not 0, 0.09 and 0.44."""
+    from matplotlib.colors import LogNorm
+
+    return LogNorm(vmin=1, vmax=max(last, 2))
+
+
 def _colours(cycles: Sequence[int], last: int) -> dict[int, tuple]:
-    """One colour per cycle, from dark (cycle 1) to bright (the last cycle)."""
+    """One colour per cycle, by :func:`_cycle_norm` on :data:`CYCLE_CMAP`."""
     from matplotlib import colormaps
 
-    cmap = colormaps["viridis"]
-    span = max(last - 1, 1)
-    return {c: cmap(0.9 * (c - 1) / span) for c in cycles}
+    cmap, (lo, hi), norm = colormaps[CYCLE_CMAP], CYCLE_CMAP_RANGE, _cycle_norm(last)
+    return {c: cmap(lo + (hi - lo) * float(np.clip(norm(c), 0, 1))) for c in cycles}
+
+
+def _cycle_colourbar(fig: Figure, axes, chosen: Sequence[int], last: int) -> None:
+    """A colour bar of the cycle colours beside ``axes``, its ticks at the drawn cycles."""
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import ListedColormap
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    lo, hi = CYCLE_CMAP_RANGE
+    cmap = ListedColormap(colormaps[CYCLE_CMAP](np.linspace(lo, hi, 256)))
+    bar = fig.colorbar(ScalarMappable(norm=_cycle_norm(last), cmap=cmap), ax=axes, pad=0.015,
+                       fraction=0.03, aspect=35)
+    bar.set_label("cycle j (drawn cycles ticked)")
+    bar.ax.yaxis.set_major_locator(FixedLocator(sorted(set(chosen) | {1, max(last, 2)})))
+    bar.ax.yaxis.set_minor_locator(NullLocator())
+    bar.ax.set_yticklabels([str(c) for c in sorted(set(chosen) | {1, max(last, 2)})])
 
 
 def _split(trial: TrialResult) -> tuple[slice, slice | None]:
@@ -304,6 +332,7 @@ def figure_tracking(source: RunSource, cycles: Sequence[int] | None = None) -> F
     ax_x.legend(loc="upper left", fontsize="small")
     if ax_p.get_lines():
         ax_p.legend(loc="best", fontsize="small")
+    _cycle_colourbar(fig, [ax_x, ax_ex, ax_p, ax_ep], chosen, data.completed)
     fig.suptitle(f"Tracking per cycle (paper, Figure 5); o = switch\n{data.title}")
     return fig
 
@@ -352,6 +381,7 @@ def figure_transition(source: RunSource, cycles: Sequence[int] | None = None,
     ax.grid(True, alpha=0.3)
     if ax.get_lines():
         ax.legend(loc="best", fontsize="small")
+    _cycle_colourbar(fig, ax, chosen, data.completed)
     return fig
 
 
@@ -364,16 +394,16 @@ def plot_transition(store: RunStore, cycles: Sequence[int] | None = None,
 # --------------------------------------------------------------------------
 # Figure 7: sums of squared errors
 
-def _rate_label(name: str, J: np.ndarray) -> str:
-    r, first, last = fit_rate(J)
-    if not np.isfinite(r):
-        return name
-    return f"{name}: x{r:.3f} per cycle (fit over cycles {first}-{last})"
+def _rate_label(name: str, rate: Rate) -> str:
+    if rate.rate is None:
+        return f"{name} (no fitted rate: fewer than {MIN_POINTS} cycles on an exponential)"
+    return f"{name}: x{rate.rate:.3f} per cycle, fitted over cycles {rate.first}-{rate.last}"
 
 
 def figure_sse(source: RunSource) -> Figure:
     """Figure 7: ``J_ex`` and ``J_ep`` per cycle (eq. 19) on a log axis, the
-    fitted rate (:func:`fit_rate`) in the legend, the fit drawn dotted, and
+    rate fitted over the exponential part (:func:`ilc.report.rates.exponential_rate`)
+    in the legend, the fit drawn dotted over its range (shaded), and
     cycles not learned from (``learned == False``) marked with a red x."""
     data = _bare(source)[0]
     df = data.summary
@@ -388,13 +418,12 @@ def figure_sse(source: RunSource) -> Figure:
             continue
         J = df[name].to_numpy(dtype=float)
         shown = np.where(np.isfinite(J) & (J > 0), J, np.nan)      # log axis
-        ax.plot(cyc, shown, "-", marker=".", color=colour, label=_rate_label(name, J))
-        r, first, last = fit_rate(J)
-        if np.isfinite(r):
-            use = (cyc >= first) & (cyc <= last) & np.isfinite(shown)
-            a = np.mean(np.log(J[use]) - cyc[use] * np.log(r))
-            span = np.arange(first, last + 1)
-            ax.plot(span, np.exp(a) * r ** span, ":", color=colour, lw=1.5)
+        rate = exponential_rate(J)
+        ax.plot(cyc, shown, "-", marker=".", color=colour, label=_rate_label(name, rate))
+        if rate.rate is not None:     # the fit over its range only, and the range marked
+            span = np.arange(rate.first, rate.last + 1)
+            ax.plot(span, rate.line(span), ":", color="k", lw=1.5)
+            ax.axvspan(rate.first, rate.last, color=colour, alpha=0.06, lw=0)
         if "learned" in df:
             off = ~df["learned"].fillna(True).to_numpy(dtype=bool)
             if off.any():
@@ -438,6 +467,7 @@ def figure_feedforward(source: RunSource, cycles: Sequence[int] | None = None) -
            title=f"Feedforward u_ff and applied input u; o = switch\n{data.title}")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
+    _cycle_colourbar(fig, ax, chosen, data.completed)
     return fig
 
 
@@ -496,8 +526,8 @@ def figure_sse_overlay(sources: Sequence[RunSource], labels: Sequence[str]) -> F
                 continue
             J = df[name].to_numpy(dtype=float)
             shown = np.where(np.isfinite(J) & (J > 0), J, np.nan)
-            r = fit_rate(J)[0]
-            rate = f" (x{r:.3f}/cycle)" if np.isfinite(r) else ""
+            r = exponential_rate(J)
+            rate = f" (x{r.rate:.3f}/cycle, cycles {r.first}-{r.last})" if r.rate is not None else ""
             ax.plot(df["cycle"], shown, marker=".", color=cmap(i % 10), label=label + rate)
     for ax, name, unit in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2")):
         ax.set_yscale("log")

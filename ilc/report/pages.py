@@ -23,24 +23,13 @@ import pandas as pd
 
 from ilc.report import figures as plots
 from ilc.errors import RunError
-from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance, fit_rate
+from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance
+from ilc.report.rates import exponential_rate
 from ilc.runs.store import RunStore, atomic_write_bytes, atomic_write_text
 from ilc.units import TO_ENG
 
 #: cycles listed in the report's table (those that exist, and the last)
 TABLE_CYCLES = (1, 10, 45)
-
-#: the key settings: (symbol, unit shown, SI -> shown factor).  The resolved
-#: campaign is SI; the ILC weights are already in the paper's scaling.
-KEY_SETTINGS = (
-    ("sp", "bar", TO_ENG["p"]),
-    ("K_px", "1/min/mm", TO_ENG["u"] / TO_ENG["x"]),
-    ("K_pp", "1/min/bar", TO_ENG["u"] / TO_ENG["p"]),
-    ("q_x", "", 1.0), ("q_p", "", 1.0), ("q_u", "", 1.0),
-    ("eta", "", 1.0), ("cycles", "", 1.0),
-)
-#: the campaign sections whose settings the report lists
-SECTIONS = ("switch", "controller", "ilc")
 
 _CSS = """
 body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto;
@@ -51,6 +40,11 @@ table { border-collapse: collapse; margin: .6em 0; }
 th, td { border: 1px solid #bbb; padding: .25em .6em; text-align: left; }
 th { background: #eee; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.passed { color: #1a7f37; font-weight: 600; }
+td.failed { color: #cf222e; font-weight: 600; }
+td.skipped, td.error { color: #9a6700; font-weight: 600; }
+td.passed, td.failed, td.skipped, td.error { white-space: nowrap; }
+td { vertical-align: top; overflow-wrap: anywhere; }
 code { background: #f4f4f4; padding: 0 .2em; }
 figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
@@ -65,7 +59,8 @@ figcaption { color: #555; font-size: .9em; }
 class _Table:
     header: list[str]
     rows: list[list[str]]
-    numeric: set[int] = field(default_factory=set)   # right-aligned columns
+    numeric: set[int] = field(default_factory=set)   # columns whose numbers are right-aligned
+    status: set[int] = field(default_factory=set)    # columns of PASSED / FAILED / SKIPPED, coloured
 
 
 @dataclass
@@ -96,43 +91,28 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _leaves(tree: Any, prefix: str) -> list[tuple[str, Any]]:
-    """Flatten nested dicts to ``("a.b.c", value)``."""
-    if isinstance(tree, dict):
-        out = []
-        for k, v in tree.items():
-            out += _leaves(v, f"{prefix}.{k}" if prefix else str(k))
-        return out
-    return [(prefix, tree)]
-
-
-def _find_setting(resolved: dict, key: str) -> tuple[str, Any] | None:
-    """The first ``key`` under the campaign's sections (any depth), else at top level."""
-    for section in SECTIONS:
-        for path, value in _leaves(resolved.get(section), section):
-            if path.rsplit(".", 1)[-1] == key:
-                return path, value
-    if key in resolved and not isinstance(resolved[key], dict):
-        return key, resolved[key]
-    return None
-
-
 def _rate_text(J: np.ndarray) -> tuple[str, str, str]:
-    """(rate per cycle, cycles fitted, cycles per decade) for the rates table."""
-    r, first, last = fit_rate(J)
-    if not np.isfinite(r):
-        return "-", "-", "-"
-    decade = f"{math.log(0.1) / math.log(r):.3g}" if 0 < r < 1 else "-"
-    return f"{r:.4g}", f"{first}-{last}", decade
+    """(rate per cycle, cycles fitted, cycles per decade) for the rates table: over the
+    exponential part only (:func:`ilc.report.rates.exponential_rate`), or why there is none."""
+    r = exponential_rate(J)
+    if r.rate is None:
+        return "none", r.why_none, "-"
+    decade = f"{r.cycles_per_decade:.3g}" if r.cycles_per_decade is not None else "-"
+    return f"{r.rate:.4g}", f"{r.first}-{r.last}", decade
 
 
 def _run_sections(store: RunStore, df: pd.DataFrame,
                   figures: list[Path]) -> tuple[str, list[_Section]]:
-    resolved, meta = store.resolved, store.meta
-    done = len(df)
     title = f"ILC run: {store.name}"
-    sections = []
+    sections = [_intro_section(store, len(df)), _expectations_section(store, df), _settings_section(store),
+                _plant_section(store), _disturbances_section(store), _results_section(df)]
+    if figures:
+        sections.append(_figures_section(figures))
+    return title, sections
 
+
+def _intro_section(store: RunStore, done: int) -> _Section:
+    resolved, meta = store.resolved, store.meta
     intro = _Section("Run")
     if resolved.get("description"):
         intro.blocks.append(str(resolved["description"]).strip())
@@ -149,71 +129,178 @@ def _run_sections(store: RunStore, df: pd.DataFrame,
         ["host", _fmt(meta.get("host"))],
         ["python / numpy / fmpy", " / ".join(_fmt(meta.get(k)) for k in ("python", "numpy", "fmpy"))],
     ]))
-    sections.append(intro)
+    return intro
 
-    settings = _Section("Settings")
+
+def expectation_outcomes(store: RunStore, df: pd.DataFrame | None = None) -> list:
+    """The campaign's ``expect:`` judged on the run as stored (as ``ilc check`` judges it)."""
+    from ilc.campaign.resolved import Expectations
+    from ilc.runs.expect import evaluate
+
+    raw = store.resolved.get("expect")
+    if not raw:
+        return []
+    df = store.summary() if df is None else df
+    return evaluate(df, Expectations.model_validate(raw), planned=store.meta.get("planned_cycles"))
+
+
+def _expectations_section(store: RunStore, df: pd.DataFrame) -> _Section:
+    """Each check of ``expect:``, its bound and its result: what ``ilc run`` and the JUnit file judged."""
+    from ilc.runs.expect import FAILED, PASSED
+
+    sec = _Section("Expectations")
+    outcomes = expectation_outcomes(store, df)
+    if not outcomes:
+        sec.blocks.append("The campaign states no expectations (expect:); nothing was judged.")
+        return sec
+    counts = {st: sum(o.status == st for o in outcomes) for st in (PASSED, FAILED)}
+    sec.blocks.append(f"{counts[PASSED]} passed, {counts[FAILED]} failed, "
+                      f"{len(outcomes) - counts[PASSED] - counts[FAILED]} skipped, of {len(outcomes)} "
+                      "(a run shortened below its campaign's ilc.cycles skips what it did not reach).")
+    sec.blocks.append(_Table(["result", "campaign key", "expected (the bound)", "found"],
+                             [[o.status.upper(), o.key, o.name, o.message] for o in outcomes],
+                             status={0}))
+    return sec
+
+
+def _settings_section(store: RunStore) -> _Section:
+    """Every setting of switch, controller and ilc, with the unit the campaign files use."""
+    from ilc.campaign.schema import RawController, RawIlc, RawSwitch
+
+    from ilc.report.quantities import setting_rows
+
+    resolved = store.resolved
+    sec = _Section("Settings")
     rows = []
-    for key, unit, factor in KEY_SETTINGS:
-        found = _find_setting(resolved, key)
-        if found is None:
-            rows.append([key, "not set", ""])
-            continue
-        path, value = found
-        if factor != 1.0 and isinstance(value, (int, float)) and not isinstance(value, bool):
-            value = value * factor
-        rows.append([key, _fmt(value) + (f" {unit}" if unit else ""), path])
-    settings.blocks.append(_Table(["symbol", "value", "campaign key"], rows, numeric={1}))
-    shown = {r[2] for r in rows}
-    others = [(p, v) for s in SECTIONS if resolved.get(s) is not None
-              for p, v in _leaves(resolved.get(s), s) if p not in shown]
-    if others:
-        settings.blocks.append(f"The other settings under {', '.join(SECTIONS)} in the "
-                               "resolved campaign (SI units):")
-        settings.blocks.append(_Table(["key", "value"], [[p, _fmt(v)] for p, v in others],
-                                      numeric={1}))
-    sections.append(settings)
+    for section, model in (("switch", RawSwitch), ("controller", RawController), ("ilc", RawIlc)):
+        rows += [list(r) for r in setting_rows(section, model, resolved.get(section))]
+    sec.blocks.append("The resolved campaign's settings, in the units campaign files use; a unit of 1 is "
+                      "a bare number (the ILC weights q_x, q_p, q_u in the paper's scaling: errors in mm and "
+                      "bar, feedforward in 1/min).")
+    sec.blocks.append(_Table(["campaign key", "value", "unit"], rows, numeric={1}))
+    return sec
 
+
+def _plant_section(store: RunStore) -> _Section:
+    """The mould and every parameter the campaign gives the plant (and the learning model, if it differs)."""
+    from ilc.report.quantities import parameter_text
+
+    resolved = store.resolved
+    sec = _Section("Mould and plant")
+    mould = resolved.get("mould") or {}
+    plant = resolved.get("plant") or {}
+    model = resolved.get("model") or {}
+    sec.blocks.append(_Table(["item", "value"], [
+        ["mould", f"{mould.get('name', '-')}: {mould.get('description') or 'no description'}"],
+        ["mould file", str(mould.get("source") or "inline in the campaign")],
+        ["plant FMU", str(plant.get("fmu", "-"))],
+        ["learning model FMU", str(model.get("fmu", "-"))
+         + (" (the plant's)" if model.get("fmu") == plant.get("fmu") else "")],
+    ]))
+    cache: dict = {}
+    plant_params = plant.get("parameters") or {}
+    model_params = model.get("parameters") or {}
+    mould_params = mould.get("parameters") or {}
+    names = list(dict.fromkeys([*plant_params, *model_params]))
+    rows = []
+    for name in names:
+        p = plant_params.get(name)
+        value, unit, about = parameter_text(p, plant.get("fmu"), name, cache) if p is not None else ("-", "", "")
+        m = model_params.get(name)
+        mv = parameter_text(m, model.get("fmu"), name, cache)[0] if m is not None else "-"
+        origin = "mould" if name in mould_params and mould_params[name] == p else "campaign"
+        rows.append([name, value, mv, unit, origin, about])
+    if rows:
+        sec.blocks.append("The parameters the campaign sets (the others keep the FMU's start values), in "
+                          "the FMU's units; the learning model's where it differs from the plant.")
+        sec.blocks.append(_Table(["parameter", "plant", "learning model", "unit", "from", "description"],
+                                 rows, numeric={1, 2}))
+    else:
+        sec.blocks.append("The campaign sets no parameters: the FMU's start values hold.")
+    return sec
+
+
+def _disturbances_section(store: RunStore) -> _Section:
+    """The scheduled disturbances: parameter changes, sensor noise, drift."""
+    from ilc.report.quantities import parameter_text, show
+
+    resolved = store.resolved
+    sec = _Section("Disturbances")
+    items = resolved.get("disturbances") or []
+    if not items:
+        sec.blocks.append("None: every cycle runs the same plant.")
+        return sec
+    fmu = (resolved.get("plant") or {}).get("fmu")
+    cache: dict = {}
+
+    def cycles(c) -> str:
+        return "all" if c is None else ", ".join(str(x) for x in c)
+
+    rows = []
+    for d in items:
+        kind = d.get("kind")
+        if kind == "parameters":
+            what = "; ".join(f"{k} = " + " ".join(parameter_text(v, fmu, k, cache)[:2])
+                             for k, v in (d.get("parameters") or {}).items())
+            rows.append(["parameters", cycles(d.get("cycles")), what])
+        elif kind == "noise":
+            what = (f"sensor noise, standard deviation x: {' '.join(show(d.get('x'), 'length'))}, "
+                    f"p: {' '.join(show(d.get('p'), 'pressure'))} (seed {d.get('seed')})")
+            rows.append(["noise", cycles(d.get("cycles")), what])
+        elif kind == "drift":
+            rows.append(["drift", f"from {d.get('from_cycle')}",
+                         f"{d.get('parameter')} changes by {100 * float(d.get('per_cycle', 0)):.4g} % per cycle"])
+        else:
+            rows.append([str(kind), "-", _fmt(d)])
+    sec.blocks.append(_Table(["kind", "cycles", "what"], rows))
+    return sec
+
+
+def _results_section(df: pd.DataFrame) -> _Section:
+    done = len(df)
     results = _Section("Results")
     if done == 0:
         results.blocks.append("No cycle has completed yet.")
-    else:
-        chosen = sorted({c for c in TABLE_CYCLES if c <= done} | {done})
-        cols = [("cycle", "cycle"), ("J_ex", "J_ex [mm^2]"), ("J_ep", "J_ep [bar^2]"),
-                ("e_x_max", "e_x_max [mm]"), ("e_p_max", "e_p_max [bar]"), ("status", "status")]
-        rows = []
-        for c in chosen:
-            rec = df.loc[df["cycle"] == c].iloc[0]
-            rows.append([_fmt(rec[k]) if k in rec.index else "-" for k, _ in cols])
-        results.blocks.append(_Table([h for _, h in cols], rows, numeric={0, 1, 2, 3, 4}))
-        hit = first_within_tolerance(df)
-        results.blocks.append(
-            f"First cycle with e_x_max <= {E_X_TOL_MM:g} mm and e_p_max <= {E_P_TOL_BAR:g} bar: "
-            + (f"cycle {hit}." if hit is not None else "not reached.")
-            + " (The paper reaches this after the 45th cycle.)")
-        rate_rows = []
-        for name in ("J_ex", "J_ep"):
-            if name in df:
-                rate_rows.append([name, *_rate_text(df[name].to_numpy(dtype=float))])
-        results.blocks.append(_Table(["cost", "fitted rate J_{j+1}/J_j", "cycles fitted",
-                                      "cycles per decade"], rate_rows, numeric={1, 3}))
-        if "learned" in df:
-            skipped = df.loc[~df["learned"].fillna(True).astype(bool), "cycle"].tolist()
-            if skipped:
-                results.blocks.append("Cycles not learned from: "
-                                          + ", ".join(str(c) for c in skipped) + ".")
-    sections.append(results)
+        return results
+    chosen = sorted({c for c in TABLE_CYCLES if c <= done} | {done})
+    cols = [("cycle", "cycle"), ("J_ex", "J_ex [mm^2]"), ("J_ep", "J_ep [bar^2]"),
+            ("e_x_max", "e_x_max [mm]"), ("e_p_max", "e_p_max [bar]"), ("status", "status")]
+    rows = []
+    for c in chosen:
+        rec = df.loc[df["cycle"] == c].iloc[0]
+        rows.append([_fmt(rec[k]) if k in rec.index else "-" for k, _ in cols])
+    results.blocks.append(_Table([h for _, h in cols], rows, numeric={0, 1, 2, 3, 4}))
+    hit = first_within_tolerance(df)
+    results.blocks.append(
+        f"First cycle with e_x_max <= {E_X_TOL_MM:g} mm and e_p_max <= {E_P_TOL_BAR:g} bar: "
+        + (f"cycle {hit}." if hit is not None else "not reached.")
+        + " (The paper reaches this after the 45th cycle.)")
+    rate_rows = []
+    for name in ("J_ex", "J_ep"):
+        if name in df:
+            rate_rows.append([name, *_rate_text(df[name].to_numpy(dtype=float))])
+    results.blocks.append("Rates are fitted over the exponential part of each curve only (at least five "
+                          "cycles on a straight line of log J, before the floor), not over a plateau at the "
+                          "start or the floor at the end.")
+    results.blocks.append(_Table(["cost", "fitted rate J_{j+1}/J_j", "cycles fitted",
+                                  "cycles per decade"], rate_rows, numeric={1, 3}))
+    if "learned" in df:
+        skipped = df.loc[~df["learned"].fillna(True).astype(bool), "cycle"].tolist()
+        if skipped:
+            results.blocks.append("Cycles not learned from: " + ", ".join(str(c) for c in skipped) + ".")
+    return results
 
-    if figures:
-        captions = {
-            "tracking.png": "Ram position before and pressure after the switch, with the "
-                            "errors (paper, Figure 5).",
-            "transition.png": "The pressure at the switch in detail (paper, Figure 5 right).",
-            "sse.png": "Sums of squared errors per cycle and the fitted rate (paper, Figure 7).",
-            "feedforward.png": "The learned feedforward and the applied input.",
-        }
-        sections.append(_Section("Figures", [_Figure(p, captions.get(p.name, p.stem))
-                                             for p in figures]))
-    return title, sections
+
+def _figures_section(figures: list[Path]) -> _Section:
+    captions = {
+        "tracking.png": "Ram position before and pressure after the switch, with the "
+                        "errors (paper, Figure 5); the colour bar gives each drawn cycle's colour.",
+        "transition.png": "The pressure at the switch in detail (paper, Figure 5 right).",
+        "sse.png": "Sums of squared errors per cycle and the rate fitted over the exponential part, "
+                   "dotted over its shaded range (paper, Figure 7).",
+        "feedforward.png": "The learned feedforward and the applied input.",
+    }
+    return _Section("Figures", [_Figure(p, captions.get(p.name, p.stem)) for p in figures])
 
 
 # --------------------------------------------------------------------------
@@ -232,7 +319,8 @@ def _markdown(title: str, sections: list[_Section], base: Path) -> str:
                 out += [b, ""]
             elif isinstance(b, _Table):
                 out.append("| " + " | ".join(_md_cell(h) for h in b.header) + " |")
-                out.append("|" + "|".join("---:" if i in b.numeric else "---"
+                out.append("|" + "|".join("---:" if i in b.numeric and all(_is_number(r[i]) for r in b.rows)
+                                          else "---"
                                           for i in range(len(b.header))) + "|")
                 out += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in b.rows]
                 out.append("")
@@ -240,6 +328,24 @@ def _markdown(title: str, sections: list[_Section], base: Path) -> str:
                 rel = b.png.relative_to(base) if b.png.is_relative_to(base) else b.png
                 out += [f"![{b.caption}]({rel.as_posix()})", "", f"*{b.caption}*", ""]
     return "\n".join(out)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return text == "-"
+
+
+def _td(table: _Table, i: int, cell: str) -> str:
+    """A cell: numbers right-aligned in a numeric column, text always left-aligned."""
+    e = html.escape
+    if i in table.status:
+        return f'<td class="{e(cell.lower())}">{e(cell)}</td>'
+    if i in table.numeric and _is_number(cell):
+        return f'<td class="num">{e(cell)}</td>'
+    return f"<td>{e(cell)}</td>"
 
 
 def _html(title: str, sections: list[_Section]) -> str:
@@ -256,9 +362,7 @@ def _html(title: str, sections: list[_Section]) -> str:
                 out.append("<table>")
                 out.append("<tr>" + "".join(f"<th>{e(h)}</th>" for h in b.header) + "</tr>")
                 for row in b.rows:
-                    out.append("<tr>" + "".join(
-                        f'<td class="num">{e(c)}</td>' if i in b.numeric else f"<td>{e(c)}</td>"
-                        for i, c in enumerate(row)) + "</tr>")
+                    out.append("<tr>" + "".join(_td(b, i, c) for i, c in enumerate(row)) + "</tr>")
                 out.append("</table>")
             else:
                 data = base64.b64encode(b.png.read_bytes()).decode("ascii")

@@ -20,15 +20,16 @@ so a short try-out of a campaign does not fail on what it never ran to;
 a run that *stopped* early (divergence, a failed trial) fails instead.
 
 :func:`junit_xml` and :func:`write_junit` turn outcomes into JUnit XML, one
-test case per expectation (``testsuite/testcase/failure``), which Jenkins
-and GitLab show as test results.
+test case per expectation (``testsuite/testcase/failure``; ``error`` for a
+campaign that does not load), which Jenkins and GitLab show as test results.
 """
 
 from __future__ import annotations
 
 import math
+import time
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -39,6 +40,8 @@ from ilc.runs.store import atomic_write_text
 from ilc.units import ENG_UNIT, TO_ENG
 
 PASSED, FAILED, SKIPPED = "passed", "failed", "skipped"
+#: a campaign that could not be loaded or run at all: JUnit ``<error>``, as pytest writes a broken test
+ERROR = "error"
 
 #: the summary columns ``final`` may bound: SI -> summary units, and the unit shown
 FINAL_COLUMNS = {
@@ -55,12 +58,18 @@ class Outcome:
 
     key: str
     name: str          #: what was expected, in words: the JUnit test-case name
-    status: str        #: ``passed``, ``failed`` or ``skipped``
+    status: str        #: ``passed``, ``failed``, ``skipped`` or ``error``
     message: str       #: what was found
+    time_s: float = 0.0  #: how long it took: the run's wall time for ``run``, the judging for the others
 
     @property
     def failed(self) -> bool:
-        return self.status == FAILED
+        return self.status in (FAILED, ERROR)
+
+    def failure_text(self) -> str:
+        """What a CI report shows for a failed one: the bound, then what was found (as pytest's
+        ``assert`` message states both sides)."""
+        return f"expected {self.name}; found {self.message}"
 
     def line(self) -> str:
         """One line for a terminal: ``FAILED expect.within: ...: found ...``."""
@@ -87,7 +96,7 @@ def _short(n: int, planned: int, stopped: str) -> str | None:
     """Why the run has fewer cycles than the expectations were written for, or None."""
     if n >= planned or stopped:
         return None
-    return f"the run has {n} of the campaign's {planned} cycles (shortened with --cycles)"
+    return f"the run has {n} of the campaign's {planned} cycles (a shortened try-out)"
 
 
 def _within(df, w, planned: int, stopped: str) -> Outcome:
@@ -199,20 +208,34 @@ def evaluate(summary: pd.DataFrame, expect: Any, planned: int | None = None,
     why_stopped = stopped or ""
     out: list[Outcome] = []
     if stopped is not None:
+        wall = float(_column(summary, "wall_s")[np.isfinite(_column(summary, "wall_s"))].sum())
         out.append(Outcome("run", "the run completes its cycles", FAILED if stopped else PASSED,
-                           stopped or f"{n} cycles completed"))
+                           stopped or f"{n} cycles completed", wall))
     if expect is None:
         return out
+    checks = []
     if getattr(expect, "within", None) is not None:
-        out.append(_within(summary, expect.within, planned, why_stopped))
+        checks.append(lambda: [_within(summary, expect.within, planned, why_stopped)])
     if getattr(expect, "final", None) is not None:
-        out += _final(summary, expect.final, planned, why_stopped)
+        checks.append(lambda: _final(summary, expect.final, planned, why_stopped))
     if getattr(expect, "monotone_from", None) is not None:
-        out.append(_monotone(summary, int(expect.monotone_from),
-                             float(getattr(expect, "monotone_slack", 0.0) or 0.0), planned, why_stopped))
+        checks.append(lambda: [_monotone(summary, int(expect.monotone_from),
+                                         float(getattr(expect, "monotone_slack", 0.0) or 0.0), planned,
+                                         why_stopped)])
     if getattr(expect, "no_failed_trial", False):
-        out.append(_no_failed_trial(summary))
+        checks.append(lambda: [_no_failed_trial(summary)])
+    for check in checks:
+        t0 = time.perf_counter()
+        got = check()
+        dt = (time.perf_counter() - t0) / len(got)
+        out += [replace(o, time_s=dt) for o in got]
     return out
+
+
+def strict(outcomes: Iterable[Outcome]) -> list[Outcome]:
+    """``--strict``: what was skipped fails, so a CI job cannot pass on a shortened run."""
+    return [replace(o, status=FAILED, message=f"skipped, and --strict fails what is skipped: {o.message}")
+            if o.status == SKIPPED else o for o in outcomes]
 
 
 def failures(outcomes: Iterable[Outcome]) -> list[Outcome]:
@@ -223,31 +246,37 @@ def failures(outcomes: Iterable[Outcome]) -> list[Outcome]:
 # --------------------------------------------------------------------------
 # JUnit XML
 
-def junit_xml(suite: str, outcomes: Sequence[Outcome], time_s: float = 0.0,
+def junit_xml(suite: str, outcomes: Sequence[Outcome], time_s: float | None = None,
               properties: dict[str, str] | None = None) -> str:
-    """JUnit XML of one test suite: one ``testcase`` per outcome, named
-    ``"<key>: <what was expected>"`` with classname ``ilc.<suite>``; a failed
-    one carries ``<failure message=...>``, a skipped one ``<skipped message=...>``.
+    """JUnit XML of one test suite, as pytest writes it: one ``testcase`` per
+    outcome, named ``"<key>: <what was expected>"`` with classname
+    ``ilc.<suite>`` and its own ``time``; a failed one carries ``<failure
+    message="expected <bound>; found <value>">``, one that could not run at
+    all (the campaign does not load) ``<error>``, a skipped one ``<skipped>``.
 
-    This is the subset of the JUnit schema that Jenkins (junit plugin) and
-    GitLab (``artifacts:reports:junit``) read.
+    ``time_s`` is the suite's time (default: the sum of its cases').  This is
+    the subset of the JUnit schema that Jenkins (junit plugin) and GitLab
+    (``artifacts:reports:junit``) read.
     """
-    counts = {s: sum(o.status == s for o in outcomes) for s in (FAILED, SKIPPED)}
-    root = ET.Element("testsuites", name="ilc", tests=str(len(outcomes)),
-                      failures=str(counts[FAILED]), errors="0", skipped=str(counts[SKIPPED]),
-                      time=f"{time_s:.3f}")
-    ts = ET.SubElement(root, "testsuite", name=suite, tests=str(len(outcomes)),
-                       failures=str(counts[FAILED]), errors="0", skipped=str(counts[SKIPPED]),
-                       time=f"{time_s:.3f}")
+    counts = {s: sum(o.status == s for o in outcomes) for s in (FAILED, SKIPPED, ERROR)}
+    total = sum(o.time_s for o in outcomes) if time_s is None else time_s
+    attrs = dict(tests=str(len(outcomes)), failures=str(counts[FAILED]), errors=str(counts[ERROR]),
+                 skipped=str(counts[SKIPPED]), time=f"{total:.3f}")
+    root = ET.Element("testsuites", name="ilc", **attrs)
+    ts = ET.SubElement(root, "testsuite", name=suite, **attrs)
     if properties:
         props = ET.SubElement(ts, "properties")
         for k, v in properties.items():
             ET.SubElement(props, "property", name=str(k), value=str(v))
     for o in outcomes:
         case = ET.SubElement(ts, "testcase", classname=f"ilc.{suite}", name=f"{o.key}: {o.name}",
-                             time="0")
+                             time=f"{o.time_s:.3f}")
         if o.status == FAILED:
-            ET.SubElement(case, "failure", message=o.message, type="ExpectationFailed").text = o.message
+            ET.SubElement(case, "failure", message=o.failure_text(), type="ExpectationFailed").text = \
+                o.failure_text()
+        elif o.status == ERROR:
+            ET.SubElement(case, "error", message=o.message.split("\n", 1)[0], type="CampaignError").text = \
+                o.message
         elif o.status == SKIPPED:
             ET.SubElement(case, "skipped", message=o.message)
         else:
@@ -256,7 +285,7 @@ def junit_xml(suite: str, outcomes: Sequence[Outcome], time_s: float = 0.0,
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
-def write_junit(path: Path, suite: str, outcomes: Sequence[Outcome], time_s: float = 0.0,
+def write_junit(path: Path, suite: str, outcomes: Sequence[Outcome], time_s: float | None = None,
                 properties: dict[str, str] | None = None) -> Path:
     """Write :func:`junit_xml` to ``path`` atomically; returns ``path``."""
     return atomic_write_text(Path(path), junit_xml(suite, outcomes, time_s, properties))
