@@ -25,12 +25,17 @@ __version__ = "0.1.0"
 #: ``import ilc`` stays cheap and the exporter can import ``ilc.errors`` alone)
 _PUBLIC = {
     "run": "ilc.api", "validate": "ilc.api", "open_run": "ilc.api", "load_campaign": "ilc.api",
-    "RunResult": "ilc.runs.runner", "TrialResult": "ilc.loop.trial", "Campaign": "ilc.campaign",
+    "RunResult": "ilc.api", "TrialResult": "ilc.loop.trial", "Campaign": "ilc.campaign",
     "figure_tracking": "ilc.report.figures", "figure_transition": "ilc.report.figures", "figure_sse": "ilc.report.figures",
     "figure_feedforward": "ilc.report.figures", "figures": "ilc.report.figures", "RunData": "ilc.report.figures",
 }
 
 __all__ = ["__version__", *_PUBLIC]
+
+
+def __dir__() -> list[str]:
+    """The public API (imported on first use, so not yet in the module's namespace) and the module's own names."""
+    return sorted(set(globals()) | set(__all__))
 
 
 def __getattr__(name: str):

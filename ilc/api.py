@@ -24,8 +24,23 @@ from typing import Callable
 
 from ilc.campaign import Campaign, load_campaign, validate_campaign
 from ilc.errors import RunError
-from ilc.runs.runner import RunResult, ensure_default_fmu, prepare, run_campaign, run_new, with_cycles
+from ilc.runs import runner
+from ilc.runs.runner import ensure_default_fmu, prepare, run_campaign, run_new, with_cycles
 from ilc.runs.store import RunStore
+
+
+class RunResult(runner.RunResult):
+    """:class:`ilc.runs.runner.RunResult` as a notebook shows it: a summary table and the cost plot."""
+
+    def _repr_html_(self) -> str:
+        from ilc.report.notebook import run_html
+
+        return run_html(self)
+
+
+def _shown(result: runner.RunResult) -> RunResult:
+    return RunResult(campaign=result.campaign, store=result.store, stopped=result.stopped,
+                     planned_cycles=result.planned_cycles)
 
 
 def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None = None,
@@ -47,7 +62,9 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
     report
         Also draw the figures and write ``report.html``/``report.md`` (needs ``out``).
     on_cycle
-        Called with each cycle's summary row as it is stored.
+        Called with each cycle's summary row as it is stored, e.g.
+        ``on_cycle=lambda row: print(row["cycle"], row["J_ex"], row["J_ep"])``
+        (the columns of ``summary.csv``; see docs/python-api.md).
     """
     if report and out is None:
         raise RunError("report=True writes report.html into the run directory: give out=DIR as well")
@@ -69,7 +86,7 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
         from ilc.report.pages import write_report
 
         write_report(result.store)
-    return result
+    return _shown(result)
 
 
 def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | None = None) -> list[str]:
@@ -84,4 +101,4 @@ def open_run(run_dir: str | os.PathLike) -> RunResult:
                      planned_cycles=store.meta.get("planned_cycles"))
 
 
-__all__ = ["run", "validate", "open_run", "load_campaign"]
+__all__ = ["run", "validate", "open_run", "load_campaign", "RunResult"]

@@ -144,20 +144,30 @@ def cli(ctx, debug: bool, verbose: int, quiet: int):
 
 @cli.command("inspect")
 @click.argument("fmu", type=click.Path(path_type=Path))
+@click.option("--all", "all_variables", is_flag=True,
+              help="Also list the exporter's internal variables (der(...), _assign_*).")
 @_errors
-def inspect_cmd(fmu: Path):
+def inspect_cmd(fmu: Path, all_variables: bool):
     """Show what an FMU offers and a plant: block to paste into a campaign.
 
     \b
-    FMI version and interfaces; every variable with causality, variability,
-    unit, start and description; directional derivatives, get/set state and
-    the number of event indicators; a guessed role mapping.
-    Example:
-      ilc inspect fmus/VendorInjection.fmu
+    FMI version and interfaces; the inputs, outputs and parameters, then the
+    other variables, with causality, variability, unit, start and description;
+    directional derivatives, get/set state and the number of event
+    indicators; a guessed role mapping.  FMU `default` is the shipped model
+    (built first if needed), as `plant.fmu: default` in a campaign.
+    Examples:
+      ilc inspect default
+      ilc inspect fmus/VendorInjection.fmu --all
     """
     from ilc.plant.inspection import render, summarise
 
-    click.echo(render(summarise(fmu)))
+    default = str(fmu) == "default" and not fmu.exists()
+    if default:
+        from ilc.export import build_fmu
+
+        fmu = build_fmu(DEFAULT_PACKAGE, DEFAULT_MODEL, DEFAULT_FMU)
+    click.echo(render(summarise(fmu), all_variables=all_variables, default=default))
 
 
 @cli.command("build-fmu")
@@ -381,12 +391,17 @@ def _print_summary(console, result) -> None:
         console.print(f"{col}: {exponential_rate(df[col].to_numpy(dtype=float)).text()}")
 
 
+#: what ``ilc campaigns`` lists and copies: (folder under the shipped campaigns, heading)
+_SHIPPED_KINDS = (("", "campaigns"), ("moulds", "moulds (mould: NAME)"), ("sweeps", "sweeps (ilc sweep FILE)"))
+
+
 @cli.command()
 @click.option("--copy", "copy_to", type=click.Path(path_type=Path), default=None,
-              help="Copy them, with their moulds/, into this folder (to edit, or to extend).")
+              help="Copy them, with their moulds/ and sweeps/, into this folder (to edit, or to extend).")
 @_errors
 def campaigns(copy_to: Path | None):
-    """List the shipped campaigns (section 5 and 6 of the paper, with their expect:), or copy them.
+    """List the shipped campaigns (section 5 and 6 of the paper, with their expect:), moulds and
+    sweeps, or copy them all.
 
     \b
     Examples:
@@ -399,19 +414,20 @@ def campaigns(copy_to: Path | None):
 
     from ilc.paths import CAMPAIGNS
 
-    files = sorted(CAMPAIGNS.glob("*.yaml"))
+    groups = [(sub, head, sorted((CAMPAIGNS / sub).glob("*.yaml"))) for sub, head in _SHIPPED_KINDS]
     if copy_to is None:
-        for f in files:
-            text = yaml.safe_load(f.read_text(encoding="utf-8")) or {}
-            click.echo(f"{f.stem:14s} {text.get('description', '')}\n{'':14s} {f}")
+        for sub, head, files in groups:
+            click.echo(f"{head}:")
+            for f in files:
+                text = yaml.safe_load(f.read_text(encoding="utf-8")) or {}
+                click.echo(f"  {f.stem:20s} {text.get('description', '')}\n  {'':20s} {f}")
         return
-    moulds = sorted((CAMPAIGNS / "moulds").glob("*.yaml"))
-    targets = [copy_to / f.name for f in files] + [copy_to / "moulds" / f.name for f in moulds]
-    there = [str(t) for t in targets if t.exists()]
+    pairs = [(f, copy_to / sub / f.name) for sub, _, files in groups for f in files]
+    there = [str(t) for _, t in pairs if t.exists()]
     if there:
         raise IlcError(f"{copy_to}: would overwrite {', '.join(there)}; copy into a new folder")
-    (copy_to / "moulds").mkdir(parents=True, exist_ok=True)
-    for source, target in zip(files + moulds, targets):
+    for source, target in pairs:
+        target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(source, target)
         click.echo(str(target))
 

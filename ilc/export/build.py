@@ -96,13 +96,14 @@ def build_fmu(package_dir: str | os.PathLike, model_name: str, out_path: str | o
         return out_path
     out_path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        model, units = generate(package_dir, model_name)
+        model, units, descriptions = generate(package_dir, model_name)
         ode = to_explicit(model)
         with tempfile.TemporaryDirectory(prefix="ilc-fmu-", dir=out_path.parent) as tmp:
             build = Path(tmp) / "build"
             build.mkdir()
             fmu = write_fmu(ode, model_name, build, Path(tmp) / out_path.name, digest,
-                            f"{model_name} from {package_dir.resolve().name}", units=units)
+                            f"{model_name} from {package_dir.resolve().name}", units=units,
+                            descriptions=descriptions)
             os.replace(fmu, out_path)
     except RuntimeError as exc:  # casadi reports everything as RuntimeError
         raise ModelicaError(f"{package_dir}: casadi failed on model '{model_name}': {exc}") from exc

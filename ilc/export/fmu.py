@@ -116,7 +116,8 @@ def _add_units(root, units: dict[str, tuple[str, str | None]]) -> None:
 
 
 def _fix_model_description(path: Path, source_hash: str, description: str,
-                           units: dict[str, tuple[str, str | None]] | None = None) -> None:
+                           units: dict[str, tuple[str, str | None]] | None = None,
+                           descriptions: dict[str, str] | None = None) -> None:
     tree = ElementTree.parse(path)
     root = tree.getroot()
     root.set("generationTool", GENERATION_TOOL)
@@ -125,6 +126,8 @@ def _fix_model_description(path: Path, source_hash: str, description: str,
     exact = set()
     for var in root.find("ModelVariables"):
         name = var.get("name")
+        if descriptions and name in descriptions and not var.get("description"):
+            var.set("description", descriptions[name])   # the Modelica description string
         if name.startswith("__assign__"):
             # casadi-internal helper; only the name is illegal, the vr stays.
             var.set("name", "_assign_" + re.sub(r"\W", "_", name[len("__assign__"):]).strip("_"))
@@ -163,7 +166,8 @@ def _compile(build: Path, identifier: str, sources: list[str]) -> Path:
 
 def write_fmu(ode: ExplicitOde, model_name: str, build: Path, fmu_path: Path,
               source_hash: str, description: str = "",
-              units: dict[str, tuple[str, str | None]] | None = None) -> Path:
+              units: dict[str, tuple[str, str | None]] | None = None,
+              descriptions: dict[str, str] | None = None) -> Path:
     """Export ``ode`` as an FMU at ``fmu_path``, using the empty directory ``build``.
 
     ``units`` maps variable names to ``(unit, displayUnit)``
@@ -177,7 +181,7 @@ def write_fmu(ode: ExplicitOde, model_name: str, build: Path, fmu_path: Path,
         files = d.export_fmu({"no_warning": True, "with_serialization": False})
     _patch_wrapper(build / f"{identifier}_wrap.c")
     _fix_model_description(build / "modelDescription.xml", source_hash,
-                           description or f"{model_name}, exported from Modelica", units)
+                           description or f"{model_name}, exported from Modelica", units, descriptions)
     lib = _compile(build, identifier, [f for f in files if f.endswith(".c")])
     (build / "ilc_source_hash.txt").write_text(source_hash + "\n")
     files = {**files, lib.name: f"binaries/x86_64-linux/{lib.name}",

@@ -126,10 +126,61 @@ def variable_units(flat, model_name: str) -> dict[str, tuple[str, str | None]]:
     return units
 
 
-def generate(source: Path, model_name: str):
-    """The pymoca casadi model of ``model_name`` in ``source``, and the units of its variables.
+def variable_descriptions(tree, flat, model_name: str) -> dict[str, str]:
+    """``{flattened name: description string}`` of every variable that has one.
 
-    Returns ``(model, units)``, ``units`` as :func:`variable_units`.  Any
+    pymoca's flattening keeps the description strings of the top-level
+    model's own variables only, so those of components (``mould.K_melt``,
+    ``"Bulk modulus of the melt ..."``) are read from the component classes
+    of the unflattened ``tree``, their type names resolved as Modelica
+    looks them up (from the enclosing package outwards).
+    """
+    classes: dict[str, object] = {}
+
+    def index(node, prefix: str) -> None:
+        for name, cls in getattr(node, "classes", {}).items():
+            full = f"{prefix}.{name}" if prefix else name
+            classes[full] = cls
+            index(cls, full)
+
+    index(tree, "")
+
+    def lookup(type_name: str, scope: str):
+        parts = scope.split(".")
+        for i in range(len(parts), -1, -1):
+            full = ".".join(parts[:i] + [type_name])
+            if full in classes:
+                return full
+        return None
+
+    out: dict[str, str] = {}
+
+    def walk(class_name: str, prefix: str, depth: int = 0) -> None:
+        cls = classes.get(class_name)
+        if cls is None or depth > 20:
+            return
+        scope = class_name.rsplit(".", 1)[0] if "." in class_name else ""
+        for name, sym in getattr(cls, "symbols", {}).items():
+            text = (getattr(sym, "comment", "") or "").strip().strip('"')
+            if text:
+                out.setdefault(prefix + name, text)
+            type_name = str(getattr(sym, "type", "") or "")     # a ComponentRef prints dotted
+            target = lookup(type_name, scope) if type_name else None
+            if target is not None and getattr(classes[target], "type", "") not in ("type", "function"):
+                walk(target, f"{prefix}{name}.", depth + 1)
+
+    walk(model_name, "")
+    for name, symbol in flat.classes[model_name].symbols.items():
+        text = (getattr(symbol, "comment", "") or "").strip().strip('"')
+        if text:
+            out.setdefault(name, text)
+    return out
+
+
+def generate(source: Path, model_name: str):
+    """The pymoca casadi model of ``model_name`` in ``source``, and the units and descriptions of its variables.
+
+    Returns ``(model, units, descriptions)``, as :func:`variable_units` and :func:`variable_descriptions`.  Any
     failure inside pymoca becomes a :class:`ModelicaError` naming the
     model, since pymoca raises bare exceptions and ``KeyError`` for an
     unknown class.
@@ -154,6 +205,7 @@ def generate(source: Path, model_name: str):
         raise ModelicaError(f"{source}: pymoca cannot flatten '{model_name}': "
                             f"{type(exc).__name__}: {exc}") from exc
     units = variable_units(flat, model_name)
+    descriptions = variable_descriptions(tree, flat, model_name)
     for cls in flat.classes.values():
         if cls.type == "function":
             cls.name = cls.name.replace(".", "_")
@@ -165,4 +217,4 @@ def generate(source: Path, model_name: str):
     except Exception as exc:  # pymoca raises bare Exception/AssertionError
         raise ModelicaError(f"{source}: pymoca cannot translate '{model_name}': "
                             f"{type(exc).__name__}: {exc}") from exc
-    return model, units
+    return model, units, descriptions

@@ -59,6 +59,16 @@ class RunResult:
     #: the cycles the campaign asks for before a ``cycles`` override (None: as run)
     planned_cycles: int | None = None
 
+    def __repr__(self) -> str:
+        """One line: the campaign, the cycles, the last costs, where it is (not the whole campaign)."""
+        df = self.summary
+        n, total = len(df), self.planned_cycles or self.campaign.ilc.cycles
+        last = (f", last J_ex {df['J_ex'].iloc[-1]:.4g} mm^2, J_ep {df['J_ep'].iloc[-1]:.4g} bar^2"
+                if n else "")
+        where = str(self.run_dir) if self.run_dir is not None else "in memory"
+        stopped = f", stopped: {self.stopped.splitlines()[0][:80]}" if self.stopped else ""
+        return f"<RunResult {self.campaign.name}: {n} of {total} cycles{last}{stopped}; {where}>"
+
     @property
     def run_dir(self) -> Path | None:
         """The run directory, None for a run in memory."""
