@@ -102,12 +102,16 @@ def test_the_wheel_installed_in_a_fresh_venv_runs_a_campaign_outside_the_repo(tm
     assert Path(module).is_relative_to(venv) and source_tree is False
     assert Path(campaigns).is_relative_to(venv) and Path(fmu).parent == cache / "ilc" / "fmus"
 
-    # the shipped campaigns, copied to edit; checked without the FMU
+    # the shipped campaigns, moulds and sweeps, copied to edit; checked without the FMU
     _run([ilc, "campaigns", "--copy", "mine"], work, env)
-    assert {p.name for p in (work / "mine").glob("*.yaml")} == {p.name for p in (ROOT / "campaigns").glob("*.yaml")}
+    for sub in ("", "moulds", "sweeps"):
+        assert {p.name for p in (work / "mine" / sub).glob("*.yaml")} == \
+            {p.name for p in (ROOT / "campaigns" / sub).glob("*.yaml")}, sub
     assert (work / "mine" / "moulds" / "technical_part.yaml").read_bytes() == \
         (ROOT / "campaigns" / "moulds" / "technical_part.yaml").read_bytes()
+    assert "make fmu" not in (work / "mine" / "paper.yaml").read_text()    # comments that fit a tool install
     _run([ilc, "validate", "--no-fmu", "mine/thin_wall.yaml"], work, env)
+    _run([ilc, "validate", "--no-fmu", "mine/sweeps/robustness_small.yaml"], work, env)
 
     # a campaign of the user's own: the FMU is built into the cache, the run goes to ./runs
     (work / "short.yaml").write_text(textwrap.dedent(SHORT).lstrip())
@@ -119,8 +123,85 @@ def test_the_wheel_installed_in_a_fresh_venv_runs_a_campaign_outside_the_repo(tm
     suite = ET.parse(work / "short.xml").getroot().find("testsuite")
     assert (suite.get("tests"), suite.get("failures")) == ("2", "0")
 
+    # the shipped model as `ilc inspect default` shows it: a plant: block that says `fmu: default`
+    r = _run([ilc, "inspect", "default"], work, env)
+    assert "  fmu: default" in r.stdout and "relative to the campaign" not in r.stdout
+    assert "der(" not in r.stdout and "Bulk modulus of the melt" in r.stdout
+
     # the Python API of the installed package, in memory: the same FMU, nothing built again
     r = _run([venv / "bin" / "python", "-c", "import ilc; r = ilc.run('short.yaml', cycles=1); "
               "print(len(r.summary), r.run_dir, r.campaign.mould.source)"], work, env)
     n, run_dir, mould = r.stdout.split()
     assert (n, run_dir) == ("1", "None") and Path(mould).is_relative_to(venv)
+
+
+def _requirements(text: str) -> dict[str, str]:
+    """``name -> version`` of the exact pins of a constraints file (names lower-case)."""
+    out = {}
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            out[name.strip().lower()] = version.strip()
+    return out
+
+
+def _lower_bounds() -> dict[str, str]:
+    import re
+
+    out = {}
+    for req in PYPROJECT["project"]["dependencies"]:
+        m = re.fullmatch(r"([A-Za-z0-9_.-]+)\s*>=\s*([^,]+)(,.*)?", req)
+        assert m, f"pyproject.toml: {req!r}: expected a range with a lower bound (name>=X[,<Y])"
+        out[m.group(1).lower()] = m.group(2).strip()
+    return out
+
+
+def test_dependencies_are_ranges_and_the_constraints_files_agree_with_them():
+    """pyproject.toml declares ranges; constraints-lowest.txt is exactly their lower bounds (so the
+    slow test below installs what we claim to support), constraints.txt pins versions inside them."""
+    from packaging.specifiers import SpecifierSet
+
+    from packaging.version import Version
+
+    lowest = {k: Version(v) for k, v in _requirements((ROOT / "constraints-lowest.txt").read_text()).items()}
+    assert lowest == {k: Version(v) for k, v in _lower_bounds().items()}
+    exact = _requirements((ROOT / "constraints.txt").read_text())
+    for req in PYPROJECT["project"]["dependencies"] + PYPROJECT["project"]["optional-dependencies"]["test"]:
+        name, spec = req.split(">=", 1)[0].strip().lower(), ">=" + req.split(">=", 1)[1]
+        assert name in exact, f"constraints.txt lacks {name}"
+        assert exact[name] in SpecifierSet(spec), f"constraints.txt: {name}=={exact[name]} is outside {spec}"
+    assert "-c constraints.txt" in (ROOT / "Makefile").read_text()
+
+
+@pytest.mark.slow
+def test_the_wheel_runs_a_campaign_with_the_lowest_supported_versions(tmp_path):
+    """The lower bounds of pyproject.toml, installed exactly (constraints-lowest.txt), run a campaign."""
+    src, dist, venv, work, cache = (tmp_path / d for d in ("src", "dist", "venv", "work", "cache"))
+    src.mkdir()
+    for name in SOURCES:
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+        else:
+            shutil.copy2(ROOT / name, src / name)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["XDG_CACHE_HOME"] = str(cache)
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", dist, src], tmp_path, env)
+    [wheel] = dist.glob("ilc-*.whl")
+    _run([sys.executable, "-m", "venv", venv], tmp_path, env)
+    _run([venv / "bin" / "python", "-m", "pip", "install", "--quiet", "-c", ROOT / "constraints-lowest.txt",
+          wheel], tmp_path, env, timeout=1800)
+    r = _run([venv / "bin" / "python", "-m", "pip", "freeze"], tmp_path, env)
+    installed = {k.lower(): v for k, v in _requirements(r.stdout).items()}
+    from packaging.version import Version
+
+    for name, version in _lower_bounds().items():
+        assert name in installed and Version(installed[name]) == Version(version), \
+            f"{name}: installed {installed.get(name)}, lowest is {version}"
+    work.mkdir()
+    (work / "short.yaml").write_text(textwrap.dedent(SHORT).lstrip())
+    _run([venv / "bin" / "ilc", "run", "short.yaml", "--quiet", "--junit", "short.xml"], work, env)
+    suite = ET.parse(work / "short.xml").getroot().find("testsuite")
+    assert (suite.get("tests"), suite.get("failures"), suite.get("errors")) == ("2", "0", "0")
+    [run_dir] = (work / "runs" / "short").iterdir()
+    assert (run_dir / "summary.csv").read_text().count("\n") == 3 and (run_dir / "report.html").is_file()

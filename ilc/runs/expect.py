@@ -275,7 +275,7 @@ def junit_xml(suite: str, outcomes: Sequence[Outcome], time_s: float | None = No
             ET.SubElement(case, "failure", message=o.failure_text(), type="ExpectationFailed").text = \
                 o.failure_text()
         elif o.status == ERROR:
-            ET.SubElement(case, "error", message=o.message.split("\n", 1)[0], type="CampaignError").text = \
+            ET.SubElement(case, "error", message=" ".join(o.message.split()), type="CampaignError").text = \
                 o.message
         elif o.status == SKIPPED:
             ET.SubElement(case, "skipped", message=o.message)
