@@ -446,7 +446,7 @@ def test_duration_must_be_whole_samples_and_limits_ordered(tmp_path):
 
 
 def test_duplicate_key(tmp_path):
-    path = on_paper(tmp_path, "ilc: {cycles: 3}\nilc: {cycles: 4}\n")
+    path = on_paper(tmp_path, "ilc: {cycles: 100}\nilc: {cycles: 120}\n")
     assert "c.yaml:4: ilc: expected each key once, found it again" in one_problem(path)
 
 

@@ -75,11 +75,15 @@ def test_set_is_used_and_recorded_in_the_runs_campaign_yaml(cli, linear, tmp_pat
     assert resolved["ilc"]["eta"] == 0.3
 
 
-def test_expectations_beyond_the_cycles_are_a_validate_error_naming_where_they_came_from(cli):
-    r = cli("validate", "--no-fmu", "campaigns/paper.yaml", "--set", "ilc.cycles=10")
+def test_expectations_inherited_beyond_the_cycles_are_a_validate_error(cli, tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text(f"name: mine\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n")
+    r = cli("validate", "--no-fmu", f, "--set", "ilc.cycles=10")
     assert r.exit_code == 1
     assert "expect.within.by_cycle: expected a cycle at most ilc.cycles = 10, found 45" in r.stderr
     assert "expect.monotone_from: expected a cycle less than ilc.cycles = 10, found 15" in r.stderr
+    # the file's own expectations, shortened by an override: a try-out, skipped at run time
+    assert cli("validate", "--no-fmu", "campaigns/paper.yaml", "--set", "ilc.cycles=10").exit_code == 0
 
 
 def test_an_inherited_expectation_that_cannot_fit_says_it_was_inherited(cli, tmp_path):

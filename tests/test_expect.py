@@ -76,7 +76,7 @@ def test_a_shortened_run_skips_what_it_did_not_reach_and_a_stopped_one_fails():
     short = RUN.iloc[:5]
     [o] = evaluate(short, within(by_cycle=45), planned=100)
     assert o.status == SKIPPED
-    assert o.message == ("the run has 5 of the campaign's 100 cycles (shortened with --cycles); "
+    assert o.message == ("the run has 5 of the campaign's 100 cycles (a shortened try-out); "
                          "not within up to cycle 5")
     run, o = evaluate(short, within(by_cycle=45), planned=100, stopped="learning diverged at cycle 5")
     assert (run.key, run.status, run.message) == ("run", FAILED, "learning diverged at cycle 5")
@@ -166,8 +166,9 @@ def test_junit_xml_one_case_per_expectation(tmp_path):
     assert [c.get("name") for c in cases] == [f"{o.key}: {o.name}" for o in outcomes]
     assert {c.get("classname") for c in cases} == {"ilc.paper"}
     [failed] = [c for c in cases if c.find("failure") is not None]
-    assert failed.find("failure").get("message") == outcomes[1].message
-    assert failed.find("failure").text == outcomes[1].message
+    # as pytest's assert message: the bound, then what was found
+    assert failed.find("failure").get("message") == f"expected {outcomes[1].name}; found {outcomes[1].message}"
+    assert failed.find("failure").text == failed.find("failure").get("message")
     assert len([c for c in cases if c.find("skipped") is not None]) == 2
     assert not list((tmp_path / "out").glob(".*.tmp"))      # written atomically
 
@@ -176,7 +177,7 @@ def test_junit_xml_escapes_what_it_quotes():
     o = evaluate(summary([1.0], [1.0]), expect(no_failed_trial=True))[0]
     text = junit_xml('a<b>&"c"', [o.__class__(o.key, o.name, FAILED, 'x < y & "z"')])
     case = ET.fromstring(text.split("\n", 1)[1]).find("testsuite/testcase")
-    assert case.find("failure").get("message") == 'x < y & "z"'
+    assert case.find("failure").get("message") == 'expected every trial ended with status ok; found x < y & "z"'
     assert case.get("classname") == 'ilc.a<b>&"c"'
 
 

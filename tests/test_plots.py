@@ -42,7 +42,8 @@ def test_plot_all_writes_pngs(run):
 
 def test_tracking_figure_data(run):
     fig = plots.figure_tracking(run)
-    ax_x, ax_p, ax_ex, ax_ep = fig.axes
+    ax_x, ax_p, ax_ex, ax_ep, bar = fig.axes          # the last: the colour bar of the cycles
+    assert bar.get_ylabel().startswith("cycle j")
     lines = {(ax, ln.get_label()): ln for ax in fig.axes for ln in ax.get_lines()}
     assert {lab for (ax, lab) in lines if ax is ax_x} >= {"cycle 1", "cycle 10", "cycle 45",
                                                           "cycle 50", "w_x"}
@@ -89,7 +90,7 @@ def test_sse_figure_data_and_rate(run):
     assert ax.get_yscale() == "log"
     labels = [ln.get_label() for ln in ax.get_lines()]
     # J scales with the error squared: RATE**2 per cycle
-    assert f"J_ex: x{RATE ** 2:.3f} per cycle (fit over cycles 2-49)" in labels
+    assert f"J_ex: x{RATE ** 2:.3f} per cycle, fitted over cycles 2-49" in labels
     assert any(lab.startswith("J_ep: x0.640") for lab in labels)
     marks = [ln for ln in ax.get_lines() if ln.get_label() == "not learned from"]
     assert len(marks) == 1 and list(marks[0].get_xdata()) == [12]

@@ -76,9 +76,9 @@ def test_markdown_shows_campaign_and_meta(run, report):
     assert "| FMU sha256 | InjectionUnit.fmu: " + "ab" * 32 + " |" in md
     assert "| ilc version | 0.1.0 |" in md
     # sp and the gains are stored in SI and shown in the paper's units
-    for row in ("| sp | 77 bar | switch.sp |", "| K_px | 90 1/min/mm | controller.K_px |",
-                "| K_pp | 10 1/min/bar | controller.K_pp |",
-                "| q_u | 1e-06 | ilc.q_u |", "| eta | 0.15 | ilc.eta |", "| cycles | 30 | ilc.cycles |"):
+    for row in ("| switch.sp | 77 | bar |", "| controller.K_px | 90 | 1/min/mm |",
+                "| controller.K_pp | 10 | 1/min/bar |",
+                "| ilc.q_u | 1e-06 | 1 |", "| ilc.eta | 0.15 | 1 |", "| ilc.cycles | 30 |  |"):
         assert row in md, row
 
 
@@ -86,7 +86,7 @@ def test_report_tolerates_a_sparse_campaign(tmp_path):
     store = RunStore.create(tmp_path, "bare", {"ilc": {"eta": 0.5}}, {"fmu_sha256": {}})
     md, page = write_report(store)
     text = md.read_text()
-    assert "| eta | 0.5 | ilc.eta |" in text and "| sp | not set |  |" in text
+    assert "| ilc.eta | 0.5 | 1 |" in text and "switch.sp" not in text
     assert "No cycle has completed yet." in text
     assert "<img" not in page.read_text()
 
@@ -121,7 +121,7 @@ def test_compare_figure_labels(tmp_path, run):
 
     fig = figure_sse_overlay([run, run], ["a", "b"])
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
-    assert labels == ["a (x0.640/cycle)", "b (x0.640/cycle)"]
+    assert labels == ["a (x0.640/cycle, cycles 2-49)", "b (x0.640/cycle, cycles 2-49)"]
     assert fig.axes[0].get_yscale() == "log" == fig.axes[1].get_yscale()
 
 
@@ -137,5 +137,5 @@ def test_compare_to_a_named_file_and_errors(tmp_path, run):
 
 def test_other_settings_are_listed_once(report):
     md = report[0].read_text()
-    assert "| switch.filter_s | 0.005 |" in md
-    assert "\n| switch.sp |" not in md        # already in the key table, in bar
+    assert "| switch.filter_s | 0.005 | SI |" in md     # not in this version's schema: as stored
+    assert md.count("\n| switch.sp |") == 1

@@ -401,11 +401,10 @@ class _Resolver:
         return Expectations(**e) if ok else None
 
     def expect_fits(self, expect: Expectations, cycles: int) -> None:
-        """An expectation about a cycle the campaign never runs cannot pass: say so before the run.
-
-        This is most often an ``expect:`` inherited through ``extends:`` from a
-        longer campaign; the message names the file it came from.
-        """
+        """An expectation inherited through ``extends:`` from a longer campaign, about a cycle this
+        campaign never runs, cannot pass: say so before the run (the message's location is the file
+        it came from).  A file's own expectations are left to the run, which skips what a shortened
+        run did not reach."""
         checks = []
         if expect.within is not None and expect.within.by_cycle > cycles:
             checks.append((("expect", "within", "by_cycle"), expect.within.by_cycle, "at most"))
@@ -413,12 +412,13 @@ class _Resolver:
             checks.append((("expect", "monotone_from"), expect.monotone_from, "less than"))
         for at, value, rel in checks:
             loc = self.p.loc(at)
-            inherited = loc.path is not None and loc.path.resolve() != self.top.resolve()
-            where = f" in {display_path(self.top)}" if inherited else ""
-            self.p.add(at, f"expected a cycle {rel} ilc.cycles = {cycles}, found {value}"
-                       f"{' (inherited through extends:)' if inherited else ''}; set {format_key(at)}{where} "
-                       f"for its {cycles} cycles, or null to drop it (--cycles shortens a try-out without "
-                       "this error)")
+            # the file's own expectations with fewer cycles (an override, ilc.run(overrides=...)) are a
+            # try-out, judged as one: what it does not reach is skipped
+            if loc.path is None or loc.path.resolve() == self.top.resolve():
+                continue
+            self.p.add(at, f"expected a cycle {rel} ilc.cycles = {cycles}, found {value} (inherited through "
+                       f"extends:); set {format_key(at)} in {display_path(self.top)} for its {cycles} cycles, "
+                       "or null to drop it")
 
     def disturbances(self, raw: list) -> list:
         out = []

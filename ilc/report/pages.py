@@ -141,7 +141,9 @@ def expectation_outcomes(store: RunStore, df: pd.DataFrame | None = None) -> lis
     if not raw:
         return []
     df = store.summary() if df is None else df
-    return evaluate(df, Expectations.model_validate(raw), planned=store.meta.get("planned_cycles"))
+    # planned: the campaign's cycles before a --cycles override, else its own: an interrupted run skips
+    planned = store.meta.get("planned_cycles") or (store.resolved.get("ilc") or {}).get("cycles")
+    return evaluate(df, Expectations.model_validate(raw), planned=planned)
 
 
 def _expectations_section(store: RunStore, df: pd.DataFrame) -> _Section:

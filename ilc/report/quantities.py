@@ -72,9 +72,12 @@ def setting_rows(section: str, raw_model: type[BaseModel], resolved: dict | None
     """``(campaign key, value, unit)`` of every setting of a resolved ``section``."""
     from typing import Annotated
 
-    rows: list[tuple[str, str]] = []
+    rows: list[tuple[str, str, str]] = []
     if not isinstance(resolved, dict):
         return rows
+    # a key this version's schema does not know (a run of another version): shown as stored, in SI
+    rows += [(f"{section}.{k}", _num(v) if isinstance(v, float) else str(v), "SI")
+             for k, v in resolved.items() if k not in raw_model.model_fields]
     for name, field in raw_model.model_fields.items():
         if name not in resolved:
             continue

@@ -9,8 +9,8 @@ the data; the rate that describes learning is the slope of the fall.
 :func:`exponential_rate` looks for it: among the ranges of consecutive
 usable cycles from cycle 2 up to the first cycle within twice the minimum
 (the floor), with at least :data:`MIN_POINTS` cycles and a falling fit,
-it takes the longest whose ``log J`` stays within :data:`MAX_RMS` of its
-least-squares line (ties: the closer fit).  No such range, no rate: a
+it takes the longest whose every ``ln J`` stays within :data:`MAX_DEVIATION` of
+its least-squares line (ties: the closer fit).  No such range, no rate: a
 rate from two or three points says nothing about a curve.
 """
 
@@ -23,8 +23,8 @@ import numpy as np
 
 #: the fewest cycles a rate is fitted over
 MIN_POINTS = 5
-#: the largest RMS deviation of ln J from its fitted line (0.15: the points scatter by about 15 %)
-MAX_RMS = 0.15
+#: the largest deviation of any ln J from the fitted line (0.15: no point off the line by more than ~16 %)
+MAX_DEVIATION = 0.15
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class Rate:
         return np.exp(self.intercept + np.asarray(cycles, dtype=float) * math.log(self.rate))
 
 
-def exponential_rate(J, min_points: int = MIN_POINTS, max_rms: float = MAX_RMS) -> Rate:
+def exponential_rate(J, min_points: int = MIN_POINTS, max_deviation: float = MAX_DEVIATION) -> Rate:
     """The rate of the exponential part of ``J`` (``J[i]`` is cycle ``i + 1``'s cost); see the module."""
     J = np.asarray(J, dtype=float)
     n = len(J)
@@ -74,14 +74,14 @@ def exponential_rate(J, min_points: int = MIN_POINTS, max_rms: float = MAX_RMS) 
             if not good[a - 1:b].all():
                 continue
             slope, icpt = np.polyfit(k, y[a - 1:b], 1)
-            rms = float(np.sqrt(np.mean((y[a - 1:b] - (icpt + slope * k)) ** 2)))
-            if slope < 0 and rms <= max_rms:
-                cand = (b - a + 1, -rms, a, b, slope, icpt)
+            dev = float(np.max(np.abs(y[a - 1:b] - (icpt + slope * k))))    # the worst point
+            if slope < 0 and dev <= max_deviation:
+                cand = (b - a + 1, -dev, a, b, slope, icpt)
                 if best is None or cand[:2] > best[:2]:
                     best = cand
                 break           # the longest from this start
     if best is None:
         return Rate(None, why_none=f"no {min_points} or more falling cycles lie on an exponential "
-                    f"(ln J within {max_rms:g} of a line) before the floor at cycle {end}")
+                    f"(every ln J within {max_deviation:g} of a line) before the floor at cycle {end}")
     _, _, a, b, slope, icpt = best
     return Rate(float(np.exp(slope)), a, b, intercept=float(icpt))
