@@ -69,3 +69,37 @@ def test_figures_draw_a_run_in_memory_as_they_draw_it_on_disk(on_disk, injection
         assert lines_a == lines_b            # the same run, bit for bit: the same lines
     assert "paper (in memory)" in a.axes[0].get_title()
     assert f"paper - run {on_disk.run_dir.name}" in b.axes[0].get_title()
+
+
+# ----------------------------------------------------------------- a notebook's view (issue 18)
+
+def test_dir_of_ilc_lists_the_public_api():
+    names = set(dir(ilc))
+    assert {"run", "open_run", "validate", "load_campaign", "RunResult", "figure_sse"} <= names
+    assert set(ilc.__all__) <= names
+
+
+def test_the_repr_is_one_short_line(on_disk):
+    text = repr(on_disk)
+    assert "\n" not in text and len(text) < 300
+    last = on_disk.summary.iloc[-1]
+    assert text.startswith("<RunResult paper: 3 of 100 cycles") and f"{last['J_ex']:.4g}" in text
+    assert str(on_disk.run_dir) in text
+
+
+def test_repr_html_is_a_summary_table_and_the_cost_plot(on_disk):
+    import base64
+    import re
+
+    page = on_disk._repr_html_()
+    assert page.count("<table>") == 1 and "3 of 100" in page
+    assert "expectations" in page and "within skipped" in page       # 3 of the campaign's 100 cycles
+    [png] = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    assert base64.b64decode(png)[:8] == b"\x89PNG\r\n\x1a\n"
+    assert isinstance(ilc.open_run(on_disk.run_dir), ilc.RunResult)
+
+
+def test_a_run_shortened_in_python_does_not_speak_of_the_command_line(on_disk):
+    skipped = [o for o in on_disk.check() if o.status == "skipped"]
+    assert skipped and all("--cycles" not in o.message for o in skipped)
+    assert "a shortened try-out" in skipped[0].message

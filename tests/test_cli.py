@@ -78,7 +78,7 @@ def test_run_error_is_one_red_line(cli, tmp_path, injection_fmu):
 
     [case] = ET.parse(tmp_path / "bad.xml").getroot().iter("testcase")
     assert case.get("name") == "run: the campaign loads and runs"
-    assert "ilc.etta" in case.find("failure").get("message")
+    assert "ilc.etta" in case.find("error").get("message")     # could not run: an error, as pytest writes it
 
 
 @pytest.mark.slow
@@ -133,7 +133,8 @@ def test_a_failing_expectation_fails_the_run_and_the_junit_says_which(cli, tmp_p
     assert (suite.get("name"), suite.get("tests"), suite.get("failures")) == ("short", "3", "1")
     failed = [c for c in suite.findall("testcase") if c.find("failure") is not None]
     assert [c.get("name").split(":")[0] for c in failed] == ["expect.within"]
-    assert failed[0].find("failure").get("message").startswith("not within by cycle 2; the closest was cycle 2")
+    assert failed[0].find("failure").get("message").startswith(
+        "expected e_x_max <= 0.1 mm and e_p_max <= 1 bar by cycle 2; found not within by cycle 2; the closest was cycle 2")
     # the same judgement of the stored run, without running it again
     r = cli("check", tmp_path / "run")
     assert r.exit_code == 1 and "FAILED  expect.within" in r.stdout
@@ -397,7 +398,7 @@ def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err
-    assert "interrupted: completed cycles are kept on disk" in err
+    assert f"interrupted: completed cycles are kept in {run_dir}; continue with `ilc run --resume {run_dir}`" in err
     done = RunStore.open(run_dir).completed_cycles()
     assert 3 <= done < 5000
 

@@ -65,3 +65,22 @@ def test_the_ci_job_and_its_vendor_campaign(tmp_path):
     assert r.exit_code == 0, r.output
     (ci / "vendor.yaml").write_text(vendor)
     assert validate_campaign(ci / "vendor.yaml", check_fmu=False) == []
+
+
+def test_the_python_api_page_shows_progress_with_on_cycle_and_runs(injection_fmu, monkeypatch, capsys):
+    """docs/python-api.md's example, as written but with 2 cycles instead of 10: it prints a line per cycle."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    page = (ROOT / "docs" / "python-api.md").read_text()
+    [code] = [b.split("\n```", 1)[0] for b in page.split("```python\n")[1:]]
+    assert "on_cycle=progress" in code and "cycles=10" in code
+    monkeypatch.chdir(ROOT)
+    exec(compile(code.replace("cycles=10", "cycles=2"), "docs/python-api.md", "exec"), {})
+    out = capsys.readouterr().out
+    assert "cycle   1: J_ex" in out and "cycle   2: J_ex" in out and "<RunResult paper: 2 of 100 cycles" in out
+
+
+def test_the_readme_points_to_the_docs_pages():
+    for page in ("docs/cli.md", "docs/python-api.md"):
+        assert page in README and (ROOT / page).is_file()

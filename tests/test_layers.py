@@ -57,7 +57,7 @@ def _imports(path: Path, package: str) -> set[str]:
 def test_the_import_reader_sees_absolute_relative_and_local_imports():
     # runner: absolute imports; plots: relative ones; cli: imports inside functions
     assert {"learning", "loop", "plant"} <= _imports(ILC / "runs" / "runner.py", "ilc.runs")
-    assert {"runs", "learning", "errors"} <= _imports(ILC / "report" / "figures.py", "ilc.report")
+    assert {"runs", "loop", "errors"} <= _imports(ILC / "report" / "figures.py", "ilc.report")
     assert {"report", "runs"} <= _imports(ILC / "cli.py", "ilc")
     assert "plant" in _imports(ILC / "campaign" / "checks.py", "ilc.campaign")
 
