@@ -179,7 +179,8 @@ def test_divergence_stops_the_run_and_keeps_the_cycles(tmp_path, injection_fmu):
     path = tmp_path / "bad.yaml"
     path.write_text(f"name: diverge\nextends: {CAMPAIGNS / 'paper.yaml'}\n"
                     "model:\n  parameters: {pump.V_g: 10.12 cm^3}\n"
-                    "ilc: {eta: 1.0, cycles: 12, relinearise: 0}\n")
+                    "ilc: {eta: 1.0, cycles: 12, relinearise: 0}\n"
+                    "expect: null\n")      # the paper's are about cycles 15 to 100
     res = run(path, out=tmp_path / "run", report=True)
     assert "learning diverged at cycle" in res.stopped and str(tmp_path / "run") in res.stopped
     n = len(res.summary)

@@ -33,6 +33,7 @@ SHORT = {
     "trajectories": {"duration": "2 s", "p": {"start": "77 bar", "steps": [{"t": "1.38 s", "value": "96 bar"}],
                                              "rise": "80 ms"}},
     "ilc": {"cycles": 3, "relinearise": 2, "linearisation": {"rel_step": 1e-5}},
+    "expect": None,         # the paper's are about cycles 15 to 100 (validate refuses them for 3 cycles)
 }
 VENDOR_PLANT = {"roles": {"u": "nCmd", "x": "sRam", "p": "pHyd"},
                 "record": ["nMotor", "pMelt", "pCavity", "VFill", "Zone.T[2]"],
@@ -86,7 +87,7 @@ def test_cosimulation_port_learns_as_the_model_exchange_port(tmp_path, vendor_fm
     # states the same linearisation as from state vectors: equal to rounding (1e-9; measured 1e-12)
     short = {"extends": SHORT["extends"], "switch": {"cost": "0.25 s"},
              "trajectories": {"duration": "0.3 s", "p": {"start": "77 bar", "steps": []}},
-             "ilc": {"cycles": 2, "linearisation": {"method": "reference"}}}
+             "ilc": {"cycles": 2, "linearisation": {"method": "reference"}}, "expect": None}
     runs = [run(_write(tmp_path, kind, {**short, "plant": {"fmu": str(vendor_fmus.injection(kind)), **VENDOR_PLANT}}))
             for kind in ("me", "cs")]
     a, b = (r.summary for r in runs)
