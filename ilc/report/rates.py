@@ -64,24 +64,27 @@ def exponential_rate(J, min_points: int = MIN_POINTS, max_deviation: float = MAX
     cycles = np.arange(1, n + 1)
     floor = np.flatnonzero(good & (J <= 2 * j_min) & (cycles >= 2))
     end = int(cycles[floor[0]]) if floor.size else n        # the first cycle on the floor, included
+    y = np.log(np.where(good, J, 1.0))[1:end]          # cycles 2..end
+    ok = good[1:end]
     best: tuple | None = None
-    y = np.log(np.where(good, J, 1.0))
-    for a in range(2, end - min_points + 2):
-        for b in range(end, a + min_points - 2, -1):
-            if best is not None and b - a + 1 < best[0]:
-                break           # only shorter ranges are left for this start
-            k = cycles[a - 1:b]
-            if not good[a - 1:b].all():
-                continue
-            slope, icpt = np.polyfit(k, y[a - 1:b], 1)
-            dev = float(np.max(np.abs(y[a - 1:b] - (icpt + slope * k))))    # the worst point
-            if slope < 0 and dev <= max_deviation:
-                cand = (b - a + 1, -dev, a, b, slope, icpt)
-                if best is None or cand[:2] > best[:2]:
-                    best = cand
-                break           # the longest from this start
+    # the longest windows first: the first length with a window on a line is the answer
+    for length in range(len(y), min_points - 1, -1):
+        win = np.lib.stride_tricks.sliding_window_view(y, length)
+        k = np.arange(length, dtype=float)
+        kc = k - k.mean()
+        mean = win.mean(axis=1)
+        slope = (win - mean[:, None]) @ kc / (kc @ kc)
+        icpt = mean - slope * k.mean()                     # ln J at the window's first cycle
+        dev = np.max(np.abs(win - (icpt[:, None] + slope[:, None] * k)), axis=1)
+        valid = np.lib.stride_tricks.sliding_window_view(ok, length).all(axis=1) & (slope < 0) \
+            & (dev <= max_deviation)
+        if valid.any():
+            i = int(np.flatnonzero(valid)[np.argmin(dev[valid])])      # of equal length: the closest fit
+            first = 2 + i
+            best = (first, first + length - 1, float(slope[i]), float(icpt[i] - slope[i] * first))
+            break
     if best is None:
         return Rate(None, why_none=f"no {min_points} or more falling cycles lie on an exponential "
                     f"(every ln J within {max_deviation:g} of a line) before the floor at cycle {end}")
-    _, _, a, b, slope, icpt = best
-    return Rate(float(np.exp(slope)), a, b, intercept=float(icpt))
+    a, b, slope, icpt = best
+    return Rate(float(np.exp(slope)), a, b, intercept=icpt)
