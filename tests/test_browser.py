@@ -17,6 +17,7 @@ from ilc.report.pages import write_report
 from .test_report_sections import _store
 
 WIDTH = 1280
+pytestmark = pytest.mark.slow       # a browser start per test: `make test` (CI) runs them, test-fast does not
 
 
 def _chromium() -> str | None:
