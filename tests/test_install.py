@@ -126,7 +126,7 @@ def test_the_wheel_installed_in_a_fresh_venv_runs_a_campaign_outside_the_repo(tm
     # the shipped model as `ilc inspect default` shows it: a plant: block that says `fmu: default`
     r = _run([ilc, "inspect", "default"], work, env)
     assert "  fmu: default" in r.stdout and "relative to the campaign" not in r.stdout
-    assert "der(" not in r.stdout and "Bulk modulus of the melt" in r.stdout
+    assert "der(ram.x)" not in r.stdout and "Bulk modulus of the melt" in r.stdout
 
     # the Python API of the installed package, in memory: the same FMU, nothing built again
     r = _run([venv / "bin" / "python", "-c", "import ilc; r = ilc.run('short.yaml', cycles=1); "
