@@ -565,7 +565,11 @@ class Learner:
         e_x, e_p = errors_eng(base)
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
-        J_far = 0.01 * self._tolerance_cost()   # iterate on the model until the prediction is well within it
+        # iterate on the model until the prediction is well within the tolerance, or near the noise floor
+        # (the cost of the noise alone, sigma^2 sum w: further iterations learn noise, at 0.4 s each)
+        w = self.weights
+        J_far = max(0.01 * self._tolerance_cost(),
+                    10.0 * (sig_x ** 2 * float(np.sum(w.w_x)) + sig_p ** 2 * float(np.sum(w.w_p))))
         def search_from(constrained: bool = True):
             free = self._free_first()
             dirs = self._directions(base, constrained=not free)
