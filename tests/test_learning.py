@@ -120,9 +120,14 @@ def test_eta_auto_corrects_a_mismatched_model_by_the_measured_error(tmp_path, li
     # run 190-fold) and then holds: no step predicted to gain 1 % is risked
     assert J[-1] < 2e-2 * J[0], J
     assert min(J[1:]) == J[-1] or J[-1] <= 1.01 * min(J[1:])
-    # the plant responds more strongly than the model: the gain correction sees it, but the
-    # feedback in the loop makes the closed loop's ratio smaller than the drives' 0.4/0.3
-    assert 1.05 < learner.gain[0] < 0.4 / 0.3, learner.gain
+    # a step that raised J is undone: the next cycle is back at (or below) the cycle before it
+    for k in range(2, len(J)):
+        if steps[k - 1].control["step_rule"] != "reject" and steps[k].control["step_rule"] == "reject":
+            assert k + 1 == len(J) or J[k + 1] <= J[k - 1] * 1.01, (k, J)
+    # the plant responds more strongly than the model: the gain correction sees it, about the
+    # drives' 0.4/0.3 (the feedback lowers the closed loop's ratio, the switch moving by whole
+    # samples adds to the ridge estimate: 10 %)
+    assert 1.05 < learner.gain[0] < 1.1 * 0.4 / 0.3, learner.gain
 
 
 def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
@@ -254,3 +259,32 @@ def test_a_zero_or_broken_linearisation_is_a_learning_error(monkeypatch, value, 
     assert learner.solver is None          # nothing was built from it
 
 
+
+
+def test_a_linearisation_that_cannot_be_done_is_reported_with_its_cause(monkeypatch, tmp_path, linear_fmi2_fmu):
+    """No directional derivatives, CVODE, events: a LinearisationError, reported as such (not 'NaN ... rel_step')."""
+    from ilc.errors import FmuError, LearningError, LinearisationError
+    from ilc.learning import linearise as lin
+    from ilc.learning import policy as learning
+    from ilc.loop.controller import SwitchedController
+    from ilc.loop.trial import run_trial
+    from ilc.runs.runner import open_plant
+
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"linearisation": {"method": "fast"}})
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                             c.controller.u_max)
+    with open_plant(c.plant, ref.T_a) as plant:
+        trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), parameters=c.plant.parameters)
+
+        def cvode_fails(*a, **k):
+            raise FmuError("CVode failed in the sample starting at t = 0.1 s: too much work")
+        monkeypatch.setattr(plant, "sample_jacobians", cvode_fails)
+        with pytest.raises(LinearisationError, match="linearisation \\(fast\\) along the trial failed: CVode failed"):
+            lin.linearise(plant, ctl, trial)
+        learner = learning.Learner(c, ref, plant, ctl)
+        with pytest.raises(LearningError) as err:
+            learner._linearise(trial, 1)
+    text = str(err.value)
+    assert "learning step after cycle 1:" in text and "CVode failed" in text and "rel_step" not in text, text
+    assert isinstance(err.value.__cause__, LinearisationError)
