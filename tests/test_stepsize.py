@@ -46,7 +46,7 @@ def test_the_ratio_decides_the_radius():
     assert v.accepted and v.rule == "expand" and v.radius == 0.5
     assert judge(None, None, 5.0, eta=float("nan"), radius=1.0).rule == "first"
     assert all(r in RULES for r in ("first", "trust", "expand", "shrink", "reject", "relinearise", "fallback",
-                                    "floor", "ceiling", "rebase", "hold"))
+                                    "floor", "ceiling", "rebase", "switch", "hold"))
 
 
 def test_noise_margin_is_three_sigma_of_the_difference_of_two_cycles():
@@ -78,36 +78,31 @@ def _rules(steps):
 
 
 def test_eta_auto_never_keeps_the_feedforward_above_the_tolerance(tmp_path, linear_fmi2_fmu):
-    """Exact and mismatched models (the drive 25 % weak, and 40 % strong): every cycle above 0.1 mm / 1 bar steps,
-    unless even the smallest step was shown to raise J (rule hold).
+    """Exact and mismatched models (the drive 25 % weak, and 40 % strong): every cycle above 0.1 mm / 1 bar steps.
 
     The mismatched ones are hard on purpose: the switch to pressure control moves by 5 samples under a
-    step of 0.04, so J jumps (0.76 -> 5.9); the rule undoes such a step and, when even the smallest
-    step does it, takes the new trial as the plant's."""
+    step of 0.04, so J jumps (0.76 -> 5.9); the rule undoes such a step and, when even the smallest step
+    (or one the model foresaw raising J) does it above the tolerance, takes the new trial as the base
+    (rule switch) and learns on from it: a hold is only allowed within the tolerance."""
     fmu = linear_fmi2_fmu(n=2, q=2)
     for model in (None, {"parameters": {**LTI, "b_2": 0.3}}, {"parameters": {**LTI, "b_2": 0.56}}):
         c = _lti_campaign(tmp_path, fmu, {"eta": "auto", "relinearise": 5}, model=model)
         steps, _, _ = _learn(c, 12)
         rules = _rules(steps)
+        etas = [t.eta for t in steps]
         for k, s in enumerate(steps):
             above = s.metrics.e_x_max > 0.1 or s.metrics.e_p_max > 1.0
             assert s.control["step_rule"] in RULES
-            if above and not s.eta > 0:
-                # only where even the smallest step was tried and raised J: the first hold is the cycle
-                # that a step of MIN_RADIUS made worse than the one it started from
-                assert rules[k] == "hold", (model, rules, [t.eta for t in steps])
-                first = rules.index("hold")
-                assert steps[first - 1].eta <= MIN_RADIUS + 1e-12, (rules, [t.eta for t in steps])
-                assert steps[first].metrics.J > steps[first - 1].metrics.J, rules
-        # the switch moving by samples makes J jump under a small step (b_2 = 0.3: 0.76 -> 5.9 at eta 0.04):
-        # the smallest step that raises J is taken as the plant's, and learning goes on from it
+            assert not (above and not s.eta > 0), (model, k + 1, rules, etas)
+            if rules[k] == "switch":    # the cycle before it took the smallest step, or one foreseen to raise J
+                assert steps[k].metrics.J > steps[k - 1].metrics.J or rules[k - 1] == "reject", (rules, etas)
+            assert not s.diverged, (model, rules, s.diverged)
         J = [s.metrics.J for s in steps]
-        assert J[-1] < 0.05 * J[0], (model, J, _rules(steps))
+        assert J[-1] < 0.05 * J[0], (model, J, rules)
         # a rejected cycle is undone: within two cycles learning is back at the cost of the cycle before it
-        rules = _rules(steps)
         for k in range(1, len(J) - 2):
             # (on the mismatched models the switch moves by 4-6 samples under the smallest step, J
-            # jumps 5-8 fold, and the rule may rebase or hold instead; the exact model must come back)
+            # jumps 5-8 fold, and the rule may rebase or switch instead; the exact model must come back)
             if model is None and rules[k] == "reject" and rules[k - 1] != "reject":
                 assert min(J[k + 1:k + 3]) <= 1.01 * J[k - 1], (model, k, J, rules)
 

@@ -232,7 +232,7 @@ class Learner:
         if verdict is not None:
             # a rejected cycle is not linearised along (it may be a faulty shot); one the model
             # mispredicted is, at once: the model is re-linearised along the new trial
-            due = verdict.accepted and (due or verdict.rule == "shrink")
+            due = verdict.accepted and (due or verdict.rule in ("shrink", "switch"))
         relin = learned and due
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
@@ -251,7 +251,8 @@ class Learner:
         self._J.append(m.J)
         self._learned.append(learned)
         # a cycle the step control rejected is undone by the next step: no divergence by itself
-        judged = learned and (verdict is None or verdict.accepted)
+        # and neither is the cycle a moved switch-over made worse (rule "switch": learning goes on from it)
+        judged = learned and (verdict is None or (verdict.accepted and verdict.rule != "switch"))
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control)
@@ -421,8 +422,19 @@ class Learner:
         e_x, e_p = errors_eng(tr.base)
         margin = max(0.01 * bm.J, noise_margin(e_x, e_p, weights, *self._sigmas(e_x, e_p)))
         v = judge(bm.J, tr.J_pred, m.J, tr.eta, tr.radius, margin)
-        if not v.accepted and tr.eta <= MIN_RADIUS * (1 + 1e-9) and tr.rejects < 2:
-            # even the smallest step raised J (the switch moving by samples): no smaller step helps; the
+        # the smallest step, or one the model already predicted to raise J (the fallback, sent when no
+        # candidate lowers J): a smaller one would not do better
+        smallest = tr.eta <= MIN_RADIUS * (1 + 1e-9)
+        foreseen = tr.J_pred is not None and np.isfinite(tr.J_pred) and tr.J_pred > bm.J
+        if not v.accepted and (smallest or foreseen) and not self._within(tr.base) and trial.k_switch is not None \
+                and tr.base.k_switch is not None and trial.k_switch != tr.base.k_switch:
+            # even the smallest step raised J, and it moved the switch-over: J jumps with the switch sample
+            # (a pressure that grazes sp before it crosses it), not with the step's size, so no smaller step
+            # helps and holding would stall above the tolerance.  The new trial is taken as the base and
+            # the model re-linearised along it: the cost's phase switch and the mode schedule follow it
+            return Verdict(True, 1.0, "switch", v.ratio)
+        if not v.accepted and smallest and tr.rejects < 2:
+            # even the smallest step raised J (within the tolerance: the floor): no smaller step helps; the
             # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from
             tr.hold_u = tr.base.u_ff.copy()
             return v
@@ -620,7 +632,7 @@ class Learner:
             elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
                 eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
                     float(np.max(base.p[1:]))
-        if verdict.rule in ("reject", "rebase") and not held:
+        if verdict.rule in ("reject", "rebase", "switch") and not held:
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])

@@ -169,9 +169,13 @@ RULES = {
     "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
               "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "
               "from this cycle",
-    "hold": "even the smallest step (MIN_RADIUS) from the last accepted cycle raised J: no smaller step helps, "
-            "so its feedforward stays (a worse trial is not learned from) until a new cycle is accepted with "
-            "another feedforward",
+    "switch": "the smallest step raised J and moved the switch-over, with the errors above the tolerance: J "
+              "jumps with the switch sample, not with the step's size; the new trial is the base, the model is "
+              "re-linearised along it (the cost's phase switch and the mode schedule follow it), and the rise "
+              "is no divergence",
+    "hold": "within the tolerance, even the smallest step (MIN_RADIUS) from the last accepted cycle raised J: "
+            "no smaller step helps, so its feedforward stays (a worse trial is not learned from) until a new "
+            "cycle is accepted with another feedforward",
     "ceiling": "every step was predicted above the pressure bound: the largest step that keeps below it",
 }
 
