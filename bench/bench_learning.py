@@ -287,7 +287,10 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
     Ja, Jf = np.array([r["J"] for r in ra]), np.array([r["J"] for r in rf])
     skip = set() if block is None else {block, block + 1}    # the blocked shot and the one after it
     rises = sum(1 for k in range(1, len(Ja)) if Ja[k] > 1.01 * Ja[k - 1] and ra[k]["cycle"] not in skip)
-    stalls = sum(1 for r in ra if r["eta"] == 0 and (r["e_x_max"] > 0.1 or r["e_p_max"] > 1.0))
+    # a stall: the feedforward kept while the errors are above the tolerance; not the blocked shot itself,
+    # whose feedforward is the last accepted cycle's by design (it is not learned from, issue 17 item 3)
+    stalls = sum(1 for r in ra if r["eta"] == 0 and (r["e_x_max"] > 0.1 or r["e_p_max"] > 1.0)
+                 and r["cycle"] != block)
     behind = [r["cycle"] for r, J in zip(ra, Ja) if r["cycle"] >= 3 and r["cycle"] <= len(Jf)
               and J > Jf[r["cycle"] - 1] * 1.01 and r["cycle"] not in skip]
     p_max = auto["p_max"]

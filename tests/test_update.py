@@ -502,3 +502,32 @@ def test_compiled_riccati_equals_the_python_recursion():
     g_f, g_r = fast.step(e_x, e_p, u), ref.step(e_x, e_p, u)
     # same operations, but C sums in a different order than numpy's matmul: rounding only
     np.testing.assert_allclose(g_f, g_r, rtol=0, atol=1e-10 * np.abs(g_r).max())
+
+
+def test_compiled_predicted_errors_equal_the_python_simulation_and_the_lifted_matrix():
+    """ilc_ltv_outputs (riccati.c) simulates e - M g as the Python loop does, and as the lifted M (column by column)."""
+    from ilc.learning.update import RiccatiSolver
+
+    rng = np.random.default_rng(7)
+    N, n = 200, 4
+    A = np.array([np.eye(n) * 0.9 + 0.05 * rng.standard_normal((n, n)) for _ in range(N)])
+    model = TimeVaryingModel(A=A, B=rng.standard_normal((N, n)), C=rng.standard_normal((N + 1, 3, n)),
+                             outputs=("v", "x", "p"), T_a=1e-3)
+    w = Weights.phased(1.0, 0.1, 1e-4, N, N // 2, 10)
+    e_x, e_p, g = rng.standard_normal((3, N))
+    fast, ref = RiccatiSolver(model, w), RiccatiSolver(model, w, compiled=False)
+    assert fast._lib is not None and ref._lib is None
+    pf, pr = fast.predicted_errors(e_x, e_p, g), ref.predicted_errors(e_x, e_p, g)
+    np.testing.assert_allclose(pf.e_x, pr.e_x, rtol=0, atol=1e-11 * np.abs(pr.e_x).max())
+    np.testing.assert_allclose(pf.e_p, pr.e_p, rtol=0, atol=1e-11 * np.abs(pr.e_p).max())
+    # an independent answer: y(k+1) = C(k+1) sum_{i<=k} Phi(k, i+1) B(i) g(i), the lifted matrix's columns
+    dy = np.zeros((N, 3))
+    for i in range(N):
+        z = B_i = model.B[i] * g[i]
+        for k in range(i, N):
+            if k > i:
+                z = A[k] @ z
+            dy[k] += model.C[k + 1] @ z
+        del B_i
+    np.testing.assert_allclose(e_x - pf.e_x, dy[:, 1], rtol=0, atol=1e-10 * np.abs(dy).max())
+    np.testing.assert_allclose(e_p - pf.e_p, dy[:, 2], rtol=0, atol=1e-10 * np.abs(dy).max())

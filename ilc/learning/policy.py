@@ -522,13 +522,14 @@ class Learner:
                        noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
         return sig_x ** 2 * tr.bias[1] + sig_p ** 2 * tr.bias[2]
 
-    def _linear_gain(self, base: TrialResult) -> float:
+    def _linear_gain(self, base: TrialResult, bias: float = 0.0) -> float:
         """The largest decrease of J the linearisation predicts along its unconstrained step from ``base``.
 
         :math:`J(\\eta) = \\lVert e - \\eta M g \\rVert_W^2` is a parabola; its
         drop at the best :math:`\\eta \\in (0, 1]` is :math:`b^2 / a` (or
         :math:`2b - a` at 1), :math:`a = \\lVert M g \\rVert_W^2`, :math:`b =
-        \\langle e, M g \\rangle_W`.
+        \\langle e, M g \\rangle_W`, less the noise ``bias`` per unit step (:func:`noise_bias`, as the
+        model search adds :math:`2 \\eta\\, bias` to each prediction): the noise a step learns is no gain.
         """
         su = TO_ENG["u"]
         e_x, e_p = errors_eng(base)
@@ -537,7 +538,7 @@ class Learner:
         pe = self.solver.predicted_errors(zero, zero, g)
         w = self.weights
         a = float(w.w_x @ pe.e_x ** 2 + w.w_p @ pe.e_p ** 2)
-        b = -float(w.w_x @ (e_x * pe.e_x) + w.w_p @ (e_p * pe.e_p))
+        b = -float(w.w_x @ (e_x * pe.e_x) + w.w_p @ (e_p * pe.e_p)) - bias
         if not (a > 0 and b > 0):
             return 0.0
         return b * b / a if b < a else 2 * b - a
@@ -596,16 +597,23 @@ class Learner:
             return dirs, ch
 
         held = tr.hold_u is not None and np.array_equal(tr.hold_u, base.u_ff)
-        screened = held or self._linear_gain(base) < il.line_search.min_decrease * cycle_metrics(base, self.weights).J
+        J_base = cycle_metrics(base, self.weights).J
+        gain_lin = 0.0 if held else self._linear_gain(base, self._bias(sig_x, sig_p))
+        screened = held or gain_lin < il.line_search.min_decrease * J_base
+        # near the floor: the linearisation, which overrates a step's gain, sees less than near_floor x J
+        # from any step, so the search could only choose a step of at most floor_eta: the paper's step is
+        # sent after one check on the model (rule averaging), not a search over the candidates
+        averaging = not screened and verdict.rule in ("trust", "expand", "shrink", "first") \
+            and gain_lin < ls.near_floor * J_base
         if held:      # the smallest step from here raised J (see _judge): the feedforward stays
             directions, choice = [np.zeros(self.ref.N)], None
-        elif screened:     # the linearisation, which overrates a step's gain, sees none: no trials on the model
+        elif screened or averaging:     # no candidate search on the model
             directions, choice = self._directions(base, constrained=not self._free_first()), None
         else:
             directions, choice = search_from()
         fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
         if (choice is None or not choice.found) and not linearised and not fresh and verdict.accepted \
-                and not held and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
+                and not held and not averaging and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
             # nothing helps along the old linearisation: renew it along this cycle and search again
             self._linearise(base, j)
             self._relinearised = True
@@ -627,6 +635,8 @@ class Learner:
                                                                  smallest=MIN_RADIUS)
             if held:
                 rule = "hold"
+            elif averaging and eta > 0 and J_pred <= bm.J:
+                rule = "averaging"
             elif eta == 0:
                 rule = "ceiling"
             elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent

@@ -165,6 +165,9 @@ RULES = {
     "relinearise": "no candidate was predicted to lower J along the old linearisation: re-linearised along the "
                    "cycle and searched again",
     "fallback": "no candidate was predicted to lower J: the paper's fixed step (at most the radius)",
+    "averaging": "near the floor: the linearisation predicts less than near_floor x J from any step, so the "
+                 "paper's fixed step (at most the radius) is sent after one check on the model, without a search "
+                 "over the candidates",
     "floor": "within the tolerance and no candidate predicted to help: the paper's fixed step, averaging",
     "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
               "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "

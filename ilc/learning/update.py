@@ -621,6 +621,16 @@ class RiccatiSolver:
         A, B, C = self.model.A, self.model.B, self.model.C
         ix, ip = (self.model.output(o) for o in self.outputs)
         dy = np.empty((self.N, 2))
+        if self._lib is not None:
+            from ilc.plant.kernel import ptr
+
+            C2 = getattr(self, "_C2", None)
+            if C2 is None:
+                C2 = self._C2 = np.ascontiguousarray(C[:, [ix, ip], :], dtype=float)
+            A_, B_, g_ = (np.ascontiguousarray(a, dtype=float) for a in (A, B, g))
+            work = np.empty(2 * self.model.n)
+            self._lib.ilc_ltv_outputs(self.N, self.model.n, ptr(A_), ptr(B_), ptr(C2), ptr(g_), ptr(dy), ptr(work))
+            return PredictedErrors(e_x - dy[:, 0], e_p - dy[:, 1])
         z = np.zeros(self.model.n)
         for k in range(self.N):
             z = A[k] @ z + B[k] * g[k]

@@ -129,8 +129,9 @@ def load():
                                       c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]
     lib.ilc_riccati_step.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
                                      c_double_p, c_double_p, c_double_p, d, c_double_p, c_double_p, c_double_p]
+    lib.ilc_ltv_outputs.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]
     for f in (lib.ilc_rk4_sample, lib.ilc_sample_jacobian, lib.ilc_trial, lib.ilc_nominal, lib.ilc_jacobians,
-              lib.ilc_riccati_gains, lib.ilc_riccati_step):
+              lib.ilc_riccati_gains, lib.ilc_riccati_step, lib.ilc_ltv_outputs):
         f.restype = ctypes.c_int
     return lib
 

@@ -4,6 +4,7 @@
  *
  *   ilc_riccati_gains:  backward Riccati recursion -> K, Qgg, Pc, Phi
  *   ilc_riccati_step:   affine backward pass and forward pass -> g
+ *   ilc_ltv_outputs:    the model's output change for an input (predicted_errors)
  *
  * The Python loops stay as the reference implementation; tests compare the two.
  */
@@ -102,6 +103,33 @@ int ilc_riccati_step(size_t N, size_t m, const double *Abar, const double *Bbar,
         }
         memcpy(xi, w, m * sizeof(double));
         xi[n] += u[k];
+    }
+    return 0;
+}
+
+/* the model's output change for an input g, from a zero state (RiccatiSolver.predicted_errors):
+ * z(k+1) = A[k] z(k) + B[k] g[k], dy[k] = C2[k+1] z(k+1); A (N, n, n), B (N, n), C2 (N+1, 2, n), dy (N, 2);
+ * work: 2 n doubles */
+int ilc_ltv_outputs(size_t N, size_t n, const double *A, const double *B, const double *C2,
+                    const double *g, double *dy, double *work) {
+    size_t i, l, k;
+    double *z = work, *w = work + n;
+    memset(z, 0, n * sizeof(double));
+    for (k = 0; k < N; k++) {
+        const double *Ak = A + k * n * n, *Bk = B + k * n, *C = C2 + (k + 1) * 2 * n;
+        double s0 = 0, s1 = 0;
+        for (i = 0; i < n; i++) {
+            double t = 0;
+            for (l = 0; l < n; l++) t += Ak[i * n + l] * z[l];
+            w[i] = t + Bk[i] * g[k];
+        }
+        memcpy(z, w, n * sizeof(double));
+        for (i = 0; i < n; i++) {
+            s0 += C[i] * z[i];
+            s1 += C[n + i] * z[i];
+        }
+        dy[2 * k] = s0;
+        dy[2 * k + 1] = s1;
     }
     return 0;
 }
