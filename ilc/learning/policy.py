@@ -144,6 +144,7 @@ class Learner:
         self.solver: LiftedSolver | RiccatiSolver | None = None
         self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
         self._own = None    # eta auto, model != plant: (eng, solver) along the model's own trial
+        self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
         self._qp: ConstrainedSolver | None = None
         # eta auto: the last cycle's outputs and the model's change for the step sent after it
         self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -296,10 +297,19 @@ class Learner:
             self.eng = None
         else:
             self.eng, self.solver = self._solver_along(trial, j, **how)
-            own = self._own_trial(trial)
-            self._own = self._solver_along(own, j, **how) if own is not None else None
+            # along the model's own trial: built when a search first needs it (not near the floor)
+            self._own, self._own_due = None, (trial, j, how)
         self.last_linearised = j
         self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
+
+    def _own_solver(self):
+        """``(eng, solver)`` along the model's own trial for the last linearisation (built on first use), or None."""
+        if self._own_due is not None:
+            trial, j, how = self._own_due
+            self._own_due = None
+            own = self._own_trial(trial)
+            self._own = self._solver_along(own, j, **how) if own is not None else None
+        return self._own
 
     def _own_trial(self, trial: TrialResult) -> TrialResult | None:
         """With ``eta: auto``, the model's own closed-loop trial with the trial's feedforward (else None).
@@ -480,28 +490,30 @@ class Learner:
         cons = self.c.ilc.constraints
         return cons is not None and cons.du_max is None
 
-    def _directions(self, base: TrialResult, constrained: bool = True) -> list[np.ndarray]:
+    def _directions(self, base: TrialResult, constrained: bool = True, own: bool = True) -> list[np.ndarray]:
         """The steps to search along from ``base`` (1/s): along the machine's trajectory and the model's own.
 
         With a ceiling and a model that is not the machine, the QP along the
         machine's trajectory (where the model's pressure is least right) was
         predicted best and was far worse on machine.yaml (J 1.99e4 against
         1.91e4, then stuck at 1.4e3); along the model's own trajectory it
-        converged: only that one, then.
+        converged: only that one, then.  ``own=False``: only the first direction is used (the
+        paper's step near the floor), so the model's own linearisation is not built for it.
         """
         e_x, e_p = errors_eng(base)
         out = []
+        mine = self._own_solver() if own or self.limits() is not None else None
         if not constrained:
             su = TO_ENG["u"]
             out.append(self.solver.step(e_x, e_p, base.u_ff * su) / su)
-            if self._own is not None:
-                out.append(self._own[1].step(e_x, e_p, base.u_ff * su) / su)
+            if mine is not None:
+                out.append(mine[1].step(e_x, e_p, base.u_ff * su) / su)
             return out
-        if self._own is None or self.limits() is None:
+        if mine is None or self.limits() is None:
             g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, base.u_ff, base.p[1:])
             out.append(g)
-        if self._own is not None:
-            eng_own, solver_own = self._own
+        if mine is not None:
+            eng_own, solver_own = mine
             out.append(self._g(solver_own, eng_own, None, e_x, e_p, base.u_ff, base.p[1:])[0])
         return out
 
@@ -607,8 +619,8 @@ class Learner:
             and gain_lin < ls.near_floor * J_base
         if held:      # the smallest step from here raised J (see _judge): the feedforward stays
             directions, choice = [np.zeros(self.ref.N)], None
-        elif screened or averaging:     # no candidate search on the model
-            directions, choice = self._directions(base, constrained=not self._free_first()), None
+        elif screened or averaging:     # no candidate search on the model: only the first direction is used
+            directions, choice = self._directions(base, constrained=not self._free_first(), own=False), None
         else:
             directions, choice = search_from()
         fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
