@@ -44,7 +44,7 @@ def engine(repeat: int) -> dict:
     from ilc.loop.controller import SwitchedController
     from ilc.learning.linearise import linearise
     from ilc.loop.reference import references
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial
 
     c = load_campaign(PAPER)

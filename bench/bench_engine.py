@@ -27,8 +27,10 @@ from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.loop.reference import references
-from ilc.runs.runner import open_plant
-from ilc.plant.model_exchange import Plant, VarSpec, Integrator
+from ilc.plant.factory import open_plant
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.protocol import Integrator
+from ilc.plant.description import VarSpec
 from ilc.loop.trial import run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +49,7 @@ def plant_for(c, T_a, compiled):
     s = c.plant
     roles = {r: VarSpec(getattr(s.roles, r).name, getattr(s.roles, r).scale) for r in ("u", "x", "p")}
     record = {v.name: VarSpec(v.name, v.scale) for v in s.record}
-    return Plant(s.fmu, roles, T_a, record=record,
+    return ModelExchangePlant(s.fmu, roles, T_a, record=record,
                  integrator=Integrator(s.integrator.method, s.integrator.substeps), compiled=compiled)
 
 

@@ -37,7 +37,8 @@ from ilc.campaign import load_campaign  # noqa: E402
 from ilc.loop.controller import SwitchedController  # noqa: E402
 from ilc.loop.reference import references  # noqa: E402
 from ilc.learning.linearise import linearise  # noqa: E402
-from ilc.plant.model_exchange import Plant, VarSpec  # noqa: E402
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec  # noqa: E402
 from ilc.loop.trial import run_trial  # noqa: E402
 
 T_A, N = 1e-3, 4000
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
         for label, compiled in (("compiled", None), ("python", False)):
             rep = args.repeat if compiled is None else 1
             res: dict = {}
-            with Plant(injection, {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("p")}, T_A,  # ours: SI
+            with ModelExchangePlant(injection, {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("p")}, T_A,  # ours: SI
                        compiled=compiled) as p:
                 s_fast, tr = best(trial_runner(p, inj_ctl, *inj_ref, params=inj_params), rep)
                 assert tr.ok and not p.has_events, tr.message
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
                 assert tr_ev.ok and np.array_equal(tr_ev.x, tr.x)   # the same arithmetic, bit for bit
                 res["event_free_injection_unit"] = {"trial_s": s_fast, "trial_over_real_time": s_fast / cycle}
                 res["smooth_on_event_path_over_fast_path"] = s_ev / s_fast
-            with Plant(endstop, {"u": VarSpec("u", 1.0), "x": VarSpec("x", 1.0), "p": VarSpec("p", 1.0)}, T_A,
+            with ModelExchangePlant(endstop, {"u": VarSpec("u", 1.0), "x": VarSpec("x", 1.0), "p": VarSpec("p", 1.0)}, T_A,
                        compiled=compiled) as p:
                 s, tr = best(trial_runner(p, es_ctl, *es_ref), rep)
                 assert tr.ok and tr.k_switch is not None and np.nanmax(tr.x) <= 0.05 + 1e-12, tr.message
@@ -128,13 +129,13 @@ def main(argv=None) -> int:
                 s_lin, _ = best(lambda: linearise(p, es_ctl, tr), 1)
                 res["end_stop"] = {"trial_s": s, "trial_over_real_time": s / cycle, "events": n_events,
                                    "linearise_over_trial": s_lin / s, "states": p.n_states}
-            with Plant(ball, {"u": VarSpec("u", 1.0), "x": VarSpec("h", 1.0), "p": VarSpec("v", 1.0)}, T_A,
+            with ModelExchangePlant(ball, {"u": VarSpec("u", 1.0), "x": VarSpec("h", 1.0), "p": VarSpec("v", 1.0)}, T_A,
                        compiled=compiled) as p:
                 s, tr = best(trial_runner(p, ball_ctl, *ball_ref), rep)
                 assert tr.ok and np.nanmin(tr.x) >= -1e-9, tr.message
                 res["bouncing_ball"] = {"trial_s": s, "trial_over_real_time": s / cycle,
                                         "events": int(p._calls.state.n_events)}
-            with Plant(linear, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A,
+            with ModelExchangePlant(linear, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A,
                        compiled=compiled) as p:
                 s_cis, tr = best(trial_runner(p, lin_ctl, *lin_ref), rep)
                 assert tr.ok and p.has_events and p.needs_completed_step

@@ -48,7 +48,7 @@ from ilc.loop.controller import SwitchedController  # noqa: E402
 from ilc.learning.linearise import linearise  # noqa: E402
 from ilc.learning.metrics import errors_eng, first_within_tolerance  # noqa: E402
 from ilc.loop.reference import references  # noqa: E402
-from ilc.runs.runner import open_plant  # noqa: E402
+from ilc.plant.factory import open_plant  # noqa: E402
 from ilc.loop.trial import run_trial  # noqa: E402
 from ilc.learning.update import RiccatiSolver, Weights  # noqa: E402
 

@@ -90,7 +90,7 @@ def with_n(repeat: int) -> list[dict]:
     from ilc.campaign import load_campaign
     from ilc.loop.controller import SwitchedController
     from ilc.loop.reference import references
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
 
     rows = []
     for N in SIZES:
@@ -114,7 +114,9 @@ def with_n(repeat: int) -> list[dict]:
 def with_states(repeat: int) -> dict:
     from ilc.loop.controller import SwitchedController
     from ilc.export import build_fmu
-    from ilc.plant.model_exchange import Integrator, Plant, VarSpec
+    from ilc.plant.model_exchange import ModelExchangePlant
+    from ilc.plant.protocol import Integrator
+    from ilc.plant.description import VarSpec
     from ilc.units import BAR, MM, RPM
 
     fmu = build_fmu(CHAIN_MO, "Chain50", CHAIN_FMU)
@@ -125,7 +127,7 @@ def with_states(repeat: int) -> dict:
     # the switching point is never reached: position control throughout (the timing does not care)
     ctl = SwitchedController(90 * RPM / MM, 10 * RPM / BAR, 1e12, -2496 * RPM, 2496 * RPM)
     roles = {r: VarSpec(r, 1.0) for r in ("u", "x", "p")}
-    with Plant(fmu, roles, T_a, integrator=Integrator("rk4", 4)) as plant:
+    with ModelExchangePlant(fmu, roles, T_a, integrator=Integrator("rk4", 4)) as plant:
         row = measure(plant, ctl, t, w_x, w_p, {}, N // 2, repeat)
     print(f"50 states, N = {N}: trial {row['trial_s']:.3f} s, linearise {row['linearise_s']:.3f} s "
           f"({row['linearise_per_trial']:.1f} trials), Riccati {row['riccati_update_s']:.3f} s", flush=True)

@@ -50,7 +50,7 @@ def test_unconstrained_equals_riccati_on_the_injection_unit(injection_fmu):
     from ilc.learning.linearise import linearise
     from ilc.loop.reference import references
     from ilc.learning.metrics import errors_eng
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial
 
     c = load_campaign("campaigns/paper.yaml", overrides={"trajectories": {

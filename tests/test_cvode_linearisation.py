@@ -17,7 +17,9 @@ import numpy as np
 import pytest
 
 from ilc.api import run
-from ilc.plant.model_exchange import Integrator, Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.protocol import Integrator
+from ilc.plant.description import VarSpec
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 from tests.test_vendor_campaign import SHORT, VENDOR_PLANT, _write
 
@@ -28,8 +30,8 @@ def test_cvode_plant_linearises_the_rk4_map(injection_fmu):
     T_a, N = 1e-3, 300
     u = np.full(N, 500 / 60)
     t = np.arange(N + 1) * T_a
-    with Plant(injection_fmu, ROLES, T_a, integrator=Integrator("cvode", rtol=1e-6)) as cv, \
-            Plant(injection_fmu, ROLES, T_a) as rk:
+    with ModelExchangePlant(injection_fmu, ROLES, T_a, integrator=Integrator("cvode", rtol=1e-6)) as cv, \
+            ModelExchangePlant(injection_fmu, ROLES, T_a) as rk:
         cv.reset()
         Z = cv.states_along(t, cv.z, u)  # the trial's states come from CVODE ...
         dz = 1e-6 * np.abs(Z).max(axis=0)
@@ -70,8 +72,8 @@ def test_column_reference_of_a_cvode_plant_uses_the_rk4_map(injection_fmu):
     T_a, N = 1e-3, 40
     t = np.arange(N + 1) * T_a
     ctl = SwitchedController(K_px=90 / 1e-3 / 60, K_pp=10 / 60 / 1e5, sp=77e5, u_min=-41.6, u_max=41.6)
-    with Plant(injection_fmu, ROLES, T_a, integrator=Integrator("cvode", rtol=1e-8)) as cv, \
-            Plant(injection_fmu, ROLES, T_a) as rk:
+    with ModelExchangePlant(injection_fmu, ROLES, T_a, integrator=Integrator("cvode", rtol=1e-8)) as cv, \
+            ModelExchangePlant(injection_fmu, ROLES, T_a) as rk:
         trial = run_trial(rk, ctl, t, 0.055 * t, np.full(N + 1, 77e5), np.zeros(N))
         Ma, Mb = lifted_reference(rk, ctl, trial), lifted_reference(cv, ctl, trial)
     for a, b in ((Ma.M_x, Mb.M_x), (Ma.M_p, Mb.M_p)):

@@ -16,7 +16,9 @@ from ilc.loop.controller import SwitchedController
 from ilc.errors import FmuError, NonFiniteError
 from ilc.learning.lifted import lifted_matrices
 from ilc.learning.linearise import lifted_reference, linearise
-from ilc.plant.model_exchange import Integrator, Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.protocol import Integrator
+from ilc.plant.description import VarSpec
 from ilc.loop.trial import NOT_FINITE, run_trial
 from tests.fmus.fixtures import event_fmu  # noqa: F401 (fixture)
 
@@ -35,7 +37,7 @@ ROLES = {model: {r: VarSpec(name, 1.0) for r, name in zip("uxp", names)} for mod
 
 
 def plant(event_fmu, model, version, integrator=RK4, compiled=False, **kw):
-    p = Plant(event_fmu(model, version, **kw), ROLES[model], T_A, integrator=integrator,
+    p = ModelExchangePlant(event_fmu(model, version, **kw), ROLES[model], T_A, integrator=integrator,
               compiled=None if compiled else False)
     assert p.compiled == bool(compiled)
     return p
@@ -356,7 +358,7 @@ def test_smooth_fmus_keep_the_event_free_fast_path(event_fmu, msd_fmi3):
     with plant(event_fmu, "decay", 3, compiled=True) as p:
         p.reset()
         assert not p.has_events and p._kernel.struct.events == 0
-    with Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as p:
+    with ModelExchangePlant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as p:
         p.reset()
         assert not p.has_events
 
@@ -366,7 +368,7 @@ def test_the_event_path_on_a_smooth_fmu_equals_the_fast_path(msd_fmi3, compiled)
     """The machinery alone changes nothing: the same RK4 arithmetic, bit for bit."""
     u = np.sin(3 * np.arange(200) * T_A) + 0.5
     roles = {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}
-    with Plant(msd_fmi3, roles, T_A, compiled=None if compiled else False) as p:
+    with ModelExchangePlant(msd_fmi3, roles, T_A, compiled=None if compiled else False) as p:
         fast = drive(p, u)
         p.reset()
         p.has_events = True

@@ -76,7 +76,7 @@ def _learn(c, cycles):
     """Trial -> Learner.observe for ``cycles`` cycles; the steps and the trials."""
     from ilc.loop.controller import SwitchedController
     from ilc.learning.policy import Learner
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial
 
     ref = references(c)
@@ -141,7 +141,7 @@ def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
 def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
     """A pressure ceiling 0.2 bar above the packing level, a rate limit and the input limits, with eta: auto."""
     from ilc.loop.controller import SwitchedController
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial
 
     fmu = linear_fmi2_fmu(n=2, q=2)

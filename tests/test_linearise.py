@@ -14,9 +14,10 @@ from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
 from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
 from ilc.learning.linearise import lifted_reference, linearise
-from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
 from ilc.loop.reference import references
-from ilc.runs.runner import open_plant
+from ilc.plant.factory import open_plant
 from ilc.loop.trial import run_trial
 
 M, K, D = 2.0, 8.0, 1.6
@@ -27,7 +28,7 @@ T_A, N = 0.01, 120
 
 @pytest.fixture(scope="module")
 def msd_loop(msd_fmi3):
-    plant = Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A)
+    plant = ModelExchangePlant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A)
     ctl = SwitchedController(K_px=3.0, K_pp=0.5, sp=0.4, u_min=-100, u_max=100)
     t = np.arange(N + 1) * T_A
     trial = run_trial(plant, ctl, t, 0.3 * t, np.full(N + 1, 0.2), np.full(N, 4.0))

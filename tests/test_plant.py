@@ -10,7 +10,9 @@ import pytest
 from scipy.signal import cont2discrete
 
 from ilc.errors import FmuError
-from ilc.plant.model_exchange import Integrator, Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.protocol import Integrator
+from ilc.plant.description import VarSpec
 from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
 
@@ -32,11 +34,11 @@ def exact_states(u, z0=(0.0, 0.0)):
 
 
 def fmi3_plant(fmu, **kw):
-    return Plant(fmu, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A, **kw)
+    return ModelExchangePlant(fmu, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A, **kw)
 
 
 def fmi2_plant(fmu, **kw):
-    return Plant(fmu, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A, **kw)
+    return ModelExchangePlant(fmu, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A, **kw)
 
 
 def drive(plant, u, parameters=None):
@@ -114,14 +116,14 @@ def test_role_scale_converts_fmu_units_to_si(linear_fmi2_fmu):
     # 1e-3 turns it back into metres, so the plant must measure the SI state
     params = linear_start_values(A, B, 1000 * C, x0=[0.1, 0.0])
     roles = {"u": VarSpec("u", 1.0), "x": VarSpec("y1", scale=1e-3), "p": VarSpec("y2", scale=1e-3)}
-    with Plant(linear_fmi2_fmu(n=2, q=2), roles, T_A) as plant:
+    with ModelExchangePlant(linear_fmi2_fmu(n=2, q=2), roles, T_A) as plant:
         y = drive(plant, U[:20], params)
     np.testing.assert_allclose(y, exact_states(U[:20], (0.1, 0.0)), rtol=0, atol=1e-10)
 
 
 def test_unknown_variable_names_the_closest(msd_fmi3):
     with pytest.raises(FmuError, match=r"role x: expected a variable of .*MassSpringDamper.fmu, found 'xx', which it does not have; closest: x"):
-        Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("xx"), "p": VarSpec("v")}, T_A)
+        ModelExchangePlant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("xx"), "p": VarSpec("v")}, T_A)
     with fmi3_plant(msd_fmi3) as plant:
         with pytest.raises(FmuError, match=r"parameter mass: expected a parameter of .*MassSpringDamper.fmu, found 'mass'.*closest: m"):
             plant.reset({"mass": 3.0})
@@ -134,7 +136,7 @@ def test_cosimulation_only_fmu_is_refused(linear_fmi2_fmu):
 
 def test_missing_fmu_file(tmp_path):
     with pytest.raises(FmuError, match="no such FMU file"):
-        Plant(tmp_path / "nope.fmu", {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("p")}, T_A)
+        ModelExchangePlant(tmp_path / "nope.fmu", {"u": VarSpec("u"), "x": VarSpec("x"), "p": VarSpec("p")}, T_A)
 
 
 def test_stiffness_check_names_the_substeps_needed(linear_fmi2_fmu):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from ilc.loop.controller import SwitchedController
-from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
 from ilc.loop.trial import INTEGRATION_FAILED, NOT_FINITE, OK, Noise, run_trial
 from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
@@ -15,7 +16,7 @@ N = 100
 
 def integrator_plant(fmu, compiled):
     # one state z, dz/dt = u; both outputs read z: x = p = z, exactly z(k+1) = z(k) + T_a u(k)
-    return Plant(fmu, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A, compiled=compiled)
+    return ModelExchangePlant(fmu, {"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}, T_A, compiled=compiled)
 
 
 PARAMS = linear_start_values([[0.0]], [1.0], [[1.0], [1.0]])

@@ -10,10 +10,11 @@ import pytest
 from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
 from ilc.learning.linearise import linearise
-from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
 from ilc.loop.reference import references
 from ilc.learning.metrics import errors_eng
-from ilc.runs.runner import open_plant
+from ilc.plant.factory import open_plant
 from ilc.loop.trial import run_trial
 from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
@@ -26,7 +27,7 @@ def test_exact_linear_fmu_learns_to_1e_6_with_non_increasing_cost(msd_fmi3):
     t = np.arange(N + 1) * T_A
     w_x = 0.2 * (1 - np.cos(np.pi * t / t[-1]))        # a smooth move of 0.4 m
     w_p = np.zeros(N + 1)
-    with Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as plant:
+    with ModelExchangePlant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as plant:
         u = np.zeros(N)
         trial = run_trial(plant, ctl, t, w_x, w_p, u)
         lin = linearise(plant, ctl, trial)

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from ilc.loop.controller import SwitchedController
-from ilc.plant.co_simulation import CoSimPlant, plant_for
+from ilc.plant.co_simulation import CoSimPlant
+from ilc.plant.factory import open_fmu
 from ilc.errors import FmuError
 from ilc.learning.linearise import lifted_reference
-from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
 from ilc.loop.trial import run_trial
 from ilc.plant.isolated import IsolatedPlant
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
@@ -27,7 +29,7 @@ RECORD = {"TMelt": VarSpec("TMelt"), "Zone.T[3]": VarSpec("Zone.T[3]")}
 def test_array_element_roles_match_the_analytic_response(vendor_fmus):  # noqa: F811
     # der(x) = -x + u1 + 10 u2 + 100 u3, u = (0, u2, 0) held: x(t) = 10 u2 (1 - e^-t); y[2] = 2x in mm
     roles = {"u": VarSpec("u[2]"), "x": VarSpec("y[2]"), "p": VarSpec("y[1]", scale=1.0)}
-    with Plant(vendor_fmus.array3(), roles, 0.01, compiled=None) as plant:
+    with ModelExchangePlant(vendor_fmus.array3(), roles, 0.01, compiled=None) as plant:
         assert not plant.compiled  # array elements take whole-array Get/Set: the Python path
         plant.reset()
         for _ in range(100):
@@ -44,19 +46,19 @@ def test_array_element_roles_match_the_analytic_response(vendor_fmus):  # noqa: 
 ])
 def test_array_binding_errors_show_the_shape(vendor_fmus, name, message):  # noqa: F811
     with pytest.raises(FmuError, match=message):
-        Plant(vendor_fmus.array3(), {"u": VarSpec(name), "x": VarSpec("y[1]"), "p": VarSpec("y[2]")}, T_A)
+        ModelExchangePlant(vendor_fmus.array3(), {"u": VarSpec(name), "x": VarSpec("y[1]"), "p": VarSpec("y[2]")}, T_A)
 
 
 def test_flattened_fmi2_array_lists_its_elements(vendor_fmus):  # noqa: F811
     with pytest.raises(FmuError, match=r"found 'Zone.T\[4\]', which it does not have; Zone.T has the elements "
                                        r"Zone.T\[1\], Zone.T\[2\], Zone.T\[3\]"):
-        Plant(vendor_fmus.injection(), VENDOR_ROLES, T_A, record={"z": VarSpec("Zone.T[4]")})
+        ModelExchangePlant(vendor_fmus.injection(), VENDOR_ROLES, T_A, record={"z": VarSpec("Zone.T[4]")})
 
 
 # ------------------------------------------------------------------- units
 
 def test_units_and_offsets_reach_si(vendor_fmus):  # noqa: F811
-    with Plant(vendor_fmus.injection(), VENDOR_ROLES, T_A, record=RECORD) as plant:
+    with ModelExchangePlant(vendor_fmus.injection(), VENDOR_ROLES, T_A, record=RECORD) as plant:
         assert plant.roles["u"].scale == pytest.approx(1 / 60, rel=1e-15)
         plant.reset({"Melt.Temperature": 250 + 273.15})  # SI in: K, set as 250 degC
         plant.step(500 / 60)
@@ -66,7 +68,7 @@ def test_units_and_offsets_reach_si(vendor_fmus):  # noqa: F811
 
 def test_a_role_of_the_wrong_dimension_is_refused(vendor_fmus):  # noqa: F811
     with pytest.raises(FmuError, match=r"role x: 'pHyd' has the unit 'bar' \(kg m\^-1 s\^-2\), expected a unit of m"):
-        Plant(vendor_fmus.injection(), {**VENDOR_ROLES, "x": VarSpec("pHyd")}, T_A)
+        ModelExchangePlant(vendor_fmus.injection(), {**VENDOR_ROLES, "x": VarSpec("pHyd")}, T_A)
 
 
 # --------------------------------------------------------- the FMU's words
@@ -79,7 +81,7 @@ def test_the_fmus_log_is_in_the_trial_message(vendor_fmus, compiled):  # noqa: F
     ctl = SwitchedController(K_px=1.5 / 1e-3 / 60 * 60, K_pp=1e-4, sp=1e9, u_min=-40, u_max=40)
     N = 100
     t = np.arange(N + 1) * T_A
-    with Plant(vendor_fmus.injection(), VENDOR_ROLES, T_A, compiled=compiled) as plant:
+    with ModelExchangePlant(vendor_fmus.injection(), VENDOR_ROLES, T_A, compiled=compiled) as plant:
         trial = run_trial(plant, ctl, t, 0.01 * t, np.zeros(N + 1), np.full(N, 5.0),
                           parameters={"Test.failAfter": 0.05})
     assert trial.status != "ok"
@@ -96,7 +98,7 @@ def test_the_fmus_log_crosses_the_worker(vendor_fmus):  # noqa: F811
 
 
 def test_the_log_is_not_printed(vendor_fmus, capfd):  # noqa: F811
-    with Plant(vendor_fmus.injection(), VENDOR_ROLES, T_A, compiled=False) as plant:
+    with ModelExchangePlant(vendor_fmus.injection(), VENDOR_ROLES, T_A, compiled=False) as plant:
         plant.reset({"Test.failAfter": 0.0})
         with pytest.raises(FmuError):
             plant.step(1.0)
@@ -112,8 +114,8 @@ def test_cosimulation_steps_the_same_map_as_model_exchange(vendor_fmus):  # noqa
     t = np.arange(N + 1) * T_A
     w_x = 0.055 * t
     args = (ctl, t, w_x, np.full(N + 1, 77e5), np.zeros(N))
-    with plant_for(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A, record=RECORD) as cs, \
-            Plant(vendor_fmus.injection(), VENDOR_ROLES, T_A, record=RECORD) as me:
+    with open_fmu(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A, record=RECORD) as cs, \
+            ModelExchangePlant(vendor_fmus.injection(), VENDOR_ROLES, T_A, record=RECORD) as me:
         assert isinstance(cs, CoSimPlant)
         a, b = run_trial(me, *args), run_trial(cs, *args)
         assert a.ok and b.ok
@@ -132,7 +134,7 @@ def test_cosimulation_without_state_points_to_model(vendor_fmus):  # noqa: F811
     ctl = SwitchedController(K_px=1.0, K_pp=1e-6, sp=77e5, u_min=-41.6, u_max=41.6)
     N = 10
     t = np.arange(N + 1) * T_A
-    with plant_for(vendor_fmus.injection("cs-nostate"), VENDOR_ROLES, T_A) as cs:
+    with open_fmu(vendor_fmus.injection("cs-nostate"), VENDOR_ROLES, T_A) as cs:
         trial = run_trial(cs, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
         with pytest.raises(FmuError, match=r"cannot get and set its state.*model-exchange FMU.*model:"):
             lifted_reference(cs, ctl, trial)
@@ -141,7 +143,7 @@ def test_cosimulation_without_state_points_to_model(vendor_fmus):  # noqa: F811
 def test_integer_parameters_are_set_as_integers(vendor_fmus):  # noqa: F811
     # Solver.substeps is Integer vr 1, nCmd Real vr 1: FMI keeps one vr space per type, so setting it
     # through SetReal would move the speed command instead.  One RK4 step per doStep is a coarser map.
-    with plant_for(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as cs:
+    with open_fmu(vendor_fmus.injection("cs"), VENDOR_ROLES, T_A) as cs:
         ends = []
         for m in (4, 1):
             cs.reset({"Solver.substeps": m})
@@ -158,7 +160,7 @@ def test_fmi3_log_is_buffered_with_the_call(vendor_fmus):  # noqa: F811
     import ctypes
 
     roles = {"u": VarSpec("u[1]"), "x": VarSpec("y[1]"), "p": VarSpec("y[2]", 1.0)}
-    with Plant(vendor_fmus.array3(), roles, T_A) as plant:
+    with ModelExchangePlant(vendor_fmus.array3(), roles, T_A) as plant:
         plant.reset()
         f = plant._fmi
         vrs, buf = (f.vr_t * 1)(1), (ctypes.c_double * 1)(0.0)

@@ -7,7 +7,8 @@ import pytest
 
 from ilc.loop.controller import SwitchedController
 from ilc.errors import FmuError
-from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
 from ilc.loop.trial import INTEGRATION_FAILED, OK, run_trial
 from ilc.plant.isolated import IsolatedPlant
 from tests.fmus.build import linear_campaign_yaml, linear_start_values
@@ -26,7 +27,7 @@ def trial(plant, params):
 def test_isolated_plant_gives_the_same_trial(linear_fmi2_fmu):
     params = linear_start_values([[-1.0, 0.5], [0.0, -2.0]], [1.0, 1.0], np.eye(2))
     fmu = linear_fmi2_fmu(n=2, q=2)
-    with Plant(fmu, ROLES, T_A) as here, IsolatedPlant(fmu, ROLES, T_A) as there:
+    with ModelExchangePlant(fmu, ROLES, T_A) as here, IsolatedPlant(fmu, ROLES, T_A) as there:
         assert there.compiled and there.n_states == 2
         a, b = trial(here, params), trial(there, params)
     np.testing.assert_array_equal(a.x, b.x)
@@ -127,7 +128,7 @@ def test_timeout_is_typed_outside_a_trial(linear_fmi2_fmu):
 _PARENT = """
 import sys, numpy as np
 sys.path.insert(0, {root!r})
-from ilc.plant.model_exchange import VarSpec
+from ilc.plant.description import VarSpec
 from ilc.plant.isolated import IsolatedPlant
 plant = IsolatedPlant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
 plant.reset({params!r})
@@ -253,8 +254,9 @@ def test_a_killed_process_leaves_no_unpacked_fmu_in_the_temp_directory(linear_fm
 _IN_PROCESS = """
 import sys, time
 sys.path.insert(0, {root!r})
-from ilc.plant.model_exchange import Plant, VarSpec
-plant = Plant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
+plant = ModelExchangePlant({fmu!r}, {{"u": VarSpec("u", 1.0), "x": VarSpec("y1", 1.0), "p": VarSpec("y2", 1.0)}}, 0.01)
 import ilc.plant.instance, gc
 inst = next(o for o in gc.get_objects() if isinstance(o, ilc.plant.instance.FmuInstance))
 print(inst.unzipdir, flush=True)

@@ -42,7 +42,7 @@ from .checks import validate_campaign
 from .docs import describe_schema
 from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, unit_scale
 from .resolve import load_campaign
-from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final, FmuVariable,
+from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final,
                        IlcSettings, IntegratorSpec, Linearisation, Mould, NoiseDisturbance, ParameterDisturbance,
                        Piecewise, PlantSpec, Roles, Segment, Staircase, Step, StoreSpec, Switch, Table,
                        Trajectories, Within)
@@ -51,7 +51,7 @@ from .sources import display_path
 
 __all__ = [
     "load_campaign", "validate_campaign", "describe_schema",
-    "Campaign", "PlantSpec", "Roles", "FmuVariable", "IntegratorSpec", "Mould", "Trajectories",
+    "Campaign", "PlantSpec", "Roles", "IntegratorSpec", "Mould", "Trajectories",
     "Piecewise", "Segment", "Staircase", "Step", "Table", "Switch", "Controller", "IlcSettings",
     "Linearisation", "StoreSpec", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
     "Expectations", "Within", "Final", "Bound",

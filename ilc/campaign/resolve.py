@@ -16,7 +16,9 @@ from ilc.errors import CampaignError
 
 from .messages import _report, _valid_fields
 from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
-from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, FmuVariable, IlcSettings,
+from ilc.plant.description import VarSpec
+
+from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, IlcSettings,
                        IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles,
                        Segment, Staircase, Step, StoreSpec, Switch, Table, Trajectories)
 from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
@@ -170,11 +172,11 @@ class _Resolver:
                      description=raw.description,
                      parameters={k: quantity_to_si(v, None) for k, v in raw.parameters.items()})
 
-    def variable(self, raw: RawVariable, kind: str | None, at: KeyPath) -> FmuVariable | None:
+    def variable(self, raw: RawVariable, kind: str | None, at: KeyPath) -> VarSpec | None:
         if raw.unit is None:  # the FMU's declared unit (ilc.campaign.checks: an error if it has none)
-            return FmuVariable(name=raw.name, scale=None)
+            return VarSpec(name=raw.name, scale=None)
         try:
-            return FmuVariable(name=raw.name, scale=unit_scale(raw.unit, kind))
+            return VarSpec(name=raw.name, scale=unit_scale(raw.unit, kind))
         except QuantityProblem as exc:
             self.p.add(at + ("unit",), str(exc))
             return None

@@ -11,28 +11,21 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ilc.plant.description import VarSpec
+
 
 class _Resolved(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
 
-class FmuVariable(_Resolved):
-    """An FMU variable and its unit scale."""
-
-    name: str
-    """Name in the FMU."""
-    scale: float | None = None
-    """FMU value × scale = SI value (1 for SI; 1/60 for 1/min); None = from the FMU's declared unit."""
-
-
 class Roles(_Resolved):
     """Role → FMU variable."""
 
-    u: FmuVariable
+    u: VarSpec
     """Input, speed command; SI 1/s."""
-    x: FmuVariable
+    x: VarSpec
     """Ram position; SI m."""
-    p: FmuVariable
+    p: VarSpec
     """Hydraulic pressure; SI Pa."""
 
 
@@ -54,7 +47,7 @@ class PlantSpec(_Resolved):
     """Absolute path of the FMU."""
     roles: Roles
     """Signal roles."""
-    record: tuple[FmuVariable, ...]
+    record: tuple[VarSpec, ...]
     """Extra variables recorded each sample."""
     parameters: dict[str, float]
     """FMU parameter → SI value, the mould's merged under this section's own."""
@@ -64,7 +57,7 @@ class PlantSpec(_Resolved):
     """Whether the FMU runs in a worker process."""
     timeout: float = 300.0
     """Seconds one call to an isolated FMU's worker may take (SI)."""
-    parameter_map: dict[str, FmuVariable] = {}
+    parameter_map: dict[str, VarSpec] = {}
     """Campaign parameter name → this FMU's parameter (and its unit scale, None = the FMU's)."""
 
 

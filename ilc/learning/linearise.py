@@ -67,7 +67,7 @@ import numpy as np
 
 from ilc.loop.controller import POSITION, PRESSURE
 from ilc.learning.lifted import TimeVaryingModel
-from ilc.plant.model_exchange import Plant
+from ilc.plant.protocol import Plant
 from ilc.loop.trial import TrialResult
 
 METHODS = ("fast", "directional", "reference")

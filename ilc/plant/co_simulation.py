@@ -2,7 +2,7 @@
 
 Vendors often export co-simulation only: the FMU brings its own solver and
 the importer can only set inputs, advance time and read outputs.
-:class:`CoSimPlant` offers the part of :class:`ilc.plant.model_exchange.Plant`'s interface
+:class:`CoSimPlant` offers the part of :class:`ilc.plant.model_exchange.ModelExchangePlant`'s interface
 that this allows:
 
 * ``step(u)`` holds ``u`` (SI) and calls ``doStep(t_k, T_a)``: one
@@ -28,15 +28,15 @@ import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
 from ilc.plant.description import BoundVariable, FmuDescription, VarSpec
-from ilc.plant.instance import FmuInstance
-
-from ilc.plant.model_exchange import FmuPlant, Integrator, PlantState
+from ilc.plant.instance import instantiate_fmu
+from ilc.plant.model_exchange import FmuPlant
+from ilc.plant.protocol import Integrator, PlantState
 
 
 class CoSimPlant(FmuPlant):
     """A co-simulation FMU (FMI 2.0 or 3.0) stepped at the controller's sample time.
 
-    Takes :class:`ilc.plant.model_exchange.Plant`'s arguments; ``integrator`` and
+    Takes :class:`ilc.plant.model_exchange.ModelExchangePlant`'s arguments; ``integrator`` and
     ``compiled`` are accepted and unused (the FMU integrates itself).
     """
 
@@ -45,19 +45,22 @@ class CoSimPlant(FmuPlant):
     n_states = 0
     state_names: tuple[str, ...] = ()
     provides_directional = False
+    has_events = False      # whatever happens inside the FMU's own solver is its business
 
     def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
                  record: Mapping[str, VarSpec] | None = None, integrator: Integrator = Integrator(),
-                 compiled: bool | None = None, parameter_map: Mapping[str, VarSpec] | None = None):
+                 compiled: bool | None = None, parameter_map: Mapping[str, VarSpec] | None = None,
+                 description: FmuDescription | None = None):
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
         self.integrator = integrator
         self._fmi = None
-        desc = FmuDescription(self.fmu_path, require_model_exchange=False)
+        desc = self._description(self.fmu_path, description)
         if desc.md.coSimulation is None:
-            raise FmuError(f"{desc.name}: offers no co-simulation; use ilc.plant.model_exchange.Plant for model exchange")
+            raise FmuError(f"{desc.name}: offers no co-simulation; use "
+                           "ilc.plant.model_exchange.ModelExchangePlant for model exchange")
         self._describe(desc, roles, record, parameter_map)
-        self._fmi = FmuInstance(desc, cosimulation=True)
+        self._fmi = instantiate_fmu(desc, cosimulation=True)
         self._t, self._k = 0.0, 0
 
     # -- lifecycle ----------------------------------------------------------
@@ -170,10 +173,3 @@ class CoSimPlant(FmuPlant):
                 self._fmi.free_fmu_state(s.fmu_state)
         return M
 
-
-def plant_for(fmu_path: Path | str, *args, **kwargs):
-    """A :class:`~ilc.plant.model_exchange.Plant` for a model-exchange FMU, a :class:`CoSimPlant` for a co-simulation-only one."""
-    from ilc.plant.model_exchange import Plant
-
-    desc = FmuDescription(fmu_path, require_model_exchange=False)
-    return (CoSimPlant if desc.cosimulation_only else Plant)(fmu_path, *args, **kwargs)

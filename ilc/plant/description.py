@@ -108,13 +108,19 @@ def read_model_description(fmu_path: Path | str, require_model_exchange: bool = 
         md = _read(str(fmu_path), validate=False)
     except Exception as exc:  # fmpy raises plain exceptions for broken zips/XML
         raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
-    if require_model_exchange and md.modelExchange is None:
+    if require_model_exchange:
+        require_model_exchange_in(md, fmu_path)
+    return md
+
+
+def require_model_exchange_in(md, fmu_path: Path | str) -> None:
+    """An :class:`FmuError` unless the FMU described by ``md`` offers model exchange."""
+    if md.modelExchange is None:
         kinds = [k for k in ("coSimulation", "scheduledExecution") if getattr(md, k, None)]
-        hint = ("; a co-simulation FMU is stepped by ilc.plant.co_simulation.CoSimPlant (ilc.plant.co_simulation.plant_for picks; "
-                "a campaign does so by itself)" if md.coSimulation is not None
+        hint = ("; a co-simulation FMU is stepped by ilc.plant.co_simulation.CoSimPlant (ilc.plant.factory.open_fmu "
+                "picks; a campaign does so by itself)" if md.coSimulation is not None
                 else ": re-export it with model exchange or co-simulation enabled")
         raise FmuError(f"{fmu_path}: the FMU offers no model exchange (only {', '.join(kinds) or 'nothing'}){hint}")
-    return md
 
 
 def interface_flags(fmu_path: Path | str) -> dict[str, dict[str, str]]:

@@ -91,7 +91,7 @@ class EventCalls:
     def __init__(self, fmi, nz: int, needs_completed_step: bool, name: str):
         self.fmi, self.nz, self.name = fmi, nz, name
         self.needs_cis = needs_completed_step
-        f, v3 = fmi.fmu._functions, fmi.v3
+        f, v3 = fmi.fmu._functions, fmi.version == 3
         p = "fmi3" if v3 else "fmi2"
         self._get_z = f[p + "GetEventIndicators"]
         self._enter_event = f[p + "EnterEventMode"]
@@ -116,6 +116,13 @@ class EventCalls:
         self.alive = True
         # the limits, as the kernel reads them from here
         self.event_tol, self.max_iterations, self.max_events = EVENT_TOL, MAX_ITERATIONS, MAX_EVENTS_PER_SAMPLE
+
+    def c_functions(self) -> dict[str, int]:
+        """The addresses of the event functions, for the compiled kernel's struct."""
+        addr = lambda fn: ctypes.cast(fn, ctypes.c_void_p).value  # noqa: E731
+        return {"get_z": addr(self._get_z), "enter_event": addr(self._enter_event), "update": addr(self._update),
+                "enter_cont": addr(self._enter_cont), "completed": addr(self._completed),
+                "set_state": addr(self._set_state), "get_state": addr(self._get_state)}
 
     def _check(self, status: int, what: str, t: float):
         if status > 1:
@@ -147,7 +154,7 @@ class EventCalls:
         ev, inst = self.state, self.fmi.inst
         values = nominals = False
         for _ in range(MAX_ITERATIONS):
-            if self.fmi.v3:
+            if self.fmi.version == 3:
                 fl = self._flags
                 self._check(self._update(inst, *[ctypes.byref(x) for x in fl], ctypes.byref(self._next)),
                             "UpdateDiscreteStates", t)

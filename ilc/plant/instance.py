@@ -104,15 +104,6 @@ def _fmi2_callbacks(log: FmuLog):
     return cb
 
 
-def instantiate(fmu, v3: bool, log: FmuLog) -> None:
-    """Instantiate an fmpy FMU (model or slave) with the buffering logger; keeps the callbacks alive."""
-    if v3:
-        fmu.instantiate(logMessage=log.fmi3)
-    else:
-        fmu._ilc_callbacks = cb = _fmi2_callbacks(log)
-        fmu.instantiate(callbacks=cb)
-
-
 #: unpacked FMUs kept in the cache at most; older ones beyond this are removed (not in use for a day)
 _CACHE_ENTRIES = 64
 
@@ -189,7 +180,14 @@ def unpacked(fmu_path) -> Path:
 
 
 class FmuInstance:
-    """An instantiated model-exchange FMU and the FMI functions the plant calls.
+    """An instantiated FMU and the FMI functions the plant calls: what every version and interface shares.
+
+    One class per FMI version and interface, as in FMPy: :class:`FMU2Model`,
+    :class:`FMU2Slave`, :class:`FMU3Model`, :class:`FMU3Slave`, made by
+    :func:`instantiate_fmu`.  The version classes (:class:`_FMU2`,
+    :class:`_FMU3`) hold the calls whose signatures differ between FMI 2.0
+    and 3.0; the interface classes (:class:`_ModelExchange`,
+    :class:`_CoSimulation`) what differs between stepping a model and a slave.
 
     Built from an :class:`~ilc.plant.description.FmuDescription`: the FMU is unpacked once
     into the FMU cache (:func:`unpacked`) and instantiated once; :meth:`initialise`
@@ -199,33 +197,33 @@ class FmuInstance:
     sample loop allocates nothing (fmpy's Python wrappers allocate on every call).
     """
 
-    def __init__(self, description, instance_name: str = "plant", cosimulation: bool = False):
-        from fmpy.fmi2 import FMU2Model, FMU2Slave
-        from fmpy.fmi3 import FMU3Model, FMU3Slave
+    #: FMI major version (2 or 3); the kernel's struct and the event calls read it
+    version: int = 0
+    #: whether this is a co-simulation slave
+    cosimulation: bool = False
+    #: the prefix of this version's C functions
+    prefix: str = ""
+    #: the ctypes type of a value reference
+    vr_t = ctypes.c_uint
+    #: this version's names of the calls that differ only in name
+    names: dict[str, str] = {}
 
+    def __init__(self, description, instance_name: str = "plant"):
         md = description.md
         self.description = description
-        self.cosimulation = cosimulation
         self.unzipdir = str(unpacked(description.path))
-        interface = md.coSimulation if cosimulation else md.modelExchange
+        interface = md.coSimulation if self.cosimulation else md.modelExchange
         common = dict(guid=md.guid, unzipDirectory=self.unzipdir,
                       modelIdentifier=interface.modelIdentifier, instanceName=instance_name)
-        version = md.fmiVersion
-        if not version.startswith(("2", "3")):
-            raise FmuError(f"{description.path}: FMI {version} is not supported (2.0 or 3.0)")
         try:   # loads the shared library: fmpy raises a plain Exception if it is missing or broken
-            if version.startswith("3"):
-                fmu = (FMU3Slave if cosimulation else FMU3Model)(**common)
-            else:
-                fmu = (FMU2Slave if cosimulation else FMU2Model)(**common)
+            fmu = self._fmpy_class()(**common)
         except Exception as exc:
             raise FmuError(f"{description.path}: expected a binary for this platform that loads, found: "
                            f"{exc}; the FMU's binaries/ folder lacks it or it is damaged: rebuild the FMU "
                            "(`ilc build-fmu` for the project's) or get one built for this platform") from None
         self.log = FmuLog()
-        self.v3 = version.startswith("3")
         try:
-            instantiate(fmu, self.v3, self.log)
+            self._instantiate(fmu)
         except Exception as exc:  # fmpy raises a plain Exception when instantiate returns NULL
             raise FmuError(f"{description.name}: instantiating the FMU failed{self.log.said()}") from exc
         self.initialised = False
@@ -236,15 +234,15 @@ class FmuInstance:
         n = description.n_states
         self.fmu = fmu
         f = fmu._functions
-        p = "fmi3" if self.v3 else "fmi2"
+        p = self.prefix
         # model exchange only (None for co-simulation, which has no continuous states to set)
         self._set_time = f.get(p + "SetTime")
         self._set_x = f.get(p + "SetContinuousStates")
         self._get_x = f.get(p + "GetContinuousStates")
-        self._get_dx = f.get(p + ("GetContinuousStateDerivatives" if self.v3 else "GetDerivatives"))
+        self._get_dx = f.get(p + self.names["derivatives"])
         self._get_nom = f.get(p + "GetNominalsOfContinuousStates")
-        self._set_real = f[p + ("SetFloat64" if self.v3 else "SetReal")]
-        self._get_real = f[p + ("GetFloat64" if self.v3 else "GetReal")]
+        self._set_real = f[p + self.names["set_real"]]
+        self._get_real = f[p + self.names["get_real"]]
         self._dirder = f.get(p + "GetDirectionalDerivative")
         self.inst = fmu.component
         self.n = n
@@ -252,9 +250,40 @@ class FmuInstance:
         self.dxbuf = (ctypes.c_double * max(n, 1))()
         self.xview = np.ctypeslib.as_array(self.xbuf)[:n]
         self.dxview = np.ctypeslib.as_array(self.dxbuf)[:n]
-        self.vr_t = ctypes.c_uint32 if self.v3 else ctypes.c_uint
         self.one = ctypes.c_double()
         self.onevr = self.vr_t()
+
+    def c_functions(self) -> dict[str, int]:
+        """The addresses of the hot C functions, for the compiled kernel's struct."""
+        addr = lambda fn: ctypes.cast(fn, ctypes.c_void_p).value  # noqa: E731
+        return {"set_time": addr(self._set_time), "set_x": addr(self._set_x), "get_dx": addr(self._get_dx),
+                "get_x": addr(self._get_x), "set_real": addr(self._set_real), "get_real": addr(self._get_real)}
+
+    # -- what each version and interface says -----------------------------------
+
+    def _fmpy_class(self):
+        raise NotImplementedError
+
+    def _instantiate(self, fmu) -> None:
+        raise NotImplementedError
+
+    def _enter_initialization(self) -> None:
+        raise NotImplementedError
+
+    def _after_initialization(self, event_iteration) -> None:
+        """Model exchange: the event iteration and continuous-time mode; co-simulation: nothing."""
+
+    def _discrete_states_need_update(self) -> bool:
+        raise NotImplementedError
+
+    def _set_reals(self, vrs, n: int, values, nvalues: int) -> int:
+        raise NotImplementedError
+
+    def _get_reals(self, vrs, n: int, out, nvalues: int) -> int:
+        raise NotImplementedError
+
+    def _directional(self, unknowns, nu: int, knowns, nk: int, seed, out) -> int:
+        raise NotImplementedError
 
     # -- lifecycle ----------------------------------------------------------
 
@@ -275,41 +304,28 @@ class FmuInstance:
             self._arrays.clear()  # a reset restores the start values
             self.log.clear()
             set_parameters()
-            if self.v3:
-                fmu.enterInitializationMode(startTime=0.0)
-            else:
-                fmu.setupExperiment(startTime=0.0)
-                fmu.enterInitializationMode()
+            self._enter_initialization()
             fmu.exitInitializationMode()
-            if not self.cosimulation:
-                (event_iteration or self._event_iteration)()
-                fmu.enterContinuousTimeMode()
+            self._after_initialization(event_iteration or self._event_iteration)
         except FMICallException as exc:  # fmpy's wrappers raise it; say which call and what the FMU logged
             raise FmuError(f"{self.description.name}: {exc} while initialising at t = 0{self.log.said()}") from None
         self.initialised = True
 
     def _event_iteration(self) -> None:
         for _ in range(100):
-            if self.v3:
-                if not self.fmu.updateDiscreteStates()[0]:  # discreteStatesNeedUpdate
-                    return
-            # fmpy's FMU2Model returns the fmi2EventInfo fields as a tuple
-            elif not self.fmu.newDiscreteStates()[0]:
+            if not self._discrete_states_need_update():
                 return
         raise FmuError(f"{self.description.name}: event iteration did not converge in 100 passes")
 
     def get_fmu_state(self):
-        return self.fmu.getFMUState() if self.v3 else self.fmu.getFMUstate()
+        return getattr(self.fmu, self.names["get_state"])()
 
     def free_fmu_state(self, state) -> None:
         if state is not None:
-            self.fmu.freeFMUState(state) if self.v3 else self.fmu.freeFMUstate(state)
+            getattr(self.fmu, self.names["free_state"])(state)
 
     def set_fmu_state(self, state) -> None:
-        if self.v3:
-            self.fmu.setFMUState(state)
-        else:
-            self.fmu.setFMUstate(state)
+        getattr(self.fmu, self.names["set_state"])(state)
 
     def close(self) -> None:
         if self.fmu is not None:
@@ -324,18 +340,8 @@ class FmuInstance:
     # -- the hot calls ----------------------------------------------------------
 
     def do_step(self, t: float, h: float) -> None:
-        """Co-simulation: advance the FMU from ``t`` by ``h`` (fmi2DoStep / fmi3DoStep)."""
-        from fmpy.fmi1 import FMICallException
-
-        self.time = t
-        try:
-            result = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-        except FMICallException as exc:
-            raise self.error("DoStep", exc.status) from None
-        if self.v3 and result is not None and (result[1] or result[2]):  # terminate, early return
-            raise FmuError(f"{self.description.name}: fmi3DoStep from t = {t:.6g} s stopped early "
-                           f"(terminateSimulation {bool(result[1])}, earlyReturn {bool(result[2])})"
-                           f"{self.log.said()}")
+        raise FmuError(f"{self.description.name}: doStep is a co-simulation call; this is a model-exchange "
+                       "instance")
 
     def _check(self, status: int, what: str):
         if status > 1:  # 0 OK, 1 warning; discard/error/fatal are failures
@@ -343,10 +349,10 @@ class FmuInstance:
 
     def error(self, what: str, status: int | None = None) -> FmuError:
         """An FmuError for the failed call ``what``, with the model time and what the FMU logged."""
-        p = "fmi3" if self.v3 else "fmi2"
         name = _STATUS[status] if status is not None and 0 <= status < len(_STATUS) else status
         st = f" with status {name}" if status is not None else ""
-        err = FmuError(f"{self.description.name}: {p}{what} failed{st} at t = {self.time:.6g} s{self.log.said()}")
+        err = FmuError(f"{self.description.name}: {self.prefix}{what} failed{st} at t = {self.time:.6g} s"
+                       f"{self.log.said()}")
         self.log.clear()
         return err
 
@@ -366,8 +372,7 @@ class FmuInstance:
         return self.xview.copy()
 
     def derivatives(self) -> np.ndarray:
-        self._check(self._get_dx(self.inst, self.dxbuf, self.n),
-                    "GetContinuousStateDerivatives" if self.v3 else "GetDerivatives")
+        self._check(self._get_dx(self.inst, self.dxbuf, self.n), self.names["derivatives"])
         return self.dxview.copy()
 
     def nominals(self) -> np.ndarray:
@@ -377,17 +382,13 @@ class FmuInstance:
     def set_real(self, vr: int, value: float):
         self.onevr.value = vr
         self.one.value = value
-        self._check(self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one), 1)
-                    if self.v3 else
-                    self._set_real(self.inst, ctypes.byref(self.onevr), 1, ctypes.byref(self.one)),
-                    f"{'SetFloat64' if self.v3 else 'SetReal'} of {self._vr_names([vr])}")
+        self._check(self._set_reals(ctypes.byref(self.onevr), 1, ctypes.byref(self.one), 1),
+                    f"{self.names['set_real']} of {self._vr_names([vr])}")
 
     def get_reals(self, vrs, out) -> None:
         """Fill the ctypes double array ``out`` with the values of ``vrs`` (a ctypes uint array)."""
         n = len(vrs)
-        status = (self._get_real(self.inst, vrs, n, out, n) if self.v3
-                  else self._get_real(self.inst, vrs, n, out))
-        self._check(status, f"{'GetFloat64' if self.v3 else 'GetReal'} of {self._vr_names(vrs)}")
+        self._check(self._get_reals(vrs, n, out, n), f"{self.names['get_real']} of {self._vr_names(vrs)}")
 
     def set_parameter(self, vr: int, type_: str, value: float, name: str) -> None:
         """Set a real, integer or boolean parameter (FMI keeps a value-reference space per type)."""
@@ -418,16 +419,16 @@ class FmuInstance:
 
     def get_array(self, vr: int, out: np.ndarray) -> None:
         vrs = (self.vr_t * 1)(vr)
-        status = self._get_real(self.inst, vrs, 1, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), len(out))
-        self._check(status, f"GetFloat64 of {self._vr_names([vr])}[{len(out)}]")
+        status = self._get_reals(vrs, 1, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), len(out))
+        self._check(status, f"{self.names['get_real']} of {self._vr_names([vr])}[{len(out)}]")
 
     def set_element(self, vr: int, index: int, size: int, value: float) -> None:
         """Set element ``index`` (0-based) of the array ``vr``, keeping the others."""
         buf = self._array(vr, size)
         buf[index] = value
         vrs = (self.vr_t * 1)(vr)
-        status = self._set_real(self.inst, vrs, 1, buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), size)
-        self._check(status, f"SetFloat64 of {self._vr_names([vr])}[{index + 1}]")
+        status = self._set_reals(vrs, 1, buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), size)
+        self._check(status, f"{self.names['set_real']} of {self._vr_names([vr])}[{index + 1}]")
 
     def get_element(self, vr: int, index: int, size: int) -> float:
         out = np.empty(size)
@@ -437,9 +438,140 @@ class FmuInstance:
     def directional(self, unknowns, knowns, seed, out) -> None:
         if self._dirder is None:
             raise FmuError("the FMU does not provide directional derivatives")
-        nu, nk = len(unknowns), len(knowns)
-        if self.v3:
-            status = self._dirder(self.inst, unknowns, nu, knowns, nk, seed, nk, out, nu)
-        else:
-            status = self._dirder(self.inst, unknowns, nu, knowns, nk, seed, out)
-        self._check(status, "GetDirectionalDerivative")
+        self._check(self._directional(unknowns, len(unknowns), knowns, len(knowns), seed, out),
+                    "GetDirectionalDerivative")
+
+
+class _FMU2(FmuInstance):
+    """FMI 2.0: ``fmi2SetReal`` without a value count, ``setupExperiment``, ``newDiscreteStates``."""
+
+    version, prefix, vr_t = 2, "fmi2", ctypes.c_uint
+    names = {"derivatives": "GetDerivatives", "set_real": "SetReal", "get_real": "GetReal",
+             "get_state": "getFMUstate", "set_state": "setFMUstate", "free_state": "freeFMUstate"}
+
+    def _instantiate(self, fmu) -> None:
+        fmu._ilc_callbacks = cb = _fmi2_callbacks(self.log)  # kept alive with the instance
+        fmu.instantiate(callbacks=cb)
+
+    def _enter_initialization(self) -> None:
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+
+    def _discrete_states_need_update(self) -> bool:
+        return bool(self.fmu.newDiscreteStates()[0])  # fmpy returns the fmi2EventInfo fields as a tuple
+
+    def _set_reals(self, vrs, n, values, nvalues):
+        return self._set_real(self.inst, vrs, n, values)
+
+    def _get_reals(self, vrs, n, out, nvalues):
+        return self._get_real(self.inst, vrs, n, out)
+
+    def _directional(self, unknowns, nu, knowns, nk, seed, out):
+        return self._dirder(self.inst, unknowns, nu, knowns, nk, seed, out)
+
+
+class _FMU3(FmuInstance):
+    """FMI 3.0: ``fmi3SetFloat64`` with a value count (arrays), start time at initialisation."""
+
+    version, prefix, vr_t = 3, "fmi3", ctypes.c_uint32
+    names = {"derivatives": "GetContinuousStateDerivatives", "set_real": "SetFloat64",
+             "get_real": "GetFloat64", "get_state": "getFMUState", "set_state": "setFMUState",
+             "free_state": "freeFMUState"}
+
+    def _instantiate(self, fmu) -> None:
+        fmu.instantiate(logMessage=self.log.fmi3)
+
+    def _enter_initialization(self) -> None:
+        self.fmu.enterInitializationMode(startTime=0.0)
+
+    def _discrete_states_need_update(self) -> bool:
+        return bool(self.fmu.updateDiscreteStates()[0])
+
+    def _set_reals(self, vrs, n, values, nvalues):
+        return self._set_real(self.inst, vrs, n, values, nvalues)
+
+    def _get_reals(self, vrs, n, out, nvalues):
+        return self._get_real(self.inst, vrs, n, out, nvalues)
+
+    def _directional(self, unknowns, nu, knowns, nk, seed, out):
+        return self._dirder(self.inst, unknowns, nu, knowns, nk, seed, nk, out, nu)
+
+
+class _ModelExchange:
+    """Model exchange: after initialisation, the event iteration and continuous-time mode."""
+
+    cosimulation = False
+
+    def _after_initialization(self, event_iteration) -> None:
+        event_iteration()
+        self.fmu.enterContinuousTimeMode()
+
+
+class _CoSimulation:
+    """Co-simulation: the FMU integrates itself between ``doStep`` calls."""
+
+    cosimulation = True
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance the FMU from ``t`` by ``h`` (fmi2DoStep / fmi3DoStep)."""
+        from fmpy.fmi1 import FMICallException
+
+        self.time = t
+        try:
+            result = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as exc:
+            raise self.error("DoStep", exc.status) from None
+        self._step_ended(t, result)
+
+    def _step_ended(self, t: float, result) -> None:
+        """FMI 2.0's doStep returns nothing more; FMI 3.0's says whether it stopped early."""
+
+
+class FMU2Model(_ModelExchange, _FMU2):
+    """An FMI 2.0 model-exchange instance."""
+
+    def _fmpy_class(self):
+        from fmpy.fmi2 import FMU2Model as cls
+        return cls
+
+
+class FMU2Slave(_CoSimulation, _FMU2):
+    """An FMI 2.0 co-simulation instance."""
+
+    def _fmpy_class(self):
+        from fmpy.fmi2 import FMU2Slave as cls
+        return cls
+
+
+class FMU3Model(_ModelExchange, _FMU3):
+    """An FMI 3.0 model-exchange instance."""
+
+    def _fmpy_class(self):
+        from fmpy.fmi3 import FMU3Model as cls
+        return cls
+
+
+class FMU3Slave(_CoSimulation, _FMU3):
+    """An FMI 3.0 co-simulation instance; ``fmi3DoStep`` may end early, which a trial cannot use."""
+
+    def _fmpy_class(self):
+        from fmpy.fmi3 import FMU3Slave as cls
+        return cls
+
+    def _step_ended(self, t: float, result) -> None:
+        if result is not None and (result[1] or result[2]):  # terminate, early return
+            raise FmuError(f"{self.description.name}: fmi3DoStep from t = {t:.6g} s stopped early "
+                           f"(terminateSimulation {bool(result[1])}, earlyReturn {bool(result[2])})"
+                           f"{self.log.said()}")
+
+
+#: the instance class of each (FMI major version, co-simulation)
+_CLASSES = {(2, False): FMU2Model, (2, True): FMU2Slave, (3, False): FMU3Model, (3, True): FMU3Slave}
+
+
+def instantiate_fmu(description, cosimulation: bool = False, instance_name: str = "plant") -> FmuInstance:
+    """The instance of ``description``'s FMU for its FMI version and the interface asked for (FMPy's factory)."""
+    version = description.md.fmiVersion
+    if not version.startswith(("2", "3")):
+        raise FmuError(f"{description.path}: FMI {version} is not supported (2.0 or 3.0)")
+    return _CLASSES[(int(version[0]), bool(cosimulation))](description, instance_name)

@@ -4,9 +4,9 @@ Vendor FMUs are binaries we did not write: one that dereferences a null
 pointer or calls ``abort()`` kills the process that loaded it, and one that
 loops forever inside its C code cannot be interrupted in that process (not
 even by Ctrl-C: Python handles signals only between its own bytecodes).
-:class:`IsolatedPlant` runs the :class:`~ilc.plant.model_exchange.Plant` in a child process
+:class:`IsolatedPlant` runs the plant (:func:`ilc.plant.factory.open_fmu`) in a child process
 (``spawn``: a clean interpreter, no inherited library state) and forwards the
-narrow stepping interface to it over a pipe.  Whole trials and whole
+plant's interface (:mod:`ilc.plant.protocol`) to it over a pipe.  Whole trials and whole
 linearisations are single calls (the compiled kernel does the loop inside the
 worker), so the pipe costs little.
 
@@ -43,10 +43,15 @@ import time
 from typing import Any
 
 from ilc.errors import FmuError, FmuTimeoutError, NonFiniteError
+from ilc.plant.protocol import ColumnPlant, Plant, PlantState, StatePlant, TrialPlant, members
 
-#: attributes read once from the worker's plant after it starts
-_STATIC = ("fmu_path", "T_a", "integrator", "n_states", "state_names", "record_names", "compiled",
-           "provides_directional", "can_save_fmu_state", "fmi_version", "cosimulation")
+#: attributes read once from the worker's plant after it starts: the protocols' data attributes
+_STATIC = tuple(name for cls in (TrialPlant, Plant) for name in cls.__annotations__)
+#: properties asked of the worker at every access (they change as the plant moves)
+_LIVE = ("t", "z", "has_events")
+#: methods forwarded as they are: every other callable of the protocols
+_FORWARDED = tuple(name for name in dict.fromkeys((*members(StatePlant), *members(ColumnPlant)))
+                   if name not in _STATIC and name not in _LIVE and name not in ("save", "close"))
 
 #: seconds between the watchdog's looks at the parent
 _WATCH_PERIOD = 0.5
@@ -77,11 +82,10 @@ def _serve(conn, parent_pid, args, kwargs) -> None:
     """The worker's loop: build the plant, then answer (method, args, kwargs) requests."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
     _follow_parent(parent_pid)
-    from ilc.plant.co_simulation import plant_for
-    from ilc.plant.model_exchange import PlantState
+    from ilc.plant.factory import open_fmu
 
     try:
-        plant = plant_for(*args, **kwargs)  # model exchange, or co-simulation only
+        plant = open_fmu(*args, **kwargs)  # model exchange, or co-simulation only
     except Exception as exc:  # report construction errors (unknown variable, ...) as they are
         conn.send(("err", type(exc).__name__, str(exc)))
         return
@@ -107,9 +111,9 @@ def _serve(conn, parent_pid, args, kwargs) -> None:
 
 
 class IsolatedPlant:
-    """The :class:`~ilc.plant.model_exchange.Plant` interface, served by a worker process.
+    """The :class:`~ilc.plant.protocol.Plant` interface, served by a worker process.
 
-    Takes the same arguments as :class:`~ilc.plant.model_exchange.Plant`, and ``timeout``:
+    Takes the arguments of :func:`ilc.plant.factory.open_fmu` (without ``isolate``), and ``timeout``:
     the seconds one call may take before the worker is killed (``None``: no
     limit).  Use it where the FMU is not trusted (``plant.isolate`` in a
     campaign).
@@ -192,80 +196,11 @@ class IsolatedPlant:
         self._conn.send((name, args, kwargs))
         return self._receive(f"calling {name}")
 
-    # the narrow stepping interface (see ilc.plant.model_exchange)
-    def reset(self, parameters=None):
-        return self._call("reset", parameters)
-
+    # the protocols' methods are forwarded as they are (below the class); these differ
     def save(self, full: bool = False):
         if full:
             raise FmuError("a full FMU snapshot cannot cross process boundaries; use save(full=False)")
         return self._call("save")
-
-    def restore(self, state):
-        return self._call("restore", state)
-
-    @property
-    def has_events(self) -> bool:
-        return self._call("has_events")
-
-    def restore_along(self, k: int):
-        return self._call("restore_along", k)
-
-    def step(self, u: float):
-        return self._call("step", u)
-
-    def measure(self):
-        return self._call("measure")
-
-    def record(self):
-        return self._call("record")
-
-    def state_nominals(self):
-        return self._call("state_nominals")
-
-    @property
-    def z(self):
-        return self._call("z")
-
-    @property
-    def t(self):
-        return self._call("t")
-
-    def sample(self, t, z, u):
-        return self._call("sample", t, z, u)
-
-    def rk4_sample(self, t, z, u):
-        return self._call("rk4_sample", t, z, u)
-
-    def outputs_at(self, z, u=0.0, t=None):
-        return self._call("outputs_at", z, u, t)
-
-    def derivatives(self, z, u, t=None):
-        return self._call("derivatives", z, u, t)
-
-    def directional_jacobian(self, z, u, t=None):
-        return self._call("directional_jacobian", z, u, t)
-
-    def sample_jacobian(self, t, z, u, dz, du, central=False):
-        return self._call("sample_jacobian", t, z, u, dz, du, central)
-
-    def states_along(self, t, z0, u):
-        return self._call("states_along", t, z0, u)
-
-    def sample_jacobians(self, t, Z, u, dz, du, central=False):
-        return self._call("sample_jacobians", t, Z, u, dz, du, central)
-
-    def closed_loop(self, controller, t, w_x, w_p, u_ff, noise=None, force_switch=None):
-        return self._call("closed_loop", controller, t, w_x, w_p, u_ff, noise, force_switch)
-
-    def column_responses(self, controller, trial, modes, du, parameters=None):
-        return self._call("column_responses", controller, trial, modes, du, parameters)
-
-    def check_stiffness(self, states, inputs, times):
-        return self._call("check_stiffness", states, inputs, times)
-
-    def spectral_radius(self, z, u, t, dz):
-        return self._call("spectral_radius", z, u, t, dz)
 
     def close(self):
         if self._proc is not None and self._proc.is_alive():
@@ -289,3 +224,22 @@ class IsolatedPlant:
             self.close()
         except Exception:
             pass
+
+
+def _forward(name: str):
+    def method(self, *args, **kwargs):
+        return self._call(name, *args, **kwargs)
+
+    method.__name__ = method.__qualname__ = name
+    method.__doc__ = f"``{name}`` of the plant in the worker (see :class:`ilc.plant.protocol.StatePlant`)."
+    return method
+
+
+def _live(name: str):
+    return property(lambda self: self._call(name), doc=f"``{name}`` of the plant in the worker, now.")
+
+
+for _name in _FORWARDED:
+    setattr(IsolatedPlant, _name, _forward(_name))
+for _name in _LIVE:
+    setattr(IsolatedPlant, _name, _live(_name))

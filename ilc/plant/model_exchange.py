@@ -1,7 +1,7 @@
 """A model-exchange FMU driven sample by sample: the plant of a trial.
 
-:class:`Plant` is the narrow stepping interface everything else uses, on
-top of :mod:`ilc.plant.description` (what the FMU declares: variables, units,
+:class:`ModelExchangePlant` implements the stepping interface everything else uses
+(:class:`ilc.plant.protocol.Plant`), on top of :mod:`ilc.plant.description` (what the FMU declares: variables, units,
 capabilities) and :mod:`ilc.plant.instance` (the raw FMI calls):
 
 * ``reset(parameters)``: re-initialise at ``t = 0`` with the given parameters;
@@ -29,7 +29,7 @@ Runge-Kutta steps per sample (deterministic, cheap, and smooth in the initial
 state, which the finite-perturbation linearisation needs); ``cvode`` uses
 fmpy's CVode (BDF), re-initialised at every sample because the input jumps
 there.  The fixed step is checked against the model's stiffness by
-:meth:`Plant.check_stiffness`: RK4 past its stability limit can settle on a
+:meth:`ModelExchangePlant.check_stiffness`: RK4 past its stability limit can settle on a
 spurious fixed point while the outputs still look plausible.
 
 Events (state, time and step events, FMI 2.0 and 3.0) are handled inside
@@ -39,7 +39,7 @@ initialisation and without the need for ``completedIntegratorStep`` takes the
 event-free fast path, as before.  With events, the plant state includes the
 FMU's own state (``getFMUState``), and the linearisation's perturbed samples
 start from the nominal trajectory's full state at each sample: its Jacobian
-is that of the event-aware sample map (see :meth:`Plant.sample_jacobians`).
+is that of the event-aware sample map (see :meth:`ModelExchangePlant.sample_jacobians`).
 """
 
 from __future__ import annotations
@@ -52,44 +52,31 @@ from typing import Mapping
 import numpy as np
 
 from ilc.errors import FmuError, NonFiniteError
-from ilc.plant.description import BoundVariable, FmuDescription, VarSpec  # noqa: F401 (VarSpec re-exported)
-from ilc.plant.instance import FmuInstance
+from ilc.plant.description import BoundVariable, FmuDescription, VarSpec, require_model_exchange_in
+from ilc.plant.instance import FmuInstance, instantiate_fmu
+from ilc.plant.protocol import Integrator, PlantState
 
 #: real stability interval of classical RK4 on the negative real axis
 RK4_STABILITY = 2.785
 
 
 @dataclass(frozen=True)
-class Integrator:
-    """How one sample is integrated."""
+class KernelView:
+    """What the compiled kernel (:mod:`ilc.plant.kernel`) binds to, read from a plant without its privates.
 
-    method: str = "rk4"      # "rk4" | "cvode"
-    substeps: int = 4        # rk4: steps per sample
-    rtol: float = 1e-6       # cvode: relative tolerance
-
-    def __post_init__(self):
-        if self.method not in ("rk4", "cvode"):
-            raise ValueError(f"integrator.method: expected 'rk4' or 'cvode', found {self.method!r}")
-        if self.substeps < 1:
-            raise ValueError(f"integrator.substeps: expected >= 1, found {self.substeps}")
-
-
-@dataclass(frozen=True)
-class PlantState:
-    """The complete state of the plant at one instant.
-
-    ``(t, z)`` is complete for an FMU without events, which is what the
-    linearisation saves thousands of times; ``fmu_state`` is an opaque FMU
-    snapshot (:class:`ilc.plant.events.Snapshot`), taken when asked for, and always
-    for an FMU with events, if the FMU offers it.  ``complete`` is False for
-    the state of an FMU with events that cannot save its state: it cannot
-    be restored.
+    The FMI instance whose C functions it calls, the bindings of the roles and
+    the recorded variables, the event calls with their tolerances, and how a
+    sample is integrated.
     """
 
-    t: float
-    z: np.ndarray
-    fmu_state: object | None = field(default=None, compare=False)
-    complete: bool = field(default=True, compare=False)
+    instance: FmuInstance
+    roles: Mapping[str, BoundVariable]
+    record: tuple[BoundVariable, ...]
+    events: object  # ilc.plant.events.EventCalls
+    n_states: int
+    has_events: bool
+    substeps: int
+    T_a: float
 
 
 @dataclass
@@ -105,12 +92,26 @@ class _Along:
 
 
 class FmuPlant:
-    """What every plant shares, model exchange (:class:`Plant`) or co-simulation (:class:`ilc.plant.co_simulation.CoSimPlant`).
+    """What every plant shares, model exchange (:class:`ModelExchangePlant`) or co-simulation (:class:`ilc.plant.co_simulation.CoSimPlant`).
 
     The FMU's description, the role and record bindings (one rule set,
     :class:`ilc.plant.description.FmuDescription`), the parameter lookup with its map,
     setting parameters before initialisation, and the instance's life.
     """
+
+    @staticmethod
+    def _description(fmu_path: Path, description: FmuDescription | None) -> FmuDescription:
+        """``description`` if given (read once by :func:`ilc.plant.factory.open_fmu`), else read now."""
+        if description is None:
+            return FmuDescription(fmu_path, require_model_exchange=False)
+        if Path(description.path).resolve() != fmu_path.resolve():
+            raise FmuError(f"{fmu_path}: the description given is that of {description.path}")
+        return description
+
+    @property
+    def bindings(self) -> dict[str, BoundVariable]:
+        """Every bound variable by role (``u``, ``x``, ``p``) and by recorded name, in that order."""
+        return {**self.roles, **dict(zip(self.record_names, self._record))}
 
     def _describe(self, desc: FmuDescription, roles: Mapping[str, VarSpec],
                   record: Mapping[str, VarSpec] | None, parameter_map: Mapping[str, VarSpec] | None) -> None:
@@ -164,8 +165,8 @@ class FmuPlant:
         self.close()
 
 
-class Plant(FmuPlant):
-    """A model-exchange FMU stepped at the controller's sample time.
+class ModelExchangePlant(FmuPlant):
+    """A model-exchange FMU stepped at the controller's sample time (a :class:`ilc.plant.protocol.Plant`).
 
     Parameters
     ----------
@@ -184,10 +185,14 @@ class Plant(FmuPlant):
         Use the compiled kernel (:mod:`ilc.plant.kernel`) for RK4: ``None`` (default)
         when it can be built, ``False`` for the Python reference path.
 
+    description
+        The FMU's :class:`~ilc.plant.description.FmuDescription` if already read
+        (:func:`ilc.plant.factory.open_fmu` reads it once); else it is read here.
+
     The FMU is extracted and instantiated once; :meth:`reset` re-initialises
     it for each trial.  Use as a context manager, or call :meth:`close`.
     A co-simulation-only FMU is stepped by :class:`ilc.plant.co_simulation.CoSimPlant`
-    instead (:func:`ilc.plant.co_simulation.plant_for` picks).
+    instead (:func:`ilc.plant.factory.open_fmu` picks).
     """
 
     cosimulation = False
@@ -195,12 +200,13 @@ class Plant(FmuPlant):
     def __init__(self, fmu_path: Path | str, roles: Mapping[str, VarSpec], T_a: float,
                  record: Mapping[str, VarSpec] | None = None,
                  integrator: Integrator = Integrator(), compiled: bool | None = None,
-                 parameter_map: Mapping[str, VarSpec] | None = None):
+                 parameter_map: Mapping[str, VarSpec] | None = None, description: FmuDescription | None = None):
         self.fmu_path = Path(fmu_path)
         self.T_a = float(T_a)
         self._integrator = integrator
         self._fmi = None
-        desc = FmuDescription(self.fmu_path)
+        desc = self._description(self.fmu_path, description)
+        require_model_exchange_in(desc.md, self.fmu_path)
         self._describe(desc, roles, record, parameter_map)
         self.n_states = desc.n_states
         self.state_names = desc.state_names
@@ -210,7 +216,7 @@ class Plant(FmuPlant):
             raise FmuError(f"{self.fmu_path.name} declares FMI 3.0 clocks ({', '.join(clocks[:3])}), which the "
                            "workbench does not activate: clocked (synchronous) FMUs are not supported; "
                            "export the model without clocks")
-        self._fmi = FmuInstance(desc)
+        self._fmi = instantiate_fmu(desc)
         from ilc.plant.events import EventCalls
 
         self.n_event_indicators = int(desc.md.numberOfEventIndicators or 0)
@@ -242,13 +248,18 @@ class Plant(FmuPlant):
         if compiled is not False and kernel_ok:
             from ilc.plant import kernel
 
-            self._map_kernel = kernel.bind(self)
+            self._map_kernel = kernel.bind(self.kernel_view())
             if compiled and self._map_kernel is None:
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
         self._kernel = self._map_kernel if integrator.method == "rk4" else None
         self._cvode = None
 
     # -- construction -------------------------------------------------------
+
+    def kernel_view(self) -> KernelView:
+        """The public view the compiled kernel binds to (:class:`KernelView`)."""
+        return KernelView(self._fmi, dict(self.roles), tuple(self._record), self._calls, self.n_states,
+                          self.has_events, self.integrator.substeps, self.T_a)
 
     @property
     def integrator(self) -> Integrator:

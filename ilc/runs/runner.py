@@ -34,13 +34,13 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance, PlantSpec,
+from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance,
                           load_campaign, validate_campaign)
 from ilc.loop.controller import SwitchedController
 from ilc.errors import CampaignError, DivergenceError, LearningError, RunError, TrialError
 from ilc.runs.expect import Outcome, evaluate
 from ilc.learning.policy import Learner, LearningStep
-from ilc.plant.model_exchange import Integrator, VarSpec
+from ilc.plant.factory import open_plant
 from ilc.loop.reference import references
 from ilc.runs.store import MemoryStore, RunStore, sha256_file
 from ilc.loop.trial import Noise, TrialResult, run_trial
@@ -101,22 +101,6 @@ class RunResult:
             raise RunError("the run has no completed cycle, so no learned feedforward")
         return self.store.load_feedforward(done + 1) if self.store.has_feedforward(done + 1) \
             else self.store.load_feedforward(done)
-
-
-def open_plant(spec: PlantSpec, T_a: float):
-    """The plant of ``spec``: in this process, or in a worker process if ``spec.isolate``."""
-    from ilc.plant.co_simulation import plant_for
-    from ilc.plant.isolated import IsolatedPlant
-
-    roles = {r: VarSpec(getattr(spec.roles, r).name, getattr(spec.roles, r).scale) for r in ("u", "x", "p")}
-    record = {v.name: VarSpec(v.name, v.scale) for v in spec.record}
-    pmap = {k: VarSpec(v.name, v.scale) for k, v in spec.parameter_map.items()}
-    integ = Integrator(spec.integrator.method, spec.integrator.substeps, spec.integrator.rtol)
-    if spec.isolate:
-        return IsolatedPlant(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap,
-                             timeout=spec.timeout)
-    # plant_for: Plant, or CoSimPlant for co-simulation only
-    return plant_for(spec.fmu, roles, T_a, record=record, integrator=integ, parameter_map=pmap)
 
 
 def plant_parameters(campaign: Campaign, cycle: int) -> dict[str, float]:

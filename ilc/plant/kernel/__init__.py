@@ -138,35 +138,38 @@ def load():
 class Binding:
     """A plant bound to the kernel: the library and the filled ``ilc_plant`` struct.
 
-    Holds the numpy buffers the struct points into, so they live as long as it.
+    Filled from the plant's public :class:`~ilc.plant.model_exchange.KernelView`
+    (its FMI instance, role and record bindings, event calls and integrator);
+    holds the numpy buffers the struct points into, so they live as long as it.
     """
 
-    def __init__(self, lib, plant):
+    def __init__(self, lib, view):
         import numpy as np
 
-        f, p = plant._fmi, PlantStruct()
-        addr = lambda fn: ctypes.cast(fn, ctypes.c_void_p).value  # noqa: E731
-        p.v3, p.inst = int(f.v3), f.inst
-        p.set_time, p.set_x, p.get_dx = addr(f._set_time), addr(f._set_x), addr(f._get_dx)
-        p.set_real, p.get_real = addr(f._set_real), addr(f._get_real)
-        p.n = plant.n_states
-        u, x, pr = plant.roles["u"], plant.roles["x"], plant.roles["p"]
+        f, p = view.instance, PlantStruct()
+        fn = f.c_functions()
+        p.v3, p.inst = int(f.version == 3), f.inst
+        p.set_time, p.set_x, p.get_dx = fn["set_time"], fn["set_x"], fn["get_dx"]
+        p.set_real, p.get_real = fn["set_real"], fn["get_real"]
+        p.n = view.n_states
+        u, x, pr = view.roles["u"], view.roles["x"], view.roles["p"]
         p.u_vr, p.u_scale = u.vr, u.scale
         p.y_vr[0], p.y_vr[1] = x.vr, pr.vr
         p.y_scale[0], p.y_scale[1] = x.scale, pr.scale
-        self._rec_vr = np.array([r.vr for r in plant._record] or [0], dtype=np.uintc)
-        self._rec_scale = np.array([r.scale for r in plant._record] or [1.0])
-        p.nrec = len(plant._record)
+        self._rec_vr = np.array([r.vr for r in view.record] or [0], dtype=np.uintc)
+        self._rec_scale = np.array([r.scale for r in view.record] or [1.0])
+        p.nrec = len(view.record)
         p.rec_vr = self._rec_vr.ctypes.data_as(c_uint_p)
         p.rec_scale = ptr(self._rec_scale)
-        p.substeps, p.T_a = plant.integrator.substeps, plant.T_a
-        self._work = np.zeros(8 * max(plant.n_states, 1))
+        p.substeps, p.T_a = view.substeps, view.T_a
+        self._work = np.zeros(8 * max(view.n_states, 1))
         p.work = ptr(self._work)
-        c = plant._calls  # the event calls (ilc.plant.events.EventCalls), with their tolerances
-        p.events, p.nz, p.needs_cis = int(plant.has_events), c.nz, int(c.needs_cis)
-        p.get_z, p.enter_event, p.update = addr(c._get_z), addr(c._enter_event), addr(c._update)
-        p.enter_cont, p.completed, p.get_x = addr(c._enter_cont), addr(c._completed), addr(f._get_x)
-        p.set_state, p.get_state = addr(c._set_state), addr(c._get_state)
+        c = view.events  # the event calls (ilc.plant.events.EventCalls), with their tolerances
+        ev = c.c_functions()
+        p.events, p.nz, p.needs_cis = int(view.has_events), c.nz, int(c.needs_cis)
+        p.get_z, p.enter_event, p.update = ev["get_z"], ev["enter_event"], ev["update"]
+        p.enter_cont, p.completed, p.get_x = ev["enter_cont"], ev["completed"], fn["get_x"]
+        p.set_state, p.get_state = ev["set_state"], ev["get_state"]
         p.ev = ctypes.addressof(c.state)
         self._zwork = np.zeros(3 * max(c.nz, 1))
         p.zwork = ptr(self._zwork)
@@ -176,10 +179,10 @@ class Binding:
         self.ref = ctypes.byref(p)
 
 
-def bind(plant) -> Binding | None:
-    """Fill kernel.c's plant struct with ``plant``'s FMU functions and buffers; None without a compiler."""
+def bind(view) -> Binding | None:
+    """Fill kernel.c's plant struct from a plant's :class:`~ilc.plant.model_exchange.KernelView`; None without a compiler."""
     lib = load()
-    return None if lib is None else Binding(lib, plant)
+    return None if lib is None else Binding(lib, view)
 
 
 def ptr(a) -> c_double_p:
