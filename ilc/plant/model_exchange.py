@@ -253,6 +253,9 @@ class ModelExchangePlant(FmuPlant):
                 raise FmuError("the compiled kernel is not available (no C compiler?); use compiled=None")
         self._kernel = self._map_kernel if integrator.method == "rk4" else None
         self._cvode = None
+        # before the first reset: t = 0 and the start values' state (reset() reads them again)
+        self._t, self._k, self._u_last = 0.0, 0, 0.0
+        self._z = np.zeros(self.n_states)
 
     # -- construction -------------------------------------------------------
 
