@@ -302,15 +302,16 @@ def test_resume_refuses_a_changed_fmu(linear_run):
 
 @pytest.mark.slow
 def test_resume_does_not_carry_on_past_a_divergence(linear_run):
-    """The last row as a diverged run leaves it (J far above ilc.divergence x the best J)."""
-    summary = linear_run / "summary.csv"
-    lines = summary.read_text().splitlines()
-    cells = lines[-1].split(",")
-    cells[1] = "1e+30"                                    # J_ex of cycle 3
-    lines[-1] = ",".join(cells)
-    summary.write_text("\n".join(lines) + "\n")
+    """What the runner records when the guard stops a run (tests/test_learning_fmu.py makes a real one):
+    the CLI refuses in one line with the recorded message; the numbers are not judged again."""
+    import json
+
+    meta = json.loads((linear_run / "meta.json").read_text())
+    assert meta["outcome"] == {"status": "completed", "message": "3 cycles completed", "cycle": 3}
+    meta["outcome"] = {"status": "diverged", "message": "learning diverged at cycle 3 (J = 1e+30)", "cycle": 3}
+    (linear_run / "meta.json").write_text(json.dumps(meta))
     err = _resume_refused(linear_run, "--cycles", "5")
-    assert "the run stopped at cycle 3 because learning diverged (J = 1e+30 > ilc.divergence = 10" in err
+    assert "the run stopped at cycle 3 because learning diverged (learning diverged at cycle 3 (J = 1e+30))" in err
 
 
 @pytest.mark.slow
@@ -398,8 +399,10 @@ def test_ctrl_c_without_isolation_stops_between_cycles_and_keeps_them(linear_fmi
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err
     assert "interrupted: completed cycles are kept on disk" in err
-    done = RunStore.open(run_dir).completed_cycles()
+    store = RunStore.open(run_dir)
+    done = store.completed_cycles()
     assert 3 <= done < 5000
+    assert store.meta["outcome"]["status"] == "interrupted" and store.meta["outcome"]["cycle"] == done
 
 
 @pytest.mark.slow
@@ -415,7 +418,7 @@ def test_resume_of_a_damaged_run_names_the_damage(linear_run, damage, message):
         summary = linear_run / "summary.csv"
         lines = summary.read_text().splitlines()
         cells = lines[2].split(",")
-        cells[2] = "x"
+        cells[lines[0].split(",").index("J_ep")] = "x"
         lines[2] = ",".join(cells)
         summary.write_text("\n".join(lines) + "\n")
     assert message in _resume_refused(linear_run, "--cycles", "5")

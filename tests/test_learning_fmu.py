@@ -120,6 +120,46 @@ def test_divergence_stops_the_run_with_every_cycle_kept(tmp_path, fmu):
     assert J[-2] <= 10 * J.min()                             # and it stopped at the first such cycle
 
 
+def test_a_diverged_run_records_why_and_is_not_resumed(tmp_path, fmu):
+    """The runner writes the outcome once (the stopping row, meta.json); resume reads it."""
+    from ilc.errors import RunError
+    from ilc.runs.runner import create_store
+
+    wrong = f"model: {{parameters: {_mapping(PLANT | {'b_2': 0.02})}}}\n"
+    c = campaign(tmp_path, fmu, "{cycles: 12, relinearise: 0, eta: 1, q_u: 1.0e-9}", wrong)
+    res = run_campaign(c, create_store(c, tmp_path / "run"))
+    n = len(res.summary)
+    assert res.outcome.status == "diverged" and res.outcome.cycle == n and res.stopped == res.outcome.message
+    assert res.summary["outcome"].iloc[-1] == "diverged" and res.summary["outcome"].iloc[:-1].isna().all()
+    meta = RunStore.open(tmp_path / "run").meta["outcome"]
+    assert meta == {"status": "diverged", "message": res.outcome.message, "cycle": n}
+    with pytest.raises(RunError, match=rf"stopped at cycle {n} because learning diverged \(learning diverged at"):
+        resume(tmp_path / "run", cycles=14)
+
+
+def test_a_finished_run_above_the_factor_resumes(tmp_path, fmu):
+    """divergence_cycles: 3 and the run ends after the first cycle above the factor: it completed
+    (the guard needs three in a row), so a resume carries on; the last row alone would say diverged."""
+    wrong = f"model: {{parameters: {_mapping(PLANT | {'b_2': 0.02})}}}\n"
+    ilc = "{{cycles: {}, relinearise: 0, eta: 1, q_u: 1.0e-9, divergence_cycles: 3}}"
+    probe = run_campaign(campaign(tmp_path, fmu, ilc.format(12), wrong))
+    J = (probe.summary.J_ex + probe.summary.J_ep).to_numpy()
+    above = int(np.argmax(J > 10 * np.minimum.accumulate(J))) + 1      # the first cycle above 10 x the best
+    assert above >= 2 and probe.outcome.status == "diverged" and probe.outcome.cycle == above + 2
+
+    from ilc.runs.runner import create_store
+
+    c = campaign(tmp_path, fmu, ilc.format(above), wrong)
+    first = run_campaign(c, create_store(c, tmp_path / "run"))
+    last = first.summary.iloc[-1]
+    assert first.outcome.status == "completed" and last["outcome"] == "completed"
+    assert last["J"] > 10 * first.summary["J"].min()                # above the factor, and finished
+    more = resume(tmp_path / "run", cycles=above + 1)
+    assert more.outcome.status == "completed" and len(more.summary) == above + 1
+    # the same cycles as the run that went on without a break (up to its divergence)
+    np.testing.assert_array_equal(more.summary["J"].to_numpy(), J[: above + 1])
+
+
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, fmu):
     """Resume rebuilds the learning state from the stored run (re-linearised along the
     stored trial): the same rows and feedforwards as one run without a break."""
@@ -130,8 +170,10 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, fmu):
                                          run_dir=tmp_path / "run"))
     assert len(first.summary) == 5
     resumed = resume(tmp_path / "run", cycles=7)
-    cols = [col for col in whole.summary.columns if col != "wall_s"]
-    pd.testing.assert_frame_equal(resumed.summary[cols], whole.summary[cols], check_dtype=False)
+    # the same frame, but for the wall times and the first run's end recorded on its last row
+    cols = [col for col in whole.summary.columns if col not in ("wall_s", "outcome")]
+    pd.testing.assert_frame_equal(resumed.summary[cols], whole.summary[cols], check_exact=True)
+    assert resumed.summary["outcome"].tolist()[4:] == ["completed", pd.NA, "completed"]
     for j in (5, 6, 7):
         np.testing.assert_array_equal(resumed.trial(j).u_ff, whole.trial(j).u_ff)
     np.testing.assert_array_equal(resumed.feedforward, whole.feedforward)

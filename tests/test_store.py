@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from ilc.errors import RunError
-from ilc.runs.store import RunStore
+from ilc.runs.store import MemoryStore, RunStore
 from ilc.loop.trial import NOT_FINITE, OK, TrialResult
 from ilc.units import BAR, MM, RPM
 
@@ -196,12 +196,40 @@ def test_parquet_layout_and_units(tmp_path):
     assert df[["u_ff", "u_r", "u"]].iloc[:-1].notna().all().all()
 
 
+def test_memory_and_disk_give_the_same_summary(tmp_path):
+    # the same rows into a run directory and into memory: the same frame, column for column, dtype for dtype
+    import pandas as pd
+
+    disk = synthetic_run(tmp_path, cycles=5, not_learned=(3,))
+    mem = MemoryStore("synthetic")
+    for j in range(1, 6):
+        trial = synthetic_trial(j)
+        mem.write_cycle(j, trial, summary_row(j, trial, learned=j != 3), None)
+    a, b = disk.summary(), mem.summary()
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert a["J"].tolist() == (a["J_ex"] + a["J_ep"]).tolist()       # J = J_ex + J_ep, filled where a row lacks it
+    assert a.attrs["units"]["J_ex"] == "mm^2" and a.attrs["units"]["e_p_max"] == "bar"
+
+
+def test_summary_is_appended_not_rewritten(tmp_path):
+    # a committed row is never written again: the bytes of the file before cycle 4 are its prefix after
+    store = synthetic_run(tmp_path, cycles=3)
+    before = (store.path / "summary.csv").read_bytes()
+    store.write_cycle(4, synthetic_trial(4), summary_row(4, synthetic_trial(4)), None)
+    after = (store.path / "summary.csv").read_bytes()
+    assert after.startswith(before) and after.count(b"\n") == before.count(b"\n") + 1
+    assert RunStore.open(store.path).completed_cycles() == 4
+
+
 def test_summary_types_and_values(tmp_path):
     store = synthetic_run(tmp_path, cycles=4)
     df = store.summary()
-    assert list(df.columns) == ["cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch",
-                                "t_switch", "learned", "linearised", "wall_s", "status",
-                                "cycle_sha256", "u_ff_sha256"]
+    # the schema's columns, in its order (the checksums stay in the file)
+    assert list(df.columns) == ["cycle", "status", "J_ex", "J_ep", "J", "e_x_max", "e_p_max", "k_switch",
+                                "t_switch", "k_cost", "learned", "linearised", "eta", "gain_x", "gain_p",
+                                "wall_s", "outcome"]
+    header = (store.path / "summary.csv").read_text().splitlines()[0].split(",")
+    assert header == [*df.columns, "cycle_sha256", "u_ff_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]
     expected = summary_row(3, synthetic_trial(3))
     # floats are written in shortest round-trip form: equality is exact
@@ -211,15 +239,15 @@ def test_summary_types_and_values(tmp_path):
     assert df["linearised"].tolist() == [True, False, False, False]
 
 
-def test_summary_keeps_extra_columns(tmp_path):
+def test_summary_refuses_columns_the_schema_does_not_declare(tmp_path):
+    # one schema (ilc.runs.summary): a column nobody declared would be on disk and not in memory
     store = RunStore.create(tmp_path, "c", RESOLVED, {})
-    for j in (1, 2):
-        trial = synthetic_trial(j)
-        row = summary_row(j, trial) | ({"note": "disturbed"} if j == 2 else {})
-        store.write_cycle(j, trial, row, None)
-    df = store.summary()
-    assert df["note"].isna().tolist() == [True, False] and df.loc[1, "note"] == "disturbed"
-    assert df["k_switch"].dtype == "Int64"
+    trial = synthetic_trial(1)
+    with pytest.raises(RunError, match=r"summary row for cycle 1: expected the columns of ilc.runs.summary, "
+                                       r"found note"):
+        store.write_cycle(1, trial, summary_row(1, trial) | {"note": "disturbed"}, None)
+    store.write_cycle(1, trial, summary_row(1, trial), None)
+    assert store.summary()["k_switch"].dtype == "Int64"
 
 
 def test_feedforward_of_each_cycle(tmp_path):
@@ -279,21 +307,20 @@ def test_parquet_without_summary_row_is_not_counted_and_is_overwritten(tmp_path,
     """Kill the run between the cycle's parquet and its summary row, then resume."""
     store = synthetic_run(tmp_path, cycles=2)
     stale = synthetic_trial(3, rate=0.5)     # the run that died computed something else
-    real_replace = os.replace
+    real_write = os.write
 
-    def die_at_summary(src, dst):
-        if Path(dst).name == "summary.csv":
+    def die_at_summary(fd, data):                # the row is appended with one write(): die there
+        if os.readlink(f"/proc/self/fd/{fd}").endswith("summary.csv"):
             raise KeyboardInterrupt("killed")
-        real_replace(src, dst)
+        return real_write(fd, data)
 
-    monkeypatch.setattr(os, "replace", die_at_summary)
+    monkeypatch.setattr(os, "write", die_at_summary)
     with pytest.raises(KeyboardInterrupt):
         store.write_cycle(3, stale, summary_row(3, stale), synthetic_trial(4).u_ff)
-    monkeypatch.setattr(os, "replace", real_replace)
+    monkeypatch.setattr(os, "write", real_write)
 
     assert (store.path / "cycles" / "cycle_0003.parquet").is_file()
     assert (store.path / "feedforward" / "u_ff_0004.npy").is_file()
-    assert not list(store.path.glob(".summary.csv.*"))          # the temp file was cleaned up
     resumed = RunStore.open(store.path)
     assert resumed.completed_cycles() == 2
     with pytest.raises(RunError, match="not completed"):
@@ -390,7 +417,7 @@ def test_garbage_cell_in_summary_is_named(tmp_path):
     summary = store.path / "summary.csv"
     lines = summary.read_text().splitlines()
     cells = lines[3].split(",")
-    cells[1] = "1.2x3"                                 # J_ex of cycle 3
+    cells[lines[0].split(",").index("J_ex")] = "1.2x3"  # J_ex of cycle 3
     lines[3] = ",".join(cells)
     summary.write_text("\n".join(lines) + "\n")
     message = _damage_message(store.path)

@@ -19,6 +19,12 @@ from ilc.errors import FmuError, NonFiniteError
 #: how a trial ended
 OK, INTEGRATION_FAILED, NOT_FINITE = "ok", "integration_failed", "not_finite"
 
+#: the SI unit of each trajectory: outputs (N+1 values), inputs (N values); extras are SI too
+OUTPUT_UNITS = {"t": "s", "w_x": "m", "w_p": "Pa", "x": "m", "p": "Pa"}
+INPUT_UNITS = {"u_ff": "1/s", "u_r": "1/s", "u": "1/s"}
+#: SI unit of extras whose name says what they are (n: motor speed)
+EXTRA_UNITS = {"n": "1/s"}
+
 
 @dataclass(frozen=True)
 class TrialResult:
@@ -55,7 +61,8 @@ class TrialResult:
 
     def to_frame(self):
         """The trajectories as a DataFrame of ``N+1`` rows (SI): ``k, t, w_x, w_p, x, p, u_ff, u_r, u``
-        and the extras; the inputs are NaN on the last row (``u(k)`` is held over ``[t_k, t_{k+1})``)."""
+        and the extras; the inputs are NaN on the last row (``u(k)`` is held over ``[t_k, t_{k+1})``).
+        ``df.attrs["units"]`` maps each column to its SI unit (:data:`OUTPUT_UNITS`, :data:`INPUT_UNITS`)."""
         import pandas as pd
 
         last = np.array([np.nan])
@@ -63,7 +70,10 @@ class TrialResult:
         cols |= {name: np.concatenate([np.asarray(getattr(self, name), float), last])
                  for name in ("u_ff", "u_r", "u")}
         cols |= {name: np.asarray(v) for name, v in self.extras.items()}
-        return pd.DataFrame(cols)
+        df = pd.DataFrame(cols)
+        df.attrs["units"] = {**OUTPUT_UNITS, **INPUT_UNITS,
+                             **{name: EXTRA_UNITS.get(name, "SI") for name in self.extras}}
+        return df
 
 
 @dataclass(frozen=True)

@@ -37,8 +37,11 @@ import pandas as pd
 from ilc.campaign import (Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance,
                           load_campaign, validate_campaign)
 from ilc.loop.controller import SwitchedController
-from ilc.errors import CampaignError, DivergenceError, LearningError, RunError, TrialError
+from ilc.errors import CampaignError, LearningError, RunError
+from ilc.runs import outcome as outcomes
+from ilc.runs import summary as summary_schema
 from ilc.runs.expect import Outcome, evaluate
+from ilc.runs.outcome import RunOutcome
 from ilc.learning.policy import Learner, LearningStep
 from ilc.plant.factory import open_plant
 from ilc.loop.reference import references
@@ -46,18 +49,36 @@ from ilc.runs.store import MemoryStore, RunStore, sha256_file
 from ilc.loop.trial import Noise, TrialResult, run_trial
 
 #: the status of a cycle whose trial completed but whose learning step failed (LearningError)
-LEARNING_FAILED = "learning_failed"
+LEARNING_FAILED = outcomes.LEARNING_FAILED
 
 
 @dataclass(frozen=True)
 class RunResult:
-    """A finished (or stopped) run: its campaign and every stored cycle, on disk or in memory."""
+    """A finished (or stopped) run: its campaign, how it ended and every stored cycle, on disk or in memory.
+
+    As python-control's response objects: :attr:`outcome` says whether it
+    succeeded and why not, :meth:`to_pandas` gives the summary and
+    :meth:`plot` draws it.
+    """
 
     campaign: Campaign
     store: RunStore | MemoryStore
-    stopped: str = ""  #: why the run stopped early, "" if it completed
+    outcome: RunOutcome = RunOutcome(outcomes.COMPLETED)
     #: the cycles the campaign asks for before a ``cycles`` override (None: as run)
     planned_cycles: int | None = None
+
+    @property
+    def stopped(self) -> str:
+        """Why the run stopped early (the outcome's message), "" if it completed."""
+        return "" if self.outcome.completed else self.outcome.message
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The summary, one row per completed cycle (:mod:`ilc.runs.summary`: units in ``attrs``)."""
+        return self.summary
+
+    def plot(self, ax=None):
+        """``J_ex`` and ``J_ep`` per cycle (:func:`ilc.runs.summary.plot`); returns the lines drawn."""
+        return summary_schema.plot(self.summary, ax=ax, title=self.campaign.name)
 
     @property
     def run_dir(self) -> Path | None:
@@ -74,14 +95,18 @@ class RunResult:
         return self.store.load_cycle(j)
 
     def trajectories(self, cycles=None) -> pd.DataFrame:
-        """Long table of the cycles' trajectories (SI): ``cycle, k, t, w_x, w_p, x, p, u_ff, u_r, u, ...``."""
+        """Long table of the cycles' trajectories (SI): ``cycle, k, t, w_x, w_p, x, p, u_ff, u_r, u, ...``;
+        ``df.attrs["units"]`` gives each column's unit."""
         done = self.store.completed_cycles()
         chosen = range(1, done + 1) if cycles is None else cycles
-        frames = [self.trial(j).to_frame().assign(cycle=j) for j in chosen]
+        frames = [self.trial(j).to_frame() for j in chosen]
         if not frames:
             return pd.DataFrame()
-        df = pd.concat(frames, ignore_index=True)
-        return df[["cycle"] + [c for c in df.columns if c != "cycle"]]
+        units = frames[0].attrs["units"]
+        df = pd.concat([f.assign(cycle=j) for f, j in zip(frames, chosen)], ignore_index=True)
+        df = df[["cycle"] + [c for c in df.columns if c != "cycle"]]
+        df.attrs["units"] = dict(units)
+        return df
 
     def check(self) -> list[Outcome]:
         """The campaign's expectations (``expect:``) judged on this run, one
@@ -125,21 +150,10 @@ def noise_for(campaign: Campaign, cycle: int) -> Noise | None:
     return None
 
 
-def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: float) -> dict:
-    nan = float("nan")
-    m = step.metrics if step else None
-    return {
-        "cycle": j,
-        "J_ex": m.J_ex if m else nan, "J_ep": m.J_ep if m else nan,
-        "e_x_max": m.e_x_max if m else nan, "e_p_max": m.e_p_max if m else nan,
-        "k_switch": trial.k_switch,
-        "t_switch": trial.k_switch * T_a if trial.k_switch is not None else nan,
-        "k_cost": step.k_cost if step else None,
-        "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
-        "eta": step.eta if step else nan,
-        "gain_x": step.gain[0] if step else nan, "gain_p": step.gain[1] if step else nan,
-        "wall_s": dt, "status": trial.status,
-    }
+def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: float, status: str | None = None,
+         outcome: str = "") -> dict:
+    return summary_schema.row(j, status or trial.status, step.metrics if step else None, step, trial.k_switch,
+                              T_a, dt, outcome)
 
 
 def progress_line(row: dict, cycles: int) -> str:
@@ -155,23 +169,35 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     """Run (or continue) ``campaign`` into ``store`` until ``ilc.cycles`` cycles are complete.
 
     ``store=None`` runs in memory.  ``on_cycle(row)`` is called with each
-    cycle's summary row once it is stored.
+    cycle's summary row once it is stored.  How the run ended
+    (:class:`~ilc.runs.outcome.RunOutcome`) is decided here, once: written on
+    the row of the cycle it stopped at (``outcome``) and into the store's
+    meta (``meta.json``), and returned in :attr:`RunResult.outcome`.  A
+    ``KeyboardInterrupt`` (or any error that is not the run's own) is recorded
+    as ``interrupted`` and goes on.
     """
     store = MemoryStore(campaign.name) if store is None else store
     ref = references(campaign)
     il = campaign.ilc
     ctl = SwitchedController(campaign.controller.K_px, campaign.controller.K_pp, campaign.switch.sp,
                              campaign.controller.u_min, campaign.controller.u_max)
+    kept = f" (completed cycles are kept in {store.path})" if store.path else ""
     plant = open_plant(campaign.plant, ref.T_a)
-    # a learning model that differs from the machine only in parameters shares its FMU instance
-    same = (campaign.model.fmu == campaign.plant.fmu and campaign.model.integrator == campaign.plant.integrator
-            and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate
-            and campaign.model.timeout == campaign.plant.timeout)
-    model = plant if same else open_plant(campaign.model, ref.T_a)
-    learner = Learner(campaign, ref, model, ctl)
-    stopped = ""
     try:
-        done = store.completed_cycles()
+        # a learning model that differs from the machine only in parameters shares its FMU instance
+        same = (campaign.model.fmu == campaign.plant.fmu and campaign.model.integrator == campaign.plant.integrator
+                and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate
+                and campaign.model.timeout == campaign.plant.timeout)
+        model = plant if same else open_plant(campaign.model, ref.T_a)
+    except BaseException:
+        plant.close()
+        raise
+    learner = Learner(campaign, ref, model, ctl)
+    outcome: RunOutcome | None = None
+    j = store.completed_cycles()
+    store.write_outcome(outcomes.running())
+    try:
+        done = j
         if done:
             learner.resume(store.summary(), store.load_cycle, store.load_feedforward)
             u_ff = store.load_feedforward(done + 1)
@@ -182,32 +208,45 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, u_ff,
                               parameters=plant_parameters(campaign, j), noise=noise_for(campaign, j), cycle=j)
             if not trial.ok:
-                store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a), None)
-                raise TrialError(f"cycle {j}: {trial.message}; the campaign stops here"
-                                 + (f" (completed cycles are kept in {store.path})" if store.path else ""))
+                outcome = RunOutcome(outcomes.TRIAL_FAILED, f"cycle {j}: {trial.message}; the campaign stops "
+                                                            f"here{kept}", j)
+                store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
+                                                 outcome=outcome.status), None)
+                break
             try:
                 step = learner.observe(j, trial)
             except LearningError as exc:  # the trial is kept; nothing the learner made is stored or applied
-                row = _row(j, None, trial, time.perf_counter() - t0, ref.T_a) | {"status": LEARNING_FAILED}
-                store.write_cycle(j, trial, row, None)
-                raise LearningError(f"cycle {j}: {exc}; the campaign stops here"
-                                    + (f" (completed cycles are kept in {store.path})" if store.path else "")
-                                    ) from exc
-            row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a)
+                outcome = RunOutcome(outcomes.LEARNING_FAILED, f"cycle {j}: {exc}; the campaign stops here{kept}", j)
+                store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
+                                                 status=LEARNING_FAILED, outcome=outcome.status), None)
+                break
+            if step.diverged:
+                outcome = RunOutcome(outcomes.DIVERGED, step.diverged + "; the run stops here"
+                                     + (f", every completed cycle is kept in {store.path}" if store.path else ""), j)
+            elif j == il.cycles:
+                outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j)
+            row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a, outcome=outcome.status if outcome else "")
             store.write_cycle(j, trial, row, step.u_next)
             if on_cycle is not None:
                 on_cycle(row)
-            if step.diverged:
-                raise DivergenceError(step.diverged + "; the run stops here"
-                                      + (f", every completed cycle is kept in {store.path}" if store.path else ""))
+            if outcome is not None:
+                break
             u_ff = step.u_next
-    except (DivergenceError, TrialError, LearningError) as exc:
-        stopped = str(exc)
+        if outcome is None:        # nothing left to run: a resume of a run that has all its cycles
+            outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j or None)
+    except BaseException as exc:
+        done = store.completed_cycles()
+        outcome = RunOutcome(outcomes.INTERRUPTED, f"interrupted after cycle {done} ({type(exc).__name__}"
+                             + (f": {exc}" if str(exc) else "") + ")", done or None)
+        raise
     finally:
-        if model is not plant:
-            model.close()
-        plant.close()
-    return RunResult(campaign=campaign, store=store, stopped=stopped)
+        try:
+            store.write_outcome(outcome.to_dict() if outcome else outcomes.running())
+        finally:
+            if model is not plant:
+                model.close()
+            plant.close()
+    return RunResult(campaign=campaign, store=store, outcome=outcome)
 
 
 def fmu_paths(campaign: Campaign) -> list[Path]:
@@ -379,29 +418,26 @@ def branch(run_dir: Path, out: Path | None = None, cycles: int | None = None, on
     for j, row in enumerate(rows, start=1):       # the old cycles, as they were (text cells kept exactly)
         nxt = old.load_feedforward(j + 1) if old.has_feedforward(j + 1) else None
         new.write_cycle(j, old.load_cycle(j), {k: v for k, v in row.items()
-                                               if k not in ("cycle", "cycle_sha256", "u_ff_sha256")}, nxt)
+                                               if k not in ("cycle", "cycle_sha256", "u_ff_sha256", "outcome")}, nxt)
     return run_campaign(campaign, new, on_cycle=on_cycle)
 
 
 def _refuse_stopped(store: RunStore, campaign: Campaign) -> None:
-    """A run whose last cycle failed or diverged is not continued (see :func:`resume`)."""
+    """A run that stopped because a trial failed, a learning step failed or learning diverged is not
+    continued (see :func:`resume`): what the runner recorded (:func:`ilc.runs.outcome.recorded`) says."""
     done = store.completed_cycles()
     if not done:
         return
-    df = store.summary()
-    status = str(df["status"].iloc[-1])
-    if status != "ok":
-        raise RunError(f"{store.path}: cycle {done} ended with status {status}, and the run stopped there; "
-                       "a resume would carry on from a cycle that has no learned feedforward. Start a new "
-                       "run (`ilc run CAMPAIGN`)")
-    learned = df[df["learned"].fillna(False).astype(bool)]
-    J = (df["J_ex"] + df["J_ep"]).astype(float)
-    best = float((learned["J_ex"] + learned["J_ep"]).min()) if len(learned) else float("nan")
-    if done > 1 and bool(df["learned"].iloc[-1]) and J.iloc[-1] > campaign.ilc.divergence * best:
-        raise RunError(f"{store.path}: the run stopped at cycle {done} because learning diverged "
-                       f"(J = {J.iloc[-1]:.4g} > ilc.divergence = {campaign.ilc.divergence:g} x the best "
-                       f"J = {best:.4g}); a resume would carry on past the divergence. Start a new run "
-                       "with a lower ilc.eta or a higher ilc.q_u")
+    outcome = outcomes.recorded(store.meta, store.summary())
+    if outcome.continuable:
+        return
+    if outcome.status == outcomes.DIVERGED:
+        raise RunError(f"{store.path}: the run stopped at cycle {outcome.cycle or done} because learning "
+                       f"diverged ({outcome.message}); a resume would carry on past the divergence. Start a new "
+                       "run with a lower ilc.eta or a higher ilc.q_u")
+    raise RunError(f"{store.path}: the run stopped at cycle {outcome.cycle or done} ({outcome.status}: "
+                   f"{outcome.message}); a resume would carry on from a cycle that has no learned feedforward. "
+                   "Start a new run (`ilc run CAMPAIGN`)")
 
 
 def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult:

@@ -32,10 +32,12 @@ back the :class:`~ilc.loop.trial.TrialResult` bit for bit.
 Commit protocol
 ---------------
 :meth:`RunStore.write_cycle` writes, in this order, the cycle's parquet, the
-next feedforward, and ``summary.csv`` rewritten with the new row.  Every file
+next feedforward, and the new row of ``summary.csv``.  Each cycle file
 is written to a temporary file in its own directory (``.<name>.<random>.tmp``),
 fsynced and moved into place with :func:`os.replace`, so each file is either
-the old or the new version, never a mix.  ``summary.csv`` is the commit
+the old or the new version, never a mix; the summary row is appended with one
+``write`` and fsynced (the whole file is written atomically only when it is
+new or its header grows).  ``summary.csv`` is the commit
 marker: a cycle counts only once its row is there.  A crash before that
 leaves, at most, an uncommitted parquet and ``.npy`` (and perhaps a stray
 temporary file) that nothing reads and that the resumed run overwrites.
@@ -98,7 +100,8 @@ import yaml
 
 from ilc import __version__
 from ilc.errors import RunError
-from ilc.loop.trial import TrialResult
+from ilc.loop.trial import EXTRA_UNITS, INPUT_UNITS, OUTPUT_UNITS, TrialResult
+from ilc.runs import summary as summary_schema
 
 CAMPAIGN_FILE = "campaign.yaml"
 META_FILE = "meta.json"
@@ -107,36 +110,18 @@ CYCLES_DIR = "cycles"
 FEEDFORWARD_DIR = "feedforward"
 FIGURES_DIR = "figures"
 
-#: the summary columns the runner fills, in file order; a row may carry more
-SUMMARY_COLUMNS = (
-    "cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "t_switch",
-    "learned", "linearised", "wall_s", "status",
-)
-#: the columns the store adds to every row: checksums of the cycle's files
-CHECKSUM_COLUMNS = ("cycle_sha256", "u_ff_sha256")
+#: summary.csv's columns: the summary's (:mod:`ilc.runs.summary`), then the checksums of the cycle's files
+_SHA256 = ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}"))
+_CHECKSUMS = ("cycle_sha256", "u_ff_sha256")
+FILE_COLUMNS = (*summary_schema.NAMES, *_CHECKSUMS)
 
-#: how each known summary cell must read (an empty cell is always allowed
-#: except for ``cycle`` and ``status``: it is a missing value, e.g. no switch)
-_FLOAT_CELL = re.compile(r"-?(inf|nan|(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)")
-_CELL_KINDS = {
-    "cycle": ("an integer", re.compile(r"\d+")),
-    "J_ex": ("a number", _FLOAT_CELL), "J_ep": ("a number", _FLOAT_CELL),
-    "e_x_max": ("a number", _FLOAT_CELL), "e_p_max": ("a number", _FLOAT_CELL),
-    "k_switch": ("an integer", re.compile(r"\d+")), "t_switch": ("a number", _FLOAT_CELL),
-    "learned": ("True or False", re.compile(r"True|False")),
-    "linearised": ("True or False", re.compile(r"True|False")),
-    "wall_s": ("a number", _FLOAT_CELL),
-    "status": ("a status word such as ok", re.compile(r"[a-z][a-z_]*")),
-    "cycle_sha256": ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
-    "u_ff_sha256": ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
-}
-_REQUIRED_CELLS = ("cycle", "status")
 
-#: trajectory columns of a cycle file and their SI units
-OUTPUT_COLUMNS = {"t": "s", "w_x": "m", "w_p": "Pa", "x": "m", "p": "Pa"}
-INPUT_COLUMNS = {"u_ff": "1/s", "u_r": "1/s", "u": "1/s"}
-#: SI unit of extras whose name says what they are (n: motor speed)
-_EXTRA_UNITS = {"n": "1/s"}
+def _cell_form(name: str):
+    return _SHA256 if name in _CHECKSUMS else summary_schema.cell_form(name)
+
+
+#: trajectory columns of a cycle file and their SI units (declared with the trial)
+OUTPUT_COLUMNS, INPUT_COLUMNS, _EXTRA_UNITS = OUTPUT_UNITS, INPUT_UNITS, EXTRA_UNITS
 
 #: lossless compression of the cycle files: pyarrow's default.  Measured on a paper cycle
 #: (N = 4000, float64): zstd makes it 9 % smaller but writes 40 % slower; float32 would halve it
@@ -340,18 +325,7 @@ def _plain(obj: Any) -> Any:
 # --------------------------------------------------------------------------
 # summary.csv text <-> values
 
-def _csv_cell(value: Any) -> str:
-    """One summary value as CSV text; floats in shortest round-trip form."""
-    if value is None:
-        return ""
-    if isinstance(value, (bool, np.bool_)):
-        return "True" if value else "False"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return "" if math.isnan(v) else repr(v)
-    return str(value)
+_csv_cell = summary_schema.cell
 
 
 def _cycle_name(j: int) -> str:
@@ -366,6 +340,15 @@ def _check_cycle_number(j: Any) -> int:
     if isinstance(j, (bool, np.bool_)) or not isinstance(j, (int, np.integer)) or j < 1:
         raise RunError(f"cycle number: expected an integer >= 1, got {j!r}")
     return int(j)
+
+
+def _csv_text(header: list[str], rows: list[Mapping[str, str]], with_header: bool = True) -> str:
+    buf = io.StringIO(newline="")
+    writer = csv.DictWriter(buf, fieldnames=header, restval="", lineterminator="\n")
+    if with_header:
+        writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
 
 
 # --------------------------------------------------------------------------
@@ -440,9 +423,9 @@ def _table_trial(table: pa.Table, source: Path) -> TrialResult:
 class RunStore:
     """One run directory (see the module docstring for the layout).
 
-    Create one with :meth:`create`, reopen one with :meth:`open`.  Nothing is
-    cached: every query reads the disk, so a report may be drawn from a run
-    that another process is still writing.
+    Create one with :meth:`create`, reopen one with :meth:`open`.  Every query
+    looks at the disk (summary.csv is parsed again only when it changed), so a
+    report may be drawn from a run that another process is still writing.
     """
 
     def __init__(self, path: Path, resolved: dict, meta: dict, options: StoreOptions | None = None):
@@ -450,6 +433,8 @@ class RunStore:
         self.resolved = resolved
         self.meta = meta
         self.options = options if options is not None else StoreOptions.from_dict(meta.get("store"))
+        #: summary.csv as last read or written, with the file's (inode, size, mtime) then
+        self._summary_cache: tuple[tuple, list[str], list[dict[str, str]]] | None = None
 
     def __repr__(self) -> str:
         return f"RunStore({str(self.path)!r})"
@@ -581,16 +566,36 @@ class RunStore:
 
     # -- summary ------------------------------------------------------------
 
+    @staticmethod
+    def _stamp(path: Path) -> tuple | None:
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            return None
+        return (st.st_ino, st.st_size, st.st_mtime_ns)
+
     def _rows(self) -> tuple[list[str], list[dict[str, str]]]:
-        """summary.csv as text cells: (header, rows).
+        """summary.csv as text cells: (header, rows), read and checked again only when the file changed.
 
         Validates what a damaged or hand-edited file would break: a final
         newline (a row cut short by a truncation has none), the number of
         cells of each row, cycle = 1..n and the form of every known cell.
+        The file is read again whenever its inode, size or modification time
+        differ from what this store last read or wrote, so a report drawn while
+        another process writes the run sees its new rows.
         """
         path = self.path / SUMMARY_FILE
-        if not path.is_file():
-            return list(SUMMARY_COLUMNS), []
+        stamp = self._stamp(path)
+        if stamp is None:
+            return list(FILE_COLUMNS), []
+        cached = self._summary_cache
+        if cached is not None and cached[0] == stamp:
+            return list(cached[1]), list(cached[2])
+        header, rows = self._read_rows(path)
+        self._summary_cache = (stamp, header, rows)
+        return list(header), list(rows)
+
+    def _read_rows(self, path: Path) -> tuple[list[str], list[dict[str, str]]]:
         fix = ("the file was truncated or edited after the run wrote it; restore it from a "
                "copy of the run, or run the campaign again")
         try:
@@ -606,10 +611,10 @@ class RunStore:
                            f"{text.splitlines()[-1][:60]!r}; {fix}")
         reader = csv.reader(io.StringIO(text, newline=""))
         header = next(reader)
-        missing = [c for c in _REQUIRED_CELLS if c not in header]
+        missing = [c for c in summary_schema.REQUIRED if c not in header]
         if missing or len(set(header)) != len(header):
             raise RunError(f"{path}: line 1: expected a header with the columns "
-                           f"{', '.join(SUMMARY_COLUMNS)}, found {','.join(header)[:80]!r}; {fix}")
+                           f"{', '.join(FILE_COLUMNS)}, found {','.join(header)[:80]!r}; {fix}")
         rows = []
         for i, cells in enumerate(reader, start=1):
             line = i + 1
@@ -618,8 +623,8 @@ class RunStore:
                                f"found {len(cells)}; {fix}")
             row = dict(zip(header, cells))
             for col, cell in row.items():
-                kind = _CELL_KINDS.get(col)
-                if kind is None or (cell == "" and col not in _REQUIRED_CELLS):
+                kind = _cell_form(col)
+                if kind is None or (cell == "" and col not in summary_schema.REQUIRED):
                     continue
                 if not kind[1].fullmatch(cell):
                     raise RunError(f"{path}: line {line} (cycle {i}): {col}: expected {kind[0]}, "
@@ -664,23 +669,9 @@ class RunStore:
         return len(self._rows()[1])
 
     def summary(self) -> pd.DataFrame:
-        """``summary.csv`` as a DataFrame, one row per completed cycle.
-
-        ``cycle`` is int64, ``k_switch`` nullable Int64 (<NA> without a
-        switch), ``learned`` and ``linearised`` nullable booleans.
-        """
-        path = self.path / SUMMARY_FILE
-        if self.completed_cycles() == 0:
-            return pd.DataFrame({c: pd.Series(dtype=float) for c in SUMMARY_COLUMNS})
-        df = pd.read_csv(path)
-        df["cycle"] = df["cycle"].astype("int64")
-        if "k_switch" in df:
-            df["k_switch"] = df["k_switch"].astype("Int64")
-        for c in ("learned", "linearised"):
-            if c in df:
-                df[c] = df[c].map({True: True, False: False, "True": True, "False": False}
-                                  ).astype("boolean")
-        return df
+        """``summary.csv`` as a DataFrame, one row per completed cycle: the columns, order and
+        dtypes of :data:`ilc.runs.summary.COLUMNS` (the checksums stay in the file)."""
+        return summary_schema.frame(self._rows()[1], text=True)
 
     # -- cycles -------------------------------------------------------------
 
@@ -707,11 +698,16 @@ class RunStore:
         if "cycle" in row and row["cycle"] != j:
             raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
         row["cycle"] = j
-        for col in _REQUIRED_CELLS:  # what reading would call a damaged file is refused before it is written
-            cell = _csv_cell(row.get(col))
-            if not _CELL_KINDS[col][1].fullmatch(cell):
+        unknown = [k for k in row if k not in FILE_COLUMNS]
+        if unknown:
+            raise RunError(f"{self.path}: summary row for cycle {j}: expected the columns of ilc.runs.summary, "
+                           f"found {', '.join(unknown)}, which it does not declare")
+        cells = {k: _csv_cell(v) for k, v in row.items()}
+        for col in {*cells, *summary_schema.REQUIRED}:  # what reading would call damage is refused before it is written
+            cell, form = cells.get(col, ""), _cell_form(col)
+            if form is not None and (cell != "" or col in summary_schema.REQUIRED) and not form[1].fullmatch(cell):
                 raise RunError(f"{self.path}: summary row for cycle {j}: {col}: expected "
-                               f"{_CELL_KINDS[col][0]}, found {cell[:40]!r}")
+                               f"{form[0]}, found {cell[:40]!r}")
 
         opt = self.options
         before = set(self._stored(rows)) if opt.lean else set()
@@ -736,19 +732,41 @@ class RunStore:
             atomic_write_bytes(self._feedforward_path(j + 1), u_ff_data, fsync=opt.fsync)
             row["u_ff_sha256"] = sha256_bytes(u_ff_data)
 
-        header = header + [k for k in row if k not in header]
-        rows.append({k: _csv_cell(v) for k, v in row.items()})
-        buf = io.StringIO(newline="")
-        writer = csv.DictWriter(buf, fieldnames=header, restval="", lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-        atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue(), fsync=opt.fsync)
+        cells = {k: _csv_cell(v) for k, v in row.items()}
+        self._commit_row(header, rows, cells)
+        rows.append(cells)
         if opt.lean:
             # after the commit: what the new cycle superseded (a crash before this leaves extra files only)
             for k in before - set(self._stored(rows)):
                 self._cycle_path(k).unlink(missing_ok=True)
             if u_ff_next is not None:
                 self._feedforward_path(j).unlink(missing_ok=True)
+
+    def _commit_row(self, header: list[str], rows: list[dict[str, str]], cells: dict[str, str]) -> None:
+        """Add the row ``cells`` to summary.csv: the cycle's commit.
+
+        Appended as one ``write`` of one line and fsynced, so storing a cycle
+        costs the same at cycle 1000 as at cycle 1 (nothing before it is read,
+        checked or written again).  A new file, or a row with a column the
+        header lacks (a run begun by an older version, resumed), rewrites the
+        whole file atomically instead.
+        """
+        path = self.path / SUMMARY_FILE
+        fsync = self.options.fsync
+        if not rows or any(k not in header for k in cells):
+            header = list(dict.fromkeys([*FILE_COLUMNS, *header]))
+            atomic_write_text(path, _csv_text(header, [*rows, cells]), fsync=fsync)
+        else:
+            line = _csv_text(header, [cells], with_header=False).encode("utf-8")
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+            try:
+                if os.write(fd, line) != len(line):
+                    raise OSError(f"short write to {path}")
+                if fsync:
+                    os.fsync(fd)
+            finally:
+                os.close(fd)
+        self._summary_cache = (self._stamp(path), header, [*rows, cells])
 
     def _stored(self, rows: list[dict[str, str]]) -> list[int]:
         n = len(rows)
@@ -780,6 +798,12 @@ class RunStore:
                     f.unlink(missing_ok=True)
         meta = {**self.meta, "resumable": False}
         atomic_write_text(self.path / META_FILE, json.dumps(meta, indent=2) + "\n", fsync=self.options.fsync)
+        self.meta = meta
+
+    def write_outcome(self, outcome: Mapping[str, Any]) -> None:
+        """Record why the run stopped (:mod:`ilc.runs.outcome`) in ``meta.json``, atomically."""
+        meta = {**self.meta, "outcome": dict(outcome)}
+        atomic_write_text(self.path / META_FILE, json.dumps(_plain(meta), indent=2) + "\n", fsync=self.options.fsync)
         self.meta = meta
 
     def _require_completed(self, j: int, what: str) -> None:
@@ -873,8 +897,8 @@ class RunStore:
 class MemoryStore:
     """The :class:`RunStore` interface in memory: a run that writes nothing (``ilc.run(out=None)``).
 
-    Rows, trials and feedforwards are kept as given; :meth:`summary` has the
-    dtypes of :meth:`RunStore.summary`.
+    Rows, trials and feedforwards are kept as given; :meth:`summary` is the
+    frame :meth:`RunStore.summary` gives (the same columns, order and dtypes).
     """
 
     path = None
@@ -898,14 +922,8 @@ class MemoryStore:
         return len(self._rows)
 
     def summary(self) -> pd.DataFrame:
-        if not self._rows:
-            return pd.DataFrame({c: pd.Series(dtype=float) for c in SUMMARY_COLUMNS})
-        df = pd.DataFrame(self._rows)
-        df["cycle"] = df["cycle"].astype("int64")
-        df["k_switch"] = df["k_switch"].astype("Int64")
-        for c in ("learned", "linearised"):
-            df[c] = df[c].astype("boolean")
-        return df
+        """The frame :meth:`RunStore.summary` gives for the same rows (:func:`ilc.runs.summary.frame`)."""
+        return summary_schema.frame(self._rows)
 
     def write_cycle(self, j: int, trial: TrialResult, row: Mapping[str, Any],
                     u_ff_next: np.ndarray | None) -> None:
@@ -916,6 +934,9 @@ class MemoryStore:
         if u_ff_next is not None:
             self._feedforward[j + 1] = np.array(u_ff_next, dtype=float)
         self._rows.append({**dict(row), "cycle": j})
+
+    def write_outcome(self, outcome: Mapping[str, Any]) -> None:
+        self.meta = {**self.meta, "outcome": dict(outcome)}
 
     def load_cycle(self, j: int) -> TrialResult:
         if j not in self._trials:

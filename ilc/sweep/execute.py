@@ -36,6 +36,7 @@ import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.errors import IlcError
+from ilc.runs import outcome as outcomes
 from ilc.runs.store import RunStore, StoreOptions, atomic_write_text
 from ilc.sweep.results import (read_records, results_table, variant_record, write_record, write_table)
 from ilc.sweep.spec import Sweep, Variant
@@ -76,12 +77,17 @@ class _V:
     shown: dict
 
 
+#: a variant's status in the sweep's results for each run outcome
+VARIANT_STATUS = {outcomes.COMPLETED: "ok", outcomes.DIVERGED: "diverged", outcomes.TRIAL_FAILED: "failed",
+                  outcomes.LEARNING_FAILED: "failed", outcomes.INTERRUPTED: "failed"}
+
+
 def run_variant(payload: dict) -> dict:
     """Run one variant into its run directory; its record, whatever happens in the run.
 
+    The run's outcome (:mod:`ilc.runs.outcome`) decides (:data:`VARIANT_STATUS`):
     ``diverged``: the divergence guard stopped learning; ``failed``: a trial
-    failed (its status in the summary is not ``ok``), or the run raised (the
-    exception's type and message).  An unexpected exception is recorded too:
+    or a learning step failed, or the run raised (the exception's type and message).  An unexpected exception is recorded too:
     one variant's bug must not cost the sweep the others.
     """
     from ilc.runs.runner import run_campaign
@@ -100,9 +106,7 @@ def run_variant(payload: dict) -> dict:
                                 options=options)
         result = run_campaign(campaign, store)
         summary = result.summary
-        if result.stopped:
-            trial_failed = len(summary) and str(summary["status"].iloc[-1]) != "ok"
-            status, reason = ("failed" if trial_failed else "diverged"), result.stopped
+        status, reason = VARIANT_STATUS[result.outcome.status], result.stopped
         if options.lean:   # a finished variant is never resumed: a restart runs it again
             store.discard_resume_state()
     except IlcError as exc:
