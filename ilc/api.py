@@ -12,19 +12,23 @@
     result.check()                    # the campaign's expect: judged, one Outcome each
 
     problems = ilc.validate("campaigns/paper.yaml")           # [] when the campaign is good
+    result = ilc.run(problems.campaign)                        # the campaign it resolved, not read again
+    result.to_pandas(), result.plot()                          # the summary (units in .attrs), J per cycle
+    result.outcome                                             # completed, diverged, trial_failed, ...
     old = ilc.open_run("runs/paper/20261215-101500")          # a run on disk, as a result
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
-from ilc.campaign import Campaign, load_campaign, validate_campaign
+from ilc.campaign import Campaign, Validation, load_campaign, validate_campaign
 from ilc.errors import RunError
-from ilc.runs.runner import RunResult, ensure_default_fmu, prepare, run_campaign, run_new, with_cycles
+from ilc.runs import outcome as outcomes
+from ilc.runs.runner import RunResult
+from ilc.runs.session import ensure_default_fmu, prepare, start
 from ilc.runs.store import RunStore
 
 
@@ -59,12 +63,8 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
         ensure_default_fmu(campaign)
     else:
         campaign = prepare(campaign_or_path, overrides=overrides or None)
-    planned = campaign.ilc.cycles     # what the expectations were written for
-    if cycles:
-        campaign = with_cycles(campaign, cycles)
-    result = (run_campaign(campaign, None, on_cycle=on_cycle) if out is None
-              else run_new(campaign, Path(out), on_cycle=on_cycle, planned_cycles=planned))
-    result = replace(result, planned_cycles=planned)
+    result = start(campaign, cycles=cycles, out=Path(out) if out is not None else None, in_memory=out is None,
+                   on_cycle=on_cycle)
     if report:
         from ilc.report.pages import write_report
 
@@ -72,8 +72,13 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
     return result
 
 
-def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | None = None) -> list[str]:
-    """Every problem of a campaign file, as ``ilc validate`` lists them; ``[]`` when it is good."""
+def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | None = None) -> Validation:
+    """Every problem of a campaign file, as ``ilc validate`` lists them; ``[]`` when it is good.
+
+    The list carries the campaign it resolved (``.campaign``; None if the file
+    does not resolve): ``ilc.run(problems.campaign)`` runs it without reading
+    the file again.
+    """
     return validate_campaign(path, check_fmu=check_fmu, overrides=overrides)
 
 
@@ -81,6 +86,7 @@ def open_run(run_dir: str | os.PathLike) -> RunResult:
     """A run directory on disk as a :class:`~ilc.runs.runner.RunResult` (summary, trajectories, ...)."""
     store = RunStore.open(Path(run_dir))
     return RunResult(campaign=Campaign.model_validate(store.resolved), store=store,
+                     outcome=outcomes.recorded(store.meta, store.summary()),
                      planned_cycles=store.meta.get("planned_cycles"))
 
 

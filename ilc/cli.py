@@ -154,12 +154,11 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
       ilc run --resume runs/paper/20261213-101500
       ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
-    from dataclasses import replace
-
     from rich.console import Console
 
     from ilc.report.pages import write_report
-    from ilc.runs.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
+    from ilc.runs.runner import progress_line
+    from ilc.runs.session import branch as branch_run, prepare, resume as resume_run, start
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
@@ -168,8 +167,6 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
         raise click.UsageError("--branch continues a run: give it with --resume DIR")
     try:
         if branch:
-            from ilc.runs.runner import branch as branch_run
-
             console.print(f"branching from {resume_dir}")
             result = branch_run(resume_dir, out=out, cycles=cycles, on_cycle=lambda row: console.print(
                 progress_line(row, cycles or row["cycle"])))
@@ -179,10 +176,8 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
                 progress_line(row, cycles or row["cycle"])))
         else:
             c = prepare(campaign)
-            planned = c.ilc.cycles        # what the campaign's expectations were written for
-            c = with_cycles(c, cycles) if cycles else c
-            result = replace(run_new(c, out, on_cycle=lambda row: console.print(progress_line(row, c.ilc.cycles)),
-                                     planned_cycles=planned), planned_cycles=planned)
+            total = cycles or c.ilc.cycles
+            result = start(c, cycles=cycles, out=out, on_cycle=lambda row: console.print(progress_line(row, total)))
     except (IlcError, FileNotFoundError) as exc:
         if junit is not None:       # the CI report says why there are no expectations to show
             from ilc.runs.expect import FAILED, Outcome, write_junit
@@ -322,14 +317,11 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
       ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob
       ilc sweep my_sweep.yaml --scheduler tcp://10.0.0.5:8786
     """
-    from ilc.runs.runner import ensure_default_fmu
+    from ilc.runs.session import ensure_default_fmu
     from ilc.sweep import load_sweep
     from ilc.sweep.execute import run_sweep
 
-    s = load_sweep(sweep_file, check_fmu=False)
-    if s.variants:
-        ensure_default_fmu(s.variants[0].campaign)
-    s = load_sweep(sweep_file, check_fmu=True)
+    s = load_sweep(sweep_file, check_fmu=True, before_fmu_check=ensure_default_fmu)
     result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet)
     counts = result.table["status"].value_counts()
     click.echo(f"{len(result.table)} variants ({len(result.ran)} run now, {len(result.skipped)} done before): "

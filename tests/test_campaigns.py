@@ -161,7 +161,7 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_
 
 def test_eta_auto_resumed_equals_uninterrupted(tmp_path, injection_fmu):
     """eta auto carries state between cycles (the gain correction, the last prediction): resumed from disk."""
-    from ilc.runs.runner import resume
+    from ilc.runs.session import resume
 
     ov = {"ilc": {"eta": "auto", "relinearise": 1}}
     full = run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "full", cycles=4)

@@ -17,7 +17,8 @@ import pandas as pd
 import pytest
 
 from ilc.campaign import load_campaign
-from ilc.runs.runner import resume, run_campaign
+from ilc.runs.runner import run_campaign
+from ilc.runs.session import resume
 from ilc.runs.store import RunStore
 from tests.fmus.build import linear_start_values
 from tests.fmus.fixtures import linear_fmi2_fmu  # noqa: F401 (fixture)
@@ -123,7 +124,7 @@ def test_divergence_stops_the_run_with_every_cycle_kept(tmp_path, fmu):
 def test_a_diverged_run_records_why_and_is_not_resumed(tmp_path, fmu):
     """The runner writes the outcome once (the stopping row, meta.json); resume reads it."""
     from ilc.errors import RunError
-    from ilc.runs.runner import create_store
+    from ilc.runs.session import create_store
 
     wrong = f"model: {{parameters: {_mapping(PLANT | {'b_2': 0.02})}}}\n"
     c = campaign(tmp_path, fmu, "{cycles: 12, relinearise: 0, eta: 1, q_u: 1.0e-9}", wrong)
@@ -147,7 +148,7 @@ def test_a_finished_run_above_the_factor_resumes(tmp_path, fmu):
     above = int(np.argmax(J > 10 * np.minimum.accumulate(J))) + 1      # the first cycle above 10 x the best
     assert above >= 2 and probe.outcome.status == "diverged" and probe.outcome.cycle == above + 2
 
-    from ilc.runs.runner import create_store
+    from ilc.runs.session import create_store
 
     c = campaign(tmp_path, fmu, ilc.format(above), wrong)
     first = run_campaign(c, create_store(c, tmp_path / "run"))

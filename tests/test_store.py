@@ -432,7 +432,8 @@ def test_truncated_row_in_summary_is_named(tmp_path):
     summary.write_text(text[: len(text) - 40])       # the last row cut inside its checksum
     assert "summary.csv: line 5 is cut short (no newline at its end)" in _damage_message(store.path)
     summary.write_text(text[: len(text) - 100].rsplit(",", 1)[0] + "\n")   # cut, newline added
-    assert "summary.csv: line 5 (cycle 4): expected 13 cells, found" in _damage_message(store.path)
+    cells = text.splitlines()[0].count(",") + 1                  # the header's: 19 today
+    assert f"summary.csv: line 5 (cycle 4): expected {cells} cells, found" in _damage_message(store.path)
 
 
 def test_empty_summary_is_named(tmp_path):

@@ -84,7 +84,8 @@ def test_a_lean_run_resumes_to_the_uninterrupted_result(tmp_path, injection_fmu)
     continues from the kept feedforward, the same numbers as without a stop.
     """
     from ilc.campaign import load_campaign
-    from ilc.runs.runner import resume, run_campaign
+    from ilc.runs.runner import run_campaign
+    from ilc.runs.session import resume
 
     over = {"ilc": {"cycles": 4, "relinearise": 1}, "plant": {"integrator": {"substeps": 16}},
             "trajectories": {"T_a": "4 ms", "duration": "1.6 s",

@@ -38,16 +38,16 @@ returns it and can also check the names against the FMU's
 ``modelDescription.xml``.
 """
 
-from .checks import validate_campaign
+from .checks import Validation, validate_campaign
 from .docs import describe_schema
-from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, unit_scale
-from .resolve import load_campaign
+from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, show_quantity, unit_scale
+from .resolve import Resolver, load_campaign
 from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final,
                        IlcSettings, IntegratorSpec, Linearisation, Mould, NoiseDisturbance, ParameterDisturbance,
                        Piecewise, PlantSpec, Roles, Segment, Staircase, Step, StoreSpec, Switch, Table,
                        Trajectories, Within)
 from .schema import RawCampaign
-from .sources import display_path
+from .sources import Loc, ProblemList, display_path, format_path, load_chain, merge_mappings, read_yaml
 
 __all__ = [
     "load_campaign", "validate_campaign", "describe_schema",
@@ -56,4 +56,7 @@ __all__ = [
     "Linearisation", "StoreSpec", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
     "Expectations", "Within", "Final", "Bound",
     "RawCampaign", "quantity_to_si", "unit_scale", "QuantityProblem", "KINDS", "UREG", "display_path",
+    "Validation",
+    # what a sweep file (ilc.sweep.spec) builds its schema on: the campaign's reading and resolving
+    "Resolver", "Loc", "ProblemList", "load_chain", "merge_mappings", "read_yaml", "format_path", "show_quantity",
 ]

@@ -14,31 +14,45 @@ from ilc.errors import FmuError
 from ilc.plant.description import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
 
 from .messages import _valid_fields
-from .quantities import ROLE_KINDS, UREG, _show
-from .resolve import _resolve, _Resolver, model_parameter_map
+from .quantities import ROLE_KINDS, UREG, show_quantity
+from .resolve import _resolve, Resolver, model_parameter_map
 from .schema import RawDrift, RawModel, RawParameterDisturbance, RawPlant
-from .sources import KeyPath, _Problems, display_path
+from .sources import KeyPath, ProblemList, display_path
+
+
+class Validation(list):
+    """The problems of a campaign file (a list of ``FILE:LINE: key.path: expected ..., found ...``),
+    with the resolved :attr:`campaign` they were found in (None if the file did not resolve)."""
+
+    def __init__(self, problems=(), campaign=None):
+        super().__init__(problems)
+        self.campaign = campaign
 
 
 def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
-                      overrides: dict | None = None) -> list[str]:
+                      overrides: dict | None = None, before_fmu_check=None) -> Validation:
     """Every problem of a campaign file, each as ``FILE:LINE: key.path: expected ..., found ...``.
 
     With ``check_fmu`` the plant's (and the model's) ``modelDescription.xml``
     is read too: the FMU must exist and support model exchange, the role
     ``u`` must be an input, and every role, record and parameter name
     (the mould's and the disturbances' included) must be one of its
-    variables.  An empty list means the campaign is good.
+    variables.  An empty list means the campaign is good; either way the list
+    carries the campaign resolved on the way (:attr:`Validation.campaign`), so a
+    run resolves its file once.  ``before_fmu_check(campaign)`` is called
+    between the resolve and the FMU checks (to build the project's FMU).
     """
     campaign, resolver = _resolve(path, overrides)
     if campaign is not None:
         _check_memory(campaign, resolver.p)
+        if before_fmu_check is not None:
+            before_fmu_check(campaign)
     if check_fmu:
         _check_fmus(resolver)
-    return resolver.p.sorted()
+    return Validation(resolver.p.sorted(), campaign)
 
 
-def _check_memory(c, problems: _Problems) -> None:
+def _check_memory(c, problems: ProblemList) -> None:
     """The lifted solver and the reference linearisation hold N x N matrices: refuse an N that cannot fit."""
     from ilc.memory import lifted_memory_problem
 
@@ -56,7 +70,7 @@ def _check_memory(c, problems: _Problems) -> None:
 
 
 
-def _check_fmus(r: _Resolver) -> None:
+def _check_fmus(r: Resolver) -> None:
     """Check the names and units against each FMU, for the sections that validated."""
     s = r.sections
     plant = s.get("plant")
@@ -147,7 +161,7 @@ def _check_fmus(r: _Resolver) -> None:
                     "linearisation: model: {fmu: <model-exchange FMU>}")
 
 
-def _check_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, name: str, what: str, unit: str | None) -> None:
+def _check_unit(r: Resolver, desc: FmuDescription, at: KeyPath, name: str, what: str, unit: str | None) -> None:
     """A role or recorded variable needs a unit: the campaign's, the FMU's, or the SI rule's."""
     if unit is not None:  # the campaign's; its dimension was checked when it was read
         return
@@ -161,7 +175,7 @@ def _check_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, name: str, what
         r.p.add(at, str(exc).removeprefix(f"{key}: "))
 
 
-def _check_parameter_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, fmu_name: str, value: Any,
+def _check_parameter_unit(r: Resolver, desc: FmuDescription, at: KeyPath, fmu_name: str, value: Any,
                           map_unit: str | None, map_at: KeyPath) -> None:
     """The campaign's quantity and the FMU parameter's unit must have the same dimension.
 
@@ -185,16 +199,16 @@ def _check_parameter_unit(r: _Resolver, desc: FmuDescription, at: KeyPath, fmu_n
     if conv is None:
         if dims and not si_by_rule(desc.md):
             section = ".".join(str(k) for k in map_at[:-1])
-            r.p.add(at, f"expected a parameter with a unit to convert {_show(value)} into, found {fmu_name!r} "
+            r.p.add(at, f"expected a parameter with a unit to convert {show_quantity(value)} into, found {fmu_name!r} "
                         f"of {desc.name}, which declares none; give its unit: {section}: "
                         f"{{{map_at[-1]}: {{name: {fmu_name}, unit: <unit>}}}}")
         return
     if not conv.matches(dims):
         r.p.add(at, f"expected a quantity of {dimension_text(conv.dimensions)} (the unit {conv.unit!r} of "
-                    f"{fmu_name!r} in {desc.name}), found {_show(value)} ({dimension_text(dims)})")
+                    f"{fmu_name!r} in {desc.name}), found {show_quantity(value)} ({dimension_text(dims)})")
 
 
-def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) -> FmuDescription | None:
+def _read_description(fmu: str, path: Path, at: KeyPath, problems: ProblemList) -> FmuDescription | None:
     if not path.is_file():
         fix = "; run `ilc build-fmu` (or make fmu) first" if fmu == "default" else ""
         what = "the project's FMU" if fmu == "default" else "an FMU"

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin
 from pydantic import BaseModel, Tag
 
 from .messages import _is_model, _is_union, _unwrap
-from .quantities import _Q, KINDS, _check_cost, _check_cycle, _check_name, _show
+from .quantities import _Q, KINDS, _check_cost, _check_cycle, _check_name, show_quantity
 from .schema import RawCampaign, RawVariable, _check_trajectories
 
 
@@ -80,7 +80,7 @@ def _default_text(field) -> str:
     if isinstance(value, dict):
         value = {k: plain(v) for k, v in value.items()}
         value = {k: (v["name"] if isinstance(v, dict) and list(v) == ["name"] else v) for k, v in value.items()}
-    return "null" if value is None else _show(value)
+    return "null" if value is None else show_quantity(value)
 
 
 def _nested(tp: Any) -> list[tuple[type[BaseModel], str]]:

@@ -9,9 +9,9 @@ from typing import Annotated, Any, Union, get_args, get_origin
 
 from pydantic import BaseModel, Tag, TypeAdapter, ValidationError
 
-from .quantities import _show
+from .quantities import show_quantity
 from .schema import RawCampaign
-from .sources import KeyPath, _Problems
+from .sources import KeyPath, ProblemList
 
 
 def _strip_tags(loc: tuple) -> KeyPath:
@@ -77,7 +77,7 @@ def _error_message(err: dict, schema_loc: tuple) -> str:
     """One pydantic error as 'expected ..., found ...'."""
     kind, msg, value = err["type"], err["msg"], err.get("input")
     if kind == "campaign":
-        return msg if "found" in msg else f"{msg}, found {_show(value)}"
+        return msg if "found" in msg else f"{msg}, found {show_quantity(value)}"
     if kind == "extra_forbidden":
         key = str(schema_loc[-1])
         allowed = _allowed_keys(schema_loc[:-1])
@@ -87,16 +87,16 @@ def _error_message(err: dict, schema_loc: tuple) -> str:
     if kind == "missing":
         return "expected a value (this key is required), found nothing"
     if kind in ("model_type", "model_attributes_type", "dict_type"):
-        return f"expected a mapping, found {_show(value)}"
+        return f"expected a mapping, found {show_quantity(value)}"
     if kind in ("list_type", "tuple_type"):
-        return f"expected a list, found {_show(value)}"
+        return f"expected a list, found {show_quantity(value)}"
     if msg.startswith("Input should be "):
         msg = "expected " + msg[len("Input should be "):].split(", ")[0]
         msg = re.sub(r"^expected (greater|less)", r"expected a value \1", msg)
-    return f"{msg}, found {_show(value)}"
+    return f"{msg}, found {show_quantity(value)}"
 
 
-def _report(exc: ValidationError, problems: _Problems, prefix: KeyPath = (), schema_prefix: tuple = ()) -> None:
+def _report(exc: ValidationError, problems: ProblemList, prefix: KeyPath = (), schema_prefix: tuple = ()) -> None:
     for err in exc.errors():
         problems.add(prefix + _strip_tags(err["loc"]), _error_message(err, schema_prefix + tuple(err["loc"])))
 

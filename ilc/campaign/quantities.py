@@ -57,7 +57,7 @@ class QuantityProblem(ValueError):
     """A quantity could not be read; the message is 'expected ..., found ...'."""
 
 
-def _show(value: Any) -> str:
+def show_quantity(value: Any) -> str:
     """A value as the user wrote it, short: strings unquoted, YAML spelling otherwise."""
     if isinstance(value, str):
         return value if value.strip() else repr(value)
@@ -85,34 +85,34 @@ def quantity_to_si(value: Any, kind: str | None) -> float:
     k = KINDS[kind] if kind else None
     noun = k.noun if k else "a quantity"
     if isinstance(value, bool) or not isinstance(value, (str, int, float)):
-        raise QuantityProblem(f"expected {noun}, found {_show(value)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)}")
     if isinstance(value, (int, float)):
         if k is None or k.dim is None:
             return float(value)
         raise QuantityProblem(
-            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {_show(value)}")
+            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {show_quantity(value)}")
     if not _STARTS_WITH_NUMBER.match(value):
-        raise QuantityProblem(f"expected {noun} as a number with a unit, found {_show(value)}")
+        raise QuantityProblem(f"expected {noun} as a number with a unit, found {show_quantity(value)}")
     try:
         q = UREG.Quantity(value)
     except Exception as exc:  # pint raises several types (and AssertionError on bad syntax)
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} ({_pint_reason(exc)})") from None
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_pint_reason(exc)})") from None
     if not isinstance(q, pint.Quantity):  # a plain number came back
         q = UREG.Quantity(float(q))
     if _is_angular(q):
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} ({_ANGLE_HINT})")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_ANGLE_HINT})")
     if k is not None and k.dim is not None and q.dimensionless:
         raise QuantityProblem(
-            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {_show(value)}")
+            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {show_quantity(value)}")
     if k is not None and not (q.dimensionless if k.dim is None else q.check(k.dim)):
-        raise QuantityProblem(f"expected {noun}, found {_show(value)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)}")
     try:
         base = q.to_base_units()
     except Exception as exc:
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} ({_pint_reason(exc)})") from None
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_pint_reason(exc)})") from None
     zero = UREG.Quantity(0.0, q.units).to_base_units().magnitude
     if zero != 0.0:
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} (units with an offset are not supported)")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} (units with an offset are not supported)")
     return float(base.magnitude)
 
 
@@ -121,17 +121,17 @@ def unit_scale(unit: Any, kind: str | None) -> float:
     k = KINDS[kind] if kind else None
     noun = f"a unit of {k.noun}" if k else "a unit"
     if not isinstance(unit, str) or not unit.strip():
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)}")
     try:
         q = UREG.Quantity(1.0, unit)
     except Exception as exc:
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)} ({_pint_reason(exc)})") from None
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} ({_pint_reason(exc)})") from None
     if _is_angular(q):
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)} ({_ANGLE_HINT})")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} ({_ANGLE_HINT})")
     if k is not None and not (q.dimensionless if k.dim is None else q.check(k.dim)):
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)}")
     if UREG.Quantity(0.0, unit).to_base_units().magnitude != 0.0:
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)} (units with an offset are not supported)")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} (units with an offset are not supported)")
     return float(q.to_base_units().magnitude)
 
 
@@ -165,11 +165,11 @@ def _quantity(kind: str | None, bound: str = ""):
             raise _custom(str(exc)) from None
         noun = KINDS[kind].noun if kind else "a quantity"
         if bound == ">0" and not si > 0:
-            raise _custom(f"expected {noun} > 0, found {_show(value)}")
+            raise _custom(f"expected {noun} > 0, found {show_quantity(value)}")
         if bound == ">=0" and not si >= 0:
-            raise _custom(f"expected {noun} >= 0, found {_show(value)}")
+            raise _custom(f"expected {noun} >= 0, found {show_quantity(value)}")
         if not math.isfinite(si):
-            raise _custom(f"expected a finite {noun[2:] if noun.startswith('a ') else noun}, found {_show(value)}")
+            raise _custom(f"expected a finite {noun[2:] if noun.startswith('a ') else noun}, found {show_quantity(value)}")
         return value
 
     return Annotated[Union[str, float], BeforeValidator(check), _Q(kind, bound)]
@@ -196,7 +196,7 @@ _NAME = re.compile(r"^[a-z0-9_-]+$")
 
 def _check_name(value: Any) -> Any:
     if not isinstance(value, str) or not _NAME.match(value):
-        raise _custom(f"expected a name of lower-case letters, digits, '_' or '-', found {_show(value)}")
+        raise _custom(f"expected a name of lower-case letters, digits, '_' or '-', found {show_quantity(value)}")
     return value
 
 
@@ -211,7 +211,7 @@ def _check_cycle(value: Any) -> Any:
         m = re.match(r"^\s*(\d+)\s*-\s*(\d+)\s*$", value)
         if m and 1 <= int(m.group(1)) <= int(m.group(2)):
             return value
-    raise _custom(f"expected a cycle number >= 1 or a range 'a-b' with a <= b, found {_show(value)}")
+    raise _custom(f"expected a cycle number >= 1 or a range 'a-b' with a <= b, found {show_quantity(value)}")
 
 
 CycleItem = Annotated[Union[int, str], BeforeValidator(_check_cycle)]
@@ -235,10 +235,10 @@ def _check_cost(value: Any) -> Any:
     try:
         si = quantity_to_si(value, "time")
     except QuantityProblem as exc:
-        raise _custom(f"expected 'auto' or a time, found {_show(value)}"
+        raise _custom(f"expected 'auto' or a time, found {show_quantity(value)}"
                       + (f" ({exc})" if "bare" in str(exc) else "")) from None
     if si < 0:
-        raise _custom(f"expected 'auto' or a time >= 0, found {_show(value)}")
+        raise _custom(f"expected 'auto' or a time >= 0, found {show_quantity(value)}")
     return value
 
 

@@ -15,7 +15,7 @@ from ilc import paths
 from ilc.errors import CampaignError
 
 from .messages import _report, _valid_fields
-from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
+from .quantities import _Q, ROLE_KINDS, QuantityProblem, show_quantity, expand_cycles, quantity_to_si, unit_scale
 from ilc.plant.description import VarSpec
 
 from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, IlcSettings,
@@ -24,7 +24,7 @@ from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, Ilc
 from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
                      RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
                      RawPlant, RawRoles, RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
-from .sources import KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path
+from .sources import KeyPath, load_chain, Loc, merge_mappings, _override_locs, ProblemList, read_yaml, display_path
 
 
 def _quantity_kind(annotation: Any) -> _Q | None:
@@ -55,14 +55,14 @@ def si_fields(raw: BaseModel) -> dict[str, Any]:
     return out
 
 
-class _Resolver:
+class Resolver:
     """Turns merged raw data into a :class:`Campaign`, collecting every problem on the way.
 
     Each top-level section is validated and resolved on its own, so that a
     problem in one does not hide the problems of the others.
     """
 
-    def __init__(self, data: dict, top: Path, problems: _Problems, chain: list[Path]):
+    def __init__(self, data: dict, top: Path, problems: ProblemList, chain: list[Path]):
         self.data, self.top, self.p, self.chain = data, top, problems, chain
         self.sections: dict[str, Any] = {}
         self.raw_mould: RawMould | None = None
@@ -155,7 +155,7 @@ class _Resolver:
                         else f" (available: {', '.join(here)})" if here else "")
                 self.p.add(("mould",), f"expected a mould file {display_path(path)}, found no such file{hint}")
                 return None
-            read = _read_yaml(path, self.p)
+            read = read_yaml(path, self.p)
             if read is None:
                 return None
             data, locs = read
@@ -222,8 +222,8 @@ class _Resolver:
         n = duration / T_a
         if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
             self.p.add(("trajectories", "duration"),
-                       f"expected a whole number (>= 1) of sample times T_a = {_show(raw.T_a)}, "
-                       f"found {_show(raw.duration)} = {n:.6g} samples")
+                       f"expected a whole number (>= 1) of sample times T_a = {show_quantity(raw.T_a)}, "
+                       f"found {show_quantity(raw.duration)} = {n:.6g} samples")
             ok = False
         tol = 1e-9 * duration  # float slack on "covers the cycle"
         x = (self.piecewise(raw.x, duration, tol) if isinstance(raw.x, RawPiecewise)
@@ -252,7 +252,7 @@ class _Resolver:
                 ok = False
             if not until > prev:
                 self.p.add(base + (i, "until"), f"expected a time after the previous segment's end "
-                           f"({prev:g} s), found {_show(seg.until)}")
+                           f"({prev:g} s), found {show_quantity(seg.until)}")
                 ok = False
             prev = max(prev, until)
             if ok:
@@ -279,17 +279,17 @@ class _Resolver:
             t = quantity_to_si(step.t, "time")
             if not 0.0 <= t < duration:
                 self.p.add(base + (i, "t"), f"expected a time within the cycle [0 s, {duration:g} s), "
-                           f"found {_show(step.t)}")
+                           f"found {show_quantity(step.t)}")
                 ok = False
             if prev is not None and not t > prev:
                 self.p.add(base + (i, "t"), f"expected a time after the previous step's ({prev:g} s), "
-                           f"found {_show(step.t)}")
+                           f"found {show_quantity(step.t)}")
                 ok = False
             elif prev is not None and rise > t - prev and not rise_reported:
                 rise_reported = True
                 self.p.add(("trajectories", "p", "rise"),
                            f"expected a rise no longer than the gap between steps "
-                           f"({t - prev:g} s before steps[{i}]), found {_show(raw.rise)}")
+                           f"({t - prev:g} s before steps[{i}]), found {show_quantity(raw.rise)}")
                 ok = False
             prev = t if prev is None else max(prev, t)
             steps.append(Step(t=t, value=quantity_to_si(step.value, "pressure")))
@@ -333,7 +333,7 @@ class _Resolver:
             if bad.size:
                 row = int(bad[0])
                 self.p.add(at + (key,), f"expected numbers in column {col!r} of {name}, found "
-                           f"{_show(frame[col].iloc[row])} on line {row + 2}")
+                           f"{show_quantity(frame[col].iloc[row])} on line {row + 2}")
                 continue
             arrays[key] = values
         if len(arrays) < 2 or len(scales) < 2:
@@ -359,7 +359,7 @@ class _Resolver:
         cost = "auto" if raw.cost == "auto" else quantity_to_si(raw.cost, "time")
         if cost != "auto" and traj is not None and cost > traj.duration:
             self.p.add(("switch", "cost"), f"expected 'auto' or a time within the cycle "
-                       f"(<= {traj.duration:g} s), found {_show(raw.cost)}")
+                       f"(<= {traj.duration:g} s), found {show_quantity(raw.cost)}")
             return None
         return Switch(sp=quantity_to_si(raw.sp, "pressure"), cost=cost)
 
@@ -367,7 +367,7 @@ class _Resolver:
         c = Controller(**si_fields(raw))
         if not c.u_min < c.u_max:
             self.p.add(("controller", "u_max"),
-                       f"expected more than u_min ({_show(raw.u_min)}), found {_show(raw.u_max)}")
+                       f"expected more than u_min ({show_quantity(raw.u_min)}), found {show_quantity(raw.u_max)}")
             return None
         return c
 
@@ -391,11 +391,11 @@ class _Resolver:
             elif None not in (bound["below"], bound["above"]) and not bound["above"] < bound["below"]:
                 written = getattr(raw.final, col)
                 self.p.add(("expect", "final", col, "below"), f"expected more than above "
-                           f"({_show(written.above)}), found {_show(written.below)}")
+                           f"({show_quantity(written.above)}), found {show_quantity(written.below)}")
                 ok = False
         if not 0 <= e["monotone_slack"] < 1:
             self.p.add(("expect", "monotone_slack"),
-                       f"expected a fraction >= 0 and < 1 (e.g. 0.1 %), found {_show(raw.monotone_slack)}")
+                       f"expected a fraction >= 0 and < 1 (e.g. 0.1 %), found {show_quantity(raw.monotone_slack)}")
             ok = False
         return Expectations(**e) if ok else None
 
@@ -414,19 +414,19 @@ class _Resolver:
         return out
 
 
-def _resolve(path: str | os.PathLike, overrides: dict | None) -> tuple[Campaign | None, _Resolver]:
+def _resolve(path: str | os.PathLike, overrides: dict | None) -> tuple[Campaign | None, Resolver]:
     top = Path(path).resolve()
-    problems = _Problems({(): _Loc(display_path(top), 1, top)})
+    problems = ProblemList({(): Loc(display_path(top), 1, top)})
     chain: list[Path] = []
-    loaded = _load_chain(top, problems, chain)
+    loaded = load_chain(top, problems, chain)
     data, locs = loaded if loaded is not None else ({}, problems.locs)
     if overrides:
         if not isinstance(overrides, dict):
             raise TypeError("overrides must be a mapping such as {'ilc': {'cycles': 5}}")
-        data = _merge(data, locs, overrides, _override_locs(overrides))
+        data = merge_mappings(data, locs, overrides, _override_locs(overrides))
     data.pop("extends", None)  # already applied
     problems.locs = locs
-    resolver = _Resolver(data, top, problems, chain)
+    resolver = Resolver(data, top, problems, chain)
     if loaded is None:
         return None, resolver
     return resolver.resolve(), resolver

@@ -14,7 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Fiel
 
 from .quantities import (CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength,
                          NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveSpeedRate,
-                         PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, _show)
+                         PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, show_quantity)
 
 
 class _Raw(BaseModel):
@@ -289,7 +289,7 @@ class RawConstraints(_Raw):
 def _eta(value: Any) -> Any:
     if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1):
         return value
-    raise _custom(f"expected a learning gain 0 < eta <= 1 or 'auto', found {_show(value)}")
+    raise _custom(f"expected a learning gain 0 < eta <= 1 or 'auto', found {show_quantity(value)}")
 
 
 class RawIlc(_Raw):
@@ -393,7 +393,7 @@ def _check_trajectories(value: Any) -> Any:
         k = value["every"]
         if isinstance(k, int) and not isinstance(k, bool) and k >= 1:
             return value
-    raise _custom(f"expected all, first_last, none or {{every: k}} with an integer k >= 1, found {_show(value)}")
+    raise _custom(f"expected all, first_last, none or {{every: k}} with an integer k >= 1, found {show_quantity(value)}")
 
 
 class RawStore(_Raw):

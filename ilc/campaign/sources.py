@@ -17,13 +17,13 @@ import yaml
 
 from ilc.paths import display_path
 
-from .quantities import _show
+from .quantities import show_quantity
 
 KeyPath = tuple  # of str (mapping keys) and int (list indices)
 
 
 @dataclass(frozen=True)
-class _Loc:
+class Loc:
     """Where a key was written."""
 
     file: str           # as displayed
@@ -44,10 +44,10 @@ def format_path(path: KeyPath) -> str:
     return out
 
 
-class _Problems:
+class ProblemList:
     """Collects problems as ``FILE:LINE: key.path: message``, each once."""
 
-    def __init__(self, locs: dict[KeyPath, _Loc]):
+    def __init__(self, locs: dict[KeyPath, Loc]):
         self.locs = locs
         self.items: list[str] = []
         self._order: dict[str, tuple[int, int]] = {}  # text -> (file's first appearance, line)
@@ -57,7 +57,7 @@ class _Problems:
         """The problems by file (in the order files were read) and line."""
         return sorted(self.items, key=lambda t: self._order.get(t, (len(self._files), 0)))
 
-    def loc(self, path: KeyPath, locs: dict | None = None) -> _Loc:
+    def loc(self, path: KeyPath, locs: dict | None = None) -> Loc:
         """The location of ``path``, or of its nearest ancestor that was written."""
         locs = self.locs if locs is None else locs
         p = tuple(path)
@@ -104,7 +104,7 @@ def _syntax_error_line(text: str, exc: yaml.MarkedYAMLError) -> tuple[int, str]:
     return noticed, ""
 
 
-def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
+def read_yaml(path: Path, problems: ProblemList) -> tuple[dict, dict] | None:
     """Compose and construct one YAML file; map every key path to the line of its key."""
     display = display_path(path)
     try:
@@ -136,9 +136,9 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
         if loader is not None:
             loader.dispose()
     if not isinstance(data, dict):
-        problems.raw(f"{display}:1: expected a mapping of keys, found {_show(data)}")
+        problems.raw(f"{display}:1: expected a mapping of keys, found {show_quantity(data)}")
         return None
-    locs: dict[KeyPath, _Loc] = {(): _Loc(display, 1, path)}
+    locs: dict[KeyPath, Loc] = {(): Loc(display, 1, path)}
 
     def walk(n: yaml.Node, p: KeyPath) -> None:
         if isinstance(n, yaml.MappingNode):
@@ -152,18 +152,18 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
                                  "expected each key once, found it again (the last one would win)",
                                  display, k.start_mark.line + 1)
                 seen.add(key)
-                locs[p + (key,)] = _Loc(display, k.start_mark.line + 1, path)
+                locs[p + (key,)] = Loc(display, k.start_mark.line + 1, path)
                 walk(v, p + (key,))
         elif isinstance(n, yaml.SequenceNode):
             for i, item in enumerate(n.value):
-                locs[p + (i,)] = _Loc(display, item.start_mark.line + 1, path)
+                locs[p + (i,)] = Loc(display, item.start_mark.line + 1, path)
                 walk(item, p + (i,))
 
     walk(node, ())
     return data, locs
 
 
-def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = ()) -> Any:
+def merge_mappings(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = ()) -> Any:
     """Deep-merge ``over`` into ``base``: mappings merge, lists and scalars replace.
 
     A reference that changes form (a CSV table over a staircase or segments,
@@ -176,7 +176,7 @@ def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = 
         out = dict(base)
         for key, value in over.items():
             p = prefix + (key,)
-            out[key] = _merge(base[key], locs, value, over_locs, p) if key in base else \
+            out[key] = merge_mappings(base[key], locs, value, over_locs, p) if key in base else \
                 _replace(locs, over_locs, p, value)
             if p in over_locs:
                 locs[p] = over_locs[p]
@@ -195,7 +195,7 @@ def _replace(locs: dict, over_locs: dict, prefix: KeyPath, value: Any) -> Any:
 
 def _override_locs(data: Any, p: KeyPath = ()) -> dict:
     """Locations for overrides given in Python: no file, no line."""
-    out = {p: _Loc("overrides", None, None)} if p else {}
+    out = {p: Loc("overrides", None, None)} if p else {}
     if isinstance(data, dict):
         for k, v in data.items():
             out.update(_override_locs(v, p + (k,)))
@@ -205,9 +205,9 @@ def _override_locs(data: Any, p: KeyPath = ()) -> dict:
     return out
 
 
-def _load_chain(path: Path, problems: _Problems, chain: list[Path]) -> tuple[dict, dict] | None:
+def load_chain(path: Path, problems: ProblemList, chain: list[Path]) -> tuple[dict, dict] | None:
     """A campaign file with the files it ``extends`` merged under it (nearest file wins)."""
-    read = _read_yaml(path, problems)
+    read = read_yaml(path, problems)
     if read is None:
         return None
     data, locs = read
@@ -216,7 +216,7 @@ def _load_chain(path: Path, problems: _Problems, chain: list[Path]) -> tuple[dic
     if ext is None:
         return data, locs
     if not isinstance(ext, str) or not ext.strip():
-        problems.add(("extends",), f"expected a path to a campaign file, found {_show(ext)}", locs)
+        problems.add(("extends",), f"expected a path to a campaign file, found {show_quantity(ext)}", locs)
         return data, locs
     parent = (path.parent / ext).resolve()
     if parent in chain:
@@ -226,8 +226,8 @@ def _load_chain(path: Path, problems: _Problems, chain: list[Path]) -> tuple[dic
     if not parent.is_file():
         problems.add(("extends",), f"expected a campaign file, found no file at {display_path(parent)}", locs)
         return data, locs
-    inner = _load_chain(parent, problems, chain)
+    inner = load_chain(parent, problems, chain)
     if inner is None:
         return data, locs
     pdata, plocs = inner
-    return _merge(pdata, plocs, data, locs), plocs
+    return merge_mappings(pdata, plocs, data, locs), plocs

@@ -70,7 +70,6 @@ from ilc.learning.lifted import TimeVaryingModel
 from ilc.plant.protocol import Plant
 from ilc.loop.trial import TrialResult
 
-METHODS = ("fast", "directional", "reference")
 #: how the switching instant enters the model: fixed at the trial's, or moving with p (module docstring)
 SWITCH_MODES = ("fixed", "aware")
 

@@ -135,10 +135,6 @@ def interface_flags(fmu_path: Path | str) -> dict[str, dict[str, str]]:
             if el.tag in ("ModelExchange", "CoSimulation", "ScheduledExecution")}
 
 
-def model_exchange_flags(fmu_path: Path | str) -> dict[str, bool]:
-    """The boolean capability flags of ``<ModelExchange>`` ({} if it has none)."""
-    me = interface_flags(fmu_path).get("ModelExchange", {})
-    return {k: v in ("true", "1") for k, v in me.items() if v in ("true", "false", "1", "0")}
 
 
 def _flag(attrs: dict[str, str], *names: str) -> bool:

@@ -16,8 +16,6 @@ from pathlib import Path
 from ilc.errors import FmuError
 from ilc.plant.description import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, interface_flags, si_by_rule
 
-_INTERFACES = ("ModelExchange", "CoSimulation", "ScheduledExecution")
-
 
 @dataclass(frozen=True)
 class VariableInfo:

@@ -45,7 +45,7 @@ is that of the event-aware sample map (see :meth:`ModelExchangePlant.sample_jaco
 from __future__ import annotations
 
 import ctypes
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 

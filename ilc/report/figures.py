@@ -42,6 +42,7 @@ from matplotlib.figure import Figure
 
 from ilc.errors import RunError
 from ilc.learning.metrics import fit_rate
+from ilc.runs import summary as summary_schema
 from ilc.runs.store import RunStore
 from ilc.loop.trial import TrialResult
 from ilc.units import ENG_UNIT, TO_ENG
@@ -308,9 +309,6 @@ def figure_tracking(source: RunSource, cycles: Sequence[int] | None = None) -> F
     return fig
 
 
-def plot_tracking(store: RunStore, cycles: Sequence[int] | None = None) -> Path:
-    """Save :func:`figure_tracking` as ``figures/tracking.png``."""
-    return _save(figure_tracking(store, cycles), store, "tracking.png")
 
 
 # --------------------------------------------------------------------------
@@ -355,10 +353,6 @@ def figure_transition(source: RunSource, cycles: Sequence[int] | None = None,
     return fig
 
 
-def plot_transition(store: RunStore, cycles: Sequence[int] | None = None,
-                    window: float = 0.3) -> Path:
-    """Save :func:`figure_transition` as ``figures/transition.png``."""
-    return _save(figure_transition(store, cycles, window), store, "transition.png")
 
 
 # --------------------------------------------------------------------------
@@ -403,15 +397,13 @@ def figure_sse(source: RunSource) -> Figure:
                 marked = True
     ax.set_yscale("log")
     ax.set(xlabel="cycle j", ylabel="sum of squared errors",
-           title=f"Sums of squared errors J_ex [mm^2], J_ep [bar^2] (paper, Figure 7)\n{data.title}")
+           title=f"Sums of squared errors {summary_schema.label('J_ex')}, {summary_schema.label('J_ep')} "
+                 f"(paper, Figure 7)\n{data.title}")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return fig
 
 
-def plot_sse(store: RunStore) -> Path:
-    """Save :func:`figure_sse` as ``figures/sse.png``."""
-    return _save(figure_sse(store), store, "sse.png")
 
 
 # --------------------------------------------------------------------------
@@ -441,9 +433,6 @@ def figure_feedforward(source: RunSource, cycles: Sequence[int] | None = None) -
     return fig
 
 
-def plot_feedforward(store: RunStore, cycles: Sequence[int] | None = None) -> Path:
-    """Save :func:`figure_feedforward` as ``figures/feedforward.png``."""
-    return _save(figure_feedforward(store, cycles), store, "feedforward.png")
 
 
 # --------------------------------------------------------------------------
@@ -499,9 +488,9 @@ def figure_sse_overlay(sources: Sequence[RunSource], labels: Sequence[str]) -> F
             r = fit_rate(J)[0]
             rate = f" (x{r:.3f}/cycle)" if np.isfinite(r) else ""
             ax.plot(df["cycle"], shown, marker=".", color=cmap(i % 10), label=label + rate)
-    for ax, name, unit in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2")):
+    for ax, name in zip(axes, ("J_ex", "J_ep")):
         ax.set_yscale("log")
-        ax.set(xlabel="cycle j", ylabel=f"{name} [{unit}]", title=f"{name} per cycle")
+        ax.set(xlabel="cycle j", ylabel=summary_schema.label(name), title=f"{name} per cycle")
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_lines():
             ax.legend(loc="best", fontsize="small")

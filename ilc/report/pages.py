@@ -24,6 +24,7 @@ import pandas as pd
 from ilc.report import figures as plots
 from ilc.errors import RunError
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance, fit_rate
+from ilc.runs import summary as summary_schema
 from ilc.runs.store import RunStore, atomic_write_bytes, atomic_write_text
 from ilc.units import TO_ENG
 
@@ -178,8 +179,7 @@ def _run_sections(store: RunStore, df: pd.DataFrame,
         results.blocks.append("No cycle has completed yet.")
     else:
         chosen = sorted({c for c in TABLE_CYCLES if c <= done} | {done})
-        cols = [("cycle", "cycle"), ("J_ex", "J_ex [mm^2]"), ("J_ep", "J_ep [bar^2]"),
-                ("e_x_max", "e_x_max [mm]"), ("e_p_max", "e_p_max [bar]"), ("status", "status")]
+        cols = [(k, summary_schema.label(k)) for k in ("cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "status")]
         rows = []
         for c in chosen:
             rec = df.loc[df["cycle"] == c].iloc[0]
@@ -318,8 +318,8 @@ def compare(run_dirs: Sequence[Path], out: Path) -> Path:
     fig.savefig(buf, format="png", dpi=plots.DPI)
     atomic_write_bytes(png, buf.getvalue())
 
-    header = ["run", "cycles", "final J_ex [mm^2]", "final J_ep [bar^2]",
-              "final e_x_max [mm]", "final e_p_max [bar]", "rate J_ex", "rate J_ep",
+    header = ["run", "cycles", *[f"final {summary_schema.label(k)}" for k in ("J_ex", "J_ep", "e_x_max", "e_p_max")],
+              "rate J_ex", "rate J_ep",
               f"first cycle within {E_X_TOL_MM:g} mm / {E_P_TOL_BAR:g} bar"]
     rows = []
     for store, label in zip(stores, labels):

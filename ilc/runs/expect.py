@@ -35,17 +35,18 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
+from ilc.runs import summary as summary_schema
 from ilc.runs.store import atomic_write_text
-from ilc.units import ENG_UNIT, TO_ENG
+from ilc.units import TO_ENG
 
 PASSED, FAILED, SKIPPED = "passed", "failed", "skipped"
 
 #: the summary columns ``final`` may bound: SI -> summary units, and the unit shown
 FINAL_COLUMNS = {
-    "J_ex": (1.0, "mm^2"),            # eq. 19 in the paper's scaling (bare in the campaign)
-    "J_ep": (1.0, "bar^2"),
-    "e_x_max": (TO_ENG["x"], ENG_UNIT["x"]),
-    "e_p_max": (TO_ENG["p"], ENG_UNIT["p"]),
+    "J_ex": (1.0, summary_schema.unit("J_ex")),   # eq. 19 in the paper's scaling (bare in the campaign)
+    "J_ep": (1.0, summary_schema.unit("J_ep")),
+    "e_x_max": (TO_ENG["x"], summary_schema.unit("e_x_max")),
+    "e_p_max": (TO_ENG["p"], summary_schema.unit("e_p_max")),
 }
 
 
@@ -152,7 +153,7 @@ def _monotone(df, start: int, slack: float, planned: int, stopped: str) -> Outco
     name = (f"J = J_ex + J_ep does not rise from cycle {start} on"
             + (f" (by more than {_num(100 * slack)} %)" if slack > 0 else ""))
     cycles = df["cycle"].to_numpy(dtype=int) if len(df) else np.zeros(0, dtype=int)
-    J = _column(df, "J_ex") + _column(df, "J_ep")
+    J = summary_schema.cost(_column(df, "J_ex"), _column(df, "J_ep"))
     # cycles not learned from (rejected outliers, failed trials) are not part of learning's record
     use = _learned(df) & (cycles >= start)
     c, J = cycles[use], J[use]

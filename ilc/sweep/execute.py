@@ -37,7 +37,7 @@ import pandas as pd
 from ilc.campaign import Campaign
 from ilc.errors import IlcError
 from ilc.runs import outcome as outcomes
-from ilc.runs.store import RunStore, StoreOptions, atomic_write_text
+from ilc.runs.store import StoreOptions, atomic_write_text
 from ilc.sweep.results import (read_records, results_table, variant_record, write_record, write_table)
 from ilc.sweep.spec import Sweep, Variant
 
@@ -91,6 +91,7 @@ def run_variant(payload: dict) -> dict:
     one variant's bug must not cost the sweep the others.
     """
     from ilc.runs.runner import run_campaign
+    from ilc.runs.session import create_store
 
     t0, c0 = time.perf_counter(), time.process_time()
     v = _V(payload["label"], payload["index"], payload["key"], payload["shown"])
@@ -101,9 +102,9 @@ def run_variant(payload: dict) -> dict:
         options = StoreOptions.of(campaign)   # the sweep's store: (lean by default)
         if run_dir.exists():  # an unfinished attempt (no record): start it again
             shutil.rmtree(run_dir)
-        store = RunStore.create(run_dir.parent, campaign.name, payload["campaign"],
-                                {"sweep_variant": v.label, "sweep_key": v.key}, run_dir=run_dir,
-                                options=options)
+        # as every run's store: the FMUs' and the campaign's sha256 in meta.json
+        store = create_store(campaign, run_dir, meta={"sweep_variant": v.label, "sweep_key": v.key},
+                             options=options)
         result = run_campaign(campaign, store)
         summary = result.summary
         status, reason = VARIANT_STATUS[result.outcome.status], result.stopped

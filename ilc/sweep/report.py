@@ -30,6 +30,7 @@ import pandas as pd
 from ilc.report import figures as plots
 from ilc.errors import RunError
 from ilc.report.pages import E_P_TOL_BAR, E_X_TOL_MM, _Figure, _fmt, _html, _markdown, _Section, _Table
+from ilc.runs import summary as summary_schema
 from ilc.runs.store import atomic_write_bytes, atomic_write_text
 from ilc.sweep.results import OUTCOME_COLUMNS, read_records, read_table
 
@@ -70,7 +71,7 @@ def _per_cycle(records: Sequence[dict], name: str) -> np.ndarray:
 def figure_spread(records: Sequence[dict], title: str):
     fig = plots._new_figure(12, 5, top=0.75, wspace=0.22)
     axes = fig.subplots(1, 2, sharex=True)
-    for ax, name, unit, colour in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2"), ("tab:blue", "tab:orange")):
+    for ax, name, colour in zip(axes, ("J_ex", "J_ep"), ("tab:blue", "tab:orange")):
         J = _per_cycle(records, name)
         if J.size:
             J = np.where(J > 0, J, np.nan)
@@ -81,7 +82,7 @@ def figure_spread(records: Sequence[dict], title: str):
             ax.plot(cyc, med, color=colour, marker=".", label=f"median of {J.shape[0]} variants")
             ax.set_yscale("log")
             ax.legend(loc="best", fontsize="small")
-        ax.set(xlabel="cycle j", ylabel=f"{name} [{unit}]", title=f"{name} per cycle")
+        ax.set(xlabel="cycle j", ylabel=summary_schema.label(name), title=f"{name} per cycle")
         ax.grid(True, which="both", alpha=0.3)
     fig.suptitle(f"Spread of the sums of squared errors (eq. 19) - {title}")
     return fig
@@ -97,7 +98,8 @@ def figure_final(table: pd.DataFrame, col: str, title: str):
     fig = plots._new_figure(12, 4.5, top=0.5, wspace=0.25, left=1.05)
     axes = fig.subplots(1, 2, sharex=True)
     ok = (table["status"] == "ok").to_numpy()
-    for ax, name, unit, tol in zip(axes, ("e_x_max", "e_p_max"), ("mm", "bar"), (E_X_TOL_MM, E_P_TOL_BAR)):
+    for ax, name, tol in zip(axes, ("e_x_max", "e_p_max"), (E_X_TOL_MM, E_P_TOL_BAR)):
+        unit = summary_schema.unit(name)
         y = table[name].to_numpy(dtype=float)
         ax.plot(x[ok], y[ok], "o", color="tab:blue", alpha=0.7, label="completed")
         ax.axhline(tol, ls="--", color="k", lw=1, label=f"target {tol:g} {unit}")
@@ -240,7 +242,8 @@ def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
         fails.blocks.append("None.")
     shown = ["variant", *cols, *[c for c in OUTCOME_COLUMNS if c != "reason"]]
     full = _Section("All variants", [
-        f"Final values of the last completed cycle: J_ex [mm^2], J_ep [bar^2], e_x_max [mm], e_p_max [bar]; "
+        "Final values of the last completed cycle: "
+        + ", ".join(summary_schema.label(k) for k in ("J_ex", "J_ep", "e_x_max", "e_p_max")) + "; "
         f"cycle_within: the first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar. "
         "The same table is results.parquet and results.csv.",
         _Table(shown, [[_fmt(r[c]) for c in shown] for _, r in table.iterrows()],
@@ -289,9 +292,9 @@ def compare_sweeps(dirs: Sequence[Path], out: Path) -> Path:
                      str(int((table["status"] == "diverged").sum())), str(int((table["status"] == "failed").sum())),
                      f"{c.median():.0f}" if len(c) else "-", _fmt(float(table["rate"].median())),
                      _fmt(float(table["e_x_max"].median())), _fmt(float(table["e_p_max"].median()))])
-    for ax, name, unit in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2")):
+    for ax, name in zip(axes, ("J_ex", "J_ep")):
         ax.set_yscale("log")
-        ax.set(xlabel="cycle j", ylabel=f"median {name} [{unit}]")
+        ax.set(xlabel="cycle j", ylabel=f"median {summary_schema.label(name)}")
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_lines():
             ax.legend(fontsize="small")

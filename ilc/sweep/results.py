@@ -76,7 +76,7 @@ def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | No
     rec.update(J_ex=nan, J_ep=nan, e_x_max=nan, e_p_max=nan, cycle_within=None, monotone=None, rate=nan)
     if summary is not None and len(summary):
         last = summary.iloc[-1]
-        J = (summary["J_ex"] + summary["J_ep"]).to_numpy(dtype=float)
+        J = summary["J"].to_numpy(dtype=float)
         rec.update(cycles=int(len(summary)),
                    **{c: float(last[c]) for c in CYCLE_COLUMNS},
                    cycle_within=first_within_tolerance(summary), monotone=monotone(J),

@@ -51,11 +51,9 @@ from typing import Any
 
 import numpy as np
 
-from ilc.campaign import UREG, Campaign, validate_campaign
-from ilc.campaign.quantities import _show
-from ilc.campaign.resolve import _Resolver
-from ilc.campaign.sources import _load_chain, _Loc, _merge, _Problems, _read_yaml, format_path
-from ilc.campaign.sources import display_path as _display
+from ilc.campaign import (UREG, Campaign, Loc, ProblemList, Resolver, format_path, load_chain, merge_mappings,
+                          read_yaml, show_quantity, validate_campaign)
+from ilc.campaign import display_path as _display
 from ilc.errors import CampaignError, RunError
 from ilc.runs.store import StoreOptions, sha256_file
 
@@ -205,10 +203,10 @@ def _in_unit(value: Any, unit: str | None) -> Any:
 class _SweepFile:
     """The sweep file's own keys, checked; problems go to ``problems`` with the file's lines."""
 
-    def __init__(self, path: Path, problems: _Problems):
+    def __init__(self, path: Path, problems: ProblemList):
         self.path, self.p = path, problems
-        read = _read_yaml(path, problems)
-        self.data, self.locs = read if read is not None else ({}, {(): _Loc(_display(path), 1, path)})
+        read = read_yaml(path, problems)
+        self.data, self.locs = read if read is not None else ({}, {(): Loc(_display(path), 1, path)})
         problems.locs = self.locs
         self.ok = read is not None
 
@@ -223,14 +221,14 @@ class _SweepFile:
         name = d.get("name")
         if not (isinstance(name, str) and name and all(c.islower() or c.isdigit() or c in "_-" for c in name)):
             self.add(("name",) if "name" in d else (),
-                     f"expected a name of lower-case letters, digits, '_' or '-', found {_show(name)}"
+                     f"expected a name of lower-case letters, digits, '_' or '-', found {show_quantity(name)}"
                      if "name" in d else "name: expected a value (this key is required), found nothing")
         out["name"] = name
         out["description"] = d.get("description", "") or ""
         base = d.get("base")
         if not isinstance(base, str) or not base.strip():
             self.add(("base",) if "base" in d else (),
-                     f"expected a path to a campaign file, found {_show(base)}" if "base" in d
+                     f"expected a path to a campaign file, found {show_quantity(base)}" if "base" in d
                      else "base: expected a campaign file (this key is required), found nothing")
         elif not (self.path.parent / base).is_file():
             self.add(("base",), f"expected a campaign file, found no file at "
@@ -239,13 +237,13 @@ class _SweepFile:
             out["base"] = (self.path.parent / base).resolve()
         over = d.get("overrides", {}) or {}
         if not isinstance(over, dict):
-            self.add(("overrides",), f"expected a mapping of campaign keys, found {_show(over)}")
+            self.add(("overrides",), f"expected a mapping of campaign keys, found {show_quantity(over)}")
             over = {}
         out["overrides"] = over
         for k, kind in (("samples", 1), ("seed", 0)):
             v = d.get(k, kind)
             if isinstance(v, bool) or not isinstance(v, int) or v < kind:
-                self.add((k,), f"expected an integer >= {kind}, found {_show(v)}")
+                self.add((k,), f"expected an integer >= {kind}, found {show_quantity(v)}")
                 v = kind
             out[k] = v
         out["axes"] = self.axes(d)
@@ -256,7 +254,7 @@ class _SweepFile:
         out["store"] = StoreOptions.from_dict(DEFAULT_STORE)
         out["store_raw"] = {**DEFAULT_STORE, **raw_store} if isinstance(raw_store, dict) else dict(DEFAULT_STORE)
         if not isinstance(raw_store, dict):
-            self.add(("store",), f"expected a mapping {{trajectories, figures, fsync}}, found {_show(raw_store)}")
+            self.add(("store",), f"expected a mapping {{trajectories, figures, fsync}}, found {show_quantity(raw_store)}")
         elif set(raw_store) - {"trajectories", "figures", "fsync"}:
             self.add(("store",), "expected the keys trajectories, figures, fsync, found "
                                  f"{', '.join(sorted(set(raw_store) - {'trajectories', 'figures', 'fsync'}))}")
@@ -271,33 +269,33 @@ class _SweepFile:
         axes: list[Axis] = []
         grid = d.get("grid", {}) or {}
         if not isinstance(grid, dict):
-            self.add(("grid",), f"expected a mapping of key: [values], found {_show(grid)}")
+            self.add(("grid",), f"expected a mapping of key: [values], found {show_quantity(grid)}")
             grid = {}
         for key, values in grid.items():
             at = ("grid", key)
             if not isinstance(values, list) or not values:
-                self.add(at, f"expected a non-empty list of values, found {_show(values)}")
+                self.add(at, f"expected a non-empty list of values, found {show_quantity(values)}")
                 continue
             q0 = _quantity(values[0])
             unit = _unit_text(values[0]) if q0 is not None else None
             for i, v in enumerate(values[1:], start=1):
                 q = _quantity(v)
                 if (q is None) != (q0 is None) or (q is not None and q.dimensionality != q0.dimensionality):
-                    self.add(at + (i,), f"expected a value like the first one ({_show(values[0])}: "
-                                        f"the column's unit), found {_show(v)}")
+                    self.add(at + (i,), f"expected a value like the first one ({show_quantity(values[0])}: "
+                                        f"the column's unit), found {show_quantity(v)}")
             axes.append(Axis(str(key), parse_key(str(key)), unit, tuple(values), at=at))
         seeds = d.get("seeds")
         if seeds is not None:
             if (not isinstance(seeds, list) or not seeds
                     or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
-                self.add(("seeds",), f"expected a non-empty list of integers >= 0, found {_show(seeds)}")
+                self.add(("seeds",), f"expected a non-empty list of integers >= 0, found {show_quantity(seeds)}")
             elif "noise.seed" in grid:
                 self.add(("seeds",), "expected seeds or grid: noise.seed, found both")
             else:
                 axes.append(Axis("noise.seed", ("noise", "seed"), None, tuple(seeds), at=("seeds",)))
         rnd = d.get("random", {}) or {}
         if not isinstance(rnd, dict):
-            self.add(("random",), f"expected a mapping of key: {{distribution: [a, b]}}, found {_show(rnd)}")
+            self.add(("random",), f"expected a mapping of key: {{distribution: [a, b]}}, found {show_quantity(rnd)}")
             rnd = {}
         for key, spec in rnd.items():
             at = ("random", key)
@@ -311,35 +309,35 @@ class _SweepFile:
 
     def distribution(self, at: KeyPath, spec: Any) -> Distribution | None:
         if not (isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in DISTRIBUTIONS):
-            self.add(at, f"expected one of {{{': [a, b]}, {'.join(DISTRIBUTIONS)}: [a, b]}}, found {_show(spec)}")
+            self.add(at, f"expected one of {{{': [a, b]}, {'.join(DISTRIBUTIONS)}: [a, b]}}, found {show_quantity(spec)}")
             return None
         kind, args = next(iter(spec.items()))
         if not isinstance(args, list) or len(args) != 2:
-            self.add(at + (kind,), f"expected a list of two values [a, b], found {_show(args)}")
+            self.add(at + (kind,), f"expected a list of two values [a, b], found {show_quantity(args)}")
             return None
         q0 = _quantity(args[0])
         if q0 is None:
-            self.add(at + (kind,), f"expected a quantity such as 1.2 GPa, found {_show(args[0])}")
+            self.add(at + (kind,), f"expected a quantity such as 1.2 GPa, found {show_quantity(args[0])}")
             return None
         unit = _unit_text(args[0])
         second_bare = kind == "lognormal"    # sigma of the log is a bare number
         b = _quantity(args[1])
         if b is None or (not second_bare and b.dimensionality != q0.dimensionality):
-            self.add(at + (kind,), f"expected {'a bare number (sigma of the log)' if second_bare else 'a quantity in the same dimension as ' + _show(args[0])}, found {_show(args[1])}")
+            self.add(at + (kind,), f"expected {'a bare number (sigma of the log)' if second_bare else 'a quantity in the same dimension as ' + show_quantity(args[0])}, found {show_quantity(args[1])}")
             return None
         a = float(q0.magnitude)
         bv = float(b.magnitude) if second_bare else float(b.to(q0.units).magnitude)
         if kind in ("uniform", "loguniform") and not a < bv:
-            self.add(at + (kind,), f"expected low < high, found {_show(args[0])} >= {_show(args[1])}")
+            self.add(at + (kind,), f"expected low < high, found {show_quantity(args[0])} >= {show_quantity(args[1])}")
             return None
         if kind == "loguniform" and not a > 0:
-            self.add(at + (kind,), f"expected bounds > 0 for a log-uniform draw, found {_show(args[0])}")
+            self.add(at + (kind,), f"expected bounds > 0 for a log-uniform draw, found {show_quantity(args[0])}")
             return None
         if kind in ("normal", "lognormal") and not bv >= 0:
-            self.add(at + (kind,), f"expected a spread >= 0, found {_show(args[1])}")
+            self.add(at + (kind,), f"expected a spread >= 0, found {show_quantity(args[1])}")
             return None
         if kind == "lognormal" and not a > 0:
-            self.add(at + (kind,), f"expected a median > 0, found {_show(args[0])}")
+            self.add(at + (kind,), f"expected a median > 0, found {show_quantity(args[0])}")
             return None
         return Distribution(kind, a, bv, unit)
 
@@ -347,22 +345,22 @@ class _SweepFile:
 class _Base:
     """The base campaign, merged with its ``extends`` chain and the fixed overrides, read once."""
 
-    def __init__(self, top: Path, overrides: dict, sweep: _SweepFile, problems: _Problems):
+    def __init__(self, top: Path, overrides: dict, sweep: _SweepFile, problems: ProblemList):
         self.top, self.sweep = top, sweep
         self.chain: list[Path] = []
         before = len(problems.items)
-        loaded = _load_chain(top, problems, self.chain)
+        loaded = load_chain(top, problems, self.chain)
         self.ok = loaded is not None and len(problems.items) == before
         self.data, self.locs = loaded if loaded is not None else ({}, {})
         over_locs = {p[1:]: loc for p, loc in sweep.locs.items() if p[:1] == ("overrides",) and len(p) > 1}
         over_locs.update({p: loc for p, loc in sweep.locs.items() if p[:1] == ("store",)})
         over_locs.setdefault(("store",), sweep.locs[()])
         if overrides:
-            self.data = _merge(self.data, self.locs, overrides, over_locs)
+            self.data = merge_mappings(self.data, self.locs, overrides, over_locs)
         self.data.pop("extends", None)
         self.mould_cache: dict[str, tuple[dict, dict] | None] = {}
 
-    def variant(self, values: dict[Axis, Any], problems: _Problems) -> Campaign | None:
+    def variant(self, values: dict[Axis, Any], problems: ProblemList) -> Campaign | None:
         """The base with ``values`` set at their keys, resolved; problems at the sweep file's lines."""
         data, locs = copy.deepcopy(self.data), dict(self.locs)
         problems.locs = locs
@@ -376,10 +374,10 @@ class _Base:
             for p in [p for p in locs if len(p) > n and p[:n] == path]:
                 del locs[p]
             locs[path] = at_line
-        resolver = _Resolver(data, self.top, problems, list(self.chain))
+        resolver = Resolver(data, self.top, problems, list(self.chain))
         return resolver.resolve()
 
-    def _expand(self, axis: Axis, data: dict, locs: dict, problems: _Problems, at: _Loc) -> KeyPath | None:
+    def _expand(self, axis: Axis, data: dict, locs: dict, problems: ProblemList, at: Loc) -> KeyPath | None:
         """The campaign path of ``axis`` in ``data``: aliases and named moulds made concrete."""
         path = axis.path
 
@@ -402,9 +400,9 @@ class _Base:
             # a named mould: inline its file, so that one parameter can change
             name = data["mould"]
             if name not in self.mould_cache:
-                r = _Resolver(data, self.top, problems, [])
+                r = Resolver(data, self.top, problems, [])
                 f = r.mould_file(name)
-                self.mould_cache[name] = _read_yaml(f, problems) if f.is_file() else None
+                self.mould_cache[name] = read_yaml(f, problems) if f.is_file() else None
             read = self.mould_cache[name]
             if read is None:
                 fail(f"expected the mould {name!r} to be a readable mould file, found none")
@@ -417,7 +415,7 @@ class _Base:
             if isinstance(part, int):
                 if not isinstance(cur, list) or part >= len(cur):
                     fail(f"expected {format_path(path[:i])} to be a list with an item {part}, "
-                         f"found {_show(cur)}")
+                         f"found {show_quantity(cur)}")
                     return None
                 cur = cur[part]
             else:
@@ -425,7 +423,7 @@ class _Base:
                     cur[part] = {}
                 cur = cur[part]
                 if not isinstance(cur, (dict, list)):
-                    fail(f"expected {format_path(path[:i + 1])} to be a mapping, found {_show(cur)}")
+                    fail(f"expected {format_path(path[:i + 1])} to be a mapping, found {show_quantity(cur)}")
                     return None
         return path
 
@@ -468,9 +466,9 @@ def _expand_values(axes: list[Axis], samples: int, seed: int) -> list[dict[Axis,
     return out
 
 
-def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str]]:
+def _sweep_problems(path: Path, check_fmu: bool, before_fmu_check=None) -> tuple[Sweep | None, list[str]]:
     top = Path(path).resolve()
-    problems = _Problems({(): _Loc(_display(top), 1, top)})
+    problems = ProblemList({(): Loc(_display(top), 1, top)})
     sf = _SweepFile(top, problems)
     if not sf.ok:
         return None, problems.sorted()
@@ -490,6 +488,9 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
         c = base.variant(values, problems)
         if c is None:
             continue
+        if before_fmu_check is not None:   # e.g. build the project's FMU, once, before it is hashed and read
+            before_fmu_check(c)
+            before_fmu_check = None
         shown = {a.column: _in_unit(v, a.unit) for a, v in values.items()}
         variants.append(Variant(i, {a.key: v for a, v in values.items()}, shown, c,
                                 variant_key(c, s["store"], _fmu_hashes(c, hashes))))
@@ -509,7 +510,7 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
                  axes=tuple(s["axes"]), store=s["store"], variants=tuple(variants)), []
 
 
-def _check_first_fmu(top: Path, base: _Base, s: dict, problems: _Problems) -> None:
+def _check_first_fmu(top: Path, base: _Base, s: dict, problems: ProblemList) -> None:
     """FMU checks (names, causality) of the base with its overrides, through the campaign validator."""
     for p in validate_campaign(s["base"], check_fmu=True, overrides=s["overrides"] or None):
         problems.raw(p)
@@ -531,9 +532,12 @@ def validate_sweep(path: str | os.PathLike, check_fmu: bool = True) -> list[str]
     return _sweep_problems(Path(path), check_fmu)[1]
 
 
-def load_sweep(path: str | os.PathLike, check_fmu: bool = True) -> Sweep:
-    """Read a sweep file and resolve every variant; a :class:`CampaignError` lists every problem."""
-    sweep, problems = _sweep_problems(Path(path), check_fmu)
+def load_sweep(path: str | os.PathLike, check_fmu: bool = True, before_fmu_check=None) -> Sweep:
+    """Read a sweep file and resolve every variant; a :class:`CampaignError` lists every problem.
+
+    ``before_fmu_check(campaign)`` is called with the first variant before any FMU is read
+    (the CLI builds the project's FMU there), so the file is read once."""
+    sweep, problems = _sweep_problems(Path(path), check_fmu, before_fmu_check)
     if sweep is None:
         raise CampaignError(_display(Path(path).resolve()), problems)
     return sweep
