@@ -3,9 +3,15 @@
 Multiply an SI value by ``TO_ENG[q]`` to get engineering units; divide to go
 back.  Only the quantities the ILC cost and the plots use appear here;
 campaign files and FMU unit definitions are read with pint, through the one
-registry :func:`registry`.
+registry :func:`registry` and the one rule :func:`si_conversion`.
+
+Angles count in revolutions (one revolution is 1): the speed command ``u``
+is in revolutions per second, so ``1/min``, ``rpm`` and ``rev/min`` are all
+1/60 1/s and ``rad/s`` is 1/(2 pi) 1/s, whether a campaign or an FMU's
+``modelDescription.xml`` writes them.  (pint itself counts angles in radians.)
 """
 
+import math
 from functools import lru_cache
 
 MM = 1e-3           # m per mm
@@ -31,3 +37,20 @@ def registry():
         return pint.UnitRegistry(cache_folder=":auto:")
     except Exception:  # a read-only or broken cache folder must not stop a run
         return pint.UnitRegistry()
+
+
+def revolutions_per_pint(q) -> float:
+    """What a pint quantity ``q`` is worth in our units per what pint says: ``(2 pi)^-r`` for an
+    angle exponent ``r`` (pint counts in radians, we count revolutions); 1 without angles."""
+    rad = q.to_root_units().units._units.get("radian", 0)
+    return (2 * math.pi) ** -rad if rad else 1.0
+
+
+def si_conversion(unit) -> tuple[float, float]:
+    """``(factor, offset)`` with ``SI = factor * value + offset`` for a value in ``unit`` (a pint unit
+    or its text), by the workbench's one rule for angles (module docstring).  pint's errors go through."""
+    reg = registry()
+    q = reg.Quantity(1.0, unit)
+    zero = reg.Quantity(0.0, unit).to_base_units().magnitude
+    per = revolutions_per_pint(q)
+    return float((q.to_base_units().magnitude - zero) * per), float(zero * per)

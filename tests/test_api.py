@@ -10,6 +10,7 @@ import pytest
 
 import ilc
 import ilc.errors
+import ilc.runs.summary
 
 PAPER = Path(__file__).resolve().parents[1] / "campaigns" / "paper.yaml"
 SHORT = {"trajectories": {"duration": "1.6 s", "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}}
@@ -26,9 +27,12 @@ def test_a_run_in_memory_equals_the_same_run_on_disk(on_disk, injection_fmu):
     mem = ilc.run(PAPER, overrides=SHORT, cycles=3, on_cycle=rows.append)
     assert mem.run_dir is None and not mem.stopped
     assert [r["cycle"] for r in rows] == [1, 2, 3]
-    cols = ["cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "learned", "linearised"]
-    # deterministic: the same campaign gives the same numbers, bit for bit, wherever it is stored
-    pd.testing.assert_frame_equal(mem.summary[cols], on_disk.summary[cols], check_dtype=False)
+    # deterministic: the same campaign gives the same frame, bit for bit, wherever it is stored
+    # (the same columns in the same order and dtypes: one schema, ilc.runs.summary), but the wall times
+    assert list(mem.summary.columns) == list(on_disk.summary.columns) == list(ilc.runs.summary.NAMES)
+    pd.testing.assert_frame_equal(mem.summary.drop(columns="wall_s"), on_disk.summary.drop(columns="wall_s"),
+                                  check_exact=True)
+    assert mem.outcome == on_disk.outcome and mem.outcome.status == "completed"
     np.testing.assert_array_equal(mem.feedforward, on_disk.feedforward)
     assert (on_disk.run_dir / "summary.csv").is_file() and not (on_disk.run_dir / "report.html").exists()
 
@@ -42,11 +46,35 @@ def test_trajectories_are_one_long_frame_with_a_cycle_column(on_disk):
     np.testing.assert_array_equal(part.x.to_numpy(), t2.x)
     np.testing.assert_array_equal(part.u_ff.to_numpy()[:-1], t2.u_ff)
     assert np.isnan(part.u_ff.to_numpy()[-1])        # no input after the last sample
+    assert df.attrs["units"] == {"t": "s", "w_x": "m", "w_p": "Pa", "x": "m", "p": "Pa", "u_ff": "1/s",
+                                 "u_r": "1/s", "u": "1/s", **{k: df.attrs["units"][k] for k in t2.extras}}
+
+
+def test_the_result_as_pandas_and_as_a_plot(on_disk):
+    df = on_disk.to_pandas()
+    assert df.attrs["units"]["J_ex"] == "mm^2" and df.attrs["units"]["e_x_max"] == "mm"
+    np.testing.assert_array_equal(df["J"], df["J_ex"] + df["J_ep"])
+    import matplotlib
+
+    matplotlib.use("Agg")
+    drawn = on_disk.plot()
+    x, y = drawn.lines["J_ep"].get_data()
+    np.testing.assert_array_equal(y, df["J_ep"])
+    np.testing.assert_array_equal(x, df["cycle"])
+    assert drawn.axes[0].get_ylabel() == "J_ex [mm^2]"
+
+
+def test_validate_gives_the_campaign_it_resolved(injection_fmu):
+    problems = ilc.validate(PAPER)
+    assert problems == [] and problems.campaign == ilc.load_campaign(PAPER)
+    broken = ilc.validate(PAPER, overrides={"ilc": {"eta": -1}})
+    assert len(broken) == 1 and "ilc.eta" in broken[0] and broken.campaign is None
 
 
 def test_open_run_gives_back_the_run(on_disk):
     back = ilc.open_run(on_disk.run_dir)
     pd.testing.assert_frame_equal(back.summary, on_disk.summary)
+    assert back.outcome == on_disk.outcome          # what the runner recorded in meta.json
     assert back.campaign == on_disk.campaign
     # 3 of paper.yaml's 100 cycles, on disk as in memory: what needs more is skipped, not failed
     assert back.planned_cycles == on_disk.planned_cycles == 100

@@ -9,6 +9,7 @@ file, the line, the key path and the words that tell the user what to fix.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import textwrap
 import zipfile
@@ -383,9 +384,20 @@ def test_wrong_dimension(tmp_path):
 def test_unknown_unit_and_angle_units(tmp_path):
     path = on_paper(tmp_path, "switch: {sp: 77 barr}\ncontroller: {u_max: 2496 rpm}\n")
     problems = problems_of(path)
+    assert len(problems) == 1
     assert "c.yaml:3: switch.sp: expected a pressure, found 77 barr (unknown unit 'barr')" in problems[0]
-    assert "c.yaml:4: controller.u_max: expected a rotational speed, found 2496 rpm" in problems[1]
-    assert "1/min" in problems[1]   # the fix
+
+
+@pytest.mark.parametrize("unit, per_second", [("1/min", 1 / 60), ("rpm", 1 / 60), ("revolution/min", 1 / 60),
+                                              ("rad/s", 1 / (2 * math.pi)), ("1/s", 1.0)])
+def test_angles_count_in_revolutions_in_campaigns_as_in_fmus(unit, per_second):
+    # one rule (ilc.units.si_conversion): what a campaign writes converts as an FMU's declared unit does
+    from ilc.campaign import quantity_to_si, unit_scale
+    from ilc.plant.description import from_pint
+
+    assert unit_scale(unit, "speed") == pytest.approx(per_second, rel=1e-15)
+    assert quantity_to_si(f"2496 {unit}", "speed") == pytest.approx(2496 * per_second, rel=1e-15)
+    assert from_pint(unit, unit).factor == pytest.approx(per_second, rel=1e-15)
 
 
 def test_required_keys(tmp_path):

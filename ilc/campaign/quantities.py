@@ -17,7 +17,7 @@ import yaml
 from pydantic import BeforeValidator
 from pydantic_core import PydanticCustomError
 
-from ilc.units import registry
+from ilc.units import registry, si_conversion
 
 #: the one unit registry of the workbench; never mutated after creation
 UREG = registry()
@@ -49,8 +49,6 @@ KINDS: dict[str, Kind] = {
 ROLE_KINDS = {"u": "speed", "x": "length", "p": "pressure"}
 
 _STARTS_WITH_NUMBER = re.compile(r"^\s*[-+]?(\d|\.\d|inf\b|nan\b)", re.IGNORECASE)
-_ANGLE_HINT = ("pint counts rpm, rev and rad in radians; write rotational speeds in 1/min "
-               "(revolutions per minute) or 1/s")
 
 
 class QuantityProblem(ValueError):
@@ -69,10 +67,6 @@ def show_quantity(value: Any) -> str:
         text = text[:-4]
     text = text.removesuffix("...").strip()
     return text if len(text) <= 80 else text[:77] + "..."
-
-
-def _is_angular(q: pint.Quantity) -> bool:
-    return "radian" in q.to_root_units()._units
 
 
 def quantity_to_si(value: Any, kind: str | None) -> float:
@@ -99,25 +93,23 @@ def quantity_to_si(value: Any, kind: str | None) -> float:
         raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_pint_reason(exc)})") from None
     if not isinstance(q, pint.Quantity):  # a plain number came back
         q = UREG.Quantity(float(q))
-    if _is_angular(q):
-        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_ANGLE_HINT})")
     if k is not None and k.dim is not None and q.dimensionless:
         raise QuantityProblem(
             f"expected {noun} with a unit (e.g. {k.example}), found the bare number {show_quantity(value)}")
     if k is not None and not (q.dimensionless if k.dim is None else q.check(k.dim)):
         raise QuantityProblem(f"expected {noun}, found {show_quantity(value)}")
     try:
-        base = q.to_base_units()
+        factor, offset = si_conversion(q.units)
     except Exception as exc:
         raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_pint_reason(exc)})") from None
-    zero = UREG.Quantity(0.0, q.units).to_base_units().magnitude
-    if zero != 0.0:
+    if offset != 0.0:
         raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} (units with an offset are not supported)")
-    return float(base.magnitude)
+    return float(q.magnitude) * factor
 
 
 def unit_scale(unit: Any, kind: str | None) -> float:
-    """The factor that turns a value in ``unit`` into SI (``1/min`` → 1/60)."""
+    """The factor that turns a value in ``unit`` into SI (``1/min`` and ``rpm`` → 1/60: angles count
+    in revolutions, :func:`ilc.units.si_conversion`, as in FMU unit definitions)."""
     k = KINDS[kind] if kind else None
     noun = f"a unit of {k.noun}" if k else "a unit"
     if not isinstance(unit, str) or not unit.strip():
@@ -126,13 +118,12 @@ def unit_scale(unit: Any, kind: str | None) -> float:
         q = UREG.Quantity(1.0, unit)
     except Exception as exc:
         raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} ({_pint_reason(exc)})") from None
-    if _is_angular(q):
-        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} ({_ANGLE_HINT})")
     if k is not None and not (q.dimensionless if k.dim is None else q.check(k.dim)):
         raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)}")
-    if UREG.Quantity(0.0, unit).to_base_units().magnitude != 0.0:
+    factor, offset = si_conversion(unit)
+    if offset != 0.0:
         raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} (units with an offset are not supported)")
-    return float(q.to_base_units().magnitude)
+    return factor
 
 
 def _pint_reason(exc: Exception) -> str:

@@ -47,7 +47,7 @@ from typing import Mapping, Sequence
 
 from ilc.errors import FmuError
 from ilc.paths import display_path
-from ilc.units import registry
+from ilc.units import registry, revolutions_per_pint, si_conversion
 
 #: causalities that may be set as parameters
 PARAMETER_CAUSALITIES = ("parameter", "structuralParameter")
@@ -198,14 +198,13 @@ def _dims_tuple(d: dict[str, int]) -> tuple[tuple[str, int], ...]:
 def from_base_unit(name: str, base) -> Conversion:
     """The conversion of a ``<Unit>`` with a ``<BaseUnit>`` (fmpy's BaseUnit), by pint.
 
-    Each ``rad`` exponent r contributes (2π)^-r: pint converts the base
-    unit with ``radian**r`` into the same unit with ``revolution**r``.
+    Each ``rad`` exponent r contributes (2π)^-r: angles count in
+    revolutions (:func:`ilc.units.revolutions_per_pint`, the one rule).
     """
     dims = {k: int(getattr(base, k, 0) or 0) for k in BASE}
     rad = int(getattr(base, "rad", 0) or 0)
     src = " * ".join([f"{_PINT_UNITS[k]}**{e}" for k, e in dims.items() if e] + ([f"radian**{rad}"] if rad else [])) or "dimensionless"
-    dst = " * ".join([f"{_PINT_UNITS[k]}**{e}" for k, e in dims.items() if e] + ([f"revolution**{rad}"] if rad else [])) or "dimensionless"
-    per = registry().Quantity(1.0, src).to(dst).magnitude  # 1 for rad = 0; (2π)^-rad otherwise
+    per = revolutions_per_pint(registry().Quantity(1.0, src))  # 1 for rad = 0; (2π)^-rad otherwise
     factor = float(base.factor) * per
     offset = float(getattr(base, "offset", 0.0) or 0.0) * per
     return Conversion(name, factor, offset, _dims_tuple(dims))
@@ -221,8 +220,9 @@ def _modelica_to_pint(unit: str) -> str:
 def from_pint(name: str, unit: str, source: str = "campaign") -> Conversion:
     """The conversion of a unit written as text (``'1/min'``, ``'bar'``, ``'rpm'``), by pint.
 
-    Angles count in revolutions as above (``rpm`` and ``1/min`` are both
-    1/60 1/s); offsets (``degC``) are kept.  Raises :class:`ValueError` if
+    Angles count in revolutions (``rpm`` and ``1/min`` are both 1/60 1/s,
+    :func:`ilc.units.si_conversion`, the rule campaigns follow too); offsets
+    (``degC``) are kept.  Raises :class:`ValueError` if
     pint does not know it.
     """
     try:
@@ -231,18 +231,15 @@ def from_pint(name: str, unit: str, source: str = "campaign") -> Conversion:
         except Exception:  # pint raises several types; try Modelica's syntax (what FMUs write)
             unit = _modelica_to_pint(unit)
             q = registry().Quantity(1.0, unit)
-        zero = registry().Quantity(0.0, unit).to_base_units().magnitude
-        root = q.to_root_units()
+        factor, offset = si_conversion(unit)    # the one rule for angles (revolutions)
     except Exception as exc:  # pint raises several types for unknown or malformed units
         raise ValueError(f"pint cannot read the unit {name!r} ({exc})") from None
-    rad = root.units._units.get("radian", 0)
-    factor = (q.to_base_units().magnitude - zero) / (2 * math.pi) ** rad
     dims = {}
     for d, e in q.dimensionality.items():
         if d not in PINT_DIMENSIONS:
             raise ValueError(f"unit {unit!r} has the dimension {d}, which FMI has no base unit for")
         dims[PINT_DIMENSIONS[d]] = int(e)
-    return Conversion(name, float(factor), float(zero) / (2 * math.pi) ** rad, _dims_tuple(dims), source)
+    return Conversion(name, factor, offset, _dims_tuple(dims), source)
 
 
 def declared_unit(variable) -> str | None:
