@@ -4,7 +4,9 @@
 * ``linearise_per_trial``: one fast linearisation / one trial;
 * ``campaign_paper_s``: ``ilc run campaigns/paper.yaml`` (100 cycles) in a fresh
   process, from the command to the report written: imports, FMU check,
-  validation, the cycles, the store, figures and report;
+  validation, the cycles, the store, figures and report (target <= 6 s);
+  ``campaign_paper_over_work`` divides it by the sum of that run's cycles' wall
+  times (trial + linearisation + update + storing the cycle; target <= 1.5);
 * ``campaign_paper_lean_s``: the same campaign in this process with the lean
   store (``trajectories: none, figures: false, fsync: false``), from loading
   the campaign to the result; ``campaign_paper_lean_over_work`` divides it by
@@ -85,7 +87,9 @@ def full_run(repeat: int, tmp: Path) -> dict:
     t_report, reports, _ = median_time(lambda: write_report(store), repeat)
     t_import = median_time(lambda: subprocess.run([env_py, "-c", "import ilc.runs.runner, ilc.report.pages, ilc.report.figures"],
                                                   cwd=ROOT, check=True), repeat)[0]
+    ratios = [w / k for w, k in zip(walls, work)]
     return {"campaign_paper_s": float(np.median(walls)), "campaign_paper_s_all": walls,
+            "campaign_paper_over_work": float(np.median(ratios)), "campaign_paper_over_work_all": ratios,
             "cycles_work_s": float(np.median(work)), "report_and_figures_s": t_report,
             "imports_s": t_import, "run_dir_bytes": int(np.median(stores))}
 
@@ -123,7 +127,8 @@ def main(argv=None) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"trial {out['trial_s']:.4f} s = {out['trial_realtime_ratio']:.4f} x real time; "
           f"linearisation = {out['linearise_per_trial']:.1f} trials")
-    print(f"paper.yaml as a user runs it: {out['campaign_paper_s']:.2f} s (target <= 6 s): cycles "
+    print(f"paper.yaml as a user runs it: {out['campaign_paper_s']:.2f} s (target <= 6 s) = "
+          f"{out['campaign_paper_over_work']:.3f} x its cycles (target <= 1.5): cycles "
           f"{out['cycles_work_s']:.2f} s, figures + report {out['report_and_figures_s']:.2f} s, imports "
           f"{out['imports_s']:.2f} s; {out['run_dir_bytes'] / 1e6:.1f} MB on disk")
     print(f"lean: {out['campaign_paper_lean_s']:.2f} s = {out['campaign_paper_lean_over_work']:.3f} x its "

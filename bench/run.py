@@ -46,6 +46,8 @@ HEADLINE = (
     ("update_riccati_s_N100000", "scaling", "update_riccati_s_N100000", "s",
      "Riccati update (build + one step) at N = 100 000 on the injection unit's linearisation"),
     ("campaign_paper_s", "campaign", "campaign_paper_s", "s", "`ilc run campaigns/paper.yaml`, 100 cycles, report included"),
+    ("campaign_paper_over_work", "campaign", "campaign_paper_over_work", "",
+     "that run / the sum of its trials, linearisations and updates (the cycles' wall times)"),
     ("campaign_paper_lean_s", "campaign", "campaign_paper_lean_s", "s",
      "the same, lean store (trajectories none, no figures, no fsync), in process"),
     ("campaign_paper_lean_over_work", "campaign", "campaign_paper_lean_over_work", "",
@@ -73,6 +75,8 @@ HEADLINE = (
 #: (what, value key, test, target text)
 TARGETS = (
     ("campaign_paper_s <= 6 s", "campaign_paper_s", lambda v, r: v <= 6.0),
+    ("campaign_paper_s <= 1.5 x its trials + linearisations + updates", "campaign_paper_over_work",
+     lambda v, r: v <= 1.5),
     ("campaign_paper_lean_s <= 1.2 x its trials + linearisations + updates", "campaign_paper_lean_over_work",
      lambda v, r: v <= 1.2),
     ("2 workers >= 1.8 x the variants/min of 1", "sweep_two_over_one", lambda v, r: v >= 1.8),

@@ -154,11 +154,18 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
       ilc run --resume runs/paper/20261213-101500
       ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
+    import importlib
+    import threading
+
     from rich.console import Console
 
-    from ilc.report.pages import write_report
     from ilc.runs.runner import progress_line
     from ilc.runs.session import branch as branch_run, prepare, resume as resume_run, start
+
+    # the report's modules (matplotlib, ...) are imported while the cycles run in the kernel
+    if not no_report:
+        threading.Thread(target=importlib.import_module, args=("ilc.report.pages",), name="ilc-import-report",
+                         daemon=True).start()
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
@@ -189,6 +196,8 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
         console.print(f"[red]{result.stopped}[/red]")
     _print_summary(console, result)
     if not no_report:
+        from ilc.report.pages import write_report   # imported meanwhile (above): waits for it if it is not yet
+
         md, html = write_report(result.store)
         click.echo(f"report: {html}")
     failed = _check(result, junit)

@@ -24,6 +24,7 @@ A failed trial or divergence stops the run with everything so far kept; the
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,12 +162,57 @@ def progress_line(row: dict, cycles: int) -> str:
             f"{row['wall_s']:6.2f} s{flags}")
 
 
+class _Committer:
+    """Stores cycle ``j`` (its files fsynced, then its summary row) while cycle ``j+1`` runs.
+
+    One cycle in flight at most: :meth:`submit` first waits for the previous
+    one, so the order of the commits, and what a crash leaves, are those of
+    storing synchronously; the fsyncs merely overlap the next trial (which runs
+    in the compiled kernel, outside the GIL).  A failure of the store is raised
+    in the runner at the next :meth:`submit` or :meth:`wait`.  A store in
+    memory is written at once.
+    """
+
+    def __init__(self, store, on_cycle):
+        self.store, self.on_cycle = store, on_cycle
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def _write(self, j, trial, row, u_next, notify) -> None:
+        try:
+            self.store.write_cycle(j, trial, row, u_next)
+            if notify and self.on_cycle is not None:
+                self.on_cycle(row)
+        except BaseException as exc:  # noqa: BLE001 - handed to the runner's thread by wait()
+            self._error = exc
+
+    def submit(self, j, trial, row, u_next, notify: bool = True) -> None:
+        self.wait()
+        if self.store.path is None:
+            self._write(j, trial, row, u_next, notify)
+            self.wait()
+            return
+        self._thread = threading.Thread(target=self._write, args=(j, trial, row, u_next, notify),
+                                        name=f"ilc-store-cycle-{j}", daemon=False)
+        self._thread.start()
+
+    def wait(self) -> None:
+        """Until the cycle in flight is stored; raises what storing it raised."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            exc, self._error = self._error, None
+            raise exc
+
+
 def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None,
                  on_cycle: Callable[[dict], None] | None = None) -> RunResult:
     """Run (or continue) ``campaign`` into ``store`` until ``ilc.cycles`` cycles are complete.
 
     ``store=None`` runs in memory.  ``on_cycle(row)`` is called with each
-    cycle's summary row once it is stored.  How the run ended
+    cycle's summary row once it is stored (a run directory's cycle is stored
+    while the next one runs: :class:`_Committer`).  How the run ended
     (:class:`~ilc.runs.outcome.RunOutcome`) is decided here, once: written on
     the row of the cycle it stopped at (``outcome``) and into the store's
     meta (``meta.json``), and returned in :attr:`RunResult.outcome`.  A
@@ -193,6 +239,7 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     outcome: RunOutcome | None = None
     j = store.completed_cycles()
     store.write_outcome(outcomes.running())
+    committer = _Committer(store, on_cycle)
     try:
         done = j
         if done:
@@ -207,15 +254,15 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             if not trial.ok:
                 outcome = RunOutcome(outcomes.TRIAL_FAILED, f"cycle {j}: {trial.message}; the campaign stops "
                                                             f"here{kept}", j)
-                store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
-                                                 outcome=outcome.status), None)
+                committer.submit(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
+                                                outcome=outcome.status), None, notify=False)
                 break
             try:
                 step = learner.observe(j, trial)
             except LearningError as exc:  # the trial is kept; nothing the learner made is stored or applied
                 outcome = RunOutcome(outcomes.LEARNING_FAILED, f"cycle {j}: {exc}; the campaign stops here{kept}", j)
-                store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
-                                                 status=LEARNING_FAILED, outcome=outcome.status), None)
+                committer.submit(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
+                                                status=LEARNING_FAILED, outcome=outcome.status), None, notify=False)
                 break
             if step.diverged:
                 outcome = RunOutcome(outcomes.DIVERGED, step.diverged + "; the run stops here"
@@ -223,15 +270,18 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             elif j == il.cycles:
                 outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j)
             row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a, outcome=outcome.status if outcome else "")
-            store.write_cycle(j, trial, row, step.u_next)
-            if on_cycle is not None:
-                on_cycle(row)
+            committer.submit(j, trial, row, step.u_next)
             if outcome is not None:
                 break
             u_ff = step.u_next
+        committer.wait()
         if outcome is None:        # nothing left to run: a resume of a run that has all its cycles
             outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j or None)
     except BaseException as exc:
+        try:
+            committer.wait()         # the cycle in flight is stored before the outcome is written
+        except BaseException:        # noqa: BLE001 - it was not; the run's own exception goes on
+            pass
         done = store.completed_cycles()
         outcome = RunOutcome(outcomes.INTERRUPTED, f"interrupted after cycle {done} ({type(exc).__name__}"
                              + (f": {exc}" if str(exc) else "") + ")", done or None)
