@@ -680,7 +680,7 @@ def test_missing_fmu_files(tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------------------
-# the key table for the README
+# the key table of docs/campaign-keys.md
 # ---------------------------------------------------------------------------
 
 def test_describe_schema_documents_every_key():

@@ -1,39 +1,61 @@
-"""The README documents every campaign key, and its examples run, so they cannot go stale silently."""
+"""The README and docs/ document every campaign key and summary column, and their examples run,
+so they cannot go stale silently."""
 
+import re
 from pathlib import Path
 
 from ilc.campaign import describe_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+DOCS = ROOT / "docs"
 
 
-def test_readme_documents_every_campaign_key_with_its_default():
+def _page(name: str) -> str:
+    return (DOCS / name).read_text()
+
+
+def test_the_campaign_keys_page_documents_every_key_with_its_default():
+    page = _page("campaign-keys.md")
     missing = [key for key, _, default, _ in describe_schema()
-               if f"| `{key}` |" not in README]
-    assert not missing, f"README.md lacks these campaign keys: {missing}"
+               if f"| `{key}` |" not in page]
+    assert not missing, f"docs/campaign-keys.md lacks these campaign keys: {missing}"
     for key, _, default, _ in describe_schema():
-        row = next(line for line in README.splitlines() if line.startswith(f"| `{key}` |"))
-        assert f"`{default}`" in row, f"{key}: README shows another default than {default!r}"
+        row = next(line for line in page.splitlines() if line.startswith(f"| `{key}` |"))
+        assert f"`{default}`" in row, f"{key}: docs/campaign-keys.md shows another default than {default!r}"
 
 
-def test_readme_starts_with_the_two_commands():
+def test_the_run_directory_page_lists_the_summary_schema():
+    from ilc.runs.summary import COLUMNS
+
+    page = _page("run-directory.md")
+    rows = [line for line in page.splitlines() if re.match(r"\| `[A-Za-z_]+` \| ", line)]
+    assert rows == [f"| `{c.name}` | {c.dtype} | {c.unit or '-'} | {c.meaning} |" for c in COLUMNS]
+
+
+def test_readme_starts_with_the_two_commands_and_links_every_page():
     head = README[:3000]
     assert "make demo" in head and "make test" in head
+    linked = set(re.findall(r"\]\(docs/([a-z-]+\.md)\)", README))
+    pages = {p.name for p in DOCS.glob("*.md")}
+    assert linked == pages, f"README links {sorted(linked - pages)} (missing) and not {sorted(pages - linked)}"
+    assert len(README.splitlines()) < 100        # a quick start, the rest in docs/
+    for name in pages:                           # and every relative link of a page leads to a file
+        for target in re.findall(r"\]\(([^)#:\s]+)(?:#[^)]*)?\)", _page(name)):
+            assert (DOCS / target).exists(), f"docs/{name}: link to {target}, which does not exist"
 
 
-def _blocks(heading: str, lang: str) -> list[str]:
-    """The ```lang code blocks of the README section under ``## heading``."""
-    section = README.split(f"\n## {heading}\n", 1)[1].split("\n## ", 1)[0]
-    return [b.split("\n```", 1)[0] for b in section.split(f"```{lang}\n")[1:]]
+def _blocks(page: str, lang: str) -> list[str]:
+    """The ```lang code blocks of ``docs/<page>``."""
+    return [b.split("\n```", 1)[0] for b in _page(page).split(f"```{lang}\n")[1:]]
 
 
 def test_the_notebook_example_runs(injection_fmu, monkeypatch):
-    """The README's Python example, as written but with 2 cycles instead of 10."""
+    """docs/python-api.md's example, as written but with 2 cycles instead of 10."""
     import matplotlib
 
     matplotlib.use("Agg")
-    [code] = _blocks("From Python (a notebook)", "python")
+    [code] = _blocks("python-api.md", "python")
     assert "cycles=10" in code
     monkeypatch.chdir(ROOT)                 # the example names campaigns/paper.yaml
     scope: dict = {}
@@ -53,7 +75,7 @@ def test_the_ci_job_and_its_vendor_campaign(tmp_path):
     from ilc.campaign import validate_campaign
     from ilc.cli import cli
 
-    job, vendor = _blocks("Checks for CI", "yaml")[1:]
+    job, vendor = _blocks("ci.md", "yaml")[1:]
     [(name, spec)] = yaml.safe_load(job).items()
     run = next(line for line in spec["script"] if line.startswith("ilc run"))
     junit = run.split("--junit ")[1].split()[0]

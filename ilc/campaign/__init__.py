@@ -5,7 +5,7 @@ and merges ``extends``; :mod:`.schema` says what a file may contain (with
 :mod:`.quantities` for units); :mod:`.messages` words pydantic's errors;
 :mod:`.resolve` turns the raw data into the SI :mod:`.resolved` types;
 :mod:`.checks` validates names against the FMU; :mod:`.docs` writes the
-README's key table.
+the key table of docs/campaign-keys.md.
 
 Two layers, as in the rest of the workbench:
 

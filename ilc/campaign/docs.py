@@ -1,4 +1,4 @@
-"""The table of campaign keys for the README, generated from the raw schema."""
+"""The table of campaign keys for docs/campaign-keys.md, generated from the raw schema."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Quantities stay strings with units (``77 bar``, ``55 mm/s``), checked for
 dimension and sign; every mapping is strict (unknown keys are refused); every
 key has a default except ``name`` and ``trajectories``.  Each field's
-docstring is its description in the README key table (:mod:`.docs`).
+docstring is its description in the key table of docs/campaign-keys.md (:mod:`.docs`).
 """
 
 from __future__ import annotations

@@ -85,7 +85,7 @@ class RunResult:
 
     @property
     def summary(self) -> pd.DataFrame:
-        """One row per completed cycle (see the README's run-directory section for the columns)."""
+        """One row per completed cycle (:mod:`ilc.runs.summary`: the columns, their dtypes and units; docs/run-directory.md)."""
         return self.store.summary()
 
     def trial(self, j: int) -> TrialResult:
