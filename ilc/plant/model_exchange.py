@@ -108,11 +108,6 @@ class FmuPlant:
             raise FmuError(f"{fmu_path}: the description given is that of {description.path}")
         return description
 
-    @property
-    def bindings(self) -> dict[str, BoundVariable]:
-        """Every bound variable by role (``u``, ``x``, ``p``) and by recorded name, in that order."""
-        return {**self.roles, **dict(zip(self.record_names, self._record))}
-
     def _describe(self, desc: FmuDescription, roles: Mapping[str, VarSpec],
                   record: Mapping[str, VarSpec] | None, parameter_map: Mapping[str, VarSpec] | None) -> None:
         self.description = desc
