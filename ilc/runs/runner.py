@@ -67,8 +67,9 @@ class RunResult:
 
     @property
     def stopped(self) -> str:
-        """Why the run stopped early (the outcome's message), "" if it completed."""
-        return "" if self.outcome.completed else self.outcome.message
+        """Why the run stopped early (the outcome's message): "" if it completed, and for an
+        interrupted run, which may be resumed (its expectations skip what it did not reach)."""
+        return "" if self.outcome.continuable else self.outcome.message
 
     def to_pandas(self) -> pd.DataFrame:
         """The summary, one row per completed cycle (:mod:`ilc.runs.summary`: units in ``attrs``)."""
