@@ -161,6 +161,30 @@ def test_a_finished_run_above_the_factor_resumes(tmp_path, fmu):
     np.testing.assert_array_equal(more.summary["J"].to_numpy(), J[: above + 1])
 
 
+def test_a_store_that_fails_stops_the_run_as_interrupted(tmp_path, fmu, monkeypatch):
+    """Cycle j is stored while cycle j+1 runs: a failure to store it still stops the run, with the
+    error it raised, every cycle before it on disk and the outcome interrupted."""
+    from ilc.errors import RunError
+    from ilc.runs.session import create_store
+
+    c = campaign(tmp_path, fmu, "{cycles: 6, relinearise: 0}")
+    store = create_store(c, tmp_path / "run")
+    real = RunStore.write_cycle
+
+    def full_disk(self, j, *args):
+        if j == 3:
+            raise RunError("disk full (test)")
+        return real(self, j, *args)
+
+    monkeypatch.setattr(RunStore, "write_cycle", full_disk)
+    with pytest.raises(RunError, match=r"disk full \(test\)"):
+        run_campaign(c, store)
+    back = RunStore.open(tmp_path / "run")
+    assert back.completed_cycles() == 2
+    assert back.meta["outcome"]["status"] == "interrupted" and back.meta["outcome"]["cycle"] == 2
+    assert "RunError: disk full (test)" in back.meta["outcome"]["message"]
+
+
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, fmu):
     """Resume rebuilds the learning state from the stored run (re-linearised along the
     stored trial): the same rows and feedforwards as one run without a break."""
