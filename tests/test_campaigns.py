@@ -167,7 +167,10 @@ def test_eta_auto_resumed_equals_uninterrupted(tmp_path, injection_fmu):
     full = run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "full", cycles=4)
     run(CAMPAIGNS / "machine.yaml", overrides=ov, out=tmp_path / "part", cycles=2)
     resume(tmp_path / "part", cycles=4)
-    pd.testing.assert_frame_equal(_rows(tmp_path / "part"), _rows(full.run_dir))
+    part = _rows(tmp_path / "part")
+    # the same rows, but where the first part recorded how it ended (cycle 2: completed)
+    assert part["outcome"].fillna("").tolist()[1:] == ["completed", "", "completed"]
+    pd.testing.assert_frame_equal(part.drop(columns="outcome"), _rows(full.run_dir).drop(columns="outcome"))
     assert full.summary["eta"].notna().all()
     np.testing.assert_array_equal(RunStore.open(tmp_path / "part").load_feedforward(5),
                                   RunStore.open(full.run_dir).load_feedforward(5))
