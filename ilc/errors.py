@@ -37,16 +37,8 @@ class CampaignError(IlcError, ValueError):
         super().__init__("\n".join([head] + [f"  * {p}" for p in self.problems]))
 
 
-class TrialError(IlcError, RuntimeError):
-    """A trial could not be completed (integration failure, NaN)."""
-
-
 class LearningError(IlcError, RuntimeError):
     """The learning step produced something that must not be applied (NaN, a singular model)."""
-
-
-class DivergenceError(IlcError, RuntimeError):
-    """Learning diverged; everything computed so far is kept on disk."""
 
 
 class RunError(IlcError, RuntimeError):
