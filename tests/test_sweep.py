@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from ilc.errors import CampaignError
+from ilc.runs.store import sha256_file
 from ilc.sweep import load_sweep, validate_sweep
 from ilc.sweep.execute import run_sweep
 from ilc.sweep.results import read_records
@@ -185,6 +186,16 @@ def test_lean_variant_stays_small_and_compare_reads_sweeps(tmp_path, injection_f
         size = sum(f.stat().st_size for f in d.rglob("*") if f.is_file())
         assert size < 1_000_000
         assert not list((d / "cycles").glob("*.parquet"))   # store: trajectories none, resume state dropped
+        # a variant's store is made as every run's (ilc.runs.session.create_store): its provenance recorded
+        import json
+
+        from ilc.runs.session import campaign_digest
+
+        meta = json.loads((d / "meta.json").read_text())
+        variant = next(v for v in s.variants if v.key == k)
+        assert meta["campaign_sha256"] == campaign_digest(variant.campaign)
+        assert list(meta["fmu_sha256"].values()) == [sha256_file(injection_fmu)]
+        assert meta["outcome"]["status"] == "completed" and meta["sweep_key"] == k
     shutil.copytree(tmp_path / "a", tmp_path / "b")
     page = compare_sweeps([tmp_path / "a", tmp_path / "b"], tmp_path / "cmp")
     assert page.is_file() and "short" in page.read_text()
