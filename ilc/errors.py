@@ -51,3 +51,8 @@ class DivergenceError(IlcError, RuntimeError):
 
 class RunError(IlcError, RuntimeError):
     """A run directory is missing, incomplete or inconsistent."""
+
+
+class MachineError(TrialError):
+    """A real machine (OPC UA or a folder exchange) could not be reached, refused us, or never
+    sent its shot; the run stops with every completed cycle on disk (docs/machine.md)."""

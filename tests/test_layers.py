@@ -21,7 +21,7 @@ LAYERS = [
     ["campaign"],
     ["loop"],
     ["learning"],
-    ["runs"],
+    ["runs", "machine"],     # machine: a plant the runner drives, and the virtual machine it simulates
     ["report"],
     ["api", "sweep"],
     ["cli"],

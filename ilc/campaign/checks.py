@@ -65,6 +65,9 @@ def _check_fmus(r: _Resolver) -> None:
         if "fmu" not in part:
             return
         plant = RawPlant.model_construct(**{k: part.get(k) for k in RawPlant.model_fields})
+    machine = not isinstance(plant, RawPlant)   # a real machine: only the model is an FMU
+    if machine:
+        plant = RawPlant()
     mould_params = dict(r.raw_mould.parameters) if r.raw_mould is not None else {}
     disturbed: list[tuple[KeyPath, str, Any]] = []
     for i, d in enumerate(s.get("disturbances", [])):
@@ -89,7 +92,8 @@ def _check_fmus(r: _Resolver) -> None:
     keys = ("fmu", "roles", "record", "parameters")
     plant_sec = {k: (getattr(plant, k), ("plant", k)) for k in keys}
     plant_sec["parameter_map"] = (plant.parameter_map or {}, ("plant", "parameter_map"))
-    todo = [("plant", plant_sec, names(plant_sec) + [(at, n, "parameter", v) for at, n, v in disturbed])]
+    todo = [] if machine else [("plant", plant_sec, names(plant_sec)
+                                + [(at, n, "parameter", v) for at, n, v in disturbed])]
     raw_model: RawModel | None = s.get("model")
     if raw_model is not None:
         model_sec = {k: (getattr(raw_model, k), ("model", k)) if getattr(raw_model, k) is not None

@@ -98,7 +98,9 @@ def _nested(tp: Any) -> list[tuple[type[BaseModel], str]]:
             um = _unwrap(m)
             if _is_model(um) and um is not RawVariable:
                 kind = um.model_fields.get("kind")
-                if kind is not None and get_origin(kind.annotation) is Literal:
+                if kind is not None and get_origin(kind.annotation) is Literal and not kind.is_required():
+                    out.append((um, "."))       # the default kind (plant: fmu) keeps the plain key paths
+                elif kind is not None and get_origin(kind.annotation) is Literal:
                     out.append((um, f"[kind={get_args(kind.annotation)[0]}]."))
                 else:
                     out.append((um, "."))

@@ -9,19 +9,20 @@ import types
 from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from ilc import paths
 from ilc.errors import CampaignError
 
 from .messages import _report, _valid_fields
-from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
-from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, FmuVariable, IlcSettings,
+from .quantities import _Q, KINDS, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
+from .resolved import (Campaign, Controller, Credentials, FolderPlantSpec, NodeMap, NodeSpec, OpcuaPlantSpec,
+                       SafetySpec, SecuritySpec, ShotChecks, Timeouts, DriftDisturbance, Expectations, FmuVariable, IlcSettings,
                        IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles,
                        Segment, Staircase, Step, StoreSpec, Switch, Table, Trajectories)
 from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
                      RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
-                     RawPlant, RawRoles, RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
+                     RawFolderPlant, RawNode, RawNodeMap, RawOpcuaPlant, RawPlant, RawRoles, RawSecurity, RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
 from .sources import KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path
 
 
@@ -103,11 +104,21 @@ class _Resolver:
         s = self.sections
         mould = self.mould(s["mould"]) if "mould" in s else None
         plant = model = None
-        if "plant" in s and mould is not None:
+        if "plant" in s and mould is not None and not isinstance(s["plant"], RawPlant):
+            # a real machine (docs/machine.md): the model is an FMU of its own, required
+            plant = self.machine(s["plant"], traj_raw=s.get("trajectories"))
+            if self.data.get("model") is None:
+                self.p.add(("model",), f"expected the FMU the learning linearises (required with plant.kind: "
+                           f"{s['plant'].kind}), found none; add e.g. model: {{fmu: default}}")
+            elif "model" in s:
+                model = self.model(s["model"], RawPlant(), mould)
+        elif "plant" in s and mould is not None:
             plant = self.plant(s["plant"], mould)
             if "model" in s:
                 model = self.model(s["model"], s["plant"], mould)
-        if "plant" not in s:  # still check the units of the roles and records that validated
+        written = self.data.get("plant")
+        if "plant" not in s and not (isinstance(written, dict) and written.get("kind", "fmu") != "fmu"):
+            # still check the units of the roles and records that validated
             part = _valid_fields(RawPlant, self.data.get("plant"))
             if "roles" in part:
                 for role in ROLE_KINDS:
@@ -213,6 +224,145 @@ class _Resolver:
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in params.items()}
         return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
                          pick("isolate")[0], model_parameter_map(raw, plant), pick("timeout")[0])
+
+    # -- a real machine (plant.kind: opcua | folder) --------------------------------------------------
+    def machine(self, raw: RawOpcuaPlant | RawFolderPlant, traj_raw: RawTrajectories | None):
+        """A machine plant in SI: node map, security, checks, safety, timeouts; every problem collected."""
+        at = ("plant",)
+        n_problems = len(self.p.items)
+        duration = quantity_to_si(traj_raw.duration, "time") if traj_raw is not None else 4.0
+        common = dict(dry_run=raw.dry_run, approve=raw.approve, on_stop=raw.on_stop,
+                      checks=self.shot_checks(raw), safety=SafetySpec(**si_fields(raw.safety)),
+                      timeouts=Timeouts(connect=quantity_to_si(raw.timeouts.connect, "time"),
+                                        shot=(quantity_to_si(raw.timeouts.shot, "time") if raw.timeouts.shot
+                                              else 2.0 * duration + 10.0),
+                                        reconnect=quantity_to_si(raw.timeouts.reconnect, "time")))
+        if isinstance(raw, RawFolderPlant):
+            path = (self.base_dir(at + ("path",)) / raw.path).resolve()
+            return FolderPlantSpec(path=str(path), format=raw.format, **common)
+        if not raw.endpoint.startswith("opc.tcp://"):
+            self.p.add(at + ("endpoint",), f"expected opc.tcp://HOST:PORT, found {_show(raw.endpoint)}")
+        nodes = self.node_map(raw.nodes)
+        security = self.security(raw.security)
+        if nodes is None or security is None or len(self.p.items) > n_problems:
+            return None
+        return OpcuaPlantSpec(endpoint=raw.endpoint, nodes=nodes, security=security, **common)
+
+    def shot_checks(self, raw) -> ShotChecks:
+        ranges = {}
+        for sig, kind in (("x", "length"), ("p", "pressure")):
+            bounds = []
+            for end in ("min", "max"):
+                v = getattr(getattr(raw.checks, sig), end)
+                try:
+                    bounds.append(None if v is None else quantity_to_si(v, kind))
+                except QuantityProblem as exc:
+                    self.p.add(("plant", "checks", sig, end), str(exc))
+                    bounds.append(None)
+            ranges[sig] = tuple(bounds)
+        return ShotChecks(time_tolerance=quantity_to_si(raw.checks.time_tolerance, "fraction"),
+                          max_rejected=raw.checks.max_rejected, **ranges)
+
+    #: each mapped signal's kind (None: a bare integer, no unit)
+    NODE_KINDS = {"feedforward": "speed", "x": "length", "p": "pressure", "u": "speed", "u_r": "speed",
+                  "time": "time", "ready": None, "cycle": None, "shot_counter": None, "status": None, "shot_cycle": None,
+                  "approved": None}
+
+    def node_map(self, raw: str | RawNodeMap) -> NodeMap | None:
+        at = ("plant", "nodes")
+        source = None
+        if isinstance(raw, str):
+            path = (self.base_dir(at) / raw).resolve()
+            read = _read_yaml(path, self.p) if path.is_file() else None
+            if read is None:
+                if not path.is_file():
+                    self.p.add(at, f"expected a node-map file, found no file at {display_path(path)}")
+                return None
+            data, locs = read
+            self.p.locs.update({at + k: loc for k, loc in locs.items() if k})
+            try:
+                raw = TypeAdapter(RawNodeMap).validate_python(data)
+            except ValidationError as exc:
+                _report(exc, self.p, at, at + ("<inline>",))
+                return None
+            source = str(path)
+        out, ok = {}, True
+        for key, kind in self.NODE_KINDS.items():
+            node = getattr(raw, key)
+            if node is not None:
+                spec = self.node(node, kind, at + (key,))
+                ok = ok and spec is not None
+                out[key] = spec
+        record = {}
+        for name, node in raw.record.items():
+            spec = self.node(node, "any", at + ("record", name))
+            ok = ok and spec is not None
+            record[name] = spec
+        return NodeMap(source=source, record=record, **out) if ok else None
+
+    def node(self, raw: RawNode, kind: str | None, at: KeyPath) -> NodeSpec | None:
+        if kind is None:
+            if raw.unit is not None:
+                self.p.add(at + ("unit",), f"expected no unit (an integer handshake node), found {_show(raw.unit)}")
+                return None
+            return NodeSpec(node=raw.node)
+        if raw.unit is None:
+            self.p.add(at + ("unit",), "expected the unit of the node's values (e.g. "
+                       f"{KINDS[kind].example.split(' ', 1)[1] if kind != 'any' else 'bar'}), found none")
+            return None
+        try:
+            scale = unit_scale(raw.unit, None if kind == "any" else kind)
+        except QuantityProblem as exc:
+            self.p.add(at + ("unit",), str(exc))
+            return None
+        return NodeSpec(node=raw.node, unit=raw.unit, scale=scale)
+
+    def security(self, raw: RawSecurity) -> SecuritySpec | None:
+        at = ("plant", "security")
+        ok = True
+        insecure = raw.policy == "None" or raw.mode != "SignAndEncrypt"
+        if insecure and not raw.allow_insecure:
+            self.p.add(at + ("policy" if raw.policy == "None" else "mode",),
+                       f"expected SignAndEncrypt with a security policy, found policy {raw.policy}, mode "
+                       f"{raw.mode}; an unencrypted connection to a machine needs allow_insecure: true")
+            ok = False
+        if (raw.policy == "None") != (raw.mode == "None"):
+            self.p.add(at + ("mode",), f"expected policy None and mode None together, found policy "
+                       f"{raw.policy} with mode {raw.mode}")
+            ok = False
+
+        def path(key: str, value: str) -> str:
+            return str((self.base_dir(at + (key,)) / value).resolve())
+
+        if raw.policy != "None":
+            for key in ("certificate", "private_key"):
+                if getattr(raw, key) is None:
+                    self.p.add(at + (key,), f"expected the workbench's {key.replace('_', ' ')} file (policy "
+                               f"{raw.policy}), found none")
+                    ok = False
+            if raw.private_key is not None and not raw.private_key.endswith(".pem"):
+                self.p.add(at + ("private_key",), f"expected a PEM key file whose name ends in .pem, found "
+                           f"{_show(raw.private_key)}")
+                ok = False
+            if not raw.trust:
+                self.p.add(at + ("trust",), "expected the trust list: the server certificate(s) to accept, "
+                           "found none")
+                ok = False
+        cred = raw.credentials
+        if cred is not None and (cred.env is None) == (cred.file is None):
+            self.p.add(at + ("credentials",), "expected exactly one of env or file, found "
+                       + ("both" if cred.env else "neither"))
+            ok = False
+        if not ok:
+            return None
+        return SecuritySpec(
+            policy=raw.policy, mode=raw.mode,
+            certificate=path("certificate", raw.certificate) if raw.certificate else None,
+            private_key=path("private_key", raw.private_key) if raw.private_key else None,
+            trust=tuple(path("trust", t) for t in raw.trust),
+            credentials=None if cred is None else Credentials(
+                env=cred.env, file=path("credentials", cred.file) if cred.file else None),
+            allow_insecure=raw.allow_insecure)
 
     def trajectories(self, raw: RawTrajectories) -> Trajectories | None:
         T_a, duration = quantity_to_si(raw.T_a, "time"), quantity_to_si(raw.duration, "time")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 
 class _Resolved(BaseModel):
@@ -50,6 +50,8 @@ class IntegratorSpec(_Resolved):
 class PlantSpec(_Resolved):
     """An FMU with everything needed to simulate it (used for the plant and the model)."""
 
+    kind: Literal["fmu"] = "fmu"
+    """``fmu``: a simulated machine (the other kinds: :class:`OpcuaPlantSpec`, :class:`FolderPlantSpec`)."""
     fmu: str
     """Absolute path of the FMU."""
     roles: Roles
@@ -66,6 +68,135 @@ class PlantSpec(_Resolved):
     """Seconds one call to an isolated FMU's worker may take (SI)."""
     parameter_map: dict[str, FmuVariable] = {}
     """Campaign parameter name → this FMU's parameter (and its unit scale, None = the FMU's)."""
+
+
+# -- a real machine in the loop (docs/machine.md) ---------------------------------------------------
+
+class NodeSpec(_Resolved):
+    """A controller node and the scale of its value."""
+
+    node: str
+    """NodeId as written (``ns=2;s=...`` or ``nsu=URI;s=...``)."""
+    unit: str | None = None
+    """The unit as written in the node map (checked against the node's EngineeringUnits)."""
+    scale: float = 1.0
+    """Node value × scale = SI value."""
+
+
+class NodeMap(_Resolved):
+    """Which controller node holds what (see :class:`~ilc.campaign.schema.RawNodeMap`)."""
+
+    source: str | None
+    """The node-map file, None if inline."""
+    feedforward: NodeSpec
+    ready: NodeSpec
+    cycle: NodeSpec | None = None
+    shot_counter: NodeSpec
+    x: NodeSpec
+    p: NodeSpec
+    u: NodeSpec | None = None
+    u_r: NodeSpec | None = None
+    time: NodeSpec | None = None
+    status: NodeSpec | None = None
+    shot_cycle: NodeSpec | None = None
+    approved: NodeSpec | None = None
+    record: dict[str, NodeSpec] = {}
+
+
+class Credentials(_Resolved):
+    """Where the session's user name and password are read from (never the values themselves)."""
+
+    env: str | None
+    """Prefix of the environment variables ``<PREFIX>_USER``, ``<PREFIX>_PASSWORD``."""
+    file: str | None
+    """Absolute path of a YAML file with ``user`` and ``password``."""
+
+
+class SecuritySpec(_Resolved):
+    """The connection's security."""
+
+    policy: str
+    """Security policy (``Basic256Sha256``, ...)."""
+    mode: str
+    """``SignAndEncrypt``, ``Sign`` or ``None``."""
+    certificate: str | None
+    """Absolute path of the workbench's certificate."""
+    private_key: str | None
+    """Absolute path of its private key."""
+    trust: tuple[str, ...]
+    """Absolute paths of the trusted server certificates (files or folders)."""
+    credentials: Credentials | None
+    """Where user name and password come from, or None (anonymous)."""
+    allow_insecure: bool
+    """Insecure modes allowed."""
+
+
+class ShotChecks(_Resolved):
+    """Checks of a recorded shot (SI)."""
+
+    time_tolerance: float
+    """Largest time-stamp deviation resampled, as a fraction of T_a."""
+    x: tuple[float | None, float | None]
+    """Range of x, m."""
+    p: tuple[float | None, float | None]
+    """Range of p, Pa."""
+    max_rejected: int
+    """Consecutive refused shots that stop the run."""
+
+
+class SafetySpec(_Resolved):
+    """Checks of a feedforward before it is written (SI)."""
+
+    p_max: float | None
+    """Highest predicted pressure, Pa."""
+    du_max: float | None
+    """Largest rate of change, 1/s^2."""
+
+
+class Timeouts(_Resolved):
+    """Waiting times, s."""
+
+    connect: float
+    shot: float
+    reconnect: float
+
+
+class OpcuaPlantSpec(_Resolved):
+    """A real machine's controller over OPC UA."""
+
+    kind: Literal["opcua"] = "opcua"
+    endpoint: str
+    nodes: NodeMap
+    security: SecuritySpec
+    dry_run: bool
+    approve: bool
+    on_stop: Literal["last", "zero"]
+    checks: ShotChecks
+    safety: SafetySpec
+    timeouts: Timeouts
+
+
+class FolderPlantSpec(_Resolved):
+    """A rig that exchanges files in a folder."""
+
+    kind: Literal["folder"] = "folder"
+    path: str
+    """Absolute path of the exchange folder."""
+    format: Literal["csv", "parquet"]
+    dry_run: bool
+    approve: bool
+    on_stop: Literal["last", "zero"]
+    checks: ShotChecks
+    safety: SafetySpec
+    timeouts: Timeouts
+
+
+MachineSpec = Union[OpcuaPlantSpec, FolderPlantSpec]
+
+
+def _plant_kind(v) -> str:
+    """A plant's kind; run directories written before machines existed say none: an FMU."""
+    return (v.get("kind") if isinstance(v, dict) else getattr(v, "kind", None)) or "fmu"
 
 
 class Mould(_Resolved):
@@ -367,8 +498,9 @@ class Campaign(_Resolved):
     """Absolute path of the campaign file."""
     sources: tuple[str, ...]
     """Every file that contributed: the campaign file, then what it extends, then the mould file."""
-    plant: PlantSpec
-    """The simulated machine."""
+    plant: Annotated[Union[Annotated[PlantSpec, Tag("fmu")], Annotated[OpcuaPlantSpec, Tag("opcua")],
+                           Annotated[FolderPlantSpec, Tag("folder")]], Discriminator(_plant_kind)]
+    """The machine: an FMU, or a real one over OPC UA or a folder (then ``model`` is what learns)."""
     model: PlantSpec
     """The ILC's model for linearisation."""
     mould: Mould

@@ -61,6 +61,8 @@ _DEFAULT_RECORD = ("n", "p_melt", "p_cav", "V_fill")
 class RawPlant(_Raw):
     """The simulated machine: an FMU, its role mapping, parameters and integrator."""
 
+    kind: Literal["fmu"] = "fmu"
+    """``fmu`` (the default): a simulated machine; ``opcua`` or ``folder``: a real one (see docs/machine.md)."""
     fmu: str = "default"
     """``default`` = the project's FMU (``fmus/InjectionUnit.fmu`` of a clone; in the user cache for an installed package), built on first use; else a path relative to the campaign file."""
     roles: RawRoles = RawRoles()
@@ -77,6 +79,194 @@ class RawPlant(_Raw):
     """Run the FMU in a worker process, so that a crashing or hanging (vendor) FMU ends the trial with a message instead of taking the campaign down (in-process, a hang inside the FMU's C code cannot be interrupted, not even by Ctrl-C)."""
     timeout: PositiveTime = "300 s"
     """With ``isolate: true``: the longest one call to the FMU's worker may take (a whole trial or a whole linearisation is one call) before the worker is killed and the trial fails."""
+
+
+# -- a real machine in the loop (plant.kind: opcua | folder; docs/machine.md) ------------------------
+
+class RawNode(_Raw):
+    """One node of the controller: its OPC UA NodeId and the unit of its value."""
+
+    node: str
+    """NodeId, ``ns=2;s=Name`` or, portable across servers, ``nsu=URI;s=Name`` (the namespace by its URI)."""
+    unit: str | None = None
+    """Unit of the node's value (e.g. ``bar``, ``1/min``); required for signals, checked against the node's EngineeringUnits where the server declares them."""
+
+
+def _node_shorthand(value: Any) -> Any:
+    return {"node": value} if isinstance(value, str) else value
+
+
+Node = Annotated[RawNode, BeforeValidator(_node_shorthand)]
+
+
+class RawNodeMap(_Raw):
+    """Which controller node holds what (paper, Figure 3: the feedforward table in, the recorded shot out)."""
+
+    feedforward: Node
+    """The feedforward table the controller adds to its feedback, N doubles (a rotational speed, e.g. ``1/min``); written before each shot."""
+    ready: Node
+    """The request: once the table is written, the workbench writes here the node's value plus one (an integer that rises with every request): the handshake that asks for a shot."""
+    cycle: Node | None = None
+    """The cycle number j, written with each request (a controller may ignore it; the virtual machine draws the cycle's disturbances by it)."""
+    shot_counter: Node
+    """The controller's shot counter (an integer that rises by one per shot): a new value = a new recorded shot."""
+    x: Node
+    """The recorded ram position, N+1 doubles at the sample time (a length, e.g. ``mm``)."""
+    p: Node
+    """The recorded hydraulic pressure, N+1 doubles (a pressure, e.g. ``bar``)."""
+    u: Node | None = None
+    """The recorded applied speed command, N doubles (after the limit); absent = the feedforward plus the feedback computed from x and p."""
+    u_r: Node | None = None
+    """The recorded feedback-controller output, N doubles; absent = computed from x, p and the campaign's controller."""
+    time: Node | None = None
+    """The recorder's time stamps, N+1 doubles (a time, e.g. ``s``); given, a jittering grid is resampled within checks.time_tolerance."""
+    status: Node | None = None
+    """The controller's status of the shot, an integer: 0 = a good shot; anything else rejects it."""
+    shot_cycle: Node | None = None
+    """The request (the ``ready`` value) the recorded shot answered; given, a shot that answered another is refused."""
+    approved: Node | None = None
+    """With ``approve: true``: a node an operator sets to the cycle number j to approve writing its feedforward (absent: a prompt in the terminal)."""
+    record: dict[str, Node] = Field(default_factory=dict)
+    """Extra recorded arrays (N+1 doubles each) kept with the cycle, name → node with unit (e.g. ``n: {node: ..., unit: 1/min}``)."""
+
+
+def _nodes_tag(v: Any) -> str | None:
+    if isinstance(v, str):
+        return "<file>"
+    return "<inline>" if isinstance(v, (dict, RawNodeMap)) else None
+
+
+NodesField = Annotated[
+    Union[Annotated[str, Tag("<file>")], Annotated[RawNodeMap, Tag("<inline>")]],
+    Discriminator(_nodes_tag, custom_error_type="campaign",
+                  custom_error_message="expected a node-map file (YAML) or a mapping {feedforward, ready, ...}"),
+]
+
+
+class RawCredentials(_Raw):
+    """Where the user name and password come from: never the campaign itself."""
+
+    env: str | None = None
+    """A prefix: the user from ``<PREFIX>_USER``, the password from ``<PREFIX>_PASSWORD`` (e.g. ``ILC_MACHINE``)."""
+    file: str | None = None
+    """A YAML file with ``user:`` and ``password:`` (relative to the campaign file; keep it readable by you only)."""
+
+
+class RawSecurity(_Raw):
+    """How the connection is secured (OPC UA Part 2): signed and encrypted with certificates by default."""
+
+    policy: Literal["Basic256Sha256", "Aes128_Sha256_RsaOaep", "Aes256_Sha256_RsaPss", "None"] = "Basic256Sha256"
+    """Security policy; ``None`` only with ``allow_insecure: true``."""
+    mode: Literal["SignAndEncrypt", "Sign", "None"] = "SignAndEncrypt"
+    """Message security mode; ``Sign`` or ``None`` only with ``allow_insecure: true``."""
+    certificate: str | None = None
+    """The workbench's own application-instance certificate (DER or PEM), relative to the campaign file."""
+    private_key: str | None = None
+    """Its private key, a PEM file whose name ends in ``.pem``."""
+    trust: list[str] = Field(default_factory=list)
+    """The trust list: the server certificates (files, or folders of ``.der``/``.pem`` files) the workbench accepts; any other is refused."""
+    credentials: RawCredentials | None = None
+    """``{env: PREFIX}`` or ``{file: PATH}``: a user name and password for the session; absent = anonymous."""
+    allow_insecure: bool = False
+    """Allow ``policy: None`` / ``mode: Sign`` / ``mode: None`` (a test rig on a private network only)."""
+
+
+class RawRange(_Raw):
+    """A physical range a recorded signal must stay within."""
+
+    min: str | float | None = None
+    """Lowest value (with its unit); null = none."""
+    max: str | float | None = None
+    """Highest value (with its unit); null = none."""
+
+
+class RawShotChecks(_Raw):
+    """What a recorded shot must satisfy before anything learns from it."""
+
+    time_tolerance: Fraction = "20 %"
+    """With recorded time stamps: the largest deviation from the grid k T_a, as a fraction of T_a, that is resampled; beyond it the shot is refused."""
+    x: RawRange = RawRange(min="-10 mm", max="1 m")
+    """Range of the recorded ram position."""
+    p: RawRange = RawRange(min="-10 bar", max="1000 bar")
+    """Range of the recorded hydraulic pressure."""
+    max_rejected: int = Field(3, ge=1)
+    """Consecutive refused shots after which the run stops (each is kept in the run directory with its reason)."""
+
+
+class RawSafety(_Raw):
+    """What every feedforward is checked against before it is written to the machine."""
+
+    p_max: PositivePressure | None = None
+    """Highest hydraulic pressure the model may predict for the feedforward (e.g. ``120 bar``); null = ilc.constraints.p_max, or no check."""
+    du_max: PositiveSpeedRate | None = None
+    """Largest rate of change of the feedforward (e.g. ``50 1/min/ms``); null = ilc.constraints.du_max, or no check."""
+
+
+class RawTimeouts(_Raw):
+    """How long the workbench waits for the machine."""
+
+    connect: PositiveTime = "10 s"
+    """Connecting (and each request)."""
+    shot: PositiveTime | None = None
+    """From the request to the recorded shot; null = 2 × the cycle's duration + 10 s."""
+    reconnect: PositiveTime = "30 s"
+    """After a lost connection: how long to retry (with backoff) before the run stops."""
+
+
+class _RawMachine(_Raw):
+    dry_run: bool = False
+    """Compute, check and store every feedforward but write none: the machine runs with the table it has (a shadow run)."""
+    approve: bool = False
+    """Ask before each feedforward is written: a prompt in the terminal, or nodes.approved."""
+    on_stop: Literal["last", "zero"] = "last"
+    """What the machine keeps when the run stops (Ctrl-C, a lost connection, a timeout): the last checked feedforward, or zero."""
+    checks: RawShotChecks = RawShotChecks()
+    """Checks of every recorded shot."""
+    safety: RawSafety = RawSafety()
+    """Checks of every feedforward before it is written."""
+    timeouts: RawTimeouts = RawTimeouts()
+    """How long to wait for the machine."""
+
+
+class RawOpcuaPlant(_RawMachine):
+    """A real machine's controller over OPC UA; the campaign's ``model:`` is what the learning linearises."""
+
+    kind: Literal["opcua"]
+    """``opcua``."""
+    endpoint: str
+    """``opc.tcp://HOST:PORT[/PATH]``."""
+    nodes: NodesField
+    """The node map: a YAML file (relative to the campaign file) or inline (see docs/machine.md)."""
+    security: RawSecurity = RawSecurity()
+    """Security policy, certificates, trust list and credentials."""
+
+
+class RawFolderPlant(_RawMachine):
+    """A rig that exchanges files: ``feedforward_<j>`` written, ``shot_<j>`` awaited, in one folder."""
+
+    kind: Literal["folder"]
+    """``folder``."""
+    path: str
+    """The exchange folder, relative to the campaign file."""
+    format: Literal["csv", "parquet"] = "csv"
+    """Format of the feedforward files written (shots are read as either, by suffix)."""
+
+
+def _plant_tag(v: Any) -> str | None:
+    if isinstance(v, BaseModel):
+        v = {"kind": getattr(v, "kind", None)}
+    if isinstance(v, dict):
+        kind = v.get("kind", "fmu")
+        return f"<{kind}>" if kind in ("fmu", "opcua", "folder") else None
+    return None
+
+
+PlantField = Annotated[
+    Union[Annotated[RawPlant, Tag("<fmu>")], Annotated[RawOpcuaPlant, Tag("<opcua>")],
+          Annotated[RawFolderPlant, Tag("<folder>")]],
+    Discriminator(_plant_tag, custom_error_type="campaign",
+                  custom_error_message="expected a mapping with kind: fmu (the default), opcua or folder"),
+]
 
 
 class RawModel(_Raw):
@@ -482,8 +672,8 @@ class RawCampaign(_Raw):
     """Free text."""
     extends: str | None = None
     """A campaign file this one is based on, relative to this file; deep-merged (mappings merge, lists and scalars replace; a reference that changes form to or from a CSV table replaces); chains allowed."""
-    plant: RawPlant = RawPlant()
-    """The simulated machine."""
+    plant: PlantField = RawPlant()
+    """The machine: an FMU (``kind: fmu``, the default), or a real one (``kind: opcua`` or ``folder``, docs/machine.md)."""
     model: RawModel | None = None
     """The ILC's own model for linearisation, each key defaulting to the plant's; absent = the plant."""
     mould: MouldField = "technical_part"
@@ -509,7 +699,7 @@ _SECTION_TYPES = {
     "name": Name,
     "description": str,
     "extends": Union[str, None],
-    "plant": RawPlant,
+    "plant": PlantField,
     "model": Union[RawModel, None],
     "mould": MouldField,
     "trajectories": RawTrajectories,

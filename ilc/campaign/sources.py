@@ -167,12 +167,14 @@ def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = 
     """Deep-merge ``over`` into ``base``: mappings merge, lists and scalars replace.
 
     A reference that changes form (a CSV table over a staircase or segments,
-    or back) replaces the other: their keys do not mix.
+    or back) replaces the other: their keys do not mix; so does a plant of
+    another ``kind`` (a machine over ``paper.yaml``'s FMU plant).
 
     ``locs`` (the locations of ``base``) is updated in place, so that every
     path keeps the location of the file that defined its value.
     """
-    if isinstance(base, dict) and isinstance(over, dict) and ("csv" in base) == ("csv" in over):
+    if isinstance(base, dict) and isinstance(over, dict) and ("csv" in base) == ("csv" in over) \
+            and _same_kind(base, over, prefix):
         out = dict(base)
         for key, value in over.items():
             p = prefix + (key,)
@@ -182,6 +184,14 @@ def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = 
                 locs[p] = over_locs[p]
         return out
     return _replace(locs, over_locs, prefix, over)
+
+
+def _same_kind(base: dict, over: dict, prefix: KeyPath) -> bool:
+    """Whether ``over`` keeps ``base``'s ``kind`` (a plant without one is an FMU's)."""
+    if "kind" not in over:
+        return True
+    default = "fmu" if prefix == ("plant",) else None
+    return base.get("kind", default) == over["kind"]
 
 
 def _replace(locs: dict, over_locs: dict, prefix: KeyPath, value: Any) -> Any:

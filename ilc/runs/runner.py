@@ -178,12 +178,24 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     il = campaign.ilc
     ctl = SwitchedController(campaign.controller.K_px, campaign.controller.K_pp, campaign.switch.sp,
                              campaign.controller.u_min, campaign.controller.u_max)
-    plant = open_plant(campaign.plant, ref.T_a)
+    # >>> machine in the loop (ilc.machine): a real machine runs whole shots, the model FMU learns
+    machine = campaign.plant.kind != "fmu"
+    plant = None if machine else open_plant(campaign.plant, ref.T_a)
+    # <<< machine in the loop
     # a learning model that differs from the machine only in parameters shares its FMU instance
-    same = (campaign.model.fmu == campaign.plant.fmu and campaign.model.integrator == campaign.plant.integrator
-            and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate
-            and campaign.model.timeout == campaign.plant.timeout)
+    same = not machine and (
+        campaign.model.fmu == campaign.plant.fmu and campaign.model.integrator == campaign.plant.integrator
+        and campaign.model.roles == campaign.plant.roles and campaign.model.isolate == campaign.plant.isolate
+        and campaign.model.timeout == campaign.plant.timeout)
     model = plant if same else open_plant(campaign.model, ref.T_a)
+    if machine:  # >>> machine in the loop: connected here (a one-line error if it is not there)
+        from ilc.machine.plant import open_machine
+
+        try:
+            plant = open_machine(campaign, ref, ctl, model, store)
+        except BaseException:
+            model.close()
+            raise
     learner = Learner(campaign, ref, model, ctl)
     stopped = ""
     try:
@@ -195,8 +207,9 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             u_ff = np.zeros(ref.N)
         for j in range(done + 1, il.cycles + 1):
             t0 = time.perf_counter()
-            trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, u_ff,
-                              parameters=plant_parameters(campaign, j), noise=noise_for(campaign, j), cycle=j)
+            trial = plant.shot(j, u_ff) if machine else run_trial(  # machine in the loop: a whole shot
+                plant, ctl, ref.t, ref.w_x, ref.w_p, u_ff,
+                parameters=plant_parameters(campaign, j), noise=noise_for(campaign, j), cycle=j)
             if not trial.ok:
                 store.write_cycle(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a), None)
                 raise TrialError(f"cycle {j}: {trial.message}; the campaign stops here"
@@ -228,6 +241,8 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
 
 def fmu_paths(campaign: Campaign) -> list[Path]:
     """The FMUs a campaign runs: the plant's, and the model's if it is another."""
+    if campaign.plant.kind != "fmu":  # machine in the loop: the model is the only FMU
+        return [Path(campaign.model.fmu)]
     paths = [Path(campaign.plant.fmu)]
     if campaign.model.fmu != campaign.plant.fmu:
         paths.append(Path(campaign.model.fmu))
