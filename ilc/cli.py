@@ -380,6 +380,37 @@ def compare(run_dirs: tuple[Path, ...], out: Path):
     click.echo(str(compare_fn(list(run_dirs), out)))
 
 
+# -- the machine in the loop (ilc.machine, docs/machine.md) ------------------------------------------
+@cli.group()
+def machine():
+    """A real machine in the loop, and a virtual one to test against (docs/machine.md)."""
+
+
+@machine.command("serve")
+@click.argument("campaign", type=click.Path(path_type=Path))
+@click.option("--endpoint", default="opc.tcp://127.0.0.1:4840/ilc", show_default=True,
+              help="Where the OPC UA server listens.")
+@click.option("--realtime", is_flag=True, help="Pace every shot at the cycle's duration.")
+@click.option("--pki", type=click.Path(path_type=Path), default=Path("pki"), show_default=True,
+              help="Folder of the certificates (made on first use): the server's and one for the workbench.")
+@click.option("--si", is_flag=True, help="Publish the signals in SI units (m, Pa, 1/s) instead of mm, bar, 1/min.")
+@click.option("--users-env", default=None, metavar="PREFIX",
+              help="Require the user PREFIX_USER with password PREFIX_PASSWORD (from the environment).")
+@_errors
+def machine_serve(campaign: Path, endpoint: str, realtime: bool, pki: Path, si: bool, users_env: str | None):
+    """Serve CAMPAIGN's plant FMU as a machine over OPC UA: each requested shot is a closed-loop trial.
+
+    \b
+    Examples:
+      ilc machine serve campaigns/machine.yaml              # in one terminal
+      ilc run campaigns/machine_opcua.yaml                   # in another
+      ilc machine serve campaigns/machine.yaml --realtime --endpoint opc.tcp://127.0.0.1:4841/ilc
+    """
+    from ilc.machine.server import serve
+
+    serve(campaign, endpoint, realtime=realtime, pki=pki, si=si, users_env=users_env, say=click.echo)
+
+
 def main():
     cli(prog_name="ilc")
 

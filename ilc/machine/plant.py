@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -73,10 +74,9 @@ class MachinePlant:
         """The counter of the last shot learned from (a resumed run does not learn a stale one again)."""
         if self.store is None or getattr(self.store, "path", None) is None:
             return -1
-        try:
-            return int(self.store.read_json("machine/last_shot.json")["counter"])
-        except (FileNotFoundError, KeyError, TypeError, ValueError):
+        if not (Path(self.store.path) / "machine" / "last_shot.json").is_file():
             return -1
+        return int(self.store.read_json("machine/last_shot.json")["counter"])
 
     # -- one cycle --------------------------------------------------------------------------
     def shot(self, j: int, u_ff: np.ndarray) -> TrialResult:
@@ -98,9 +98,10 @@ class MachinePlant:
                     self.between.append(time.perf_counter() - self._received_at)
             request = self._retry(lambda: self.link.request(j))
             counter = self._wait(j, before)
-            shot = self._retry(lambda: self.link.read_shot(counter, applied))
-            self._received_at = time.perf_counter()
+            shot = None
             try:
+                shot = self._retry(lambda: self.link.read_shot(counter, applied))
+                self._received_at = time.perf_counter()
                 if counter < before:
                     raise ShotRejected(f"shot_counter: went back from {before} to {counter} (was the controller "
                                        "restarted?)")
@@ -154,7 +155,8 @@ class MachinePlant:
         entry = {"cycle": j, "attempt": n, "counter": counter, "reason": reason}
         self.rejected.append(entry)
         if self.store is not None and getattr(self.store, "path", None) is not None:
-            self.store.write_json(f"machine/rejected_{j:04d}_{n}.json", entry | {"shot": shot.to_json()})
+            self.store.write_json(f"machine/rejected_{j:04d}_{n}.json",
+                                  entry | {"shot": shot.to_json() if shot is not None else None})
         print(f"cycle {j}: shot {counter} refused, not learned from: {reason}", file=sys.stderr)
 
     # -- connection -------------------------------------------------------------------------

@@ -205,7 +205,7 @@ class VirtualMachine:
 
             class _Users(UserManager):
                 def get_user(self, iserver, username=None, password=None, certificate=None):
-                    from asyncua.server.users import User, UserRole
+                    from asyncua.crypto.permission_rules import User, UserRole
 
                     if username in users and password == users[username]:
                         return User(role=UserRole.User)
@@ -227,7 +227,8 @@ class VirtualMachine:
                 eu = ua.EUInformation(NamespaceUri="http://www.opcfoundation.org/UA/units/un/cefact",
                                       UnitId=_unece_int(_UNECE[unit]), DisplayName=ua.LocalizedText(unit),
                                       Description=ua.LocalizedText(unit))
-                await var.add_property(0, "0:EngineeringUnits", eu)
+                await var.add_property(ua.NodeId(f"{name}.EngineeringUnits", idx),   # browse name 0:EngineeringUnits
+                                       ua.QualifiedName("EngineeringUnits", 0), eu)
             self.nodes[kind] = var
         self._server = server
         return server
@@ -286,3 +287,47 @@ def node_map(si: bool = False, endpoint_namespace: str = NAMESPACE) -> dict:
         else:
             nodes[kind] = entry
     return nodes
+
+
+def serve(campaign_path: Path, endpoint: str, realtime: bool = False, pki: Path = Path("pki"),
+          si: bool = False, users_env: str | None = None, say: Callable[[str], None] = print) -> None:
+    """``ilc machine serve``: the campaign's plant FMU as a machine, in the foreground until Ctrl-C.
+
+    The certificates are made in ``pki`` on first use (the server's, and one
+    for the workbench to use); ``users_env`` = a prefix: the one user
+    ``<PREFIX>_USER`` with ``<PREFIX>_PASSWORD`` (from the environment) is
+    required instead of anonymous sessions.
+    """
+    import os
+
+    from ilc.runs.runner import prepare
+
+    from .security import fingerprint, make_pki, certificate_der
+
+    host = endpoint.split("//", 1)[-1].split(":", 1)[0].split("/", 1)[0]
+    if host not in ("127.0.0.1", "localhost", "::1", "[::1]"):
+        say(f"note: serving on {host}; anything on that network can reach the virtual machine")
+    campaign = prepare(campaign_path)
+    shot, close, N, duration = campaign_shot(campaign)
+    files = make_pki(Path(pki))
+    users = {}
+    if users_env:
+        names = (f"{users_env}_USER", f"{users_env}_PASSWORD")
+        if not all(os.environ.get(n) for n in names):
+            raise MachineError(f"--users-env {users_env}: expected {' and '.join(names)} in the environment")
+        users = {os.environ[names[0]]: os.environ[names[1]]}
+    vm = VirtualMachine(shot, N, endpoint, ServerSecurity(files["server_cert"], files["server_key"], users=users),
+                        realtime=duration if realtime else None, si=si,
+                        on_shot=lambda j, c: say(f"shot {c}: cycle {j} done"))
+    say(f"virtual machine of {campaign.name} ({N} samples, {duration:g} s per shot"
+        f"{', paced in real time' if realtime else ''}) on {endpoint}")
+    say(f"  server certificate {files['server_cert']} (sha256 {fingerprint(certificate_der(files['server_cert']))}): "
+        "put it in the campaign's plant.security.trust")
+    say(f"  a certificate for the workbench: {files['client_cert']}, key {files['client_key']}")
+    say("  Ctrl-C stops it")
+    try:
+        vm.serve_forever()
+    except KeyboardInterrupt:
+        say("stopped")
+    finally:
+        close()
