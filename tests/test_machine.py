@@ -307,6 +307,9 @@ def test_the_shipped_machine_campaign_validates():
     c = load_campaign(ROOT / "campaigns/machine_opcua.yaml")
     assert c.plant.kind == "opcua" and c.plant.nodes.x.scale == 1e-3 and c.plant.security.policy == "Basic256Sha256"
     assert c.model.parameters["mould.K_melt"] == 1.5e9       # the nominal model, not machine.yaml's plant
+    # its node map is the virtual machine's (the two cannot drift apart)
+    shipped = yaml.safe_load((ROOT / "campaigns/machine_opcua.yaml").read_text())["plant"]["nodes"]
+    assert shipped == node_map()
 
 
 # -- shot checks, without a server ---------------------------------------------------------------------

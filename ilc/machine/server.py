@@ -1,7 +1,7 @@
 """The virtual machine: an OPC UA server whose shots are closed-loop trials of a campaign's plant FMU.
 
 ``ilc machine serve CAMPAIGN`` publishes the node map of
-``campaigns/machine_nodes.yaml`` (EUROMAP 77/83-style names under
+``campaigns/machine_opcua.yaml`` (EUROMAP 77/83-style names under
 ``InjectionUnit_1``, namespace :data:`NAMESPACE`) and behaves as the
 controller program docs/machine.md asks of a real machine: when the
 workbench writes a cycle number to ``IlcFeedforwardReady`` it runs one shot
