@@ -309,7 +309,9 @@ def test_the_shipped_machine_campaign_validates():
     assert c.model.parameters["mould.K_melt"] == 1.5e9       # the nominal model, not machine.yaml's plant
     # its node map is the virtual machine's (the two cannot drift apart)
     shipped = yaml.safe_load((ROOT / "campaigns/machine_opcua.yaml").read_text())["plant"]["nodes"]
-    assert shipped == node_map()
+    full = lambda m: {k: ({"node": v} if isinstance(v, str) else full(v) if k == "record" else v)  # noqa: E731
+                      for k, v in m.items()}
+    assert full(shipped) == node_map()
 
 
 # -- shot checks, without a server ---------------------------------------------------------------------
