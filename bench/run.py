@@ -37,6 +37,8 @@ SUITES = {
     "report": ("bench_report.py", lambda a: ["--repeat", str(a.repeat)]),
     # the constrained QP only; its campaigns part takes minutes: bench_learning.py campaigns
     "learning": ("bench_learning.py", lambda a: ["qp"]),
+    # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots
+    "machine": ("bench_machine.py", lambda a: ["--repeat", str(max(10 * a.repeat, 30))]),
 }
 
 #: the headline keys: (key, source file stem, key there, unit, what it is)
@@ -68,6 +70,11 @@ HEADLINE = (
     ("qp_constrained_update_s_N16000", "learning", "qp_constrained_update_s_N16000", "s", "the same at N = 16 000"),
     ("paper_eta_auto_cycles_to_tolerance", "learning", "paper_eta_auto_cycles_to_tolerance", "cycles",
      "paper.yaml with eta: auto: first cycle within 0.1 mm and 1 bar (bench_learning.py campaigns)"),
+    ("machine_exchange_s_N4000", "machine", "machine_exchange_s_N4000", "s",
+     "one shot's OPC UA exchange with the virtual machine: 4000-sample feedforward written, handshake, "
+     "recorded arrays read; SignAndEncrypt Basic256Sha256, localhost"),
+    ("machine_learning_between_shots_s", "machine", "machine_learning_between_shots_s", "s",
+     "paper_auto.yaml (eta auto) on the virtual machine: a received shot to the next feedforward written"),
 )
 
 #: (what, value key, test, target text)
@@ -78,6 +85,7 @@ TARGETS = (
     ("2 workers >= 1.8 x the variants/min of 1", "sweep_two_over_one", lambda v, r: v >= 1.8),
     ("scheduling overhead < 5 % of a variant", "sweep_overhead_fraction", lambda v, r: v < 0.05),
     ("1000 lean 30-cycle variants <= 1 GB", "sweep_1000_lean_30_cycle_variants_bytes", lambda v, r: v <= 1e9),
+    ("machine_exchange_s_N4000 <= 0.01 s", "machine_exchange_s_N4000", lambda v, r: v <= 0.01),
 )
 
 

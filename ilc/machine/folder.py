@@ -57,7 +57,7 @@ class FolderLink:
     def counter(self) -> int:
         return self._j
 
-    def write_feedforward(self, u_si: np.ndarray) -> None:
+    def write_feedforward(self, u_si: np.ndarray, j: int | None = None) -> None:
         self._u = np.asarray(u_si, float)
 
     def read_feedforward(self) -> np.ndarray:

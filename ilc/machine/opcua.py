@@ -91,6 +91,8 @@ class OpcuaLink:
         self.client = None
         self.nodes: dict[str, object] = {}
         self.types: dict[str, object] = {}
+        self._ready: int | None = None      #: the last request written (read once, then counted here)
+        self._cycle_written: int | None = None
         self._loop = _Loop()
 
     # -- connection -------------------------------------------------------------------------
@@ -174,6 +176,7 @@ class OpcuaLink:
 
     def reconnect(self) -> None:
         self._drop()
+        self._ready = None        # read again: the controller may have restarted
         self.connect()
 
     def _drop(self) -> None:
@@ -214,11 +217,22 @@ class OpcuaLink:
     def counter(self) -> int:
         return int(self._call(self.nodes["shot_counter"].read_value()))
 
-    def write_feedforward(self, u_si: np.ndarray) -> None:
+    def write_feedforward(self, u_si: np.ndarray, j: int | None = None) -> None:
+        """Write the table, and the cycle number ``j`` with it (one Write request: their order does not matter)."""
+        from asyncua import ua
+
+        nodes, values = [self.nodes["feedforward"]], [self._table(u_si)]
+        if j is not None and "cycle" in self.nodes:
+            nodes.append(self.nodes["cycle"])
+            values.append(ua.Variant(int(j), self.types["cycle"]))
+        self._call(self.client.write_values(nodes, values))
+        self._cycle_written = j
+
+    def _table(self, u_si):
         from asyncua import ua
 
         values = (np.asarray(u_si, float) / self.spec.nodes.feedforward.scale).tolist()
-        self._call(self.nodes["feedforward"].write_value(ua.Variant(values, ua.VariantType.Double)))
+        return ua.Variant(values, ua.VariantType.Double)
 
     def read_feedforward(self) -> np.ndarray:
         """The table the controller holds (a dry run learns from what the machine actually ran)."""
@@ -228,10 +242,13 @@ class OpcuaLink:
         """Ask for the shot of cycle ``j``: ``cycle`` = j, then ``ready`` = its value + 1; the request number."""
         from asyncua import ua
 
-        if "cycle" in self.nodes:
-            self._call(self.nodes["cycle"].write_value(ua.Variant(int(j), self.types["cycle"])))
-        n = int(self._call(self.nodes["ready"].read_value())) + 1
-        self._call(self.nodes["ready"].write_value(ua.Variant(n, self.types["ready"])))
+        if "cycle" in self.nodes and self._cycle_written != j:     # a dry run wrote no table, nor the cycle
+            self._call(self.client.write_values([self.nodes["cycle"]], [ua.Variant(int(j), self.types["cycle"])]))
+        if self._ready is None:
+            self._ready = int(self._call(self.nodes["ready"].read_value()))
+        n = self._ready + 1
+        self._call(self.client.write_values([self.nodes["ready"]], [ua.Variant(n, self.types["ready"])]))
+        self._ready = n
         return n
 
     def discard(self, counter: int) -> None:

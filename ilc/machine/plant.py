@@ -91,7 +91,7 @@ class MachinePlant:
             if spec.dry_run:
                 applied = self._retry(self.link.read_feedforward)
             else:
-                self._retry(lambda: self.link.write_feedforward(u_ff))
+                self._retry(lambda: self.link.write_feedforward(u_ff, j))
                 self._written = True
                 applied = u_ff
                 if self._received_at is not None:

@@ -237,12 +237,20 @@ class VirtualMachine:
         """The controller program: a new request (IlcFeedforwardReady) → one shot."""
         from asyncua import ua
 
+        from asyncua.common.callback import CallbackType
+
         loop = asyncio.get_running_loop()
         ready, seen = self.nodes["ready"], 0
+        written = asyncio.Event()     # a client wrote a node: look at the request (no busy polling)
+        self._server.subscribe_server_callback(CallbackType.PostWrite, lambda event, _: written.set())
         while True:
             j = int(await ready.read_value())
             if j == seen or j <= 0:
-                await asyncio.sleep(0.0005)
+                try:
+                    await asyncio.wait_for(written.wait(), 0.5)
+                except asyncio.TimeoutError:
+                    pass
+                written.clear()
                 continue
             seen, request = j, j
             j = int(await self.nodes["cycle"].read_value()) or request
@@ -258,8 +266,9 @@ class VirtualMachine:
                 if node is None or key == "status":
                     continue
                 unit = _unit(next(u for k, u, _ in NODES.values() if k == key), self.si)
-                await node.write_value(ua.Variant((np.asarray(values, float) / _SCALE[unit]).tolist(),
-                                                  ua.VariantType.Double))
+                # straight into the address space (no Write service on the server's own side)
+                await self._server.write_attribute_value(node.nodeid, ua.DataValue(ua.Variant(
+                    (np.asarray(values, float) / _SCALE[unit]).tolist(), ua.VariantType.Double)))
             await self.nodes["status"].write_value(ua.Variant(int(out.get("status", 0)), ua.VariantType.Int32))
             await self.nodes["shot_cycle"].write_value(ua.Variant(request, ua.VariantType.Int32))
             self.counter += 1
