@@ -98,7 +98,7 @@ def exchange(pki, d: Path, repeat: int, only_xp: bool = False) -> dict:
     finally:
         vm.close()
     med, base = statistics.median(times), statistics.median(rt)
-    return {"machine_exchange_s_N4000": med, "machine_exchange_all_s": times,
+    return {"machine_exchange_s_N4000": med, "machine_exchange_min_s": min(times), "machine_exchange_all_s": times,
             "machine_round_trip_s": base, "machine_exchange_over_round_trip": med / base,
             "machine_exchange_security": "Basic256Sha256 SignAndEncrypt"}
 
@@ -163,7 +163,7 @@ def main() -> None:
         out |= between_shots(pki, d, a.cycles)
         print(f"machine_learning_between_shots_s {out['machine_learning_between_shots_s']:.3f} s", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "machine.json").write_text(json.dumps(out, indent=2) + "\n")
+    (RESULTS / "machine_loop.json").write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,8 @@ SUITES = {
     "report": ("bench_report.py", lambda a: ["--repeat", str(a.repeat)]),
     # the constrained QP only; its campaigns part takes minutes: bench_learning.py campaigns
     "learning": ("bench_learning.py", lambda a: ["qp"]),
-    # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots
+    # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots;
+    # it writes results/machine_loop.json ("machine" in results.json is the host)
     "machine": ("bench_machine.py", lambda a: ["--repeat", str(max(10 * a.repeat, 30))]),
 }
 
@@ -70,10 +71,10 @@ HEADLINE = (
     ("qp_constrained_update_s_N16000", "learning", "qp_constrained_update_s_N16000", "s", "the same at N = 16 000"),
     ("paper_eta_auto_cycles_to_tolerance", "learning", "paper_eta_auto_cycles_to_tolerance", "cycles",
      "paper.yaml with eta: auto: first cycle within 0.1 mm and 1 bar (bench_learning.py campaigns)"),
-    ("machine_exchange_s_N4000", "machine", "machine_exchange_s_N4000", "s",
+    ("machine_exchange_s_N4000", "machine_loop", "machine_exchange_s_N4000", "s",
      "one shot's OPC UA exchange with the virtual machine: 4000-sample feedforward written, handshake, "
      "recorded arrays read; SignAndEncrypt Basic256Sha256, localhost"),
-    ("machine_learning_between_shots_s", "machine", "machine_learning_between_shots_s", "s",
+    ("machine_learning_between_shots_s", "machine_loop", "machine_learning_between_shots_s", "s",
      "paper_auto.yaml (eta auto) on the virtual machine: a received shot to the next feedforward written"),
 )
 

@@ -422,3 +422,37 @@ def test_the_folder_exchange_learns_as_the_simulation_does(sim, tmp_path):
         close()
     assert result.stopped == ""
     np.testing.assert_allclose(result.summary["J_ep"], run_campaign(sim_c).summary["J_ep"], rtol=1e-9)
+
+
+# -- the two terminals ---------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_ilc_machine_serve_and_ilc_run_in_two_processes(sim, tmp_path):
+    """`ilc machine serve` in one process, `ilc run` of a machine campaign in another, as docs/machine.md says."""
+    import subprocess
+    import sys
+
+    port = _port()
+    ilc = [str(Path(sys.executable).parent / "ilc")]
+    server = subprocess.Popen([*ilc, "machine", "serve", str(sim), "--endpoint", f"opc.tcp://127.0.0.1:{port}/ilc",
+                               "--pki", str(tmp_path / "pki"), "--si"], cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for _ in range(600):                    # until it says where it listens (60 s at most)
+            line = server.stdout.readline()
+            if "Ctrl-C stops it" in line or server.poll() is not None:
+                break
+        assert server.poll() is None, "the virtual machine did not start"
+        pki = {"client_cert": tmp_path / "pki/client_cert.der", "client_key": tmp_path / "pki/client_key.pem",
+               "server_cert": tmp_path / "pki/server_cert.der"}
+        path = _machine_campaign(tmp_path, sim, pki, port)
+        run = subprocess.run([*ilc, "run", str(path), "--out", str(tmp_path / "run"), "--no-report", "--quiet"],
+                             cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+    finally:
+        server.terminate()
+        server.wait(20)
+    import pandas as pd
+
+    summary = pd.read_csv(tmp_path / "run" / "summary.csv")
+    np.testing.assert_allclose(summary["J_ex"], run_campaign(load_campaign(sim)).summary["J_ex"], rtol=1e-9)
