@@ -250,7 +250,7 @@ def test_a_connection_lost_mid_run_stops_with_the_cycles_on_disk_and_resumes(sim
         stopper.start()
         result = run_campaign(c, store)
         stopper.join(20)
-        assert "did not come back within 2 s" in result.stopped or "no shot" in result.stopped
+        assert "the connection was lost and did not come back within 2 s" in result.stopped
         assert store.completed_cycles() == 1
         # the machine is back: the run resumes where it stopped and ends as the simulated one
         s.fault = None
@@ -278,6 +278,27 @@ def test_dry_run_writes_no_feedforward(server, sim, pki, tmp_path):
     for j in (1, 2, 3):
         assert np.all(result.trial(j).u_ff == 0.0)
     assert np.any(result.feedforward != 0.0)   # yet the learning computed and stored one
+
+
+def test_a_connection_that_comes_back_within_the_limit_loses_nothing(sim, pki, tmp_path):
+    """The server goes away in the middle of cycle 2 and is back 1 s later: the run asks again and goes on."""
+    s = _Server(sim, pki).start()
+    try:
+        def shot(j, u, once=[]):
+            if j == 2 and not once:
+                once.append(1)
+                threading.Thread(target=lambda: (s.vm.stop(), time.sleep(1.0), s.vm.start())).start()
+                return None                               # the request dies with the server
+            return s.real(j, u)
+
+        s.fault = shot
+        c = load_campaign(_machine_campaign(tmp_path, sim, pki, s.port, timeouts={"reconnect": "10 s"}))
+        result = run_campaign(c)
+        assert result.stopped == ""
+        np.testing.assert_allclose(result.summary["J_ex"], run_campaign(load_campaign(sim)).summary["J_ex"],
+                                   rtol=1e-9)
+    finally:
+        s.close()
 
 
 # -- the campaign's machine keys ----------------------------------------------------------------------

@@ -68,6 +68,7 @@ class MachinePlant:
         self.between: list[float] = []              #: s from a received shot to the next feedforward written
         self._received_at: float | None = None
         self._written = False
+        self._reconnected = False
         self.last_counter = self._last_learned_counter()
 
     def _last_learned_counter(self) -> int:
@@ -97,7 +98,7 @@ class MachinePlant:
                 if self._received_at is not None:
                     self.between.append(time.perf_counter() - self._received_at)
             request = self._retry(lambda: self.link.request(j))
-            counter = self._wait(j, before)
+            counter, request = self._wait(j, before, u_ff, request)
             shot = None
             try:
                 shot = self._retry(lambda: self.link.read_shot(counter, applied))
@@ -121,16 +122,25 @@ class MachinePlant:
                 self.store.write_json("machine/last_shot.json", {"cycle": j, "counter": counter})
             return trial
 
-    def _wait(self, j: int, before: int) -> int:
+    def _wait(self, j: int, before: int, u_ff: np.ndarray, request: int) -> tuple[int, int]:
+        """The new shot counter and the request it answers; a request lost with the connection is made again."""
         limit = self.spec.timeouts.shot
         end = time.monotonic() + limit
         while True:
             left = end - time.monotonic()
             if left <= 0:
                 break
-            counter = self._retry(lambda: self.link.wait_shot(before, left))
+            self._reconnected = False
+            counter = self._retry(lambda: self.link.wait_shot(before, left), again=False)
+            if self._reconnected:
+                # the controller may have restarted and lost the request: ask again (same table)
+                before = self._retry(self.link.counter)
+                if not self.spec.dry_run:
+                    self._retry(lambda: self.link.write_feedforward(u_ff, j))
+                request = self._retry(lambda: self.link.request(j))
+                continue
             if counter is not None:
-                return counter
+                return counter, request
         raise MachineError(f"cycle {j}: no shot within {limit:g} s (plant.timeouts.shot); the machine keeps the "
                            "last checked feedforward; every completed cycle is kept (continue with "
                            "`ilc run --resume DIR`)")
@@ -160,8 +170,9 @@ class MachinePlant:
         print(f"cycle {j}: shot {counter} refused, not learned from: {reason}", file=sys.stderr)
 
     # -- connection -------------------------------------------------------------------------
-    def _retry(self, call):
-        """``call()``, reconnecting with backoff while the link is lost, for timeouts.reconnect."""
+    def _retry(self, call, again: bool = True):
+        """``call()``, reconnecting with backoff while the link is lost, for timeouts.reconnect;
+        ``again=False``: once reconnected, return None instead of calling again."""
         from .opcua import LinkLost
 
         try:
@@ -175,7 +186,8 @@ class MachinePlant:
             delay = min(2 * delay, 5.0)
             try:
                 self.link.reconnect()
-                return call()
+                self._reconnected = True
+                return call() if again else None
             except (LinkLost, MachineError) as exc:
                 lost = exc
         raise MachineError(f"{getattr(self.spec, 'endpoint', self.spec.kind)}: the connection was lost and did not "

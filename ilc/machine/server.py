@@ -219,7 +219,8 @@ class VirtualMachine:
         for name, (kind, unit, length) in NODES.items():
             unit = _unit(unit, self.si)
             n = {"N": self.N, "N+1": self.N + 1, None: 0}[length]
-            value = ua.Variant([0.0] * n, ua.VariantType.Double) if length else ua.Variant(0, ua.VariantType.Int32)
+            start = self.counter if kind == "shot_counter" else 0     # the counter survives a restart
+            value = ua.Variant([0.0] * n, ua.VariantType.Double) if length else ua.Variant(start, ua.VariantType.Int32)
             var = await parent.add_variable(ua.NodeId(name, idx), ua.QualifiedName(name, idx), value)
             if kind in ("feedforward", "ready", "cycle", "approved"):
                 await var.set_writable()
