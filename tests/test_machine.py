@@ -301,6 +301,49 @@ def test_a_connection_that_comes_back_within_the_limit_loses_nothing(sim, pki, t
         s.close()
 
 
+def _server_value(s: _Server, kind: str):
+    import asyncio
+
+    return asyncio.run_coroutine_threadsafe(s.vm.nodes[kind].read_value(), s.vm._loop).result(5)
+
+
+def _server_write(s: _Server, kind: str, value: int) -> None:
+    import asyncio
+
+    from asyncua import ua
+
+    asyncio.run_coroutine_threadsafe(s.vm.nodes[kind].write_value(ua.Variant(value, ua.VariantType.Int32)),
+                                     s.vm._loop).result(5)
+
+
+def test_on_stop_zero_leaves_the_machine_with_a_zero_table(server, sim, pki, tmp_path):
+    server.fault = lambda j, u: None if j == 2 else server.real(j, u)
+    c = load_campaign(_machine_campaign(tmp_path, sim, pki, server.port, on_stop="zero", timeouts={"shot": "1 s"}))
+    result = run_campaign(c)
+    assert "no shot within 1 s" in result.stopped
+    assert np.all(np.asarray(_server_value(server, "feedforward")) == 0.0)
+    assert np.any(result.feedforward != 0.0)        # the learned one stays on disk for the resume
+
+
+def test_approve_waits_for_the_operator_node(server, sim, pki, tmp_path):
+    c = load_campaign(_machine_campaign(tmp_path, sim, pki, server.port, approve=True, timeouts={"shot": "3 s"}))
+    c = c.model_copy(update={"ilc": c.ilc.model_copy(update={"cycles": 2})})
+    _server_write(server, "approved", 1)                          # the operator approves cycle 1 only
+    result = run_campaign(c)
+    assert server.vm.counter == 1 and len(result.summary) == 1
+    assert "the feedforward was not approved (nodes.approved did not become 2" in result.stopped
+
+
+def test_approve_without_a_terminal_or_an_operator_node_is_refused(server, sim, pki, tmp_path):
+    path = _machine_campaign(tmp_path, sim, pki, server.port, approve=True)
+    nodes = yaml.safe_load((tmp_path / "nodes.yaml").read_text())
+    del nodes["approved"]
+    (tmp_path / "nodes.yaml").write_text(yaml.safe_dump(nodes))
+    result = run_campaign(load_campaign(path))             # pytest's stdin is not a terminal
+    assert "approve: true asks in the terminal, and there is none" in result.stopped
+    assert server.vm.counter == 0
+
+
 # -- the campaign's machine keys ----------------------------------------------------------------------
 
 def test_an_insecure_connection_is_refused_unless_allowed(sim, pki, tmp_path):
@@ -443,6 +486,23 @@ def test_the_folder_exchange_learns_as_the_simulation_does(sim, tmp_path):
         close()
     assert result.stopped == ""
     np.testing.assert_allclose(result.summary["J_ep"], run_campaign(sim_c).summary["J_ep"], rtol=1e-9)
+
+
+def test_a_folder_shot_without_units_in_its_header_is_refused_and_kept(sim, tmp_path):
+    import pandas as pd
+
+    box = tmp_path / "exchange"
+    box.mkdir()
+    N = load_campaign(sim).trajectories.N
+    (tmp_path / "folder.yaml").write_text(yaml.safe_dump({
+        "name": "folder", "extends": str(sim), "model": {"fmu": "default"},
+        "plant": {"kind": "folder", "path": "exchange", "checks": {"max_rejected": 1}, "timeouts": {"shot": "10 s"}}}))
+    pd.DataFrame({"t": np.arange(N + 1) * 1e-3, "x [mm]": 0.0, "p [bar]": 0.0}).to_csv(box / "shot_1.csv", index=False)
+    result = run_campaign(load_campaign(tmp_path / "folder.yaml"))
+    assert "column 't' has no [unit] in its header" in result.stopped
+    assert (box / "feedforward_1.csv").is_file() and (box / "shot_1.rejected_1.csv").is_file()
+    header = (box / "feedforward_1.csv").read_text().splitlines()[0]
+    assert header == "k,t [s],u_ff [1/min]"
 
 
 # -- the two terminals ---------------------------------------------------------------------------------
