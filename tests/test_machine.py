@@ -136,6 +136,7 @@ def test_the_machine_campaign_on_the_virtual_machine_equals_its_simulation_witho
     np.testing.assert_allclose(J(machine), J(simulated), rtol=1e-9, atol=0)
 
 
+@pytest.mark.slow
 def test_engineering_units_on_the_wire_agree_to_rounding(sim, pki, tmp_path):
     """mm, bar, 1/min on the wire (the shipped node map): each conversion rounds once, J agrees closely."""
     s = _Server(sim, pki, si=False).start()
@@ -229,6 +230,7 @@ def test_units_that_disagree_with_the_servers_engineering_units_are_refused(serv
         run_campaign(load_campaign(path))
 
 
+@pytest.mark.slow
 def test_a_connection_lost_mid_run_stops_with_the_cycles_on_disk_and_resumes(sim, pki, tmp_path):
     from ilc.runs.runner import create_store, resume
 
@@ -280,6 +282,7 @@ def test_dry_run_writes_no_feedforward(server, sim, pki, tmp_path):
     assert np.any(result.feedforward != 0.0)   # yet the learning computed and stored one
 
 
+@pytest.mark.slow
 def test_a_connection_that_comes_back_within_the_limit_loses_nothing(sim, pki, tmp_path):
     """The server goes away in the middle of cycle 2 and is back 1 s later: the run asks again and goes on."""
     s = _Server(sim, pki).start()
