@@ -363,7 +363,7 @@ def test_a_machine_campaign_needs_a_model(sim, pki, tmp_path):
     data = yaml.safe_load(path.read_text())
     del data["model"]
     (tmp_path / "paper_machine.yaml").write_text(yaml.safe_dump(data | {"extends": str(ROOT / "campaigns/paper.yaml")}))
-    with pytest.raises(CampaignError, match="model: expected the FMU the learning linearises"):
+    with pytest.raises(CampaignError, match="plant.kind: opcua needs a model: section, the FMU the learning linearises"):
         load_campaign(tmp_path / "paper_machine.yaml")
 
 

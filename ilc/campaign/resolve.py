@@ -108,8 +108,8 @@ class _Resolver:
             # a real machine (docs/machine.md): the model is an FMU of its own, required
             plant = self.machine(s["plant"], traj_raw=s.get("trajectories"))
             if self.data.get("model") is None:
-                self.p.add(("model",), f"expected the FMU the learning linearises (required with plant.kind: "
-                           f"{s['plant'].kind}), found none; add e.g. model: {{fmu: default}}")
+                self.p.add(("plant", "kind"), f"{s['plant'].kind} needs a model: section, the FMU the learning "
+                           "linearises; found none: add e.g. model: {fmu: default}")
             elif "model" in s:
                 model = self.model(s["model"], RawPlant(), mould)
         elif "plant" in s and mould is not None:
