@@ -540,3 +540,30 @@ def test_ilc_machine_serve_and_ilc_run_in_two_processes(sim, tmp_path):
 
     summary = pd.read_csv(tmp_path / "run" / "summary.csv")
     np.testing.assert_allclose(summary["J_ex"], run_campaign(load_campaign(sim)).summary["J_ex"], rtol=1e-9)
+
+
+def test_credentials_from_a_file_and_the_password_never_shows(tmp_path, monkeypatch):
+    from ilc.campaign.resolved import Credentials
+    from ilc.machine.security import load_credentials
+
+    f = tmp_path / "login.yaml"
+    f.write_text("user: operator\npassword: hunter2-pw\n")
+    login = load_credentials(Credentials(env=None, file=str(f)))
+    assert login.user == "operator" and login.password.reveal() == "hunter2-pw"
+    assert "hunter2" not in repr(login) and "hunter2" not in str(login.password)
+    f.write_text("user: operator\n")
+    with pytest.raises(MachineError, match="expected a mapping with the strings user and password"):
+        load_credentials(Credentials(env=None, file=str(f)))
+
+
+def test_ilc_run_of_an_unreachable_machine_prints_one_red_line(sim, pki, tmp_path):
+    from click.testing import CliRunner
+
+    from ilc.cli import cli
+
+    path = _machine_campaign(tmp_path, sim, pki, _port())
+    result = CliRunner().invoke(cli, ["run", str(path), "--out", str(tmp_path / "run"), "--quiet"])
+    assert result.exit_code == 1
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: opc.tcp://127.0.0.1:") and "not reachable" in lines[0]
+    assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir())
