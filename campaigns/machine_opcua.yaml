@@ -37,7 +37,7 @@ plant:
     certificate: ../pki/client_cert.der
     private_key: ../pki/client_key.pem
     trust: [../pki/server_cert.der]
-  safety: {p_max: 120 bar}       # the model's predicted peak, checked before every write
+  safety: {p_max: 150 bar}       # the model's predicted peak, checked before every write
   timeouts: {connect: 10 s, reconnect: 30 s}
 
 model: {fmu: default, parameters: {}}

@@ -567,3 +567,24 @@ def test_ilc_run_of_an_unreachable_machine_prints_one_red_line(sim, pki, tmp_pat
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: opc.tcp://127.0.0.1:") and "not reachable" in lines[0]
     assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir())
+
+
+@pytest.mark.slow
+def test_the_shipped_machine_campaign_passes_its_expectations_on_the_virtual_machine(pki, tmp_path, injection_fmu):
+    """campaigns/machine_opcua.yaml, whole (100 cycles), against `ilc machine serve campaigns/machine.yaml`."""
+    from ilc.runs.expect import PASSED
+    from ilc.runs.runner import run_new
+
+    s = _Server(ROOT / "campaigns/machine.yaml", pki, si=False).start()
+    try:
+        c = load_campaign(ROOT / "campaigns/machine_opcua.yaml", overrides={"plant": {
+            "endpoint": f"opc.tcp://127.0.0.1:{s.port}/ilc",
+            "security": {"certificate": str(pki["client_cert"]), "private_key": str(pki["client_key"]),
+                         "trust": [str(pki["server_cert"])]}}})
+        result = run_new(c, tmp_path / "run")
+    finally:
+        s.close()
+    outcomes = result.check()
+    bad = [o.line() for o in outcomes if o.status != PASSED]
+    assert not bad, "\n".join(bad)
+    assert len(outcomes) >= 3

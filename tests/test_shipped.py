@@ -41,6 +41,10 @@ def test_each_shipped_sweep_validates(path, injection_fmu):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", CAMPAIGNS, ids=[p.stem for p in CAMPAIGNS])
 def test_each_shipped_campaign_passes_its_own_expectations_as_shipped(path, tmp_path, injection_fmu):
+    import yaml
+
+    if (yaml.safe_load(path.read_text()).get("plant") or {}).get("kind", "fmu") != "fmu":
+        pytest.skip("a machine campaign: tests/test_machine.py runs it whole against the virtual machine")
     result = run(path, out=tmp_path / "run")
     outcomes = result.check()
     bad = [o.line() for o in outcomes if o.status != PASSED]
