@@ -105,7 +105,9 @@ def server(sim, pki):
 # -- equality: the machine run is the simulated run ---------------------------------------------------
 
 def test_a_run_on_the_virtual_machine_gives_the_simulated_summary(server, sim, pki, tmp_path):
-    machine = run_campaign(load_campaign(_machine_campaign(tmp_path, sim, pki, server.port)))
+    # with a pressure limit that holds: the safety check's model trials must not disturb the learning's model
+    machine = run_campaign(load_campaign(_machine_campaign(tmp_path, sim, pki, server.port,
+                                                           safety={"p_max": "500 bar"})))
     simulated = run_campaign(load_campaign(sim))
     assert machine.stopped == ""
     a, b = machine.summary, simulated.summary
@@ -295,7 +297,7 @@ def test_a_connection_that_comes_back_within_the_limit_loses_nothing(sim, pki, t
             return s.real(j, u)
 
         s.fault = shot
-        c = load_campaign(_machine_campaign(tmp_path, sim, pki, s.port, timeouts={"reconnect": "10 s"}))
+        c = load_campaign(_machine_campaign(tmp_path, sim, pki, s.port, timeouts={"reconnect": "20 s", "shot": "20 s"}))
         result = run_campaign(c)
         assert result.stopped == ""
         np.testing.assert_allclose(result.summary["J_ex"], run_campaign(load_campaign(sim)).summary["J_ex"],

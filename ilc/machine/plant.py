@@ -14,7 +14,8 @@
 5. it is returned as the cycle's :class:`~ilc.loop.trial.TrialResult`.
 
 A lost connection is retried with a doubling backoff (0.2 s up to 5 s) for
-``timeouts.reconnect``; then, as on a timeout, a :class:`~ilc.errors.MachineError`
+``timeouts.reconnect``, and the shot is asked for again (with a fresh ``timeouts.shot``); then, as on a
+timeout, a :class:`~ilc.errors.MachineError`
 stops the run with every completed cycle on disk (``ilc run --resume DIR``
 continues).  On any stop (Ctrl-C included) the machine keeps the last
 checked feedforward, or gets zeros with ``on_stop: zero``.
@@ -138,6 +139,7 @@ class MachinePlant:
                 if not self.spec.dry_run:
                     self._retry(lambda: self.link.write_feedforward(u_ff, j))
                 request = self._retry(lambda: self.link.request(j))
+                end = time.monotonic() + limit       # a new request: its own time limit
                 continue
             if counter is not None:
                 return counter, request
