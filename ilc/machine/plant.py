@@ -14,10 +14,10 @@
 5. it is returned as the cycle's :class:`~ilc.loop.trial.TrialResult`.
 
 A lost connection is retried with a doubling backoff (0.2 s up to 5 s) for
-``timeouts.reconnect``, and the shot is asked for again (with a fresh ``timeouts.shot``); then, as on a
-timeout, a :class:`~ilc.errors.MachineError`
-stops the run with every completed cycle on disk (``ilc run --resume DIR``
-continues).  On any stop (Ctrl-C included) the machine keeps the last
+``timeouts.reconnect``; once back, the shot is asked for again (with a fresh
+``timeouts.shot``).  If it does not come back, or the shot never comes, a
+:class:`~ilc.errors.MachineError` stops the run with every completed cycle
+on disk (``ilc run --resume DIR`` continues).  On any stop (Ctrl-C included) the machine keeps the last
 checked feedforward, or gets zeros with ``on_stop: zero``.
 """
 
