@@ -39,6 +39,9 @@ SUITES = {
     "learning": ("bench_learning.py", lambda a: ["qp"]),
     # eta auto against the paper's 0.15 over >= 20 operating points, 2 worker processes (a few minutes)
     "learning_robust": ("bench_learning.py", lambda a: ["robustness"]),
+    # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots;
+    # it writes results/machine_loop.json ("machine" in results.json is the host)
+    "machine": ("bench_machine.py", lambda a: ["--repeat", str(max(10 * a.repeat, 30))]),
 }
 
 #: the headline keys: (key, source file stem, key there, unit, what it is)
@@ -82,6 +85,11 @@ HEADLINE = (
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",
      "the same on the points with a ceiling (0.15 solves the QP every cycle there too)"),
+    ("machine_exchange_s_N4000", "machine_loop", "machine_exchange_s_N4000", "s",
+     "one shot's OPC UA exchange with the virtual machine: 4000-sample feedforward written, handshake, "
+     "recorded arrays read; SignAndEncrypt Basic256Sha256, localhost"),
+    ("machine_learning_between_shots_s", "machine_loop", "machine_learning_between_shots_s", "s",
+     "paper_auto.yaml (eta auto) on the virtual machine: a received shot to the next feedforward written"),
 )
 
 #: (what, value key, test, target text)
@@ -99,6 +107,7 @@ TARGETS = (
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
     ("eta auto <= 3 x a fixed-step cycle", "eta_auto_cost_ratio", lambda v, r: v <= 3.0),
     ("eta auto <= 5 x a fixed-step cycle with a ceiling", "eta_auto_cost_ratio_ceiling", lambda v, r: v <= 5.0),
+    ("machine_exchange_s_N4000 <= 0.01 s", "machine_exchange_s_N4000", lambda v, r: v <= 0.01),
 )
 
 
