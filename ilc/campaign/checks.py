@@ -47,9 +47,36 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
         _check_memory(campaign, resolver.p)
         if before_fmu_check is not None:
             before_fmu_check(campaign)
+        _check_ceiling(campaign, resolver.p)
     if check_fmu:
         _check_fmus(resolver)
     return Validation(resolver.p.sorted(), campaign)
+
+
+def reference_peak(ref) -> float:
+    """The largest value of a resolved reference (a staircase, a piecewise profile or a table), SI."""
+    if ref.kind == "table":
+        return float(max(ref.values))
+    if ref.kind == "staircase":
+        return float(max([ref.start] + [s.value for s in ref.steps]))
+    t, v, peak = 0.0, ref.start, ref.start
+    for seg in ref.segments:
+        v = v + seg.rate * (seg.until - t) if seg.kind == "ramp" else (seg.value if seg.kind == "to" else v)
+        t, peak = seg.until, max(peak, v)
+    return float(peak)
+
+
+def _check_ceiling(c, problems: ProblemList) -> None:
+    """A pressure ceiling below the reference's own peak cannot be met: tracking would have to break it."""
+    cons = c.ilc.constraints
+    if cons is None or cons.p_max is None:
+        return
+    peak = reference_peak(c.trajectories.p)
+    if cons.p_max < peak:
+        problems.add(("ilc", "constraints", "p_max"),
+                     f"expected a ceiling at or above the pressure reference's peak, {peak / 1e5:g} bar "
+                     f"(trajectories.p), found {cons.p_max / 1e5:g} bar: tracking the reference would break it; "
+                     "raise ilc.constraints.p_max or lower the staircase")
 
 
 def _check_memory(c, problems: ProblemList) -> None:
@@ -79,6 +106,9 @@ def _check_fmus(r: Resolver) -> None:
         if "fmu" not in part:
             return
         plant = RawPlant.model_construct(**{k: part.get(k) for k in RawPlant.model_fields})
+    machine = not isinstance(plant, RawPlant)   # a real machine: only the model is an FMU
+    if machine:
+        plant = RawPlant()
     mould_params = dict(r.raw_mould.parameters) if r.raw_mould is not None else {}
     disturbed: list[tuple[KeyPath, str, Any]] = []
     for i, d in enumerate(s.get("disturbances", [])):
@@ -103,7 +133,8 @@ def _check_fmus(r: Resolver) -> None:
     keys = ("fmu", "roles", "record", "parameters")
     plant_sec = {k: (getattr(plant, k), ("plant", k)) for k in keys}
     plant_sec["parameter_map"] = (plant.parameter_map or {}, ("plant", "parameter_map"))
-    todo = [("plant", plant_sec, names(plant_sec) + [(at, n, "parameter", v) for at, n, v in disturbed])]
+    todo = [] if machine else [("plant", plant_sec, names(plant_sec)
+                                + [(at, n, "parameter", v) for at, n, v in disturbed])]
     raw_model: RawModel | None = s.get("model")
     if raw_model is not None:
         model_sec = {k: (getattr(raw_model, k), ("model", k)) if getattr(raw_model, k) is not None

@@ -31,6 +31,8 @@ from ilc.runs.store import RunStore, StoreOptions, sha256_file
 
 def fmu_paths(campaign: Campaign) -> list[Path]:
     """The FMUs a campaign runs: the plant's, and the model's if it is another."""
+    if campaign.plant.kind != "fmu":  # machine in the loop: the model is the only FMU
+        return [Path(campaign.model.fmu)]
     paths = [Path(campaign.plant.fmu)]
     if campaign.model.fmu != campaign.plant.fmu:
         paths.append(Path(campaign.model.fmu))

@@ -62,11 +62,20 @@ COLUMNS: tuple[Column, ...] = (
     Column("eta", "float64", "", "the step taken (eq. 10); empty if not learned from"),
     Column("gain_x", "float64", "", "eta auto: the model's gain correction on x"),
     Column("gain_p", "float64", "", "eta auto: the model's gain correction on p"),
-    Column("wall_s", "float64", "s", "wall time of the cycle: trial, learning and storage"),
+    Column("step_rule", "string", "", "eta auto: which rule of the step control chose the step "
+                                      "(ilc.learning.stepsize.RULES); fixed for a fixed eta, kept if not learned from"),
+    Column("radius", "float64", "", "eta auto: the trust radius the step was chosen within"),
+    Column("J_pred", "float64", "", "eta auto: the J the model predicts for the next cycle"),
+    Column("p_pred_bar", "float64", "bar", "eta auto: the peak pressure predicted for the next cycle"),
+    Column("p_backoff_bar", "float64", "bar", "eta auto: the ceiling's back-off learned from the plant"),
+    Column("peak_rise", "float64", "", "eta auto: the factor the plant's peak rose by against the predicted rise"),
+    Column("wall_s", "float64", "s", "wall time of the cycle: trial and learning (storing it overlaps the next)"),
     Column("outcome", "string", "", "on the row the run stopped at: why (completed, diverged, trial_failed, "
                                     "learning_failed); empty on the others"),
 )
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
+#: the step control's columns (ilc.learning.policy.CONTROL_COLUMNS), filled from LearningStep.control
+CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise")
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 
@@ -100,6 +109,7 @@ def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None =
         "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
         "eta": step.eta if step else nan,
         "gain_x": step.gain[0] if step else nan, "gain_p": step.gain[1] if step else nan,
+        **{k: (step.control.get(k) if step else None) for k in CONTROL},   # which rule chose the step, ...
         "wall_s": wall_s, "outcome": outcome,
     }
 
