@@ -268,7 +268,7 @@ def test_a_linearisation_that_cannot_be_done_is_reported_with_its_cause(monkeypa
     from ilc.learning import policy as learning
     from ilc.loop.controller import SwitchedController
     from ilc.loop.trial import run_trial
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
 
     c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"linearisation": {"method": "fast"}})
     ref = references(c)

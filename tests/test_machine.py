@@ -188,7 +188,7 @@ def test_bad_credentials_are_refused_and_good_ones_are_not_printed(sim, pki, tmp
 
 
 def test_a_shot_that_never_comes_stops_the_run_after_its_time_limit(server, sim, pki, tmp_path):
-    from ilc.runs.runner import create_store
+    from ilc.runs.session import create_store
 
     server.fault = lambda j, u: None if j == 2 else server.real(j, u)
     c = load_campaign(_machine_campaign(tmp_path, sim, pki, server.port, timeouts={"shot": "1 s"}))
@@ -202,7 +202,7 @@ def test_a_shot_that_never_comes_stops_the_run_after_its_time_limit(server, sim,
 
 
 def test_a_shot_with_the_wrong_length_is_refused_kept_and_not_learned(server, sim, pki, tmp_path):
-    from ilc.runs.runner import create_store
+    from ilc.runs.session import create_store
 
     def short_once(j, u, seen=[]):
         out = dict(server.real(j, u))
@@ -234,7 +234,7 @@ def test_units_that_disagree_with_the_servers_engineering_units_are_refused(serv
 
 @pytest.mark.slow
 def test_a_connection_lost_mid_run_stops_with_the_cycles_on_disk_and_resumes(sim, pki, tmp_path):
-    from ilc.runs.runner import create_store, resume
+    from ilc.runs.session import create_store, resume
 
     s = _Server(sim, pki).start()
     try:
@@ -435,7 +435,7 @@ def test_bad_shots_are_refused_with_their_reason(grid):
 def test_the_feedback_computed_from_a_shot_is_the_trials(grid):
     """A shot without u and u_r: the controller's output rebuilt from x, p equals run_trial's."""
     from ilc.loop.trial import run_trial
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
 
     c, ref, ctl = grid
     plant = open_plant(c.plant, ref.T_a)
@@ -575,7 +575,7 @@ def test_ilc_run_of_an_unreachable_machine_prints_one_red_line(sim, pki, tmp_pat
 def test_the_shipped_machine_campaign_passes_its_expectations_on_the_virtual_machine(pki, tmp_path, injection_fmu):
     """campaigns/machine_opcua.yaml, whole (100 cycles), against `ilc machine serve campaigns/machine.yaml`."""
     from ilc.runs.expect import PASSED
-    from ilc.runs.runner import run_new
+    from ilc.runs.session import run_new
 
     s = _Server(ROOT / "campaigns/machine.yaml", pki, si=False).start()
     try:

@@ -120,7 +120,7 @@ def test_a_rise_is_undone_and_a_faulty_shot_is_not_followed_by_a_full_step(tmp_p
     from ilc.loop.controller import SwitchedController
     from ilc.loop.reference import references
     from ilc.loop.trial import run_trial
-    from ilc.runs.runner import open_plant
+    from ilc.plant.factory import open_plant
 
     c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto"})
     ref = references(c)

@@ -74,7 +74,8 @@ def campaign_shot(campaign) -> tuple[Shot, Callable[[], None], int, float]:
     from ilc.loop.controller import SwitchedController
     from ilc.loop.reference import references
     from ilc.loop.trial import run_trial
-    from ilc.runs.runner import noise_for, open_plant, plant_parameters
+    from ilc.plant.factory import open_plant
+    from ilc.runs.runner import noise_for, plant_parameters
 
     if campaign.plant.kind != "fmu":
         raise MachineError(f"{campaign.source}: expected a campaign whose plant is an FMU (the machine to "
@@ -310,7 +311,7 @@ def serve(campaign_path: Path, endpoint: str, realtime: bool = False, pki: Path 
     """
     import os
 
-    from ilc.runs.runner import prepare
+    from ilc.runs.session import prepare
 
     from .security import fingerprint, make_pki, certificate_der
 

@@ -35,7 +35,7 @@ import pandas as pd
 
 from ilc.campaign import Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance
 from ilc.loop.controller import SwitchedController
-from ilc.errors import LearningError, RunError
+from ilc.errors import LearningError, RunError, TrialError
 from ilc.runs import outcome as outcomes
 from ilc.runs import summary as summary_schema
 from ilc.runs.expect import Outcome, evaluate
@@ -77,9 +77,8 @@ class RunResult:
 
     @property
     def stopped(self) -> str:
-        """Why the run stopped early (the outcome's message): "" if it completed, and for an
-        interrupted run, which may be resumed (its expectations skip what it did not reach)."""
-        return "" if self.outcome.continuable else self.outcome.message
+        """Why the run stopped early (the outcome's message), "" if it completed."""
+        return "" if self.outcome.completed else self.outcome.message
 
     def to_pandas(self) -> pd.DataFrame:
         """The summary, one row per completed cycle (:mod:`ilc.runs.summary`: units in ``attrs``)."""
@@ -124,8 +123,9 @@ class RunResult:
         A run shortened below ``planned_cycles`` skips what it did not reach
         (:func:`ilc.runs.expect.evaluate`).
         """
+        # an interrupted run may be resumed: what it did not reach is skipped, as for a shortened run
         return evaluate(self.summary, self.campaign.expect, planned=self.planned_cycles,
-                        stopped=self.stopped)
+                        stopped="" if self.outcome.status == outcomes.INTERRUPTED else self.stopped)
 
     @property
     def feedforward(self) -> np.ndarray:
@@ -302,6 +302,10 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
         committer.wait()
         if outcome is None:        # nothing left to run: a resume of a run that has all its cycles
             outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j or None)
+    except TrialError as exc:        # a machine that gives no shot (ilc.machine): stopped, every cycle kept, resumable
+        committer.wait()
+        done = store.completed_cycles()
+        outcome = RunOutcome(outcomes.INTERRUPTED, str(exc), done or None)
     except BaseException as exc:
         try:
             committer.wait()         # the cycle in flight is stored before the outcome is written
