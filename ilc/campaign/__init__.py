@@ -5,7 +5,7 @@ and merges ``extends``; :mod:`.schema` says what a file may contain (with
 :mod:`.quantities` for units); :mod:`.messages` words pydantic's errors;
 :mod:`.resolve` turns the raw data into the SI :mod:`.resolved` types;
 :mod:`.checks` validates names against the FMU; :mod:`.docs` writes the
-README's key table.
+the key table of docs/campaign-keys.md.
 
 Two layers, as in the rest of the workbench:
 
@@ -38,22 +38,25 @@ returns it and can also check the names against the FMU's
 ``modelDescription.xml``.
 """
 
-from .checks import validate_campaign
+from .checks import Validation, validate_campaign
 from .docs import describe_schema
-from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, unit_scale
-from .resolve import load_campaign
-from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final, FmuVariable,
+from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, show_quantity, unit_scale
+from .resolve import Resolver, load_campaign
+from .resolved import (Bound, Campaign, Controller, DriftDisturbance, Expectations, Final,
                        IlcSettings, IntegratorSpec, Linearisation, Mould, NoiseDisturbance, ParameterDisturbance,
                        Piecewise, PlantSpec, Roles, Segment, Staircase, Step, StoreSpec, Switch, Table,
                        Trajectories, Within)
 from .schema import RawCampaign
-from .sources import display_path
+from .sources import Loc, ProblemList, display_path, format_path, load_chain, merge_mappings, read_yaml
 
 __all__ = [
     "load_campaign", "validate_campaign", "describe_schema",
-    "Campaign", "PlantSpec", "Roles", "FmuVariable", "IntegratorSpec", "Mould", "Trajectories",
+    "Campaign", "PlantSpec", "Roles", "IntegratorSpec", "Mould", "Trajectories",
     "Piecewise", "Segment", "Staircase", "Step", "Table", "Switch", "Controller", "IlcSettings",
     "Linearisation", "StoreSpec", "ParameterDisturbance", "NoiseDisturbance", "DriftDisturbance",
     "Expectations", "Within", "Final", "Bound",
     "RawCampaign", "quantity_to_si", "unit_scale", "QuantityProblem", "KINDS", "UREG", "display_path",
+    "Validation",
+    # what a sweep file (ilc.sweep.spec) builds its schema on: the campaign's reading and resolving
+    "Resolver", "Loc", "ProblemList", "load_chain", "merge_mappings", "read_yaml", "format_path", "show_quantity",
 ]

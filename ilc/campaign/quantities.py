@@ -17,7 +17,7 @@ import yaml
 from pydantic import BeforeValidator
 from pydantic_core import PydanticCustomError
 
-from ilc.units import registry
+from ilc.units import registry, si_conversion
 
 #: the one unit registry of the workbench; never mutated after creation
 UREG = registry()
@@ -49,15 +49,13 @@ KINDS: dict[str, Kind] = {
 ROLE_KINDS = {"u": "speed", "x": "length", "p": "pressure"}
 
 _STARTS_WITH_NUMBER = re.compile(r"^\s*[-+]?(\d|\.\d|inf\b|nan\b)", re.IGNORECASE)
-_ANGLE_HINT = ("pint counts rpm, rev and rad in radians; write rotational speeds in 1/min "
-               "(revolutions per minute) or 1/s")
 
 
 class QuantityProblem(ValueError):
     """A quantity could not be read; the message is 'expected ..., found ...'."""
 
 
-def _show(value: Any) -> str:
+def show_quantity(value: Any) -> str:
     """A value as the user wrote it, short: strings unquoted, YAML spelling otherwise."""
     if isinstance(value, str):
         return value if value.strip() else repr(value)
@@ -71,10 +69,6 @@ def _show(value: Any) -> str:
     return text if len(text) <= 80 else text[:77] + "..."
 
 
-def _is_angular(q: pint.Quantity) -> bool:
-    return "radian" in q.to_root_units()._units
-
-
 def quantity_to_si(value: Any, kind: str | None) -> float:
     """Read a quantity (``'77 bar'``, or a bare number where dimensionless) as an SI float.
 
@@ -85,54 +79,51 @@ def quantity_to_si(value: Any, kind: str | None) -> float:
     k = KINDS[kind] if kind else None
     noun = k.noun if k else "a quantity"
     if isinstance(value, bool) or not isinstance(value, (str, int, float)):
-        raise QuantityProblem(f"expected {noun}, found {_show(value)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)}")
     if isinstance(value, (int, float)):
         if k is None or k.dim is None:
             return float(value)
         raise QuantityProblem(
-            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {_show(value)}")
+            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {show_quantity(value)}")
     if not _STARTS_WITH_NUMBER.match(value):
-        raise QuantityProblem(f"expected {noun} as a number with a unit, found {_show(value)}")
+        raise QuantityProblem(f"expected {noun} as a number with a unit, found {show_quantity(value)}")
     try:
         q = UREG.Quantity(value)
     except Exception as exc:  # pint raises several types (and AssertionError on bad syntax)
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} ({_pint_reason(exc)})") from None
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_pint_reason(exc)})") from None
     if not isinstance(q, pint.Quantity):  # a plain number came back
         q = UREG.Quantity(float(q))
-    if _is_angular(q):
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} ({_ANGLE_HINT})")
     if k is not None and k.dim is not None and q.dimensionless:
         raise QuantityProblem(
-            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {_show(value)}")
+            f"expected {noun} with a unit (e.g. {k.example}), found the bare number {show_quantity(value)}")
     if k is not None and not (q.dimensionless if k.dim is None else q.check(k.dim)):
-        raise QuantityProblem(f"expected {noun}, found {_show(value)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)}")
     try:
-        base = q.to_base_units()
+        factor, offset = si_conversion(q.units)
     except Exception as exc:
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} ({_pint_reason(exc)})") from None
-    zero = UREG.Quantity(0.0, q.units).to_base_units().magnitude
-    if zero != 0.0:
-        raise QuantityProblem(f"expected {noun}, found {_show(value)} (units with an offset are not supported)")
-    return float(base.magnitude)
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} ({_pint_reason(exc)})") from None
+    if offset != 0.0:
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(value)} (units with an offset are not supported)")
+    return float(q.magnitude) * factor
 
 
 def unit_scale(unit: Any, kind: str | None) -> float:
-    """The factor that turns a value in ``unit`` into SI (``1/min`` → 1/60)."""
+    """The factor that turns a value in ``unit`` into SI (``1/min`` and ``rpm`` → 1/60: angles count
+    in revolutions, :func:`ilc.units.si_conversion`, as in FMU unit definitions)."""
     k = KINDS[kind] if kind else None
     noun = f"a unit of {k.noun}" if k else "a unit"
     if not isinstance(unit, str) or not unit.strip():
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)}")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)}")
     try:
         q = UREG.Quantity(1.0, unit)
     except Exception as exc:
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)} ({_pint_reason(exc)})") from None
-    if _is_angular(q):
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)} ({_ANGLE_HINT})")
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} ({_pint_reason(exc)})") from None
     if k is not None and not (q.dimensionless if k.dim is None else q.check(k.dim)):
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)}")
-    if UREG.Quantity(0.0, unit).to_base_units().magnitude != 0.0:
-        raise QuantityProblem(f"expected {noun}, found {_show(unit)} (units with an offset are not supported)")
-    return float(q.to_base_units().magnitude)
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)}")
+    factor, offset = si_conversion(unit)
+    if offset != 0.0:
+        raise QuantityProblem(f"expected {noun}, found {show_quantity(unit)} (units with an offset are not supported)")
+    return factor
 
 
 def _pint_reason(exc: Exception) -> str:
@@ -165,11 +156,11 @@ def _quantity(kind: str | None, bound: str = ""):
             raise _custom(str(exc)) from None
         noun = KINDS[kind].noun if kind else "a quantity"
         if bound == ">0" and not si > 0:
-            raise _custom(f"expected {noun} > 0, found {_show(value)}")
+            raise _custom(f"expected {noun} > 0, found {show_quantity(value)}")
         if bound == ">=0" and not si >= 0:
-            raise _custom(f"expected {noun} >= 0, found {_show(value)}")
+            raise _custom(f"expected {noun} >= 0, found {show_quantity(value)}")
         if not math.isfinite(si):
-            raise _custom(f"expected a finite {noun[2:] if noun.startswith('a ') else noun}, found {_show(value)}")
+            raise _custom(f"expected a finite {noun[2:] if noun.startswith('a ') else noun}, found {show_quantity(value)}")
         return value
 
     return Annotated[Union[str, float], BeforeValidator(check), _Q(kind, bound)]
@@ -196,7 +187,7 @@ _NAME = re.compile(r"^[a-z0-9_-]+$")
 
 def _check_name(value: Any) -> Any:
     if not isinstance(value, str) or not _NAME.match(value):
-        raise _custom(f"expected a name of lower-case letters, digits, '_' or '-', found {_show(value)}")
+        raise _custom(f"expected a name of lower-case letters, digits, '_' or '-', found {show_quantity(value)}")
     return value
 
 
@@ -211,7 +202,7 @@ def _check_cycle(value: Any) -> Any:
         m = re.match(r"^\s*(\d+)\s*-\s*(\d+)\s*$", value)
         if m and 1 <= int(m.group(1)) <= int(m.group(2)):
             return value
-    raise _custom(f"expected a cycle number >= 1 or a range 'a-b' with a <= b, found {_show(value)}")
+    raise _custom(f"expected a cycle number >= 1 or a range 'a-b' with a <= b, found {show_quantity(value)}")
 
 
 CycleItem = Annotated[Union[int, str], BeforeValidator(_check_cycle)]
@@ -235,10 +226,10 @@ def _check_cost(value: Any) -> Any:
     try:
         si = quantity_to_si(value, "time")
     except QuantityProblem as exc:
-        raise _custom(f"expected 'auto' or a time, found {_show(value)}"
+        raise _custom(f"expected 'auto' or a time, found {show_quantity(value)}"
                       + (f" ({exc})" if "bare" in str(exc) else "")) from None
     if si < 0:
-        raise _custom(f"expected 'auto' or a time >= 0, found {_show(value)}")
+        raise _custom(f"expected 'auto' or a time >= 0, found {show_quantity(value)}")
     return value
 
 

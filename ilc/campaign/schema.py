@@ -3,7 +3,7 @@
 Quantities stay strings with units (``77 bar``, ``55 mm/s``), checked for
 dimension and sign; every mapping is strict (unknown keys are refused); every
 key has a default except ``name`` and ``trajectories``.  Each field's
-docstring is its description in the README key table (:mod:`.docs`).
+docstring is its description in the key table of docs/campaign-keys.md (:mod:`.docs`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Discriminator, Fiel
 
 from .quantities import (CycleItem, Fraction, GainP, GainX, Length, Name, NonNegativeLength,
                          NonNegativePressure, NonNegativeTime, ParameterValue, PositivePressure, PositiveSpeedRate,
-                         PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, _show)
+                         PositiveTime, Pressure, Speed, Time, Velocity, _check_cost, _custom, _shorthand, show_quantity)
 
 
 class _Raw(BaseModel):
@@ -479,7 +479,7 @@ class RawConstraints(_Raw):
 def _eta(value: Any) -> Any:
     if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1):
         return value
-    raise _custom(f"expected a learning gain 0 < eta <= 1 or 'auto', found {_show(value)}")
+    raise _custom(f"expected a learning gain 0 < eta <= 1 or 'auto', found {show_quantity(value)}")
 
 
 class RawIlc(_Raw):
@@ -583,7 +583,7 @@ def _check_trajectories(value: Any) -> Any:
         k = value["every"]
         if isinstance(k, int) and not isinstance(k, bool) and k >= 1:
             return value
-    raise _custom(f"expected all, first_last, none or {{every: k}} with an integer k >= 1, found {_show(value)}")
+    raise _custom(f"expected all, first_last, none or {{every: k}} with an integer k >= 1, found {show_quantity(value)}")
 
 
 class RawStore(_Raw):
