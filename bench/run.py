@@ -39,6 +39,9 @@ SUITES = {
     "learning": ("bench_learning.py", lambda a: ["qp"]),
     # eta auto against the paper's 0.15 over >= 20 operating points, 2 worker processes (a few minutes)
     "learning_robust": ("bench_learning.py", lambda a: ["robustness"]),
+    # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots;
+    # it writes results/machine_loop.json ("machine" in results.json is the host)
+    "machine": ("bench_machine.py", lambda a: ["--repeat", str(max(10 * a.repeat, 30))]),
 }
 
 #: the headline keys: (key, source file stem, key there, unit, what it is)
@@ -48,6 +51,8 @@ HEADLINE = (
     ("update_riccati_s_N100000", "scaling", "update_riccati_s_N100000", "s",
      "Riccati update (build + one step) at N = 100 000 on the injection unit's linearisation"),
     ("campaign_paper_s", "campaign", "campaign_paper_s", "s", "`ilc run campaigns/paper.yaml`, 100 cycles, report included"),
+    ("campaign_paper_over_work", "campaign", "campaign_paper_over_work", "",
+     "that run / the sum of its trials, linearisations and updates (the cycles' wall times)"),
     ("campaign_paper_lean_s", "campaign", "campaign_paper_lean_s", "s",
      "the same, lean store (trajectories none, no figures, no fsync), in process"),
     ("campaign_paper_lean_over_work", "campaign", "campaign_paper_lean_over_work", "",
@@ -82,11 +87,18 @@ HEADLINE = (
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",
      "the same on the points with a ceiling (0.15 solves the QP every cycle there too)"),
+    ("machine_exchange_s_N4000", "machine_loop", "machine_exchange_s_N4000", "s",
+     "one shot's OPC UA exchange with the virtual machine: 4000-sample feedforward written, handshake, "
+     "recorded arrays read; SignAndEncrypt Basic256Sha256, localhost"),
+    ("machine_learning_between_shots_s", "machine_loop", "machine_learning_between_shots_s", "s",
+     "paper_auto.yaml (eta auto) on the virtual machine: a received shot to the next feedforward written"),
 )
 
 #: (what, value key, test, target text)
 TARGETS = (
     ("campaign_paper_s <= 6 s", "campaign_paper_s", lambda v, r: v <= 6.0),
+    ("campaign_paper_s <= 1.5 x its trials + linearisations + updates", "campaign_paper_over_work",
+     lambda v, r: v <= 1.5),
     ("campaign_paper_lean_s <= 1.2 x its trials + linearisations + updates", "campaign_paper_lean_over_work",
      lambda v, r: v <= 1.2),
     ("2 workers >= 1.8 x the variants/min of 1", "sweep_two_over_one", lambda v, r: v >= 1.8),
@@ -99,6 +111,7 @@ TARGETS = (
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
     ("eta auto <= 3 x a fixed-step cycle", "eta_auto_cost_ratio", lambda v, r: v <= 3.0),
     ("eta auto <= 5 x a fixed-step cycle with a ceiling", "eta_auto_cost_ratio_ceiling", lambda v, r: v <= 5.0),
+    ("machine_exchange_s_N4000 <= 0.01 s", "machine_exchange_s_N4000", lambda v, r: v <= 0.01),
 )
 
 

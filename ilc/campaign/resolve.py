@@ -9,20 +9,24 @@ import types
 from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from ilc import paths
 from ilc.errors import CampaignError
 
 from .messages import _report, _valid_fields
-from .quantities import _Q, ROLE_KINDS, QuantityProblem, _show, expand_cycles, quantity_to_si, unit_scale
-from .resolved import (Campaign, Controller, DriftDisturbance, Expectations, FmuVariable, IlcSettings,
+from .quantities import _Q, KINDS, ROLE_KINDS, QuantityProblem, show_quantity, expand_cycles, quantity_to_si, unit_scale
+from ilc.plant.description import VarSpec
+
+from .resolved import (Campaign, Controller, Credentials, FolderPlantSpec, NodeMap, NodeSpec, OpcuaPlantSpec,
+                       SafetySpec, SecuritySpec, ShotChecks, Timeouts, DriftDisturbance, Expectations, IlcSettings,
                        IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles,
                        Segment, Staircase, Step, StoreSpec, Switch, Table, Trajectories)
 from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
                      RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
-                     RawPlant, RawRoles, RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
-from .sources import (KeyPath, _load_chain, _Loc, _merge, _override_locs, _Problems, _read_yaml, display_path,
+                     RawFolderPlant, RawNode, RawNodeMap, RawOpcuaPlant, RawPlant, RawRoles, RawSecurity,
+                     RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
+from .sources import (KeyPath, load_chain, Loc, merge_mappings, _override_locs, ProblemList, read_yaml, display_path,
                       format_path as format_key)
 
 
@@ -54,14 +58,14 @@ def si_fields(raw: BaseModel) -> dict[str, Any]:
     return out
 
 
-class _Resolver:
+class Resolver:
     """Turns merged raw data into a :class:`Campaign`, collecting every problem on the way.
 
     Each top-level section is validated and resolved on its own, so that a
     problem in one does not hide the problems of the others.
     """
 
-    def __init__(self, data: dict, top: Path, problems: _Problems, chain: list[Path]):
+    def __init__(self, data: dict, top: Path, problems: ProblemList, chain: list[Path]):
         self.data, self.top, self.p, self.chain = data, top, problems, chain
         self.sections: dict[str, Any] = {}
         self.raw_mould: RawMould | None = None
@@ -104,11 +108,21 @@ class _Resolver:
         s = self.sections
         mould = self.mould(s["mould"]) if "mould" in s else None
         plant = model = None
-        if "plant" in s and mould is not None:
+        if "plant" in s and mould is not None and not isinstance(s["plant"], RawPlant):
+            # a real machine (docs/machine.md): the model is an FMU of its own, required
+            plant = self.machine(s["plant"], traj_raw=s.get("trajectories"))
+            if self.data.get("model") is None:
+                self.p.add(("plant", "kind"), f"{s['plant'].kind} needs a model: section, the FMU the learning "
+                           "linearises; found none: add e.g. model: {fmu: default}")
+            elif "model" in s:
+                model = self.model(s["model"], RawPlant(), mould)
+        elif "plant" in s and mould is not None:
             plant = self.plant(s["plant"], mould)
             if "model" in s:
                 model = self.model(s["model"], s["plant"], mould)
-        if "plant" not in s:  # still check the units of the roles and records that validated
+        written = self.data.get("plant")
+        if "plant" not in s and not (isinstance(written, dict) and written.get("kind", "fmu") != "fmu"):
+            # still check the units of the roles and records that validated
             part = _valid_fields(RawPlant, self.data.get("plant"))
             if "roles" in part:
                 for role in ROLE_KINDS:
@@ -156,7 +170,7 @@ class _Resolver:
                         else f" (available: {', '.join(here)})" if here else "")
                 self.p.add(("mould",), f"expected a mould file {display_path(path)}, found no such file{hint}")
                 return None
-            read = _read_yaml(path, self.p)
+            read = read_yaml(path, self.p)
             if read is None:
                 return None
             data, locs = read
@@ -173,11 +187,11 @@ class _Resolver:
                      description=raw.description,
                      parameters={k: quantity_to_si(v, None) for k, v in raw.parameters.items()})
 
-    def variable(self, raw: RawVariable, kind: str | None, at: KeyPath) -> FmuVariable | None:
+    def variable(self, raw: RawVariable, kind: str | None, at: KeyPath) -> VarSpec | None:
         if raw.unit is None:  # the FMU's declared unit (ilc.campaign.checks: an error if it has none)
-            return FmuVariable(name=raw.name, scale=None)
+            return VarSpec(name=raw.name, scale=None)
         try:
-            return FmuVariable(name=raw.name, scale=unit_scale(raw.unit, kind))
+            return VarSpec(name=raw.name, scale=unit_scale(raw.unit, kind))
         except QuantityProblem as exc:
             self.p.add(at + ("unit",), str(exc))
             return None
@@ -217,14 +231,153 @@ class _Resolver:
         return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
                          pick("isolate")[0], model_parameter_map(raw, plant), pick("timeout")[0])
 
+    # -- a real machine (plant.kind: opcua | folder) --------------------------------------------------
+    def machine(self, raw: RawOpcuaPlant | RawFolderPlant, traj_raw: RawTrajectories | None):
+        """A machine plant in SI: node map, security, checks, safety, timeouts; every problem collected."""
+        at = ("plant",)
+        n_problems = len(self.p.items)
+        duration = quantity_to_si(traj_raw.duration, "time") if traj_raw is not None else 4.0
+        common = dict(dry_run=raw.dry_run, approve=raw.approve, on_stop=raw.on_stop,
+                      checks=self.shot_checks(raw), safety=SafetySpec(**si_fields(raw.safety)),
+                      timeouts=Timeouts(connect=quantity_to_si(raw.timeouts.connect, "time"),
+                                        shot=(quantity_to_si(raw.timeouts.shot, "time") if raw.timeouts.shot
+                                              else 2.0 * duration + 10.0),
+                                        reconnect=quantity_to_si(raw.timeouts.reconnect, "time")))
+        if isinstance(raw, RawFolderPlant):
+            path = (self.base_dir(at + ("path",)) / raw.path).resolve()
+            return FolderPlantSpec(path=str(path), format=raw.format, **common)
+        if not raw.endpoint.startswith("opc.tcp://"):
+            self.p.add(at + ("endpoint",), f"expected opc.tcp://HOST:PORT, found {show_quantity(raw.endpoint)}")
+        nodes = self.node_map(raw.nodes)
+        security = self.security(raw.security)
+        if nodes is None or security is None or len(self.p.items) > n_problems:
+            return None
+        return OpcuaPlantSpec(endpoint=raw.endpoint, nodes=nodes, security=security, **common)
+
+    def shot_checks(self, raw) -> ShotChecks:
+        ranges = {}
+        for sig, kind in (("x", "length"), ("p", "pressure")):
+            bounds = []
+            for end in ("min", "max"):
+                v = getattr(getattr(raw.checks, sig), end)
+                try:
+                    bounds.append(None if v is None else quantity_to_si(v, kind))
+                except QuantityProblem as exc:
+                    self.p.add(("plant", "checks", sig, end), str(exc))
+                    bounds.append(None)
+            ranges[sig] = tuple(bounds)
+        return ShotChecks(time_tolerance=quantity_to_si(raw.checks.time_tolerance, "fraction"),
+                          max_rejected=raw.checks.max_rejected, **ranges)
+
+    #: each mapped signal's kind (None: a bare integer, no unit)
+    NODE_KINDS = {"feedforward": "speed", "x": "length", "p": "pressure", "u": "speed", "u_r": "speed",
+                  "time": "time", "ready": None, "cycle": None, "shot_counter": None, "status": None, "shot_cycle": None,
+                  "approved": None}
+
+    def node_map(self, raw: str | RawNodeMap) -> NodeMap | None:
+        at = ("plant", "nodes")
+        source = None
+        if isinstance(raw, str):
+            path = (self.base_dir(at) / raw).resolve()
+            read = read_yaml(path, self.p) if path.is_file() else None
+            if read is None:
+                if not path.is_file():
+                    self.p.add(at, f"expected a node-map file, found no file at {display_path(path)}")
+                return None
+            data, locs = read
+            self.p.locs.update({at + k: loc for k, loc in locs.items() if k})
+            try:
+                raw = TypeAdapter(RawNodeMap).validate_python(data)
+            except ValidationError as exc:
+                _report(exc, self.p, at, at + ("<inline>",))
+                return None
+            source = str(path)
+        out, ok = {}, True
+        for key, kind in self.NODE_KINDS.items():
+            node = getattr(raw, key)
+            if node is not None:
+                spec = self.node(node, kind, at + (key,))
+                ok = ok and spec is not None
+                out[key] = spec
+        record = {}
+        for name, node in raw.record.items():
+            spec = self.node(node, "any", at + ("record", name))
+            ok = ok and spec is not None
+            record[name] = spec
+        return NodeMap(source=source, record=record, **out) if ok else None
+
+    def node(self, raw: RawNode, kind: str | None, at: KeyPath) -> NodeSpec | None:
+        if kind is None:
+            if raw.unit is not None:
+                self.p.add(at + ("unit",), f"expected no unit (an integer handshake node), found {show_quantity(raw.unit)}")
+                return None
+            return NodeSpec(node=raw.node)
+        if raw.unit is None:
+            self.p.add(at + ("unit",), "expected the unit of the node's values (e.g. "
+                       f"{KINDS[kind].example.split(' ', 1)[1] if kind != 'any' else 'bar'}), found none")
+            return None
+        try:
+            scale = unit_scale(raw.unit, None if kind == "any" else kind)
+        except QuantityProblem as exc:
+            self.p.add(at + ("unit",), str(exc))
+            return None
+        return NodeSpec(node=raw.node, unit=raw.unit, scale=scale)
+
+    def security(self, raw: RawSecurity) -> SecuritySpec | None:
+        at = ("plant", "security")
+        ok = True
+        insecure = raw.policy == "None" or raw.mode != "SignAndEncrypt"
+        if insecure and not raw.allow_insecure:
+            self.p.add(at + ("policy" if raw.policy == "None" else "mode",),
+                       f"expected SignAndEncrypt with a security policy, found policy {raw.policy}, mode "
+                       f"{raw.mode}; an unencrypted connection to a machine needs allow_insecure: true")
+            ok = False
+        if (raw.policy == "None") != (raw.mode == "None"):
+            self.p.add(at + ("mode",), f"expected policy None and mode None together, found policy "
+                       f"{raw.policy} with mode {raw.mode}")
+            ok = False
+
+        def path(key: str, value: str) -> str:
+            return str((self.base_dir(at + (key,)) / value).resolve())
+
+        if raw.policy != "None":
+            for key in ("certificate", "private_key"):
+                if getattr(raw, key) is None:
+                    self.p.add(at + (key,), f"expected the workbench's {key.replace('_', ' ')} file (policy "
+                               f"{raw.policy}), found none")
+                    ok = False
+            if raw.private_key is not None and not raw.private_key.endswith(".pem"):
+                self.p.add(at + ("private_key",), f"expected a PEM key file whose name ends in .pem, found "
+                           f"{show_quantity(raw.private_key)}")
+                ok = False
+            if not raw.trust:
+                self.p.add(at + ("trust",), "expected the trust list: the server certificate(s) to accept, "
+                           "found none")
+                ok = False
+        cred = raw.credentials
+        if cred is not None and (cred.env is None) == (cred.file is None):
+            self.p.add(at + ("credentials",), "expected exactly one of env or file, found "
+                       + ("both" if cred.env else "neither"))
+            ok = False
+        if not ok:
+            return None
+        return SecuritySpec(
+            policy=raw.policy, mode=raw.mode,
+            certificate=path("certificate", raw.certificate) if raw.certificate else None,
+            private_key=path("private_key", raw.private_key) if raw.private_key else None,
+            trust=tuple(path("trust", t) for t in raw.trust),
+            credentials=None if cred is None else Credentials(
+                env=cred.env, file=path("credentials", cred.file) if cred.file else None),
+            allow_insecure=raw.allow_insecure)
+
     def trajectories(self, raw: RawTrajectories) -> Trajectories | None:
         T_a, duration = quantity_to_si(raw.T_a, "time"), quantity_to_si(raw.duration, "time")
         ok = True
         n = duration / T_a
         if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
             self.p.add(("trajectories", "duration"),
-                       f"expected a whole number (>= 1) of sample times T_a = {_show(raw.T_a)}, "
-                       f"found {_show(raw.duration)} = {n:.6g} samples")
+                       f"expected a whole number (>= 1) of sample times T_a = {show_quantity(raw.T_a)}, "
+                       f"found {show_quantity(raw.duration)} = {n:.6g} samples")
             ok = False
         tol = 1e-9 * duration  # float slack on "covers the cycle"
         x = (self.piecewise(raw.x, duration, tol) if isinstance(raw.x, RawPiecewise)
@@ -253,7 +406,7 @@ class _Resolver:
                 ok = False
             if not until > prev:
                 self.p.add(base + (i, "until"), f"expected a time after the previous segment's end "
-                           f"({prev:g} s), found {_show(seg.until)}")
+                           f"({prev:g} s), found {show_quantity(seg.until)}")
                 ok = False
             prev = max(prev, until)
             if ok:
@@ -280,17 +433,17 @@ class _Resolver:
             t = quantity_to_si(step.t, "time")
             if not 0.0 <= t < duration:
                 self.p.add(base + (i, "t"), f"expected a time within the cycle [0 s, {duration:g} s), "
-                           f"found {_show(step.t)}")
+                           f"found {show_quantity(step.t)}")
                 ok = False
             if prev is not None and not t > prev:
                 self.p.add(base + (i, "t"), f"expected a time after the previous step's ({prev:g} s), "
-                           f"found {_show(step.t)}")
+                           f"found {show_quantity(step.t)}")
                 ok = False
             elif prev is not None and rise > t - prev and not rise_reported:
                 rise_reported = True
                 self.p.add(("trajectories", "p", "rise"),
                            f"expected a rise no longer than the gap between steps "
-                           f"({t - prev:g} s before steps[{i}]), found {_show(raw.rise)}")
+                           f"({t - prev:g} s before steps[{i}]), found {show_quantity(raw.rise)}")
                 ok = False
             prev = t if prev is None else max(prev, t)
             steps.append(Step(t=t, value=quantity_to_si(step.value, "pressure")))
@@ -334,7 +487,7 @@ class _Resolver:
             if bad.size:
                 row = int(bad[0])
                 self.p.add(at + (key,), f"expected numbers in column {col!r} of {name}, found "
-                           f"{_show(frame[col].iloc[row])} on line {row + 2}")
+                           f"{show_quantity(frame[col].iloc[row])} on line {row + 2}")
                 continue
             arrays[key] = values
         if len(arrays) < 2 or len(scales) < 2:
@@ -360,7 +513,7 @@ class _Resolver:
         cost = "auto" if raw.cost == "auto" else quantity_to_si(raw.cost, "time")
         if cost != "auto" and traj is not None and cost > traj.duration:
             self.p.add(("switch", "cost"), f"expected 'auto' or a time within the cycle "
-                       f"(<= {traj.duration:g} s), found {_show(raw.cost)}")
+                       f"(<= {traj.duration:g} s), found {show_quantity(raw.cost)}")
             return None
         return Switch(sp=quantity_to_si(raw.sp, "pressure"), cost=cost)
 
@@ -368,7 +521,7 @@ class _Resolver:
         c = Controller(**si_fields(raw))
         if not c.u_min < c.u_max:
             self.p.add(("controller", "u_max"),
-                       f"expected more than u_min ({_show(raw.u_min)}), found {_show(raw.u_max)}")
+                       f"expected more than u_min ({show_quantity(raw.u_min)}), found {show_quantity(raw.u_max)}")
             return None
         return c
 
@@ -392,11 +545,11 @@ class _Resolver:
             elif None not in (bound["below"], bound["above"]) and not bound["above"] < bound["below"]:
                 written = getattr(raw.final, col)
                 self.p.add(("expect", "final", col, "below"), f"expected more than above "
-                           f"({_show(written.above)}), found {_show(written.below)}")
+                           f"({show_quantity(written.above)}), found {show_quantity(written.below)}")
                 ok = False
         if not 0 <= e["monotone_slack"] < 1:
             self.p.add(("expect", "monotone_slack"),
-                       f"expected a fraction >= 0 and < 1 (e.g. 0.1 %), found {_show(raw.monotone_slack)}")
+                       f"expected a fraction >= 0 and < 1 (e.g. 0.1 %), found {show_quantity(raw.monotone_slack)}")
             ok = False
         return Expectations(**e) if ok else None
 
@@ -435,19 +588,19 @@ class _Resolver:
         return out
 
 
-def _resolve(path: str | os.PathLike, overrides: dict | None) -> tuple[Campaign | None, _Resolver]:
+def _resolve(path: str | os.PathLike, overrides: dict | None) -> tuple[Campaign | None, Resolver]:
     top = Path(path).resolve()
-    problems = _Problems({(): _Loc(display_path(top), 1, top)})
+    problems = ProblemList({(): Loc(display_path(top), 1, top)})
     chain: list[Path] = []
-    loaded = _load_chain(top, problems, chain)
+    loaded = load_chain(top, problems, chain)
     data, locs = loaded if loaded is not None else ({}, problems.locs)
     if overrides:
         if not isinstance(overrides, dict):
             raise TypeError("overrides must be a mapping such as {'ilc': {'cycles': 5}}")
-        data = _merge(data, locs, overrides, _override_locs(overrides))
+        data = merge_mappings(data, locs, overrides, _override_locs(overrides))
     data.pop("extends", None)  # already applied
     problems.locs = locs
-    resolver = _Resolver(data, top, problems, chain)
+    resolver = Resolver(data, top, problems, chain)
     if loaded is None:
         return None, resolver
     return resolver.resolve(), resolver

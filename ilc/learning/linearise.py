@@ -68,10 +68,9 @@ import numpy as np
 from ilc.errors import FmuError, LinearisationError
 from ilc.loop.controller import POSITION, PRESSURE
 from ilc.learning.lifted import TimeVaryingModel
-from ilc.plant.model_exchange import Plant
+from ilc.plant.protocol import Plant
 from ilc.loop.trial import TrialResult
 
-METHODS = ("fast", "directional", "reference")
 #: how the switching instant enters the model: fixed at the trial's, or moving with p (module docstring)
 SWITCH_MODES = ("fixed", "aware")
 

@@ -36,7 +36,8 @@ import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.errors import IlcError
-from ilc.runs.store import RunStore, StoreOptions, atomic_write_text
+from ilc.runs import outcome as outcomes
+from ilc.runs.store import StoreOptions, atomic_write_text
 from ilc.sweep.results import (read_records, results_table, variant_record, write_record, write_table)
 from ilc.sweep.spec import Sweep, Variant
 
@@ -76,15 +77,21 @@ class _V:
     shown: dict
 
 
+#: a variant's status in the sweep's results for each run outcome
+VARIANT_STATUS = {outcomes.COMPLETED: "ok", outcomes.DIVERGED: "diverged", outcomes.TRIAL_FAILED: "failed",
+                  outcomes.LEARNING_FAILED: "failed", outcomes.INTERRUPTED: "failed"}
+
+
 def run_variant(payload: dict) -> dict:
     """Run one variant into its run directory; its record, whatever happens in the run.
 
+    The run's outcome (:mod:`ilc.runs.outcome`) decides (:data:`VARIANT_STATUS`):
     ``diverged``: the divergence guard stopped learning; ``failed``: a trial
-    failed (its status in the summary is not ``ok``), or the run raised (the
-    exception's type and message).  An unexpected exception is recorded too:
+    or a learning step failed, or the run raised (the exception's type and message).  An unexpected exception is recorded too:
     one variant's bug must not cost the sweep the others.
     """
     from ilc.runs.runner import run_campaign
+    from ilc.runs.session import create_store
 
     t0, c0 = time.perf_counter(), time.process_time()
     v = _V(payload["label"], payload["index"], payload["key"], payload["shown"])
@@ -95,14 +102,12 @@ def run_variant(payload: dict) -> dict:
         options = StoreOptions.of(campaign)   # the sweep's store: (lean by default)
         if run_dir.exists():  # an unfinished attempt (no record): start it again
             shutil.rmtree(run_dir)
-        store = RunStore.create(run_dir.parent, campaign.name, payload["campaign"],
-                                {"sweep_variant": v.label, "sweep_key": v.key}, run_dir=run_dir,
-                                options=options)
+        # as every run's store: the FMUs' and the campaign's sha256 in meta.json
+        store = create_store(campaign, run_dir, meta={"sweep_variant": v.label, "sweep_key": v.key},
+                             options=options)
         result = run_campaign(campaign, store)
         summary = result.summary
-        if result.stopped:
-            trial_failed = len(summary) and str(summary["status"].iloc[-1]) != "ok"
-            status, reason = ("failed" if trial_failed else "diverged"), result.stopped
+        status, reason = VARIANT_STATUS[result.outcome.status], result.stopped
         if options.lean:   # a finished variant is never resumed: a restart runs it again
             store.discard_resume_state()
     except IlcError as exc:
