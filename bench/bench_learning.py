@@ -234,7 +234,8 @@ FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | None, block: int | None) -> dict:
     """One run in memory, cycle by cycle (trial, then the learner), stopped early for eta auto."""
     from ilc.learning.policy import Learner
-    from ilc.runs.runner import noise_for, plant_parameters, prepare
+    from ilc.runs.runner import noise_for, plant_parameters
+    from ilc.runs.session import prepare
 
     ov = _merge(overrides, {"ilc": {"eta": eta, "cycles": cycles}})
     c = prepare(CAMPAIGNS / "paper.yaml", overrides=ov)
