@@ -625,8 +625,10 @@ class Learner:
             directions, choice = search_from()
         fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
         if (choice is None or not choice.found) and not linearised and not fresh and verdict.accepted \
-                and not held and not averaging and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
-            # nothing helps along the old linearisation: renew it along this cycle and search again
+                and not held and not averaging and J_base > J_far \
+                and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
+            # nothing helps along the old linearisation: renew it along this cycle and search again (not
+            # near the floor, below J_far: what is left there is noise and the model's error, not staleness)
             self._linearise(base, j)
             self._relinearised = True
             rule = "relinearise"
