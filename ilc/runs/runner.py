@@ -187,6 +187,7 @@ class _Committer:
     def __init__(self, store, on_cycle):
         self.store, self.on_cycle = store, on_cycle
         self._thread: threading.Thread | None = None
+        self._done = threading.Event()
         self._error: BaseException | None = None
 
     def _write(self, j, trial, row, u_next, notify) -> None:
@@ -196,6 +197,8 @@ class _Committer:
                 self.on_cycle(row)
         except BaseException as exc:  # noqa: BLE001 - handed to the runner's thread by wait()
             self._error = exc
+        finally:
+            self._done.set()
 
     def submit(self, j, trial, row, u_next, notify: bool = True) -> None:
         self.wait()
@@ -203,13 +206,22 @@ class _Committer:
             self._write(j, trial, row, u_next, notify)
             self.wait()
             return
+        self._done.clear()
         self._thread = threading.Thread(target=self._write, args=(j, trial, row, u_next, notify),
                                         name=f"ilc-store-cycle-{j}", daemon=False)
         self._thread.start()
 
     def wait(self) -> None:
-        """Until the cycle in flight is stored; raises what storing it raised."""
+        """Until the cycle in flight is stored; raises what storing it raised.
+
+        It waits on an event, not on ``Thread.join`` alone: a Ctrl-C that
+        interrupts ``join`` can leave the thread marked as finished while it
+        still writes (CPython before 3.13), and the runner's second wait, in
+        its interrupt handler, would then read the completed cycles too early.
+        An interrupted ``Event.wait`` waits again correctly.
+        """
         if self._thread is not None:
+            self._done.wait()
             self._thread.join()
             self._thread = None
         if self._error is not None:
