@@ -59,3 +59,34 @@ def lifted_memory_problem(N: int, matrices: int = 3, available: int | None = Non
             f"({matrices} matrices of N x N x 8 B = {N * N * 8 / gib:.1f} GiB each), "
             f"but {have / gib:.1f} GiB of memory is available; use solver: riccati "
             "(O(N) memory, the same update), or fewer samples (a longer T_a or a shorter duration)")
+
+
+#: float64 values per sample besides the state-space matrices: the trial's trajectories and
+#: extras, the references, weights, errors and the update's vectors (measured order, generous)
+PER_SAMPLE_VALUES = 40
+
+
+def riccati_bytes(N: int, n_states: int) -> int:
+    """The memory the O(N) path holds at its peak, in bytes: the linearisation's ``A_k, B_k,
+    C_k`` (``n x n``, ``n``, ``2 x n`` per sample), the Riccati recursion's augmented
+    ``Abar_k`` and ``Phi_k`` (``m x m``, ``m = n + 1``) with ``Bbar_k, K_k, Pc_k`` and ``Cbar_k``,
+    and :data:`PER_SAMPLE_VALUES` trajectory values per sample."""
+    n = max(int(n_states), 1)
+    m = n + 1
+    per_sample = n * n + 3 * n + 2 * m * m + 5 * m + PER_SAMPLE_VALUES
+    return int(N) * per_sample * 8
+
+
+def riccati_memory_problem(N: int, n_states: int, available: int | None = None,
+                           fraction: float = 0.8) -> str | None:
+    """Why the O(N) path (the Riccati solver, fast or directional linearisation) cannot hold
+    ``N`` samples of an ``n_states``-state model here, or None if it fits (as
+    :func:`lifted_memory_problem`)."""
+    need = riccati_bytes(N, n_states)
+    have = available_memory() if available is None else available
+    if have is None or need <= fraction * have:
+        return None
+    gib = 1024 ** 3
+    return (f"the trajectories and the Riccati recursion at N = {N} samples of a {n_states}-state model "
+            f"need about {need / gib:.1f} GiB ({need / max(N, 1):.0f} B per sample), but {have / gib:.1f} GiB "
+            "of memory is available; use fewer samples (a longer T_a or a shorter duration)")

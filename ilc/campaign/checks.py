@@ -40,7 +40,7 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
 
 def _check_memory(c, problems: _Problems) -> None:
     """The lifted solver and the reference linearisation hold N x N matrices: refuse an N that cannot fit."""
-    from ilc.memory import lifted_memory_problem
+    from ilc.memory import lifted_memory_problem, riccati_memory_problem
 
     N = int(round(c.trajectories.duration / c.trajectories.T_a))
     if c.ilc.linearisation.method == "reference":   # M_x, M_p, their scaled copies, H
@@ -48,10 +48,20 @@ def _check_memory(c, problems: _Problems) -> None:
     elif c.ilc.solver == "lifted":                    # M_x, M_p, H
         at, what, matrices = ("ilc", "solver"), "solver: lifted", 3
     else:
-        return
-    problem = lifted_memory_problem(N, matrices=matrices)
+        at, what, matrices = ("trajectories", "T_a"), "solver: riccati", 0
+    problem = lifted_memory_problem(N, matrices=matrices) if matrices else None
+    # every path holds the trajectories, the per-sample model and the O(N) recursion (the lifted one too)
+    problem = problem or riccati_memory_problem(N, _n_states(c))
     if problem:
         problems.add(at, f"expected a size this machine can hold for {what}, found N = {N} samples: {problem}")
+
+
+def _n_states(c) -> int:
+    """The learning model's number of states (its description's), 6 if it cannot be read here."""
+    try:
+        return max(FmuDescription(c.model.fmu, require_model_exchange=False).n_states or 0, 1)
+    except (FmuError, OSError, ValueError):
+        return 6
 
 
 

@@ -18,7 +18,8 @@ from .quantities import (CycleItem, Fraction, GainP, GainX, Length, Name, NonNeg
 
 
 class _Raw(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+    # allow_inf_nan: a weight, step or bound of .inf or .nan would pass every >= check and fail inside the run
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True, allow_inf_nan=False)
 
 
 class RawVariable(_Raw):
@@ -251,7 +252,7 @@ class RawLinearisation(_Raw):
     """``fast``, ``directional`` or ``reference`` (see :mod:`ilc.learning.lifted`)."""
     central: bool = False
     """Central instead of forward differences."""
-    rel_step: float = Field(1e-6, gt=0)
+    rel_step: float = Field(1e-6, gt=0, lt=1)
     """Relative finite-difference step."""
     switch: Literal["fixed", "aware"] = "fixed"
     """``fixed``: the trial's mode schedule (the paper); ``aware``: the model includes how the switching instant moves with the feedforward (a jump in the controller's output times the switch time's derivative)."""

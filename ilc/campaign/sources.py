@@ -104,6 +104,42 @@ def _syntax_error_line(text: str, exc: yaml.MarkedYAMLError) -> tuple[int, str]:
     return noticed, ""
 
 
+#: the most nodes a campaign file may stand for once its aliases (``*name``) are expanded: a real
+#: campaign has a few hundred; a "billion laughs" file a few lines long stands for 10^9
+MAX_EXPANDED_NODES = 100_000
+
+
+def _expanded_size(root: yaml.Node, limit: int) -> int | None:
+    """How many nodes ``root`` stands for with every alias expanded (counted, not expanded),
+    stopping once above ``limit``; None for a recursive alias (a node that contains itself)."""
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        children = ([c for kv in node.value for c in kv] if isinstance(node, yaml.MappingNode) else
+                    list(node.value) if isinstance(node, yaml.SequenceNode) else [])
+        if done:
+            on_path.discard(key)
+            size[key] = 1 + sum(size[id(c)] for c in children)
+            if size[key] > limit:
+                return size[key]
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            return None
+        on_path.add(key)
+        stack.append((node, True))
+        for c in children:
+            if id(c) in on_path:
+                return None
+            if id(c) not in size:
+                stack.append((c, False))
+    return size[id(root)]
+
+
 def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
     """Compose and construct one YAML file; map every key path to the line of its key."""
     display = display_path(path)
@@ -117,6 +153,14 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
     try:
         loader = yaml.SafeLoader(text)      # checks the characters first (a NUL byte, ...)
         node = loader.get_single_node()
+        if node is not None:
+            n = _expanded_size(node, MAX_EXPANDED_NODES)
+            if n is None or n > MAX_EXPANDED_NODES:
+                found = ("an alias that contains itself" if n is None else
+                         f"aliases (*name) that expand it to at least {n} nodes")
+                problems.raw(f"{display}: expected a campaign of at most {MAX_EXPANDED_NODES} values with its "
+                             f"aliases expanded, found {found}; write the values out, or use extends:", display, 1)
+                return None
         data = loader.construct_document(node) if node is not None else None
     except yaml.reader.ReaderError as exc:
         line = text.count("\n", 0, exc.position) + 1
@@ -135,8 +179,8 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
     finally:
         if loader is not None:
             loader.dispose()
-    if not isinstance(data, dict):
-        problems.raw(f"{display}:1: expected a mapping of keys, found {_show(data)}")
+    if not isinstance(data, dict):      # its type only: a file named by mistake may hold secrets
+        problems.raw(f"{display}:1: expected a mapping of keys, found {_kind(data)}")
         return None
     locs: dict[KeyPath, _Loc] = {(): _Loc(display, 1, path)}
 
@@ -161,6 +205,20 @@ def _read_yaml(path: Path, problems: _Problems) -> tuple[dict, dict] | None:
 
     walk(node, ())
     return data, locs
+
+
+def _kind(data: Any) -> str:
+    """What a YAML document is, without its content."""
+    if data is None:
+        return "an empty document"
+    return {str: "a text", list: "a list", int: "a number", float: "a number", bool: "a boolean"}.get(
+        type(data), f"a {type(data).__name__}") + " (not a mapping)"
+
+
+def _campaign_keys() -> set[str]:
+    from .schema import RawCampaign      # here: schema imports from this package's leaves
+
+    return set(RawCampaign.model_fields)
 
 
 def _merge(base: Any, locs: dict, over: Any, over_locs: dict, prefix: KeyPath = ()) -> Any:
@@ -226,8 +284,14 @@ def _load_chain(path: Path, problems: _Problems, chain: list[Path]) -> tuple[dic
     if not parent.is_file():
         problems.add(("extends",), f"expected a campaign file, found no file at {display_path(parent)}", locs)
         return data, locs
+    # a campaign file only; a foreign file's content is never shown (its type and line numbers only)
     inner = _load_chain(parent, problems, chain)
     if inner is None:
+        return data, locs
+    if not set(inner[0]) & _campaign_keys():
+        problems.add(("extends",), f"expected a campaign file (a YAML mapping with campaign keys such as "
+                                   f"name, plant, trajectories), found {display_path(parent)}, which has none "
+                                   "of them", locs)
         return data, locs
     pdata, plocs = inner
     return _merge(pdata, plocs, data, locs), plocs

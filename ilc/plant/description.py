@@ -45,6 +45,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from ilc.plant.archive import check_archive
 from ilc.errors import FmuError
 from ilc.paths import display_path
 from ilc.units import registry
@@ -104,6 +105,7 @@ def read_model_description(fmu_path: Path | str, require_model_exchange: bool = 
     fmu_path = Path(fmu_path)
     if not fmu_path.exists():
         raise FmuError(f"{fmu_path}: no such FMU file")
+    check_archive(fmu_path)          # hostile zips: before fmpy opens it
     try:
         md = _read(str(fmu_path), validate=False)
     except Exception as exc:  # fmpy raises plain exceptions for broken zips/XML

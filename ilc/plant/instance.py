@@ -163,6 +163,9 @@ def unpacked(fmu_path) -> Path:
     """
     from fmpy import extract
 
+    from ilc.plant.archive import check_archive
+
+    check_archive(fmu_path)
     h = hashlib.sha256()
     with open(fmu_path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
