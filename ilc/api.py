@@ -77,10 +77,14 @@ def validate(path: str | os.PathLike, check_fmu: bool = True, overrides: dict | 
     return validate_campaign(path, check_fmu=check_fmu, overrides=overrides)
 
 
-def open_run(run_dir: str | os.PathLike) -> RunResult:
-    """A run directory on disk as a :class:`~ilc.runs.runner.RunResult` (summary, trajectories, ...)."""
+def open_run(run_dir: str | os.PathLike, purpose: str = "opening the run") -> RunResult:
+    """A run directory on disk as a :class:`~ilc.runs.runner.RunResult` (summary, trajectories, ...);
+    every file is checked against its checksum and ``campaign.yaml`` against its digest
+    (``purpose`` names the reader in the refusal)."""
+    from ilc.runs.runner import _checked_campaign
+
     store = RunStore.open(Path(run_dir))
-    return RunResult(campaign=Campaign.model_validate(store.resolved), store=store,
+    return RunResult(campaign=_checked_campaign(store, purpose), store=store,
                      planned_cycles=store.meta.get("planned_cycles"))
 
 

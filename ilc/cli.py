@@ -293,7 +293,7 @@ def check(run_dir: Path, junit: Path | None):
     """
     from ilc.api import open_run
 
-    result = open_run(run_dir)
+    result = open_run(run_dir, purpose="ilc check")
     if result.campaign.expect is None and junit is None:
         click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
         return
@@ -344,9 +344,9 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
 def plot(run_dir: Path):
     """(Re)draw the figures of a run directory."""
     from ilc.report.figures import plot_all
-    from ilc.runs.store import RunStore
+    from ilc.runs.runner import open_checked
 
-    for p in plot_all(RunStore.open(run_dir)):
+    for p in plot_all(open_checked(run_dir, "ilc plot")):
         click.echo(str(p))
 
 
@@ -356,9 +356,9 @@ def plot(run_dir: Path):
 def report(run_dir: Path):
     """(Re)draw the figures and (re)write report.html and report.md of a run directory."""
     from ilc.report.pages import write_report
-    from ilc.runs.store import RunStore
+    from ilc.runs.runner import open_checked
 
-    for p in write_report(RunStore.open(run_dir)):
+    for p in write_report(open_checked(run_dir, "ilc report")):
         click.echo(str(p))
 
 

@@ -201,7 +201,7 @@ def test_summary_types_and_values(tmp_path):
     df = store.summary()
     assert list(df.columns) == ["cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch",
                                 "t_switch", "learned", "linearised", "wall_s", "status",
-                                "cycle_sha256", "u_ff_sha256"]
+                                "cycle_sha256", "u_ff_sha256", "row_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]
     expected = summary_row(3, synthetic_trial(3))
     # floats are written in shortest round-trip form: equality is exact
@@ -378,7 +378,7 @@ def test_a_parquet_of_a_run_before_checksums_is_still_checked(tmp_path):
     """A summary.csv without the checksum columns (an older run): the parquet must at least read."""
     store = synthetic_run(tmp_path, cycles=3)
     summary = store.path / "summary.csv"
-    lines = [",".join(line.split(",")[:-2]) for line in summary.read_text().splitlines()]
+    lines = [",".join(line.split(",")[:-3]) for line in summary.read_text().splitlines()]
     summary.write_text("\n".join(lines) + "\n")
     assert RunStore.open(store.path).completed_cycles() == 3
     (store.path / "cycles" / "cycle_0002.parquet").write_bytes(b"PAR1")
@@ -405,7 +405,7 @@ def test_truncated_row_in_summary_is_named(tmp_path):
     summary.write_text(text[: len(text) - 40])       # the last row cut inside its checksum
     assert "summary.csv: line 5 is cut short (no newline at its end)" in _damage_message(store.path)
     summary.write_text(text[: len(text) - 100].rsplit(",", 1)[0] + "\n")   # cut, newline added
-    assert "summary.csv: line 5 (cycle 4): expected 13 cells, found" in _damage_message(store.path)
+    assert "summary.csv: line 5 (cycle 4): expected 14 cells, found" in _damage_message(store.path)
 
 
 def test_empty_summary_is_named(tmp_path):
@@ -471,7 +471,8 @@ def test_a_creation_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(store_module, "atomic_write_text", refuse)
     with pytest.raises(RunError, match=r"new/run: cannot create the run directory: Permission denied "
-                                       r"\(.*meta\.json\); choose a folder you can write to"):
+                                       r"writing .*meta\.json; nothing is left behind; choose a folder you "
+                                       r"can write to"):
         RunStore.create(tmp_path, "c", RESOLVED, {}, run_dir=tmp_path / "new" / "run")
     assert list(tmp_path.iterdir()) == []
     empty = tmp_path / "empty"

@@ -306,7 +306,9 @@ def compare(run_dirs: Sequence[Path], out: Path) -> Path:
     """
     if not run_dirs:
         raise RunError("compare: no run directories given; name at least one")
-    stores = [RunStore.open(Path(d)) for d in run_dirs]
+    from ilc.runs.runner import open_checked
+
+    stores = [open_checked(Path(d), "ilc compare") for d in run_dirs]
     out = Path(out)
     page = out if out.suffix.lower() == ".html" else out / "compare.html"
     md_path = page.with_suffix(".md")

@@ -333,8 +333,19 @@ def _changes(old: object, new: object, at: str = "") -> list[str]:
 _TYPE_TAGS = ("float", "int", "str", "bool", "none", "dict", "list", "tuple")
 
 
-def _checked_campaign(store: RunStore) -> Campaign:
-    """The run's campaign, refused if campaign.yaml is no longer what the run started with."""
+def open_checked(run_dir: Path, purpose: str) -> RunStore:
+    """A run directory opened as :meth:`RunStore.open` does (every file against its checksum), with its
+    ``campaign.yaml`` checked against the digest ``meta.json`` recorded, as a resume checks it: for
+    ``check``, ``report``, ``plot`` and ``compare``, which would otherwise judge or label the results
+    by a campaign they were not run with.  ``purpose`` names the command in the refusal."""
+    store = RunStore.open(run_dir)
+    _checked_campaign(store, purpose)
+    return store
+
+
+def _checked_campaign(store: RunStore, purpose: str | None = None) -> Campaign:
+    """The run's campaign, refused if campaign.yaml is no longer what the run started with
+    (``purpose``: the command that reads it, if not a resume)."""
     import pydantic
 
     path = store.path / "campaign.yaml"
@@ -352,6 +363,11 @@ def _checked_campaign(store: RunStore) -> Campaign:
     recorded = store.meta.get("campaign_sha256")
     if recorded is not None and campaign_digest(campaign) != recorded:
         changed = _changes(store.meta.get("resolved") or {}, _comparable(campaign))
+        if purpose is not None:
+            raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
+                           f"{'; ...' if len(changed) > 3 else ''}); {purpose} would judge the cycles by a campaign "
+                           "they were not run with. Restore the file, or run the edited campaign anew "
+                           "(`ilc run FILE`, or `ilc run --resume DIR --branch`)")
         raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
                        f"{'; ...' if len(changed) > 3 else ''}); a resume continues the same campaign, so the "
                        "results would silently mix two campaigns. Restore the file, continue the edited "

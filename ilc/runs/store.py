@@ -46,7 +46,8 @@ Damage
 ------
 The row of cycle ``j`` records the sha256 of ``cycles/cycle_<j>.parquet``
 (``cycle_sha256``) and of ``feedforward/u_ff_<j+1>.npy`` (``u_ff_sha256``,
-empty if none was saved).  :meth:`RunStore.open` checks every row of
+empty if none was saved), and of the row's own cells (``row_sha256``, so a hand-edited
+cell is named).  :meth:`RunStore.open` checks every row of
 ``summary.csv`` (number of cells, the type of each known cell, a final
 newline) and every committed cycle file against its checksum, and
 :meth:`RunStore.load_cycle` and :meth:`RunStore.load_feedforward` check the
@@ -112,8 +113,9 @@ SUMMARY_COLUMNS = (
     "cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "t_switch",
     "learned", "linearised", "wall_s", "status",
 )
-#: the columns the store adds to every row: checksums of the cycle's files
-CHECKSUM_COLUMNS = ("cycle_sha256", "u_ff_sha256")
+#: the columns the store adds to every row: checksums of the cycle's files, and of the row itself
+ROW_SHA_COLUMN = "row_sha256"
+CHECKSUM_COLUMNS = ("cycle_sha256", "u_ff_sha256", ROW_SHA_COLUMN)
 
 #: how each known summary cell must read (an empty cell is always allowed
 #: except for ``cycle`` and ``status``: it is a missing value, e.g. no switch)
@@ -129,6 +131,7 @@ _CELL_KINDS = {
     "status": ("a status word such as ok", re.compile(r"[a-z][a-z_]*")),
     "cycle_sha256": ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
     "u_ff_sha256": ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
+    ROW_SHA_COLUMN: ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}")),
 }
 _REQUIRED_CELLS = ("cycle", "status")
 
@@ -179,7 +182,34 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+class StoreWriteError(RunError, OSError):
+    """A file of a run could not be written (a full disk, a file-size limit, no permission, a
+    read-only file system): one line naming the file, the reason and what is safe on disk.
+
+    Also an :class:`OSError`, so code that handles the OS's error keeps handling it.
+    """
+
+    def __init__(self, path: Path, error: OSError, safe: str = ""):
+        import errno as _errno
+
+        self.path, self.error = Path(path), error
+        code = _errno.errorcode.get(error.errno or 0, "")
+        reason = f"{error.strerror or error}" + (f" ({code})" if code else "")
+        self.safe = safe or "nothing half-written is left: the file's previous version, if any, is intact"
+        super().__init__(f"{path}: cannot write: {reason}; {self.safe}")
+
+
 def atomic_write(path: Path, write: Callable[[Any], None], fsync: bool = True) -> Path:
+    """:func:`_atomic_write`; an :class:`OSError` becomes a :class:`StoreWriteError` naming ``path``."""
+    try:
+        return _atomic_write(path, write, fsync)
+    except StoreWriteError:
+        raise
+    except OSError as exc:
+        raise StoreWriteError(path, exc) from None
+
+
+def _atomic_write(path: Path, write: Callable[[Any], None], fsync: bool = True) -> Path:
     """Write ``path`` atomically: ``write(f)`` fills a temporary binary file in
     the same directory, which is fsynced and then moved over ``path``.
 
@@ -354,6 +384,17 @@ def _csv_cell(value: Any) -> str:
     return str(value)
 
 
+def _row_sha(cells: Mapping[str, str]) -> str:
+    """sha256 of a summary row's text cells: the non-empty ones but its own, by column name (so a
+    column added to later rows, empty in the earlier ones, leaves their checksums as they were)."""
+    items = sorted((k, v) for k, v in cells.items() if k != ROW_SHA_COLUMN and v != "")
+    return sha256_bytes(json.dumps(items, separators=(",", ":")).encode())
+
+
+def _with_row_sha(cells: dict[str, str]) -> dict[str, str]:
+    return {**cells, ROW_SHA_COLUMN: _row_sha(cells)}
+
+
 def _cycle_name(j: int) -> str:
     return f"cycle_{j:04d}.parquet"
 
@@ -501,8 +542,9 @@ class RunStore:
                 for f in (CAMPAIGN_FILE, META_FILE, CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
                     shutil.rmtree(run_dir / f, ignore_errors=True) if (run_dir / f).is_dir() else \
                         (run_dir / f).unlink(missing_ok=True)
-            raise RunError(f"{run_dir}: cannot create the run directory: {exc.strerror or exc} "
-                           f"({exc.filename or run_dir}); choose a folder you can write to (--out DIR)") from None
+            err, where = (exc.error, exc.path) if isinstance(exc, StoreWriteError) else (exc, exc.filename or run_dir)
+            raise RunError(f"{run_dir}: cannot create the run directory: {err.strerror or err} writing {where}; "
+                           "nothing is left behind; choose a folder you can write to (--out DIR)") from None
         return cls(run_dir, resolved, meta, options)
 
     @classmethod
@@ -624,6 +666,11 @@ class RunStore:
                 if not kind[1].fullmatch(cell):
                     raise RunError(f"{path}: line {line} (cycle {i}): {col}: expected {kind[0]}, "
                                    f"found {cell[:40]!r}; {fix}")
+            recorded = row.get(ROW_SHA_COLUMN, "")
+            if recorded and _row_sha(row) != recorded:   # "": a row written before rows had checksums
+                raise RunError(f"{path}: line {line} (cycle {i}): expected the cells the run wrote (the row's "
+                               f"{ROW_SHA_COLUMN} {recorded[:16]}...), found a row edited by hand; restore it from "
+                               "a copy of the run, or run the campaign again")
             if row["cycle"] != str(i):
                 raise RunError(f"{path}: row {i} has cycle {row['cycle']!r}, expected {i}; "
                                "the summary is not a consecutive record of cycles 1..n")
@@ -703,7 +750,7 @@ class RunStore:
         if j != done + 1:
             raise RunError(f"{self.path}: cannot store cycle {j}: the next cycle is {done + 1} "
                            "(cycles are stored in order, without gaps)")
-        row = dict(row)
+        row = {k: v for k, v in dict(row).items() if k != ROW_SHA_COLUMN}   # computed here, over the new row
         if "cycle" in row and row["cycle"] != j:
             raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
         row["cycle"] = j
@@ -730,19 +777,27 @@ class RunStore:
         # the checksum is recorded even where a lean run does not keep the file
         row["cycle_sha256"] = sha256_bytes(data)
         row["u_ff_sha256"] = ""
-        if j in self._stored(rows + [{k: _csv_cell(v) for k, v in row.items()}]):
-            atomic_write_bytes(self._cycle_path(j), data, fsync=opt.fsync)
-        if u_ff_data is not None:
-            atomic_write_bytes(self._feedforward_path(j + 1), u_ff_data, fsync=opt.fsync)
-            row["u_ff_sha256"] = sha256_bytes(u_ff_data)
+        try:
+            if j in self._stored(rows + [{k: _csv_cell(v) for k, v in row.items()}]):
+                atomic_write_bytes(self._cycle_path(j), data, fsync=opt.fsync)
+            if u_ff_data is not None:
+                atomic_write_bytes(self._feedforward_path(j + 1), u_ff_data, fsync=opt.fsync)
+                row["u_ff_sha256"] = sha256_bytes(u_ff_data)
 
-        header = header + [k for k in row if k not in header]
-        rows.append({k: _csv_cell(v) for k, v in row.items()})
-        buf = io.StringIO(newline="")
-        writer = csv.DictWriter(buf, fieldnames=header, restval="", lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-        atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue(), fsync=opt.fsync)
+            header = header + [k for k in row if k not in header]
+            rows.append(_with_row_sha({k: _csv_cell(v) for k, v in row.items()}))
+            header = header + [c for c in (ROW_SHA_COLUMN,) if c not in header]
+            buf = io.StringIO(newline="")
+            writer = csv.DictWriter(buf, fieldnames=header, restval="", lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+            atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue(), fsync=opt.fsync)
+        except StoreWriteError as exc:      # the commit protocol leaves cycles 1..done as they were
+            safe = (f"cycles 1..{done} are committed in {self.path} and intact, cycle {j} is not stored; "
+                    f"free space (or lift the limit) and continue with `ilc run --resume {self.path}`"
+                    if done else f"cycle {j}, the run's first, is not stored; nothing was computed that is lost "
+                                 "except this cycle; free space (or lift the limit) and start the run again")
+            raise StoreWriteError(exc.path, exc.error, safe) from None
         if opt.lean:
             # after the commit: what the new cycle superseded (a crash before this leaves extra files only)
             for k in before - set(self._stored(rows)):
