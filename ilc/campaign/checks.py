@@ -35,7 +35,34 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
         _check_memory(campaign, resolver.p)
     if check_fmu:
         _check_fmus(resolver)
+        if campaign is not None and not resolver.p.items:    # the binaries, once the names are right
+            _probe_fmus(campaign, resolver.p)
     return resolver.p.sorted()
+
+
+_PROBED: dict[tuple, list[str]] = {}
+
+
+def _probe_fmus(c, problems: _Problems) -> None:
+    """Load each FMU's binary in a child process and probe it (:mod:`ilc.plant.probe`); once per FMU file
+    and binding in this process (a sweep validates many variants of one FMU)."""
+    from ilc.plant.probe import probe_fmu
+
+    for section in ("plant", "model"):
+        spec = getattr(c, section)
+        roles = spec.roles
+        path = Path(spec.fmu)
+        try:
+            stat = path.stat()
+        except OSError:
+            continue
+        key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, roles.u.name, roles.x.name, roles.p.name,
+               float(c.trajectories.T_a))
+        if key not in _PROBED:
+            _PROBED[key] = probe_fmu(path, roles.u.name, [roles.x.name, roles.p.name], c.trajectories.T_a)
+        for text in _PROBED[key]:
+            problems.add((section, "fmu") if section == "plant" or c.model.fmu != c.plant.fmu else ("plant", "fmu"),
+                         text)
 
 
 def _check_memory(c, problems: _Problems) -> None:
