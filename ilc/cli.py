@@ -193,6 +193,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
     if result.stopped:
         console.print(f"[red]{result.stopped}[/red]")
     _print_summary(console, result)
+    _print_accuracy(console, result)
     if not no_report:
         md, html = write_report(result.store)
         click.echo(f"report: {html}")
@@ -221,6 +222,21 @@ def _check(result, junit: Path | None) -> list:
         props = {"campaign": result.campaign.source, "run_dir": str(result.run_dir or "in memory")}
         click.echo(f"junit: {write_junit(junit, result.campaign.name, outcomes, wall, props)}")
     return failures(outcomes)
+
+
+def _print_accuracy(console, result) -> None:
+    """What the integrator's accuracy is (integrator.json, measured on cycle 1), a warning when too coarse."""
+    import json
+
+    from ilc.runs.accuracy import ACCURACY_FILE, line
+
+    path = result.run_dir / ACCURACY_FILE if result.run_dir is not None else None
+    if path is None or not path.is_file():
+        return
+    record = json.loads(path.read_text(encoding="utf-8"))
+    console.print(line(record))
+    if record.get("warning"):
+        click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
 
 
 def _print_summary(console, result) -> None:

@@ -211,6 +211,10 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                                     ) from exc
             row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a)
             store.write_cycle(j, trial, row, step.u_next)
+            if j == 1 and _measures_accuracy(store):
+                from ilc.runs.accuracy import ACCURACY_FILE, measure
+
+                store.write_json(ACCURACY_FILE, measure(campaign, ref, ctl, trial, step.metrics, learner.weights))
             if on_cycle is not None:
                 on_cycle(row)
             if step.diverged:
@@ -224,6 +228,12 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             model.close()
         plant.close()
     return RunResult(campaign=campaign, store=store, stopped=stopped)
+
+
+def _measures_accuracy(store) -> bool:
+    """Whether the run measures its integrator's accuracy (:mod:`ilc.runs.accuracy`): a run on disk that
+    keeps its trajectories; not a run in memory, nor a lean one (a sweep's variants: one extra trial each)."""
+    return getattr(store, "path", None) is not None and not store.options.lean
 
 
 def fmu_paths(campaign: Campaign) -> list[Path]:
