@@ -195,7 +195,14 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, resume_dir:
     _print_summary(console, result)
     _print_accuracy(console, result)
     if not no_report:
-        md, html = write_report(result.store)
+        from ilc.runs.store import StoreWriteError
+
+        try:
+            md, html = write_report(result.store)
+        except StoreWriteError as exc:   # the cycles are safe: say so, and how to draw the report later
+            raise StoreWriteError(exc.path, exc.error, f"the run's {result.store.completed_cycles()} cycles are "
+                                  f"committed in {result.run_dir} and intact; free space and draw the report "
+                                  f"with `ilc report {result.run_dir}`") from None
         click.echo(f"report: {html}")
     failed = _check(result, junit)
     if result.stopped:  # diverged or a trial failed: the report shows what was computed

@@ -25,9 +25,25 @@ ILC = [sys.executable, "-m", "ilc.cli"]
 PAPER = Path(__file__).resolve().parents[1] / "campaigns" / "paper.yaml"
 
 
-def ilc(*args, cwd=None, preexec_fn=None, timeout=120):
-    return subprocess.run([*ILC, *map(str, args)], capture_output=True, text=True, cwd=cwd,
-                          preexec_fn=preexec_fn, timeout=timeout)
+class _Result:
+    def __init__(self, returncode: int, stdout: str, stderr: str):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def ilc(*args, preexec_fn=None, timeout=300):
+    """``ilc ARGS``: in this process (click's runner; an uncaught exception fails the test as the
+    traceback it would print), or in a new process when ``preexec_fn`` sets a limit."""
+    if preexec_fn is not None:
+        return subprocess.run([*ILC, *map(str, args)], capture_output=True, text=True,
+                              preexec_fn=preexec_fn, timeout=timeout)
+    from click.testing import CliRunner
+
+    from ilc.cli import cli as command
+
+    r = CliRunner().invoke(command, [str(a) for a in args], prog_name="ilc")
+    if r.exception is not None and not isinstance(r.exception, SystemExit):
+        raise r.exception
+    return _Result(r.exit_code, r.stdout, r.stderr)
 
 
 def one_line_error(r, *parts: str) -> str:
@@ -113,11 +129,11 @@ def test_a_failing_write_names_the_file_and_what_is_safe(lin, tmp_path, monkeypa
 
 
 def test_a_full_tmpfs(lin, tmp_path):
-    """A real full disk: a 24 kB tmpfs (needs root; else the mocked ENOSPC above covers it)."""
+    """A real full disk: a 40 kB tmpfs (needs root; else the mocked ENOSPC above covers it)."""
     campaign, _ = lin
     mnt = tmp_path / "mnt"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24k", "tmpfs", str(mnt)],
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=40k", "tmpfs", str(mnt)],
                       capture_output=True).returncode != 0:
         pytest.skip("cannot mount a tmpfs here")
     try:

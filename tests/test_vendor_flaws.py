@@ -8,9 +8,6 @@ so a test cannot pass because the fixture lost its flaw.
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 import yaml
 
@@ -18,7 +15,6 @@ from ilc.paths import ROOT
 from tests.fmus.vendor.build import MOULD_MAP
 from tests.fmus.vendor.fixtures import vendor_fmus  # noqa: F401
 
-ILC = [sys.executable, "-m", "ilc.cli"]
 PLANT = {"roles": {"u": "nCmd", "x": "sRam", "p": "pHyd"}, "record": [], "parameter_map": dict(MOULD_MAP)}
 BASE = {"extends": str(ROOT / "campaigns" / "paper.yaml"),
         "trajectories": {"duration": "0.3 s", "p": {"start": "77 bar", "steps": []}},
@@ -33,7 +29,11 @@ def _campaign(tmp_path, fmu, name="vendor"):
 
 
 def _cli(*args):
-    return subprocess.run([*ILC, *map(str, args)], capture_output=True, text=True, timeout=300)
+    """``ilc ARGS`` in this process: the probes run in a child process of their own, so a crashing
+    binary cannot end this one (which is what the crash test shows)."""
+    from tests.test_hardening import ilc
+
+    return ilc(*args)
 
 
 def _refused(tmp_path, fmu, *parts):

@@ -42,7 +42,7 @@ from ilc.runs.expect import Outcome, evaluate
 from ilc.learning.policy import Learner, LearningStep
 from ilc.plant.model_exchange import Integrator, VarSpec
 from ilc.loop.reference import references
-from ilc.runs.store import MemoryStore, RunStore, sha256_file
+from ilc.runs.store import MemoryStore, RunStore, StoreWriteError, sha256_file
 from ilc.loop.trial import Noise, TrialResult, run_trial
 
 #: the status of a cycle whose trial completed but whose learning step failed (LearningError)
@@ -214,7 +214,10 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             if j == 1 and _measures_accuracy(store):
                 from ilc.runs.accuracy import ACCURACY_FILE, measure
 
-                store.write_json(ACCURACY_FILE, measure(campaign, ref, ctl, trial, step.metrics, learner.weights))
+                try:
+                    store.write_json(ACCURACY_FILE, measure(campaign, ref, ctl, trial, step.metrics, learner.weights))
+                except StoreWriteError as exc:
+                    raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
             if on_cycle is not None:
                 on_cycle(row)
             if step.diverged:
@@ -349,7 +352,8 @@ def open_checked(run_dir: Path, purpose: str) -> RunStore:
     ``check``, ``report``, ``plot`` and ``compare``, which would otherwise judge or label the results
     by a campaign they were not run with.  ``purpose`` names the command in the refusal."""
     store = RunStore.open(run_dir)
-    _checked_campaign(store, purpose)
+    if store.meta.get("campaign_sha256") is not None:     # a run the runner made (not a store of other data)
+        _checked_campaign(store, purpose)
     return store
 
 

@@ -793,17 +793,22 @@ class RunStore:
             writer.writerows(rows)
             atomic_write_text(self.path / SUMMARY_FILE, buf.getvalue(), fsync=opt.fsync)
         except StoreWriteError as exc:      # the commit protocol leaves cycles 1..done as they were
-            safe = (f"cycles 1..{done} are committed in {self.path} and intact, cycle {j} is not stored; "
-                    f"free space (or lift the limit) and continue with `ilc run --resume {self.path}`"
-                    if done else f"cycle {j}, the run's first, is not stored; nothing was computed that is lost "
-                                 "except this cycle; free space (or lift the limit) and start the run again")
-            raise StoreWriteError(exc.path, exc.error, safe) from None
+            raise StoreWriteError(exc.path, exc.error, self.what_is_safe(done, j)) from None
         if opt.lean:
             # after the commit: what the new cycle superseded (a crash before this leaves extra files only)
             for k in before - set(self._stored(rows)):
                 self._cycle_path(k).unlink(missing_ok=True)
             if u_ff_next is not None:
                 self._feedforward_path(j).unlink(missing_ok=True)
+
+    def what_is_safe(self, done: int | None = None, failed: int | None = None) -> str:
+        """What a failed write leaves: the committed cycles and how to continue (for :class:`StoreWriteError`)."""
+        done = self.completed_cycles() if done is None else done
+        lost = f", cycle {failed} is not stored" if failed else ""
+        if not done:
+            return (f"no cycle is committed yet{lost}; free space (or lift the limit) and start the run again")
+        return (f"cycles 1..{done} are committed in {self.path} and intact{lost}; free space (or lift the "
+                f"limit) and continue with `ilc run --resume {self.path}`")
 
     def _stored(self, rows: list[dict[str, str]]) -> list[int]:
         n = len(rows)
