@@ -299,6 +299,7 @@ def test_moderate_aliases_still_work(tmp_path):
     "password: SECRETHASH\ntoken: SECRETHASH2\n",
     "- SECRETHASH\n",
     "SECRETHASH: [unclosed\n",
+    "SECRETHASH: 1\nSECRETHASH: 2\n",
 ])
 def test_extends_accepts_only_campaign_files_and_never_echoes_a_foreign_file(tmp_path, content):
     foreign = tmp_path / "shadow"
@@ -399,3 +400,14 @@ def test_a_file_that_is_not_a_zip(tmp_path):
     bad.write_bytes(b"not a zip at all")
     with pytest.raises(FmuError, match="expected an FMU \\(a zip archive\\), found a file that is not one"):
         check_archive(bad)
+
+
+def test_an_alias_bomb_in_a_runs_campaign_yaml_is_refused(lin, tmp_path):
+    _, good = lin
+    run = _copy(good, tmp_path / "run")
+    lines = ['a: &a ["x","x","x","x","x","x","x","x","x"]']
+    for prev, name in zip("abcdefgh", "bcdefghi"):
+        lines.append(f"{name}: &{name} [{','.join(['*' + prev] * 9)}]")
+    (run / "campaign.yaml").write_text((run / "campaign.yaml").read_text() + "\n".join(lines) + "\n")
+    r = ilc("check", run)
+    one_line_error(r, f"{run / 'campaign.yaml'}: expected the resolved campaign the run wrote, found aliases")

@@ -284,14 +284,18 @@ def _load_chain(path: Path, problems: _Problems, chain: list[Path]) -> tuple[dic
     if not parent.is_file():
         problems.add(("extends",), f"expected a campaign file, found no file at {display_path(parent)}", locs)
         return data, locs
-    # a campaign file only; a foreign file's content is never shown (its type and line numbers only)
-    inner = _load_chain(parent, problems, chain)
-    if inner is None:
-        return data, locs
-    if not set(inner[0]) & _campaign_keys():
+    # a campaign file only; a foreign file's content is never shown: its problems are passed on only
+    # if it is a campaign file (or not YAML at all: then they name a line and a syntax rule, no content)
+    quiet = _Problems({})
+    inner = _load_chain(parent, quiet, chain)
+    if inner is not None and not set(inner[0]) & _campaign_keys():
         problems.add(("extends",), f"expected a campaign file (a YAML mapping with campaign keys such as "
                                    f"name, plant, trajectories), found {display_path(parent)}, which has none "
                                    "of them", locs)
+        return data, locs
+    for text in quiet.items:
+        problems.raw(text)
+    if inner is None:
         return data, locs
     pdata, plocs = inner
     return _merge(pdata, plocs, data, locs), plocs

@@ -250,6 +250,25 @@ def atomic_write_text(path: Path, text: str, fsync: bool = True) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
 
 
+def _load_yaml_bounded(path: Path) -> Any:
+    """A run's campaign.yaml, refused (:class:`RunError`) if its aliases expand it past the limit of a
+    campaign file (a hand-edited alias bomb would otherwise grow without bound once validated)."""
+    from ilc.campaign.sources import MAX_EXPANDED_NODES, _expanded_size
+
+    loader = yaml.SafeLoader(path.read_text(encoding="utf-8"))
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        n = _expanded_size(node, MAX_EXPANDED_NODES)
+        if n is None or n > MAX_EXPANDED_NODES:
+            raise RunError(f"{path}: expected the resolved campaign the run wrote, found aliases that expand it "
+                           f"past {MAX_EXPANDED_NODES} values (edited by hand); restore it from a copy of the run")
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
 # --------------------------------------------------------------------------
 # what a run keeps
 
@@ -559,7 +578,7 @@ class RunStore:
             raise RunError(f"{path}: not a run directory: missing {', '.join(missing)} "
                            "(run directories are made by `ilc run`, under runs/<campaign>/<time>/)")
         try:
-            resolved = yaml.safe_load((path / CAMPAIGN_FILE).read_text(encoding="utf-8")) or {}
+            resolved = _load_yaml_bounded(path / CAMPAIGN_FILE) or {}
             meta = json.loads((path / META_FILE).read_text(encoding="utf-8"))
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise RunError(f"{path}: cannot parse the run's {CAMPAIGN_FILE}/{META_FILE}: {exc}") from exc
