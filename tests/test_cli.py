@@ -307,6 +307,11 @@ def test_resume_does_not_carry_on_past_a_divergence(linear_run):
     lines = summary.read_text().splitlines()
     cells = lines[-1].split(",")
     cells[1] = "1e+30"                                    # J_ex of cycle 3
+    # the row's own checksum made anew (else the edit is refused as such, before the divergence is seen)
+    from ilc.runs.store import ROW_SHA_COLUMN, _row_sha
+
+    header = lines[0].split(",")
+    cells[header.index(ROW_SHA_COLUMN)] = _row_sha(dict(zip(header, cells)))
     lines[-1] = ",".join(cells)
     summary.write_text("\n".join(lines) + "\n")
     err = _resume_refused(linear_run, "--cycles", "5")
@@ -360,15 +365,18 @@ def test_an_fmu_whose_binary_is_missing_or_broken_is_refused_by_validate_and_run
 
 @pytest.mark.slow
 def test_a_binary_that_does_not_load_leaves_no_run_folder(linear_fmi2_fmu, tmp_path):
-    """One that passes the look of a library (ELF magic) but does not load: FmuError at run, no folder."""
+    """One that passes the look of a library (ELF magic) but does not load: validate loads it (in a child
+    process, ilc.plant.probe) and refuses it; so does run, before it makes a folder."""
     from tests.test_learning import _linear_campaign
 
     fmu = _with_binary(tmp_path, linear_fmi2_fmu(n=2, q=2), b"\x7fELF truncated")
     campaign = _linear_campaign(fmu, tmp_path / "c.yaml", "{cycles: 2}")
-    assert ilc("validate", campaign).returncode == 0        # it looks like a library
+    r = ilc("validate", campaign)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "vendor.fmu: its binary does not load or instantiate here:" in r.stderr and "file too short" in r.stderr
     r = ilc("run", campaign, "--out", tmp_path / "run")
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert "vendor.fmu: expected a binary for this platform that loads, found:" in r.stderr
+    assert "vendor.fmu: its binary does not load or instantiate here:" in r.stderr
     assert not (tmp_path / "run").exists()
 
 
