@@ -411,3 +411,24 @@ def test_an_alias_bomb_in_a_runs_campaign_yaml_is_refused(lin, tmp_path):
     (run / "campaign.yaml").write_text((run / "campaign.yaml").read_text() + "\n".join(lines) + "\n")
     r = ilc("check", run)
     one_line_error(r, f"{run / 'campaign.yaml'}: expected the resolved campaign the run wrote, found aliases")
+
+
+@pytest.mark.parametrize("name", ["campaign.yaml", "summary.csv", "cycles/cycle_0002.parquet"])
+def test_a_file_that_cannot_be_read_is_one_line(lin, tmp_path, monkeypatch, name):
+    """EACCES on a read (as root, chmod does not stop reading: the read is refused in the mock)."""
+    _, good = lin
+    run = _copy(good, tmp_path / "run")
+    target = run / name
+    real_read_text, real_read_bytes = Path.read_text, Path.read_bytes
+
+    def refuse(real):
+        def read(self, *args, **kwargs):
+            if self == target:
+                raise PermissionError(errno.EACCES, "Permission denied", str(self))
+            return real(self, *args, **kwargs)
+        return read
+
+    monkeypatch.setattr(Path, "read_text", refuse(real_read_text))
+    monkeypatch.setattr(Path, "read_bytes", refuse(real_read_bytes))
+    r = ilc("check", run)
+    one_line_error(r, f"{target}", "Permission denied")

@@ -582,6 +582,9 @@ class RunStore:
             meta = json.loads((path / META_FILE).read_text(encoding="utf-8"))
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise RunError(f"{path}: cannot parse the run's {CAMPAIGN_FILE}/{META_FILE}: {exc}") from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RunError(f"{getattr(exc, 'filename', None) or path}: cannot be read: "
+                           f"{getattr(exc, 'strerror', None) or exc}; nothing was changed") from None
         if not isinstance(resolved, dict) or not isinstance(meta, dict):
             raise RunError(f"{path}: the run's {CAMPAIGN_FILE} and {META_FILE} must each hold a "
                            "mapping; they were altered by hand (restore them from a copy of the run)")
@@ -703,6 +706,8 @@ class RunStore:
         except FileNotFoundError:
             raise RunError(f"{path}: missing: {what} was committed with cycle {j}; the run "
                            "directory was altered by hand (restore the file from a copy)") from None
+        except OSError as exc:
+            raise RunError(f"{path}: cannot be read: {exc.strerror or exc}; nothing was changed") from None
         found = sha256_bytes(data)
         if found != expected:
             raise RunError(
