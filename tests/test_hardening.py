@@ -432,3 +432,9 @@ def test_a_file_that_cannot_be_read_is_one_line(lin, tmp_path, monkeypatch, name
     monkeypatch.setattr(Path, "read_bytes", refuse(real_read_bytes))
     r = ilc("check", run)
     one_line_error(r, f"{target}", "Permission denied")
+
+
+def test_inspect_refuses_a_hostile_fmu_too(tmp_path, linear_fmi2_fmu):  # noqa: F811
+    fmu = _hostile(tmp_path, linear_fmi2_fmu(2, 2), "symlink", _symlink)
+    r = ilc("inspect", fmu)
+    one_line_error(r, "entry 'resources/link': expected a file or folder, found a symbolic link")

@@ -240,8 +240,11 @@ def _read_description(fmu: str, path: Path, at: KeyPath, problems: _Problems) ->
     try:
         desc = FmuDescription(path, require_model_exchange=False)
     except FmuError as exc:
+        from ilc.plant.archive import ArchiveError
+
         reason = str(exc).removeprefix(f"{path}: ")
-        problems.add(at, f"expected an FMU with a readable modelDescription.xml, found {display_path(path)}: {reason}")
+        what = "a safe FMU archive" if isinstance(exc, ArchiveError) else "an FMU with a readable modelDescription.xml"
+        problems.add(at, f"expected {what}, found {display_path(path)}: {reason}")
         return None
     if desc.md.modelExchange is None and desc.md.coSimulation is None:
         problems.add(at, f"expected an FMU with model exchange or co-simulation, found {display_path(path)}, "

@@ -27,6 +27,10 @@ from pathlib import Path, PurePosixPath
 
 from ilc.errors import FmuError
 
+
+class ArchiveError(FmuError):
+    """An FMU's zip breaks a limit of :func:`check_archive` (or is no zip)."""
+
 #: the most entries an FMU may have (binaries, sources, resources)
 MAX_ENTRIES = 10_000
 #: the most bytes an FMU may unpack to (sum of the entries' declared sizes)
@@ -71,26 +75,26 @@ def check_archive(fmu_path: Path | str) -> None:
         with zipfile.ZipFile(path) as z:
             infos = z.infolist()
     except zipfile.BadZipFile as exc:
-        raise FmuError(f"{path}: expected an FMU (a zip archive), found a file that is not one ({exc})") from None
+        raise ArchiveError(f"{path}: expected an FMU (a zip archive), found a file that is not one ({exc})") from None
     except OSError as exc:
-        raise FmuError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+        raise ArchiveError(f"{path}: cannot be read: {exc.strerror or exc}") from None
     if len(infos) > MAX_ENTRIES:
-        raise FmuError(f"{path}: expected at most {MAX_ENTRIES} entries in the FMU, found {len(infos)}; {refuse}")
+        raise ArchiveError(f"{path}: expected at most {MAX_ENTRIES} entries in the FMU, found {len(infos)}; {refuse}")
     total = 0
     for info in infos:
         name = info.filename
         problem = _name_problem(name)
         if problem is not None:
-            raise FmuError(f"{path}: entry {name[:80]!r}: expected a relative path inside the FMU, "
+            raise ArchiveError(f"{path}: entry {name[:80]!r}: expected a relative path inside the FMU, "
                            f"found {problem}; {refuse}")
         if _is_symlink(info):
-            raise FmuError(f"{path}: entry {name[:80]!r}: expected a file or folder, found a symbolic link; {refuse}")
+            raise ArchiveError(f"{path}: entry {name[:80]!r}: expected a file or folder, found a symbolic link; {refuse}")
         size = int(info.file_size)
         if size > RATIO_FLOOR and size > MAX_RATIO * max(int(info.compress_size), 1):
-            raise FmuError(f"{path}: entry {name[:80]!r}: expected a compression ratio of at most {MAX_RATIO}, "
+            raise ArchiveError(f"{path}: entry {name[:80]!r}: expected a compression ratio of at most {MAX_RATIO}, "
                            f"found {size} bytes packed into {info.compress_size} "
                            f"({size / max(info.compress_size, 1):.0f}x, a zip bomb); {refuse}")
         total += size
         if total > MAX_TOTAL:
-            raise FmuError(f"{path}: expected at most {MAX_TOTAL / 1024 ** 3:.0f} GiB unpacked, found more "
+            raise ArchiveError(f"{path}: expected at most {MAX_TOTAL / 1024 ** 3:.0f} GiB unpacked, found more "
                            f"(the entries up to {name[:80]!r} alone declare {total / 1024 ** 3:.1f} GiB); {refuse}")

@@ -70,6 +70,9 @@ def summarise(fmu_path: Path | str) -> FmuSummary:
     fmu_path = Path(fmu_path)
     if not fmu_path.is_file():
         raise FmuError(f"{fmu_path}: no such FMU file")
+    from ilc.plant.archive import check_archive
+
+    check_archive(fmu_path)          # hostile zips: before fmpy opens it
     try:
         md = read_model_description(str(fmu_path), validate=False)
         raw = interface_flags(fmu_path)
