@@ -37,6 +37,7 @@ SUITES = {
     "report": ("bench_report.py", lambda a: ["--repeat", str(a.repeat)]),
     # the constrained QP only; its campaigns part takes minutes: bench_learning.py campaigns
     "learning": ("bench_learning.py", lambda a: ["qp"]),
+    "hardening": ("bench_hardening.py", lambda a: ["--repeat", str(a.repeat)]),
 }
 
 #: the headline keys: (key, source file stem, key there, unit, what it is)
