@@ -438,3 +438,18 @@ def test_inspect_refuses_a_hostile_fmu_too(tmp_path, linear_fmi2_fmu):  # noqa: 
     fmu = _hostile(tmp_path, linear_fmi2_fmu(2, 2), "symlink", _symlink)
     r = ilc("inspect", fmu)
     one_line_error(r, "entry 'resources/link': expected a file or folder, found a symbolic link")
+
+
+def test_the_total_unpacked_size_is_limited(tmp_path, linear_fmi2_fmu, monkeypatch):  # noqa: F811
+    """A limit of the sum of the declared sizes, checked on a real FMU with the limit set just below it."""
+    from ilc.plant import archive
+
+    fmu = linear_fmi2_fmu(2, 2)
+    with zipfile.ZipFile(fmu) as z:
+        total = sum(i.file_size for i in z.infolist())
+    monkeypatch.setattr(archive, "MAX_TOTAL", total)
+    archive.check_archive(fmu)                                   # exactly at the limit: accepted
+    monkeypatch.setattr(archive, "MAX_TOTAL", total - 1)
+    with pytest.raises(FmuError, match=f"expected at most {total - 1} bytes unpacked, found more .* declare "
+                                       f"{total} bytes\\); the FMU is refused before anything is unpacked"):
+        archive.check_archive(fmu)

@@ -96,5 +96,5 @@ def check_archive(fmu_path: Path | str) -> None:
                            f"({size / max(info.compress_size, 1):.0f}x, a zip bomb); {refuse}")
         total += size
         if total > MAX_TOTAL:
-            raise ArchiveError(f"{path}: expected at most {MAX_TOTAL / 1024 ** 3:.0f} GiB unpacked, found more "
-                           f"(the entries up to {name[:80]!r} alone declare {total / 1024 ** 3:.1f} GiB); {refuse}")
+            raise ArchiveError(f"{path}: expected at most {MAX_TOTAL} bytes unpacked, found more (the entries "
+                               f"up to {name[:80]!r} alone declare {total} bytes); {refuse}")
