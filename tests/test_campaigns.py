@@ -126,7 +126,7 @@ def test_machine_converges_above_the_simulations_floor(paper_run, tmp_path, inje
 
 def _rows(store_dir):
     df = pd.read_csv(store_dir / "summary.csv")
-    return df.drop(columns=["wall_s"])
+    return df.drop(columns=["wall_s", "row_sha256"])      # the row's checksum covers its wall time
 
 
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, injection_fmu):
