@@ -19,7 +19,7 @@ PLANT = {"roles": {"u": "nCmd", "x": "sRam", "p": "pHyd"}, "record": [], "parame
 BASE = {"extends": str(ROOT / "campaigns" / "paper.yaml"),
         "trajectories": {"duration": "0.3 s", "p": {"start": "77 bar", "steps": []}},
         "switch": {"cost": "0.25 s"},
-        "ilc": {"cycles": 2, "linearisation": {"method": "reference"}}}
+        "ilc": {"cycles": 2, "linearisation": {"method": "reference"}}, "expect": None}
 
 
 def _campaign(tmp_path, fmu, name="vendor"):
