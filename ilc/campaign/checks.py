@@ -51,6 +51,8 @@ def _probe_fmus(c, problems: _Problems) -> None:
 
     for section in ("plant", "model"):
         spec = getattr(c, section)
+        if getattr(spec, "fmu", None) is None or getattr(spec, "roles", None) is None:
+            continue                    # a machine in the loop (OPC UA, a folder): no binary to probe
         roles = spec.roles
         path = Path(spec.fmu)
         try:
@@ -62,8 +64,8 @@ def _probe_fmus(c, problems: _Problems) -> None:
         if key not in _PROBED:
             _PROBED[key] = probe_fmu(path, roles.u.name, [roles.x.name, roles.p.name], c.trajectories.T_a)
         for text in _PROBED[key]:
-            problems.add((section, "fmu") if section == "plant" or c.model.fmu != c.plant.fmu else ("plant", "fmu"),
-                         text)
+            problems.add((section, "fmu") if section == "plant" or spec.fmu != getattr(c.plant, "fmu", None)
+                         else ("plant", "fmu"), text)
 
 
 def reference_peak(ref) -> float:
@@ -114,7 +116,7 @@ def _n_states(c) -> int:
     """The learning model's number of states (its description's), 6 if it cannot be read here."""
     try:
         return max(FmuDescription(c.model.fmu, require_model_exchange=False).n_states or 0, 1)
-    except (FmuError, OSError, ValueError):
+    except (FmuError, OSError, ValueError, AttributeError, TypeError):
         return 6
 
 

@@ -102,6 +102,8 @@ def measure(campaign, ref, ctl, trial, metrics, weights) -> dict[str, Any]:
     from ilc.runs.runner import noise_for, open_plant, plant_parameters
 
     spec = campaign.plant
+    if getattr(spec, "fmu", None) is None:
+        return {"checked": False, "why": "not checked: the plant is a machine, not a simulation"}
     try:
         cosim = FmuDescription(spec.fmu, require_model_exchange=False).cosimulation_only
     except FmuError:
