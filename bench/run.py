@@ -37,6 +37,7 @@ SUITES = {
     "report": ("bench_report.py", lambda a: ["--repeat", str(a.repeat)]),
     # the constrained QP only; its campaigns part takes minutes: bench_learning.py campaigns
     "learning": ("bench_learning.py", lambda a: ["qp"]),
+    "hardening": ("bench_hardening.py", lambda a: ["--repeat", str(a.repeat)]),
     # eta auto against the paper's 0.15 over >= 20 operating points, 2 worker processes (a few minutes)
     "learning_robust": ("bench_learning.py", lambda a: ["robustness"]),
     # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots;

@@ -296,10 +296,17 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
         console.print(f"[red]{result.stopped}[/red]")
     if level >= -1:
         _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
+    _print_accuracy(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
     if not no_report:
         from ilc.report.pages import write_report   # imported meanwhile (above): waits for it if it is not yet
+        from ilc.runs.store import StoreWriteError
 
-        md, html = write_report(result.store)
+        try:
+            md, html = write_report(result.store)
+        except StoreWriteError as exc:   # the cycles are safe: say so, and how to draw the report later
+            raise StoreWriteError(exc.path, exc.error, f"the run's {result.store.completed_cycles()} cycles are "
+                                  f"committed in {result.run_dir} and intact; free space and draw the report "
+                                  f"with `ilc report {result.run_dir}`") from None
         click.echo(f"report: {html}")
     failed = _check(result, junit, strict, level)
     if result.stopped:  # diverged or a trial failed: the report shows what was computed
@@ -375,6 +382,23 @@ def _exit_on_failures(result, failed: list, strict: bool) -> None:
         sys.exit(1)
 
 
+def _print_accuracy(console, result) -> None:
+    """What the integrator's accuracy is (integrator.json, measured on cycle 1; the line only with a
+    ``console``), and a warning when it is too coarse for the campaign's tolerance."""
+    import json
+
+    from ilc.runs.accuracy import ACCURACY_FILE, line
+
+    path = result.run_dir / ACCURACY_FILE if result.run_dir is not None else None
+    if path is None or not path.is_file():
+        return
+    record = json.loads(path.read_text(encoding="utf-8"))
+    if console is not None:
+        console.print(line(record))
+    if record.get("warning"):
+        click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
+
+
 def _print_summary(console, result) -> None:
     """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
     from ilc.learning.metrics import first_within_tolerance
@@ -448,7 +472,7 @@ def check(run_dir: Path, junit: Path | None, strict: bool):
     """
     from ilc.api import open_run
 
-    result = open_run(run_dir)
+    result = open_run(run_dir, purpose="ilc check")
     if result.campaign.expect is None and junit is None:
         click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
         return
@@ -492,9 +516,9 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
 def plot(run_dir: Path):
     """(Re)draw the figures of a run directory."""
     from ilc.report.figures import plot_all
-    from ilc.runs.store import RunStore
+    from ilc.runs.session import open_checked
 
-    for p in plot_all(RunStore.open(run_dir)):
+    for p in plot_all(open_checked(run_dir, "ilc plot")):
         click.echo(str(p))
 
 
@@ -504,9 +528,9 @@ def plot(run_dir: Path):
 def report(run_dir: Path):
     """(Re)draw the figures and (re)write report.html and report.md of a run directory."""
     from ilc.report.pages import write_report
-    from ilc.runs.store import RunStore
+    from ilc.runs.session import open_checked
 
-    for p in write_report(RunStore.open(run_dir)):
+    for p in write_report(open_checked(run_dir, "ilc report")):
         click.echo(str(p))
 
 

@@ -230,7 +230,7 @@ def test_summary_types_and_values(tmp_path):
                                 "step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise",
                                 "wall_s", "outcome"]
     header = (store.path / "summary.csv").read_text().splitlines()[0].split(",")
-    assert header == [*df.columns, "cycle_sha256", "u_ff_sha256"]
+    assert header == [*df.columns, "cycle_sha256", "u_ff_sha256", "row_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]
     expected = summary_row(3, synthetic_trial(3))
     # floats are written in shortest round-trip form: equality is exact
@@ -406,7 +406,7 @@ def test_a_parquet_of_a_run_before_checksums_is_still_checked(tmp_path):
     """A summary.csv without the checksum columns (an older run): the parquet must at least read."""
     store = synthetic_run(tmp_path, cycles=3)
     summary = store.path / "summary.csv"
-    lines = [",".join(line.split(",")[:-2]) for line in summary.read_text().splitlines()]
+    lines = [",".join(line.split(",")[:-3]) for line in summary.read_text().splitlines()]
     summary.write_text("\n".join(lines) + "\n")
     assert RunStore.open(store.path).completed_cycles() == 3
     (store.path / "cycles" / "cycle_0002.parquet").write_bytes(b"PAR1")
@@ -500,7 +500,8 @@ def test_a_creation_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(store_module, "atomic_write_text", refuse)
     with pytest.raises(RunError, match=r"new/run: cannot create the run directory: Permission denied "
-                                       r"\(.*meta\.json\); choose a folder you can write to"):
+                                       r"writing .*meta\.json; nothing is left behind; choose a folder you "
+                                       r"can write to"):
         RunStore.create(tmp_path, "c", RESOLVED, {}, run_dir=tmp_path / "new" / "run")
     assert list(tmp_path.iterdir()) == []
     empty = tmp_path / "empty"

@@ -43,7 +43,7 @@ from ilc.runs.outcome import RunOutcome
 from ilc.learning.policy import Learner, LearningStep
 from ilc.plant.factory import open_plant
 from ilc.loop.reference import references
-from ilc.runs.store import MemoryStore, RunStore
+from ilc.runs.store import MemoryStore, RunStore, StoreWriteError
 from ilc.loop.trial import Noise, TrialResult, run_trial
 
 #: the status of a cycle whose trial completed but whose learning step failed (LearningError)
@@ -308,6 +308,14 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j)
             row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a, outcome=outcome.status if outcome else "")
             committer.submit(j, trial, row, step.u_next)
+            if j == 1 and _measures_accuracy(store):   # what the integrator's accuracy is (ilc.runs.accuracy)
+                from ilc.runs.accuracy import ACCURACY_FILE, measure
+
+                committer.wait()
+                try:
+                    store.write_json(ACCURACY_FILE, measure(campaign, ref, ctl, trial, step.metrics, learner.weights))
+                except StoreWriteError as exc:
+                    raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
             if outcome is not None:
                 break
             u_ff = step.u_next
@@ -335,3 +343,9 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 model.close()
             plant.close()
     return RunResult(campaign=campaign, store=store, outcome=outcome)
+
+
+def _measures_accuracy(store) -> bool:
+    """Whether the run measures its integrator's accuracy (:mod:`ilc.runs.accuracy`): a run on disk that
+    keeps its trajectories; not a run in memory, nor a lean one (a sweep's variants: one extra trial each)."""
+    return getattr(store, "path", None) is not None and not store.options.lean

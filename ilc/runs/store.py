@@ -48,7 +48,8 @@ Damage
 ------
 The row of cycle ``j`` records the sha256 of ``cycles/cycle_<j>.parquet``
 (``cycle_sha256``) and of ``feedforward/u_ff_<j+1>.npy`` (``u_ff_sha256``,
-empty if none was saved).  :meth:`RunStore.open` checks every row of
+empty if none was saved), and of the row's own cells (``row_sha256``, so a hand-edited
+cell is named).  :meth:`RunStore.open` checks every row of
 ``summary.csv`` (number of cells, the type of each known cell, a final
 newline) and every committed cycle file against its checksum, and
 :meth:`RunStore.load_cycle` and :meth:`RunStore.load_feedforward` check the
@@ -76,6 +77,7 @@ float32: a resume must reproduce the uninterrupted run bit for bit.
 from __future__ import annotations
 
 import csv
+import errno
 import datetime as _dt
 import hashlib
 import io
@@ -110,8 +112,10 @@ FEEDFORWARD_DIR = "feedforward"
 FIGURES_DIR = "figures"
 
 #: summary.csv's columns: the summary's (:mod:`ilc.runs.summary`), then the checksums of the cycle's files
+#: and of the row itself
 _SHA256 = ("a sha256 (64 hex digits)", re.compile(r"[0-9a-f]{64}"))
-_CHECKSUMS = ("cycle_sha256", "u_ff_sha256")
+ROW_SHA_COLUMN = "row_sha256"
+_CHECKSUMS = ("cycle_sha256", "u_ff_sha256", ROW_SHA_COLUMN)
 FILE_COLUMNS = (*summary_schema.NAMES, *_CHECKSUMS)
 
 
@@ -163,7 +167,63 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+class StoreWriteError(RunError, OSError):
+    """A file of a run could not be written (a full disk, a file-size limit, no permission, a
+    read-only file system): one line naming the file, the reason and what is safe on disk.
+
+    Also an :class:`OSError`, so code that handles the OS's error keeps handling it.
+    """
+
+    def __init__(self, path: Path, error: OSError, safe: str = ""):
+        import errno as _errno
+
+        self.path, self.error = Path(path), error
+        code = _errno.errorcode.get(error.errno or 0, "")
+        reason = f"{error.strerror or error}" + (f" ({code})" if code else "")
+        self.safe = safe or "nothing half-written is left: the file's previous version, if any, is intact"
+        super().__init__(f"{path}: cannot write: {reason}; {self.safe}")
+
+
+def append_bytes(path: Path, data: bytes, fsync: bool = True) -> None:
+    """Append ``data`` to ``path`` in one ``write`` (and fsync it): all of it or, on an :class:`OSError`,
+    none of it (a torn tail is cut off again), raised as a :class:`StoreWriteError` naming ``path``."""
+    try:
+        _append(path, data, fsync)
+    except StoreWriteError:
+        raise
+    except OSError as exc:
+        raise StoreWriteError(path, exc) from None
+
+
+def _append(path: Path, data: bytes, fsync: bool) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+    size = os.fstat(fd).st_size
+    try:
+        if os.write(fd, data) != len(data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        if fsync:
+            os.fsync(fd)
+    except OSError:
+        try:
+            os.ftruncate(fd, size)
+        except OSError:
+            pass
+        raise
+    finally:
+        os.close(fd)
+
+
 def atomic_write(path: Path, write: Callable[[Any], None], fsync: bool = True) -> Path:
+    """:func:`_atomic_write`; an :class:`OSError` becomes a :class:`StoreWriteError` naming ``path``."""
+    try:
+        return _atomic_write(path, write, fsync)
+    except StoreWriteError:
+        raise
+    except OSError as exc:
+        raise StoreWriteError(path, exc) from None
+
+
+def _atomic_write(path: Path, write: Callable[[Any], None], fsync: bool = True) -> Path:
     """Write ``path`` atomically: ``write(f)`` fills a temporary binary file in
     the same directory, which is fsynced and then moved over ``path``.
 
@@ -202,6 +262,25 @@ def atomic_write_bytes(path: Path, data: bytes, fsync: bool = True) -> Path:
 def atomic_write_text(path: Path, text: str, fsync: bool = True) -> Path:
     """:func:`atomic_write` of a UTF-8 text."""
     return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+def _load_yaml_bounded(path: Path) -> Any:
+    """A run's campaign.yaml, refused (:class:`RunError`) if its aliases expand it past the limit of a
+    campaign file (a hand-edited alias bomb would otherwise grow without bound once validated)."""
+    from ilc.campaign.sources import MAX_EXPANDED_NODES, _expanded_size
+
+    loader = yaml.SafeLoader(path.read_text(encoding="utf-8"))
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        n = _expanded_size(node, MAX_EXPANDED_NODES)
+        if n is None or n > MAX_EXPANDED_NODES:
+            raise RunError(f"{path}: expected the resolved campaign the run wrote, found aliases that expand it "
+                           f"past {MAX_EXPANDED_NODES} values (edited by hand); restore it from a copy of the run")
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
 
 
 # --------------------------------------------------------------------------
@@ -325,6 +404,17 @@ def _plain(obj: Any) -> Any:
 # summary.csv text <-> values
 
 _csv_cell = summary_schema.cell
+
+
+def _row_sha(cells: Mapping[str, str]) -> str:
+    """sha256 of a summary row's text cells: the non-empty ones but its own, by column name (so a
+    column added to later rows, empty in the earlier ones, leaves their checksums as they were)."""
+    items = sorted((k, v) for k, v in cells.items() if k != ROW_SHA_COLUMN and v != "")
+    return sha256_bytes(json.dumps(items, separators=(",", ":")).encode())
+
+
+def _with_row_sha(cells: dict[str, str]) -> dict[str, str]:
+    return {**cells, ROW_SHA_COLUMN: _row_sha(cells)}
 
 
 def _cycle_name(j: int) -> str:
@@ -485,8 +575,9 @@ class RunStore:
                 for f in (CAMPAIGN_FILE, META_FILE, CYCLES_DIR, FEEDFORWARD_DIR, FIGURES_DIR):
                     shutil.rmtree(run_dir / f, ignore_errors=True) if (run_dir / f).is_dir() else \
                         (run_dir / f).unlink(missing_ok=True)
-            raise RunError(f"{run_dir}: cannot create the run directory: {exc.strerror or exc} "
-                           f"({exc.filename or run_dir}); choose a folder you can write to (--out DIR)") from None
+            err, where = (exc.error, exc.path) if isinstance(exc, StoreWriteError) else (exc, exc.filename or run_dir)
+            raise RunError(f"{run_dir}: cannot create the run directory: {err.strerror or err} writing {where}; "
+                           "nothing is left behind; choose a folder you can write to (--out DIR)") from None
         return cls(run_dir, resolved, meta, options)
 
     @classmethod
@@ -501,10 +592,13 @@ class RunStore:
             raise RunError(f"{path}: not a run directory: missing {', '.join(missing)} "
                            "(run directories are made by `ilc run`, under runs/<campaign>/<time>/)")
         try:
-            resolved = yaml.safe_load((path / CAMPAIGN_FILE).read_text(encoding="utf-8")) or {}
+            resolved = _load_yaml_bounded(path / CAMPAIGN_FILE) or {}
             meta = json.loads((path / META_FILE).read_text(encoding="utf-8"))
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise RunError(f"{path}: cannot parse the run's {CAMPAIGN_FILE}/{META_FILE}: {exc}") from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RunError(f"{getattr(exc, 'filename', None) or path}: cannot be read: "
+                           f"{getattr(exc, 'strerror', None) or exc}; nothing was changed") from None
         if not isinstance(resolved, dict) or not isinstance(meta, dict):
             raise RunError(f"{path}: the run's {CAMPAIGN_FILE} and {META_FILE} must each hold a "
                            "mapping; they were altered by hand (restore them from a copy of the run)")
@@ -628,6 +722,11 @@ class RunStore:
                 if not kind[1].fullmatch(cell):
                     raise RunError(f"{path}: line {line} (cycle {i}): {col}: expected {kind[0]}, "
                                    f"found {cell[:40]!r}; {fix}")
+            recorded = row.get(ROW_SHA_COLUMN, "")
+            if recorded and _row_sha(row) != recorded:   # "": a row written before rows had checksums
+                raise RunError(f"{path}: line {line} (cycle {i}): expected the cells the run wrote (the row's "
+                               f"{ROW_SHA_COLUMN} {recorded[:16]}...), found a row edited by hand; restore it from "
+                               "a copy of the run, or run the campaign again")
             if row["cycle"] != str(i):
                 raise RunError(f"{path}: row {i} has cycle {row['cycle']!r}, expected {i}; "
                                "the summary is not a consecutive record of cycles 1..n")
@@ -641,6 +740,8 @@ class RunStore:
         except FileNotFoundError:
             raise RunError(f"{path}: missing: {what} was committed with cycle {j}; the run "
                            "directory was altered by hand (restore the file from a copy)") from None
+        except OSError as exc:
+            raise RunError(f"{path}: cannot be read: {exc.strerror or exc}; nothing was changed") from None
         found = sha256_bytes(data)
         if found != expected:
             raise RunError(
@@ -693,7 +794,7 @@ class RunStore:
         if j != done + 1:
             raise RunError(f"{self.path}: cannot store cycle {j}: the next cycle is {done + 1} "
                            "(cycles are stored in order, without gaps)")
-        row = dict(row)
+        row = {k: v for k, v in dict(row).items() if k != ROW_SHA_COLUMN}   # computed here, over the new row
         if "cycle" in row and row["cycle"] != j:
             raise RunError(f"{self.path}: summary row for cycle {j} says cycle {row['cycle']!r}")
         row["cycle"] = j
@@ -725,15 +826,18 @@ class RunStore:
         # the checksum is recorded even where a lean run does not keep the file
         row["cycle_sha256"] = sha256_bytes(data)
         row["u_ff_sha256"] = ""
-        if j in self._stored(rows + [{k: _csv_cell(v) for k, v in row.items()}]):
-            atomic_write_bytes(self._cycle_path(j), data, fsync=opt.fsync)
-        if u_ff_data is not None:
-            atomic_write_bytes(self._feedforward_path(j + 1), u_ff_data, fsync=opt.fsync)
-            row["u_ff_sha256"] = sha256_bytes(u_ff_data)
+        try:
+            if j in self._stored(rows + [{k: _csv_cell(v) for k, v in row.items()}]):
+                atomic_write_bytes(self._cycle_path(j), data, fsync=opt.fsync)
+            if u_ff_data is not None:
+                atomic_write_bytes(self._feedforward_path(j + 1), u_ff_data, fsync=opt.fsync)
+                row["u_ff_sha256"] = sha256_bytes(u_ff_data)
 
-        cells = {k: _csv_cell(v) for k, v in row.items()}
-        self._commit_row(header, rows, cells)
-        rows.append(cells)
+            cells = _with_row_sha({k: _csv_cell(v) for k, v in row.items()})
+            self._commit_row(header, rows, cells)
+            rows.append(cells)
+        except StoreWriteError as exc:      # the commit protocol leaves cycles 1..done as they were
+            raise StoreWriteError(exc.path, exc.error, self.what_is_safe(done, j)) from None
         if opt.lean:
             # after the commit: what the new cycle superseded (a crash before this leaves extra files only)
             for k in before - set(self._stored(rows)):
@@ -756,16 +860,17 @@ class RunStore:
             header = list(dict.fromkeys([*FILE_COLUMNS, *header]))
             atomic_write_text(path, _csv_text(header, [*rows, cells]), fsync=fsync)
         else:
-            line = _csv_text(header, [cells], with_header=False).encode("utf-8")
-            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
-            try:
-                if os.write(fd, line) != len(line):
-                    raise OSError(f"short write to {path}")
-                if fsync:
-                    os.fsync(fd)
-            finally:
-                os.close(fd)
+            append_bytes(path, _csv_text(header, [cells], with_header=False).encode("utf-8"), fsync=fsync)
         self._summary_cache = (self._stamp(path), header, [*rows, cells])
+
+    def what_is_safe(self, done: int | None = None, failed: int | None = None) -> str:
+        """What a failed write leaves: the committed cycles and how to continue (for :class:`StoreWriteError`)."""
+        done = self.completed_cycles() if done is None else done
+        lost = f", cycle {failed} is not stored" if failed else ""
+        if not done:
+            return (f"no cycle is committed yet{lost}; free space (or lift the limit) and start the run again")
+        return (f"cycles 1..{done} are committed in {self.path} and intact{lost}; free space (or lift the "
+                f"limit) and continue with `ilc run --resume {self.path}`")
 
     def _stored(self, rows: list[dict[str, str]]) -> list[int]:
         n = len(rows)
