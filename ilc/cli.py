@@ -307,35 +307,60 @@ def check(run_dir: Path, junit: Path | None):
 @cli.command()
 @click.argument("sweep_file", type=click.Path(path_type=Path))
 @click.option("--workers", type=click.IntRange(min=0), default=None,
-              help="Worker processes of a local Dask cluster (default: one per core); 0 = serially here.")
+              help="Worker processes of a local Dask cluster (default: one per core); 0 = serially, "
+                   "one child process at a time.")
 @click.option("--scheduler", default=None, help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Sweep directory (default runs/sweeps/<name>/); the same directory again continues it.")
+@click.option("--dashboard", is_flag=False, flag_value="127.0.0.1:8787", default=None, metavar="[ADDRESS]",
+              help="Start the local cluster's Dask dashboard (at ADDRESS, default 127.0.0.1:8787) and print "
+                   "its link; off by default.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @_errors
-def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Path | None, quiet: bool):
+def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Path | None,
+          dashboard: str | None, quiet: bool):
     """Run every variant of a sweep file; one results table, figures and a report.
+
+    Progress is a bar on a terminal and a line per finished variant otherwise.
+    Exit code 1 if every variant failed.  Interrupted (Ctrl-C), the same
+    command again continues the sweep: it skips every variant with a record.
 
     \b
     Examples:
       ilc sweep campaigns/sweeps/robustness.yaml
-      ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob
+      ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob --dashboard
       ilc sweep my_sweep.yaml --scheduler tcp://10.0.0.5:8786
     """
     from ilc.runs.runner import ensure_default_fmu
     from ilc.sweep import load_sweep
-    from ilc.sweep.execute import run_sweep
+    from ilc.sweep.execute import default_out, run_sweep
 
     s = load_sweep(sweep_file, check_fmu=False)
     if s.variants:
         ensure_default_fmu(s.variants[0].campaign)
     s = load_sweep(sweep_file, check_fmu=True)
-    result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet)
+    where = out if out is not None else default_out(s)
+    try:
+        result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet,
+                           dashboard=dashboard)
+    except KeyboardInterrupt:
+        from ilc.sweep.execute import done_records
+        n = len(done_records(where, [v.key for v in s.variants])) if where.is_dir() else 0
+        click.secho(f"interrupted: {n} of {len(s.variants)} variants have their result in {where}; "
+                    f"continue with `ilc sweep {sweep_file} --out {where}`", fg="yellow", err=True)
+        sys.exit(130)
     counts = result.table["status"].value_counts()
     click.echo(f"{len(result.table)} variants ({len(result.ran)} run now, {len(result.skipped)} done before): "
-               + ", ".join(f"{int(counts.get(k, 0))} {k}" for k in ("ok", "diverged", "failed")))
+               + ", ".join(f"{int(counts.get(k, 0))} {k}" for k in ("ok", "diverged", "failed", "lost")
+                           if k != "lost" or counts.get(k, 0)))
     click.echo(f"table: {result.path / 'results.parquet'}")
     click.echo(f"report: {result.report_html}")
+    bad = result.table[result.table["status"].isin(["failed", "lost"])]
+    if len(result.table) and len(bad) == len(result.table):
+        first = bad.iloc[0]
+        click.secho(f"error: all {len(bad)} variants failed; the first, {first['variant']}: "
+                    f"{str(first['reason']).splitlines()[0][:300]}", fg="red", err=True)
+        sys.exit(1)
 
 
 @cli.command()

@@ -220,7 +220,7 @@ def test_a_crashing_fmu_kills_its_worker_and_is_recorded(tmp_path, linear_fmi2_f
                                    "  plant.parameters.crash_after: [1.0e300, 0.5, 1.0e299]\n"))
     t = run_sweep(s, out=tmp_path / "out", workers=2, progress=False, report=False).table
     assert list(t["status"]) == ["ok", "failed", "ok"]
-    assert "worker process died" in t.loc[1, "reason"] and list(t["cycles"]) == [3, 0, 3]
+    assert "the process running it died: Fatal Python error: Aborted" in t.loc[1, "reason"] and list(t["cycles"]) == [3, 0, 3]
 
 
 @pytest.mark.slow

@@ -9,7 +9,10 @@ Figures (PNG in ``figures/``, embedded in ``report.html``):
   ones marked at the top of the axis, the paper's tolerances dashed;
 * ``heatmap.png`` -- over the first two grid keys: the first cycle within
   0.1 mm and 1 bar, the final e_x_max and e_p_max (medians over the other
-  keys' values; "-" where never reached).
+  keys' values).  A variant that never reached the tolerance (or failed)
+  counts as "never", later than any cycle (:func:`median_cycle`): a cell
+  reads "never" when half or more of its variants never got there, and says
+  how many did not otherwise.
 
 The report lists the settings, the outcome counts, the answer to "over what
 range does the learning converge, and how fast" (the range of each varied
@@ -21,6 +24,8 @@ from __future__ import annotations
 
 import io
 import json
+import math
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -31,7 +36,7 @@ from ilc.report import figures as plots
 from ilc.errors import RunError
 from ilc.report.pages import E_P_TOL_BAR, E_X_TOL_MM, _Figure, _fmt, _html, _markdown, _Section, _Table
 from ilc.runs.store import atomic_write_bytes, atomic_write_text
-from ilc.sweep.results import OUTCOME_COLUMNS, read_records, read_table
+from ilc.sweep.results import OUTCOME_COLUMNS, STATUSES, TABLE_PARQUET, read_records, read_table
 
 SWEEP_JSON = "sweep.json"
 FIGURES = "figures"
@@ -41,14 +46,40 @@ def is_sweep_dir(path: Path) -> bool:
     return (Path(path) / SWEEP_JSON).is_file()
 
 
-def _open(out: Path) -> tuple[dict, pd.DataFrame, dict[str, dict]]:
+def _open(out: Path, finished: bool = False) -> tuple[dict, pd.DataFrame, dict[str, dict]]:
+    """The sweep's settings, table and records; ``finished``: refuse a sweep with variants still to run."""
     out = Path(out)
     if not is_sweep_dir(out):
         raise RunError(f"{out}: not a sweep directory (no {SWEEP_JSON}; made by `ilc sweep`)")
     info = json.loads((out / SWEEP_JSON).read_text(encoding="utf-8"))
-    table = read_table(out)
+    keys = [v["key"] for v in info.get("variants", [])]
+    table = read_table(out) if (out / TABLE_PARQUET).is_file() else None
+    if table is None or (finished and set(table["key"]) != set(keys)):
+        n = len(read_records(out, keys))
+        raise RunError(f"{out}: the sweep {info['name']} is unfinished ({n} of {info['n_variants']} variants "
+                       f"have a result, {'no' if table is None else 'an older'} results table); rerun "
+                       f"`ilc sweep {info['source']} --out {out}` to finish it")
     records = read_records(out, list(table["key"]))
     return info, table, records
+
+
+def median_cycle(cycles) -> float:
+    """The median first cycle within tolerance, a variant that never got there counting as later than
+    any (+inf): NaN for no variants, +inf ("never") when half or more never reached it."""
+    v = np.array([math.inf if c is None or pd.isna(c) else float(c) for c in cycles], dtype=float)
+    return float(np.median(v)) if v.size else math.nan
+
+
+def cycle_text(cycles) -> str:
+    """:func:`median_cycle` as text, with how many never reached it: ``36``, ``36 (1 of 3 never)``, ``never``."""
+    m = median_cycle(cycles)
+    n = len(cycles)
+    never = sum(1 for c in cycles if c is None or pd.isna(c))
+    if not n:
+        return "-"
+    if math.isinf(m):
+        return "never" if never == n else f"never ({never} of {n})"
+    return f"{m:.0f}" + (f" ({never} of {n} never)" if never else "")
 
 
 def _save(fig, path: Path) -> Path:
@@ -75,7 +106,8 @@ def figure_spread(records: Sequence[dict], title: str):
         if J.size:
             J = np.where(J > 0, J, np.nan)
             cyc = np.arange(1, J.shape[1] + 1)
-            with np.errstate(all="ignore"):
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # a cycle no variant reached: NaN, not drawn
                 lo, med, hi = (np.nanpercentile(J, q, axis=0) for q in (10, 50, 90))
             ax.fill_between(cyc, lo, hi, color=colour, alpha=0.25, label="10-90 % of the variants")
             ax.plot(cyc, med, color=colour, marker=".", label=f"median of {J.shape[0]} variants")
@@ -113,17 +145,27 @@ def figure_final(table: pd.DataFrame, col: str, title: str):
     return fig
 
 
-def _cells(table: pd.DataFrame, a: str, b: str, col: str) -> tuple[list, list, np.ndarray]:
-    """The median of ``col`` over the variants of each (a, b) grid cell (NaN where none has a value)."""
+def _cells(table: pd.DataFrame, a: str, b: str, col: str) -> tuple[list, list, np.ndarray, list]:
+    """The median of ``col`` over the variants of each (a, b) grid cell, and each cell's text.
+
+    ``cycle_within``: :func:`median_cycle` (never = later than any cycle; +inf
+    where half or more never got there); the final errors: over the variants
+    with a value (NaN where none has one)."""
     xa, xb = sorted(table[a].unique()), sorted(table[b].unique())
     Z = np.full((len(xb), len(xa)), np.nan)
+    text = [["-"] * len(xa) for _ in xb]
     for i, vb in enumerate(xb):
         for k, va in enumerate(xa):
-            v = pd.to_numeric(table.loc[(table[a] == va) & (table[b] == vb), col],
-                              errors="coerce").to_numpy(dtype=float)
+            cell = table.loc[(table[a] == va) & (table[b] == vb), col]
+            if col == "cycle_within":
+                Z[i, k] = median_cycle(list(cell))
+                text[i][k] = cycle_text(list(cell)).replace(" (", "\n(")
+                continue
+            v = pd.to_numeric(cell, errors="coerce").to_numpy(dtype=float)
             if np.isfinite(v).any():
-                Z[i, k] = np.nanmedian(v)
-    return xa, xb, Z
+                Z[i, k] = float(np.median(v[np.isfinite(v)]))
+                text[i][k] = f"{Z[i, k]:.3g}"
+    return xa, xb, Z, text
 
 
 def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
@@ -132,12 +174,13 @@ def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
     a, b = cols
     fig = plots._new_figure(17, 5.6, top=0.75, bottom=1.1, wspace=0.45, left=1.0)
     axes = fig.subplots(1, 3)
-    panels = (("cycle_within", f"first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (- = never)",
-               "viridis_r", "{:.0f}"),
-              ("e_x_max", f"final e_x_max [mm] (target {E_X_TOL_MM:g})", "magma_r", "{:.3g}"),
-              ("e_p_max", f"final e_p_max [bar] (target {E_P_TOL_BAR:g})", "magma_r", "{:.3g}"))
-    for ax, (col, label, cmap, fmt) in zip(axes, panels):
-        xa, xb, Z = _cells(table, a, b, col)
+    panels = (("cycle_within", f"first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (median)",
+               "viridis_r"),
+              ("e_x_max", f"final e_x_max [mm] (target {E_X_TOL_MM:g})", "magma_r"),
+              ("e_p_max", f"final e_p_max [bar] (target {E_P_TOL_BAR:g})", "magma_r"))
+    for ax, (col, label, cmap) in zip(axes, panels):
+        xa, xb, Z, text = _cells(table, a, b, col)
+        Z = np.where(np.isinf(Z), np.nan, Z)   # "never": no colour, its text says so
         im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cmap)
         ax.set_xticks(range(len(xa)), [_fmt(v) for v in xa], rotation=45)
         ax.set_yticks(range(len(xb)), [_fmt(v) for v in xb])
@@ -146,7 +189,7 @@ def figure_heatmap(table: pd.DataFrame, cols: Sequence[str], title: str):
                 ok = np.isfinite(Z[i, k])
                 # both colour maps run from light (small) to dark (large)
                 dark = ok and float(im.norm(Z[i, k])) > 0.5
-                ax.text(k, i, fmt.format(Z[i, k]) if ok else "-", ha="center", va="center",
+                ax.text(k, i, text[i][k], ha="center", va="center",
                         color="w" if dark else "k", fontsize="small")
         ax.set(xlabel=a, ylabel=b, title=label)
         fig.colorbar(im, ax=ax)
@@ -164,9 +207,12 @@ def plot_sweep(out: Path) -> list[Path]:
     info, table, records = _open(out)
     title = f"sweep {info['name']}"
     recs = [records[k] for k in table["key"] if k in records]
-    paths = [_save(figure_spread(recs, title), out / FIGURES / "spread.png")]
+    paths = []
+    if any(r["per_cycle"]["J_ex"] for r in recs):   # not an empty figure when no variant completed a cycle
+        paths.append(_save(figure_spread(recs, title), out / FIGURES / "spread.png"))
     for i, a in enumerate(info["axes"]):
-        if _numeric(table, a["column"]) is not None and table[a["column"]].nunique() > 1:
+        if (_numeric(table, a["column"]) is not None and table[a["column"]].nunique() > 1
+                and np.isfinite(table[["e_x_max", "e_p_max"]].to_numpy(dtype=float)).any()):
             paths.append(_save(figure_final(table, a["column"], title), out / FIGURES / f"final_{i}.png"))
     grid = [c for c in _grid_columns(info) if table[c].nunique() > 1]
     if len(grid) >= 2:   # the first two grid keys; more are folded into the medians
@@ -188,12 +234,15 @@ def convergence_answer(info: dict, table: pd.DataFrame) -> list[str | _Table]:
     n, k = len(table), len(reached)
     out: list[str | _Table] = [
         f"{k} of {n} variants reached e_x_max <= {E_X_TOL_MM:g} mm and e_p_max <= {E_P_TOL_BAR:g} bar; "
-        f"{int((table['status'] == 'diverged').sum())} diverged, {int((table['status'] == 'failed').sum())} failed."]
+        + ", ".join(f"{int((table['status'] == s).sum())} {s}" for s in STATUSES[1:]
+                    if s != "lost" or (table["status"] == s).any()) + "."]
     if k:
         c = reached["cycle_within"].astype(float)
         out.append(f"Those that reached it did so by cycle {int(c.min())} (fastest), {c.median():.0f} (median), "
                    f"{int(c.max())} (slowest); their fitted rate J_(j+1)/J_j is "
-                   f"{_fmt(float(reached['rate'].median()))} per cycle (median).")
+                   f"{_fmt(float(reached['rate'].median()))} per cycle (median).  Over all {n} variants, "
+                   f"a variant that never got there counting as later than any cycle, the median is "
+                   f"{cycle_text(list(table['cycle_within']))}.")
     rows = []
     for col in cols:
         swept = _range_text(table[col])
@@ -215,7 +264,7 @@ def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
     intro.blocks.append(_Table(["item", "value"], [
         ["sweep file", info["source"]], ["base campaign", info["base"]],
         ["variants", f"{len(table)} of {info['n_variants']} with a result"],
-        ["ok / diverged / failed", " / ".join(str(int(counts.get(s, 0))) for s in ("ok", "diverged", "failed"))],
+        [" / ".join(STATUSES), " / ".join(str(int(counts.get(s, 0))) for s in STATUSES)],
         ["store per variant", json.dumps(info["store"])],
         ["wall time of the variants", f"{table['wall_s'].sum():.1f} s in total, "
                                       f"{table['wall_s'].median():.2f} s median"],
@@ -266,7 +315,7 @@ def compare_sweeps(dirs: Sequence[Path], out: Path) -> Path:
     """Several sweeps side by side: median J per cycle, counts, the convergence of each."""
     if not dirs:
         raise RunError("compare: no sweep directories given")
-    opened = [(Path(d), *_open(Path(d))) for d in dirs]
+    opened = [(Path(d), *_open(Path(d), finished=True)) for d in dirs]
     out = Path(out)
     page = out if out.suffix.lower() == ".html" else out / "compare.html"
     png = page.with_name(page.stem + "_spread.png")
@@ -280,14 +329,15 @@ def compare_sweeps(dirs: Sequence[Path], out: Path) -> Path:
         for ax, name in zip(axes, ("J_ex", "J_ep")):
             J = _per_cycle(recs, name)
             if J.size:
-                with np.errstate(all="ignore"):
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)   # a cycle no variant reached: NaN
                     med = np.nanmedian(np.where(J > 0, J, np.nan), axis=0)
                 ax.plot(np.arange(1, len(med) + 1), med, marker=".", color=cmap(i % 10), label=info["name"])
         reached = table["cycle_within"].notna()
-        c = table.loc[reached, "cycle_within"].astype(float)
         rows.append([info["name"], str(d), str(len(table)), str(int(reached.sum())),
-                     str(int((table["status"] == "diverged").sum())), str(int((table["status"] == "failed").sum())),
-                     f"{c.median():.0f}" if len(c) else "-", _fmt(float(table["rate"].median())),
+                     str(int((table["status"] == "diverged").sum())),
+                     str(int(table["status"].isin(["failed", "lost"]).sum())),
+                     cycle_text(list(table["cycle_within"])), _fmt(float(table["rate"].median())),
                      _fmt(float(table["e_x_max"].median())), _fmt(float(table["e_p_max"].median()))])
     for ax, name, unit in zip(axes, ("J_ex", "J_ep"), ("mm^2", "bar^2")):
         ax.set_yscale("log")
@@ -299,7 +349,7 @@ def compare_sweeps(dirs: Sequence[Path], out: Path) -> Path:
     _save(fig, png)
     section = _Section("Sweeps compared", [
         _Table(["sweep", "directory", "variants", "reached tolerance", "diverged", "failed",
-                "median cycle reaching it", "median rate", "median final e_x_max [mm]",
+                "median first cycle within (never: later than any)", "median rate", "median final e_x_max [mm]",
                 "median final e_p_max [bar]"], rows, numeric={2, 3, 4, 5, 6, 7, 8, 9}),
         _Figure(png, "Median J_ex and J_ep per cycle of each sweep.")])
     atomic_write_text(page.with_suffix(".md"), _markdown("ILC sweeps compared", [section], page.parent))

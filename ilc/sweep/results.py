@@ -11,7 +11,8 @@ The table (:func:`results_table`) has a row per variant, in expansion order:
 =====================  =====================================================================
 ``variant``, ``key``   label (``v0007``) and the hash of the resolved campaign
 varied columns         each varied key in its column's unit (``plant.parameters.mould.K_melt [GPa]``)
-``status``             ``ok`` | ``diverged`` (the divergence guard stopped it) | ``failed``
+``status``             ``ok`` | ``diverged`` (the divergence guard stopped it) | ``failed`` | ``lost``
+                       (its worker process was killed from outside on every try: a rerun tries it again)
 ``reason``             why it diverged or failed ('' if ok)
 ``cycles``             completed cycles
 ``J_ex``, ``J_ep``     of the last completed cycle, mm^2 and bar^2 (eq. 19)
@@ -43,7 +44,7 @@ from ilc.runs.store import atomic_write, atomic_write_text
 RESULTS_DIR = "results"
 TABLE_PARQUET = "results.parquet"
 TABLE_CSV = "results.csv"
-STATUSES = ("ok", "diverged", "failed")
+STATUSES = ("ok", "diverged", "failed", "lost")
 OUTCOME_COLUMNS = ("status", "reason", "cycles", "J_ex", "J_ep", "e_x_max", "e_p_max",
                    "cycle_within", "monotone", "rate", "wall_s")
 #: per-cycle columns kept in a record (for the spread figures)
