@@ -7,6 +7,7 @@ rpm and rev in radians, our speeds are revolutions per second.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -82,6 +83,17 @@ def quantity_to_si(value: Any, kind: str | None) -> float:
     parameters), converted to pint's SI base units.  Raises
     :class:`QuantityProblem`.
     """
+    if isinstance(value, str):   # pint's parser is most of a campaign's load time; a sweep reads one text often
+        return _text_to_si(value, kind)
+    return _quantity_to_si(value, kind)
+
+
+@functools.lru_cache(maxsize=4096)
+def _text_to_si(value: str, kind: str | None) -> float:
+    return _quantity_to_si(value, kind)
+
+
+def _quantity_to_si(value: Any, kind: str | None) -> float:
     k = KINDS[kind] if kind else None
     noun = k.noun if k else "a quantity"
     if isinstance(value, bool) or not isinstance(value, (str, int, float)):

@@ -31,7 +31,17 @@ Every variant is resolved by the campaign loader (:mod:`ilc.campaign`) with
 its values merged over the base and the overrides, and every problem, the
 sweep file's and every variant's, is reported at once as ``FILE:LINE: key:
 expected ..., found ...``: a varied value's problem points at the line of its
-key in the sweep file.  The variants of a sweep are deterministic: the same
+key in the sweep file.  Checked against the FMU as a campaign is: every
+varied key (a misspelt FMU parameter gets the closest names), for a variant
+with each value of each key.
+
+Size: a sweep of more than :data:`MAX_VARIANTS` variants is refused before
+any is made (split it into several sweep files).  :func:`validate_sweep`
+resolves every variant of a sweep of up to :data:`FULL_CHECK` variants;
+above that, so that a large grid validates in seconds, it resolves one
+variant per value of each key (with the other keys at a value of theirs)
+and leaves the combinations to :func:`load_sweep`, which resolves every
+variant before a sweep runs and reports every problem at once.  The variants of a sweep are deterministic: the same
 file gives the same variants, each keyed by a hash of its resolved campaign
 (:attr:`Variant.key`), which is what an interrupted sweep resumes by.
 """
@@ -51,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from ilc.campaign import UREG, Campaign, validate_campaign
+from ilc.campaign import UREG, Campaign
 from ilc.campaign.quantities import _show
 from ilc.campaign.resolve import _Resolver
 from ilc.campaign.sources import _load_chain, _Loc, _merge, _Problems, _read_yaml, format_path
@@ -65,6 +75,10 @@ DEFAULT_STORE = {"trajectories": "none", "figures": False, "fsync": False}
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "lognormal")
 TOP_KEYS = ("name", "description", "base", "overrides", "grid", "random", "samples", "seed", "seeds", "store")
 NOISE_KEYS = ("x", "p", "seed")
+#: the most variants one sweep file may make
+MAX_VARIANTS = 20_000
+#: validate_sweep resolves every variant up to this many (a few ms each), above it a few per value
+FULL_CHECK = 1000
 
 KeyPath = tuple
 
@@ -362,8 +376,11 @@ class _Base:
         self.data.pop("extends", None)
         self.mould_cache: dict[str, tuple[dict, dict] | None] = {}
 
-    def variant(self, values: dict[Axis, Any], problems: _Problems) -> Campaign | None:
-        """The base with ``values`` set at their keys, resolved; problems at the sweep file's lines."""
+    def variant(self, values: dict[Axis, Any], problems: _Problems, check_fmu: bool = False) -> Campaign | None:
+        """The base with ``values`` set at their keys, resolved; problems at the sweep file's lines.
+
+        ``check_fmu``: the names and units against the FMUs too, and the memory
+        a lifted solver needs, as :func:`ilc.campaign.validate_campaign` does."""
         data, locs = copy.deepcopy(self.data), dict(self.locs)
         problems.locs = locs
         for axis, value in values.items():
@@ -377,7 +394,13 @@ class _Base:
                 del locs[p]
             locs[path] = at_line
         resolver = _Resolver(data, self.top, problems, list(self.chain))
-        return resolver.resolve()
+        campaign = resolver.resolve()
+        if check_fmu:
+            from ilc.campaign.checks import _check_fmus, _check_memory
+            if campaign is not None:
+                _check_memory(campaign, problems)
+            _check_fmus(resolver)
+        return campaign
 
     def _expand(self, axis: Axis, data: dict, locs: dict, problems: _Problems, at: _Loc) -> KeyPath | None:
         """The campaign path of ``axis`` in ``data``: aliases and named moulds made concrete."""
@@ -452,6 +475,43 @@ def variant_key(campaign: Campaign, store: StoreOptions, fmu_hashes: list[str]) 
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _count(axes: list[Axis], samples: int) -> int:
+    """How many variants the axes make, without making them."""
+    n = math.prod(len(a.values) for a in axes if a.dist is None)
+    return n * (samples if any(a.dist is not None for a in axes) else 1)
+
+
+def _representatives(axes: list[Axis], samples: int) -> set[int]:
+    """Indices of few variants that, together, hold every value of every grid key and every random
+    sample: the t-th takes item t (modulo its length) of every grid key, so max(lengths) of them."""
+    sizes = [len(a.values) for a in axes if a.dist is None]
+    draws = samples if any(a.dist is not None for a in axes) else 1
+    out = set()
+    for t in range(max(sizes, default=1)):
+        flat = 0
+        for n in sizes:   # the cartesian product's order: the first key slowest
+            flat = flat * n + t % n
+        out.add(flat * draws + t % draws)
+    out.update(range(draws))
+    return out
+
+
+def _same_values(axis: Axis) -> list[tuple[int, int]]:
+    """Pairs of grid values of ``axis`` that are one value (``1.5 GPa``, ``1500 MPa``)."""
+    seen, out = {}, []
+    for i, v in enumerate(axis.values):
+        q = _quantity(v)
+        try:
+            k = ("q", float(q.to_base_units().magnitude), str(q.to_base_units().units)) if q is not None \
+                else ("v", json.dumps(v, sort_keys=True, default=str))
+        except Exception:  # noqa: BLE001 - pint: not convertible; the loader reports the value
+            continue
+        if k in seen:
+            out.append((seen[k], i))
+        seen.setdefault(k, i)
+    return out
+
+
 def _expand_values(axes: list[Axis], samples: int, seed: int) -> list[dict[Axis, Any]]:
     """Grid points (cartesian product, first key slowest) x random samples (drawn per sample index)."""
     grid = [a for a in axes if a.dist is None]
@@ -468,7 +528,8 @@ def _expand_values(axes: list[Axis], samples: int, seed: int) -> list[dict[Axis,
     return out
 
 
-def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str]]:
+def _sweep_problems(path: Path, check_fmu: bool, every: bool = True) -> tuple[Sweep | None, list[str]]:
+    """The sweep, or its problems; ``every``: resolve every variant (else as :func:`validate_sweep`)."""
     top = Path(path).resolve()
     problems = _Problems({(): _Loc(_display(top), 1, top)})
     sf = _SweepFile(top, problems)
@@ -477,6 +538,18 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
     s = sf.check()
     if "base" not in s:
         return None, problems.sorted()
+    n = _count(s["axes"], s["samples"])
+    if n > MAX_VARIANTS:
+        sizes = " x ".join([str(len(a.values)) for a in s["axes"] if a.dist is None]
+                           + ([f"{s['samples']} samples"] if any(a.dist for a in s["axes"]) else []))
+        sf.add(("grid",) if "grid" in sf.data else (),
+               f"expected at most {MAX_VARIANTS} variants in one sweep, found {n} ({sizes}); "
+               "split it into several sweep files")
+        return None, problems.sorted()
+    for a in s["axes"]:
+        for i, j in _same_values(a):
+            sf.add(a.at + (j,), f"expected distinct values, found {_show(a.values[j])}, the same as "
+                                f"item {i} ({_show(a.values[i])}): the two variants would be one campaign")
     if "store" in s["overrides"]:
         sf.add(("overrides", "store"), "expected store: at the top level of the sweep file (it sets every "
                                        "variant's store), found it under overrides")
@@ -486,16 +559,19 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
     if not base.ok:
         return None, problems.sorted()
     variants, hashes = [], {}
+    full = every or n <= FULL_CHECK
+    reps = _representatives(s["axes"], s["samples"])
     for i, values in enumerate(_expand_values(s["axes"], s["samples"], s["seed"])):
-        c = base.variant(values, problems)
+        if not (full or i in reps):
+            continue
+        # the FMU's names: every key's, for a variant with each value of each key (a mould by name
+        # brings its own parameters)
+        c = base.variant(values, problems, check_fmu=check_fmu and i in reps)
         if c is None:
             continue
         shown = {a.column: _in_unit(v, a.unit) for a, v in values.items()}
         variants.append(Variant(i, {a.key: v for a, v in values.items()}, shown, c,
                                 variant_key(c, s["store"], _fmu_hashes(c, hashes))))
-    if check_fmu and variants and not problems.items:
-        # every variant has the same keys: the FMU names are checked on the first one
-        _check_first_fmu(top, base, s, problems)
     keys = {}
     for v in variants:
         if v.key in keys:
@@ -507,12 +583,6 @@ def _sweep_problems(path: Path, check_fmu: bool) -> tuple[Sweep | None, list[str
         return None, items
     return Sweep(name=s["name"], description=s["description"], source=str(top), base=str(s["base"]),
                  axes=tuple(s["axes"]), store=s["store"], variants=tuple(variants)), []
-
-
-def _check_first_fmu(top: Path, base: _Base, s: dict, problems: _Problems) -> None:
-    """FMU checks (names, causality) of the base with its overrides, through the campaign validator."""
-    for p in validate_campaign(s["base"], check_fmu=True, overrides=s["overrides"] or None):
-        problems.raw(p)
 
 
 def is_sweep_file(path: str | os.PathLike) -> bool:
@@ -527,8 +597,11 @@ def is_sweep_file(path: str | os.PathLike) -> bool:
 
 
 def validate_sweep(path: str | os.PathLike, check_fmu: bool = True) -> list[str]:
-    """Every problem of a sweep file and of every variant it makes, as ``FILE:LINE: key: ...``."""
-    return _sweep_problems(Path(path), check_fmu)[1]
+    """Every problem of a sweep file and of the variants it makes, as ``FILE:LINE: key: ...``.
+
+    Up to :data:`FULL_CHECK` variants, every one is resolved; above, one per
+    value of each key (see the module docstring)."""
+    return _sweep_problems(Path(path), check_fmu, every=False)[1]
 
 
 def load_sweep(path: str | os.PathLike, check_fmu: bool = True) -> Sweep:
