@@ -73,6 +73,10 @@ SCHEDULER_TIMEOUT_S = 10.0
 NO_WORKER_TIMEOUT_S = 120.0
 #: the dashboard's address when --dashboard is given without one
 DASHBOARD_DEFAULT = "127.0.0.1:8787"
+#: the local cluster's settings: a dead worker fails its task at once (the driver tries it again, TRIES
+#: in all, and tells a fault from a kill); the workers may start processes of their own (plant.isolate),
+#: so they are not daemonic
+DASK_CONFIG = {"distributed.scheduler.allowed-failures": 0, "distributed.worker.daemon": False}
 
 
 @dataclass(frozen=True)
@@ -245,11 +249,18 @@ def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
     from distributed.comm.addressing import parse_address, parse_host_port
 
     try:
-        _, loc = parse_address(address)
-        parse_host_port(loc)
+        scheme, loc = parse_address(address)
+        host, port = parse_host_port(loc)
     except (ValueError, TypeError) as exc:
         raise RunError(f"--scheduler {address}: expected a Dask scheduler address such as "
                        f"tcp://10.0.0.5:8786, found {address!r} ({exc})") from None
+    if scheme in ("tcp", "tls"):   # nothing listening is said at once, not after the handshake's time limit
+        import socket
+        try:
+            socket.create_connection((host, port), timeout=timeout).close()
+        except OSError as exc:
+            raise RunError(f"--scheduler {address}: nothing answers at {host}:{port} within {timeout:g} s "
+                           f"({exc.strerror or type(exc).__name__})") from None
     try:
         return Client(address, timeout=timeout, set_as_default=False)
     except OSError as exc:
@@ -430,10 +441,7 @@ def _run_dask(payloads: list[dict], finished, bar, workers, client, dashboard) -
     from distributed import Client, LocalCluster
 
     own_cluster = own_client = None
-    # a dead worker fails its task at once (we retry it ourselves, TRIES in all); the workers may
-    # start processes of their own (plant.isolate), so they are not daemonic
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                          "distributed.worker.daemon": False}):
+    with dask.config.set(DASK_CONFIG):
         if client is None:
             n = workers or os.cpu_count() or 1
             own_cluster = LocalCluster(
