@@ -4,7 +4,7 @@ The variants: ``campaigns/machine.yaml`` (the paper's campaign on a
 perturbed plant, N = 4000) cut to ``--cycles`` cycles, one per noise seed.
 The same variants run
 
-* serially in this process (the baseline: ``ilc.sweep.execute.run_variant`` in a loop);
+* serially (``workers=0``: one child process running ``ilc.sweep.execute.run_variant`` in a loop);
 * on a ``LocalCluster`` of 1 worker process and of 2 (one thread each), the
   cluster started and its workers warmed (``ilc`` imported) before the clock
   starts, so the figures are the steady state of a long sweep.
@@ -14,13 +14,15 @@ The same variants run
 wall times) / variants on 1 worker: scheduling, transfer and the driver's
 record writing; ``sweep_overhead_fraction`` divides it by the median
 variant's wall time (target < 5 %).  ``two_over_one`` is the speed-up of the
-second worker (target >= 1.8 on 2 otherwise idle cores); each variant's CPU
+second worker (target >= 1.8 on 2 otherwise idle cores), over at least 24
+variants so that it is not the tail of the last round (one worker idle while
+the other finishes); each variant's CPU
 time (``cpu_s`` in its record) against its wall time shows how much of the
 machine the workers actually had.  The disk: one lean
 30-cycle variant (its run directory and its record), times 1000.
 
 Every figure is the median of ``--repeat`` runs.  Writes bench/results/sweep.json.
-Run: ``.venv/bin/python bench/bench_sweep.py [--repeat 3] [--variants 6] [--cycles 10]``.
+Run: ``.venv/bin/python bench/bench_sweep.py [--repeat 3] [--variants 24] [--cycles 10]``.
 """
 
 from __future__ import annotations
@@ -73,16 +75,20 @@ def timed_sweep(sweep, out: Path, **kw) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--variants", type=int, default=6)
+    ap.add_argument("--variants", type=int, default=24)
     ap.add_argument("--cycles", type=int, default=10)
     args = ap.parse_args(argv)
+    if args.variants < 24:
+        ap.error("--variants: at least 24, so that two workers' ratio is not the tail of the last round")
 
     from distributed import Client, LocalCluster
 
     from ilc.sweep import load_sweep
 
     tmp = Path(tempfile.mkdtemp(prefix="ilc-bench-sweep-"))
-    out: dict = {"variants": args.variants, "cycles": args.cycles, "repeat": args.repeat}
+    import os
+    out: dict = {"variants": args.variants, "cycles": args.cycles, "repeat": args.repeat,
+                 "load_average_at_start": list(os.getloadavg())}
     try:
         sweep = load_sweep(sweep_file(tmp, "bench", args.variants, args.cycles))
         runs: dict[str, list[dict]] = {"serial": [], "1": [], "2": []}
@@ -135,7 +141,8 @@ def main(argv=None) -> int:
     print(f"{args.variants} variants of {args.cycles} cycles (N = 4000), median of {args.repeat}:")
     print(f"  serial {out['sweep_variants_per_min_serial']:.1f}/min, 1 worker "
           f"{out['sweep_variants_per_min_1worker']:.1f}/min, 2 workers {out['sweep_variants_per_min_2workers']:.1f}/min "
-          f"(x{out['two_over_one']:.2f}; target >= 1.8)")
+          f"(x{out['two_over_one']:.2f}; target >= 1.8 on an idle machine; load average at start "
+          f"{', '.join(f'{x:.1f}' for x in out['load_average_at_start'])})")
     print(f"  a variant's wall / CPU time: 1 worker {out['variant_wall_s_1worker']:.2f} / "
           f"{out['variant_cpu_s_1worker']:.2f} s, 2 workers {out['variant_wall_s_2workers']:.2f} / "
           f"{out['variant_cpu_s_2workers']:.2f} s (wall > CPU: the cores are shared with other processes)")

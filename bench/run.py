@@ -51,7 +51,7 @@ HEADLINE = (
     ("campaign_paper_lean_over_work", "campaign", "campaign_paper_lean_over_work", "",
      "lean run / the sum of its trials, linearisations and updates"),
     ("sweep_variants_per_min_1worker", "sweep", "sweep_variants_per_min_1worker", "1/min",
-     "variants (10 cycles, N = 4000) per minute, LocalCluster of 1 worker"),
+     "variants (24 of 10 cycles, N = 4000) per minute, LocalCluster of 1 worker"),
     ("sweep_variants_per_min_2workers", "sweep", "sweep_variants_per_min_2workers", "1/min", "the same with 2 workers"),
     ("sweep_overhead_per_variant_s", "sweep", "sweep_overhead_per_variant_s", "s",
      "1 worker: elapsed - the variants' own wall time, per variant"),

@@ -335,6 +335,9 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
     from ilc.sweep import load_sweep
     from ilc.sweep.execute import default_out, run_sweep
 
+    if dashboard is not None and workers == 0 and scheduler is None:
+        raise click.UsageError("--dashboard shows a Dask cluster's work; --workers 0 starts none")
+
     s = load_sweep(sweep_file, check_fmu=False)
     if s.variants:
         ensure_default_fmu(s.variants[0].campaign)

@@ -291,9 +291,10 @@ def test_a_scheduler_address_that_is_not_one_is_one_line_and_writes_nothing(tmp_
         assert time.monotonic() - t0 < 30
         assert r.exit_code == 1 and one_line(r.output).startswith(f"error: {expect}"), r.output
         assert "Traceback" not in r.output and not out.exists()
-    # a server that is not Dask: the handshake's time limit, then a line (here 2 s instead of 10)
+    # a server that is not Dask and stays silent: the handshake's time limit, then a line (2 + 5 s here)
     t0 = time.monotonic()
-    with pytest.raises(RunError, match=rf"--scheduler {silent_server}: no Dask scheduler answered within 2 s"):
+    with pytest.raises(RunError, match=rf"--scheduler {silent_server}: something answers at 127.0.0.1:\d+, but "
+                                       r"no Dask scheduler handshake came within 7 s"):
         check_scheduler(silent_server, timeout=2)
     assert time.monotonic() - t0 < 15
 

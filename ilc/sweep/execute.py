@@ -261,8 +261,27 @@ def check_scheduler(address: str, timeout: float = SCHEDULER_TIMEOUT_S):
         except OSError as exc:
             raise RunError(f"--scheduler {address}: nothing answers at {host}:{port} within {timeout:g} s "
                            f"({exc.strerror or type(exc).__name__})") from None
+    import threading
+    got: dict = {}
+
+    def connect():
+        try:
+            got["client"] = Client(address, timeout=timeout, set_as_default=False)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+            got["error"] = exc
+
+    # the whole handshake within the time limit: a server that accepts and stays silent would
+    # keep Client() waiting for ever (its connect timeout covers the TCP connection only)
+    th = threading.Thread(target=connect, daemon=True, name="ilc-scheduler-check")
+    th.start()
+    th.join(timeout + 5)
+    if th.is_alive():
+        raise RunError(f"--scheduler {address}: something answers at {host}:{port}, but no Dask scheduler "
+                       f"handshake came within {timeout + 5:g} s")
+    if "client" in got:
+        return got["client"]
     try:
-        return Client(address, timeout=timeout, set_as_default=False)
+        raise got["error"]
     except OSError as exc:
         raise RunError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
                        f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
@@ -459,9 +478,13 @@ def _run_dask(payloads: list[dict], finished, bar, workers, client, dashboard) -
         changed = threading.Event()   # set (in the client's thread) when a future is done
         interrupted = False
         no_worker_since = None
+        threads, asked = 0, 0.0
         try:
             while pending or inflight:
-                free = _free_threads(client) - len(inflight)
+                if pending and (len(inflight) >= threads or time.monotonic() - asked > 1.0):
+                    # the scheduler asked at most once a second: a round trip per variant is overhead
+                    threads, asked = _free_threads(client), time.monotonic()
+                free = threads - len(inflight)
                 while pending and free > 0:
                     p = pending.pop()
                     tries[p["key"]] = tries.get(p["key"], 0) + 1
@@ -491,6 +514,7 @@ def _run_dask(payloads: list[dict], finished, bar, workers, client, dashboard) -
                     if rec is None:
                         rec = _death(p, tries[p["key"]], _how(f))
                         if rec is None:
+                            asked = 0.0   # a worker died: ask how many there are now
                             bar.retry(p, tries[p["key"]])
                             pending.append(p)
                             continue
