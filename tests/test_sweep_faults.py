@@ -8,7 +8,6 @@ FMI 2.0 test FMU (tests/fmus/linear_fmi2), whose parameters ``crash_after`` (abo
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -248,9 +247,10 @@ def test_a_second_sweep_into_the_same_directory_is_refused_with_the_holders_pid(
 # --------------------------------------------------------------------------
 # scheduler addresses: checked up front, a line and a time limit, nothing written
 
-@pytest.fixture
-def silent_server():
-    """Something that is not Dask: accepts connections and never answers."""
+@pytest.fixture(params=[b"", b"HTTP/1.1 200 OK\r\nContent-Length: 5\r\n\r\nhello"], ids=["silent", "http"])
+def other_server(request):
+    """Something that is not Dask: accepts connections and never answers, or answers as a web server."""
+    answer = request.param
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(8)
@@ -262,12 +262,14 @@ def silent_server():
         while not stop.is_set():
             try:
                 conns.append(srv.accept()[0])
+                if answer:
+                    conns[-1].sendall(answer)
             except OSError:
                 pass
 
     th = threading.Thread(target=serve, daemon=True)
     th.start()
-    yield f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+    yield f"tcp://127.0.0.1:{srv.getsockname()[1]}", bool(answer)
     stop.set()
     th.join()
     for c in conns:
@@ -275,7 +277,7 @@ def silent_server():
     srv.close()
 
 
-def test_a_scheduler_address_that_is_not_one_is_one_line_and_writes_nothing(tmp_path, silent_server):
+def test_a_scheduler_address_that_is_not_one_is_one_line_and_writes_nothing(tmp_path, other_server):
     from click.testing import CliRunner
 
     from ilc.cli import cli
@@ -291,11 +293,14 @@ def test_a_scheduler_address_that_is_not_one_is_one_line_and_writes_nothing(tmp_
         assert time.monotonic() - t0 < 30
         assert r.exit_code == 1 and one_line(r.output).startswith(f"error: {expect}"), r.output
         assert "Traceback" not in r.output and not out.exists()
-    # a server that is not Dask and stays silent: the handshake's time limit, then a line (2 + 5 s here)
+    # a server that is not Dask: silent, the handshake's time limit (2 + 5 s here), then a line; a web
+    # server's answer read as a Dask frame, a line at once
+    address, answers = other_server
     t0 = time.monotonic()
-    with pytest.raises(RunError, match=rf"--scheduler {silent_server}: something answers at 127.0.0.1:\d+, but "
-                                       r"no Dask scheduler handshake came within 7 s"):
-        check_scheduler(silent_server, timeout=2)
+    expect = ("something answers there, but not as a Dask scheduler" if answers else
+              r"something answers at 127.0.0.1:\d+, but no Dask scheduler handshake came within 7 s")
+    with pytest.raises(RunError, match=rf"--scheduler {address}: {expect}"):
+        check_scheduler(address, timeout=2)
     assert time.monotonic() - t0 < 15
 
 
