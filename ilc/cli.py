@@ -338,16 +338,20 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
     if dashboard is not None and workers == 0 and scheduler is None:
         raise click.UsageError("--dashboard shows a Dask cluster's work; --workers 0 starts none")
 
-    s = load_sweep(sweep_file, check_fmu=False)
-    if s.variants:
-        ensure_default_fmu(s.variants[0].campaign)
-    s = load_sweep(sweep_file, check_fmu=True)
-    where = out if out is not None else default_out(s)
+    s = None
     try:
+        s = load_sweep(sweep_file, check_fmu=False)
+        if s.variants:
+            ensure_default_fmu(s.variants[0].campaign)
+        s = load_sweep(sweep_file, check_fmu=True)
         result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet,
                            dashboard=dashboard)
     except KeyboardInterrupt:
         from ilc.sweep.execute import done_records
+        if s is None:
+            click.secho("interrupted while reading the sweep file; nothing was run", fg="yellow", err=True)
+            sys.exit(130)
+        where = out if out is not None else default_out(s)
         n = len(done_records(where, [v.key for v in s.variants])) if where.is_dir() else 0
         click.secho(f"interrupted: {n} of {len(s.variants)} variants have their result in {where}; "
                     f"continue with `ilc sweep {sweep_file} --out {where}`", fg="yellow", err=True)

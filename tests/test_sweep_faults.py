@@ -480,3 +480,14 @@ def test_the_heat_map_and_the_tables_count_never_as_later_than_any_cycle():
     assert text[1][0] == "never" and text[1][1] == "12"
     assert median_cycle([]) != median_cycle([])   # NaN: no variants
     assert cycle_text([5, 7, None, 9]) == "8 (1 of 4 never)"   # median of (5, 7, 9, inf)
+
+
+def test_the_dashboard_needs_a_cluster(tmp_path):
+    from click.testing import CliRunner
+
+    from ilc.cli import cli
+
+    sweep = write(tmp_path, f"name: one\nbase: {MACHINE}\ngrid:\n  ilc.eta: [0.15]\n")
+    r = CliRunner().invoke(cli, ["sweep", str(sweep), "--workers", "0", "--dashboard", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "--dashboard shows a Dask cluster's work; --workers 0 starts none" in r.output
+    assert not (tmp_path / "o").exists()

@@ -470,7 +470,7 @@ def _run_dask(payloads: list[dict], finished, bar, workers, client, dashboard) -
             client = own_client = Client(own_cluster, set_as_default=False)
         link = client.dashboard_link if dashboard else None
         if link:
-            bar.note(f"dashboard: {link}")
+            bar.note(f"dashboard: {link}", always=True)
         pending = list(reversed(payloads))   # popped from the end: in variant order
         tries: dict[str, int] = {}
         inflight: dict = {}

@@ -56,11 +56,14 @@ class Progress:
         s = (time.perf_counter() - self.t0) / self.done * left
         return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min"
 
-    def note(self, text: str) -> None:
+    def note(self, text: str, always: bool = False) -> None:
+        """A line beside the progress; ``always``: without a progress display too (on stderr)."""
         if self.mode == "bar":
             self.p.console.print(text, highlight=False)
         elif self.mode == "lines":
             click.echo(text)
+        elif always:
+            click.echo(text, err=True)
 
     def running(self, n: int) -> None:
         if n != self.run:
