@@ -81,7 +81,10 @@ def main(argv=None) -> int:
     if args.variants < 24:
         ap.error("--variants: at least 24, so that two workers' ratio is not the tail of the last round")
 
+    import dask
     from distributed import Client, LocalCluster
+
+    from ilc.sweep.execute import DASK_CONFIG
 
     from ilc.sweep import load_sweep
 
@@ -97,8 +100,11 @@ def main(argv=None) -> int:
         startup = {}
         for k in (1, 2):
             t0 = time.perf_counter()
-            with LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None,
-                              silence_logs=40) as cluster, Client(cluster) as client:
+            # the cluster `ilc sweep --workers k` starts (127.0.0.1, no dashboard, its scheduler settings)
+            with dask.config.set(DASK_CONFIG), LocalCluster(
+                    n_workers=k, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                    silence_logs=50) as cluster, Client(cluster, set_as_default=False) as client:
                 client.run(lambda: __import__("ilc.runs.runner") and None)   # warm: import ilc in every worker
                 startup[k] = time.perf_counter() - t0
                 for i in range(args.repeat):

@@ -230,7 +230,8 @@ def test_an_existing_scheduler_runs_the_sweep(tmp_path, injection_fmu):
 
     s = load_sweep(write(tmp_path, f"name: one\nbase: {MACHINE}\n{SHORT}grid:\n  ilc.eta: [0.1, 0.15]\n"))
     serial = run_sweep(s, out=tmp_path / "serial", workers=0, progress=False, report=False).table
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
         t = run_sweep(s, out=tmp_path / "remote", scheduler=cluster.scheduler_address, progress=False,
                       report=False).table
     cols = [c for c in t.columns if c != "wall_s"]
