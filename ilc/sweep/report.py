@@ -290,9 +290,10 @@ def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
     shown = ["variant", *cols, *[c for c in OUTCOME_COLUMNS if c != "reason"]]
     full = _Section("All variants", [
         f"Final values of the last completed cycle: J_ex [mm^2], J_ep [bar^2], e_x_max [mm], e_p_max [bar]; "
-        f"cycle_within: the first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar. "
+        f"cycle_within: the first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (never: not reached). "
         "The same table is results.parquet and results.csv.",
-        _Table(shown, [[_fmt(r[c]) for c in shown] for _, r in table.iterrows()],
+        _Table(shown, [[("never" if c == "cycle_within" and pd.isna(r[c]) else _fmt(r[c])) for c in shown]
+                       for _, r in table.iterrows()],
                numeric=set(range(1, len(shown))))])
     captions = {"spread.png": "J_ex and J_ep per cycle: median and 10-90 % band over the variants.",
                 "heatmap.png": "Over the first two grid keys: first cycle within tolerance, final errors."}
