@@ -262,9 +262,10 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
       ilc run --resume runs/paper/20261213-101500
       ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
-    from rich.console import Console
+    import importlib
+    import threading
 
-    from ilc.report.pages import write_report
+    from rich.console import Console
 
     if (campaign is None) == (resume_dir is None):
         raise click.UsageError("give a CAMPAIGN file, or --resume DIR (not both)")
@@ -276,6 +277,10 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
     level = _level() - quiet
     console = Console(stderr=True, highlight=False, quiet=level < 0, soft_wrap=True)
     started = time.perf_counter()
+    # the report's modules (matplotlib, ...) are imported while the cycles run in the kernel
+    if not no_report:
+        threading.Thread(target=importlib.import_module, args=("ilc.report.pages",), name="ilc-import-report",
+                         daemon=True).start()
     try:
         result = _run_or_resume(console, campaign, out, cycles, parse_settings(settings), resume_dir, branch,
                                 verbose=level > 0)
@@ -292,6 +297,8 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
     if level >= -1:
         _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
     if not no_report:
+        from ilc.report.pages import write_report   # imported meanwhile (above): waits for it if it is not yet
+
         md, html = write_report(result.store)
         click.echo(f"report: {html}")
     failed = _check(result, junit, strict, level)
@@ -307,10 +314,9 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
 
     Ctrl-C becomes :class:`Interrupted` with the directory that keeps the completed cycles.
     """
-    from dataclasses import replace
-
     from ilc.paths import display_path, runs_dir
-    from ilc.runs.runner import prepare, progress_line, resume as resume_run, run_new, with_cycles
+    from ilc.runs.runner import progress_line
+    from ilc.runs.session import branch as branch_run, prepare, resume as resume_run, start
 
     def show(total):
         return lambda row: console.print(progress_line(row, total or row["cycle"]))
@@ -320,8 +326,6 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
     name = None                       # the campaign's, once it is loaded
     try:
         if branch:
-            from ilc.runs.runner import branch as branch_run
-
             console.print(f"branching from {resume_dir}")
             return branch_run(resume_dir, out=out, cycles=cycles, on_cycle=show(cycles))
         if resume_dir is not None:
@@ -332,11 +336,8 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
         if verbose:
             console.print("campaign: " + ", ".join(display_path(p) for p in c.sources))
             console.print("FMU: " + display_path(c.plant.fmu))
-        planned = c.ilc.cycles        # what the campaign's expectations were written for
-        c = with_cycles(c, cycles) if cycles else c
         where = out
-        result = run_new(c, out, on_cycle=show(c.ilc.cycles), planned_cycles=planned)
-        return replace(result, planned_cycles=planned)
+        return start(c, cycles=cycles, out=out, on_cycle=show(cycles or c.ilc.cycles))
     except KeyboardInterrupt:
         if where is None and name is not None:     # the run folder the store chose, if it is still there
             made = [d for d in (runs_dir() / name).glob("*")
@@ -481,7 +482,7 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
       ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob --dashboard
       ilc sweep my_sweep.yaml --scheduler tcp://10.0.0.5:8786
     """
-    from ilc.runs.runner import ensure_default_fmu
+    from ilc.runs.session import ensure_default_fmu
     from ilc.sweep import load_sweep
     from ilc.sweep.execute import default_out, run_sweep
 
@@ -490,10 +491,7 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
 
     s = None
     try:
-        s = load_sweep(sweep_file, check_fmu=False)
-        if s.variants:
-            ensure_default_fmu(s.variants[0].campaign)
-        s = load_sweep(sweep_file, check_fmu=True)
+        s = load_sweep(sweep_file, check_fmu=True, before_fmu_check=ensure_default_fmu)
         result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet and _level() >= 0,
                            dashboard=dashboard)
     except KeyboardInterrupt:
@@ -560,6 +558,37 @@ def compare(run_dirs: tuple[Path, ...], out: Path):
                                + ", ".join(str(d) for d, s in zip(run_dirs, sweeps) if s) + " are sweeps")
     compare_fn = compare_sweeps if all(sweeps) else compare_runs
     click.echo(str(compare_fn(list(run_dirs), out)))
+
+
+# -- the machine in the loop (ilc.machine, docs/machine.md) ------------------------------------------
+@cli.group()
+def machine():
+    """A real machine in the loop, and a virtual one to test against (docs/machine.md)."""
+
+
+@machine.command("serve")
+@click.argument("campaign", type=click.Path(path_type=Path))
+@click.option("--endpoint", default="opc.tcp://127.0.0.1:4840/ilc", show_default=True,
+              help="Where the OPC UA server listens.")
+@click.option("--realtime", is_flag=True, help="Pace every shot at the cycle's duration.")
+@click.option("--pki", type=click.Path(path_type=Path), default=Path("pki"), show_default=True,
+              help="Folder of the certificates (made on first use): the server's and one for the workbench.")
+@click.option("--si", is_flag=True, help="Publish the signals in SI units (m, Pa, 1/s) instead of mm, bar, 1/min.")
+@click.option("--users-env", default=None, metavar="PREFIX",
+              help="Require the user PREFIX_USER with password PREFIX_PASSWORD (from the environment).")
+@_errors
+def machine_serve(campaign: Path, endpoint: str, realtime: bool, pki: Path, si: bool, users_env: str | None):
+    """Serve CAMPAIGN's plant FMU as a machine over OPC UA: each requested shot is a closed-loop trial.
+
+    \b
+    Examples:
+      ilc machine serve campaigns/machine.yaml              # in one terminal
+      ilc run campaigns/machine_opcua.yaml                   # in another
+      ilc machine serve campaigns/machine.yaml --realtime --endpoint opc.tcp://127.0.0.1:4841/ilc
+    """
+    from ilc.machine.server import serve
+
+    serve(campaign, endpoint, realtime=realtime, pki=pki, si=si, users_env=users_env, say=click.echo)
 
 
 def main():

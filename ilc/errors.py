@@ -45,9 +45,18 @@ class LearningError(IlcError, RuntimeError):
     """The learning step produced something that must not be applied (NaN, a singular model)."""
 
 
+class LinearisationError(IlcError, ValueError):
+    """The closed loop cannot be linearised along a trial as asked (no directional derivatives, CVODE, events)."""
+
+
 class DivergenceError(IlcError, RuntimeError):
     """Learning diverged; everything computed so far is kept on disk."""
 
 
 class RunError(IlcError, RuntimeError):
     """A run directory is missing, incomplete or inconsistent."""
+
+
+class MachineError(TrialError):
+    """A real machine (OPC UA or a folder exchange) could not be reached, refused us, or never
+    sent its shot; the run stops with every completed cycle on disk (docs/machine.md)."""

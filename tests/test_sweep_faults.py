@@ -116,6 +116,31 @@ def test_two_grid_values_that_are_one_value_are_named(tmp_path):
     assert any("1500 MPa, the same as item 0 (1.5 GPa)" in q for q in problems), problems
 
 
+def test_a_sweep_over_a_machine_campaign_is_one_line_at_its_plant_kind(tmp_path, injection_fmu):
+    """A machine (plant.kind opcua or folder) runs one campaign at a time: refused before anything runs."""
+    from click.testing import CliRunner
+
+    from ilc.cli import cli
+
+    opcua = ROOT / "campaigns" / "machine_opcua.yaml"
+    folder = write(tmp_path, f"extends: {MACHINE}\nname: rig\nplant:\n  kind: folder\n  path: {tmp_path / 'x'}\n",
+                   "rig.yaml")
+    for base, kind in ((opcua, "opcua"), (folder, "folder")):
+        line = next(i for i, t in enumerate(base.read_text().splitlines(), 1) if t.strip() == f"kind: {kind}")
+        sweep = write(tmp_path, f"name: m\nbase: {base}\ngrid:\n  ilc.eta: [0.1, 0.2]\n")
+        expect = (f"{base.name}:{line}: plant.kind: expected a simulated plant (fmu) in a sweep's variants, "
+                  f"found {kind}: a machine runs one campaign at a time")
+        for check_fmu in (False, True):
+            problems = validate_sweep(sweep, check_fmu=check_fmu)
+            assert len(problems) == 1 and expect in problems[0], problems
+        out = tmp_path / "out"
+        r = CliRunner().invoke(cli, ["sweep", str(sweep), "--workers", "0", "--out", str(out), "--quiet"])
+        # the sweep file's error, as any of its problems: its name, then the one problem
+        assert r.exit_code == 1 and r.output.startswith(f"error: {sweep}: 1 problem\n"), r.output
+        assert expect in one_line(r.output.split("\n", 1)[1]), r.output
+        assert "Traceback" not in r.output and not out.exists()
+
+
 # --------------------------------------------------------------------------
 # faults of the infrastructure: a killed worker, an aborting FMU
 

@@ -10,10 +10,11 @@ import pytest
 from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
 from ilc.learning.linearise import linearise
-from ilc.plant.model_exchange import Plant, VarSpec
+from ilc.plant.model_exchange import ModelExchangePlant
+from ilc.plant.description import VarSpec
 from ilc.loop.reference import references
 from ilc.learning.metrics import errors_eng
-from ilc.runs.runner import open_plant
+from ilc.plant.factory import open_plant
 from ilc.loop.trial import run_trial
 from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
@@ -26,11 +27,11 @@ def test_exact_linear_fmu_learns_to_1e_6_with_non_increasing_cost(msd_fmi3):
     t = np.arange(N + 1) * T_A
     w_x = 0.2 * (1 - np.cos(np.pi * t / t[-1]))        # a smooth move of 0.4 m
     w_p = np.zeros(N + 1)
-    with Plant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as plant:
+    with ModelExchangePlant(msd_fmi3, {"u": VarSpec("F"), "x": VarSpec("x"), "p": VarSpec("v")}, T_A) as plant:
         u = np.zeros(N)
         trial = run_trial(plant, ctl, t, w_x, w_p, u)
         lin = linearise(plant, ctl, trial)
-        w = Weights.phased(q_x=1.0, q_p=0.0, q_u=1e-12, eta=1.0, N=N, k_switch=N + 1)
+        w = Weights.phased(q_x=1.0, q_p=0.0, q_u=1e-12, N=N, k_switch=N + 1)
         solver = RiccatiSolver(lin, w)
         e0 = np.abs(w_x[1:] - trial.x[1:]).max()
         costs, errs = [], []
@@ -59,7 +60,7 @@ def test_riccati_equals_lifted_on_the_injection_unit(injection_fmu):
         trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), c.plant.parameters)
         lin = linearise(plant, ctl, trial, parameters=c.plant.parameters)
     eng = lin.scaled(60.0, {"x": 1e3, "p": 1e-5})     # the cost in mm, bar and 1/min
-    w = Weights.phased(1.0, 0.1, 1e-6, 0.15, ref.N, trial.k_switch, 20)
+    w = Weights.phased(1.0, 0.1, 1e-6, ref.N, trial.k_switch, 20)
     e_x, e_p = errors_eng(trial)
     u = trial.u_ff * 60
     lifted, riccati = LiftedSolver.from_model(eng, w), RiccatiSolver(eng, w)

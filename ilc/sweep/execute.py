@@ -56,7 +56,8 @@ import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.errors import IlcError, RunError
-from ilc.runs.store import RunStore, StoreOptions, atomic_write_text
+from ilc.runs import outcome as outcomes
+from ilc.runs.store import StoreOptions, atomic_write_text
 from ilc.sweep.results import (read_records, results_table, variant_record, write_record, write_table)
 from ilc.sweep.spec import Sweep, Variant
 
@@ -116,29 +117,33 @@ def _v(p: dict) -> _V:
     return _V(p["label"], p["index"], p["key"], p["shown"])
 
 
+#: a variant's status in the sweep's results for each run outcome
+VARIANT_STATUS = {outcomes.COMPLETED: "ok", outcomes.DIVERGED: "diverged", outcomes.TRIAL_FAILED: "failed",
+                  outcomes.LEARNING_FAILED: "failed", outcomes.INTERRUPTED: "failed"}
+
+
 def classify(result) -> tuple[str, str]:
     """The status and reason of a run that returned: ``ok``, ``diverged`` or ``failed``.
 
-    ``diverged``: the divergence guard stopped learning; ``failed``: a trial
-    failed (its status in the summary is not ``ok``).  The one place that
-    reads a run's outcome.
+    Read from the outcome the runner recorded (:mod:`ilc.runs.outcome`,
+    :data:`VARIANT_STATUS`), never re-derived from the numbers: ``diverged``:
+    the divergence guard stopped learning; ``failed``: a trial or a learning
+    step failed (or the run was interrupted).
     """
-    if not result.stopped:
-        return "ok", ""
-    summary = result.summary
-    trial_failed = len(summary) and str(summary["status"].iloc[-1]) != "ok"
-    return ("failed" if trial_failed else "diverged"), result.stopped
+    return VARIANT_STATUS[result.outcome.status], result.stopped
 
 
 def run_variant(payload: dict) -> dict:
     """Run one variant into its run directory; its record, whatever happens in the run.
 
-    An exception of the run is ``failed`` with its type and message; an
-    unexpected one too: one variant's bug must not cost the sweep the others.
-    A fatal signal (an FMU's ``abort()``, a segfault) cannot be caught: the
-    Python traceback goes to ``faults/<key>.txt``, which the driver reads.
+    The run's outcome decides its status (:func:`classify`).  An exception of
+    the run is ``failed`` with its type and message; an unexpected one too:
+    one variant's bug must not cost the sweep the others.  A fatal signal (an
+    FMU's ``abort()``, a segfault) cannot be caught: the Python traceback goes
+    to ``faults/<key>.txt``, which the driver reads.
     """
     from ilc.runs.runner import run_campaign
+    from ilc.runs.session import create_store
 
     t0, c0 = time.perf_counter(), time.process_time()
     v = _v(payload)
@@ -154,9 +159,9 @@ def run_variant(payload: dict) -> dict:
             options = StoreOptions.of(campaign)   # the sweep's store: (lean by default)
             if run_dir.exists():  # an unfinished attempt (no record): start it again
                 shutil.rmtree(run_dir)
-            store = RunStore.create(run_dir.parent, campaign.name, payload["campaign"],
-                                    {"sweep_variant": v.label, "sweep_key": v.key}, run_dir=run_dir,
-                                    options=options)
+            # as every run's store: the FMUs' and the campaign's sha256 in meta.json
+            store = create_store(campaign, run_dir, meta={"sweep_variant": v.label, "sweep_key": v.key},
+                                 options=options)
             result = run_campaign(campaign, store)
             summary = result.summary
             status, reason = classify(result)
