@@ -38,7 +38,7 @@ returns it and can also check the names against the FMU's
 ``modelDescription.xml``.
 """
 
-from .checks import Validation, validate_campaign
+from .checks import Validation, check_resolved, validate_campaign
 from .docs import describe_schema
 from .quantities import KINDS, UREG, QuantityProblem, quantity_to_si, show_quantity, unit_scale
 from .resolve import Resolver, load_campaign
@@ -58,5 +58,5 @@ __all__ = [
     "RawCampaign", "quantity_to_si", "unit_scale", "QuantityProblem", "KINDS", "UREG", "display_path",
     "Validation",
     # what a sweep file (ilc.sweep.spec) builds its schema on: the campaign's reading and resolving
-    "Resolver", "Loc", "ProblemList", "load_chain", "merge_mappings", "read_yaml", "format_path", "show_quantity",
+    "Resolver", "check_resolved", "Loc", "ProblemList", "load_chain", "merge_mappings", "read_yaml", "format_path", "show_quantity",
 ]

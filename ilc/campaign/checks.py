@@ -43,6 +43,17 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
     between the resolve and the FMU checks (to build the project's FMU).
     """
     campaign, resolver = _resolve(path, overrides)
+    check_resolved(campaign, resolver, check_fmu, before_fmu_check)
+    return Validation(resolver.p.sorted(), campaign)
+
+
+def check_resolved(campaign, resolver: Resolver, check_fmu: bool = True, before_fmu_check=None) -> None:
+    """The checks after resolving, into ``resolver.p``: the memory a lifted solver needs, the
+    pressure ceiling and, with ``check_fmu``, the names and units against the FMUs.
+
+    ``campaign`` is what ``resolver`` resolved (None if it did not); a sweep
+    (:mod:`ilc.sweep.spec`) checks its variants through this, as
+    :func:`validate_campaign` checks a file."""
     if campaign is not None:
         _check_memory(campaign, resolver.p)
         if before_fmu_check is not None:
@@ -52,7 +63,6 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
         _check_fmus(resolver)
         if campaign is not None and not resolver.p.items:    # the binaries, once the names are right
             _probe_fmus(campaign, resolver.p)
-    return Validation(resolver.p.sorted(), campaign)
 
 
 _PROBED: dict[tuple, list[str]] = {}
