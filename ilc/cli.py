@@ -296,10 +296,17 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
         console.print(f"[red]{result.stopped}[/red]")
     if level >= -1:
         _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
+    _print_accuracy(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
     if not no_report:
         from ilc.report.pages import write_report   # imported meanwhile (above): waits for it if it is not yet
+        from ilc.runs.store import StoreWriteError
 
-        md, html = write_report(result.store)
+        try:
+            md, html = write_report(result.store)
+        except StoreWriteError as exc:   # the cycles are safe: say so, and how to draw the report later
+            raise StoreWriteError(exc.path, exc.error, f"the run's {result.store.completed_cycles()} cycles are "
+                                  f"committed in {result.run_dir} and intact; free space and draw the report "
+                                  f"with `ilc report {result.run_dir}`") from None
         click.echo(f"report: {html}")
     failed = _check(result, junit, strict, level)
     if result.stopped:  # diverged or a trial failed: the report shows what was computed
@@ -375,6 +382,23 @@ def _exit_on_failures(result, failed: list, strict: bool) -> None:
         sys.exit(1)
 
 
+def _print_accuracy(console, result) -> None:
+    """What the integrator's accuracy is (integrator.json, measured on cycle 1; the line only with a
+    ``console``), and a warning when it is too coarse for the campaign's tolerance."""
+    import json
+
+    from ilc.runs.accuracy import ACCURACY_FILE, line
+
+    path = result.run_dir / ACCURACY_FILE if result.run_dir is not None else None
+    if path is None or not path.is_file():
+        return
+    record = json.loads(path.read_text(encoding="utf-8"))
+    if console is not None:
+        console.print(line(record))
+    if record.get("warning"):
+        click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
+
+
 def _print_summary(console, result) -> None:
     """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
     from ilc.learning.metrics import first_within_tolerance
@@ -448,7 +472,7 @@ def check(run_dir: Path, junit: Path | None, strict: bool):
     """
     from ilc.api import open_run
 
-    result = open_run(run_dir)
+    result = open_run(run_dir, purpose="ilc check")
     if result.campaign.expect is None and junit is None:
         click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
         return
@@ -458,32 +482,64 @@ def check(run_dir: Path, junit: Path | None, strict: bool):
 @cli.command()
 @click.argument("sweep_file", type=click.Path(path_type=Path))
 @click.option("--workers", type=click.IntRange(min=0), default=None,
-              help="Worker processes of a local Dask cluster (default: one per core); 0 = serially here.")
+              help="Worker processes of a local Dask cluster (default: one per core); 0 = serially, "
+                   "one child process at a time.")
 @click.option("--scheduler", default=None, help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Sweep directory (default runs/sweeps/<name>/); the same directory again continues it.")
+@click.option("--dashboard", is_flag=False, flag_value="127.0.0.1:8787", default=None, metavar="[ADDRESS]",
+              help="Start the local cluster's Dask dashboard (at ADDRESS, default 127.0.0.1:8787) and print "
+                   "its link; off by default.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @_errors
-def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Path | None, quiet: bool):
+def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Path | None,
+          dashboard: str | None, quiet: bool):
     """Run every variant of a sweep file; one results table, figures and a report.
+
+    Progress is a bar on a terminal and a line per finished variant otherwise.
+    Exit code 1 if every variant failed.  Interrupted (Ctrl-C), the same
+    command again continues the sweep: it skips every variant with a record.
 
     \b
     Examples:
       ilc sweep campaigns/sweeps/robustness.yaml
-      ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob
+      ilc sweep campaigns/sweeps/robustness.yaml --workers 2 --out /tmp/rob --dashboard
       ilc sweep my_sweep.yaml --scheduler tcp://10.0.0.5:8786
     """
     from ilc.runs.session import ensure_default_fmu
     from ilc.sweep import load_sweep
-    from ilc.sweep.execute import run_sweep
+    from ilc.sweep.execute import default_out, run_sweep
 
-    s = load_sweep(sweep_file, check_fmu=True, before_fmu_check=ensure_default_fmu)
-    result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet and _level() >= 0)
+    if dashboard is not None and workers == 0 and scheduler is None:
+        raise click.UsageError("--dashboard shows a Dask cluster's work; --workers 0 starts none")
+
+    s = None
+    try:
+        s = load_sweep(sweep_file, check_fmu=True, before_fmu_check=ensure_default_fmu)
+        result = run_sweep(s, out=out, workers=workers, scheduler=scheduler, progress=not quiet and _level() >= 0,
+                           dashboard=dashboard)
+    except KeyboardInterrupt:
+        from ilc.sweep.execute import done_records
+        if s is None:
+            click.secho("interrupted while reading the sweep file; nothing was run", fg="yellow", err=True)
+            sys.exit(130)
+        where = out if out is not None else default_out(s)
+        n = len(done_records(where, [v.key for v in s.variants])) if where.is_dir() else 0
+        click.secho(f"interrupted: {n} of {len(s.variants)} variants have their result in {where}; "
+                    f"continue with `ilc sweep {sweep_file} --out {where}`", fg="yellow", err=True)
+        sys.exit(130)
     counts = result.table["status"].value_counts()
     click.echo(f"{len(result.table)} variants ({len(result.ran)} run now, {len(result.skipped)} done before): "
-               + ", ".join(f"{int(counts.get(k, 0))} {k}" for k in ("ok", "diverged", "failed")))
+               + ", ".join(f"{int(counts.get(k, 0))} {k}" for k in ("ok", "diverged", "failed", "lost")
+                           if k != "lost" or counts.get(k, 0)))
     click.echo(f"table: {result.path / 'results.parquet'}")
     click.echo(f"report: {result.report_html}")
+    bad = result.table[result.table["status"].isin(["failed", "lost"])]
+    if len(result.table) and len(bad) == len(result.table):
+        first = bad.iloc[0]
+        click.secho(f"error: all {len(bad)} variants failed; the first, {first['variant']}: "
+                    f"{str(first['reason']).splitlines()[0][:300]}", fg="red", err=True)
+        sys.exit(1)
 
 
 @cli.command()
@@ -492,9 +548,9 @@ def sweep(sweep_file: Path, workers: int | None, scheduler: str | None, out: Pat
 def plot(run_dir: Path):
     """(Re)draw the figures of a run directory."""
     from ilc.report.figures import plot_all
-    from ilc.runs.store import RunStore
+    from ilc.runs.session import open_checked
 
-    for p in plot_all(RunStore.open(run_dir)):
+    for p in plot_all(open_checked(run_dir, "ilc plot")):
         click.echo(str(p))
 
 
@@ -504,9 +560,9 @@ def plot(run_dir: Path):
 def report(run_dir: Path):
     """(Re)draw the figures and (re)write report.html and report.md of a run directory."""
     from ilc.report.pages import write_report
-    from ilc.runs.store import RunStore
+    from ilc.runs.session import open_checked
 
-    for p in write_report(RunStore.open(run_dir)):
+    for p in write_report(open_checked(run_dir, "ilc report")):
         click.echo(str(p))
 
 

@@ -43,6 +43,17 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
     between the resolve and the FMU checks (to build the project's FMU).
     """
     campaign, resolver = _resolve(path, overrides)
+    check_resolved(campaign, resolver, check_fmu, before_fmu_check)
+    return Validation(resolver.p.sorted(), campaign)
+
+
+def check_resolved(campaign, resolver: Resolver, check_fmu: bool = True, before_fmu_check=None) -> None:
+    """The checks after resolving, into ``resolver.p``: the memory a lifted solver needs, the
+    pressure ceiling and, with ``check_fmu``, the names and units against the FMUs.
+
+    ``campaign`` is what ``resolver`` resolved (None if it did not); a sweep
+    (:mod:`ilc.sweep.spec`) checks its variants through this, as
+    :func:`validate_campaign` checks a file."""
     if campaign is not None:
         _check_memory(campaign, resolver.p)
         if before_fmu_check is not None:
@@ -50,7 +61,35 @@ def validate_campaign(path: str | os.PathLike, check_fmu: bool = True,
         _check_ceiling(campaign, resolver.p)
     if check_fmu:
         _check_fmus(resolver)
-    return Validation(resolver.p.sorted(), campaign)
+        if campaign is not None and not resolver.p.items:    # the binaries, once the names are right
+            _probe_fmus(campaign, resolver.p)
+
+
+_PROBED: dict[tuple, list[str]] = {}
+
+
+def _probe_fmus(c, problems: ProblemList) -> None:
+    """Load each FMU's binary in a child process and probe it (:mod:`ilc.plant.probe`); once per FMU file
+    and binding in this process (a sweep validates many variants of one FMU)."""
+    from ilc.plant.probe import probe_fmu
+
+    for section in ("plant", "model"):
+        spec = getattr(c, section)
+        if getattr(spec, "fmu", None) is None or getattr(spec, "roles", None) is None:
+            continue                    # a machine in the loop (OPC UA, a folder): no binary to probe
+        roles = spec.roles
+        path = Path(spec.fmu)
+        try:
+            stat = path.stat()
+        except OSError:
+            continue
+        key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, roles.u.name, roles.x.name, roles.p.name,
+               float(c.trajectories.T_a))
+        if key not in _PROBED:
+            _PROBED[key] = probe_fmu(path, roles.u.name, [roles.x.name, roles.p.name], c.trajectories.T_a)
+        for text in _PROBED[key]:
+            problems.add((section, "fmu") if section == "plant" or spec.fmu != getattr(c.plant, "fmu", None)
+                         else ("plant", "fmu"), text)
 
 
 def reference_peak(ref) -> float:
@@ -81,7 +120,7 @@ def _check_ceiling(c, problems: ProblemList) -> None:
 
 def _check_memory(c, problems: ProblemList) -> None:
     """The lifted solver and the reference linearisation hold N x N matrices: refuse an N that cannot fit."""
-    from ilc.memory import lifted_memory_problem
+    from ilc.memory import lifted_memory_problem, riccati_memory_problem
 
     N = int(round(c.trajectories.duration / c.trajectories.T_a))
     if c.ilc.linearisation.method == "reference":   # M_x, M_p, their scaled copies, H
@@ -89,10 +128,20 @@ def _check_memory(c, problems: ProblemList) -> None:
     elif c.ilc.solver == "lifted":                    # M_x, M_p, H
         at, what, matrices = ("ilc", "solver"), "solver: lifted", 3
     else:
-        return
-    problem = lifted_memory_problem(N, matrices=matrices)
+        at, what, matrices = ("trajectories", "T_a"), "solver: riccati", 0
+    problem = lifted_memory_problem(N, matrices=matrices) if matrices else None
+    # every path holds the trajectories, the per-sample model and the O(N) recursion (the lifted one too)
+    problem = problem or riccati_memory_problem(N, _n_states(c))
     if problem:
         problems.add(at, f"expected a size this machine can hold for {what}, found N = {N} samples: {problem}")
+
+
+def _n_states(c) -> int:
+    """The learning model's number of states (its description's), 6 if it cannot be read here."""
+    try:
+        return max(FmuDescription(c.model.fmu, require_model_exchange=False).n_states or 0, 1)
+    except (FmuError, OSError, ValueError, AttributeError, TypeError):
+        return 6
 
 
 
@@ -248,8 +297,11 @@ def _read_description(fmu: str, path: Path, at: KeyPath, problems: ProblemList) 
     try:
         desc = FmuDescription(path, require_model_exchange=False)
     except FmuError as exc:
+        from ilc.plant.archive import ArchiveError
+
         reason = str(exc).removeprefix(f"{path}: ")
-        problems.add(at, f"expected an FMU with a readable modelDescription.xml, found {display_path(path)}: {reason}")
+        what = "a safe FMU archive" if isinstance(exc, ArchiveError) else "an FMU with a readable modelDescription.xml"
+        problems.add(at, f"expected {what}, found {display_path(path)}: {reason}")
         return None
     if desc.md.modelExchange is None and desc.md.coSimulation is None:
         problems.add(at, f"expected an FMU with model exchange or co-simulation, found {display_path(path)}, "

@@ -43,7 +43,7 @@ from ilc.runs.outcome import RunOutcome
 from ilc.learning.policy import Learner, LearningStep
 from ilc.plant.factory import open_plant
 from ilc.loop.reference import references
-from ilc.runs.store import MemoryStore, RunStore
+from ilc.runs.store import MemoryStore, RunStore, StoreWriteError
 from ilc.loop.trial import Noise, TrialResult, run_trial
 
 #: the status of a cycle whose trial completed but whose learning step failed (LearningError)
@@ -187,6 +187,7 @@ class _Committer:
     def __init__(self, store, on_cycle):
         self.store, self.on_cycle = store, on_cycle
         self._thread: threading.Thread | None = None
+        self._done = threading.Event()
         self._error: BaseException | None = None
 
     def _write(self, j, trial, row, u_next, notify) -> None:
@@ -196,6 +197,8 @@ class _Committer:
                 self.on_cycle(row)
         except BaseException as exc:  # noqa: BLE001 - handed to the runner's thread by wait()
             self._error = exc
+        finally:
+            self._done.set()
 
     def submit(self, j, trial, row, u_next, notify: bool = True) -> None:
         self.wait()
@@ -203,13 +206,22 @@ class _Committer:
             self._write(j, trial, row, u_next, notify)
             self.wait()
             return
+        self._done.clear()
         self._thread = threading.Thread(target=self._write, args=(j, trial, row, u_next, notify),
                                         name=f"ilc-store-cycle-{j}", daemon=False)
         self._thread.start()
 
     def wait(self) -> None:
-        """Until the cycle in flight is stored; raises what storing it raised."""
+        """Until the cycle in flight is stored; raises what storing it raised.
+
+        It waits on an event, not on ``Thread.join`` alone: a Ctrl-C that
+        interrupts ``join`` can leave the thread marked as finished while it
+        still writes (CPython before 3.13), and the runner's second wait, in
+        its interrupt handler, would then read the completed cycles too early.
+        An interrupted ``Event.wait`` waits again correctly.
+        """
         if self._thread is not None:
+            self._done.wait()
             self._thread.join()
             self._thread = None
         if self._error is not None:
@@ -296,6 +308,14 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 outcome = RunOutcome(outcomes.COMPLETED, f"{j} cycles completed", j)
             row = _row(j, step, trial, time.perf_counter() - t0, ref.T_a, outcome=outcome.status if outcome else "")
             committer.submit(j, trial, row, step.u_next)
+            if j == 1 and _measures_accuracy(store):   # what the integrator's accuracy is (ilc.runs.accuracy)
+                from ilc.runs.accuracy import ACCURACY_FILE, measure
+
+                committer.wait()
+                try:
+                    store.write_json(ACCURACY_FILE, measure(campaign, ref, ctl, trial, step.metrics, learner.weights))
+                except StoreWriteError as exc:
+                    raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
             if outcome is not None:
                 break
             u_ff = step.u_next
@@ -323,3 +343,9 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 model.close()
             plant.close()
     return RunResult(campaign=campaign, store=store, outcome=outcome)
+
+
+def _measures_accuracy(store) -> bool:
+    """Whether the run measures its integrator's accuracy (:mod:`ilc.runs.accuracy`): a run on disk that
+    keeps its trajectories; not a run in memory, nor a lean one (a sweep's variants: one extra trial each)."""
+    return getattr(store, "path", None) is not None and not store.options.lean

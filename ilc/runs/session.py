@@ -146,8 +146,20 @@ def _changes(old: object, new: object, at: str = "") -> list[str]:
 _TYPE_TAGS = ("float", "int", "str", "bool", "none", "dict", "list", "tuple")
 
 
-def _checked_campaign(store: RunStore) -> Campaign:
-    """The run's campaign, refused if campaign.yaml is no longer what the run started with."""
+def open_checked(run_dir: Path, purpose: str) -> RunStore:
+    """A run directory opened as :meth:`RunStore.open` does (every file against its checksum), with its
+    ``campaign.yaml`` checked against the digest ``meta.json`` recorded, as a resume checks it: for
+    ``check``, ``report``, ``plot`` and ``compare``, which would otherwise judge or label the results
+    by a campaign they were not run with.  ``purpose`` names the command in the refusal."""
+    store = RunStore.open(run_dir)
+    if store.meta.get("campaign_sha256") is not None:     # a run the runner made (not a store of other data)
+        checked_campaign(store, purpose)
+    return store
+
+
+def checked_campaign(store: RunStore, purpose: str | None = None) -> Campaign:
+    """The run's campaign, refused if campaign.yaml is no longer what the run started with
+    (``purpose``: the command that reads it, if not a resume)."""
     import pydantic
 
     path = store.path / "campaign.yaml"
@@ -165,6 +177,11 @@ def _checked_campaign(store: RunStore) -> Campaign:
     recorded = store.meta.get("campaign_sha256")
     if recorded is not None and campaign_digest(campaign) != recorded:
         changed = _changes(store.meta.get("resolved") or {}, _comparable(campaign))
+        if purpose is not None:
+            raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
+                           f"{'; ...' if len(changed) > 3 else ''}); {purpose} would judge the cycles by a campaign "
+                           "they were not run with. Restore the file, or run the edited campaign anew "
+                           "(`ilc run FILE`, or `ilc run --resume DIR --branch`)")
         raise RunError(f"{path}: edited after the run started ({'; '.join(changed[:3]) or 'content differs'}"
                        f"{'; ...' if len(changed) > 3 else ''}); a resume continues the same campaign, so the "
                        "results would silently mix two campaigns. Restore the file, continue the edited "
@@ -189,7 +206,7 @@ def branch(run_dir: Path, out: Path | None = None, cycles: int | None = None, on
     try:
         campaign = Campaign.model_validate(dict(old.resolved))
     except (pydantic.ValidationError, ValueError, TypeError):
-        _checked_campaign(old)            # words the same refusal
+        checked_campaign(old)            # words the same refusal
         raise
     if old.options.lean:
         raise RunError(f"{old.path}: a lean run (store.trajectories: {old.options.to_dict()['trajectories']}) "
@@ -239,7 +256,7 @@ def resume(run_dir: Path, cycles: int | None = None, on_cycle=None) -> RunResult
     learning diverged.
     """
     store = RunStore.open(run_dir)
-    campaign = _checked_campaign(store)
+    campaign = checked_campaign(store)
     done = store.completed_cycles()
     total = cycles or campaign.ilc.cycles
     if total <= done:
