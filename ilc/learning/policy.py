@@ -144,6 +144,7 @@ class Learner:
         self.solver: LiftedSolver | RiccatiSolver | None = None
         self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
         self._own = None    # eta auto, model != plant: (eng, solver) along the model's own trial
+        self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
         self._qp: ConstrainedSolver | None = None
         # eta auto: the last cycle's outputs and the model's change for the step sent after it
         self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -232,7 +233,7 @@ class Learner:
         if verdict is not None:
             # a rejected cycle is not linearised along (it may be a faulty shot); one the model
             # mispredicted is, at once: the model is re-linearised along the new trial
-            due = verdict.accepted and (due or verdict.rule == "shrink")
+            due = verdict.accepted and (due or verdict.rule in ("shrink", "switch"))
         relin = learned and due
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
@@ -251,7 +252,8 @@ class Learner:
         self._J.append(m.J)
         self._learned.append(learned)
         # a cycle the step control rejected is undone by the next step: no divergence by itself
-        judged = learned and (verdict is None or verdict.accepted)
+        # and neither is the cycle a moved switch-over made worse (rule "switch": learning goes on from it)
+        judged = learned and (verdict is None or (verdict.accepted and verdict.rule != "switch"))
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control)
@@ -295,10 +297,19 @@ class Learner:
             self.eng = None
         else:
             self.eng, self.solver = self._solver_along(trial, j, **how)
-            own = self._own_trial(trial)
-            self._own = self._solver_along(own, j, **how) if own is not None else None
+            # along the model's own trial: built when a search first needs it (not near the floor)
+            self._own, self._own_due = None, (trial, j, how)
         self.last_linearised = j
         self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
+
+    def _own_solver(self):
+        """``(eng, solver)`` along the model's own trial for the last linearisation (built on first use), or None."""
+        if self._own_due is not None:
+            trial, j, how = self._own_due
+            self._own_due = None
+            own = self._own_trial(trial)
+            self._own = self._solver_along(own, j, **how) if own is not None else None
+        return self._own
 
     def _own_trial(self, trial: TrialResult) -> TrialResult | None:
         """With ``eta: auto``, the model's own closed-loop trial with the trial's feedforward (else None).
@@ -421,8 +432,19 @@ class Learner:
         e_x, e_p = errors_eng(tr.base)
         margin = max(0.01 * bm.J, noise_margin(e_x, e_p, weights, *self._sigmas(e_x, e_p)))
         v = judge(bm.J, tr.J_pred, m.J, tr.eta, tr.radius, margin)
-        if not v.accepted and tr.eta <= MIN_RADIUS * (1 + 1e-9) and tr.rejects < 2:
-            # even the smallest step raised J (the switch moving by samples): no smaller step helps; the
+        # the smallest step, or one the model already predicted to raise J (the fallback, sent when no
+        # candidate lowers J): a smaller one would not do better
+        smallest = tr.eta <= MIN_RADIUS * (1 + 1e-9)
+        foreseen = tr.J_pred is not None and np.isfinite(tr.J_pred) and tr.J_pred > bm.J
+        if not v.accepted and (smallest or foreseen) and not self._within(tr.base) and trial.k_switch is not None \
+                and tr.base.k_switch is not None and trial.k_switch != tr.base.k_switch:
+            # even the smallest step raised J, and it moved the switch-over: J jumps with the switch sample
+            # (a pressure that grazes sp before it crosses it), not with the step's size, so no smaller step
+            # helps and holding would stall above the tolerance.  The new trial is taken as the base and
+            # the model re-linearised along it: the cost's phase switch and the mode schedule follow it
+            return Verdict(True, 1.0, "switch", v.ratio)
+        if not v.accepted and smallest and tr.rejects < 2:
+            # even the smallest step raised J (within the tolerance: the floor): no smaller step helps; the
             # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from
             tr.hold_u = tr.base.u_ff.copy()
             return v
@@ -468,28 +490,30 @@ class Learner:
         cons = self.c.ilc.constraints
         return cons is not None and cons.du_max is None
 
-    def _directions(self, base: TrialResult, constrained: bool = True) -> list[np.ndarray]:
+    def _directions(self, base: TrialResult, constrained: bool = True, own: bool = True) -> list[np.ndarray]:
         """The steps to search along from ``base`` (1/s): along the machine's trajectory and the model's own.
 
         With a ceiling and a model that is not the machine, the QP along the
         machine's trajectory (where the model's pressure is least right) was
         predicted best and was far worse on machine.yaml (J 1.99e4 against
         1.91e4, then stuck at 1.4e3); along the model's own trajectory it
-        converged: only that one, then.
+        converged: only that one, then.  ``own=False``: only the first direction is used (the
+        paper's step near the floor), so the model's own linearisation is not built for it.
         """
         e_x, e_p = errors_eng(base)
         out = []
+        mine = self._own_solver() if own or self.limits() is not None else None
         if not constrained:
             su = TO_ENG["u"]
             out.append(self.solver.step(e_x, e_p, base.u_ff * su) / su)
-            if self._own is not None:
-                out.append(self._own[1].step(e_x, e_p, base.u_ff * su) / su)
+            if mine is not None:
+                out.append(mine[1].step(e_x, e_p, base.u_ff * su) / su)
             return out
-        if self._own is None or self.limits() is None:
+        if mine is None or self.limits() is None:
             g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, base.u_ff, base.p[1:])
             out.append(g)
-        if self._own is not None:
-            eng_own, solver_own = self._own
+        if mine is not None:
+            eng_own, solver_own = mine
             out.append(self._g(solver_own, eng_own, None, e_x, e_p, base.u_ff, base.p[1:])[0])
         return out
 
@@ -510,13 +534,14 @@ class Learner:
                        noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
         return sig_x ** 2 * tr.bias[1] + sig_p ** 2 * tr.bias[2]
 
-    def _linear_gain(self, base: TrialResult) -> float:
+    def _linear_gain(self, base: TrialResult, bias: float = 0.0) -> float:
         """The largest decrease of J the linearisation predicts along its unconstrained step from ``base``.
 
         :math:`J(\\eta) = \\lVert e - \\eta M g \\rVert_W^2` is a parabola; its
         drop at the best :math:`\\eta \\in (0, 1]` is :math:`b^2 / a` (or
         :math:`2b - a` at 1), :math:`a = \\lVert M g \\rVert_W^2`, :math:`b =
-        \\langle e, M g \\rangle_W`.
+        \\langle e, M g \\rangle_W`, less the noise ``bias`` per unit step (:func:`noise_bias`, as the
+        model search adds :math:`2 \\eta\\, bias` to each prediction): the noise a step learns is no gain.
         """
         su = TO_ENG["u"]
         e_x, e_p = errors_eng(base)
@@ -525,7 +550,7 @@ class Learner:
         pe = self.solver.predicted_errors(zero, zero, g)
         w = self.weights
         a = float(w.w_x @ pe.e_x ** 2 + w.w_p @ pe.e_p ** 2)
-        b = -float(w.w_x @ (e_x * pe.e_x) + w.w_p @ (e_p * pe.e_p))
+        b = -float(w.w_x @ (e_x * pe.e_x) + w.w_p @ (e_p * pe.e_p)) - bias
         if not (a > 0 and b > 0):
             return 0.0
         return b * b / a if b < a else 2 * b - a
@@ -584,17 +609,26 @@ class Learner:
             return dirs, ch
 
         held = tr.hold_u is not None and np.array_equal(tr.hold_u, base.u_ff)
-        screened = held or self._linear_gain(base) < il.line_search.min_decrease * cycle_metrics(base, self.weights).J
+        J_base = cycle_metrics(base, self.weights).J
+        gain_lin = 0.0 if held else self._linear_gain(base, self._bias(sig_x, sig_p))
+        screened = held or gain_lin < il.line_search.min_decrease * J_base
+        # near the floor: the linearisation, which overrates a step's gain, sees less than near_floor x J
+        # from any step, so the search could only choose a step of at most floor_eta: the paper's step is
+        # sent after one check on the model (rule averaging), not a search over the candidates
+        averaging = not screened and verdict.rule in ("trust", "expand", "shrink", "first") \
+            and gain_lin < ls.near_floor * J_base
         if held:      # the smallest step from here raised J (see _judge): the feedforward stays
             directions, choice = [np.zeros(self.ref.N)], None
-        elif screened:     # the linearisation, which overrates a step's gain, sees none: no trials on the model
-            directions, choice = self._directions(base, constrained=not self._free_first()), None
+        elif screened or averaging:     # no candidate search on the model: only the first direction is used
+            directions, choice = self._directions(base, constrained=not self._free_first(), own=False), None
         else:
             directions, choice = search_from()
         fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
         if (choice is None or not choice.found) and not linearised and not fresh and verdict.accepted \
-                and not held and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
-            # nothing helps along the old linearisation: renew it along this cycle and search again
+                and not held and not averaging and J_base > J_far \
+                and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
+            # nothing helps along the old linearisation: renew it along this cycle and search again (not
+            # near the floor, below J_far: what is left there is noise and the model's error, not staleness)
             self._linearise(base, j)
             self._relinearised = True
             rule = "relinearise"
@@ -615,12 +649,14 @@ class Learner:
                                                                  smallest=MIN_RADIUS)
             if held:
                 rule = "hold"
+            elif averaging and eta > 0 and J_pred <= bm.J:
+                rule = "averaging"
             elif eta == 0:
                 rule = "ceiling"
             elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
                 eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
                     float(np.max(base.p[1:]))
-        if verdict.rule in ("reject", "rebase") and not held:
+        if verdict.rule in ("reject", "rebase", "switch") and not held:
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
