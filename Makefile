@@ -26,7 +26,7 @@ demo: fmu
 	$(BIN)/ilc run campaigns/paper.yaml
 
 test: fmu
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 # two workers, each test file on one of them (module fixtures are built once)
 test-fast: fmu
