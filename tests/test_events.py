@@ -13,7 +13,7 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from ilc.loop.controller import SwitchedController
-from ilc.errors import FmuError, NonFiniteError
+from ilc.errors import FmuError, LinearisationError, NonFiniteError
 from ilc.learning.lifted import lifted_matrices
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.plant.model_exchange import ModelExchangePlant
@@ -298,8 +298,8 @@ def test_an_event_fmu_that_cannot_save_its_state_is_refused_for_linearisation(ev
     with plant(event_fmu, "ball", 2, can_get_set_state=False) as p:
         trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
         assert trial.ok                                           # trials run; only saving is refused
-        with pytest.raises(FmuError, match="cannot get and set its state.*`model:`"):
-            linearise(p, ctl, trial)
+        with pytest.raises(LinearisationError, match="cannot get and set its state.*model: {fmu"):
+            linearise(p, ctl, trial)         # refused up front (ilc.plant.prerequisites, as ilc validate)
         with pytest.raises(FmuError, match="canGetAndSetFMUState"):
             p.restore(p.save())
 

@@ -11,7 +11,7 @@ import pytest
 from ilc.loop.controller import SwitchedController
 from ilc.plant.co_simulation import CoSimPlant
 from ilc.plant.factory import open_fmu
-from ilc.errors import FmuError
+from ilc.errors import FmuError, LinearisationError
 from ilc.learning.linearise import lifted_reference
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.description import VarSpec
@@ -136,8 +136,8 @@ def test_cosimulation_without_state_points_to_model(vendor_fmus):  # noqa: F811
     t = np.arange(N + 1) * T_A
     with open_fmu(vendor_fmus.injection("cs-nostate"), VENDOR_ROLES, T_A) as cs:
         trial = run_trial(cs, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
-        with pytest.raises(FmuError, match=r"cannot get and set its state.*model-exchange FMU.*model:"):
-            lifted_reference(cs, ctl, trial)
+        with pytest.raises(LinearisationError, match=r"cannot get and set its state.*model-exchange FMU.*model:"):
+            lifted_reference(cs, ctl, trial)   # refused up front (ilc.plant.prerequisites, as ilc validate)
 
 
 def test_integer_parameters_are_set_as_integers(vendor_fmus):  # noqa: F811

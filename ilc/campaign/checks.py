@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
+from ilc.plant.prerequisites import FMU, Capabilities, reference_with_constraints, unmet
 from ilc.plant.description import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
 
 from .messages import _valid_fields
@@ -59,6 +60,9 @@ def check_resolved(campaign, resolver: Resolver, check_fmu: bool = True, before_
         if before_fmu_check is not None:
             before_fmu_check(campaign)
         _check_ceiling(campaign, resolver.p)
+        problem = reference_with_constraints(campaign.ilc.linearisation.method, campaign.ilc.constraints is not None)
+        if problem is not None:    # the run-time refusal's predicate (ilc.learning.policy)
+            resolver.p.add(tuple(problem.where.split(".")), problem.text)
     if check_fmu:
         _check_fmus(resolver)
         if campaign is not None and not resolver.p.items:    # the binaries, once the names are right
@@ -191,7 +195,6 @@ def _check_fmus(r: Resolver) -> None:
         model_sec["parameter_map"] = model_parameter_map(raw_model, plant)
         todo.append(("model", model_sec, names(model_sec)))
     descriptions: dict[str, Any] = {}
-    cs_without_state = None
     for section, sec, wanted in todo:
         fmu, fmu_at = sec["fmu"]
         path = r.fmu_path(fmu, fmu_at)
@@ -200,20 +203,8 @@ def _check_fmus(r: Resolver) -> None:
         desc = descriptions[path]
         if desc is None:
             continue
-        linearised_here = section == "model" or raw_model is None or raw_model.fmu is None
-        ilc = s.get("ilc")
-        if (desc.cosimulation_only and desc.can_save_state and linearised_here and ilc is not None
-                and ilc.linearisation.method != "reference"):
-            r.p.add(("ilc", "linearisation", "method"),
-                    f"expected reference for {desc.name}, a co-simulation-only FMU (no state vector to perturb: "
-                    f"it is linearised column by column from its saved state), found {ilc.linearisation.method}; "
-                    "or give a model-exchange FMU for the linearisation under model.fmu")
-        if desc.cosimulation_only and not desc.can_save_state:
-            if section == "plant":
-                cs_without_state = (fmu_at, desc)
-            elif raw_model is not None:  # the model is what is linearised: it must be perturbable
-                r.p.add(fmu_at, f"expected a model that can be linearised, found {desc.name}, a co-simulation-only "
-                                "FMU that cannot get and set its state; give a model-exchange FMU under model.fmu")
+        if section == ("model" if raw_model is not None else "plant"):   # the FMU the learning linearises
+            _check_linearisation(r, desc, fmu_at, plant, raw_model)
         pmap, pmap_at = sec["parameter_map"]
         for key, target in (pmap or {}).items():
             problem = desc.problem(target.name, "parameter")
@@ -233,12 +224,22 @@ def _check_fmus(r: Resolver) -> None:
                 _check_parameter_unit(r, desc, at, name, extra, None, pmap_at + (name,))
             else:
                 _check_unit(r, desc, at, name, what, extra)
-    if cs_without_state is not None and (raw_model is None or raw_model.fmu is None):
-        at, desc = cs_without_state
-        r.p.add(at, f"expected a plant the learning can linearise, found {desc.name}, a co-simulation-only FMU "
-                    "that cannot get and set its state (canGetAndSetFMUstate is false), so it cannot be "
-                    "perturbed along a trial; give a model-exchange FMU of the same machine for the "
-                    "linearisation: model: {fmu: <model-exchange FMU>}")
+
+
+def _check_linearisation(r: Resolver, desc: FmuDescription, fmu_at: KeyPath, plant, raw_model) -> None:
+    """The prerequisites of ``ilc.linearisation.method`` on the FMU it linearises (:mod:`ilc.plant.prerequisites`,
+    which the run-time linearisation checks too): one problem per unmet prerequisite."""
+    ilc = r.sections.get("ilc")
+    method = ilc.linearisation.method if ilc is not None else None
+    integrator, key = getattr(plant, "integrator", None), "plant.integrator.method"
+    if raw_model is not None and raw_model.integrator is not None:
+        integrator, key = raw_model.integrator, "model.integrator.method"
+    method_of = getattr(integrator, "method", None) or "rk4"    # an invalid integrator reports itself
+    for problem in unmet(method, Capabilities.of(desc), method_of, integrator_key=key, what=fmu_at[0]):
+        if problem.where == FMU:
+            r.p.add(fmu_at, problem.text)
+        elif method is not None:      # the method's own problems, once the ilc section validated
+            r.p.add(tuple(problem.where.split(".")), problem.text)
 
 
 def _check_unit(r: Resolver, desc: FmuDescription, at: KeyPath, name: str, what: str, unit: str | None) -> None:

@@ -68,6 +68,7 @@ import numpy as np
 from ilc.errors import FmuError, LinearisationError
 from ilc.loop.controller import POSITION, PRESSURE
 from ilc.learning.lifted import TimeVaryingModel
+from ilc.plant.prerequisites import unmet
 from ilc.plant.protocol import Plant
 from ilc.loop.trial import TrialResult
 
@@ -144,11 +145,9 @@ def linearise(plant: Plant, controller, trial: TrialResult, method: str = "fast"
         hint = "; use lifted_reference() for the column reference" if method == "reference" else ""
         raise LinearisationError(f"linearisation method: expected fast or directional, found {method!r}{hint}")
     _check_switch(switch)
-    if getattr(plant, "cosimulation", False):
-        raise LinearisationError(f"{plant.fmu_path.name} is a co-simulation FMU: it has no state vector to perturb; "
-                         "linearise it column by column (ilc.linearisation.method: reference), or give a "
-                         "model-exchange model for the linearisation (model: {fmu: ...})")
+    check_prerequisites(plant, method)
     Z = _along(plant, trial, parameters, check_stiffness)   # the stiffness check's FmuError says what to change
+    check_prerequisites(plant, method)    # again: the reset showed whether the FMU has time events
     try:
         return _linearise(plant, controller, trial, Z, method, rel_step, central, switch)
     except LinearisationError:
@@ -167,15 +166,6 @@ def _linearise(plant, controller, trial, Z, method, rel_step, central, switch):
         A, B, C = plant.sample_jacobians(t, Z, trial.u, _steps(Z, plant, rel_step), _input_step(trial, rel_step),
                                   central)
     else:
-        if not plant.provides_directional:
-            raise LinearisationError(f"{plant.fmu_path.name} provides no directional derivatives; "
-                             "use linearisation method 'fast'")
-        if plant.integrator.method != "rk4":
-            raise LinearisationError("directional linearisation differentiates the RK4 sample map; "
-                             "set the integrator to rk4")
-        if getattr(plant, "has_events", False):
-            raise LinearisationError(f"{plant.fmu_path.name} has events: directional linearisation differentiates "
-                             "the smooth RK4 map and would miss them; use linearisation method 'fast'")
         A, B, C = np.empty((N, n, n)), np.empty((N, n)), np.empty((N + 1, 2, n))
         for k in range(N + 1):
             _, _, C[k] = plant.directional_jacobian(Z[k], trial.u[k] if k < N else trial.u[-1], t[k])
@@ -191,6 +181,17 @@ def _linearise(plant, controller, trial, Z, method, rel_step, central, switch):
         A[k_s] = A[k_s] + np.outer(B[k_s], row)   # F_u, not σ F_u: Δu is of the limited output
     B = sigma[:, None] * B
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
+
+
+def check_prerequisites(plant: Plant, method: str) -> None:
+    """Refuse ``method`` on ``plant`` with the first unmet prerequisite (:mod:`ilc.plant.prerequisites`,
+    which ``ilc validate`` checks too), as a :class:`LinearisationError`."""
+    caps = plant.capabilities
+    events = None if caps.cosimulation else bool(plant.has_events)
+    problems = unmet(method, caps, plant.integrator.method, integrator_key="model.integrator.method",
+                     what="model", events=events, time_events=bool(events) and not caps.events)
+    if problems:
+        raise LinearisationError(problems[0].message())
 
 
 def _check_switch(switch: str) -> None:
@@ -233,6 +234,7 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     with the schedule fixed.
     """
     _check_switch(switch)
+    check_prerequisites(plant, "reference")
     free_switch = switch == "aware"
     if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
         if not trial.ok:

@@ -53,6 +53,7 @@ from ilc.learning.constrained import ConstrainedSolver, Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
 from ilc.learning.linearise import lifted_reference, linearise
+from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
@@ -282,10 +283,9 @@ class Learner:
                    check_stiffness=check_stiffness)
         self._qp = None
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
-            if il.constraints is not None:
-                raise CampaignError(self.c.source, [
-                    "ilc.constraints: expected a state-space linearisation (the QP is sparse in the states), "
-                    "found ilc.linearisation.method 'reference'; use 'fast' or 'directional'"])
+            problem = reference_with_constraints(il.linearisation.method, il.constraints is not None)
+            if problem is not None:    # ilc validate says so too (ilc.plant.prerequisites)
+                raise CampaignError(self.c.source, [problem.message()])
             # M_x, M_p, their scaled copies and H (see ilc.learning.update.lifted_bytes)
             problem = lifted_memory_problem(self.ref.N, matrices=5)
             if problem:

@@ -30,6 +30,7 @@ from ilc.errors import FmuError, NonFiniteError
 from ilc.plant.description import BoundVariable, FmuDescription, VarSpec
 from ilc.plant.instance import instantiate_fmu
 from ilc.plant.model_exchange import FmuPlant
+from ilc.plant.prerequisites import cosimulation_without_state
 from ilc.plant.protocol import Integrator, PlantState
 
 
@@ -145,10 +146,9 @@ class CoSimPlant(FmuPlant):
         P controller acting on the output deviation.  Returns ``{"x": M_s,x,
         "p": M_s,p}`` (N x N, SI).
         """
-        if not self.can_save_fmu_state:
-            raise FmuError(
-                f"{self.fmu_path.name}: a co-simulation FMU that cannot get and set its state cannot be "
-                "linearised by perturbation; give a model-exchange FMU for the linearisation (model: {fmu: ...})")
+        problem = cosimulation_without_state(self.capabilities, "model")
+        if problem is not None:
+            raise FmuError(problem.message())
         N = trial.N
         self.reset(parameters)
         snaps, Y = [], np.empty((N + 1, 2))

@@ -54,6 +54,7 @@ import numpy as np
 from ilc.errors import FmuError, NonFiniteError
 from ilc.plant.description import BoundVariable, FmuDescription, VarSpec, require_model_exchange_in
 from ilc.plant.instance import FmuInstance, instantiate_fmu
+from ilc.plant.prerequisites import Capabilities, events_without_state
 from ilc.plant.protocol import Integrator, PlantState
 
 #: real stability interval of classical RK4 on the negative real axis
@@ -122,6 +123,8 @@ class FmuPlant:
         self._record = [desc.bind(f"recorded variable {k}", s, "record") for k, s in (record or {}).items()]
         self.parameter_map = dict(parameter_map or {})
         self.can_save_fmu_state = desc.can_save_state
+        #: what the linearisation methods need of it (:mod:`ilc.plant.prerequisites`)
+        self.capabilities = Capabilities.of(desc)
         self._param_vrs: dict[str, tuple] = {}  # name -> (vr, Conversion, FMI type)
 
     def parameter_names(self) -> list[str]:
@@ -657,7 +660,7 @@ class ModelExchangePlant(FmuPlant):
         be large), at the cost of one nominal sample per sample in
         :meth:`sample_jacobians`.
         """
-        if not self.can_save_fmu_state and not self._watch_step_events:
+        if events_without_state(self.capabilities, self._time_events):
             raise FmuError(self._no_fmu_state("linearisation by finite perturbation"))
         if abs(self._t - float(t[0])) > 1e-9 * self.T_a or not np.array_equal(self._z, np.asarray(z0, float)):
             raise FmuError(f"{self.fmu_path.name} has events: its nominal trajectory starts from the "

@@ -35,6 +35,7 @@ from typing import Mapping, Protocol, runtime_checkable
 import numpy as np
 
 from ilc.errors import FmuError
+from ilc.plant.prerequisites import Capabilities
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,7 @@ class Plant(TrialPlant, Protocol):
     cosimulation: bool          #: linearised by ``column_responses`` instead of per-sample Jacobians
     provides_directional: bool
     can_save_fmu_state: bool
+    capabilities: Capabilities  #: what the linearisation methods need of it (:mod:`ilc.plant.prerequisites`)
     fmi_version: str
 
     @property
