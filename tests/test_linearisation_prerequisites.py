@@ -123,10 +123,13 @@ def test_a_campaign_that_meets_them_validates(tmp_path, event_fmu, vendor_fmus):
         assert validate_campaign(_campaign(tmp_path, body, name=f"ok{i}")) == [], body
 
 
-@pytest.mark.parametrize("case", ["no_directional", "events_without_state", "cosimulation_fast"])
+@pytest.mark.parametrize("case", ["no_directional", "no_directional_isolated", "events_without_state",
+                                  "cosimulation_fast"])
 def test_the_run_time_refusal_is_validates_problem(tmp_path, case, event_fmu, vendor_fmus):  # noqa: F811
     body, key = {
         "no_directional": ({"plant": _vendor(vendor_fmus), **_method("directional")}, "ilc.linearisation.method"),
+        "no_directional_isolated": ({"plant": {**_vendor(vendor_fmus), "isolate": True}, **_method("directional")},
+                                    "ilc.linearisation.method"),   # the worker's capabilities, forwarded
         "events_without_state": ({**_endstop(event_fmu, state=False), **_method("fast")}, "plant.fmu"),
         "cosimulation_fast": ({"plant": _vendor(vendor_fmus, "cs"), **_method("fast")}, "ilc.linearisation.method"),
     }[case]

@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
-from ilc.plant.prerequisites import FMU, Capabilities, reference_with_constraints, unmet
 from ilc.plant.description import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+from ilc.plant.prerequisites import FMU, Capabilities, reference_with_constraints, unmet
 
 from .messages import _valid_fields
 from .quantities import ROLE_KINDS, UREG, show_quantity
