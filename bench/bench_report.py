@@ -74,13 +74,11 @@ def png(fig) -> int:
 
 
 def before(store: RunStore) -> int:
-    """Each figure from the run directory, constrained layout (the figures as they were drawn)."""
-    size = 0
-    for draw in plots.FIGURES.values():
-        fig = draw(store)                    # reads the summary and its own cycles
-        fig.set_layout_engine("constrained")
-        size += png(fig)
-    return size
+    """Each figure from the run directory (each reads the summary and its own cycles), as they were drawn.
+
+    The constrained layout they once had is not forced any more: the figures' colour bars sit in a
+    grid row of zero height, which constrained layout cannot lay out (a ZeroDivisionError)."""
+    return sum(png(draw(store)) for draw in plots.FIGURES.values())
 
 
 def now(store: RunStore) -> int:
