@@ -541,8 +541,15 @@ def _how(f) -> str:
 
 
 def _shutdown(client, inflight, own_client, own_cluster, interrupted: bool) -> None:
-    """Close what this sweep started; interrupted, within seconds, killing workers that hang."""
+    """Close what this sweep started; interrupted, within seconds, killing workers that hang.
+
+    Interrupted, the killed workers' connections close under Dask's feet, and its loggers in this
+    process would print their tracebacks (``Batched Comm Closed``, ``CommClosedError``) around the
+    one line the CLI prints: they are silenced for the rest of this process, which is ending."""
     if interrupted:
+        import logging
+
+        logging.getLogger("distributed").setLevel(logging.CRITICAL + 1)
         try:
             client.cancel(list(inflight), force=True)
         except Exception:  # noqa: BLE001 - the scheduler may be gone already
