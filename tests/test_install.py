@@ -76,8 +76,9 @@ SHORT = """
 """
 
 
-@pytest.mark.slow
-def test_the_wheel_installed_in_a_fresh_venv_runs_a_campaign_outside_the_repo(tmp_path):
+def _sources_copied(tmp_path):
+    """The repository's sources copied to tmp_path/src, the folders the wheel tests use, and an
+    environment without this venv's paths whose user cache is the test's own."""
     src, dist, venv, work, cache = (tmp_path / d for d in ("src", "dist", "venv", "work", "cache"))
     src.mkdir()
     for name in SOURCES:
@@ -87,6 +88,12 @@ def test_the_wheel_installed_in_a_fresh_venv_runs_a_campaign_outside_the_repo(tm
             shutil.copy2(ROOT / name, src / name)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["XDG_CACHE_HOME"] = str(cache)          # the user cache of this test only
+    return src, dist, venv, work, cache, env
+
+
+@pytest.mark.slow
+def test_the_wheel_installed_in_a_fresh_venv_runs_a_campaign_outside_the_repo(tmp_path):
+    src, dist, venv, work, cache, env = _sources_copied(tmp_path)
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", dist, src], tmp_path, env)
     [wheel] = dist.glob("ilc-*.whl")
     _run([sys.executable, "-m", "venv", venv], tmp_path, env)     # fresh: no site packages
@@ -177,15 +184,7 @@ def test_dependencies_are_ranges_and_the_constraints_files_agree_with_them():
 @pytest.mark.slow
 def test_the_wheel_runs_a_campaign_with_the_lowest_supported_versions(tmp_path):
     """The lower bounds of pyproject.toml, installed exactly (constraints-lowest.txt), run a campaign."""
-    src, dist, venv, work, cache = (tmp_path / d for d in ("src", "dist", "venv", "work", "cache"))
-    src.mkdir()
-    for name in SOURCES:
-        if (ROOT / name).is_dir():
-            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
-        else:
-            shutil.copy2(ROOT / name, src / name)
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env["XDG_CACHE_HOME"] = str(cache)
+    src, dist, venv, work, cache, env = _sources_copied(tmp_path)
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", dist, src], tmp_path, env)
     [wheel] = dist.glob("ilc-*.whl")
     _run([sys.executable, "-m", "venv", venv], tmp_path, env)
