@@ -105,7 +105,10 @@ def test_eta_auto_lowers_J_every_cycle_on_an_exact_model(tmp_path, linear_fmi2_f
     assert all(b <= a * (1 + 1e-9) for a, b in zip(J, J[1:])), J
     assert J[-1] < 1e-2 * J[0]
     assert steps[0].eta in c.ilc.line_search.candidates
-    assert all(s.eta == 0 or s.eta in c.ilc.line_search.candidates for s in steps)
+    # a candidate, or the paper's step halved by the fallback / floor rule (stepsize.ModelLineSearch.bounded)
+    halved = {c.ilc.line_search.floor_eta * 0.5 ** k for k in range(3)}
+    assert all(s.eta == 0 or s.eta in c.ilc.line_search.candidates or s.eta in halved for s in steps), \
+        [(s.eta, s.control["step_rule"]) for s in steps]
 
 
 def test_eta_auto_corrects_a_mismatched_model_by_the_measured_error(tmp_path, linear_fmi2_fmu):

@@ -153,3 +153,78 @@ def test_a_ceiling_below_the_reference_peak_is_refused(tmp_path, linear_fmi2_fmu
                "(trajectories.p), found 89 bar" in p for p in problems), problems
     ok = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto", "constraints": {"p_max": "90 bar"}})
     assert not any("p_max" in p for p in validate_campaign(ok.source, check_fmu=False))
+
+
+# --------------------------------------------------------------------------- the tolerance-weighted step (polish)
+
+
+def test_tolerance_weights_rise_from_half_the_tolerance_to_focus_times_the_cost():
+    from ilc.learning.stepsize import POLISH_FOCUS, POLISH_FROM, tolerance_excess, tolerance_weights
+
+    N, k = 10, 5
+    w = Weights.phased(1.0, 0.1, 1e-6, N, k + 1, 0.0)    # entries 0..4 (samples 1..5) position, 5..9 pressure
+    assert np.array_equal(w.r, [1] * k + [0] * k)
+    e_x = np.array([0.0, 0.04, 0.075, 0.1, 0.3, 9.0, 9.0, 9.0, 9.0, 9.0])    # mm; from sample 5 on: not x's phase
+    e_p = np.array([9.0, 9.0, 9.0, 9.0, 9.0, 0.2, 0.5, 0.75, 1.0, 2.0])      # bar; before sample 5: not p's phase
+    t = tolerance_weights(w, e_x, e_p, 0.1, 1.0)
+    assert np.all((t.r >= 0) & (t.r <= 1)) and np.all((t.s >= 0) & (t.s <= 1))
+    ramp = lambda a: 1 + (POLISH_FOCUS - 1) * np.clip((a - POLISH_FROM) / (1 - POLISH_FROM), 0, 1)   # noqa: E731
+    # by hand: the factor per sample, 1 below half the tolerance, POLISH_FOCUS at and above it
+    np.testing.assert_allclose(t.w_x[:k], w.w_x[:k] * [1, 1, ramp(0.75), POLISH_FOCUS, POLISH_FOCUS], rtol=1e-12)
+    np.testing.assert_allclose(t.w_p[k:], w.w_p[k:] * [1, 1, ramp(0.75), POLISH_FOCUS, POLISH_FOCUS], rtol=1e-12)
+    assert ramp(0.75) == pytest.approx(15.5)
+    np.testing.assert_array_equal(t.w_x[k:], 0.0)     # the other phase stays unweighted
+    # the excess: the largest error over the tolerance where the tolerance is checked (3 mm / 0.1, not 9 mm)
+    assert tolerance_excess(w, e_x, e_p, 0.1, 1.0) == pytest.approx(3.0)
+    assert tolerance_excess(w, np.minimum(e_x, 0.05), np.minimum(e_p, 0.9), 0.1, 1.0) == pytest.approx(0.9)
+
+
+def test_one_tolerance_weighted_step_brings_a_corner_within_the_tolerance_where_js_optimum_does_not():
+    """A lifted first-order lag and a reference with a 0.5 mm corner: the norm-optimal update (q_u smoothing the
+    input) leaves the corner at 0.126 mm; one reweighted step from there brings it within 0.1 mm. It pays in the
+    full cost (J plus q_u |Delta u|^2), of which J's update is the minimiser."""
+    from ilc.learning.stepsize import tolerance_excess, tolerance_weights
+    from ilc.learning.update import LiftedSolver
+
+    N, a = 120, 0.8
+    h = (1 - a) * a ** np.arange(N)                       # impulse response of y(k+1) = a y(k) + (1 - a) u(k)
+    M = np.array([[h[i - j] if i >= j else 0.0 for j in range(N)] for i in range(N)])
+    w = Weights.phased(1.0, 0.1, 0.02, N, N + 1, 0.0)     # position throughout
+    t = np.arange(N)
+    ref = np.where(t < 60, 0.0, 0.5) + 0.01 * t           # mm
+    zero, Mp = np.zeros(N), np.zeros((N, N))
+    full = lambda u: float(w.w_x @ (ref - M @ u) ** 2 + w.q_u * np.sum(np.diff(u, prepend=0.0) ** 2))  # noqa: E731
+    g = LiftedSolver(M, Mp, w).step(ref, zero, zero)      # from u = 0: the error is the reference
+    e_J = ref - M @ g
+    assert tolerance_excess(w, e_J, zero, 0.1, 1.0) == pytest.approx(1.257, abs=0.01)    # 0.126 mm at the corner
+    assert np.argmax(np.abs(e_J)) in (59, 60)               # either side of the corner
+    tw = tolerance_weights(w, e_J, zero, 0.1, 1.0)
+    u = g + LiftedSolver(M, Mp, tw).step(e_J, zero, g)
+    assert tolerance_excess(w, ref - M @ u, zero, 0.1, 1.0) < 0.7
+    assert full(u) > full(g)                              # g minimises the full cost: the reweighted step pays
+    # and a second J step from g changes nothing (g is J's optimum)
+    assert np.abs(LiftedSolver(M, Mp, w).step(e_J, zero, g)).max() < 1e-8 * np.abs(g).max()
+
+
+def test_polish_brings_the_lti_loop_within_the_tolerance_where_js_steps_flatten(tmp_path, linear_fmi2_fmu, monkeypatch):
+    """The exact LTI model: J's own steps flatten at e_p_max 1.47 bar (the fallback's 0.15 every cycle, J -0.2 %
+    per cycle: a stall in all but name); the tolerance-weighted step (rule polish) is within at cycle 4, J lower."""
+    from ilc.learning import policy
+
+    def run():
+        c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto"})
+        steps, _, _ = _learn(c, 8)
+        within = [s.metrics.e_x_max <= 0.1 and s.metrics.e_p_max <= 1.0 for s in steps]
+        return steps, (within.index(True) + 1 if any(within) else None)
+
+    steps, first = run()
+    J = [s.metrics.J for s in steps]
+    assert first is not None and first <= 4, (first, _rules(steps))
+    assert "polish" in _rules(steps)[:first]
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(J, J[1:])), J      # the exact model: J never rises
+    with monkeypatch.context() as mp:      # the same without the polish: outside the tolerance for 8 cycles
+        mp.setattr(policy.Learner, "_polish", lambda self, *a, **k: None)
+        steps_j, first_j = run()
+    assert first_j is None, _rules(steps_j)
+    assert min(s.metrics.e_p_max for s in steps_j) > 1.2
+    assert J[-1] < 0.8 * steps_j[-1].metrics.J

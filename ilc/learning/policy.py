@@ -57,8 +57,9 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, RULES, ModelLineSearch, Verdict, gain_correction, judge, noise_bias,
-                                   noise_margin, noise_sigma, peak_rise)
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RULES, ModelLineSearch, Verdict, gain_correction,
+                                   judge, noise_bias, noise_margin, noise_sigma, peak_rise, tolerance_excess,
+                                   tolerance_weights)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
@@ -66,6 +67,8 @@ from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
+#: eta auto: a cycle whose J is more than this times its predicted J is re-linearised along (Learner._mispredicted)
+MISPREDICTED = 2.0
 
 
 def cost_switch(campaign: Campaign, ref: Reference, trial: TrialResult) -> int:
@@ -234,7 +237,7 @@ class Learner:
         if verdict is not None:
             # a rejected cycle is not linearised along (it may be a faulty shot); one the model
             # mispredicted is, at once: the model is re-linearised along the new trial
-            due = verdict.accepted and (due or verdict.rule in ("shrink", "switch"))
+            due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
         if relin:
             self._linearise(trial, j, check_stiffness=self.solver is None)
@@ -560,12 +563,62 @@ class Learner:
         w = self.weights
         return float(np.sum(w.w_x) * E_X_TOL_MM ** 2 + np.sum(w.w_p) * E_P_TOL_BAR ** 2)
 
+    def _J_far(self, sig_x: float, sig_p: float) -> float:
+        """Below this J the model is near its floor: 1 % of :meth:`_tolerance_cost`, or 10 x the cost of the noise alone."""
+        w = self.weights
+        return max(0.01 * self._tolerance_cost(),
+                   10.0 * (sig_x ** 2 * float(np.sum(w.w_x)) + sig_p ** 2 * float(np.sum(w.w_p))))
+
+    @staticmethod
+    def _quiet(sig_x: float, sig_p: float) -> bool:
+        """The noise is well below the tolerance: 4 sigma under half of it (the largest error is not the noise's)."""
+        return 4.0 * sig_x < 0.5 * E_X_TOL_MM and 4.0 * sig_p < 0.5 * E_P_TOL_BAR
+
+    def _stale(self, trial: TrialResult, m: CycleMetrics) -> bool:
+        """eta auto: the linearisation is renewed along this (accepted) cycle, whatever ``ilc.relinearise`` says.
+
+        While the cycle is outside the tolerance and its noise quiet (:meth:`_quiet`), or when it was
+        :meth:`_mispredicted`.  Every cycle outside the tolerance moves the trajectory the model is
+        linearised along (drive x0.5 with ``relinearise: 5``: 12 cycles to the tolerance, 8 along every
+        cycle); within it, or at the noise floor, the periodic renewal is enough.
+        """
+        cons = self.c.ilc.constraints
+        if cons is not None and cons.p_max is not None:
+            # under a ceiling the periodic renewal stays: the peak the plant reaches against the predicted one
+            # (stepsize.peak_rise) is learned along it; renewed along every cycle, the larger steps it finds
+            # overshot (ceiling 99 bar, melt -15 %: 100.4 bar in cycle 3, predicted 96.2)
+            return False
+        if m.e_x_max > E_X_TOL_MM or m.e_p_max > E_P_TOL_BAR:
+            # ... and J moved by near_floor since the cycle last linearised along (a floor outside the
+            # tolerance, e.g. ramp 90 mm/s, is not re-linearised every cycle for nothing)
+            ll = self.last_linearised
+            J_ll = self._J[ll - 1] if ll is not None and 0 < ll <= len(self._J) else None
+            moved = J_ll is None or abs(m.J - J_ll) > self.c.ilc.line_search.near_floor * J_ll
+            if moved and self._quiet(*self._sigmas(*errors_eng(trial))):
+                return True
+        return self._mispredicted(trial, m)
+
+    def _mispredicted(self, trial: TrialResult, m: CycleMetrics) -> bool:
+        """eta auto: the cycle's J is more than :data:`MISPREDICTED` x the J predicted for it, far from the floor.
+
+        The trust-region ratio judges the *decrease*: a step from J = 1554 predicted to reach 27 that
+        reached 359 has a ratio of 0.78 and is trusted, although the model saw a thirteenth of what is
+        left.  Such a model is stale for the next step: it is re-linearised along this cycle (drive x0.5:
+        the predictions of the next cycles were 1.3 against 300 measured along the old linearisation).
+        """
+        J_pred = self._trust.J_pred
+        if J_pred is None or not np.isfinite(J_pred) or not m.J > MISPREDICTED * J_pred:
+            return False
+        return m.J > self._J_far(*self._sigmas(*errors_eng(trial)))
+
     def _update_auto(self, j: int, trial: TrialResult, verdict: Verdict, linearised: bool):
         """eta auto: ``(u_next, eta, control)`` by the trust-region step control (:mod:`ilc.learning.stepsize`)."""
         il, tr = self.c.ilc, self._trust
         ls = il.line_search
         search = self._search()
         rule = verdict.rule
+        m_trial, tr_J_pred = cycle_metrics(trial, self.weights), tr.J_pred    # this cycle, and what was predicted
+        tr_rule = tr.rule      # the rule that chose this cycle's step
         tr.radius = verdict.radius
         if tr.base is None and self.c.model != self.c.plant:
             # before the plant has shown how its peak answers a step: the gain correction's bound
@@ -592,9 +645,7 @@ class Learner:
         peak = self._peak_bound(base)
         # iterate on the model until the prediction is well within the tolerance, or near the noise floor
         # (the cost of the noise alone, sigma^2 sum w: further iterations learn noise, at 0.4 s each)
-        w = self.weights
-        J_far = max(0.01 * self._tolerance_cost(),
-                    10.0 * (sig_x ** 2 * float(np.sum(w.w_x)) + sig_p ** 2 * float(np.sum(w.w_p))))
+        J_far = self._J_far(sig_x, sig_p)
         def search_from(constrained: bool = True):
             free = self._free_first()
             dirs = self._directions(base, constrained=not free)
@@ -656,6 +707,26 @@ class Learner:
             elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
                 eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
                     float(np.max(base.p[1:]))
+        # the last cycle's polish found nothing (its step was the fallback's or the averaging one), which moved
+        # J by less than min_decrease since, along the same linearisation: the same search would find nothing
+        retry = not (tr_rule in ("fallback", "averaging") and self._J and not self._relinearised and not linearised
+                     and m_trial.J > (1.0 - ls.min_decrease) * self._J[-1])
+        if not held and retry:
+            weak = choice is None or not choice.found    # no candidate lowered J: the fallback's step
+            # what the model missed of the last cycle's J: a polish step's predicted change of J must exceed it
+            misfit = abs(m_trial.J - tr_J_pred) if tr_J_pred is not None and np.isfinite(tr_J_pred) else 0.0
+            polished = self._polish(base, tr.base_model, search, tr.radius, peak, mt, J_pred, J_base, sig_x, sig_p,
+                                    weak, misfit)
+            if polished is False and not linearised and not self._relinearised \
+                    and (self.last_linearised or 0) < (tr.base_cycle or 0):
+                # the tolerance-weighted step along a linearisation older than the base found nothing:
+                # renewed along the base (below J_far J's own search does not re-linearise), once
+                self._linearise(base, j)
+                self._relinearised = True
+                polished = self._polish(base, tr.base_model, search, tr.radius, peak, mt, J_pred, J_base,
+                                        sig_x, sig_p, weak, misfit)
+            if polished:
+                rule, (eta, u_next, mt, J_pred, p_pred) = "polish", polished
         if verdict.rule in ("reject", "rebase", "switch") and not held:
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
@@ -665,6 +736,51 @@ class Learner:
                    "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa}
         assert rule in RULES
         return self._finite(u_next), eta, control
+
+    def _polish(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch, radius: float,
+                peak: float, mt: TrialResult, J_pred: float, J_base: float, sig_x: float, sig_p: float,
+                weak: bool = False, misfit: float = 0.0):
+        """eta auto outside the tolerance: the tolerance-weighted step (rule polish), or None to keep J's.
+
+        Tried when the step J chose (``mt``, predicted ``J_pred``) gains less than ``near_floor`` x J
+        (J's floor: J no longer says where the error is) or is the fallback's (``weak``: no candidate
+        lowered J, e.g. all above the pressure bound), and is predicted to leave the largest error above
+        the tolerance, and the noise is well below it (:meth:`_quiet`: at the noise floor the largest error
+        is the noise's, which no step lowers).  Along the update with :func:`tolerance_weights`, the
+        step with the lowest predicted largest error wins if it is lower than J's step's, its J is
+        predicted at most :data:`POLISH_SLACK` above the base's and it keeps half of J's step's
+        predicted gain, both less ``misfit`` (what the model missed of the last cycle's J: on a mismatched
+        model a step that moves J little may raise it by that much; 0 on an exact model).  Returns
+        ``(eta, u_next, model_trial, J_pred, p_peak)``, None where no polish is
+        tried, False where it was tried and no step did better.
+        """
+        tol = (E_X_TOL_MM, E_P_TOL_BAR)
+        if self.eng is None or not self._quiet(sig_x, sig_p):
+            return None
+        e_x, e_p = errors_eng(base)
+        if tolerance_excess(self.weights, e_x, e_p, *tol) <= 1.0:
+            return None
+        sx, sp = TO_ENG["x"], TO_ENG["p"]
+        px = e_x - self.gain[0] * (mt.x[1:] - base_model.x[1:]) * sx
+        pp = e_p - self.gain[1] * (mt.p[1:] - base_model.p[1:]) * sp
+        E_std = tolerance_excess(self.weights, px, pp, *tol)
+        if E_std <= 1.0 or (not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base):
+            return None     # J's step is predicted within the tolerance, or far from J's floor: J's step
+        w = tolerance_weights(self.weights, e_x, e_p, *tol)
+        solver = RiccatiSolver(self.eng, w) if self.c.ilc.solver == "riccati" else LiftedSolver.from_model(self.eng, w)
+        su = TO_ENG["u"]
+        d = solver.step(e_x, e_p, base.u_ff * su) / su
+        J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
+        if self.c.model != self.c.plant:
+            # on a mismatched model J's change under a step that moves it little is mostly the model's error:
+            # at most the paper's step (ceiling 99 bar, melt -15 %: 0.5 predicted 1.23, measured 1.42)
+            radius = min(radius, self.c.ilc.line_search.floor_eta)
+        self._free = True     # the further step on the model: unconstrained, the candidates' peak is checked
+        best = search.polish(base, base_model, d, radius, peak, J_max, tol, self.gain, step_along=self._model_step)
+        if best is None or not best[0] < 0.97 * E_std:
+            return False
+        E, eta, u, mt_p, J, p_peak = best
+        return eta, u, mt_p, J, p_peak
 
     def _search(self) -> ModelLineSearch:
         il, ctl = self.c.ilc, self.c.controller

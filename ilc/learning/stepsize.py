@@ -58,6 +58,15 @@ re-linearises and searches again, then takes the paper's step
 the errors are above the tolerance.  :data:`RULES` names every rule; the
 summary's ``step_rule`` says which one chose each step.
 
+**J's floor is not the tolerance.**  J weighs the whole trajectory, the
+tolerance (0.1 mm, 1 bar) its worst sample.  Where J's step gains little
+(or none lowers J) and leaves the largest error above the tolerance, a step
+along the update with the weights raised where the error nears the
+tolerance (:func:`tolerance_weights`, reweighted least squares towards the
+max-norm) is searched by :meth:`ModelLineSearch.polish`: the candidate with
+the lowest predicted :func:`tolerance_excess` whose J is predicted not to
+rise (rule ``polish``; the policy decides when, :meth:`ilc.learning.policy.Learner._polish`).
+
 **The pressure bound.**  A candidate whose predicted peak pressure is
 above the bound is refused: the ceiling ``p_max`` lowered by what the
 plant showed above it, or, without one, 110 % of the reference's peak
@@ -93,7 +102,8 @@ from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.learning.update import Weights
 
-__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction"]
+__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction", "tolerance_excess",
+           "tolerance_weights"]
 
 #: the bounds of the gain correction
 GAIN_BOUNDS = (0.5, 2.0)
@@ -180,12 +190,51 @@ RULES = {
             "no smaller step helps, so its feedforward stays (a worse trial is not learned from) until a new "
             "cycle is accepted with another feedforward",
     "ceiling": "every step was predicted above the pressure bound: the largest step that keeps below it",
+    "polish": "outside the tolerance where J no longer says where the error is (its floor, or a step predicted "
+              "to leave the worst samples above 0.1 mm / 1 bar): a step along the update with the weights raised "
+              "where the error nears the tolerance, chosen by the predicted largest error relative to the "
+              "tolerance, J predicted not to rise (more than POLISH_SLACK) and to keep half the J step's gain",
 }
 
 #: trust-region ratio thresholds (Nocedal & Wright, Algorithm 4.1)
 RATIO_SHRINK, RATIO_EXPAND = 0.25, 0.75
 #: the smallest trust radius (a step this small is still a step: the guarantee never keeps u)
 MIN_RADIUS = 0.04
+
+
+#: model iterations beyond ``model_iterations`` while none is within the pressure bound (ModelLineSearch._chain)
+EXTRA_ITERATIONS = 2
+#: the polish step's weights (:func:`tolerance_weights`): up to POLISH_FOCUS times the cost's where the error
+#: reaches the tolerance, rising from POLISH_FROM x the tolerance; the J it may add (fraction of the base's J)
+POLISH_FOCUS, POLISH_FROM, POLISH_SLACK = 30.0, 0.5, 0.005
+
+
+def tolerance_excess(weights: Weights, e_x: np.ndarray, e_p: np.ndarray, tol_x: float, tol_p: float) -> float:
+    """The largest error relative to the tolerance, where the tolerance is checked (``r >= 1/2``, ``s > 1/2``).
+
+    Below 1: within the tolerance (:func:`ilc.learning.metrics.cycle_metrics`'s ``e_x_max``, ``e_p_max``).
+    """
+    bx, bp = weights.r >= 0.5, weights.s > 0.5
+    ex = float(np.max(np.abs(e_x[bx]))) / tol_x if bx.any() else 0.0
+    ep = float(np.max(np.abs(e_p[bp]))) / tol_p if bp.any() else 0.0
+    return max(ex, ep)
+
+
+def tolerance_weights(weights: Weights, e_x: np.ndarray, e_p: np.ndarray, tol_x: float, tol_p: float,
+                      focus: float = POLISH_FOCUS, start: float = POLISH_FROM) -> Weights:
+    r"""The cost's weights raised where the error nears the tolerance: the max-norm, reweighted (IRLS).
+
+    J weighs the whole trajectory, the tolerance its worst sample: at J's floor a few samples (the
+    transition's edge) may stay above 0.1 mm while the rest is far below.  Per sample the weight is
+    multiplied by :math:`1 + (F - 1)\,\mathrm{clip}((|e| / tol - a) / (1 - a), 0, 1)`, ``F = focus``,
+    ``a = start``, where the tolerance is checked; the factors are moved into ``q_x``, ``q_p`` so that
+    ``r``, ``s`` stay in [0, 1].
+    """
+    fx = 1.0 + (focus - 1.0) * np.clip((np.abs(e_x) / tol_x - start) / (1.0 - start), 0.0, 1.0) * (weights.r >= 0.5)
+    fp = 1.0 + (focus - 1.0) * np.clip((np.abs(e_p) / tol_p - start) / (1.0 - start), 0.0, 1.0) * (weights.s > 0.5)
+    top = max(float(fx.max()), float(fp.max()))
+    return Weights(q_x=weights.q_x * top, q_p=weights.q_p * top, q_u=weights.q_u,
+                   r=weights.r * fx / top, s=weights.s * fp / top)
 
 
 @dataclass(frozen=True)
@@ -386,7 +435,7 @@ class ModelLineSearch:
         trials0 = self.trials
         # the iterations on the model may pass above the bound (only the model sees them): the sent
         # step is the last iterate within it; if none is, the search again with the bound on every candidate
-        chain = self._chain(trial, base, g, step_along, radius, None, J_far, bias, gain)
+        chain = self._chain(trial, base, g, step_along, radius, None, J_far, bias, gain, peak_goal=peak_allowed)
         ok = [c for c in chain if peak_allowed is None or c[7] <= peak_allowed]
         if peak_allowed is not None and not ok:
             chain = self._chain(trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain)
@@ -400,8 +449,14 @@ class ModelLineSearch:
                           J_last=self._J(e_x, e_p), J_pred=J, p_peak=p_peak, model_trials=self.trials - trials0,
                           model_trial=mt, dx_model=mt.x[1:] - base.x[1:], dp_model=mt.p[1:] - base.p[1:])
 
-    def _chain(self, trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain) -> list[tuple]:
-        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak, checked peak), ...]``, one each."""
+    def _chain(self, trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain,
+               peak_goal: float | None = None) -> list[tuple]:
+        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak, checked peak), ...]``, one each.
+
+        With ``peak_goal`` (Pa), up to :data:`EXTRA_ITERATIONS` more while no iterate is within it: the
+        iterations converge on the model, the first ones overshoot the pressure (switch 60 bar, cycle 2:
+        136, 88, 83.5 bar against a bound of 82.3 bar; no step at all was within it).
+        """
         e_x, e_p = errors_eng(trial)
         p_meas = trial.p[1:]
         u, J_cur, p_cur, mt_cur = trial.u_ff.copy(), self._J(e_x, e_p), p_meas, base
@@ -410,7 +465,9 @@ class ModelLineSearch:
         directions = list(g) if isinstance(g, (list, tuple)) else [g]
         steps = [c for c in self.candidates if c < radius * (1 - 1e-9)]
         steps = [min(radius, 1.0)] + steps
-        for it in range(self.model_iterations):
+        for it in range(self.model_iterations + EXTRA_ITERATIONS):
+            if it >= self.model_iterations and (peak_goal is None or any(c[7] <= peak_goal for c in chain)):
+                break
             if it > 0:
                 if not J_cur > J_far:
                     break
@@ -452,6 +509,54 @@ class ModelLineSearch:
             chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, float(np.max(p_cur)),
                           self.checked_peak(p_cur, p_meas)))
         return chain
+
+    def polish(self, trial: TrialResult, base: TrialResult, d: np.ndarray, radius: float,
+               peak_allowed: float | None, J_max: float, tol: tuple[float, float],
+               gain: tuple[float, float] = (1.0, 1.0), step_along: Callable | None = None):
+        """The step along ``d`` (the tolerance-weighted update) with the lowest predicted :func:`tolerance_excess`.
+
+        Candidates are the configured steps up to ``radius`` and :data:`MIN_RADIUS`; one counts only
+        if its predicted J is at most ``J_max`` and its predicted peak within ``peak_allowed``.  If
+        every candidate is above ``J_max``, one further step ``step_along(model_trial, e_x, e_p, u, p)``
+        from the one with the lowest excess is searched the same way (two steps on the model, one sent).
+        Returns ``(excess, eta, u, model_trial, J_pred, p_peak)`` or None.
+        """
+        e_x, e_p = errors_eng(trial)
+        steps = sorted({min(radius, 1.0), MIN_RADIUS, *[c for c in self.candidates if c < radius]}, reverse=True)
+        best = over = None
+        for eta in steps:
+            c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
+            if c is None:
+                continue
+            cand, mt, px, pp, p_pred = c
+            if peak_allowed is not None and self.checked_peak(p_pred, trial.p[1:]) > peak_allowed:
+                continue
+            J = self._J(px, pp)
+            E = tolerance_excess(self.weights, px, pp, *tol)
+            if J > J_max:
+                if over is None or E < over[0]:
+                    over = (E, eta, cand, mt, px, pp, p_pred)
+                continue
+            if best is None or E < best[0]:
+                best = (E, eta, cand, mt, J, float(np.max(p_pred)))
+        if best is not None or over is None or step_along is None:
+            return best
+        # every step raised J (the switch-over moving by samples makes J jump): one step further on the model,
+        # linearised along its own trial from the lowest-excess one, may come back below J_max
+        E1, eta1, u1, mt1, px1, pp1, p1 = over
+        d2 = step_along(mt1, px1, pp1, u1, p1)
+        for eta in steps:
+            c = self._candidate(u1, d2, eta, base, e_x, e_p, trial.p[1:], gain)
+            if c is None:
+                continue
+            cand, mt, px, pp, p_pred = c
+            if peak_allowed is not None and self.checked_peak(p_pred, trial.p[1:]) > peak_allowed:
+                continue
+            J = self._J(px, pp)
+            E = tolerance_excess(self.weights, px, pp, *tol)
+            if J <= J_max and (best is None or E < best[0]):
+                best = (E, eta1, cand, mt, J, float(np.max(p_pred)))
+        return best
 
     def bounded(self, trial: TrialResult, base: TrialResult, d: np.ndarray, eta: float,
                 peak_allowed: float | None, gain: tuple[float, float] = (1.0, 1.0), halvings: int = 2,
