@@ -227,8 +227,26 @@ HOLDOUT_POINTS = {
                                None),
     "noise 0.5 bar, leakage x2": (_merge(_plant(**{"pump.G_p": "1.86e-11 m^5/(N*s)"}), _NOISE(0.015, 0.5)), None),
     "ceiling 98 bar, drive x2": (_merge(_CEIL(98), _plant(**_drive(2))), None),
+    # added with the tolerance-weighted step (polish) and the re-linearisation outside the tolerance
+    "ramp 60 mm/s": (_ramp(60), None),
+    "ramp 80 mm/s": (_ramp(80), None),
+    "switch 65 bar": (_switch(65), None),
+    "switch 85 bar": (_switch(85), None),
+    "drive x0.7": (_plant(**_drive(0.7)), None),
+    "melt +15 %": (_plant(**{"mould.K_melt": "1.725 GPa"}), None),
 }
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
+
+
+def _true_errors(trial, weights, m) -> tuple[float, float]:
+    """The largest errors (mm, bar) of the noise-free outputs where the tolerance is checked (the measured ones
+    without sensor noise: ``x_true``, ``p_true`` of a noisy trial)."""
+    if "p_true" not in trial.extras:
+        return m.e_x_max, m.e_p_max
+    x = trial.extras.get("x_true", trial.x)
+    e_x, e_p = (trial.w_x[1:] - x[1:]) * 1e3, (trial.w_p[1:] - trial.extras["p_true"][1:]) * 1e-5
+    bx, bp = weights.r >= 0.5, weights.s > 0.5
+    return (float(np.max(np.abs(e_x[bx]))) if bx.any() else 0.0, float(np.max(np.abs(e_p[bp]))) if bp.any() else 0.0)
 
 
 def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | None, block: int | None) -> dict:
@@ -261,7 +279,9 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
                 dt = time.perf_counter() - t0
                 m = step.metrics
                 p_true = trial.extras.get("p_true", trial.p) if hasattr(trial, "extras") else trial.p
+                ex_true, ep_true = _true_errors(trial, learner.weights, m)
                 rows.append({"cycle": j, "J": m.J, "e_x_max": m.e_x_max, "e_p_max": m.e_p_max, "eta": step.eta,
+                             "e_x_max_true": ex_true, "e_p_max_true": ep_true,
                              "rule": step.control.get("step_rule", ""), "peak_bar": float(np.max(p_true)) / 1e5,
                              "p_pred_bar": step.control.get("p_pred_bar"), "backoff": step.control.get("p_backoff_bar"),
                              "wall_s": dt})
@@ -281,8 +301,9 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
 
 
 def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dict:
-    def first(rows):
-        return next((r["cycle"] for r in rows if "J" in r and r["e_x_max"] <= 0.1 and r["e_p_max"] <= 1.0), None)
+    def first(rows, true=False):
+        kx, kp = ("e_x_max_true", "e_p_max_true") if true else ("e_x_max", "e_p_max")
+        return next((r["cycle"] for r in rows if "J" in r and r[kx] <= 0.1 and r[kp] <= 1.0), None)
 
     ra, rf = [r for r in auto["rows"] if "J" in r], [r for r in fixed["rows"] if "J" in r]
     Ja, Jf = np.array([r["J"] for r in ra]), np.array([r["J"] for r in rf])
@@ -297,6 +318,9 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
     p_max = auto["p_max"]
     excess = max((r["peak_bar"] - p_max for r in ra if r["cycle"] >= 2), default=0.0) if p_max else None
     out = {"name": name, "auto_first_within": first(ra), "fixed_first_within": first(rf),
+           # the same for the noise-free outputs (differs only with sensor noise)
+           "auto_first_within_true": first(ra, True), "fixed_first_within_true": first(rf, True),
+           "auto_e_p_max": [r["e_p_max"] for r in ra], "auto_e_x_max": [r["e_x_max"] for r in ra],
            "auto_cycles": len(ra), "auto_stalls": stalls, "auto_rises": rises, "auto_behind_fixed_at": behind,
            "auto_peak_bar": max(r["peak_bar"] for r in ra[1:]) if len(ra) > 1 else None,
            "fixed_peak_bar": max(r["peak_bar"] for r in rf[1:]) if len(rf) > 1 else None,
@@ -362,6 +386,10 @@ def robust_keys(rows: list[dict]) -> dict:
     """The headline figures of the robustness benchmark (bench/run.py merges them)."""
     reach = [r for r in rows if r["fixed_first_within"] is not None]
     within8 = [r for r in reach if r["auto_first_within"] is not None and r["auto_first_within"] <= 8]
+    # noise-aware variant: the tolerance judged on the noise-free outputs (with 0.3 bar of sensor noise the
+    # noise alone exceeds 1 bar somewhere in the packing phase in most cycles: docs/learning.md)
+    reach_t = [r for r in rows if r.get("fixed_first_within_true") is not None]
+    within8_t = [r for r in reach_t if r["auto_first_within_true"] is not None and r["auto_first_within_true"] <= 8]
     ceil = [r["ceiling_excess_bar"] for r in rows if r["ceiling_excess_bar"] is not None]
     free = [r for r in rows if r["ceiling_excess_bar"] is None]
     capped = [r for r in rows if r["ceiling_excess_bar"] is not None]
@@ -375,6 +403,8 @@ def robust_keys(rows: list[dict]) -> dict:
         return float(max(r["auto_campaign_over_fixed"] for r in rs))
     return {"learning_robust_points": len(rows),
             "learning_robust_within8": len(within8) / len(reach) if reach else float("nan"),
+            "learning_robust_within8_misses": [r["name"] for r in reach if r not in within8],
+            "learning_robust_within8_noise_free": len(within8_t) / len(reach_t) if reach_t else float("nan"),
             "learning_stalls": int(sum(r["auto_stalls"] for r in rows)),
             "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
             "eta_auto_cost_ratio": campaign(free),

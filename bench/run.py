@@ -80,6 +80,8 @@ HEADLINE = (
      "operating points of bench_learning.py robustness (eta auto against 0.15)"),
     ("learning_robust_within8", "learning", "learning_robust_within8", "",
      "of the points where 0.15 reaches 0.1 mm / 1 bar in 60 cycles, the fraction eta auto reaches in <= 8"),
+    ("learning_robust_within8_noise_free", "learning", "learning_robust_within8_noise_free", "",
+     "the same with the tolerance judged on the noise-free outputs (a variant: the key above stays the measure)"),
     ("learning_stalls", "learning", "learning_stalls", "cycles",
      "eta auto cycles that kept the feedforward with the errors above the tolerance, all points"),
     ("learning_ceiling_excess_bar", "learning", "learning_ceiling_excess_bar", "bar",
