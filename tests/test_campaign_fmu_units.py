@@ -76,6 +76,10 @@ def test_cosimulation_needs_the_reference_linearisation(tmp_path, vendor_fmus): 
     ok = _campaign(tmp_path, {**_vendor(vendor_fmus, "cs"), "ilc": {"linearisation": {"method": "reference"}}},
                    name="ok")
     assert validate_campaign(ok) == []
+    aware = _campaign(tmp_path, {**_vendor(vendor_fmus, "cs"),
+                                 "ilc": {"linearisation": {"method": "reference", "switch": "aware"}}}, name="aware")
+    (problem,) = validate_campaign(aware)
+    assert "ilc.linearisation.switch: expected fixed for" in problem and "found aware" in problem, problem
     # without get/set state: only with a model-exchange model
     nostate = _campaign(tmp_path, _vendor(vendor_fmus, "cs-nostate"), name="nostate")
     (problem,) = validate_campaign(nostate)

@@ -128,6 +128,9 @@ def test_cosimulation_steps_the_same_map_as_model_exchange(vendor_fmus):  # noqa
         Ma = lifted_reference(me, ctl, short)
         Mb = lifted_reference(cs, ctl, short)
         np.testing.assert_allclose(Mb.M_x, Ma.M_x, rtol=1e-6, atol=1e-9 * np.abs(Ma.M_x).max())
+        # its columns keep the trial's schedule: a moving switch is refused, not silently fixed
+        with pytest.raises(LinearisationError, match=r"ilc.linearisation.switch: expected fixed for .*found aware"):
+            lifted_reference(cs, ctl, short, switch="aware")
 
 
 def test_cosimulation_without_state_points_to_model(vendor_fmus):  # noqa: F811

@@ -231,11 +231,13 @@ def _check_linearisation(r: Resolver, desc: FmuDescription, fmu_at: KeyPath, pla
     which the run-time linearisation checks too): one problem per unmet prerequisite."""
     ilc = r.sections.get("ilc")
     method = ilc.linearisation.method if ilc is not None else None
+    switch = ilc.linearisation.switch if ilc is not None else "fixed"
     integrator, key = getattr(plant, "integrator", None), "plant.integrator.method"
     if raw_model is not None and raw_model.integrator is not None:
         integrator, key = raw_model.integrator, "model.integrator.method"
     method_of = getattr(integrator, "method", None) or "rk4"    # an invalid integrator reports itself
-    for problem in unmet(method, Capabilities.of(desc), method_of, integrator_key=key, what=fmu_at[0]):
+    for problem in unmet(method, Capabilities.of(desc), method_of, integrator_key=key, what=fmu_at[0],
+                         switch=switch):
         if problem.where == FMU:
             r.p.add(fmu_at, problem.text)
         elif method is not None:      # the method's own problems, once the ilc section validated

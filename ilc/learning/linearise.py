@@ -183,13 +183,13 @@ def _linearise(plant, controller, trial, Z, method, rel_step, central, switch):
     return TimeVaryingModel(A=A, B=B, C=C, outputs=("x", "p"), T_a=T_a)
 
 
-def check_prerequisites(plant: Plant, method: str) -> None:
+def check_prerequisites(plant: Plant, method: str, switch: str = "fixed") -> None:
     """Refuse ``method`` on ``plant`` with the first unmet prerequisite (:mod:`ilc.plant.prerequisites`,
     which ``ilc validate`` checks too), as a :class:`LinearisationError`."""
     caps = plant.capabilities
     events = None if caps.cosimulation else bool(plant.has_events)
     problems = unmet(method, caps, plant.integrator.method, integrator_key="model.integrator.method",
-                     what="model", events=events, time_events=bool(events) and not caps.events)
+                     what="model", events=events, time_events=bool(events) and not caps.events, switch=switch)
     if problems:
         raise LinearisationError(problems[0].message())
 
@@ -231,10 +231,10 @@ def lifted_reference(plant: Plant, controller, trial: TrialResult, rel_step: flo
     ``rel_step`` times the largest input); a switch moves only under a pulse
     large enough, so the free columns are secants, meant for noise-free trials.
     A co-simulation plant does it from its saved FMU states (:meth:`ilc.plant.co_simulation.CoSimPlant.column_responses`),
-    with the schedule fixed.
+    with the schedule fixed: ``"aware"`` on one is refused (:func:`ilc.plant.prerequisites.cosimulation_switch_aware`).
     """
     _check_switch(switch)
-    check_prerequisites(plant, "reference")
+    check_prerequisites(plant, "reference", switch)
     free_switch = switch == "aware"
     if getattr(plant, "cosimulation", False):  # no state vector: from its saved FMU states
         if not trial.ok:

@@ -5,7 +5,7 @@ The run-time refusals (:func:`ilc.learning.linearise.linearise`,
 and ``ilc validate`` (:mod:`ilc.campaign.checks`) call the same predicates, so a
 campaign that validates is not refused after its first cycle.  Each predicate
 returns None when met, else an :class:`Unmet`: where to fix it (the FMU's key,
-``ilc.linearisation.method`` or ``ilc.constraints``) and the one-line text
+``ilc.linearisation.method``, ``ilc.linearisation.switch`` or ``ilc.constraints``) and the one-line text
 (expected, found, the fix).
 
 The FMU's side is read from its description (:class:`Capabilities`); the only
@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 #: where an unmet prerequisite is fixed: the linearised FMU's key (plant.fmu or model.fmu), or these
-FMU, METHOD, CONSTRAINTS = "fmu", "ilc.linearisation.method", "ilc.constraints"
+FMU, METHOD, SWITCH, CONSTRAINTS = "fmu", "ilc.linearisation.method", "ilc.linearisation.switch", "ilc.constraints"
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,17 @@ def directional_events(method: str, caps: Capabilities, events: bool | None = No
     return None
 
 
+def cosimulation_switch_aware(switch: str, caps: Capabilities) -> Unmet | None:
+    """``switch: aware`` moves the switching instant with the perturbed state, which a co-simulation FMU's
+    saved-state columns cannot: they keep the trial's schedule."""
+    if switch == "aware" and caps.cosimulation:
+        return Unmet(SWITCH, f"expected fixed for {caps.name}, a co-simulation-only FMU (its columns are "
+                             "simulated from saved FMU states with the trial's mode schedule, so the switch "
+                             "cannot move with the perturbation), found aware; set ilc.linearisation.switch: "
+                             "fixed, or give a model-exchange FMU for the linearisation under model.fmu")
+    return None
+
+
 def reference_with_constraints(method: str, constrained: bool) -> Unmet | None:
     """The constrained QP is sparse in the states: it needs a state-space linearisation."""
     if method == "reference" and constrained:
@@ -141,11 +152,14 @@ def reference_with_constraints(method: str, constrained: bool) -> Unmet | None:
 
 
 def unmet(method: str, caps: Capabilities, integrator: str, integrator_key: str = "plant.integrator.method",
-          what: str = "plant", events: bool | None = None, time_events: bool = False) -> list[Unmet]:
-    """Every prerequisite of ``method`` on the FMU ``caps`` integrated by ``integrator`` that is not met."""
+          what: str = "plant", events: bool | None = None, time_events: bool = False,
+          switch: str = "fixed") -> list[Unmet]:
+    """Every prerequisite of ``method`` (and of the ``switch`` mode) on the FMU ``caps`` integrated by
+    ``integrator`` that is not met."""
     if caps.cosimulation:   # no state vector: only its saved state matters, and then the method
         found = [cosimulation_without_state(caps, what)]
-        found.append(cosimulation_needs_reference(method, caps) if found[0] is None else None)
+        found += [cosimulation_needs_reference(method, caps), cosimulation_switch_aware(switch, caps)] \
+            if found[0] is None else []
     else:
         found = [events_need_state(caps, time_events), directional_derivatives(method, caps),
                  directional_integrator(method, integrator, integrator_key),
