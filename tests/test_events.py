@@ -304,6 +304,18 @@ def test_an_event_fmu_that_cannot_save_its_state_is_refused_for_linearisation(ev
             p.restore(p.save())
 
 
+def test_time_events_without_saved_state_are_a_linearisation_error(event_fmu):
+    # time events show only once the FMU is initialised: refused then, typed as the description's refusals
+    ctl = SwitchedController(K_px=10.0, K_pp=0.0, sp=1e30, u_min=-1e3, u_max=1e3)
+    N = 80
+    t = np.arange(N + 1) * T_A
+    with plant(event_fmu, "staircase", 2, can_get_set_state=False) as p:
+        trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
+        for linearisation in (linearise, lifted_reference):
+            with pytest.raises(LinearisationError, match=r"has events \(time events\) but cannot get and set"):
+                linearisation(p, ctl, trial)
+
+
 def closed_loop(p, model, N):
     """A closed-loop trial with a moving event: the ball bouncing, the end stop being hit."""
     t = np.arange(N + 1) * T_A
