@@ -291,29 +291,22 @@ def test_saved_state_includes_the_discrete_state(event_fmu, version, compiled):
     np.testing.assert_array_equal(first, second)
 
 
-def test_an_event_fmu_that_cannot_save_its_state_is_refused_for_linearisation(event_fmu):
-    ctl = SwitchedController(K_px=10.0, K_pp=0.0, sp=1e30, u_min=-1e3, u_max=1e3)
-    N = 40
-    t = np.arange(N + 1) * T_A
-    with plant(event_fmu, "ball", 2, can_get_set_state=False) as p:
-        trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
-        assert trial.ok                                           # trials run; only saving is refused
-        with pytest.raises(LinearisationError, match="cannot get and set its state.*model: {fmu"):
-            linearise(p, ctl, trial)         # refused up front (ilc.plant.prerequisites, as ilc validate)
-        with pytest.raises(FmuError, match="canGetAndSetFMUState"):
-            p.restore(p.save())
-
-
-def test_time_events_without_saved_state_are_a_linearisation_error(event_fmu):
-    # time events show only once the FMU is initialised: refused then, typed as the description's refusals
+@pytest.mark.parametrize("model,events", [("ball", "event indicators"),
+                                          # time events show only once the FMU is initialised: refused then
+                                          ("staircase", "time events")])
+def test_an_event_fmu_that_cannot_save_its_state_is_refused_for_linearisation(event_fmu, model, events):
     ctl = SwitchedController(K_px=10.0, K_pp=0.0, sp=1e30, u_min=-1e3, u_max=1e3)
     N = 80
     t = np.arange(N + 1) * T_A
-    with plant(event_fmu, "staircase", 2, can_get_set_state=False) as p:
+    with plant(event_fmu, model, 2, can_get_set_state=False) as p:
         trial = run_trial(p, ctl, t, np.zeros(N + 1), np.zeros(N + 1), np.zeros(N))
-        for linearisation in (linearise, lifted_reference):
-            with pytest.raises(LinearisationError, match=r"has events \(time events\) but cannot get and set"):
+        assert trial.ok                                           # trials run; only saving is refused
+        for linearisation in (linearise, lifted_reference):   # refused up front, as ilc validate refuses
+            with pytest.raises(LinearisationError, match=rf"has events \([^)]*{events}[^)]*\) but cannot get and "
+                                                         r"set its state.*model: {fmu"):
                 linearisation(p, ctl, trial)
+        with pytest.raises(FmuError, match="canGetAndSetFMUState"):
+            p.restore(p.save())
 
 
 def closed_loop(p, model, N):
