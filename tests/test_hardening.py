@@ -100,7 +100,8 @@ def test_a_file_size_limit_ends_in_one_line_and_keeps_the_committed_cycles(lin, 
 
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES, errno.EROFS])
 def test_a_failing_write_names_the_file_and_what_is_safe(lin, tmp_path, monkeypatch, code):
-    """The OS refuses the third summary write (mocked at the write: a full disk, no permission, read-only)."""
+    """The OS refuses the third summary write (mocked at the write: a full disk, no permission, read-only),
+    and from then on meta.json too (the outcome's write), which must not mask the summary's error."""
     import ilc.runs.store as store_module
     from ilc.errors import RunError
     from ilc.runs.session import prepare, run_new
@@ -114,6 +115,8 @@ def test_a_failing_write_names_the_file_and_what_is_safe(lin, tmp_path, monkeypa
             calls["n"] += 1
             if calls["n"] == 3:
                 raise OSError(code, os.strerror(code), str(path))
+        if Path(path).name == "meta.json" and calls["n"] >= 3:
+            raise OSError(code, os.strerror(code), str(path))
 
     def refuse_write(path, write, fsync=True):
         refused(path)

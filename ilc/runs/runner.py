@@ -273,6 +273,7 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             raise
     learner = Learner(campaign, ref, model, ctl)
     outcome: RunOutcome | None = None
+    raising: BaseException | None = None     # the run's own exception, which a failed outcome write must not mask
     j = store.completed_cycles()
     store.write_outcome(outcomes.running())
     committer = _Committer(store, on_cycle)
@@ -334,10 +335,16 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
         done = store.completed_cycles()
         outcome = RunOutcome(outcomes.INTERRUPTED, f"interrupted after cycle {done} ({type(exc).__name__}"
                              + (f": {exc}" if str(exc) else "") + ")", done or None)
+        raising = exc
         raise
     finally:
         try:
             store.write_outcome(outcome.to_dict() if outcome else outcomes.running())
+        except StoreWriteError:
+            if raising is None:
+                raise
+            # e.g. the disk that refused the cycle refuses meta.json too: the run's own error says what is
+            # safe; meta.json keeps "running", which reads as interrupted (resumable)
         finally:
             if model is not plant:
                 model.close()
