@@ -139,7 +139,8 @@ def interface_flags(fmu_path: Path | str) -> dict[str, dict[str, str]]:
 
 
 
-def _flag(attrs: dict[str, str], *names: str) -> bool:
+def flag(attrs: dict[str, str], *names: str) -> bool:
+    """Whether any of the attributes ``names`` (spellings differ between FMI versions) is true."""
     return any(attrs.get(n) in ("true", "1") for n in names)
 
 
@@ -358,14 +359,14 @@ class FmuDescription:
 
     @property
     def provides_directional(self) -> bool:
-        return _flag(self.interfaces.get("ModelExchange", {}),
+        return flag(self.interfaces.get("ModelExchange", {}),
                      "providesDirectionalDerivatives", "providesDirectionalDerivative")
 
     @property
     def can_save_state(self) -> bool:
         """Whether the interface in use (model exchange, else co-simulation) can get and set its state."""
         attrs = self.interfaces.get("ModelExchange" if self.has_model_exchange else "CoSimulation", {})
-        return _flag(attrs, "canGetAndSetFMUState", "canGetAndSetFMUstate")
+        return flag(attrs, "canGetAndSetFMUState", "canGetAndSetFMUstate")
 
     @property
     def parameter_names(self) -> list[str]:

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ilc.errors import FmuError
-from ilc.plant.description import ROLE_DIMENSIONS, Conversion, conversion, declared_unit, interface_flags, si_by_rule
+from ilc.plant.description import (ROLE_DIMENSIONS, Conversion, conversion, declared_unit, flag, interface_flags,
+                                   read_model_description, si_by_rule)
 
 
 @dataclass(frozen=True)
@@ -57,29 +58,15 @@ class FmuSummary:
         return next((i for i in self.interfaces if i.kind == kind), None)
 
 
-def _true(flags: dict[str, str], *names: str) -> bool:
-    return any(flags.get(n) in ("true", "1") for n in names)
-
-
 def summarise(fmu_path: Path | str) -> FmuSummary:
     """Read ``fmu_path``'s model description into an :class:`FmuSummary`."""
-    from fmpy import read_model_description
-
     fmu_path = Path(fmu_path)
-    if not fmu_path.is_file():
-        raise FmuError(f"{fmu_path}: no such FMU file")
-    from ilc.plant.archive import check_archive
-
-    check_archive(fmu_path)          # hostile zips: before fmpy opens it
-    try:
-        md = read_model_description(str(fmu_path), validate=False)
-        raw = interface_flags(fmu_path)
-    except Exception as exc:  # fmpy and zipfile raise plain exceptions for broken archives
-        raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
+    md = read_model_description(fmu_path, require_model_exchange=False)   # our errors, hostile zips refused
+    raw = interface_flags(fmu_path)
     interfaces = tuple(
         Interface(kind, flags.get("modelIdentifier", ""),
-                  _true(flags, "providesDirectionalDerivative", "providesDirectionalDerivatives"),
-                  _true(flags, "canGetAndSetFMUstate", "canGetAndSetFMUState"), flags)
+                  flag(flags, "providesDirectionalDerivative", "providesDirectionalDerivatives"),
+                  flag(flags, "canGetAndSetFMUstate", "canGetAndSetFMUState"), flags)
         for kind, flags in raw.items())
     variables = []
     for v in md.modelVariables:
