@@ -221,7 +221,9 @@ def test_eta_auto_learning_from_a_blocked_shot_stays_safe_and_recovers(injection
     assert not res.stopped, res.stopped
     df = res.summary.set_index("cycle")
     J = df.J_ex + df.J_ep
-    assert J[8] > 100 * J[7] and df.loc[8, "step_rule"] == "reject"
+    # the blocked cycle is not learned from: undone (reject), or, when it came after a step of 0 at the floor
+    # (rule floor: within the tolerance), the last accepted feedforward is held (rule hold)
+    assert J[8] > 100 * J[7] and df.loc[8, "step_rule"] in ("reject", "hold"), df.loc[6:10, ["eta", "step_rule"]]
     assert df.loc[8, "eta"] < 1.0, "a full step after a shot far from the prediction"
     peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(9, 19)]
     assert max(peaks) < 1.10 * 96, peaks               # 110 % of the reference's peak (96 bar)
