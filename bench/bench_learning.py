@@ -228,6 +228,20 @@ HOLDOUT_POINTS = {
     "noise 0.5 bar, leakage x2": (_merge(_plant(**{"pump.G_p": "1.86e-11 m^5/(N*s)"}), _NOISE(0.015, 0.5)), None),
     "ceiling 98 bar, drive x2": (_merge(_CEIL(98), _plant(**_drive(2))), None),
 }
+#: ceilings 1-3 bar above the reference's peak (96 bar) on a plant that is not the model, held out (issue 17
+#: item 2): built after the ceiling's rule and never run while it was written; reported as their own table
+_NOISE_02 = _NOISE(0.01, 0.2)
+CEILING_HOLDOUT = {
+    "ceiling 97 bar, drive x0.5": (_merge(_CEIL(97), _plant(**_drive(0.5))), None),
+    "ceiling 99 bar, drive x0.7": (_merge(_CEIL(99), _plant(**_drive(0.7))), None),
+    "ceiling 98 bar, drive x1.5": (_merge(_CEIL(98), _plant(**_drive(1.5))), None),
+    "ceiling 97 bar, drive x2": (_merge(_CEIL(97), _plant(**_drive(2))), None),
+    "ceiling 99 bar, melt +20 %": (_merge(_CEIL(99), _plant(**{"mould.K_melt": "1.8 GPa"})), None),
+    "ceiling 98 bar, melt -20 %": (_merge(_CEIL(98), _plant(**{"mould.K_melt": "1.2 GPa"})), None),
+    "ceiling 97 bar, pump -10 %": (_merge(_CEIL(97), _plant(**{"pump.V_g": "45.54 cm^3"})), None),
+    "ceiling 98 bar, leakage x3": (_merge(_CEIL(98), _plant(**{"pump.G_p": "2.79e-11 m^5/(N*s)"})), None),
+    "ceiling 97 bar, noise 0.2 bar": (_merge(_CEIL(97), _NOISE_02), None),
+}
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 
 
@@ -300,7 +314,10 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
            "auto_cycles": len(ra), "auto_stalls": stalls, "auto_rises": rises, "auto_behind_fixed_at": behind,
            "auto_peak_bar": max(r["peak_bar"] for r in ra[1:]) if len(ra) > 1 else None,
            "fixed_peak_bar": max(r["peak_bar"] for r in rf[1:]) if len(rf) > 1 else None,
-           "ceiling_excess_bar": excess, "auto_floor": float(Ja[-3:].min()), "fixed_floor": float(Jf[-3:].min()),
+           "ceiling_excess_bar": excess, "p_max_bar": p_max,
+           "fixed_ceiling_excess_bar": max((r["peak_bar"] - p_max for r in rf if r["cycle"] >= 2), default=0.0)
+           if p_max else None,
+           "auto_floor": float(Ja[-3:].min()), "fixed_floor": float(Jf[-3:].min()),
            "fixed_J_at_auto_last": float(Jf[min(len(Ja), len(Jf)) - 1]),
            "auto_wall_per_cycle_s": float(np.mean([r["wall_s"] for r in ra])),
            "fixed_wall_per_cycle_s": float(np.mean([r["wall_s"] for r in rf])),
@@ -400,6 +417,18 @@ def robust_table(rows: list[dict]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+def ceiling_table(rows: list[dict]) -> str:
+    """The held-out ceiling family as Markdown (docs/learning.md): the plant's peak from cycle 2, both steps."""
+    head = ("| operating point | p_max [bar] | peak from cycle 2: auto [bar] | excess: auto [bar] | "
+            "first within: auto | peak: 0.15 [bar] | excess: 0.15 [bar] | first within: 0.15 |\n"
+            "|---|---|---|---|---|---|---|---|\n")
+    rows = [r for r in rows if r.get("p_max_bar")]
+    lines = [f"| {r['name']} | {r['p_max_bar']:g} | {r['auto_peak_bar']:.2f} | {r['ceiling_excess_bar']:+.2f} | "
+             f"{r['auto_first_within']} | {r['fixed_peak_bar']:.2f} | {r['fixed_ceiling_excess_bar']:+.2f} | "
+             f"{r['fixed_first_within']} |" for r in rows]
+    return head + "\n".join(lines) + "\n"
+
+
 def figure(data: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -440,14 +469,23 @@ def main(argv: list[str] | None = None) -> int:
         data["campaigns"] = bench_campaigns()
     if "robustness" in args.parts:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or args.only in k}  # noqa: E731
-        both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS)}, args.workers)
+        both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT)},
+                                args.workers)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
+        ceil = [r for r in both if r["name"] in CEILING_HOLDOUT]
         if not args.only:
-            data["robustness"], data["robustness_holdout"] = rows, held
+            data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
             data.update(robust_keys(rows))
             data["holdout"] = robust_keys(held)
-            print(robust_table(rows) + "\nheld out:\n" + robust_table(held))
+            data["ceiling_holdout"] = robust_keys(ceil)
+            # the ceiling's target holds on every point with a ceiling: the benchmark's and both held-out sets
+            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil
+                                                      if r["ceiling_excess_bar"] is not None)
+            data["learning_ceiling_excess_bar_benchmark"] = robust_keys(rows)["learning_ceiling_excess_bar"]
+            print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
+                  + robust_table(ceil) + "\nceilings, the benchmark's and the first held-out set:\n"
+                  + ceiling_table(rows + held) + "\nheld-out ceilings:\n" + ceiling_table(ceil))
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]

@@ -66,6 +66,10 @@ from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
+#: Pa: a measured peak this far above the peak its step was judged by (or 3 sigma of the noise) departs from it
+PEAK_TRUST = 0.5e5
+#: the largest trust radius after a shot whose peak departed from its prediction
+DEPARTED_RADIUS = 0.5
 
 
 def cost_switch(campaign: Campaign, ref: Reference, trial: TrialResult) -> int:
@@ -130,6 +134,8 @@ class _Trust:
     hold_u: np.ndarray | None = None        # within tolerance, the smallest step from this feedforward raised J
     rule: str = ""                          # the rule that chose the last step
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
+    peak_own: float = 0.0                   # the factor on the rise of the model's own peak (ModelLineSearch.predicted_peak)
+    alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
 
 
 class Learner:
@@ -155,7 +161,8 @@ class Learner:
         self.last_linearised: int | None = None
         self._J: list[float] = []
         self._learned: list[bool] = []
-        self._trust = _Trust()
+        # before the plant has shown a step, a model that is not the plant predicts its peak peak by peak too
+        self._trust = _Trust(peak_own=0.0 if campaign.model == campaign.plant else 1.0)
         cons = campaign.ilc.constraints
         if cons is not None and cons.p_max is not None and cons.p_max < float(np.max(ref.w_p)):
             raise CampaignError(campaign.source, [
@@ -458,14 +465,17 @@ class Learner:
         m = cycle_metrics(trial, self.weights)
         return m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR
 
-    def _peak_bound(self, base: TrialResult) -> float:
+    def _peak_bound(self, base: TrialResult, record: bool = True) -> float:
         """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
 
         The ceiling lowered by what the plant showed above the prediction;
         without one, 110 % of the reference's peak.  A base already above
-        it may not rise further.
+        it may not rise further.  ``record``: the search predicts the peak
+        with the gain correction in force now (:meth:`_learn_backoff` judges it by it).
         """
         cons = self.c.ilc.constraints
+        if record:
+            self._trust.alpha_p = self.gain[1]
         if cons is not None and cons.p_max is not None:
             bound = cons.p_max - self._trust.backoff
         else:
@@ -473,13 +483,32 @@ class Learner:
         return max(bound, float(np.max(base.p[1:])))
 
     def _learn_backoff(self, trial: TrialResult) -> None:
-        """What the plant's peak showed against the predicted one: the rise factor, and a back-off after a violation."""
+        """What the plant's peak showed against its prediction (:meth:`ModelLineSearch.predicted_peak`).
+
+        The sample-wise rise factor; a shot whose peak is more than the trust
+        radius above the peak the bound judged (:data:`PEAK_TRUST`, three
+        standard deviations of the noise, half the predicted rise, a quarter of
+        the room it left under the bound) is a departure: the next step's
+        peak is predicted peak by peak too (as the first step's is on a model
+        that is not the plant) and the trust radius is at most
+        :data:`DEPARTED_RADIUS` (no full step after it); and a back-off after a
+        violation of the ceiling.
+        """
         tr, cons = self._trust, self.c.ilc.constraints
-        if tr.p_pred is not None and tr.base is not None:
-            tr.kappa = peak_rise(float(np.max(tr.base.p[1:])), tr.p_pred, float(np.max(trial.p[1:])), tr.kappa)
+        peak = float(np.max(trial.p[1:]))
+        if tr.p_pred is not None and tr.base is not None and tr.sent_model is not None and tr.base_model is not None:
+            P0 = float(np.max(tr.base.p[1:]))
+            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * (tr.sent_model.p[1:] - tr.base_model.p[1:])))
+            tr.kappa = peak_rise(P0, P_s, peak, tr.kappa)
+            sig_p = self._sigmas(*errors_eng(trial))[1] / TO_ENG["p"]
+            # the trust radius: what noise explains, half the predicted rise, a quarter of the room it left
+            room = self._peak_bound(tr.base, record=False) - tr.p_pred
+            departed = peak > tr.p_pred + max(PEAK_TRUST, 3.0 * sig_p, 0.5 * (tr.p_pred - P0), 0.25 * room)
+            tr.peak_own = 1.0 if departed else 0.0
+            if departed:
+                tr.radius = min(tr.radius, DEPARTED_RADIUS)
         if cons is None or cons.p_max is None or tr.p_pred is None:
             return
-        peak = float(np.max(trial.p[1:]))
         b = 0.7 * tr.backoff
         if peak > cons.p_max:     # an observed violation: back off by it at least
             b = max(b, tr.backoff + (peak - cons.p_max))
@@ -586,7 +615,7 @@ class Learner:
         else:
             tr.rejects += 1
         base = tr.base
-        search.peak_rise = tr.kappa
+        search.peak_rise, search.peak_own = tr.kappa, tr.peak_own
         e_x, e_p = errors_eng(base)
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
@@ -670,10 +699,11 @@ class Learner:
         il, ctl = self.c.ilc, self.c.controller
         cons = il.constraints
         u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
-        return ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
-                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
-                               min_decrease=il.line_search.min_decrease,
-                               near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
+        search = ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
+                                 il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                                 min_decrease=il.line_search.min_decrease,
+                                 near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
+        return search
 
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""

@@ -93,7 +93,7 @@ from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.learning.update import Weights
 
-__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction"]
+__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction", "peak_rise"]
 
 #: the bounds of the gain correction
 GAIN_BOUNDS = (0.5, 2.0)
@@ -324,16 +324,41 @@ class ModelLineSearch:
         self.near_floor, self.floor_eta = float(near_floor), float(floor_eta)
         self.trials = 0
         self.peak_rise = 1.0
+        #: the factor on the rise of the model's own peak in :meth:`predicted_peak` (0: sample by sample only)
+        self.peak_own = 0.0
 
     def checked_peak(self, p_pred: np.ndarray, p_meas: np.ndarray) -> float:
-        r"""Pa: the peak the bound judges, :math:`P_0 + \kappa (\hat P - P_0)` when the step raises it.
+        r"""Pa: the sample-wise prediction's peak, :math:`P_0 + \kappa (\hat P - P_0)` when the step raises it.
 
         :math:`P_0` is the last trial's measured peak, :math:`\hat P` the
-        predicted one, :math:`\kappa` = :attr:`peak_rise` what the plant's
-        peak rose by against the prediction (learned, :func:`peak_rise`).
+        peak of the predicted pressure (the measured one plus the model's
+        change), :math:`\kappa` = :attr:`peak_rise` what the plant's
+        peak rose by against it (learned, :func:`peak_rise`).
         """
         P0, P = float(np.max(p_meas)), float(np.max(p_pred))
         return P if P <= P0 else P0 + self.peak_rise * (P - P0)
+
+    def predicted_peak(self, p_pred: np.ndarray, p_meas: np.ndarray, model_trial: TrialResult, base: TrialResult,
+                       gain_p: float = 1.0) -> float:
+        r"""Pa: the peak the bound judges, the larger of two predictions, each scaled by what the plant showed.
+
+        Sample by sample (:meth:`checked_peak`), and peak by peak: the
+        measured peak plus :math:`\lambda` (= :attr:`peak_own`) times
+        the rise of the model's own peak, :math:`P_0 + \lambda \alpha_p
+        (\max p_{model}(u_{j+1}) - \max p_{model}(u_j))`.  The first is
+        right where the plant differs from the model by what the step does
+        not change (a level); the second where the plant answers later or
+        rings longer (a slower drive): its peak is then not where the model's
+        change is largest, and the sample-wise peak misses it (7.4 bar rise
+        measured against 1.6 bar predicted), but it rises about as the
+        model's own peak does (9.0 bar).  Both vanish with the step: a small
+        step is always allowed.
+        """
+        P = self.checked_peak(p_pred, p_meas)
+        if not self.peak_own > 0:
+            return P
+        rise = gain_p * (float(np.max(model_trial.p[1:])) - float(np.max(base.p[1:])))
+        return max(P, float(np.max(p_meas)) + self.peak_own * rise) if rise > 0 else P
 
     def model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref
@@ -423,11 +448,12 @@ class ModelLineSearch:
                     if c is None:
                         continue
                     cand, mt, px, pp, p_pred = c
-                    if peak_allowed is not None and self.checked_peak(p_pred, p_meas) > peak_allowed:
+                    peak = self.predicted_peak(p_pred, p_meas, mt, base, gain[1])
+                    if peak_allowed is not None and peak > peak_allowed:
                         continue
                     J = self._J(px, pp) + 2.0 * (total + eta) * bias
                     if J < J_cur * (1.0 - self.min_decrease):
-                        tried.append((J, eta, cand, mt, px, pp, p_pred))
+                        tried.append((J, eta, cand, mt, px, pp, p_pred, peak))
                         if best is None or J < best[0]:
                             best = tried[-1]
                     if prev is not None and J > prev and best is not None:
@@ -438,19 +464,19 @@ class ModelLineSearch:
                 if not small:     # near the floor: the paper's averaging step, tried now
                     for d in directions:
                         c = self._candidate(u, d, self.floor_eta, base, e_x, e_p, p_meas, gain)
-                        if c is None or (peak_allowed is not None and self.checked_peak(c[4], p_meas) > peak_allowed):
+                        peak = None if c is None else self.predicted_peak(c[4], p_meas, c[1], base, gain[1])
+                        if c is None or (peak_allowed is not None and peak > peak_allowed):
                             continue
                         J = self._J(c[2], c[3]) + 2.0 * (total + self.floor_eta) * bias
                         if J < J_cur * (1.0 - self.min_decrease):
-                            small.append((J, self.floor_eta, c[0], c[1], c[2], c[3], c[4]))
+                            small.append((J, self.floor_eta, c[0], c[1], c[2], c[3], c[4], peak))
                 best = min(small, key=lambda c: c[0]) if small else None
             if best is None:
                 break
-            J_cur, eta, u, mt_cur, ecx, ecp, p_cur = best
+            J_cur, eta, u, mt_cur, ecx, ecp, p_cur, peak = best
             etas.append(eta)
             total += eta
-            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, float(np.max(p_cur)),
-                          self.checked_peak(p_cur, p_meas)))
+            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, peak, peak))
         return chain
 
     def bounded(self, trial: TrialResult, base: TrialResult, d: np.ndarray, eta: float,
@@ -468,8 +494,9 @@ class ModelLineSearch:
             c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
             if c is not None:
                 cand, mt, px, pp, p_pred = c
-                if peak_allowed is None or self.checked_peak(p_pred, trial.p[1:]) <= peak_allowed:
-                    last = (eta, cand, mt, self._J(px, pp), float(np.max(p_pred)))
+                peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
+                if peak_allowed is None or peak <= peak_allowed:
+                    last = (eta, cand, mt, self._J(px, pp), peak)
                     if last[3] <= J0 or eta * 0.5 < smallest:
                         return last
             eta *= 0.5
