@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.learning.constrained import ConstrainedSolver, Limits
@@ -111,9 +112,10 @@ class LearningStep:
 
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
-#: predicted peak pressure of the next cycle, the ceiling's back-off learned from the plant (bar) and the factor
-#: the plant's peak rose by against the predicted rise
-CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise")
+#: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
+#: (bar), the factor the plant's peak rose by against the predicted rise, and the factor on the rise of the model's
+#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`)
+CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
 
 
 @dataclass
@@ -206,6 +208,12 @@ class Learner:
         tr.p_pred, tr.backoff = float(last["p_pred_bar"]) / sp, float(last["p_backoff_bar"]) / sp
         tr.rule = str(last["step_rule"])
         tr.kappa = float(last["peak_rise"])
+        # (a run stored before the column: 0, sample by sample, as it was run)
+        tr.peak_own = float(last["peak_own"]) if "peak_own" in history and not pd.isna(last["peak_own"]) else 0.0
+        if np.isfinite(float(last["gain_p"])):     # the gain the last prediction was made with (see _peak_bound)
+            tr.alpha_p = float(last["gain_p"])
+        # "hold" is chosen exactly while the base's feedforward is the one held (_judge, _update_auto)
+        tr.hold_u = tr.base.u_ff.copy() if tr.rule == "hold" else None
         tr.rejects = 0
         for _, ok, r in reversed(rows):
             if r != "reject":
@@ -691,7 +699,7 @@ class Learner:
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
         sp = TO_ENG["p"]
         control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
-                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa}
+                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own}
         assert rule in RULES
         return self._finite(u_next), eta, control
 

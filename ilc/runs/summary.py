@@ -69,13 +69,16 @@ COLUMNS: tuple[Column, ...] = (
     Column("p_pred_bar", "float64", "bar", "eta auto: the peak pressure predicted for the next cycle"),
     Column("p_backoff_bar", "float64", "bar", "eta auto: the ceiling's back-off learned from the plant"),
     Column("peak_rise", "float64", "", "eta auto: the factor the plant's peak rose by against the predicted rise"),
+    Column("peak_own", "float64", "", "eta auto: the factor on the rise of the model's own peak in the predicted peak "
+                                      "(1: the peak also predicted peak by peak, before the plant has shown a step "
+                                      "and after a shot whose peak departed from its prediction; 0: sample by sample)"),
     Column("wall_s", "float64", "s", "wall time of the cycle: trial and learning (storing it overlaps the next)"),
     Column("outcome", "string", "", "on the row the run stopped at: why (completed, diverged, trial_failed, "
                                     "learning_failed); empty on the others"),
 )
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
 #: the step control's columns (ilc.learning.policy.CONTROL_COLUMNS), filled from LearningStep.control
-CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise")
+CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 
