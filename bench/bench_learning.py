@@ -394,11 +394,12 @@ def robust_keys(rows: list[dict]) -> dict:
             "learning_robust_within8": len(within8) / len(reach) if reach else float("nan"),
             "learning_stalls": int(sum(r["auto_stalls"] for r in rows)),
             "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
-            "eta_auto_cost_ratio": campaign(free),
+            "eta_auto_cost_ratio": campaign(free) if free else float("nan"),
             "eta_auto_cost_ratio_ceiling": campaign(capped) if capped else float("nan"),
-            "eta_auto_cost_ratio_first_cycles": early(free),
+            "eta_auto_cost_ratio_first_cycles": early(free) if free else float("nan"),
             "eta_auto_cost_ratio_first_cycles_ceiling": early(capped) if capped else float("nan"),
-            "eta_auto_cost_ratio_extrapolated_median": float(np.median([r["auto_campaign_over_fixed"] for r in free]))}
+            "eta_auto_cost_ratio_extrapolated_median": float(np.median([r["auto_campaign_over_fixed"] for r in free]))
+            if free else float("nan")}
 
 
 def robust_table(rows: list[dict]) -> str:
