@@ -66,7 +66,8 @@ COLUMNS: tuple[Column, ...] = (
                                       "(ilc.learning.stepsize.RULES); fixed for a fixed eta, kept if not learned from"),
     Column("radius", "float64", "", "eta auto: the trust radius the step was chosen within"),
     Column("J_pred", "float64", "", "eta auto: the J the model predicts for the next cycle"),
-    Column("p_pred_bar", "float64", "bar", "eta auto: the peak pressure predicted for the next cycle"),
+    Column("p_pred_bar", "float64", "bar", "eta auto: the peak pressure predicted for the next cycle, as the bound "
+                                           "judged it (scaled by peak_rise; peak by peak too where peak_own is 1)"),
     Column("p_backoff_bar", "float64", "bar", "eta auto: the ceiling's back-off learned from the plant"),
     Column("peak_rise", "float64", "", "eta auto: the factor the plant's peak rose by against the predicted rise"),
     Column("peak_own", "float64", "", "eta auto: the factor on the rise of the model's own peak in the predicted peak "
