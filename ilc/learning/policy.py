@@ -707,11 +707,10 @@ class Learner:
         il, ctl = self.c.ilc, self.c.controller
         cons = il.constraints
         u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
-        search = ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
-                                 il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
-                                 min_decrease=il.line_search.min_decrease,
-                                 near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
-        return search
+        return ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
+                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                               min_decrease=il.line_search.min_decrease,
+                               near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
 
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""

@@ -64,7 +64,12 @@ plant showed above it, or, without one, 110 % of the reference's peak
 (never raising a peak already above it).  The predicted rise of the peak
 is scaled by :func:`peak_rise`, what the plant's peak rose by against the
 prediction; before any step was measured, a model that is not the plant
-gets the gain correction's bound.  The model iterations may pass above the
+gets the gain correction's bound.  Before that first measured step, and
+after a shot whose peak departed from its prediction, the peak is also
+predicted peak by peak (:meth:`ModelLineSearch.predicted_peak`: the measured
+peak plus the rise of the model's own peak), and the larger is judged: a
+plant that rings longer than the model peaks where the model's change is
+small.  The model iterations may pass above the
 bound (only the model sees them); the step sent is the last iterate within
 it.
 
