@@ -262,9 +262,6 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
       ilc run --resume runs/paper/20261213-101500
       ilc run --resume runs/paper/20261213-101500 --branch --cycles 60 --out runs/paper/eta03
     """
-    import importlib
-    import threading
-
     from rich.console import Console
 
     if (campaign is None) == (resume_dir is None):
@@ -277,10 +274,25 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
     level = _level() - quiet
     console = Console(stderr=True, highlight=False, quiet=level < 0, soft_wrap=True)
     started = time.perf_counter()
-    # the report's modules (matplotlib, ...) are imported while the cycles run in the kernel
+    # the report is drawn by a child process that imports matplotlib, pandas, ... while the cycles run
+    reporter = None
     if not no_report:
-        threading.Thread(target=importlib.import_module, args=("ilc.report.pages",), name="ilc-import-report",
-                         daemon=True).start()
+        from ilc.report.child import ReportProcess
+
+        reporter = ReportProcess()
+    try:
+        _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir, branch, junit, strict, level,
+                      started)
+    finally:
+        if reporter is not None:
+            reporter.close()
+
+
+def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir, branch, junit, strict, level,
+                  started):
+    """:func:`run` after its arguments are checked: the run, its summary, the report (``reporter``), the checks."""
+    from rich.console import Console
+
     try:
         result = _run_or_resume(console, campaign, out, cycles, parse_settings(settings), resume_dir, branch,
                                 verbose=level > 0)
@@ -292,17 +304,18 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
             write_junit(junit, name, [Outcome("run", "the campaign loads and runs", ERROR, str(exc),
                                               time.perf_counter() - started)])
         raise
+    if reporter is not None:
+        reporter.start(result.run_dir)      # drawn while the summary and the checks are printed here
     if result.stopped:
         console.print(f"[red]{result.stopped}[/red]")
     if level >= -1:
         _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
     _print_accuracy(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
-    if not no_report:
-        from ilc.report.pages import write_report   # imported meanwhile (above): waits for it if it is not yet
+    if reporter is not None:
         from ilc.runs.store import StoreWriteError
 
         try:
-            md, html = write_report(result.store)
+            md, html = reporter.wait()
         except StoreWriteError as exc:   # the cycles are safe: say so, and how to draw the report later
             raise StoreWriteError(exc.path, exc.error, f"the run's {result.store.completed_cycles()} cycles are "
                                   f"committed in {result.run_dir} and intact; free space and draw the report "
@@ -616,7 +629,14 @@ def machine_serve(campaign: Path, endpoint: str, realtime: bool, pki: Path, si: 
 
 
 def main():
-    cli(prog_name="ilc")
+    import gc
+
+    try:
+        cli(prog_name="ilc")
+    finally:
+        # the interpreter's last collection would walk every object of the imported libraries
+        # (pydantic's schemas, pandas, ...) only to free memory the process gives back anyway
+        gc.freeze()
 
 
 if __name__ == "__main__":

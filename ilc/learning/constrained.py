@@ -57,10 +57,12 @@ programs with quadratic objectives", arXiv:2405.12762, 2024.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+if TYPE_CHECKING:      # scipy.sparse is imported by the solver that uses it: a run without limits does not
+    import scipy.sparse as sp
 
 from ilc.learning.lifted import TimeVaryingModel
 from ilc.learning.update import Weights, _check_signals, _cost
@@ -175,6 +177,8 @@ class ConstrainedSolver:
 
     def _dynamics(self) -> sp.csc_matrix:
         """Rows k*n + i: zeta_{k+1}[i] - sum_j A'_k[i, j] zeta_k[j] - B'_k[i] g_k = 0, k = 0..N-1."""
+        import scipy.sparse as sp
+
         N, n = self._N, self._n
         k, i = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
         rows = [(k * n + i).ravel()]
@@ -194,6 +198,8 @@ class ConstrainedSolver:
 
     def _hessian(self) -> sp.csc_matrix:
         """Upper triangle of P = 2 H, the Hessian of J in [g, zeta] (block-diagonal in zeta, tridiagonal in g)."""
+        import scipy.sparse as sp
+
         N, n = self._N, self._n
         w_x, w_p, q_u = self.weights.w_x, self.weights.w_p, self.weights.q_u
         # g: q_u M_Delta^T M_Delta (eq. 5): 2 on the diagonal but 1 at the last sample, -1 off it
@@ -269,6 +275,7 @@ class ConstrainedSolver:
     def _solve(self, q, limits: Limits, u, d, p, J0: float, soft: bool):
         """One Clarabel solve; ``soft`` relaxes the ceiling by one penalised slack (module docstring)."""
         import clarabel
+        import scipy.sparse as sp
 
         N, n = self._N, self._n
         nv = N * (n + 1) + soft                           # the ceiling's slack, last
@@ -324,6 +331,9 @@ class ConstrainedSolver:
         polished point is kept only if it satisfies every inequality and does
         not raise the cost.
         """
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+
         slack = b[n_eq:] - A[n_eq:] @ x
         act = np.flatnonzero(z > slack)
         rows = sp.vstack([A[:n_eq], A[n_eq:][act]], format="csc")

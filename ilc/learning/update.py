@@ -65,8 +65,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
-from scipy.linalg.lapack import dpocon
 
 from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
 from ilc.memory import TILE, available_memory, lifted_bytes, lifted_memory_problem  # noqa: F401 (re-exported)
@@ -308,6 +306,8 @@ def _cho_factor_upper(H: np.ndarray, tile: int = _TILE) -> np.ndarray:
     Returns ``H`` (F-ordered), the upper factor as ``scipy.linalg.cho_solve``
     takes it with ``lower=False``.
     """
+    import scipy.linalg          # the lifted solver's; a Riccati run does not import it
+
     N = H.shape[0]
     blocks = [slice(c, min(c + tile, N)) for c in range(0, N, tile)]
     for kb, K in enumerate(blocks):
@@ -417,6 +417,8 @@ class LiftedSolver:
         ``condition_number * 1e-16``.
         """
         if self._cond is None:
+            from scipy.linalg.lapack import dpocon
+
             rcond, info = dpocon(self._chol[0], self._anorm, uplo="L" if self._chol[1] else "U")
             if info != 0:
                 raise RuntimeError(f"LiftedSolver: LAPACK dpocon failed with info = {info}")
@@ -430,6 +432,8 @@ class LiftedSolver:
 
     def step(self, e_x: np.ndarray, e_p: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The minimiser ``g`` of ``J`` (eq. 13) for the last trial's errors and input."""
+        import scipy.linalg
+
         e_x, e_p, u = _check_signals(self.N, "LiftedSolver.step", e_x=e_x, e_p=e_p, u=u)
         return scipy.linalg.cho_solve(self._chol, self.rhs(e_x, e_p, u), check_finite=False)
 

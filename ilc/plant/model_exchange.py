@@ -225,6 +225,8 @@ class ModelExchangePlant(FmuPlant):
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step
         self._time_events = False
         self._along: _Along | None = None
+        #: (t, u, Z) of the kernel's last nominal states (states_along, no events), until the next reset
+        self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         vrt = self._fmi.vr_t
         self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
         self._meas_buf = (ctypes.c_double * 2)()
@@ -287,6 +289,7 @@ class ModelExchangePlant(FmuPlant):
         self._time_events = bool(self._calls.state.next_defined)
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step or self._time_events
         self._along = None
+        self._nominal = None
         if self._map_kernel is not None:
             self._map_kernel.struct.events = int(self.has_events)
         self._t, self._k = 0.0, 0
@@ -604,7 +607,7 @@ class ModelExchangePlant(FmuPlant):
             snap = self._along_at(t).fmu_state if self.has_events else None
             status = self._map_kernel.lib.ilc_sample_jacobian(
                 self._map_kernel.ref, t, ptr(z0), u, ptr(d), du, int(central), ptr(Fz), ptr(Fu), ptr(scratch),
-                snap.ptr if snap is not None else None, ctypes.byref(snap.ev) if snap is not None else None)
+                snap.ptr if snap is not None else None, ctypes.byref(snap.ev) if snap is not None else None, None)
             if status:
                 raise FmuError(f"{self.fmu_path.name}: a perturbed sample at t = {t:.6g} s failed: "
                                f"{kernel_message(status)}{self._fmi.log.said()}")
@@ -643,6 +646,7 @@ class ModelExchangePlant(FmuPlant):
             if status:
                 raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
             self.restore(PlantState(float(t[N]), Z[N]))
+            self._nominal = (tt.copy(), uu.copy(), Z.copy())
             return Z
         self.restore(PlantState(float(t[0]), np.asarray(z0, dtype=float)))
         Z[0] = self._z
@@ -650,6 +654,12 @@ class ModelExchangePlant(FmuPlant):
             self.step(u[k])
             Z[k + 1] = self._z
         return Z
+
+    def _is_nominal(self, t, Z, u) -> bool:
+        """Whether ``Z`` is the kernel's nominal states of inputs ``u`` at times ``t`` from :meth:`states_along`,
+        with the parameters set since (each ``Z[k+1]`` is then the sample map of ``Z[k]``, ``u[k]``, bit for bit)."""
+        known = self._nominal
+        return known is not None and all(np.array_equal(a, b) for a, b in zip(known, (t, u, Z)))
 
     def _states_along_with_events(self, t, z0, u) -> np.ndarray:
         """:meth:`states_along` of an FMU with events: stepped from the plant's current full state.
@@ -777,7 +787,7 @@ class ModelExchangePlant(FmuPlant):
             try:
                 status = self._kernel.lib.ilc_jacobians(
                     self._kernel.ref, N, *[ptr(a) for a in args], du, int(central), ptr(A), ptr(B), ptr(C),
-                    ptr(scratch), 1, ctypes.byref(slot) if slot is not None else None)
+                    ptr(scratch), 1, ctypes.byref(slot) if slot is not None else None, 0)
             finally:
                 if slot is not None and slot.value:
                     self._calls.free_state(slot)
@@ -802,7 +812,8 @@ class ModelExchangePlant(FmuPlant):
             args = [np.ascontiguousarray(a, dtype=float) for a in (t, Z, u, dz)]
             scratch = np.empty(2 * n + 4)
             status = self._map_kernel.lib.ilc_jacobians(self._map_kernel.ref, N, *[ptr(a) for a in args], du,
-                                                        int(central), ptr(A), ptr(B), ptr(C), ptr(scratch), 0, None)
+                                                        int(central), ptr(A), ptr(B), ptr(C), ptr(scratch), 0, None,
+                                                        int(self._is_nominal(t, Z, u)))
             if status:
                 raise FmuError(f"a perturbed sample failed during linearisation (status {status})"
                                f"{self._fmi.log.said()}")

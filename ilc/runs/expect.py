@@ -31,10 +31,13 @@ import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Sequence
+
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 from ilc.runs import summary as summary_schema
 from ilc.runs.store import atomic_write_text
@@ -84,6 +87,8 @@ def _num(v: float, unit: str = "") -> str:
 def _column(df: pd.DataFrame, name: str) -> np.ndarray:
     if name not in df:
         return np.full(len(df), np.nan)
+    import pandas as pd
+
     return pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=float)
 
 

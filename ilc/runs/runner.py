@@ -28,10 +28,13 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
+
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:      # pandas is imported for a frame: the cycles do not need it
+    import pandas as pd
 
 from ilc.campaign import Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance
 from ilc.loop.controller import SwitchedController
@@ -105,6 +108,8 @@ class RunResult:
     def trajectories(self, cycles=None) -> pd.DataFrame:
         """Long table of the cycles' trajectories (SI): ``cycle, k, t, w_x, w_p, x, p, u_ff, u_r, u, ...``;
         ``df.attrs["units"]`` gives each column's unit."""
+        import pandas as pd
+
         done = self.store.completed_cycles()
         chosen = range(1, done + 1) if cycles is None else cycles
         frames = [self.trial(j).to_frame() for j in chosen]

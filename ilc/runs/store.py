@@ -91,10 +91,10 @@ import subprocess
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
+
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
@@ -103,6 +103,9 @@ from ilc import __version__
 from ilc.errors import RunError
 from ilc.loop.trial import EXTRA_UNITS, INPUT_UNITS, OUTPUT_UNITS, TrialResult
 from ilc.runs import summary as summary_schema
+
+if TYPE_CHECKING:      # pandas is imported for the summary frame (ilc.runs.summary.frame) only
+    import pandas as pd
 
 CAMPAIGN_FILE = "campaign.yaml"
 META_FILE = "meta.json"
@@ -581,8 +584,12 @@ class RunStore:
         return cls(run_dir, resolved, meta, options)
 
     @classmethod
-    def open(cls, path: Path) -> "RunStore":
-        """Open an existing run directory; a :class:`RunError` names what is missing."""
+    def open(cls, path: Path, verify: bool = True) -> "RunStore":
+        """Open an existing run directory; a :class:`RunError` names what is missing.
+
+        ``verify`` checks every committed file against its checksum (:meth:`verify`); without
+        it (a process that reads a run another one has just written and checked), only the
+        files read are checked, as they are read."""
         path = Path(path)
         if not path.is_dir():
             raise RunError(f"{path}: not a run directory: "
@@ -603,7 +610,10 @@ class RunStore:
             raise RunError(f"{path}: the run's {CAMPAIGN_FILE} and {META_FILE} must each hold a "
                            "mapping; they were altered by hand (restore them from a copy of the run)")
         store = cls(path, resolved, meta)
-        store.verify()
+        if verify:
+            store.verify()
+        else:
+            store._rows()               # summary.csv's rows are checked in any case
         return store
 
     def verify(self) -> None:

@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:      # pandas is imported where a frame is built: a run's cycles do not need it
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -138,7 +141,8 @@ def cell_form(name: str) -> tuple[str, re.Pattern] | None:
 
 def cell(value: Any) -> str:
     """One summary value as CSV text; floats in shortest round-trip form, missing values empty."""
-    if value is None or value is pd.NA:
+    pandas = sys.modules.get("pandas")      # a pd.NA exists only once pandas is imported
+    if value is None or (pandas is not None and value is pandas.NA):
         return ""
     if isinstance(value, (bool, np.bool_)):
         return "True" if value else "False"
@@ -171,6 +175,8 @@ def frame(rows: Iterable[Mapping[str, Any]], text: bool = False) -> pd.DataFrame
     Exactly :data:`COLUMNS` in their order and dtypes, whatever the rows carry
     (a row may lack columns: an older run's; ``J`` is then ``J_ex + J_ep``).
     """
+    import pandas as pd
+
     rows = list(rows)
     data = {}
     for c in COLUMNS:

@@ -115,7 +115,7 @@ def load():
     lib.ilc_rk4_sample.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p]
     lib.ilc_sample_jacobian.argtypes = [P, ctypes.c_double, c_double_p, ctypes.c_double, c_double_p,
                                         ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p,
-                                        ctypes.c_void_p, ctypes.c_void_p]
+                                        ctypes.c_void_p, ctypes.c_void_p, c_double_p]
     lib.ilc_trial.argtypes = [P, ctypes.POINTER(ControllerStruct), ctypes.c_size_t, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
@@ -123,7 +123,7 @@ def load():
     lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
     lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
                                   ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p,
-                                  ctypes.c_int, ctypes.c_void_p]
+                                  ctypes.c_int, ctypes.c_void_p, ctypes.c_int]
     sz, d = ctypes.c_size_t, ctypes.c_double
     lib.ilc_riccati_gains.argtypes = [sz, sz, c_double_p, c_double_p, c_double_p, c_double_p, d,
                                       c_double_p, c_double_p, c_double_p, c_double_p, c_double_p]

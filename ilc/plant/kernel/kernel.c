@@ -291,15 +291,20 @@ static int restore(const ilc_plant *p, void *snap, const ilc_event_state *snap_e
 
 /* Finite-perturbation Jacobians of the sample map: Fz (n x n, row-major) and Fu (n).
  * `zp` is scratch of 2 n doubles.  With events, `snap`/`snap_ev` is the full state
- * at t, restored before every perturbed sample (NULL: none). */
+ * at t, restored before every perturbed sample (NULL: none).  `f0_known` (forward
+ * differences without events; NULL: computed here) is the unperturbed sample F(z, u)
+ * as this plant's ilc_nominal computed it: the same map of the same inputs, so the
+ * same bits, one of the n + 2 samples saved. */
 int ilc_sample_jacobian(const ilc_plant *p, double t, const double *z, double u,
                         const double *dz, double du, int central,
-                        double *Fz, double *Fu, double *zp, void *snap, const ilc_event_state *snap_ev) {
+                        double *Fz, double *Fu, double *zp, void *snap, const ilc_event_state *snap_ev,
+                        const double *f0_known) {
     size_t n = p->n, i, r;
     int st;
     double *zq = zp + n;
     double *f0 = p->work + 5 * n;  /* the 6th block of work is free during this call */
-    if (!central && ((st = restore(p, snap, snap_ev)) || (st = ilc_rk4_sample(p, t, z, u, f0)))) return st;
+    if (!central && f0_known && !snap) memcpy(f0, f0_known, n * sizeof(double));
+    else if (!central && ((st = restore(p, snap, snap_ev)) || (st = ilc_rk4_sample(p, t, z, u, f0)))) return st;
     for (i = 0; i <= n; i++) {
         double d = i < n ? dz[i] : du;
         double up = u, um = u;
@@ -380,6 +385,8 @@ int ilc_nominal(const ilc_plant *p, size_t N, const double *t, const double *z0,
 /* Per-sample Jacobians along nominal states Z (as ilc.learning.linearise does it sample by
  * sample): A (N x n x n), B (N x n) of the sample map, C (N+1 x 2 x n) of the
  * outputs [x, p], by forward or central differences of sizes dz, du.
+ * `nominal` (not rolling): Z is this plant's ilc_nominal of u, so Z(k+1) is the
+ * unperturbed sample of each forward difference (ilc_sample_jacobian's f0_known).
  * `scratch` holds 3 n + 4 doubles.
  * `rolling` (FMUs with events): one forward pass from the nominal's full state at t[0]
  * (the FMU's state now), re-simulating each nominal sample after its perturbed ones,
@@ -388,7 +395,7 @@ int ilc_nominal(const ilc_plant *p, size_t N, const double *t, const double *z0,
  * cannot save its state and the caller watches for step events). */
 int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z, const double *u,
                   const double *dz, double du, int central,
-                  double *A, double *B, double *C, double *scratch, int rolling, void **slot) {
+                  double *A, double *B, double *C, double *scratch, int rolling, void **slot, int nominal) {
     size_t k, i, n = p->n;
     int st;
     double *zp = scratch, *y0 = scratch + 2 * n, *y1 = y0 + 2, *znext = y1 + 2;
@@ -418,7 +425,8 @@ int ilc_jacobians(const ilc_plant *p, size_t N, const double *t, const double *Z
         }
         if (k == N) break;
         if ((st = ilc_sample_jacobian(p, t[k], z, u[k], dz, du, central, A + k * n * n, B + k * n, zp,
-                                      rolling && slot ? *slot : NULL, rolling ? &ev_k : NULL))) return st;
+                                      rolling && slot ? *slot : NULL, rolling ? &ev_k : NULL,
+                                      nominal && !rolling ? Z + (k + 1) * n : NULL))) return st;
         if (rolling) {  /* back to sample k, and on to k + 1 along the nominal, which must reproduce Z */
             if (slot && (st = restore(p, *slot, &ev_k))) return st;
             *p->ev = ev_k;
