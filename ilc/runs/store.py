@@ -446,6 +446,15 @@ def _csv_text(header: list[str], rows: list[Mapping[str, str]], with_header: boo
 # --------------------------------------------------------------------------
 # TrialResult <-> Arrow table
 
+def _arrow(values: np.ndarray) -> pa.Array:
+    """``values`` as an Arrow array; a float array without ``pa.array``, whose check for pandas
+    objects imports pandas (a third of a second of every run's start)."""
+    a = np.ascontiguousarray(values)
+    if a.ndim == 1 and a.dtype.kind == "f" and a.dtype.isnative:
+        return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), len(a), [None, pa.py_buffer(a)])
+    return pa.array(a)
+
+
 def _trial_table(j: int, trial: TrialResult) -> pa.Table:
     n = trial.N
     columns, fields = [], []
@@ -453,7 +462,7 @@ def _trial_table(j: int, trial: TrialResult) -> pa.Table:
     def add(name: str, values: np.ndarray, unit: str) -> None:
         fields.append(pa.field(name, pa.from_numpy_dtype(values.dtype),
                                metadata={b"unit": unit.encode()}))
-        columns.append(pa.array(values))
+        columns.append(_arrow(values))
 
     for name, unit in OUTPUT_COLUMNS.items():
         a = np.asarray(getattr(trial, name))
