@@ -19,6 +19,7 @@ never outlives the run.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -34,9 +35,11 @@ class ReportProcess:
 
     def __init__(self):
         try:
+            # single-threaded BLAS: the child forks (no BLAS threads to leave behind), and draws, not solves
+            env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
             self._proc: subprocess.Popen | None = subprocess.Popen(
                 [sys.executable, "-m", "ilc.report.child"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE, text=True, encoding="utf-8")
+                stderr=subprocess.PIPE, text=True, encoding="utf-8", env=env)
         except OSError:
             self._proc = None
         self._run_dir: Path | None = None
@@ -109,20 +112,78 @@ def _error(message: str):
     return RunError(message)
 
 
-def _answer(request: dict) -> dict:
+#: the figures the forked process draws (about half of the drawing time); this process draws the others
+FORKED_FIGURES = ("tracking",)
+
+
+def _error_reply(exc: BaseException) -> dict:
     from ilc.errors import IlcError
+    from ilc.runs.store import StoreWriteError
+
+    if isinstance(exc, StoreWriteError):
+        return {"error": str(exc), "write": {"path": str(exc.path), "errno": exc.error.errno,
+                                             "strerror": exc.error.strerror, "safe": exc.safe}}
+    if isinstance(exc, IlcError):
+        return {"error": str(exc)}
+    return {"error": f"drawing the report failed: {type(exc).__name__}: {exc}"}
+
+
+def _draw_in_two(store) -> list[Path]:
+    """The run's figures, drawn by this process and a fork of it (the modules imported and the drawn
+    cycles loaded once, before the fork): the figures' paths, in the report's order."""
+    import os
+
+    from ilc.report import figures as plots
+
+    data = plots.run_data(store)
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:                                   # the fork: its figures, then its error, if any, on the pipe
+        os.close(read)
+        reply = b""
+        try:
+            plots.plot_all(store, data, names=FORKED_FIGURES)
+        except BaseException as exc:  # noqa: BLE001 - handed to the process that forked it
+            reply = json.dumps(_error_reply(exc)).encode()
+        finally:
+            os.write(write, reply)
+            os._exit(0)
+    os.close(write)
+    try:
+        plots.plot_all(store, data, names=[n for n in plots.FIGURES if n not in FORKED_FIGURES])
+    finally:
+        with os.fdopen(read, "rb") as pipe:
+            said = pipe.read()
+        _, status = os.waitpid(pid, 0)
+    if said:
+        raise _Forked(json.loads(said))
+    if status:
+        raise RuntimeError(f"the process drawing {', '.join(FORKED_FIGURES)} ended with status {status}")
+    return [store.figures_dir / f"{name}.png" for name in plots.FIGURES]
+
+
+class _Forked(Exception):
+    """The error of the forked process, as its reply."""
+
+    def __init__(self, reply: dict):
+        super().__init__(reply["error"])
+        self.reply = reply
+
+
+def _answer(request: dict) -> dict:
     from ilc.report.pages import write_report
-    from ilc.runs.store import RunStore, StoreWriteError
+    from ilc.runs.store import RunStore
 
     try:
         # the parent has just written and checked every file; each file the figures read is checked again
-        md, html = write_report(RunStore.open(Path(request["run_dir"]), verify=False))
+        store = RunStore.open(Path(request["run_dir"]), verify=False)
+        figures = _draw_in_two(store) if store.options.figures and store.completed_cycles() else None
+        md, html = write_report(store, figures=figures)
         return {"md": str(md), "html": str(html)}
-    except StoreWriteError as exc:
-        return {"error": str(exc), "write": {"path": str(exc.path), "errno": exc.error.errno,
-                                             "strerror": exc.error.strerror, "safe": exc.safe}}
-    except IlcError as exc:
-        return {"error": str(exc)}
+    except _Forked as exc:
+        return exc.reply
+    except Exception as exc:  # noqa: BLE001 - said in one line (a bug with its type)
+        return _error_reply(exc)
 
 
 def main() -> int:
@@ -139,10 +200,7 @@ def main() -> int:
     line = sys.stdin.readline()
     if not line.strip():
         return 0                                     # the run ended without asking for a report
-    try:
-        reply = _answer(json.loads(line))
-    except Exception as exc:  # noqa: BLE001 - a bug: said in one line, with its type
-        reply = {"error": f"drawing the report failed: {type(exc).__name__}: {exc}"}
+    reply = _answer(json.loads(line))
     sys.stdout.write(json.dumps(reply) + "\n")
     sys.stdout.flush()
     return 0

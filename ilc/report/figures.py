@@ -501,15 +501,16 @@ def figures(source: RunSource) -> dict[str, Figure]:
     return {name: draw(data) for name, draw in FIGURES.items()}
 
 
-def plot_all(store: RunStore, data: RunData | None = None) -> list[Path]:
+def plot_all(store: RunStore, data: RunData | None = None, names: Sequence[str] | None = None) -> list[Path]:
     """Save every figure with its defaults as ``figures/<name>.png``: tracking,
     transition, SSE, feedforward; none if the run's store options say
     ``figures: false``.  ``data``: the run's :func:`run_data`, if the caller
-    has it already (the report does)."""
+    has it already (the report does); ``names``: only these of :data:`FIGURES`."""
     if getattr(store, "options", None) is not None and not store.options.figures:
         return []
     data = run_data(store) if data is None else data
-    return [_save(draw(data), store, f"{name}.png") for name, draw in FIGURES.items()]
+    return [_save(draw(data), store, f"{name}.png") for name, draw in FIGURES.items()
+            if names is None or name in names]
 
 
 # --------------------------------------------------------------------------

@@ -378,18 +378,22 @@ def _html(title: str, sections: list[_Section]) -> str:
 # --------------------------------------------------------------------------
 # public
 
-def write_report(store: RunStore) -> tuple[Path, Path]:
+def write_report(store: RunStore, figures: Sequence[Path] | None = None) -> tuple[Path, Path]:
     """Draw the figures (:func:`ilc.report.figures.plot_all`) and write ``report.md``
     and a self-contained ``report.html`` into the run directory.
 
     Returns ``(report.md, report.html)``.  A run without completed cycles
     gets a report without results or figures.  The summary is read once and
     each drawn cycle loaded once (:func:`ilc.report.figures.run_data`).
+    ``figures``: the PNGs, drawn already (:mod:`ilc.report.child` draws them in two processes).
     """
     df = store.summary()
-    figures: list[Path] = []
-    if len(df):
+    if figures is not None:
+        figures = list(figures) if len(df) else []
+    elif len(df):
         figures = plots.plot_all(store)
+    else:
+        figures = []
     title, sections = _run_sections(store, df, figures)
     md = store.write_text("report.md", _markdown(title, sections, store.path))
     page = store.write_text("report.html", _html(title, sections))
