@@ -87,3 +87,33 @@ def test_injection_unit_methods_agree(injection_fmu):
             scale = np.abs(base[y]).max()
             # forward differences of a nonlinear map at rel_step 1e-6: ~1e-6 relative
             np.testing.assert_allclose(M[y], base[y], rtol=0, atol=2e-5 * scale, err_msg=f"{key} {y}")
+
+
+def test_fast_jacobians_reuse_the_nominal_bit_for_bit(injection_fmu):
+    """The kernel takes each forward difference's unperturbed sample from the nominal states it has just
+    computed (states_along): the same A, B, C, bit for bit, as computing that sample again, and the same
+    as the per-sample path (sample_jacobian).  Another Z, another u, or a reset in between: computed again."""
+    from ilc.learning.linearise import _input_step, _steps, nominal_states
+
+    c = load_campaign("campaigns/paper.yaml", overrides={
+        "trajectories": {"duration": "0.3 s", "p": {"start": "77 bar", "steps": []}}})
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp,
+                             c.controller.u_min, c.controller.u_max)
+    with open_plant(c.plant, ref.T_a) as plant:
+        assert plant.compiled
+        trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.full(ref.N, 3.0), c.plant.parameters)
+        Z = nominal_states(plant, trial, c.plant.parameters)
+        dz, du = _steps(Z, plant, 1e-6), _input_step(trial, 1e-6)
+        assert plant._is_nominal(trial.t, Z, trial.u)
+        reused = plant.sample_jacobians(trial.t, Z, trial.u, dz, du)
+        assert not plant._is_nominal(trial.t, Z, trial.u + 1e-9) and not plant._is_nominal(trial.t, Z + 1e-12, trial.u)
+        plant._nominal = None                                   # as after a reset: every sample computed
+        again = plant.sample_jacobians(trial.t, Z, trial.u, dz, du)
+        for a, b in zip(reused, again):
+            assert np.array_equal(a, b)
+        for k in (0, 17, ref.N - 1):                            # the one-sample path computes its own
+            Fz, Fu = plant.sample_jacobian(trial.t[k], Z[k], trial.u[k], dz, du)
+            assert np.array_equal(Fz, reused[0][k]) and np.array_equal(Fu, reused[1][k])
+        plant.reset(c.plant.parameters)
+        assert plant._nominal is None

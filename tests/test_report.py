@@ -139,3 +139,61 @@ def test_other_settings_are_listed_once(report):
     md = report[0].read_text()
     assert "| switch.filter_s | 0.005 | SI |" in md     # not in this version's schema: as stored
     assert md.count("\n| switch.sp |") == 1
+
+
+# ----------------------------------------------------------------- the report drawn by ilc run's child process
+
+def _files(run_dir):
+    return {p.relative_to(run_dir): p.read_bytes() for p in sorted(run_dir.rglob("*"))
+            if p.is_file() and (p.suffix == ".png" or p.name.startswith("report."))}
+
+
+def test_the_child_process_writes_the_report_write_report_writes(tmp_path):
+    """ilc run's report child (its fork draws the tracking figure): the same figures and pages, byte for
+    byte, as write_report in this process."""
+    import shutil
+
+    from ilc.report.child import ReportProcess
+
+    run = synthetic_run(tmp_path / "a", cycles=12)
+    other = tmp_path / "b" / run.path.name            # the figures' titles name the run's folder
+    shutil.copytree(run.path, other)
+    write_report(run)
+    with ReportProcess() as child:
+        child.start(other)
+        md, html = child.wait()
+    assert (md, html) == (other / "report.md", other / "report.html")
+    expected, found = _files(run.path), _files(other)
+    assert set(expected) == set(found) and len(expected) == 6
+    for name, data in expected.items():          # the pages name where their run is; otherwise the same
+        assert found[name].replace(str(other).encode(), str(run.path).encode()) == data, name
+
+
+def test_the_child_process_says_what_went_wrong_in_one_line(tmp_path):
+    from ilc.report.child import ReportProcess
+    from ilc.runs.store import StoreWriteError
+
+    with ReportProcess() as child:          # not a run directory: the store's own refusal
+        child.start(tmp_path / "nothing")
+        with pytest.raises(RunError, match=r"nothing: not a run directory: no such directory") as info:
+            child.wait()
+    assert "\n" not in str(info.value)
+    run = synthetic_run(tmp_path / "runs", cycles=3)
+    run.figures_dir.rmdir()
+    run.figures_dir.write_text("")          # a figure cannot be written: the store's StoreWriteError, again
+    with ReportProcess() as child:
+        child.start(run.path)
+        with pytest.raises(StoreWriteError, match=r"figures/\w+\.png: cannot write: File exists") as info:
+            child.wait()
+    assert isinstance(info.value, OSError) and "\n" not in str(info.value)
+
+
+def test_a_child_process_not_asked_ends_and_writes_nothing(tmp_path):
+    from ilc.report.child import ReportProcess
+
+    run = synthetic_run(tmp_path, cycles=3)
+    child = ReportProcess()
+    proc = child._proc
+    child.close()
+    assert proc.poll() is not None
+    assert not list(run.figures_dir.iterdir()) and not (run.path / "report.html").exists()
