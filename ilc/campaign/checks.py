@@ -55,28 +55,38 @@ def check_resolved(campaign, resolver: Resolver, check_fmu: bool = True, before_
     ``campaign`` is what ``resolver`` resolved (None if it did not); a sweep
     (:mod:`ilc.sweep.spec`) checks its variants through this, as
     :func:`validate_campaign` checks a file."""
+    probes: list = []
     if campaign is not None:
         _check_memory(campaign, resolver.p)
         if before_fmu_check is not None:
             before_fmu_check(campaign)
+        if check_fmu:         # the binaries load in child processes while the names are checked here
+            probes = _start_probes(campaign)
         _check_ceiling(campaign, resolver.p)
         problem = reference_with_constraints(campaign.ilc.linearisation.method, campaign.ilc.constraints is not None)
         if problem is not None:    # the run-time refusal's predicate (ilc.learning.policy)
             resolver.p.add(tuple(problem.where.split(".")), problem.text)
-    if check_fmu:
-        _check_fmus(resolver)
-        if campaign is not None and not resolver.p.items:    # the binaries, once the names are right
-            _probe_fmus(campaign, resolver.p)
+    try:
+        if check_fmu:
+            _check_fmus(resolver)
+            if campaign is not None and not resolver.p.items:    # the binaries' problems, once the names are right
+                _probe_results(campaign, probes, resolver.p)
+    finally:
+        for _, _, probe in probes:      # not asked for (another problem came first), or interrupted
+            if probe is not None:
+                probe.cancel()
 
 
 _PROBED: dict[tuple, list[str]] = {}
 
 
-def _probe_fmus(c, problems: ProblemList) -> None:
-    """Load each FMU's binary in a child process and probe it (:mod:`ilc.plant.probe`); once per FMU file
-    and binding in this process (a sweep validates many variants of one FMU)."""
-    from ilc.plant.probe import probe_fmu
+def _start_probes(c) -> list:
+    """``(section, key, Probe or None)`` of each FMU (:mod:`ilc.plant.probe`): the child processes started,
+    once per FMU file and binding in this process (a sweep validates many variants of one FMU; None:
+    probed before)."""
+    from ilc.plant.probe import Probe
 
+    started, keys = [], set()
     for section in ("plant", "model"):
         spec = getattr(c, section)
         if getattr(spec, "fmu", None) is None or getattr(spec, "roles", None) is None:
@@ -89,8 +99,20 @@ def _probe_fmus(c, problems: ProblemList) -> None:
             continue
         key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, roles.u.name, roles.x.name, roles.p.name,
                float(c.trajectories.T_a))
-        if key not in _PROBED:
-            _PROBED[key] = probe_fmu(path, roles.u.name, [roles.x.name, roles.p.name], c.trajectories.T_a)
+        fresh = key not in _PROBED and key not in keys
+        keys.add(key)
+        started.append((section, key, Probe(path, roles.u.name, [roles.x.name, roles.p.name],
+                                            c.trajectories.T_a) if fresh else None))
+    return started
+
+
+def _probe_results(c, probes: list, problems: ProblemList) -> None:
+    """What each probe of :func:`_start_probes` found, into ``problems``."""
+    for i, (section, key, probe) in enumerate(probes):
+        if probe is not None:
+            _PROBED[key] = probe.result()
+            probes[i] = (section, key, None)
+        spec = getattr(c, section)
         for text in _PROBED[key]:
             problems.add((section, "fmu") if section == "plant" or spec.fmu != getattr(c.plant, "fmu", None)
                          else ("plant", "fmu"), text)

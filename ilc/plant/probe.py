@@ -33,6 +33,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 #: the time limit of the child process, in seconds
@@ -50,25 +51,45 @@ def probe_fmu(fmu: Path | str, u: str | None, outputs: list[str], T_a: float,
     """What the child process found wrong with ``fmu`` (the module docstring), each a sentence
     naming the FMU; [] if nothing.  ``u`` and ``outputs`` are the FMU's variable names of the
     roles (names the FMU does not have are skipped: validate names them)."""
-    fmu = Path(fmu)
-    args = json.dumps({"fmu": str(fmu), "u": u, "outputs": outputs, "T_a": float(T_a)})
-    try:
-        r = subprocess.run([sys.executable, "-m", "ilc.plant.probe", args], capture_output=True,
-                           text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return [f"{fmu}: loading and stepping it did not finish within {timeout:g} s (a hanging binary?)"]
-    if r.returncode < 0:
+    return Probe(fmu, u, outputs, T_a, timeout).result()
+
+
+class Probe:
+    """:func:`probe_fmu` started: the child loads the binary while the caller goes on (validate checks
+    the names meanwhile); :meth:`result` waits for its answer, :meth:`cancel` ends it unasked."""
+
+    def __init__(self, fmu: Path | str, u: str | None, outputs: list[str], T_a: float,
+                 timeout: float = PROBE_TIMEOUT):
+        self.fmu, self.timeout = Path(fmu), timeout
+        args = json.dumps({"fmu": str(self.fmu), "u": u, "outputs": outputs, "T_a": float(T_a)})
+        self._started = time.monotonic()
+        self._proc = subprocess.Popen([sys.executable, "-m", "ilc.plant.probe", args], stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True)
+
+    def result(self) -> list[str]:
+        fmu, proc = self.fmu, self._proc
         try:
-            name = signal.Signals(-r.returncode).name
-        except ValueError:
-            name = f"signal {-r.returncode}"
-        return [f"{fmu}: its binary crashed ({name}) while it was loaded, instantiated or stepped; "
-                "the FMU cannot run here (ask its vendor for a build for this platform)"]
-    try:
-        return list(json.loads(r.stdout.strip().splitlines()[-1])["problems"])
-    except (ValueError, KeyError, IndexError):
-        last = (r.stderr.strip().splitlines() or ["no output"])[-1]
-        return [f"{fmu}: probing its binary failed (exit {r.returncode}): {last[:200]}"]
+            out, err = proc.communicate(timeout=max(self.timeout - (time.monotonic() - self._started), 0.0))
+        except subprocess.TimeoutExpired:
+            self.cancel()
+            return [f"{fmu}: loading and stepping it did not finish within {self.timeout:g} s (a hanging binary?)"]
+        if proc.returncode < 0:
+            try:
+                name = signal.Signals(-proc.returncode).name
+            except ValueError:
+                name = f"signal {-proc.returncode}"
+            return [f"{fmu}: its binary crashed ({name}) while it was loaded, instantiated or stepped; "
+                    "the FMU cannot run here (ask its vendor for a build for this platform)"]
+        try:
+            return list(json.loads(out.strip().splitlines()[-1])["problems"])
+        except (ValueError, KeyError, IndexError):
+            last = (err.strip().splitlines() or ["no output"])[-1]
+            return [f"{fmu}: probing its binary failed (exit {proc.returncode}): {last[:200]}"]
+
+    def cancel(self) -> None:
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.communicate()
 
 
 # ----------------------------------------------------------------- in the child
