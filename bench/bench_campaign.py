@@ -6,7 +6,8 @@
   process, from the command to the report written: imports, FMU check,
   validation, the cycles, the store, figures and report (target <= 6 s);
   ``campaign_paper_over_work`` divides it by the sum of that run's cycles' wall
-  times (trial + linearisation + update + storing the cycle; target <= 1.5);
+  times (``wall_s``: trial + linearisation + update; each cycle is stored while
+  the next one runs, outside it; target <= 1.5);
 * ``campaign_paper_lean_s``: the same campaign in this process with the lean
   store (``trajectories: none, figures: false, fsync: false``), from loading
   the campaign to the result; ``campaign_paper_lean_over_work`` divides it by

@@ -197,3 +197,39 @@ def test_a_child_process_not_asked_ends_and_writes_nothing(tmp_path):
     child.close()
     assert proc.poll() is not None
     assert not list(run.figures_dir.iterdir()) and not (run.path / "report.html").exists()
+
+
+@pytest.mark.parametrize("load", [0.0, 99.0])
+def test_the_figures_drawn_in_two_processes_are_those_drawn_in_one(tmp_path, monkeypatch, load):
+    """With a core free the child draws the tracking figure in a fork of itself; without, all in itself:
+    either way the bytes write_report draws."""
+    import hashlib
+    import os
+
+    from ilc.report import child
+
+    run = synthetic_run(tmp_path, cycles=12)
+    write_report(run)
+    expected = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in run.figures_dir.iterdir()}
+    for p in run.figures_dir.iterdir():
+        p.unlink()
+    monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    paths = child._draw_in_two(run)
+    assert [p.name for p in paths] == ["tracking.png", "transition.png", "sse.png", "feedforward.png"]
+    assert {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in paths} == expected
+
+
+def test_an_error_in_the_fork_comes_back_as_its_reply(tmp_path, monkeypatch):
+    import os
+
+    from ilc.report import child
+
+    run = synthetic_run(tmp_path, cycles=3)
+    run.figures_dir.rmdir()
+    run.figures_dir.write_text("")            # the fork's tracking.png, like every figure, cannot be written
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    reply = child._answer({"run_dir": str(run.path)})
+    assert reply["write"]["errno"] is not None and "cannot write" in reply["error"]
+    assert reply["write"]["path"].endswith(".png") and "\n" not in reply["error"]

@@ -130,12 +130,16 @@ def _error_reply(exc: BaseException) -> dict:
 
 def _draw_in_two(store) -> list[Path]:
     """The run's figures, drawn by this process and a fork of it (the modules imported and the drawn
-    cycles loaded once, before the fork): the figures' paths, in the report's order."""
+    cycles loaded once, before the fork), where a core is free (else by this process alone): the
+    figures' paths, in the report's order."""
     import os
 
     from ilc.report import figures as plots
 
     data = plots.run_data(store)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cores < 2 or os.getloadavg()[0] > cores + 0.5:    # no core to spare: a fork would only add its copying
+        return plots.plot_all(store, data)
     read, write = os.pipe()
     pid = os.fork()
     if pid == 0:                                   # the fork: its figures, then its error, if any, on the pipe
