@@ -279,7 +279,7 @@ def run(campaign: Path | None, out: Path | None, cycles: int | None, settings: t
     if not no_report:
         from ilc.report.child import ReportProcess
 
-        reporter = ReportProcess()
+        reporter = ReportProcess()       # begun by _run_or_resume, once the campaign is prepared
     try:
         _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir, branch, junit, strict, level,
                       started)
@@ -295,7 +295,7 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
 
     try:
         result = _run_or_resume(console, campaign, out, cycles, parse_settings(settings), resume_dir, branch,
-                                verbose=level > 0)
+                                verbose=level > 0, reporter=reporter)
     except (IlcError, FileNotFoundError) as exc:
         if junit is not None:       # the CI report says why there are no expectations to show
             from ilc.runs.expect import ERROR, Outcome, write_junit
@@ -329,10 +329,12 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
 
 
 def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int | None,
-                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool):
+                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool, reporter=None):
     """The run of ``ilc run``: new, resumed or branched, with a progress line per cycle.
 
-    Ctrl-C becomes :class:`Interrupted` with the directory that keeps the completed cycles.
+    ``reporter`` (:class:`ilc.report.child.ReportProcess`) is begun before the run opens its plant
+    (a fork then shares what is imported by then, and no FMU).  Ctrl-C becomes :class:`Interrupted`
+    with the directory that keeps the completed cycles.
     """
     from ilc.paths import display_path, runs_dir
     from ilc.runs.runner import progress_line
@@ -347,11 +349,17 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
     try:
         if branch:
             console.print(f"branching from {resume_dir}")
+            if reporter is not None:
+                reporter.begin()
             return branch_run(resume_dir, out=out, cycles=cycles, on_cycle=show(cycles))
         if resume_dir is not None:
             console.print(f"resuming {resume_dir}")
+            if reporter is not None:
+                reporter.begin()
             return resume_run(resume_dir, cycles=cycles, on_cycle=show(cycles))
         c = prepare(campaign, overrides=overrides)
+        if reporter is not None:
+            reporter.begin()
         name = c.name
         if verbose:
             console.print("campaign: " + ", ".join(display_path(p) for p in c.sources))

@@ -148,7 +148,8 @@ def _files(run_dir):
             if p.is_file() and (p.suffix == ".png" or p.name.startswith("report."))}
 
 
-def test_the_child_process_writes_the_report_write_report_writes(tmp_path):
+@pytest.mark.parametrize("fork", [True, False])
+def test_the_child_process_writes_the_report_write_report_writes(tmp_path, fork):
     """ilc run's report child (its fork draws the tracking figure): the same figures and pages, byte for
     byte, as write_report in this process."""
     import shutil
@@ -159,9 +160,12 @@ def test_the_child_process_writes_the_report_write_report_writes(tmp_path):
     other = tmp_path / "b" / run.path.name            # the figures' titles name the run's folder
     shutil.copytree(run.path, other)
     write_report(run)
-    with ReportProcess() as child:
+    with ReportProcess(fork=fork) as child:
+        child.begin()
+        assert child.running
         child.start(other)
         md, html = child.wait()
+    assert not child.running
     assert (md, html) == (other / "report.md", other / "report.html")
     expected, found = _files(run.path), _files(other)
     assert set(expected) == set(found) and len(expected) == 6
@@ -169,11 +173,13 @@ def test_the_child_process_writes_the_report_write_report_writes(tmp_path):
         assert found[name].replace(str(other).encode(), str(run.path).encode()) == data, name
 
 
-def test_the_child_process_says_what_went_wrong_in_one_line(tmp_path):
+@pytest.mark.parametrize("fork", [True, False])
+def test_the_child_process_says_what_went_wrong_in_one_line(tmp_path, fork):
     from ilc.report.child import ReportProcess
     from ilc.runs.store import StoreWriteError
 
-    with ReportProcess() as child:          # not a run directory: the store's own refusal
+    with ReportProcess(fork=fork) as child:          # not a run directory: the store's own refusal
+        child.begin()
         child.start(tmp_path / "nothing")
         with pytest.raises(RunError, match=r"nothing: not a run directory: no such directory") as info:
             child.wait()
@@ -181,21 +187,28 @@ def test_the_child_process_says_what_went_wrong_in_one_line(tmp_path):
     run = synthetic_run(tmp_path / "runs", cycles=3)
     run.figures_dir.rmdir()
     run.figures_dir.write_text("")          # a figure cannot be written: the store's StoreWriteError, again
-    with ReportProcess() as child:
+    with ReportProcess(fork=fork) as child:
+        child.begin()
         child.start(run.path)
         with pytest.raises(StoreWriteError, match=r"figures/\w+\.png: cannot write: File exists") as info:
             child.wait()
     assert isinstance(info.value, OSError) and "\n" not in str(info.value)
 
 
-def test_a_child_process_not_asked_ends_and_writes_nothing(tmp_path):
+@pytest.mark.parametrize("fork", [True, False])
+def test_a_child_process_not_asked_ends_and_writes_nothing(tmp_path, fork):
+    import os
+
     from ilc.report.child import ReportProcess
 
     run = synthetic_run(tmp_path, cycles=3)
-    child = ReportProcess()
-    proc = child._proc
+    child = ReportProcess(fork=fork)
+    child.begin()
+    pid = child._pid if fork else child._proc.pid
     child.close()
-    assert proc.poll() is not None
+    assert not child.running
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)                   # reaped: no zombie left
     assert not list(run.figures_dir.iterdir()) and not (run.path / "report.html").exists()
 
 

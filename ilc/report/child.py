@@ -1,18 +1,20 @@
 """The report of ``ilc run`` drawn in a child process, whose imports overlap the run's cycles.
 
 Drawing the figures needs matplotlib and pandas, about a second of imports
-that the cycles do not need.  ``ilc run`` starts :class:`ReportProcess`
-before it loads the campaign: the child (``python -m ilc.report.child``)
-imports :mod:`ilc.report.pages` on the machine's other core while the run
-prepares and runs its cycles, then waits for one request on stdin, the run
-directory, and writes that run's figures and report
-(:func:`ilc.report.pages.write_report`, the same as ``ilc report DIR``).
+that the cycles do not need.  ``ilc run`` begins a :class:`ReportProcess`
+once the campaign is prepared, before the run opens its plant: the child, a
+fork of the run's process (``python -m ilc.report.child`` where the OS does
+not fork), imports :mod:`ilc.report.pages` on the machine's other core while
+the cycles run, then waits for one request, the run directory, and writes that
+run's figures and report (:func:`ilc.report.pages.write_report`, the same as
+``ilc report DIR``; where a core is free, a fork of the child draws one of the
+figures meanwhile).
 
-It answers one JSON line on stdout: the two paths, or the error.  The
-parent raises a workbench error again as one line (a :class:`StoreWriteError`
-as such, so that the CLI can say what is safe); a child that dies without an
-answer is a :class:`~ilc.errors.RunError` with its last words.  The child
-ignores Ctrl-C (the parent handles it) and ends when its stdin closes, so it
+It answers one JSON line: the two paths, or the error.  The parent raises a
+workbench error again as one line (a :class:`StoreWriteError` as such, so
+that the CLI can say what is safe); a child that dies without an answer is a
+:class:`~ilc.errors.RunError` with its last words.  The child ignores Ctrl-C
+(the parent handles it and ends it), and ends when its requests end, so it
 never outlives the run.
 """
 
@@ -20,28 +22,28 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 
 class ReportProcess:
-    """A child process that imports the report's modules now and draws a run's report on :meth:`write`.
+    """A child process that imports the report's modules from :meth:`begin` on and draws a run's report
+    when asked (:meth:`start`, :meth:`wait`).
 
-    Use it as a context manager (or call :meth:`close`): a child not asked for a
-    report is ended.  If the child cannot be started, :meth:`write` draws the
-    report in this process.
+    Where the OS forks (POSIX), the child is a fork of this process: it has the
+    campaign's modules already and imports only matplotlib and pandas; elsewhere
+    it is ``python -m ilc.report.child``.  Use it as a context manager (or call
+    :meth:`close`): a child not asked for a report is ended.  If no child can
+    be started, :meth:`wait` draws the report in this process.
     """
 
-    def __init__(self):
-        try:
-            # single-threaded BLAS: the child forks (no BLAS threads to leave behind), and draws, not solves
-            env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-            self._proc: subprocess.Popen | None = subprocess.Popen(
-                [sys.executable, "-m", "ilc.report.child"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE, text=True, encoding="utf-8", env=env)
-        except OSError:
-            self._proc = None
+    def __init__(self, fork: bool | None = None):
+        self._fork = hasattr(os, "fork") if fork is None else fork
+        self._proc: subprocess.Popen | None = None
+        self._pid: int | None = None
+        self._requests = self._replies = None
         self._run_dir: Path | None = None
 
     def __enter__(self) -> "ReportProcess":
@@ -50,37 +52,80 @@ class ReportProcess:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @property
+    def running(self) -> bool:
+        return self._proc is not None or self._pid is not None
+
+    def begin(self) -> None:
+        """Start the child (once): call it from the main thread, before the run opens its plant."""
+        if self.running:
+            return
+        try:
+            self._fork_child() if self._fork else self._spawn_child()
+        except OSError:
+            self._proc = self._pid = None
+
+    def _spawn_child(self) -> None:
+        # single-threaded BLAS: the child forks (no BLAS threads to leave behind), and draws, not solves
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        self._proc = subprocess.Popen([sys.executable, "-m", "ilc.report.child"], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                      encoding="utf-8", env=env)
+        self._requests, self._replies = self._proc.stdin, self._proc.stdout
+
+    def _fork_child(self) -> None:
+        requests_r, requests_w = os.pipe()
+        replies_r, replies_w = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:                                   # the child: serves one request, then ends
+            code = 1
+            try:
+                os.close(requests_w)
+                os.close(replies_r)
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, 2)                    # its words come back in its reply, not on the terminal
+                code = _serve(os.fdopen(requests_r, "r", encoding="utf-8"),
+                              os.fdopen(replies_w, "w", encoding="utf-8"))
+            finally:
+                os._exit(code)
+        os.close(requests_r)
+        os.close(replies_w)
+        self._pid = pid
+        self._requests = os.fdopen(requests_w, "w", encoding="utf-8")
+        self._replies = os.fdopen(replies_r, "r", encoding="utf-8")
+
     def start(self, run_dir: Path) -> None:
         """Ask the child for the figures, ``report.md`` and ``report.html`` of ``run_dir`` (a finished run);
         :meth:`wait` gives them.  The caller goes on meanwhile."""
         self._run_dir = Path(run_dir)
-        if self._proc is not None:
+        if self.running:
             try:
-                self._proc.stdin.write(json.dumps({"run_dir": str(run_dir)}) + "\n")
-                self._proc.stdin.flush()
-            except OSError:       # the child is gone: its last words are read by wait()
+                self._requests.write(json.dumps({"run_dir": str(run_dir)}) + "\n")
+                self._requests.close()
+            except OSError:       # the child is gone: what it left is read by wait()
                 pass
 
     def wait(self) -> tuple[Path, Path]:
         """The report :meth:`start` asked for: ``(report.md, report.html)``, or its error raised here."""
         run_dir = self._run_dir
-        if self._proc is None:
+        if not self.running:
             from ilc.report.pages import write_report
             from ilc.runs.store import RunStore
 
             return write_report(RunStore.open(run_dir, verify=False))
-        proc, self._proc = self._proc, None
         try:
-            out, err = proc.communicate()
+            out = self._replies.read()
+            err, status = self._end(kill=False)
         except BaseException:
-            proc.kill()
-            proc.wait()
+            self._end(kill=True)
             raise
         lines = out.strip().splitlines()
         try:
             reply = json.loads(lines[-1])
         except (IndexError, ValueError):
-            last = (err.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+            last = (err.strip().splitlines() or [f"exit status {status}"])[-1]
             raise _error(f"{run_dir}: drawing the report failed in its child process ({last[:200]})") from None
         if "error" not in reply:
             return Path(reply["md"]), Path(reply["html"])
@@ -92,18 +137,41 @@ class ReportProcess:
         raise _error(reply["error"])
 
     def write(self, run_dir: Path) -> tuple[Path, Path]:
-        """:meth:`start` and :meth:`wait`."""
+        """:meth:`begin`, :meth:`start` and :meth:`wait`."""
+        self.begin()
         self.start(run_dir)
         return self.wait()
 
     def close(self) -> None:
         """End the child if it was not asked for a report, or its report is not awaited (an error
         on the way); it writes nothing until it is asked."""
-        proc, self._proc = self._proc, None
-        if proc is None:
-            return
-        proc.kill()
-        proc.communicate()
+        if self.running:
+            self._end(kill=True)
+
+    def _end(self, kill: bool) -> tuple[str, int]:
+        """Reap the child (killed first with ``kill``): its stderr (spawned children) and exit status."""
+        proc, pid = self._proc, self._pid
+        self._proc = self._pid = None
+        if kill:
+            try:
+                proc.kill() if proc is not None else os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        err = ""
+        try:
+            if proc is not None:
+                err = proc.stderr.read()
+                status = proc.wait()
+            else:
+                status = os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+        finally:
+            for f in (self._requests, self._replies, proc.stderr if proc is not None else None):
+                try:
+                    if f is not None:
+                        f.close()
+                except OSError:     # a request never read: the pipe is broken, nothing to flush
+                    pass
+        return err, status
 
 
 def _error(message: str):
@@ -190,24 +258,30 @@ def _answer(request: dict) -> dict:
         return _error_reply(exc)
 
 
-def main() -> int:
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's; it closes our stdin
-    # the point: imported while the parent's cycles run, with what the report imports on its way
-    # (the store reads campaign.yaml with the campaign package's limits)
-    import ilc.campaign  # noqa: F401
-    import ilc.report.pages  # noqa: F401
-    import ilc.report.quantities  # noqa: F401
-    import ilc.runs.expect  # noqa: F401
-
-    line = sys.stdin.readline()
+def _serve(requests, replies) -> int:
+    """The child's work: the report's modules imported now (while the parent's cycles run), then one
+    request answered (none if ``requests`` ends first: the run ended without asking)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's; it ends us
+    failed = None
+    try:
+        # with what the report imports on its way (the store reads campaign.yaml with the campaign
+        # package's limits)
+        import ilc.campaign  # noqa: F401
+        import ilc.report.pages  # noqa: F401
+        import ilc.report.quantities  # noqa: F401
+        import ilc.runs.expect  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - said when the report is asked for
+        failed = {"error": f"drawing the report failed: {type(exc).__name__}: {exc}"}
+    line = requests.readline()
     if not line.strip():
-        return 0                                     # the run ended without asking for a report
-    reply = _answer(json.loads(line))
-    sys.stdout.write(json.dumps(reply) + "\n")
-    sys.stdout.flush()
+        return 0
+    replies.write(json.dumps(failed or _answer(json.loads(line))) + "\n")
+    replies.flush()
     return 0
+
+
+def main() -> int:
+    return _serve(sys.stdin, sys.stdout)
 
 
 if __name__ == "__main__":
