@@ -30,6 +30,7 @@ The child writes one JSON document on stdout: ``{"problems": [...]}``.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -56,40 +57,121 @@ def probe_fmu(fmu: Path | str, u: str | None, outputs: list[str], T_a: float,
 
 class Probe:
     """:func:`probe_fmu` started: the child loads the binary while the caller goes on (validate checks
-    the names meanwhile); :meth:`result` waits for its answer, :meth:`cancel` ends it unasked."""
+    the names meanwhile); :meth:`result` waits for its answer, :meth:`cancel` ends it unasked.
+
+    The child is a fork of this process where it has no other thread (it has numpy and the
+    workbench's modules already: a fifth of a second less than a new interpreter), else
+    ``python -m ilc.plant.probe``; either way its stdout and stderr are the binary's, read here.
+    """
 
     def __init__(self, fmu: Path | str, u: str | None, outputs: list[str], T_a: float,
                  timeout: float = PROBE_TIMEOUT):
+        import threading
+
         self.fmu, self.timeout = Path(fmu), timeout
         args = json.dumps({"fmu": str(self.fmu), "u": u, "outputs": outputs, "T_a": float(T_a)})
         self._started = time.monotonic()
-        self._proc = subprocess.Popen([sys.executable, "-m", "ilc.plant.probe", args], stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True)
+        self._proc: subprocess.Popen | None = None
+        self._pid: int | None = None
+        if hasattr(os, "fork") and threading.active_count() == 1:
+            self._fork(args)
+        else:
+            self._proc = subprocess.Popen([sys.executable, "-m", "ilc.plant.probe", args], stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True)
+
+    def _fork(self, args: str) -> None:
+        out_r, out_w = os.pipe()
+        err_r, err_w = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:                       # the child: the probe, its words on the pipes, then gone
+            try:
+                os.dup2(out_w, 1)
+                os.dup2(err_w, 2)
+                for fd in (out_r, out_w, err_r, err_w):
+                    os.close(fd)
+                # the pipes, whatever this process's sys.stdout was (a terminal, a test's capture)
+                sys.stdout = open(1, "w", encoding="utf-8", closefd=False)
+                sys.stderr = open(2, "w", encoding="utf-8", closefd=False)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                main([args])
+                sys.stdout.flush()
+            finally:
+                os._exit(0)
+        os.close(out_w)
+        os.close(err_w)
+        self._pid, self._pipes = pid, {out_r: bytearray(), err_r: bytearray()}
+
+    def _communicate(self, timeout: float) -> tuple[str, str, int]:
+        """The child's stdout, stderr and exit status (negative: the signal that ended it)."""
+        if self._proc is not None:
+            out, err = self._proc.communicate(timeout=timeout)
+            return out, err, self._proc.returncode
+        import selectors
+
+        deadline = time.monotonic() + timeout
+        with selectors.DefaultSelector() as sel:
+            for fd in self._pipes:
+                sel.register(fd, selectors.EVENT_READ)
+            while sel.get_map():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise subprocess.TimeoutExpired("ilc.plant.probe", timeout)
+                for key, _ in sel.select(left):
+                    data = os.read(key.fd, 65536)
+                    if data:
+                        self._pipes[key.fd] += data
+                    else:
+                        sel.unregister(key.fd)
+        pid, self._pid = self._pid, None
+        status = os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+        out, err = (bytes(b).decode("utf-8", "replace") for b in self._pipes.values())
+        self._close_pipes()
+        return out, err, status
+
+    def _close_pipes(self) -> None:
+        for fd in getattr(self, "_pipes", {}):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._pipes = {}
 
     def result(self) -> list[str]:
-        fmu, proc = self.fmu, self._proc
+        fmu = self.fmu
         try:
-            out, err = proc.communicate(timeout=max(self.timeout - (time.monotonic() - self._started), 0.0))
+            out, err, code = self._communicate(max(self.timeout - (time.monotonic() - self._started), 0.0))
         except subprocess.TimeoutExpired:
             self.cancel()
             return [f"{fmu}: loading and stepping it did not finish within {self.timeout:g} s (a hanging binary?)"]
-        if proc.returncode < 0:
+        if code < 0:
             try:
-                name = signal.Signals(-proc.returncode).name
+                name = signal.Signals(-code).name
             except ValueError:
-                name = f"signal {-proc.returncode}"
+                name = f"signal {-code}"
             return [f"{fmu}: its binary crashed ({name}) while it was loaded, instantiated or stepped; "
                     "the FMU cannot run here (ask its vendor for a build for this platform)"]
         try:
             return list(json.loads(out.strip().splitlines()[-1])["problems"])
         except (ValueError, KeyError, IndexError):
             last = (err.strip().splitlines() or ["no output"])[-1]
-            return [f"{fmu}: probing its binary failed (exit {proc.returncode}): {last[:200]}"]
+            return [f"{fmu}: probing its binary failed (exit {code}): {last[:200]}"]
 
     def cancel(self) -> None:
-        if self._proc.poll() is None:
-            self._proc.kill()
-        self._proc.communicate()
+        if self._proc is not None:
+            if self._proc.poll() is None:
+                self._proc.kill()
+            self._proc.communicate()
+            return
+        if self._pid is not None:
+            pid, self._pid = self._pid, None
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            os.waitpid(pid, 0)
+        self._close_pipes()
 
 
 # ----------------------------------------------------------------- in the child
