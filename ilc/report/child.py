@@ -85,7 +85,8 @@ class ReportProcess:
                 os.close(requests_w)
                 os.close(replies_r)
                 devnull = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(devnull, 2)                    # its words come back in its reply, not on the terminal
+                os.dup2(devnull, 1)                    # its words come back in its reply, not on the terminal,
+                os.dup2(devnull, 2)                    # and it holds no pipe of whoever reads the run's output
                 code = _serve(os.fdopen(requests_r, "r", encoding="utf-8"),
                               os.fdopen(replies_w, "w", encoding="utf-8"))
             finally:

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-
 import numpy as np
 
 if TYPE_CHECKING:      # pandas is imported for a frame: the cycles do not need it
