@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.learning.constrained import ConstrainedSolver, Limits
@@ -66,6 +67,10 @@ from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
+#: Pa: a measured peak this far above the peak its step was judged by (or 3 sigma of the noise) departs from it
+PEAK_TRUST = 0.5e5
+#: the largest trust radius after a shot whose peak departed from its prediction
+DEPARTED_RADIUS = 0.5
 
 
 def cost_switch(campaign: Campaign, ref: Reference, trial: TrialResult) -> int:
@@ -107,9 +112,10 @@ class LearningStep:
 
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
-#: predicted peak pressure of the next cycle, the ceiling's back-off learned from the plant (bar) and the factor
-#: the plant's peak rose by against the predicted rise
-CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise")
+#: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
+#: (bar), the factor the plant's peak rose by against the predicted rise, and the factor on the rise of the model's
+#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`)
+CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
 
 
 @dataclass
@@ -130,6 +136,8 @@ class _Trust:
     hold_u: np.ndarray | None = None        # within tolerance, the smallest step from this feedforward raised J
     rule: str = ""                          # the rule that chose the last step
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
+    peak_own: float = 0.0                   # the factor on the rise of the model's own peak (ModelLineSearch.predicted_peak)
+    alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
 
 
 class Learner:
@@ -155,7 +163,8 @@ class Learner:
         self.last_linearised: int | None = None
         self._J: list[float] = []
         self._learned: list[bool] = []
-        self._trust = _Trust()
+        # before the plant has shown a step, a model that is not the plant predicts its peak peak by peak too
+        self._trust = _Trust(peak_own=0.0 if campaign.model == campaign.plant else 1.0)
         cons = campaign.ilc.constraints
         if cons is not None and cons.p_max is not None and cons.p_max < float(np.max(ref.w_p)):
             raise CampaignError(campaign.source, [
@@ -199,6 +208,12 @@ class Learner:
         tr.p_pred, tr.backoff = float(last["p_pred_bar"]) / sp, float(last["p_backoff_bar"]) / sp
         tr.rule = str(last["step_rule"])
         tr.kappa = float(last["peak_rise"])
+        # (a run stored before the column: 0, sample by sample, as it was run)
+        tr.peak_own = float(last["peak_own"]) if "peak_own" in history and not pd.isna(last["peak_own"]) else 0.0
+        if np.isfinite(float(last["gain_p"])):     # the gain the last prediction was made with (see _peak_bound)
+            tr.alpha_p = float(last["gain_p"])
+        # "hold" is chosen exactly while the base's feedforward is the one held (_judge, _update_auto)
+        tr.hold_u = tr.base.u_ff.copy() if tr.rule == "hold" else None
         tr.rejects = 0
         for _, ok, r in reversed(rows):
             if r != "reject":
@@ -458,14 +473,17 @@ class Learner:
         m = cycle_metrics(trial, self.weights)
         return m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR
 
-    def _peak_bound(self, base: TrialResult) -> float:
+    def _peak_bound(self, base: TrialResult, record: bool = True) -> float:
         """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
 
         The ceiling lowered by what the plant showed above the prediction;
         without one, 110 % of the reference's peak.  A base already above
-        it may not rise further.
+        it may not rise further.  ``record``: the search predicts the peak
+        with the gain correction in force now (:meth:`_learn_backoff` judges it by it).
         """
         cons = self.c.ilc.constraints
+        if record:
+            self._trust.alpha_p = self.gain[1]
         if cons is not None and cons.p_max is not None:
             bound = cons.p_max - self._trust.backoff
         else:
@@ -473,13 +491,32 @@ class Learner:
         return max(bound, float(np.max(base.p[1:])))
 
     def _learn_backoff(self, trial: TrialResult) -> None:
-        """What the plant's peak showed against the predicted one: the rise factor, and a back-off after a violation."""
+        """What the plant's peak showed against its prediction (:meth:`ModelLineSearch.predicted_peak`).
+
+        The sample-wise rise factor; a shot whose peak is more than the trust
+        radius above the peak the bound judged (:data:`PEAK_TRUST`, three
+        standard deviations of the noise, half the predicted rise, a quarter of
+        the room it left under the bound) is a departure: the next step's
+        peak is predicted peak by peak too (as the first step's is on a model
+        that is not the plant) and the trust radius is at most
+        :data:`DEPARTED_RADIUS` (no full step after it); and a back-off after a
+        violation of the ceiling.
+        """
         tr, cons = self._trust, self.c.ilc.constraints
-        if tr.p_pred is not None and tr.base is not None:
-            tr.kappa = peak_rise(float(np.max(tr.base.p[1:])), tr.p_pred, float(np.max(trial.p[1:])), tr.kappa)
+        peak = float(np.max(trial.p[1:]))
+        if tr.p_pred is not None and tr.base is not None and tr.sent_model is not None and tr.base_model is not None:
+            P0 = float(np.max(tr.base.p[1:]))
+            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * (tr.sent_model.p[1:] - tr.base_model.p[1:])))
+            tr.kappa = peak_rise(P0, P_s, peak, tr.kappa)
+            sig_p = self._sigmas(*errors_eng(trial))[1] / TO_ENG["p"]
+            # the trust radius: what noise explains, half the predicted rise, a quarter of the room it left
+            room = self._peak_bound(tr.base, record=False) - tr.p_pred
+            departed = peak > tr.p_pred + max(PEAK_TRUST, 3.0 * sig_p, 0.5 * (tr.p_pred - P0), 0.25 * room)
+            tr.peak_own = 1.0 if departed else 0.0
+            if departed:
+                tr.radius = min(tr.radius, DEPARTED_RADIUS)
         if cons is None or cons.p_max is None or tr.p_pred is None:
             return
-        peak = float(np.max(trial.p[1:]))
         b = 0.7 * tr.backoff
         if peak > cons.p_max:     # an observed violation: back off by it at least
             b = max(b, tr.backoff + (peak - cons.p_max))
@@ -586,7 +623,7 @@ class Learner:
         else:
             tr.rejects += 1
         base = tr.base
-        search.peak_rise = tr.kappa
+        search.peak_rise, search.peak_own = tr.kappa, tr.peak_own
         e_x, e_p = errors_eng(base)
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
@@ -662,7 +699,7 @@ class Learner:
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
         sp = TO_ENG["p"]
         control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
-                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa}
+                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own}
         assert rule in RULES
         return self._finite(u_next), eta, control
 
