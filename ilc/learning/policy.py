@@ -47,7 +47,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 
 from ilc.campaign import Campaign
 from ilc.learning.constrained import ConstrainedSolver, Limits
@@ -209,6 +208,8 @@ class Learner:
         tr.rule = str(last["step_rule"])
         tr.kappa = float(last["peak_rise"])
         # (a run stored before the column: 0, sample by sample, as it was run)
+        import pandas as pd     # here, not at the top: a run's cycles do not import pandas (test_cli)
+
         tr.peak_own = float(last["peak_own"]) if "peak_own" in history and not pd.isna(last["peak_own"]) else 0.0
         if np.isfinite(float(last["gain_p"])):     # the gain the last prediction was made with (see _peak_bound)
             tr.alpha_p = float(last["gain_p"])
