@@ -139,3 +139,110 @@ def test_other_settings_are_listed_once(report):
     md = report[0].read_text()
     assert "| switch.filter_s | 0.005 | SI |" in md     # not in this version's schema: as stored
     assert md.count("\n| switch.sp |") == 1
+
+
+# ----------------------------------------------------------------- the report drawn by ilc run's child process
+
+def _files(run_dir):
+    return {p.relative_to(run_dir): p.read_bytes() for p in sorted(run_dir.rglob("*"))
+            if p.is_file() and (p.suffix == ".png" or p.name.startswith("report."))}
+
+
+@pytest.mark.parametrize("fork", [True, False])
+def test_the_child_process_writes_the_report_write_report_writes(tmp_path, fork):
+    """ilc run's report child (its fork draws the tracking figure): the same figures and pages, byte for
+    byte, as write_report in this process."""
+    import shutil
+
+    from ilc.report.child import ReportProcess
+
+    run = synthetic_run(tmp_path / "a", cycles=12)
+    other = tmp_path / "b" / run.path.name            # the figures' titles name the run's folder
+    shutil.copytree(run.path, other)
+    write_report(run)
+    with ReportProcess(fork=fork) as child:
+        child.begin()
+        assert child.running
+        child.start(other)
+        md, html = child.wait()
+    assert not child.running
+    assert (md, html) == (other / "report.md", other / "report.html")
+    expected, found = _files(run.path), _files(other)
+    assert set(expected) == set(found) and len(expected) == 6
+    for name, data in expected.items():          # the pages name where their run is; otherwise the same
+        assert found[name].replace(str(other).encode(), str(run.path).encode()) == data, name
+
+
+@pytest.mark.parametrize("fork", [True, False])
+def test_the_child_process_says_what_went_wrong_in_one_line(tmp_path, fork):
+    from ilc.report.child import ReportProcess
+    from ilc.runs.store import StoreWriteError
+
+    with ReportProcess(fork=fork) as child:          # not a run directory: the store's own refusal
+        child.begin()
+        child.start(tmp_path / "nothing")
+        with pytest.raises(RunError, match=r"nothing: not a run directory: no such directory") as info:
+            child.wait()
+    assert "\n" not in str(info.value)
+    run = synthetic_run(tmp_path / "runs", cycles=3)
+    run.figures_dir.rmdir()
+    run.figures_dir.write_text("")          # a figure cannot be written: the store's StoreWriteError, again
+    with ReportProcess(fork=fork) as child:
+        child.begin()
+        child.start(run.path)
+        with pytest.raises(StoreWriteError, match=r"figures/\w+\.png: cannot write: File exists") as info:
+            child.wait()
+    assert isinstance(info.value, OSError) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("fork", [True, False])
+def test_a_child_process_not_asked_ends_and_writes_nothing(tmp_path, fork):
+    import os
+
+    from ilc.report.child import ReportProcess
+
+    run = synthetic_run(tmp_path, cycles=3)
+    child = ReportProcess(fork=fork)
+    child.begin()
+    pid = child._pid if fork else child._proc.pid
+    child.close()
+    assert not child.running
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)                   # reaped: no zombie left
+    assert not list(run.figures_dir.iterdir()) and not (run.path / "report.html").exists()
+
+
+@pytest.mark.parametrize("load", [0.0, 99.0])
+def test_the_figures_drawn_in_two_processes_are_those_drawn_in_one(tmp_path, monkeypatch, load):
+    """With a core free the child draws the tracking figure in a fork of itself; without, all in itself:
+    either way the bytes write_report draws."""
+    import hashlib
+    import os
+
+    from ilc.report import child
+
+    run = synthetic_run(tmp_path, cycles=12)
+    write_report(run)
+    expected = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in run.figures_dir.iterdir()}
+    for p in run.figures_dir.iterdir():
+        p.unlink()
+    monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    paths = child._draw_in_two(run)
+    assert [p.name for p in paths] == ["tracking.png", "transition.png", "sse.png", "feedforward.png"]
+    assert {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in paths} == expected
+
+
+def test_an_error_in_the_fork_comes_back_as_its_reply(tmp_path, monkeypatch):
+    import os
+
+    from ilc.report import child
+
+    run = synthetic_run(tmp_path, cycles=3)
+    run.figures_dir.rmdir()
+    run.figures_dir.write_text("")            # the fork's tracking.png, like every figure, cannot be written
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    reply = child._answer({"run_dir": str(run.path)})
+    assert reply["write"]["errno"] is not None and "cannot write" in reply["error"]
+    assert reply["write"]["path"].endswith(".png") and "\n" not in reply["error"]
