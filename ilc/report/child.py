@@ -32,15 +32,15 @@ class ReportProcess:
     """A child process that imports the report's modules from :meth:`begin` on and draws a run's report
     when asked (:meth:`start`, :meth:`wait`).
 
-    Where the OS forks (POSIX), the child is a fork of this process: it has the
-    campaign's modules already and imports only matplotlib and pandas; elsewhere
-    it is ``python -m ilc.report.child``.  Use it as a context manager (or call
+    Where the OS forks (POSIX) and this process runs no other thread, the child
+    is a fork of this process: it has the campaign's modules already and imports
+    only matplotlib and pandas; elsewhere it is ``python -m ilc.report.child``.  Use it as a context manager (or call
     :meth:`close`): a child not asked for a report is ended.  If no child can
     be started, :meth:`wait` draws the report in this process.
     """
 
     def __init__(self, fork: bool | None = None):
-        self._fork = hasattr(os, "fork") if fork is None else fork
+        self._fork = fork       # None: fork where the OS can and this process has no other thread
         self._proc: subprocess.Popen | None = None
         self._pid: int | None = None
         self._requests = self._replies = None
@@ -60,8 +60,12 @@ class ReportProcess:
         """Start the child (once): call it from the main thread, before the run opens its plant."""
         if self.running:
             return
+        import threading
+
+        # a fork copies one thread: another one's locks (imports, logging, malloc) would stay held in it
+        fork = (hasattr(os, "fork") and threading.active_count() == 1) if self._fork is None else self._fork
         try:
-            self._fork_child() if self._fork else self._spawn_child()
+            self._fork_child() if fork else self._spawn_child()
         except OSError:
             self._proc = self._pid = None
 
