@@ -67,14 +67,19 @@ def test_closed_loop_lifted_matrices_are_exact(msd_loop, method, central, tol):
     assert np.allclose(np.triu(M["x"], 1), 0.0)               # causal: lower triangular
 
 
+def _short_paper(duration: str):
+    """The paper campaign cut to ``duration`` of injection (no packing steps), its reference and controller."""
+    c = load_campaign("campaigns/paper.yaml", overrides={
+        "trajectories": {"duration": duration, "p": {"start": "77 bar", "steps": []}}})
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp,
+                             c.controller.u_min, c.controller.u_max)
+    return c, references(c), ctl
+
+
 @pytest.mark.slow      # the injection unit, four methods (the small FMUs above are the fast tier)
 def test_injection_unit_methods_agree(injection_fmu):
     """Fast, central, directional and reference agree on the nonlinear plant (0.4 s of injection)."""
-    c = load_campaign("campaigns/paper.yaml", overrides={
-        "trajectories": {"duration": "0.4 s", "p": {"start": "77 bar", "steps": []}}})
-    ref = references(c)
-    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp,
-                             c.controller.u_min, c.controller.u_max)
+    c, ref, ctl = _short_paper("0.4 s")
     with open_plant(c.plant, ref.T_a) as plant:
         trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.full(ref.N, 3.0), c.plant.parameters)
         got = {}
@@ -95,11 +100,7 @@ def test_fast_jacobians_reuse_the_nominal_bit_for_bit(injection_fmu):
     as the per-sample path (sample_jacobian).  Another Z, another u, or a reset in between: computed again."""
     from ilc.learning.linearise import _input_step, _steps, nominal_states
 
-    c = load_campaign("campaigns/paper.yaml", overrides={
-        "trajectories": {"duration": "0.3 s", "p": {"start": "77 bar", "steps": []}}})
-    ref = references(c)
-    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp,
-                             c.controller.u_min, c.controller.u_max)
+    c, ref, ctl = _short_paper("0.3 s")
     with open_plant(c.plant, ref.T_a) as plant:
         assert plant.compiled
         trial = run_trial(plant, ctl, ref.t, ref.w_x, ref.w_p, np.full(ref.N, 3.0), c.plant.parameters)
