@@ -154,10 +154,10 @@ class VirtualMachine:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def serve_forever(self) -> None:
-        """In the foreground until Ctrl-C."""
+    def serve_forever(self, on_ready=None) -> None:
+        """In the foreground until Ctrl-C; ``on_ready()`` once the server listens."""
         try:
-            asyncio.run(self._main())
+            asyncio.run(self._main(on_ready))
         finally:
             self._pool.shutdown(wait=True)
 
@@ -169,12 +169,14 @@ class VirtualMachine:
             self._ready.set()
 
     # -- the server -------------------------------------------------------------------------
-    async def _main(self) -> None:
+    async def _main(self, on_ready=None) -> None:
         server = await self._build()
         self._loop = asyncio.get_running_loop()
         self._stopping = asyncio.Event()
         async with server:
             self._ready.set()
+            if on_ready is not None:
+                on_ready()
             watcher = asyncio.create_task(self._watch())
             try:
                 await self._stopping.wait()
@@ -330,14 +332,17 @@ def serve(campaign_path: Path, endpoint: str, realtime: bool = False, pki: Path 
     vm = VirtualMachine(shot, N, endpoint, ServerSecurity(files["server_cert"], files["server_key"], users=users),
                         realtime=duration if realtime else None, si=si,
                         on_shot=lambda j, c: say(f"shot {c}: cycle {j} done"))
-    say(f"virtual machine of {campaign.name} ({N} samples, {duration:g} s per shot"
-        f"{', paced in real time' if realtime else ''}) on {endpoint}")
-    say(f"  server certificate {files['server_cert']} (sha256 {fingerprint(certificate_der(files['server_cert']))}): "
-        "put it in the campaign's plant.security.trust")
-    say(f"  a certificate for the workbench: {files['client_cert']}, key {files['client_key']}")
-    say("  Ctrl-C stops it")
+
+    def listening():     # said once the server listens: a client started on these words connects
+        say(f"virtual machine of {campaign.name} ({N} samples, {duration:g} s per shot"
+            f"{', paced in real time' if realtime else ''}) on {endpoint}")
+        say(f"  server certificate {files['server_cert']} (sha256 {fingerprint(certificate_der(files['server_cert']))}): "
+            "put it in the campaign's plant.security.trust")
+        say(f"  a certificate for the workbench: {files['client_cert']}, key {files['client_key']}")
+        say("  Ctrl-C stops it")
+
     try:
-        vm.serve_forever()
+        vm.serve_forever(on_ready=listening)
     except KeyboardInterrupt:
         say("stopped")
     finally:
