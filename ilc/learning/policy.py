@@ -368,8 +368,11 @@ class Learner:
         self._check_model(j, tuple((f"M_{o}", first[:, lin.output(o)]) for o in ("x", "p")),
                           (lin.A, lin.B, lin.C))
         eng = lin.scaled(su, {"x": sx, "p": sp})
-        return eng, (RiccatiSolver(eng, self.weights) if il.solver == "riccati"
-                     else LiftedSolver.from_model(eng, self.weights))
+        return eng, self._unconstrained(eng, self.weights)
+
+    def _unconstrained(self, eng: TimeVaryingModel, weights: Weights):
+        """The unconstrained solver ``ilc.solver`` names, on the model in the cost's units, with ``weights``."""
+        return RiccatiSolver(eng, weights) if self.c.ilc.solver == "riccati" else LiftedSolver.from_model(eng, weights)
 
     def _check_model(self, j: int, diagonals, arrays) -> None:
         """A linearisation must be finite and move the outputs, or learning silently does nothing."""
@@ -805,7 +808,7 @@ class Learner:
         if E_std <= 1.0 or (not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base):
             return None     # J's step is predicted within the tolerance, or far from J's floor: J's step
         w = tolerance_weights(self.weights, e_x, e_p, *tol)
-        solver = RiccatiSolver(self.eng, w) if self.c.ilc.solver == "riccati" else LiftedSolver.from_model(self.eng, w)
+        solver = self._unconstrained(self.eng, w)
         su = TO_ENG["u"]
         d = solver.step(e_x, e_p, base.u_ff * su) / su
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
