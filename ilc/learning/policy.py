@@ -57,7 +57,7 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RULES, ModelLineSearch, Verdict, gain_correction,
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, ModelLineSearch, Verdict, gain_correction,
                                    judge, noise_bias, noise_margin, noise_sigma, peak_rise, tolerance_excess,
                                    tolerance_weights)
 from ilc.loop.trial import TrialResult
@@ -187,7 +187,11 @@ class Learner:
         self._learned = [bool(v) for v in history["learned"]]
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         if lin:
-            self._linearise(load_cycle(lin[-1]), lin[-1])
+            # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
+            k = history["k_cost"].iloc[-1] if "k_cost" in history and len(history) else None
+            import pandas as pd     # here, not at the top: a run's cycles do not import pandas (test_cli)
+
+            self._linearise(load_cycle(lin[-1]), lin[-1], k_cost=None if k is None or pd.isna(k) else int(k))
         if "gain_x" in history and len(history) and np.isfinite(float(history["gain_x"].iloc[-1])):
             self.gain = (float(history["gain_x"].iloc[-1]), float(history["gain_p"].iloc[-1]))
         if self.c.ilc.eta == "auto" and "step_rule" in history and load_feedforward is not None:
@@ -256,7 +260,10 @@ class Learner:
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
         if relin:
-            self._linearise(trial, j, check_stiffness=self.solver is None)
+            # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
+            # switch-over (rule switch) it follows it
+            self._linearise(trial, j, check_stiffness=self.solver is None,
+                            J_ref=self._J[-1] if self._J and verdict is not None and verdict.rule != "switch" else None)
             m = cycle_metrics(trial, self.weights)
         if not learned:
             self._pred = None      # the next cycle repeats this feedforward: nothing to compare
@@ -293,9 +300,18 @@ class Learner:
                 f"{il.divergence:g} times the best J = {best:.4g}{over} (lower ilc.eta, raise ilc.q_u, "
                 "or re-linearise more often)")
 
-    def _linearise(self, trial: TrialResult, j: int, check_stiffness: bool = False) -> None:
+    def _linearise(self, trial: TrialResult, j: int, check_stiffness: bool = False, J_ref: float | None = None,
+                   k_cost: int | None = None) -> None:
+        """Linearise along ``trial`` (after cycle ``j``); the cost's phase switch follows it (:func:`cost_switch`).
+
+        With eta auto and ``J_ref`` (the J recorded last), the switch moves only if that does not raise
+        ``trial``'s J (:meth:`_cost_switch_kept`).  ``k_cost``: the switch in force (a resumed run).
+        """
         il = self.c.ilc
-        self.k_cost = cost_switch(self.c, self.ref, trial)
+        k_new = cost_switch(self.c, self.ref, trial) if k_cost is None else k_cost
+        if J_ref is not None and self._cost_switch_kept(trial, k_new, J_ref):
+            k_new = self.k_cost
+        self.k_cost = k_new
         self.weights = self.weights_for(self.k_cost)
         su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
@@ -320,6 +336,21 @@ class Learner:
             self._own, self._own_due = None, (trial, j, how)
         self.last_linearised = j
         self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
+
+    def _cost_switch_kept(self, trial: TrialResult, k_new: int, J_ref: float) -> bool:
+        """eta auto: the cost's phase switch stays where it is rather than move to ``k_new`` along ``trial``.
+
+        Moved, the switch redefines J: at the floor, one sample at the transition's edge is 20-70 % of
+        it (ramp 30 mm/s, cycle 8: the same trial at J 0.133 with the switch at sample 2508, 0.170 at
+        2507), which no step control can tell from a rise.  So it moves only where ``trial``'s J on the
+        new definition is at most the larger of its J on the old one and ``J_ref`` (the J recorded last:
+        far from the floor learning gains more than that in a cycle, and the switch follows the trial).
+        """
+        if self.c.ilc.eta != "auto" or self.k_cost is None or k_new == self.k_cost or self.weights is None:
+            return False
+        J_old = cycle_metrics(trial, self.weights).J
+        J_new = cycle_metrics(trial, self.weights_for(k_new)).J
+        return J_new > max(J_old, J_ref)
 
     def _own_solver(self):
         """``(eng, solver)`` along the model's own trial for the last linearisation (built on first use), or None."""
@@ -721,7 +752,8 @@ class Learner:
                 and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
             # nothing helps along the old linearisation: renew it along this cycle and search again (not
             # near the floor, below J_far: what is left there is noise and the model's error, not staleness)
-            self._linearise(base, j)
+            self._linearise(base, j, J_ref=m_trial.J)
+            search.weights = self.weights     # predicted on the definition the next cycle is measured with
             self._relinearised = True
             rule = "relinearise"
             directions, choice = search_from()
@@ -748,6 +780,14 @@ class Learner:
             elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
                 eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
                     float(np.max(base.p[1:]))
+            elif J_pred > (1.0 + RISE) * bm.J:
+                # the paper's step is foreseen to raise J (a graze of sp: the switch-over moves by samples):
+                # one further step on the model along the step's own trial may come back below (ModelLineSearch.through)
+                self._free = self._free_first()
+                two = search.through(base, tr.base_model, u_next, mt, self._model_step, 1.0, peak,
+                                     (1.0 - ls.min_decrease) * bm.J, self.gain)
+                if two is not None:
+                    rule, (u_next, mt, J_pred, p_pred) = "through", two
         # the last cycle's polish found nothing (its step was the fallback's or the averaging one), which moved
         # J by less than min_decrease since, along the same linearisation: the same search would find nothing
         retry = not (tr_rule in ("fallback", "averaging") and self._J and not self._relinearised and not linearised
@@ -762,13 +802,15 @@ class Learner:
                     and (self.last_linearised or 0) < (tr.base_cycle or 0):
                 # the tolerance-weighted step along a linearisation older than the base found nothing:
                 # renewed along the base (below J_far J's own search does not re-linearise), once
-                self._linearise(base, j)
+                self._linearise(base, j, J_ref=m_trial.J)
+                search.weights = self.weights     # predicted on the definition the next cycle is measured with
+                J_base = cycle_metrics(base, self.weights).J
                 self._relinearised = True
                 polished = self._polish(base, tr.base_model, search, tr.radius, peak, mt, J_pred, J_base,
                                         sig_x, sig_p, weak, misfit)
             if polished:
                 rule, (eta, u_next, mt, J_pred, p_pred) = "polish", polished
-        if verdict.rule in ("reject", "rebase", "switch") and not held:
+        if verdict.rule in ("reject", "rebase", "switch") and not held and rule != "through":
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])

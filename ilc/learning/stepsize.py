@@ -107,7 +107,7 @@ from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.learning.update import Weights
 
-__all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction", "peak_rise",
+__all__ = ["StepChoice", "ModelLineSearch", "RISE", "noise_sigma", "noise_bias", "gain_correction", "peak_rise",
            "tolerance_excess", "tolerance_weights"]
 
 #: the bounds of the gain correction
@@ -194,6 +194,9 @@ RULES = {
     "hold": "within the tolerance, even the smallest step (MIN_RADIUS) from the last accepted cycle raised J: "
             "no smaller step helps, so its feedforward stays (a worse trial is not learned from) until a new "
             "cycle is accepted with another feedforward",
+    "through": "no candidate lowered J and the paper's step was predicted to raise it by more than RISE (a "
+               "pressure grazing sp: any step moves the switch-over by samples): one further step on the model, "
+               "linearised along that step's trial, and the two sent as one, J predicted to fall",
     "ceiling": "every step was predicted above the pressure bound: the largest step that keeps below it",
     "polish": "outside the tolerance where J no longer says where the error is (its floor, or a step predicted "
               "to leave the worst samples above 0.1 mm / 1 bar): a step along the update with the weights raised "
@@ -205,6 +208,8 @@ RULES = {
 RATIO_SHRINK, RATIO_EXPAND = 0.25, 0.75
 #: the smallest trust radius (a step this small is still a step: the guarantee never keeps u)
 MIN_RADIUS = 0.04
+#: a rise of J by more than this fraction is a rise (issue 17: "J never up by more than 1 % without noise")
+RISE = 0.01
 
 
 #: model iterations beyond ``model_iterations`` while none is within the pressure bound (ModelLineSearch._chain)
@@ -589,6 +594,39 @@ class ModelLineSearch:
             E = tolerance_excess(self.weights, px, pp, *tol)
             if J <= J_max and (best is None or E < best[0]):
                 best = (E, eta1, cand, mt, J, peak)
+        return best
+
+    def through(self, trial: TrialResult, base: TrialResult, u1: np.ndarray, mt1: TrialResult,
+                step_along: Callable, radius: float, peak_allowed: float | None, J_max: float,
+                gain: tuple[float, float] = (1.0, 1.0)):
+        """One further step on the model from the candidate ``u1`` (its model trial ``mt1``), predicted to raise J.
+
+        Where the learned pressure grazes ``sp`` just before it crosses it, a step of any size lifts the
+        graze over ``sp``: the switch-over moves 15-20 samples earlier and J jumps (switch 60 bar: the
+        paper's step of 0.075 predicted at J 10.8 from 1.03, measured 10.8).  A second step, linearised
+        along ``mt1`` (the new switch), from the predicted errors, is searched over the configured steps
+        up to ``radius``; the best whose J is at most ``J_max`` and whose peak is within ``peak_allowed``
+        is sent as one step with the first.  Returns ``(u, model_trial, J_pred, p_peak)`` or None.
+        """
+        e_x, e_p = errors_eng(trial)
+        sx, sp = TO_ENG["x"], TO_ENG["p"]
+        px = e_x - gain[0] * (mt1.x[1:] - base.x[1:]) * sx
+        pp = e_p - gain[1] * (mt1.p[1:] - base.p[1:]) * sp
+        p1 = trial.p[1:] + gain[1] * (mt1.p[1:] - base.p[1:])
+        d2 = step_along(mt1, px, pp, u1, p1)
+        steps = sorted({min(radius, 1.0), *[c for c in self.candidates if c < radius]}, reverse=True)
+        best = None
+        for eta in steps:
+            c = self._candidate(u1, d2, eta, base, e_x, e_p, trial.p[1:], gain)
+            if c is None:
+                continue
+            cand, mt, qx, qp, p_pred = c
+            peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
+            if peak_allowed is not None and peak > peak_allowed:
+                continue
+            J = self._J(qx, qp)
+            if J <= J_max and (best is None or J < best[2]):
+                best = (cand, mt, J, peak)
         return best
 
     def bounded(self, trial: TrialResult, base: TrialResult, d: np.ndarray, eta: float,
