@@ -314,6 +314,15 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
     return {"rows": rows, "p_max": p_max, "ref_peak_bar": float(np.max(ref.w_p)) / 1e5}
 
 
+def _noisy(overrides: dict) -> bool:
+    """The point's trials carry sensor noise (a ``noise`` disturbance)."""
+    return any(d.get("kind") == "noise" for d in overrides.get("disturbances", []))
+
+
+#: eta auto's J may be this fraction above the fixed step's at the same cycle before it counts as behind
+BEHIND_TOLERANCE = 0.01
+
+
 def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dict:
     def first(rows, true=False):
         kx, kp = ("e_x_max_true", "e_p_max_true") if true else ("e_x_max", "e_p_max")
@@ -322,20 +331,22 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
     ra, rf = [r for r in auto["rows"] if "J" in r], [r for r in fixed["rows"] if "J" in r]
     Ja, Jf = np.array([r["J"] for r in ra]), np.array([r["J"] for r in rf])
     skip = set() if block is None else {block, block + 1}    # the blocked shot and the one after it
-    rises = sum(1 for k in range(1, len(Ja)) if Ja[k] > 1.01 * Ja[k - 1] and ra[k]["cycle"] not in skip)
+    rise_at = [ra[k]["cycle"] for k in range(1, len(Ja)) if Ja[k] > 1.01 * Ja[k - 1] and ra[k]["cycle"] not in skip]
+    rises = len(rise_at)
     # a stall: the feedforward kept while the errors are above the tolerance; not the blocked shot itself,
     # whose feedforward is the last accepted cycle's by design (it is not learned from, issue 17 item 3)
     stalls = sum(1 for r in ra if r["eta"] == 0 and (r["e_x_max"] > 0.1 or r["e_p_max"] > 1.0)
                  and r["cycle"] != block)
     behind = [r["cycle"] for r, J in zip(ra, Ja) if r["cycle"] >= 3 and r["cycle"] <= len(Jf)
-              and J > Jf[r["cycle"] - 1] * 1.01 and r["cycle"] not in skip]
+              and J > Jf[r["cycle"] - 1] * (1.0 + BEHIND_TOLERANCE) and r["cycle"] not in skip]
     p_max = auto["p_max"]
     excess = max((r["peak_bar"] - p_max for r in ra if r["cycle"] >= 2), default=0.0) if p_max else None
     out = {"name": name, "auto_first_within": first(ra), "fixed_first_within": first(rf),
            # the same for the noise-free outputs (differs only with sensor noise)
            "auto_first_within_true": first(ra, True), "fixed_first_within_true": first(rf, True),
            "auto_e_p_max": [r["e_p_max"] for r in ra], "auto_e_x_max": [r["e_x_max"] for r in ra],
-           "auto_cycles": len(ra), "auto_stalls": stalls, "auto_rises": rises, "auto_behind_fixed_at": behind,
+           "auto_cycles": len(ra), "auto_stalls": stalls, "auto_rises": rises, "auto_rise_cycles": rise_at,
+           "auto_behind_fixed_at": behind,
            "auto_peak_bar": max(r["peak_bar"] for r in ra[1:]) if len(ra) > 1 else None,
            "fixed_peak_bar": max(r["peak_bar"] for r in rf[1:]) if len(rf) > 1 else None,
            "ceiling_excess_bar": excess, "p_max_bar": p_max,
@@ -373,7 +384,7 @@ def _point(item) -> dict:
         auto = _run_point(ov, "auto", FIXED_CYCLES, None, block)
     else:
         auto = _run_point(ov, "auto", max(AUTO_MAX_CYCLES, (block or 0) + 11), AUTO_AFTER_TOLERANCE, block)
-    return _point_summary(name, auto, fixed, block)
+    return {**_point_summary(name, auto, fixed, block), "noise_free": not _noisy(ov)}
 
 
 def bench_robustness(points: dict, workers: int = 2) -> list[dict]:
@@ -423,6 +434,14 @@ def robust_keys(rows: list[dict]) -> dict:
             "learning_robust_within8_misses": [r["name"] for r in reach if r not in within8],
             "learning_robust_within8_noise_free": len(within8_t) / len(reach_t) if reach_t else float("nan"),
             "learning_stalls": int(sum(r["auto_stalls"] for r in rows)),
+            # J up by more than 1 % over the cycle before, on the points without sensor noise (issue 17)
+            "learning_rises_noise_free": int(sum(r["auto_rises"] for r in rows if r.get("noise_free"))),
+            "learning_rises_noise_free_at": {r["name"]: r.get("auto_rise_cycles", [])
+                                             for r in rows if r.get("noise_free") and r["auto_rises"]},
+            # from cycle 3, eta auto's J above (1 + BEHIND_TOLERANCE) x the fixed step's at the same cycle
+            "learning_behind_fixed": int(sum(1 for r in rows if r["auto_behind_fixed_at"])),
+            "learning_behind_fixed_at": {r["name"]: r["auto_behind_fixed_at"] for r in rows
+                                         if r["auto_behind_fixed_at"]},
             "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
             "eta_auto_cost_ratio": campaign(free) if free else float("nan"),
             "eta_auto_cost_ratio_ceiling": campaign(capped) if capped else float("nan"),

@@ -84,6 +84,11 @@ HEADLINE = (
      "the same with the tolerance judged on the noise-free outputs (a variant: the key above stays the measure)"),
     ("learning_stalls", "learning", "learning_stalls", "cycles",
      "eta auto cycles that kept the feedforward with the errors above the tolerance, all points"),
+    ("learning_rises_noise_free", "learning", "learning_rises_noise_free", "cycles",
+     "eta auto cycles whose J rose by more than 1 % over the cycle before, the benchmark's points without "
+     "sensor noise (a blocked shot and the cycle after it excluded)"),
+    ("learning_behind_fixed", "learning", "learning_behind_fixed", "points",
+     "the benchmark's points where eta auto's J is above 1.01 x the fixed step's (0.15) at some cycle >= 3"),
     ("learning_ceiling_excess_bar", "learning", "learning_ceiling_excess_bar", "bar",
      "largest plant peak above p_max from cycle 2, eta auto, over every point with a ceiling: the benchmark's "
      "and both held-out sets (bench_learning.py CEILING_HOLDOUT: ceilings 1-3 bar above the reference on "
@@ -113,6 +118,8 @@ TARGETS = (
     ("eta auto within tolerance in <= 8 cycles wherever 0.15 is in 60", "learning_robust_within8",
      lambda v, r: v >= 1.0),
     ("no stall of eta auto", "learning_stalls", lambda v, r: v == 0),
+    ("J never up by more than 1 % without noise", "learning_rises_noise_free", lambda v, r: v == 0),
+    ("never behind the fixed step from cycle 3 (1 %)", "learning_behind_fixed", lambda v, r: v == 0),
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
     ("eta auto <= 3 x a fixed-step cycle", "eta_auto_cost_ratio", lambda v, r: v <= 3.0),
     ("eta auto <= 5 x a fixed-step cycle with a ceiling", "eta_auto_cost_ratio_ceiling", lambda v, r: v <= 5.0),
