@@ -12,7 +12,8 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
    outlier (a faulty shot), recorded but not learned from;
 3. re-linearises the closed loop along it when due (after the first
    learned cycle, then every ``ilc.relinearise`` cycles); the cost's phase
-   switch (eq. 8) follows that trial (:func:`cost_switch`);
+   switch (eq. 8) follows that trial (:func:`cost_switch`; with ``eta: auto``
+   only where that does not raise its J, :meth:`Learner._cost_switch_kept`);
 4. computes the learning step ``g_j`` (eq. 13) in the paper's engineering
    scaling (errors in mm and bar, feedforward in 1/min: that is where
    ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
@@ -856,8 +857,11 @@ class Learner:
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
         if self.c.model != self.c.plant:
             # on a mismatched model J's change under a step that moves it little is mostly the model's error:
-            # at most the paper's step (ceiling 99 bar, melt -15 %: 0.5 predicted 1.23, measured 1.42)
+            # at most the paper's step (ceiling 99 bar, melt -15 %: 0.5 predicted 1.23, measured 1.42), and J
+            # predicted to fall by RISE at least, not to rise by up to POLISH_SLACK (there: 0.15 predicted
+            # 1.088 -> 1.0876, measured 1.102)
             radius = min(radius, self.c.ilc.line_search.floor_eta)
+            J_max = min(J_max, (1.0 - RISE) * J_base - misfit)
         self._free = True     # the further step on the model: unconstrained, the candidates' peak is checked
         best = search.polish(base, base_model, d, radius, peak, J_max, tol, self.gain, step_along=self._model_step)
         if best is None or not best[0] < 0.97 * E_std:

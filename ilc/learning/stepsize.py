@@ -55,7 +55,11 @@ largest eta a candidate may take) shrinks below a ratio of 1/4 and grows
 above 3/4.  When no candidate is predicted to help, the learner
 re-linearises and searches again, then takes the paper's step
 (``floor_eta``, at most the radius): it never keeps the feedforward while
-the errors are above the tolerance.  :data:`RULES` names every rule; the
+the errors are above the tolerance.  Where that step is foreseen to raise J
+by more than :data:`RISE` (a pressure grazing ``sp``: any step moves the
+switch-over), one further step on the model along its own trial may carry
+the two below (:meth:`ModelLineSearch.through`, rule ``through``).
+:data:`RULES` names every rule; the
 summary's ``step_rule`` says which one chose each step.
 
 **J's floor is not the tolerance.**  J weighs the whole trajectory, the
