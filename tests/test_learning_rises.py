@@ -141,3 +141,44 @@ def _through(c, base, learner):
     assert search.through(base, base_model, u1, mt1, learner._model_step, 1.0, None, 1e-12 * J_base,
                           learner.gain) is None
     assert "through" in RULES
+
+
+def test_a_resumed_run_keeps_the_cost_switch_in_force(tmp_path, linear_fmi2_fmu, monkeypatch):
+    """The switch a re-linearisation kept is the summary's ``k_cost``; resume takes it from there, so the resumed
+    run equals the uninterrupted one also where the switch differs from the one its last trial says."""
+    import pandas as pd
+
+    import ilc.learning.policy as policy
+    from ilc.runs.runner import run_campaign
+    from ilc.runs.session import resume
+    from ilc.runs.store import RunStore
+
+    # the trial "switches" a few samples later or earlier, by a function of its feedforward (the same in both
+    # runs): a definition that moves to and fro, as the floor's one-sample moves do
+    def shifted(c, ref, trial):
+        return _COST_SWITCH(c, ref, trial) + (3 if int(np.abs(trial.u_ff).sum() * 1e3) % 2 else -3)
+
+    monkeypatch.setattr(policy, "cost_switch", shifted)
+    c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": "auto", "relinearise": 1, "cycles": 8})
+    whole = run_campaign(c)
+    # broken after cycle 5, whose switch is kept (asserted below)
+    first = run_campaign(c.model_copy(update={"ilc": c.ilc.model_copy(update={"cycles": 5})}),
+                         RunStore.create(tmp_path, "lti", c.model_dump(mode="json"), {}, run_dir=tmp_path / "run"))
+    assert len(first.summary) == 5
+    resumed = resume(tmp_path / "run", cycles=8)
+    cols = [col for col in whole.summary.columns if col not in ("wall_s", "outcome")]
+    pd.testing.assert_frame_equal(resumed.summary[cols], whole.summary[cols], check_exact=True)
+    # not vacuous: in some linearised cycle the switch in force is not the one that cycle's trial says
+    rows, ref = whole.summary, _references(c)
+    kept = [int(j) for j, lin, k in zip(rows["cycle"], rows["linearised"], rows["k_cost"])
+            if lin and int(k) != shifted(c, ref, whole.trial(int(j)))]
+    assert 5 in kept, (kept, rows[["cycle", "k_cost", "step_rule"]])
+    # and J never rose by more than 1 % from one cycle to the next on this exact model
+    J = (rows["J_ex"] + rows["J_ep"]).to_numpy()
+    assert all(b <= 1.01 * a for a, b in zip(J, J[1:])), J
+
+
+def _references(c):
+    """The campaign's references (cost_switch takes them)."""
+    from ilc.loop.reference import references
+    return references(c)
