@@ -384,7 +384,7 @@ def _check(result, junit: Path | None, strict: bool = False, level: int = 0) -> 
     outcomes = result.check()
     if strict:
         outcomes = strictly(outcomes)
-    if result.campaign.expect is not None:
+    if result.campaign.expect is not None or result.campaign.ilc.constraints is not None:
         colour = {PASSED: "green", FAILED: "red"}
         for o in outcomes:
             if level >= -1 or o.status != PASSED:
@@ -424,6 +424,7 @@ def _print_summary(console, result) -> None:
     """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
     from ilc.learning.metrics import first_within_tolerance
     from ilc.report.rates import exponential_rate
+    from ilc.runs.summary import largest_peak
 
     df = result.summary
     if not len(df):
@@ -433,6 +434,8 @@ def _print_summary(console, result) -> None:
                   f"e_x_max {last.e_x_max:.4f} mm, e_p_max {last.e_p_max:.4f} bar")
     reached = first_within_tolerance(df)
     console.print(f"within 0.1 mm and 1 bar from cycle: {reached if reached else 'not reached'}")
+    if (peak := largest_peak(df)) is not None:
+        console.print(f"largest pressure from cycle 2: {peak[0]:.2f} bar at cycle {peak[1]}")
     for col in ("J_ex", "J_ep"):
         console.print(f"{col}: {exponential_rate(df[col].to_numpy(dtype=float)).text()}")
 
@@ -494,8 +497,9 @@ def check(run_dir: Path, junit: Path | None, strict: bool):
     from ilc.api import open_run
 
     result = open_run(run_dir, purpose="ilc check")
-    if result.campaign.expect is None and junit is None:
-        click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
+    if result.campaign.expect is None and result.campaign.ilc.constraints is None and junit is None:
+        click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:) and no "
+                   "pressure ceiling (ilc.constraints)")
         return
     _exit_on_failures(result, _check(result, junit, strict, _level()), strict)
 

@@ -465,3 +465,34 @@ def test_the_cycles_import_no_table_or_plot_library(linear_fmi2_fmu, tmp_path):
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_plant_peak_above_the_ceiling_fails_the_run_and_says_which_cycle(cli, tmp_path, injection_fmu):
+    """A pressure reading far above p_max in cycle 2 (10 bar of sensor noise in that cycle only): the run
+    says so and exits 1, though the campaign states no expect:; the summary's p_peak_bar is the stored
+    trial's largest measured pressure."""
+    import numpy as np
+    import pandas as pd
+
+    from ilc.runs.store import RunStore
+
+    short = tmp_path / "ceiling.yaml"
+    short.write_text(f"name: ceiling\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\n"
+                     "trajectories:\n  duration: 1.6 s\n  p: {steps: [{t: 1.38 s, value: 96 bar}]}\n"
+                     "ilc: {cycles: 3, constraints: {p_max: 99 bar}}\n"
+                     "disturbances: [{kind: noise, p: 10 bar, seed: 1, cycles: [2]}]\n"
+                     "expect: null\n")
+    r = cli("run", short, "--out", tmp_path / "run", "--no-report")
+    assert r.exit_code == 1, r.output
+    df = RunStore.open(tmp_path / "run").summary()
+    for j in (1, 2, 3):      # the column is the cycle's own measured trajectory, in bar
+        p = pd.read_parquet(tmp_path / "run" / "cycles" / f"cycle_{j:04d}.parquet")["p"].to_numpy() / 1e5
+        assert df["p_peak_bar"].iloc[j - 1] == pytest.approx(float(p[np.isfinite(p)].max()), rel=1e-12)
+    noisy = float(df["p_peak_bar"].iloc[1])
+    assert noisy > 99.5 and df["p_peak_bar"].iloc[0] < 99 and df["p_peak_bar"].iloc[2] < 99
+    assert ("FAILED  ilc.constraints.p_max: the plant's peak pressure <= 99 bar + 0.5 bar from cycle 2: "
+            "above it in cycle 2; the largest") in r.stdout
+    assert f"largest pressure from cycle 2: {noisy:.2f} bar at cycle 2" in r.stderr
+    assert "ilc.constraints.p_max" in r.stderr
+    r = cli("check", tmp_path / "run")          # the stored run, judged again
+    assert r.exit_code == 1 and "FAILED  ilc.constraints.p_max" in r.stdout

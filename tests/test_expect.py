@@ -187,3 +187,40 @@ def test_outcome_line(status):
     line = o.__class__(o.key, o.name, status, "found").line()
     assert line.startswith(status.upper()) and line.endswith("expect.no_failed_trial: every trial ended "
                                                              "with status ok: found")
+
+
+# -- the pressure ceiling, judged on the plant's measured peak ------------------------------
+
+def _peaks(*bar):
+    df = RUN.iloc[:len(bar)].copy()
+    df["p_peak_bar"] = list(bar)
+    return df
+
+
+def test_ceiling_fails_on_a_peak_above_p_max_plus_the_slack_from_cycle_2_and_names_it():
+    # 97 bar + 0.5 allowed: 97.5 holds (not strictly above), 97.6 and 98.58 do not
+    [o] = evaluate(_peaks(96.0, 97.5, 98.58, 97.6, 96.9), None, ceiling=97 * BAR)
+    assert o.key == "ilc.constraints.p_max" and o.status == FAILED
+    assert o.name == "the plant's peak pressure <= 97 bar + 0.5 bar from cycle 2"
+    assert o.message.startswith("above it in cycles 3, 4; the largest 98.58 bar at cycle 3 (+1.58 bar against p_max)")
+
+
+def test_ceiling_passes_and_cycle_1_is_said_not_judged():
+    [o] = evaluate(_peaks(120.0, 96.2, 97.4), None, ceiling=97 * BAR)
+    assert o.status == PASSED
+    assert o.message == ("largest peak from cycle 2: 97.4 bar (+0.40 bar against p_max); cycle 1 (before any "
+                         "learned step) peaked at 120 bar")
+
+
+def test_ceiling_of_a_run_without_the_peak_column_is_skipped_not_passed():
+    [o] = evaluate(RUN.iloc[:5], None, ceiling=97 * BAR)       # a run begun before p_peak_bar was recorded
+    assert o.status == SKIPPED and "no p_peak_bar" in o.message
+    [o] = evaluate(_peaks(96.0), None, ceiling=97 * BAR)        # one cycle: nothing learned yet to judge
+    assert o.status == SKIPPED
+
+
+def test_ceiling_comes_with_the_expectations_and_without_them():
+    outs = evaluate(_peaks(96.0, 99.0), within(by_cycle=2), ceiling=97 * BAR)
+    assert [o.key for o in outs] == ["ilc.constraints.p_max", "expect.within"]
+    assert [o.key for o in failures(outs)] == ["ilc.constraints.p_max", "expect.within"]
+    assert evaluate(_peaks(96.0, 99.0), None) == []               # no ceiling, nothing expected: nothing judged

@@ -59,11 +59,14 @@ def test_markdown_lists_the_table_values(run, report):
     df = run.summary()
     for c in (1, 10, 45, 50):
         rec = df.loc[df["cycle"] == c].iloc[0]
-        cells = [str(c)] + [f"{rec[k]:.4g}" for k in ("J_ex", "J_ep", "e_x_max", "e_p_max")]
+        cells = [str(c)] + [f"{rec[k]:.4g}" for k in ("J_ex", "J_ep", "e_x_max", "e_p_max", "p_peak_bar")]
         assert "| " + " | ".join(cells) + " | ok |" in md, c
     assert "| 2 | " not in md           # only the first, 10th, 45th and last cycles
     hit = expected_first_within(df)
     assert f"e_p_max <= 1 bar: cycle {hit}." in md
+    later = df[df["cycle"] >= 2]
+    top = later.loc[later["p_peak_bar"].idxmax()]
+    assert f"Largest measured pressure from cycle 2: {top['p_peak_bar']:.2f} bar, at cycle {top['cycle']}." in md
     assert "| J_ex | 0.64 | 2-49 |" in md           # RATE**2, fitted over cycles 2..49
     assert "Cycles not learned from: 12." in md
     assert "](figures/sse.png)" in md

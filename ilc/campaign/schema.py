@@ -474,7 +474,7 @@ class RawConstraints(_Raw):
     du_max: PositiveSpeedRate | None = None
     """Largest rate of change of the feedforward (e.g. ``50 1/min/ms``); null = none."""
     p_max: PositivePressure | None = None
-    """Ceiling on the next cycle's hydraulic pressure, predicted as the measured pressure plus the model's predicted change (e.g. ``99 bar``); null = none."""
+    """Ceiling on the next cycle's hydraulic pressure, predicted as the measured pressure plus the model's predicted change (e.g. ``99 bar``); the run fails its check when the plant's measured peak exceeds it by more than 0.5 bar from cycle 2; null = none."""
 
 
 def _eta(value: Any) -> Any:

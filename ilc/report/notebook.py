@@ -7,6 +7,7 @@ import html
 
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM, first_within_tolerance
 from ilc.report.rates import exponential_rate
+from ilc.runs.summary import largest_peak
 
 
 def run_html(result) -> str:
@@ -29,7 +30,9 @@ def run_html(result) -> str:
                      f"cycle {hit}" if hit is not None else "not reached"))
         for col in ("J_ex", "J_ep"):
             rows.append((f"rate of {col}", exponential_rate(df[col].to_numpy(dtype=float)).text()))
-    outcomes = result.check() if result.campaign.expect is not None else []
+    if (peak := largest_peak(df)) is not None:
+        rows.append(("largest pressure from cycle 2", f"{peak[0]:.2f} bar at cycle {peak[1]}"))
+    outcomes = result.check() if result.campaign.expect is not None or result.campaign.ilc.constraints else []
     if outcomes:
         rows.append(("expectations", ", ".join(f"{o.key.removeprefix('expect.')} {o.status}" for o in outcomes)))
     table = "".join(f'<tr><th style="text-align:left">{e(k)}</th><td style="text-align:left">{e(v)}</td></tr>'

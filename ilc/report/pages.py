@@ -139,12 +139,13 @@ def expectation_outcomes(store: RunStore, df: pd.DataFrame | None = None) -> lis
     from ilc.runs.expect import evaluate
 
     raw = store.resolved.get("expect")
-    if not raw:
+    ceiling = ((store.resolved.get("ilc") or {}).get("constraints") or {}).get("p_max")
+    if not raw and ceiling is None:
         return []
     df = store.summary() if df is None else df
     # planned: the campaign's cycles before a --cycles override, else its own: an interrupted run skips
     planned = store.meta.get("planned_cycles") or (store.resolved.get("ilc") or {}).get("cycles")
-    return evaluate(df, Expectations.model_validate(raw), planned=planned)
+    return evaluate(df, Expectations.model_validate(raw) if raw else None, planned=planned, ceiling=ceiling)
 
 
 def _expectations_section(store: RunStore, df: pd.DataFrame) -> _Section:
@@ -266,17 +267,20 @@ def _results_section(df: pd.DataFrame) -> _Section:
         results.blocks.append("No cycle has completed yet.")
         return results
     chosen = sorted({c for c in TABLE_CYCLES if c <= done} | {done})
-    cols = [(k, summary_schema.label(k)) for k in ("cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "status")]
+    cols = [(k, summary_schema.label(k)) for k in ("cycle", "J_ex", "J_ep", "e_x_max", "e_p_max", "p_peak_bar",
+                                                   "status")]
     rows = []
     for c in chosen:
         rec = df.loc[df["cycle"] == c].iloc[0]
         rows.append([_fmt(rec[k]) if k in rec.index else "-" for k, _ in cols])
-    results.blocks.append(_Table([h for _, h in cols], rows, numeric={0, 1, 2, 3, 4}))
+    results.blocks.append(_Table([h for _, h in cols], rows, numeric={0, 1, 2, 3, 4, 5}))
     hit = first_within_tolerance(df)
     results.blocks.append(
         f"First cycle with e_x_max <= {E_X_TOL_MM:g} mm and e_p_max <= {E_P_TOL_BAR:g} bar: "
         + (f"cycle {hit}." if hit is not None else "not reached.")
         + " (The paper reaches this after the 45th cycle.)")
+    if (peak := summary_schema.largest_peak(df)) is not None:
+        results.blocks.append(f"Largest measured pressure from cycle 2: {peak[0]:.2f} bar, at cycle {peak[1]}.")
     rate_rows = []
     for name in ("J_ex", "J_ep"):
         if name in df:

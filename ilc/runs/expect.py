@@ -198,8 +198,47 @@ def _no_failed_trial(df) -> Outcome:
     return Outcome(key, name, PASSED, f"{len(df)} trials ok")
 
 
+#: how far above ``ilc.constraints.p_max`` the plant's peak may go from cycle 2 on (issue 17: the
+#: ceiling holds on the plant, within the resolution of one learned step)
+CEILING_SLACK_BAR = 0.5
+
+
+def _ceiling(df, p_max: float) -> Outcome:
+    """The plant's measured peak pressure (``p_peak_bar``) against ``p_max`` (Pa) from cycle 2 on.
+
+    Cycle 1 runs before any learned step (the feedback alone), so only its peak is said, not judged.
+    """
+    p_max_bar = p_max * TO_ENG["p"]
+    allowed = p_max_bar + CEILING_SLACK_BAR
+    key = "ilc.constraints.p_max"
+    name = f"the plant's peak pressure <= {_num(p_max_bar, 'bar')} + {CEILING_SLACK_BAR:g} bar from cycle 2"
+    peak = _column(df, "p_peak_bar")
+    cycles = df["cycle"].to_numpy(dtype=int) if len(df) else np.zeros(0, dtype=int)
+    later = cycles >= 2
+    first = ""
+    if (~later).any() and np.isfinite(peak[~later]).any():
+        top1 = float(np.nanmax(peak[~later]))
+        if top1 > allowed:
+            first = f"; cycle 1 (before any learned step) peaked at {_num(top1, 'bar')}"
+    if not later.any():
+        return Outcome(key, name, SKIPPED, "no cycle after the first" + first)
+    if not np.isfinite(peak[later]).any():
+        return Outcome(key, name, SKIPPED, "the summary has no p_peak_bar (a run begun before it was recorded)")
+    over = later & (peak > allowed)
+    if over.any():
+        idx = np.flatnonzero(over)
+        worst = int(idx[np.argmax(peak[idx])])
+        listed = ", ".join(str(c) for c in cycles[idx][:8]) + (f" ... ({idx.size} cycles)" if idx.size > 8 else "")
+        return Outcome(key, name, FAILED,
+                       f"above it in cycle{'s' if idx.size > 1 else ''} {listed}; the largest {_num(peak[worst], 'bar')} at cycle {cycles[worst]} "
+                       f"({peak[worst] - p_max_bar:+.2f} bar against p_max){first}")
+    top = float(np.nanmax(peak[later]))
+    return Outcome(key, name, PASSED, f"largest peak from cycle 2: {_num(top, 'bar')} "
+                                      f"({top - p_max_bar:+.2f} bar against p_max){first}")
+
+
 def evaluate(summary: pd.DataFrame, expect: Any, planned: int | None = None,
-             stopped: str | None = None) -> list[Outcome]:
+             stopped: str | None = None, ceiling: float | None = None) -> list[Outcome]:
     """Judge ``expect`` (the resolved ``expect:`` section, SI; None = nothing
     expected) on ``summary`` (one row per completed cycle, as ``summary.csv``).
 
@@ -208,6 +247,10 @@ def evaluate(summary: pd.DataFrame, expect: Any, planned: int | None = None,
     skips what it did not reach.  ``stopped`` is why the run stopped early
     ("" if it ran to the end; None if unknown): given, it adds the outcome
     ``run`` (completed), and a stopped run fails what it did not reach.
+    ``ceiling`` is ``ilc.constraints.p_max`` (Pa, None = none): given, it adds
+    the outcome ``ilc.constraints.p_max``, which fails when the plant's peak
+    rose above it by more than :data:`CEILING_SLACK_BAR` from cycle 2 on,
+    whether or not the campaign states ``expect:``.
     """
     n = len(summary)
     planned = n if planned is None else int(planned)
@@ -217,6 +260,8 @@ def evaluate(summary: pd.DataFrame, expect: Any, planned: int | None = None,
         wall = float(_column(summary, "wall_s")[np.isfinite(_column(summary, "wall_s"))].sum())
         out.append(Outcome("run", "the run completes its cycles", FAILED if stopped else PASSED,
                            stopped or f"{n} cycles completed", wall))
+    if ceiling is not None:
+        out.append(_ceiling(summary, float(ceiling)))
     if expect is None:
         return out
     checks = []

@@ -128,8 +128,10 @@ class RunResult:
         (:func:`ilc.runs.expect.evaluate`).
         """
         # an interrupted run may be resumed: what it did not reach is skipped, as for a shortened run
+        cons = self.campaign.ilc.constraints
         return evaluate(self.summary, self.campaign.expect, planned=self.planned_cycles,
-                        stopped="" if self.outcome.status == outcomes.INTERRUPTED else self.stopped)
+                        stopped="" if self.outcome.status == outcomes.INTERRUPTED else self.stopped,
+                        ceiling=cons.p_max if cons is not None else None)
 
     @property
     def feedforward(self) -> np.ndarray:
@@ -166,7 +168,13 @@ def noise_for(campaign: Campaign, cycle: int) -> Noise | None:
 def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: float, status: str | None = None,
          outcome: str = "") -> dict:
     return summary_schema.row(j, status or trial.status, step.metrics if step else None, step, trial.k_switch,
-                              T_a, dt, outcome)
+                              T_a, dt, outcome, p_peak=peak_pressure(trial))
+
+
+def peak_pressure(trial: TrialResult) -> float:
+    """The trial's largest measured pressure (Pa), NaN if it measured none (a trial that failed at once)."""
+    p = trial.p[np.isfinite(trial.p)]
+    return float(p.max()) if p.size else float("nan")
 
 
 def progress_line(row: dict, cycles: int) -> str:
@@ -174,7 +182,7 @@ def progress_line(row: dict, cycles: int) -> str:
     flags = ("" if row["learned"] else "  not learned from") + ("  linearised" if row["linearised"] else "")
     return (f"cycle {row['cycle']:4d}/{cycles}  J_ex {row['J_ex']:10.4g}  J_ep {row['J_ep']:10.4g}  "
             f"e_x_max {row['e_x_max']:8.4f} mm  e_p_max {row['e_p_max']:8.4f} bar  "
-            f"{row['wall_s']:6.2f} s{flags}")
+            f"peak {row.get('p_peak_bar', float('nan')):6.2f} bar  {row['wall_s']:6.2f} s{flags}")
 
 
 class _Committer:

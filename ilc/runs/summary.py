@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
 
+from ilc.units import TO_ENG
+
 if TYPE_CHECKING:      # pandas is imported where a frame is built: a run's cycles do not need it
     import pandas as pd
 
@@ -56,6 +58,8 @@ COLUMNS: tuple[Column, ...] = (
                                "and the expectations watch"),
     Column("e_x_max", "float64", "mm", "largest |e_x| before the cost's switch"),
     Column("e_p_max", "float64", "bar", "largest |e_p| from the cost's switch on"),
+    Column("p_peak_bar", "float64", "bar", "the largest hydraulic pressure the cycle's trial measured (the plant's, "
+                                           "noise included): what ilc.constraints.p_max bounds"),
     Column("k_switch", "Int64", "", "the sample at which the controller switched to pressure control "
                                     "(empty: no switch)"),
     Column("t_switch", "float64", "s", "the time of that switch"),
@@ -102,15 +106,17 @@ def cost(J_ex, J_ep):
 
 
 def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None = None, T_a: float = float("nan"),
-        wall_s: float = float("nan"), outcome: str = "") -> dict:
+        wall_s: float = float("nan"), outcome: str = "", p_peak: float = float("nan")) -> dict:
     """A summary row: ``metrics`` a :class:`~ilc.learning.metrics.CycleMetrics` (None: no learning step),
-    ``step`` the :class:`~ilc.learning.policy.LearningStep` (None: none)."""
+    ``step`` the :class:`~ilc.learning.policy.LearningStep` (None: none), ``p_peak`` the trial's largest
+    measured pressure (Pa; NaN: none measured)."""
     nan = float("nan")
     m = metrics
     return {
         "cycle": cycle, "status": status,
         "J_ex": m.J_ex if m else nan, "J_ep": m.J_ep if m else nan, "J": cost(m.J_ex, m.J_ep) if m else nan,
         "e_x_max": m.e_x_max if m else nan, "e_p_max": m.e_p_max if m else nan,
+        "p_peak_bar": p_peak * TO_ENG["p"],
         "k_switch": k_switch, "t_switch": k_switch * T_a if k_switch is not None else nan,
         "k_cost": step.k_cost if step else None,
         "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
@@ -119,6 +125,20 @@ def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None =
         **{k: (step.control.get(k) if step else None) for k in CONTROL},   # which rule chose the step, ...
         "wall_s": wall_s, "outcome": outcome,
     }
+
+
+def largest_peak(df: pd.DataFrame, from_cycle: int = 2) -> tuple[float, int] | None:
+    """``(p_peak_bar, cycle)`` of the cycle from ``from_cycle`` on with the largest measured pressure, or None
+    (no such cycle, or a run begun before ``p_peak_bar`` was recorded).  Cycle 1 runs before any learned step."""
+    if "p_peak_bar" not in df or not len(df):
+        return None
+    peak = df["p_peak_bar"].to_numpy(dtype=float, na_value=np.nan)
+    cycles = df["cycle"].to_numpy(dtype=int)
+    peak = np.where(cycles >= from_cycle, peak, np.nan)
+    if not np.isfinite(peak).any():
+        return None
+    k = int(np.nanargmax(peak))
+    return float(peak[k]), int(cycles[k])
 
 
 # --------------------------------------------------------------------------

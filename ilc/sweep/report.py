@@ -293,6 +293,7 @@ def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
     full = _Section("All variants", [
         "Final values of the last completed cycle: "
         + ", ".join(summary_schema.label(k) for k in ("J_ex", "J_ep", "e_x_max", "e_p_max")) + "; "
+        f"{summary_schema.label('p_peak_bar')}: the largest measured pressure from cycle 2; "
         f"cycle_within: the first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (never: not reached). "
         "The same table is results.parquet and results.csv.",
         _Table(shown, [[("never" if c == "cycle_within" and pd.isna(r[c]) else _fmt(r[c])) for c in shown]

@@ -18,6 +18,8 @@ varied columns         each varied key in its column's unit (``plant.parameters.
 ``J_ex``, ``J_ep``     of the last completed cycle, mm^2 and bar^2 (eq. 19)
 ``e_x_max``,           of the last completed cycle, mm and bar
 ``e_p_max``
+``p_peak_bar``         the largest measured pressure from cycle 2 on, bar (what ``ilc.constraints.p_max``
+                       bounds; :func:`ilc.runs.summary.largest_peak`)
 ``cycle_within``       the first cycle with e_x_max <= 0.1 mm and e_p_max <= 1 bar; <NA> if none
 ``monotone``           J = J_ex + J_ep never rose during learning: from cycle 1 to the first cycle
                        within 2x its minimum (where a noisy run reaches its floor, see
@@ -45,7 +47,7 @@ RESULTS_DIR = "results"
 TABLE_PARQUET = "results.parquet"
 TABLE_CSV = "results.csv"
 STATUSES = ("ok", "diverged", "failed", "lost")
-OUTCOME_COLUMNS = ("status", "reason", "cycles", "J_ex", "J_ep", "e_x_max", "e_p_max",
+OUTCOME_COLUMNS = ("status", "reason", "cycles", "J_ex", "J_ep", "e_x_max", "e_p_max", "p_peak_bar",
                    "cycle_within", "monotone", "rate", "wall_s")
 #: per-cycle columns kept in a record (for the spread figures)
 CYCLE_COLUMNS = ("J_ex", "J_ep", "e_x_max", "e_p_max")
@@ -67,6 +69,7 @@ def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | No
                    wall_s: float) -> dict:
     """The record of one variant: its values, its outcome, its per-cycle costs."""
     from ilc.learning.metrics import first_within_tolerance, fit_rate
+    from ilc.runs.summary import largest_peak
 
     if status not in STATUSES:
         raise ValueError(f"status must be one of {STATUSES}, not {status!r}")
@@ -74,12 +77,14 @@ def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | No
                            "values": variant.shown, "status": status, "reason": reason,
                            "wall_s": float(wall_s), "cycles": 0, "per_cycle": {c: [] for c in CYCLE_COLUMNS}}
     nan = float("nan")
-    rec.update(J_ex=nan, J_ep=nan, e_x_max=nan, e_p_max=nan, cycle_within=None, monotone=None, rate=nan)
+    rec.update(J_ex=nan, J_ep=nan, e_x_max=nan, e_p_max=nan, p_peak_bar=nan, cycle_within=None, monotone=None,
+               rate=nan)
     if summary is not None and len(summary):
         last = summary.iloc[-1]
         J = summary["J"].to_numpy(dtype=float)
         rec.update(cycles=int(len(summary)),
                    **{c: float(last[c]) for c in CYCLE_COLUMNS},
+                   p_peak_bar=(largest_peak(summary) or (nan,))[0],
                    cycle_within=first_within_tolerance(summary), monotone=monotone(J),
                    rate=float(fit_rate(J)[0]),
                    per_cycle={c: [float(v) for v in summary[c].to_numpy(dtype=float)] for c in CYCLE_COLUMNS})
@@ -119,12 +124,12 @@ def results_table(records: Sequence[dict], columns: Sequence[str]) -> pd.DataFra
     for r in sorted(records, key=lambda r: r["index"]):
         rows.append({"variant": r["variant"], "key": r["key"],
                      **{c: r["values"].get(c) for c in columns},
-                     **{c: r[c] for c in OUTCOME_COLUMNS}})
+                     **{c: r.get(c, np.nan) for c in OUTCOME_COLUMNS}})   # a record from before a column: NaN
     df = pd.DataFrame(rows, columns=["variant", "key", *columns, *OUTCOME_COLUMNS])
     df["cycle_within"] = df["cycle_within"].astype("Int64")
     df["monotone"] = df["monotone"].astype("boolean")
     df["cycles"] = df["cycles"].astype("int64")
-    for c in ("J_ex", "J_ep", "e_x_max", "e_p_max", "rate", "wall_s"):
+    for c in ("J_ex", "J_ep", "e_x_max", "e_p_max", "p_peak_bar", "rate", "wall_s"):
         df[c] = df[c].astype(float)
     return df
 
