@@ -140,7 +140,7 @@ def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
     c = _lti_campaign(tmp_path, linear_fmi2_fmu(n=2, q=2), {"eta": 0.5})
     steps, trials, learner = _learn(c, 2)
     e_x, e_p = errors_eng(trials[1])
-    g = learner.solver.step(e_x, e_p, trials[1].u_ff * 60) / 60
+    g = learner.solver.cost.step(e_x, e_p, trials[1].u_ff * 60) / 60    # the unconstrained solver in the cost units
     expected = np.clip(trials[1].u_ff + 0.5 * g, c.controller.u_min, c.controller.u_max)
     np.testing.assert_allclose(steps[1].u_next, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
     assert [s.eta for s in steps] == [0.5, 0.5]
