@@ -12,6 +12,7 @@ is in revolutions per second, so ``1/min``, ``rpm`` and ``rev/min`` are all
 """
 
 import math
+import sys
 from functools import lru_cache
 
 MM = 1e-3           # m per mm
@@ -23,6 +24,27 @@ ENG_UNIT = {"x": "mm", "p": "bar", "u": "1/min", "n": "1/min"}
 TO_ENG = {"x": 1.0 / MM, "p": 1.0 / BAR, "u": 1.0 / RPM, "n": 1.0 / RPM}
 
 
+def pint_module():
+    """pint, imported (once) without its dask support, which the workbench does not use.
+
+    pint's compatibility module imports dask when it is installed (about 0.2 s,
+    a fifth of a run's imports on the way to its first cycle: docs/speed.md);
+    with ``sys.modules["dask"] = None`` while pint loads, pint finds no dask
+    (``importlib.util.find_spec`` answers None), and dask itself stays
+    importable afterwards (the sweeps use it).
+    """
+    if "pint" not in sys.modules and "dask" not in sys.modules:
+        sys.modules["dask"] = None
+        try:
+            import pint
+        finally:
+            if sys.modules.get("dask", 0) is None:
+                del sys.modules["dask"]
+    import pint
+
+    return pint
+
+
 @lru_cache(maxsize=1)
 def registry():
     """The one pint unit registry of the workbench (campaign quantities, FMU units); never mutated.
@@ -31,8 +53,7 @@ def registry():
     definitions when the user cache folder is writable (about 5x faster to
     start); without it when it is not.
     """
-    import pint
-
+    pint = pint_module()
     try:
         return pint.UnitRegistry(cache_folder=":auto:")
     except Exception:  # a read-only or broken cache folder must not stop a run

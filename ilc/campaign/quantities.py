@@ -13,12 +13,13 @@ import re
 from dataclasses import dataclass
 from typing import Annotated, Any, Union
 
-import pint
 import yaml
 from pydantic import BeforeValidator
 from pydantic_core import PydanticCustomError
 
-from ilc.units import registry, si_conversion
+from ilc.units import pint_module, registry, si_conversion
+
+pint = pint_module()    # without its dask support (ilc.units.pint_module)
 
 #: the one unit registry of the workbench; never mutated after creation
 UREG = registry()

@@ -23,10 +23,8 @@ from pathlib import Path
 
 from ilc.errors import ModelicaError
 
-from .explicit import to_explicit
-from .fmu import HASH_RESOURCE, write_fmu
-from .parse import generate
-
+#: where an FMU built here records its source hash (:func:`fmu_source_hash`)
+HASH_RESOURCE = "resources/ilc_source_hash.txt"
 _EXPORTER_DIR = Path(__file__).resolve().parent
 
 
@@ -41,13 +39,16 @@ def _hashed_files(package_dir: Path) -> list[Path]:
 
 
 def source_hash(package_dir: str | os.PathLike, model_name: str = "") -> str:
-    """SHA-256 (hex) over the Modelica sources, the exporter's own files and the tool versions."""
-    import casadi
-    import pymoca
+    """SHA-256 (hex) over the Modelica sources, the exporter's own files and the tool versions.
+
+    The versions are the installed distributions' (the same as the modules' ``__version__``): an
+    up-to-date FMU is recognised without importing casadi and pymoca (about 0.1 s of ``ilc run``).
+    """
+    from importlib.metadata import version
 
     package_dir = Path(package_dir)
     h = hashlib.sha256()
-    h.update(f"model={model_name}\ncasadi={casadi.__version__}\npymoca={pymoca.__version__}\n"
+    h.update(f"model={model_name}\ncasadi={version('casadi')}\npymoca={version('pymoca')}\n"
              .encode())
     base = package_dir if package_dir.is_dir() else package_dir.parent
     for f in _hashed_files(package_dir):
@@ -94,6 +95,10 @@ def build_fmu(package_dir: str | os.PathLike, model_name: str, out_path: str | o
     digest = source_hash(package_dir, model_name)
     if not force and out_path.is_file() and fmu_source_hash(out_path) == digest:
         return out_path
+    from .explicit import to_explicit      # casadi and pymoca: only to build
+    from .fmu import write_fmu
+    from .parse import generate
+
     out_path.parent.mkdir(parents=True, exist_ok=True)
     try:
         model, units, descriptions = generate(package_dir, model_name)

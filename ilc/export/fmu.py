@@ -40,10 +40,10 @@ import casadi as ca
 
 from ilc.errors import ModelicaError
 
+from .build import HASH_RESOURCE    # one home: where build_fmu reads it back
 from .explicit import ExplicitOde
 from .units import unit_definitions
 
-HASH_RESOURCE = "resources/ilc_source_hash.txt"
 GENERATION_TOOL = "ilc.export (pymoca + casadi DaeBuilder)"
 
 _NO_EVENTS_FATAL = "  // No zero crossings\n  return fmi3Fatal;"
