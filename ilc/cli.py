@@ -341,7 +341,11 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
     from ilc.runs.session import branch as branch_run, prepare, resume as resume_run, start
 
     def show(total):
-        return lambda row: console.print(progress_line(row, total or row["cycle"]))
+        def on_cycle(row):
+            console.print(progress_line(row, total or row["cycle"]))
+            if row["cycle"] >= min(END_IMPORTS_CYCLE, total or END_IMPORTS_CYCLE):
+                _import_end_of_run()
+        return on_cycle
 
     t0 = time.time()
     where: Path | None = resume_dir if not branch else out
@@ -374,6 +378,36 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
         if where is not None and not (Path(where) / "summary.csv").is_file():
             where = None        # no cycle completed: run_new removed the folder again
         raise Interrupted(Path(where) if where is not None else None) from None
+
+
+#: from the cycle that ``ilc run`` stores as this one (or its last), a thread imports what the end of the run needs
+END_IMPORTS_CYCLE = 20
+_end_imports: list = []
+
+
+def _import_end_of_run() -> None:
+    """Import what the end of ``ilc run`` needs in this process (pandas: the summary lines and the
+    checks), once, in a thread during the cycles.
+
+    The cycles' work runs mostly in compiled code without the GIL (the trial, the Jacobians), so the
+    import takes little from them, while after the last cycle it would take a core from the report's
+    drawing (about 0.4 s of CPU: docs/speed.md).  From :data:`END_IMPORTS_CYCLE` on: before it the
+    report's child process imports its own on the other core.
+    """
+    if _end_imports:
+        return
+    import threading
+
+    def work():
+        try:
+            import pandas  # noqa: F401
+            import ilc.report.rates  # noqa: F401
+        except Exception:  # noqa: BLE001 - imported again (and said) where it is used
+            pass
+
+    thread = threading.Thread(target=work, name="ilc-end-imports", daemon=True)
+    _end_imports.append(thread)
+    thread.start()
 
 
 def _check(result, junit: Path | None, strict: bool = False, level: int = 0) -> list:

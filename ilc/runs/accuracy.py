@@ -93,8 +93,12 @@ def line(record: dict[str, Any]) -> str:
             f"J_ex {100 * record['J_ex_rel']:.2g} %, J_ep {100 * record['J_ep_rel']:.2g} %")
 
 
-def measure(campaign, ref, ctl, trial, metrics, weights) -> dict[str, Any]:
-    """Cycle 1's ``trial`` integrated again with :func:`tighter` and compared (:func:`compare`)."""
+def measure(campaign, ref, ctl, trial, metrics, weights, cosimulation: bool | None = None) -> dict[str, Any]:
+    """Cycle 1's ``trial`` integrated again with :func:`tighter` and compared (:func:`compare`).
+
+    ``cosimulation``: whether the plant is a co-simulation FMU, as the open plant says (None: read
+    from the FMU's description).
+    """
     from ilc.errors import FmuError, TrialError
     from ilc.learning.metrics import cycle_metrics
     from ilc.loop.trial import run_trial
@@ -104,10 +108,12 @@ def measure(campaign, ref, ctl, trial, metrics, weights) -> dict[str, Any]:
     spec = campaign.plant
     if getattr(spec, "fmu", None) is None:
         return {"checked": False, "why": "not checked: the plant is a machine, not a simulation"}
-    try:
-        cosim = FmuDescription(spec.fmu, require_model_exchange=False).cosimulation_only
-    except FmuError:
-        cosim = False
+    cosim = cosimulation
+    if cosim is None:
+        try:
+            cosim = FmuDescription(spec.fmu, require_model_exchange=False).cosimulation_only
+        except FmuError:
+            cosim = False
     if cosim:
         return {"checked": False, "why": "not checked: a co-simulation FMU integrates with its own solver"}
     fine_spec = spec.model_copy(update={"integrator": spec.integrator.model_copy(update=tighter(spec.integrator))})

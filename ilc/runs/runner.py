@@ -316,9 +316,12 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             if j == 1 and _measures_accuracy(store):   # what the integrator's accuracy is (ilc.runs.accuracy)
                 from ilc.runs.accuracy import ACCURACY_FILE, measure
 
+                # measured while cycle 1 is stored, written once it is
+                record = measure(campaign, ref, ctl, trial, step.metrics, learner.weights,
+                                 cosimulation=getattr(plant, "cosimulation", None))
                 committer.wait()
                 try:
-                    store.write_json(ACCURACY_FILE, measure(campaign, ref, ctl, trial, step.metrics, learner.weights))
+                    store.write_json(ACCURACY_FILE, record)
                 except StoreWriteError as exc:
                     raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
             if outcome is not None:

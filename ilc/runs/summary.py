@@ -145,8 +145,10 @@ def cell_form(name: str) -> tuple[str, re.Pattern] | None:
 
 def cell(value: Any) -> str:
     """One summary value as CSV text; floats in shortest round-trip form, missing values empty."""
-    pandas = sys.modules.get("pandas")      # a pd.NA exists only once pandas is imported
-    if value is None or (pandas is not None and value is pandas.NA):
+    # a pd.NA exists only once pandas is imported (ilc run imports it in a thread during the cycles:
+    # a module still being imported may have no NA yet)
+    na = getattr(sys.modules.get("pandas"), "NA", None)
+    if value is None or (na is not None and value is na):
         return ""
     if isinstance(value, (bool, np.bool_)):
         return "True" if value else "False"
