@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -86,13 +87,55 @@ def full_run(repeat: int, tmp: Path) -> dict:
     store = RunStore.open(tmp / f"full{repeat - 1}")
     write_report(store)  # warm the imports
     t_report, reports, _ = median_time(lambda: write_report(store), repeat)
-    t_import = median_time(lambda: subprocess.run([env_py, "-c", "import ilc.runs.runner, ilc.report.pages, ilc.report.figures"],
-                                                  cwd=ROOT, check=True), repeat)[0]
+    t_import, n_modules = first_cycle_imports(repeat, tmp)
     ratios = [w / k for w, k in zip(walls, work)]
     return {"campaign_paper_s": float(np.median(walls)), "campaign_paper_s_all": walls,
             "campaign_paper_over_work": float(np.median(ratios)), "campaign_paper_over_work_all": ratios,
             "cycles_work_s": float(np.median(work)), "report_and_figures_s": t_report,
-            "imports_s": t_import, "run_dir_bytes": int(np.median(stores))}
+            "imports_s": t_import, "imports_modules": n_modules, "run_dir_bytes": int(np.median(stores))}
+
+
+# ``ilc run`` up to the call of its first trial, in this interpreter: the modules loaded by then are written to
+# the file $ILC_BENCH_MODULES, and the process ends there (a profile hook on calls, in the main thread only)
+_UNTIL_FIRST_TRIAL = r"""
+import json, os, runpy, sys
+def hook(frame, event, arg):
+    if event == "call" and frame.f_code.co_name == "run_trial" \
+            and frame.f_code.co_filename.endswith(os.path.join("ilc", "loop", "trial.py")):
+        sys.setprofile(None)
+        with open(os.environ["ILC_BENCH_MODULES"], "w") as f:
+            json.dump(list(sys.modules), f)
+        os._exit(0)
+sys.setprofile(hook)
+sys.argv = ["ilc", *sys.argv[1:]]
+runpy.run_module("ilc.cli", run_name="__main__")
+"""
+
+# the same modules imported, in the order they were, in a fresh interpreter: the seconds it takes
+_IMPORT_THEM = r"""
+import importlib, json, sys, time
+names = json.load(open(sys.argv[1]))
+t0 = time.perf_counter()
+for name in names:
+    if name not in sys.modules and name not in ("__main__", "__mp_main__"):
+        try:
+            importlib.import_module(name)
+        except Exception:
+            pass
+print(time.perf_counter() - t0)
+"""
+
+
+def first_cycle_imports(repeat: int, tmp: Path) -> tuple[float, int]:
+    """``imports_s``: the imports ``ilc run campaigns/paper.yaml`` does before its first trial, timed in
+    a fresh interpreter (median of ``repeat``), and how many modules they are."""
+    listing = tmp / "first_cycle_modules.json"
+    subprocess.run([sys.executable, "-c", _UNTIL_FIRST_TRIAL, "run", str(PAPER), "--out", str(tmp / "imports"),
+                    "--quiet"], cwd=ROOT, check=True, capture_output=True,
+                   env={**os.environ, "ILC_BENCH_MODULES": str(listing)})
+    times = [float(subprocess.run([sys.executable, "-c", _IMPORT_THEM, str(listing)], cwd=ROOT, check=True,
+                                  capture_output=True, text=True).stdout) for _ in range(repeat)]
+    return float(np.median(times)), len(json.loads(listing.read_text()))
 
 
 def lean_run(repeat: int, tmp: Path) -> dict:
@@ -131,7 +174,8 @@ def main(argv=None) -> int:
     print(f"paper.yaml as a user runs it: {out['campaign_paper_s']:.2f} s (target <= 6 s) = "
           f"{out['campaign_paper_over_work']:.3f} x its cycles (target <= 1.5): cycles "
           f"{out['cycles_work_s']:.2f} s, figures + report {out['report_and_figures_s']:.2f} s, imports "
-          f"{out['imports_s']:.2f} s; {out['run_dir_bytes'] / 1e6:.1f} MB on disk")
+          f"{out['imports_s']:.2f} s before the first cycle ({out['imports_modules']} modules); "
+          f"{out['run_dir_bytes'] / 1e6:.1f} MB on disk")
     print(f"lean: {out['campaign_paper_lean_s']:.2f} s = {out['campaign_paper_lean_over_work']:.3f} x its "
           f"trials + linearisations + updates (target <= 1.2); {out['lean_run_dir_bytes'] / 1e3:.0f} kB on disk")
     RESULTS.mkdir(parents=True, exist_ok=True)
