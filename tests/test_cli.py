@@ -454,14 +454,17 @@ def test_branch_continues_an_edited_campaign_as_a_new_run(linear_run, tmp_path):
 def test_the_cycles_import_no_table_or_plot_library(linear_fmi2_fmu, tmp_path):
     """What only the end of a run needs (pandas for the summary, matplotlib for the report, which
     ilc run's child process draws, scipy.sparse for constrained updates) is not imported by a run
-    of a simulated campaign up to its last cycle: about a second of its start (docs/speed.md)."""
+    of a simulated campaign up to its last cycle: about a second of its start (docs/speed.md); nor
+    what it does not need at all (dask, which pint would import, and the FMU exporter's casadi and
+    pymoca when the FMU is up to date)."""
     from tests.test_learning import _linear_campaign
 
     campaign = _linear_campaign(linear_fmi2_fmu(n=2, q=2), tmp_path / "c.yaml", "{cycles: 3}")
     code = ("import sys\n"
             "from ilc.runs.session import prepare, start\n"
             f"start(prepare({str(campaign)!r}), out={str(tmp_path / 'run')!r})\n"
-            "print(sorted(m for m in ('pandas', 'matplotlib', 'scipy.sparse', 'scipy.linalg') if m in sys.modules))\n")
+            "print(sorted(m for m in ('pandas', 'matplotlib', 'scipy.sparse', 'scipy.linalg', 'dask', 'casadi', "
+            "'pymoca') if m in sys.modules))\n")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"
