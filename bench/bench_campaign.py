@@ -13,7 +13,10 @@
   the campaign to the result; ``campaign_paper_lean_over_work`` divides it by
   the sum of its cycles' wall times (each is trial + linearisation + update:
   the work that cannot be left out; target <= 1.2);
-* where the full run's time goes: its cycles, the store, figures and report.
+* where the full run's time goes: its cycles, the store, figures and report,
+  and ``imports_s``: the imports ``ilc run`` does before its first trial (the
+  modules it has loaded when it calls it, imported again in a fresh
+  interpreter; ``imports_modules`` counts them).
 
 Every figure is the median of ``--repeat`` runs.  Writes bench/results/campaign.json.
 Run: ``.venv/bin/python bench/bench_campaign.py [--repeat 3]``.

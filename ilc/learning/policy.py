@@ -13,11 +13,12 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 3. re-linearises the closed loop along it when due (after the first
    learned cycle, then every ``ilc.relinearise`` cycles); the cost's phase
    switch (eq. 8) follows that trial (:func:`cost_switch`);
-4. computes the learning step ``g_j`` (eq. 13) in the paper's engineering
-   scaling (errors in mm and bar, feedforward in 1/min: that is where
-   ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
-   or, with ``ilc.constraints``, within the input, rate and pressure limits
-   (a sparse QP, :mod:`ilc.learning.constrained`);
+4. asks for the learning step ``g_j`` (eq. 13) along the linearisation
+   (:class:`~ilc.learning.solve.LearningSolver`, which evaluates the cost in
+   the paper's engineering scaling, where ``q_x``, ``q_p``, ``q_u`` are
+   defined): unconstrained (Riccati or lifted), or, with
+   ``ilc.constraints``, within the input, rate and pressure limits (a sparse
+   QP, :mod:`ilc.learning.constrained`);
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
    up where the inverter saturates; or, with ``eta: auto``, by trying
