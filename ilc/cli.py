@@ -328,6 +328,17 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
     _exit_on_failures(result, failed, strict)
 
 
+def _begin(reporter) -> None:
+    """Before the cycles: what is loaded by now moved out of the garbage collector's way (``gc.freeze``:
+    the imported libraries' objects are not walked again by each full collection during the run, and
+    the report's child, forked next, shares their pages), then the child begun."""
+    import gc
+
+    gc.freeze()
+    if reporter is not None:
+        reporter.begin()
+
+
 def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int | None,
                    overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool, reporter=None):
     """The run of ``ilc run``: new, resumed or branched, with a progress line per cycle.
@@ -353,17 +364,14 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
     try:
         if branch:
             console.print(f"branching from {resume_dir}")
-            if reporter is not None:
-                reporter.begin()
+            _begin(reporter)
             return branch_run(resume_dir, out=out, cycles=cycles, on_cycle=show(cycles))
         if resume_dir is not None:
             console.print(f"resuming {resume_dir}")
-            if reporter is not None:
-                reporter.begin()
+            _begin(reporter)
             return resume_run(resume_dir, cycles=cycles, on_cycle=show(cycles))
         c = prepare(campaign, overrides=overrides)
-        if reporter is not None:
-            reporter.begin()
+        _begin(reporter)
         name = c.name
         if verbose:
             console.print("campaign: " + ", ".join(display_path(p) for p in c.sources))
