@@ -227,6 +227,10 @@ class ModelExchangePlant(FmuPlant):
         self._along: _Along | None = None
         #: (t, u, Z) of the kernel's last nominal states (states_along, no events), until the next reset
         self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: the parameters of the last reset, and (parameters, t, u, Z) of the last whole compiled trial
+        #: (closed_loop, no events): the states states_along gives again without integrating them
+        self._parameters: dict = {}
+        self._trial_states: tuple[dict, np.ndarray, np.ndarray, np.ndarray] | None = None
         vrt = self._fmi.vr_t
         self._meas_vrs = (vrt * 2)(self.roles["x"].vr, self.roles["p"].vr)
         self._meas_buf = (ctypes.c_double * 2)()
@@ -285,6 +289,7 @@ class ModelExchangePlant(FmuPlant):
     def reset(self, parameters: Mapping[str, float] | None = None) -> PlantState:
         """Re-initialise at ``t = 0`` with ``parameters`` (SI, by campaign name) set first."""
         self._fmi.initialise(self._parameter_setter(parameters), self._initial_event_iteration)
+        self._parameters = dict(parameters or {})
         # events at all?  State and step events are declared; time events show at initialisation
         self._time_events = bool(self._calls.state.next_defined)
         self.has_events = self.n_event_indicators > 0 or self.needs_completed_step or self._time_events
@@ -642,9 +647,16 @@ class ModelExchangePlant(FmuPlant):
             from ilc.plant.kernel import ptr
 
             tt, z, uu = (np.ascontiguousarray(a, dtype=float) for a in (t, z0, u))
-            status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
-            if status:
-                raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
+            known = self._trial_states
+            if known is not None and known[0] == self._parameters and np.array_equal(known[1], tt) \
+                    and np.array_equal(known[2], uu) and np.array_equal(known[3][0], z):
+                # the last compiled trial's own states: ilc_trial integrated them from this z0 with these
+                # inputs and parameters by the same samples as ilc_nominal would (the same bits)
+                Z[:] = known[3]
+            else:
+                status = self._kernel.lib.ilc_nominal(self._kernel.ref, N, ptr(tt), ptr(z), ptr(uu), ptr(Z))
+                if status:
+                    raise FmuError(f"re-simulating the nominal trajectory failed (status {status})")
             self.restore(PlantState(float(t[N]), Z[N]))
             self._nominal = (tt.copy(), uu.copy(), Z.copy())
             return Z
@@ -857,14 +869,18 @@ class ModelExchangePlant(FmuPlant):
         nz = None if noise is None else np.ascontiguousarray(noise, dtype=float)
         z = np.ascontiguousarray(self._z, dtype=float).copy()
         ks, ke = ctypes.c_long(), ctypes.c_long()
+        Z = np.empty((N + 1, self.n_states))
+        self._trial_states = None
         status = self._kernel.lib.ilc_trial(
             self._kernel.ref, ctypes.byref(c), N, *[kernel.ptr(a) for a in args],
             kernel.ptr(nz) if nz is not None else None,
             -1 if force_switch is None else int(force_switch), kernel.ptr(z),
             kernel.ptr(out["x"]), kernel.ptr(out["p"]), kernel.ptr(out["x_true"]), kernel.ptr(out["p_true"]),
             kernel.ptr(out["rec"]), kernel.ptr(out["u_r"]), kernel.ptr(out["u"]),
-            ctypes.byref(ks), ctypes.byref(ke))
+            ctypes.byref(ks), ctypes.byref(ke), kernel.ptr(Z))
         k_end = int(ke.value)
+        if status == kernel.OK and k_end == N and not self.has_events:
+            self._trial_states = (dict(self._parameters), args[0].copy(), out["u"].copy(), Z)
         if self._record:
             out["rec"][:, : len(self._record)] += self._rec_offset  # the kernel applies scales only
         if status == kernel.FMI_ERROR:  # name the failing call, the variable and what the FMU said

@@ -119,7 +119,7 @@ def load():
     lib.ilc_trial.argtypes = [P, ctypes.POINTER(ControllerStruct), ctypes.c_size_t, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, ctypes.c_long, c_double_p,
                               c_double_p, c_double_p, c_double_p, c_double_p, c_double_p,
-                              c_double_p, c_double_p, c_long_p, c_long_p]
+                              c_double_p, c_double_p, c_long_p, c_long_p, c_double_p]
     lib.ilc_nominal.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p]
     lib.ilc_jacobians.argtypes = [P, ctypes.c_size_t, c_double_p, c_double_p, c_double_p, c_double_p,
                                   ctypes.c_double, ctypes.c_int, c_double_p, c_double_p, c_double_p, c_double_p,

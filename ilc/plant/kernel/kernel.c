@@ -344,12 +344,15 @@ int ilc_trial(const ilc_plant *p, const ilc_controller *c, size_t N, const doubl
               const double *w_x, const double *w_p, const double *u_ff, const double *noise,
               long force_switch, double *z,
               double *x, double *pr, double *xt, double *pt, double *rec,
-              double *u_r, double *u, long *k_switch, long *k_end) {
+              double *u_r, double *u, long *k_switch, long *k_end, double *Z) {
+    /* Z (may be NULL): the states z(0..N), (N+1) x n, as ilc_nominal integrates them from z(0)
+     * with the applied u (the same ilc_rk4_sample of the same inputs) */
     size_t k;
     int mode = 0, st;
     double y[2];
     *k_switch = -1;
     *k_end = (long)N;
+    if (Z) memcpy(Z, z, p->n * sizeof(double));
     for (k = 0; k <= N; k++) {
         if ((st = measure(p, t[k], z, y, rec + k * p->nrec))) { *k_end = (long)k; return st; }
         if (!isfinite(y[0]) || !isfinite(y[1])) { *k_end = (long)k; return ILC_NOT_FINITE; }
@@ -367,6 +370,7 @@ int ilc_trial(const ilc_plant *p, const ilc_controller *c, size_t N, const doubl
             u[k] = v < c->u_min ? c->u_min : (v > c->u_max ? c->u_max : v);
         }
         if ((st = ilc_rk4_sample(p, t[k], z, u[k], z))) { *k_end = (long)k; return st; }
+        if (Z) memcpy(Z + (k + 1) * p->n, z, p->n * sizeof(double));
     }
     return ILC_OK;
 }
