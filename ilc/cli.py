@@ -295,7 +295,7 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
 
     try:
         result = _run_or_resume(console, campaign, out, cycles, parse_settings(settings), resume_dir, branch,
-                                verbose=level > 0, reporter=reporter)
+                                verbose=level > 0, reporter=reporter, settings=settings)
     except (IlcError, FileNotFoundError) as exc:
         if junit is not None:       # the CI report says why there are no expectations to show
             from ilc.runs.expect import ERROR, Outcome, write_junit
@@ -340,8 +340,12 @@ def _begin(reporter) -> None:
 
 
 def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int | None,
-                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool, reporter=None):
+                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool, reporter=None,
+                   settings: tuple[str, ...] = ()):
     """The run of ``ilc run``: new, resumed or branched, with a progress line per cycle.
+
+    A new run's meta.json records how it was asked for (``requested``: the campaign file as given,
+    ``--set`` as typed, ``--cycles``), beside the resolved campaign it ran.
 
     ``reporter`` (:class:`ilc.report.child.ReportProcess`) is begun before the run opens its plant
     (a fork then shares what is imported by then, and no FMU).  Ctrl-C becomes :class:`Interrupted`
@@ -377,7 +381,8 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
             console.print("campaign: " + ", ".join(display_path(p) for p in c.sources))
             console.print("FMU: " + display_path(c.plant.fmu))
         where = out
-        return start(c, cycles=cycles, out=out, on_cycle=show(cycles or c.ilc.cycles))
+        requested = {"campaign": str(campaign), "set": list(settings), "cycles": cycles}
+        return start(c, cycles=cycles, out=out, on_cycle=show(cycles or c.ilc.cycles), meta={"requested": requested})
     except KeyboardInterrupt:
         if where is None and name is not None:     # the run folder the store chose, if it is still there
             made = [d for d in (runs_dir() / name).glob("*")

@@ -73,6 +73,10 @@ def test_set_is_used_and_recorded_in_the_runs_campaign_yaml(cli, linear, tmp_pat
     assert r.exit_code == 0, r.output
     resolved = yaml.safe_load((tmp_path / "run" / "campaign.yaml").read_text())
     assert resolved["ilc"]["eta"] == 0.3
+    import json    # and meta.json says how the run was asked for: the file as given, --set as typed
+
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    assert meta["requested"] == {"campaign": str(linear), "set": ["ilc.eta=0.3"], "cycles": None}
 
 
 def test_expectations_inherited_beyond_the_cycles_are_a_validate_error(cli, tmp_path):

@@ -60,15 +60,15 @@ def prepare(path: Path | str, overrides: dict | None = None) -> Campaign:
 
 
 def start(campaign: Campaign, cycles: int | None = None, out: Path | None = None, in_memory: bool = False,
-          on_cycle=None) -> RunResult:
+          on_cycle=None, meta: dict | None = None) -> RunResult:
     """Run a prepared ``campaign`` (``cycles``: ``--cycles``) in memory, or into a new run directory
     (``out``, or ``runs/<name>/<time>``); the result's expectations are judged against the cycles the
-    campaign asks for (``planned_cycles``)."""
+    campaign asks for (``planned_cycles``).  ``meta`` adds to meta.json (how the run was asked for)."""
     planned = campaign.ilc.cycles     # what the campaign's expectations were written for
     if cycles:
         campaign = with_cycles(campaign, cycles)
     result = (run_campaign(campaign, None, on_cycle=on_cycle) if in_memory
-              else run_new(campaign, out, on_cycle=on_cycle, planned_cycles=planned))
+              else run_new(campaign, out, on_cycle=on_cycle, planned_cycles=planned, meta=meta))
     return replace(result, planned_cycles=planned)
 
 
@@ -80,13 +80,13 @@ def with_cycles(campaign: Campaign, cycles: int) -> Campaign:
 
 
 def run_new(campaign: Campaign, out: Path | None = None, on_cycle=None,
-            planned_cycles: int | None = None) -> RunResult:
+            planned_cycles: int | None = None, meta: dict | None = None) -> RunResult:
     """Run ``campaign`` into a new run directory; if it fails before its first cycle is stored (the
     FMU does not load, ...), the directory is removed again: no run folder without a cycle."""
     import shutil
 
     existed = out is not None and Path(out).is_dir()       # an empty folder the user gave: keep it
-    store = create_store(campaign, out, planned_cycles=planned_cycles)
+    store = create_store(campaign, out, planned_cycles=planned_cycles, meta=meta)
     try:
         return run_campaign(campaign, store, on_cycle=on_cycle)
     except BaseException:
