@@ -98,18 +98,33 @@ def closest_names(name: str, candidates: Sequence[str], n: int = 3) -> list[str]
     return difflib.get_close_matches(name, list(candidates), n=n, cutoff=0.3)
 
 
+#: descriptions read in this process, by the file's identity: a run's checks, plant and model read the
+#: same FMU's XML once (about 15 ms each time); a file replaced or touched since is read again
+_READ: dict[tuple, object] = {}
+
+
 def read_model_description(fmu_path: Path | str, require_model_exchange: bool = True):
-    """fmpy's model description, with our errors for missing, broken or non-ME FMUs."""
+    """fmpy's model description, with our errors for missing, broken or non-ME FMUs.
+
+    Read once per file version and process (its path, inode, size and mtime): treat it as read-only.
+    """
     from fmpy import read_model_description as _read
 
     fmu_path = Path(fmu_path)
     if not fmu_path.exists():
         raise FmuError(f"{fmu_path}: no such FMU file")
-    check_archive(fmu_path)          # hostile zips: before fmpy opens it
-    try:
-        md = _read(str(fmu_path), validate=False)
-    except Exception as exc:  # fmpy raises plain exceptions for broken zips/XML
-        raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
+    st = fmu_path.stat()
+    key = (str(fmu_path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+    md = _READ.get(key)
+    if md is None:
+        check_archive(fmu_path)          # hostile zips: before fmpy opens it
+        try:
+            md = _read(str(fmu_path), validate=False)
+        except Exception as exc:  # fmpy raises plain exceptions for broken zips/XML
+            raise FmuError(f"{fmu_path}: cannot read modelDescription.xml: {exc}") from exc
+        if len(_READ) > 32:
+            _READ.clear()
+        _READ[key] = md
     if require_model_exchange:
         require_model_exchange_in(md, fmu_path)
     return md
