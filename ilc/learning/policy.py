@@ -59,9 +59,9 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, ModelLineSearch, Verdict, gain_correction,
-                                   judge, noise_bias, noise_margin, noise_sigma, peak_rise, tolerance_excess,
-                                   tolerance_weights)
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, ModelLineSearch, Verdict,
+                                   gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_rise,
+                                   tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
