@@ -249,6 +249,22 @@ CEILING_HOLDOUT = {
     "ceiling 98 bar, leakage x3": (_merge(_CEIL(98), _plant(**{"pump.G_p": "2.79e-11 m^5/(N*s)"})), None),
     "ceiling 97 bar, noise 0.2 bar": (_merge(_CEIL(97), _NOISE_02), None),
 }
+#: the third held-out set (the second of ceilings, issue 17 item 2): ceilings 1-3 bar above the reference's
+#: peak on other operating points (ramps, a higher switch-over with its staircase) and other plants, defined and
+#: run on the code before the ceiling's margin learned from the plant's record was written, never tuned on
+_NOISE_03 = _NOISE(0.02, 0.3)
+CEILING_HOLDOUT_2 = {
+    "ceiling 98 bar, ramp 40 mm/s": (_merge(_CEIL(98), _ramp(40)), None),
+    "ceiling 97 bar, ramp 70 mm/s": (_merge(_CEIL(97), _ramp(70)), None),
+    "ceiling 97 bar, ramp 40 mm/s, drive x1.3": (_merge(_CEIL(97), _ramp(40), _plant(**_drive(1.3))), None),
+    # the switch-over at 70 bar scales the staircase to a peak of 87.3 bar
+    "ceiling 89 bar, switch 70 bar": (_merge(_CEIL(89), _switch(70)), None),
+    "ceiling 99 bar, pump -10 %": (_merge(_CEIL(99), _plant(**{"pump.V_g": "45.54 cm^3"})), None),
+    "ceiling 97 bar, leakage x2": (_merge(_CEIL(97), _plant(**{"pump.G_p": "1.86e-11 m^5/(N*s)"})), None),
+    "ceiling 98 bar, drive x1.5, melt +15 %": (_merge(_CEIL(98), _plant(**_drive(1.5),
+                                                                        **{"mould.K_melt": "1.725 GPa"})), None),
+    "ceiling 98 bar, noise 0.3 bar": (_merge(_CEIL(98), _NOISE_03), None),
+}
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 
 
@@ -487,7 +503,8 @@ def figure(data: dict, path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns", "robustness"])
-    ap.add_argument("--only", help="robustness: only the points whose name contains this")
+    ap.add_argument("--only", action="append",
+                    help="robustness: only the points whose name contains this (repeatable: any of them)")
     ap.add_argument("--workers", type=int, default=2, help="robustness: points run at the same time")
     ap.add_argument("--figure", type=Path, help="draw J per cycle from the stored campaign results")
     args = ap.parse_args(argv)
@@ -499,24 +516,31 @@ def main(argv: list[str] | None = None) -> int:
     if "campaigns" in args.parts:
         data["campaigns"] = bench_campaigns()
     if "robustness" in args.parts:
-        pick = lambda pts: {k: v for k, v in pts.items() if not args.only or args.only in k}  # noqa: E731
-        both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT)},
-                                args.workers)
+        pick = lambda pts: {k: v for k, v in pts.items() if not args.only or any(o in k for o in args.only)}  # noqa: E731
+        both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT),
+                                 **pick(CEILING_HOLDOUT_2)}, args.workers)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
         ceil = [r for r in both if r["name"] in CEILING_HOLDOUT]
-        if not args.only:
+        ceil2 = [r for r in both if r["name"] in CEILING_HOLDOUT_2]
+        if args.only:
+            print(ceiling_table(both))
+        else:
             data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
+            data["robustness_ceiling_holdout_2"] = ceil2
             data.update(robust_keys(rows))
             data["holdout"] = robust_keys(held)
             data["ceiling_holdout"] = robust_keys(ceil)
-            # the ceiling's target holds on every point with a ceiling: the benchmark's and both held-out sets
-            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil
+            data["ceiling_holdout_2"] = robust_keys(ceil2)
+            # the ceiling's target holds on every point with a ceiling: the benchmark's and the three held-out sets
+            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2
                                                       if r["ceiling_excess_bar"] is not None)
             data["learning_ceiling_excess_bar_benchmark"] = robust_keys(rows)["learning_ceiling_excess_bar"]
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
-                  + robust_table(ceil) + "\nceilings, the benchmark's and the first held-out set:\n"
-                  + ceiling_table(rows + held) + "\nheld-out ceilings:\n" + ceiling_table(ceil))
+                  + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
+                  + "\nceilings, the benchmark's and the first held-out set:\n"
+                  + ceiling_table(rows + held) + "\nheld-out ceilings:\n" + ceiling_table(ceil)
+                  + "\nheld-out ceilings, the third set:\n" + ceiling_table(ceil2))
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]
