@@ -367,6 +367,8 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
                                         * float(np.mean([r["wall_s"] for r in ra[-3:]])))
                                        / sum(r["wall_s"] for r in rf),
            "auto_rules": [r["rule"] for r in ra], "auto_J": Ja.tolist(), "auto_eta": [r["eta"] for r in ra],
+           # per cycle: the plant's peak, and the peak the bound judged for the next cycle (bar)
+           "auto_peaks_bar": [r["peak_bar"] for r in ra], "auto_p_pred_bar": [r["p_pred_bar"] for r in ra],
            "stopped": next((r.get("diverged") or r.get("failed") for r in auto["rows"]
                             if r.get("diverged") or r.get("failed")), "")}
     if block is not None:
