@@ -85,3 +85,103 @@ def test_a_blocked_shot_learned_from_stays_below_110_bar_and_recovers_within_10_
     assert df["eta"].iloc[block - 1] < 1.0
     # back to the cost before the disturbance (1 % for the scatter of the switch sample) within 10 cycles
     assert np.min(J[block:block + 10]) <= 1.01 * J[block - 2], f"J: {J.tolist()}"
+
+
+# -- the ceiling's margin from the plant's record (ModelLineSearch.peak_check, peak_error_ratio) ---------------
+
+def test_the_peak_error_ratio_counts_over_and_under_prediction_less_the_noise_and_halves_per_step():
+    from ilc.learning.stepsize import PEAK_ERROR_DECAY, peak_error_ratio
+
+    # 2 bar missed on a step that moved the pressure near its peak by 10 bar: 0.2, either sign
+    assert peak_error_ratio(96e5, 98e5, 10e5, 0.0, 0.0) == pytest.approx(0.2)
+    assert peak_error_ratio(98e5, 96e5, 10e5, 0.0, 0.0) == pytest.approx(0.2)
+    # three sigma of the noise explain that much of the miss: (2 - 3 x 0.2) / 10
+    assert peak_error_ratio(96e5, 98e5, 10e5, 0.2e5, 0.0) == pytest.approx(0.14)
+    # a step that hardly moved the pressure divides by the smallest change (1 bar), not by its own
+    assert peak_error_ratio(96e5, 96.3e5, 0.01e5, 0.0, 0.0) == pytest.approx(0.3)
+    # an exact prediction keeps half of the earlier ratio; a larger new one replaces it
+    assert peak_error_ratio(96e5, 96e5, 10e5, 0.0, 0.5) == pytest.approx(PEAK_ERROR_DECAY * 0.5) == 0.25
+    assert peak_error_ratio(96e5, 99e5, 10e5, 0.0, 0.1) == pytest.approx(0.3)
+
+
+def _check_case(rho, change_near, change_far=0.0):
+    """A measured pressure peaking at 95 bar (samples 1-2 near the peak) and a model step moving it there."""
+    s = _search()
+    s.peak_limit, s.peak_error = 97.0 * BAR, rho
+    p_meas = np.array([60.0, 95.0, 94.0, 70.0]) * BAR
+    base = _trial([50.0, 90.0, 89.0, 60.0])
+    mt = _trial([50.0 + change_far, 90.0 + change_near, 89.0 + change_near, 60.0])
+    p_pred = p_meas + (mt.p[1:] - base.p[1:])
+    return s, p_pred, p_meas, mt, base
+
+
+def test_the_checked_peak_adds_the_margin_where_it_exceeds_the_head_room_above_the_ceiling():
+    # the step raises the pressure near the peak by 1.5 bar: predicted 96.5 bar, within the bound of 97 bar
+    s, p_pred, p_meas, mt, base = _check_case(rho=1.0, change_near=1.5)
+    peak, checked = s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)
+    assert peak == pytest.approx(96.5 * BAR)
+    # the worst case 96.5 + 1.0 x 1.5 = 98 bar is 0.5 bar above the ceiling's 97 + 0.5: checked 97.5, refused
+    assert checked == pytest.approx(97.5 * BAR)
+    # a ratio of 0.6: 96.5 + 0.9 = 97.4 bar, within 97.5: checked 96.5 + (0.9 - 0.5), below the bound
+    s.peak_error = 0.6
+    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] == pytest.approx(96.9 * BAR)
+    # with the gain correction on p the change is alpha x 1.5: 96.5 + 1.0 x 0.75 = 97.25 bar, within
+    s.peak_error = 1.0
+    assert s.peak_check(p_pred, p_meas, mt, base, 0.5, 97.0 * BAR)[1] == pytest.approx(96.75 * BAR)
+    # no ratio learned yet, or no ceiling: the prediction alone
+    s.peak_error = 0.0
+    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] == pytest.approx(96.5 * BAR)
+    s.peak_error, s.peak_limit = 1.2, None
+    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] == pytest.approx(96.5 * BAR)
+
+
+def test_the_margin_scales_with_the_change_near_the_peak_only():
+    # 20 bar of change in the filling phase (sample 0, far below the peak) and none near it: no margin
+    s, p_pred, p_meas, mt, base = _check_case(rho=5.0, change_near=0.0, change_far=20.0)
+    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR) == (pytest.approx(95.0 * BAR),) * 2
+    # a small step near the peak is allowed: 95.2 + 5 x 0.2 = 96.2 bar worst case, below 97.5
+    s, p_pred, p_meas, mt, base = _check_case(rho=5.0, change_near=0.2)
+    peak, checked = s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)
+    assert peak == pytest.approx(95.2 * BAR) and checked == pytest.approx((95.2 + 1.0 - 0.5) * BAR)
+    # ... a large one is not: 96.5 + 5 x 1.5 = 104 bar worst case
+    s, p_pred, p_meas, mt, base = _check_case(rho=5.0, change_near=1.5)
+    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] > 97.0 * BAR
+    # a base already above the ceiling (allowed = its peak, 98 bar): the head-room is 0.5 bar above that; a
+    # step lowering the pressure near the peak by 1 bar is predicted at 94, worst case 95 bar: allowed
+    s, p_pred, p_meas, mt, base = _check_case(rho=1.0, change_near=-1.0)
+    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 98.0 * BAR) == (pytest.approx(94.0 * BAR),
+                                                                      pytest.approx(94.5 * BAR))
+
+
+#: a short cycle (N = 800) on a plant whose melt is 20 % softer than the model's, 97 bar ceiling: without the
+#: margin the third cycle's step was predicted within the bound (the two before over-predicted by 3-5 bar)
+#: and the plant reached 98.92 bar, 1.92 above p_max
+SOFT_MELT_SHORT = {
+    "trajectories": {"T_a": "2 ms", "duration": "1.6 s", "x": {"segments": [{"ramp": "55 mm/s", "until": "1.6 s"}]},
+                     "p": {"start": "77 bar", "steps": [{"t": "1.38 s", "value": "96 bar"}], "rise": "80 ms"}},
+    "plant": {"parameters": {"mould.K_melt": "1.2 GPa"}}, "model": {"parameters": {}},
+    "ilc": {"eta": "auto", "constraints": {"p_max": "97 bar", "u_limits": True}},
+}
+
+
+def test_a_ceiling_holds_on_a_softer_melt_where_the_prediction_erred_before(tmp_path, injection_fmu):
+    res = run(CAMPAIGNS / "paper.yaml", overrides=SOFT_MELT_SHORT, out=tmp_path / "run", cycles=4)
+    df = res.summary
+    peaks = [float(np.max(res.trial(j).p)) / BAR for j in range(1, 5)]
+    assert max(peaks[1:]) <= 97.0 + 0.5, f"the plant's peak from cycle 2: {peaks}"
+    # the margin was learned from the first measured steps (their predictions missed by more than the noise)
+    assert df["peak_error"].iloc[1] > 0.0
+    # and it learned: J fell in each cycle
+    J = df["J"].to_numpy()
+    assert all(b < a for a, b in zip(J, J[1:])), J
+
+
+def test_a_resumed_run_under_a_ceiling_carries_the_margin_on(tmp_path, injection_fmu):
+    """The error ratio is state between cycles: the summary's peak_error column restores it."""
+    from ilc.runs.session import resume
+
+    full = run(CAMPAIGNS / "paper.yaml", overrides=SOFT_MELT_SHORT, out=tmp_path / "full", cycles=4)
+    run(CAMPAIGNS / "paper.yaml", overrides=SOFT_MELT_SHORT, out=tmp_path / "part", cycles=2)
+    part = resume(tmp_path / "part", cycles=4).summary
+    cols = ["J", "eta", "step_rule", "p_pred_bar", "peak_error"]
+    assert part[cols].equals(full.summary[cols]), (part[cols], full.summary[cols])

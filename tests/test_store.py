@@ -228,7 +228,7 @@ def test_summary_types_and_values(tmp_path):
     assert list(df.columns) == ["cycle", "status", "J_ex", "J_ep", "J", "e_x_max", "e_p_max", "k_switch",
                                 "t_switch", "k_cost", "learned", "linearised", "eta", "gain_x", "gain_p",
                                 "step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own",
-                                "wall_s", "outcome"]
+                                "peak_error", "wall_s", "outcome"]
     header = (store.path / "summary.csv").read_text().splitlines()[0].split(",")
     assert header == [*df.columns, "cycle_sha256", "u_ff_sha256", "row_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]

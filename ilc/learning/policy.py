@@ -57,9 +57,9 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RULES, ModelLineSearch, Verdict, gain_correction,
-                                   judge, noise_bias, noise_margin, noise_sigma, peak_rise, tolerance_excess,
-                                   tolerance_weights)
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, PEAK_NEAR, POLISH_SLACK, RULES, ModelLineSearch, Verdict,
+                                   gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_error_ratio,
+                                   peak_rise, tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
@@ -115,9 +115,11 @@ class LearningStep:
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
 #: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
-#: (bar), the factor the plant's peak rose by against the predicted rise, and the factor on the rise of the model's
-#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`)
-CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
+#: (bar), the factor the plant's peak rose by against the predicted rise, the factor on the rise of the model's
+#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`), and the error
+#: ratio of the ceiling's margin (:meth:`ModelLineSearch.peak_check`)
+CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own",
+                   "peak_error")
 
 
 @dataclass
@@ -140,6 +142,7 @@ class _Trust:
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
     peak_own: float = 0.0                   # the factor on the rise of the model's own peak (ModelLineSearch.predicted_peak)
     alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
+    peak_error: float = 0.0                 # under a ceiling: the peak's error ratio (stepsize.peak_error_ratio)
 
 
 class Learner:
@@ -214,6 +217,8 @@ class Learner:
         import pandas as pd     # here, not at the top: a run's cycles do not import pandas (test_cli)
 
         tr.peak_own = float(last["peak_own"]) if "peak_own" in history and not pd.isna(last["peak_own"]) else 0.0
+        tr.peak_error = float(last["peak_error"]) if "peak_error" in history and not pd.isna(last["peak_error"]) \
+            else 0.0
         if np.isfinite(float(last["gain_p"])):     # the gain the last prediction was made with (see _peak_bound)
             tr.alpha_p = float(last["gain_p"])
         # "hold" is chosen exactly while the base's feedforward is the one held (_judge, _update_auto)
@@ -480,6 +485,11 @@ class Learner:
         m = cycle_metrics(trial, self.weights)
         return m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR
 
+    def _ceiling(self) -> float | None:
+        """Pa: ``ilc.constraints.p_max``, or None."""
+        cons = self.c.ilc.constraints
+        return cons.p_max if cons is not None and cons.p_max is not None else None
+
     def _peak_bound(self, base: TrialResult, record: bool = True) -> float:
         """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
 
@@ -507,15 +517,22 @@ class Learner:
         peak is predicted peak by peak too (as the first step's is on a model
         that is not the plant) and the trust radius is at most
         :data:`DEPARTED_RADIUS` (no full step after it); and a back-off after a
-        violation of the ceiling.
+        violation of the ceiling.  Under a ceiling, the peak's error against the peak the bound judged,
+        relative to the step's change near the peak (:func:`peak_error_ratio`): the margin every later step's
+        peak is checked with (:meth:`ModelLineSearch.peak_check`).
         """
         tr, cons = self._trust, self.c.ilc.constraints
         peak = float(np.max(trial.p[1:]))
         if tr.p_pred is not None and tr.base is not None and tr.sent_model is not None and tr.base_model is not None:
             P0 = float(np.max(tr.base.p[1:]))
-            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * (tr.sent_model.p[1:] - tr.base_model.p[1:])))
+            dp = tr.sent_model.p[1:] - tr.base_model.p[1:]
+            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * dp))
             tr.kappa = peak_rise(P0, P_s, peak, tr.kappa)
             sig_p = self._sigmas(*errors_eng(trial))[1] / TO_ENG["p"]
+            if self._ceiling() is not None:
+                near = tr.base.p[1:] >= PEAK_NEAR * P0
+                change = tr.alpha_p * float(np.max(np.abs(dp[near])))
+                tr.peak_error = peak_error_ratio(tr.p_pred, peak, change, sig_p, tr.peak_error)
             # the trust radius: what noise explains, half the predicted rise, a quarter of the room it left
             room = self._peak_bound(tr.base, record=False) - tr.p_pred
             departed = peak > tr.p_pred + max(PEAK_TRUST, 3.0 * sig_p, 0.5 * (tr.p_pred - P0), 0.25 * room)
@@ -681,6 +698,7 @@ class Learner:
             tr.rejects += 1
         base = tr.base
         search.peak_rise, search.peak_own = tr.kappa, tr.peak_own
+        search.peak_limit, search.peak_error = self._ceiling(), tr.peak_error
         e_x, e_p = errors_eng(base)
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
@@ -774,7 +792,8 @@ class Learner:
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
         sp = TO_ENG["p"]
         control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
-                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own}
+                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own,
+                   "peak_error": tr.peak_error}
         assert rule in RULES
         return self._finite(u_next), eta, control
 

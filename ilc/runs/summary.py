@@ -76,13 +76,16 @@ COLUMNS: tuple[Column, ...] = (
     Column("peak_own", "float64", "", "eta auto: the factor on the rise of the model's own peak in the predicted peak "
                                       "(1: the peak also predicted peak by peak, before the plant has shown a step "
                                       "and after a shot whose peak departed from its prediction; 0: sample by sample)"),
+    Column("peak_error", "float64", "", "eta auto under a ceiling: the peak's error ratio, the plant's peak against "
+                                        "its prediction per bar of change near the peak; the margin the next "
+                                        "step's peak is checked with is this times its change there"),
     Column("wall_s", "float64", "s", "wall time of the cycle: trial and learning (storing it overlaps the next)"),
     Column("outcome", "string", "", "on the row the run stopped at: why (completed, diverged, trial_failed, "
                                     "learning_failed); empty on the others"),
 )
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
 #: the step control's columns (ilc.learning.policy.CONTROL_COLUMNS), filled from LearningStep.control
-CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
+CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own", "peak_error")
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 
