@@ -104,53 +104,61 @@ def test_the_peak_error_ratio_counts_over_and_under_prediction_less_the_noise_an
     assert peak_error_ratio(96e5, 99e5, 10e5, 0.0, 0.1) == pytest.approx(0.3)
 
 
-def _check_case(rho, change_near, change_far=0.0):
-    """A measured pressure peaking at 95 bar (samples 1-2 near the peak) and a model step moving it there."""
-    s = _search()
-    s.peak_limit, s.peak_error = 97.0 * BAR, rho
-    p_meas = np.array([60.0, 95.0, 94.0, 70.0]) * BAR
-    base = _trial([50.0, 90.0, 89.0, 60.0])
-    mt = _trial([50.0 + change_far, 90.0 + change_near, 89.0 + change_near, 60.0])
-    p_pred = p_meas + (mt.p[1:] - base.p[1:])
-    return s, p_pred, p_meas, mt, base
+def _linear_search(rho, limit_bar=97.0):
+    """A line search on a linear 'model': the pressure is 90, 95, 94, 60 bar plus u (in bar per unit of u)."""
+    from ilc.learning.update import Weights
+
+    p0 = np.array([0.0, 90.0, 95.0, 94.0, 60.0])
+
+    def trial(u):
+        p = (p0 + np.concatenate([[0.0], u])) * BAR
+        return SimpleNamespace(ok=True, p=p, x=np.zeros(5), w_x=np.zeros(5), w_p=np.full(5, 96.0 * BAR), u_ff=u)
+
+    s = ModelLineSearch.__new__(ModelLineSearch)
+    s.peak_rise, s.peak_own, s.u_limits, s.trials = 1.0, 0.0, None, 0
+    s.weights = Weights.phased(1.0, 0.1, 1e-6, 4, 1)
+    s.model_trial = trial
+    s.peak_limit, s.peak_error = limit_bar * BAR, rho
+    return s, trial
 
 
-def test_the_checked_peak_adds_the_margin_where_it_exceeds_the_head_room_above_the_ceiling():
-    # the step raises the pressure near the peak by 1.5 bar: predicted 96.5 bar, within the bound of 97 bar
-    s, p_pred, p_meas, mt, base = _check_case(rho=1.0, change_near=1.5)
-    peak, checked = s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)
-    assert peak == pytest.approx(96.5 * BAR)
-    # the worst case 96.5 + 1.0 x 1.5 = 98 bar is 0.5 bar above the ceiling's 97 + 0.5: checked 97.5, refused
-    assert checked == pytest.approx(97.5 * BAR)
-    # a ratio of 0.6: 96.5 + 0.9 = 97.4 bar, within 97.5: checked 96.5 + (0.9 - 0.5), below the bound
-    s.peak_error = 0.6
-    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] == pytest.approx(96.9 * BAR)
-    # with the gain correction on p the change is alpha x 1.5: 96.5 + 1.0 x 0.75 = 97.25 bar, within
-    s.peak_error = 1.0
-    assert s.peak_check(p_pred, p_meas, mt, base, 0.5, 97.0 * BAR)[1] == pytest.approx(96.75 * BAR)
-    # no ratio learned yet, or no ceiling: the prediction alone
+def test_a_step_whose_worst_case_passes_the_ceiling_is_cut_to_what_the_margin_allows():
+    from ilc.learning.stepsize import PEAK_SLACK
+
+    assert PEAK_SLACK == 0.5 * BAR
+    s, trial = _linear_search(rho=1.0)
+    u0, u1 = np.zeros(4), np.array([0.0, 2.0, 2.0, 0.0])   # the step raises the samples near the peak by 2 bar
+    base = trial(u0)
+    # predicted 97 bar (within the bound), worst case 97 + 1.0 x 2 = 99 bar, above 97 + 0.5: scaled by
+    # (97.5 - 95) / (99 - 95) = 0.625 (the model is linear: one try), worst case then 95 + 2 x 1.25 = 97.5
+    f, u, mt, J, peak = s.within_margin(base, base, u0 + u1, trial(u0 + u1), 97.0 * BAR)
+    assert f == pytest.approx(0.625)
+    np.testing.assert_allclose(u, 0.625 * u1)
+    assert peak == pytest.approx(96.25 * BAR)
+    assert J == pytest.approx(float(s.weights.w_p @ ((96.0 - np.array([90.0, 96.25, 95.25, 60.0])) ** 2)))
+    # a ratio that leaves the worst case within: the step as it is (None); no ratio or no ceiling: None
+    s.peak_error = 0.2          # 97 + 0.4 = 97.4 bar
+    assert s.within_margin(base, base, u0 + u1, trial(u0 + u1), 97.0 * BAR) is None
     s.peak_error = 0.0
-    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] == pytest.approx(96.5 * BAR)
-    s.peak_error, s.peak_limit = 1.2, None
-    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] == pytest.approx(96.5 * BAR)
+    assert s.within_margin(base, base, u0 + u1, trial(u0 + u1), 97.0 * BAR) is None
+    s.peak_error, s.peak_limit = 1.0, None
+    assert s.within_margin(base, base, u0 + u1, trial(u0 + u1), 97.0 * BAR) is None
 
 
 def test_the_margin_scales_with_the_change_near_the_peak_only():
-    # 20 bar of change in the filling phase (sample 0, far below the peak) and none near it: no margin
-    s, p_pred, p_meas, mt, base = _check_case(rho=5.0, change_near=0.0, change_far=20.0)
-    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR) == (pytest.approx(95.0 * BAR),) * 2
-    # a small step near the peak is allowed: 95.2 + 5 x 0.2 = 96.2 bar worst case, below 97.5
-    s, p_pred, p_meas, mt, base = _check_case(rho=5.0, change_near=0.2)
-    peak, checked = s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)
-    assert peak == pytest.approx(95.2 * BAR) and checked == pytest.approx((95.2 + 1.0 - 0.5) * BAR)
-    # ... a large one is not: 96.5 + 5 x 1.5 = 104 bar worst case
-    s, p_pred, p_meas, mt, base = _check_case(rho=5.0, change_near=1.5)
-    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 97.0 * BAR)[1] > 97.0 * BAR
-    # a base already above the ceiling (allowed = its peak, 98 bar): the head-room is 0.5 bar above that; a
-    # step lowering the pressure near the peak by 1 bar is predicted at 94, worst case 95 bar: allowed
-    s, p_pred, p_meas, mt, base = _check_case(rho=1.0, change_near=-1.0)
-    assert s.peak_check(p_pred, p_meas, mt, base, 1.0, 98.0 * BAR) == (pytest.approx(94.0 * BAR),
-                                                                      pytest.approx(94.5 * BAR))
+    s, trial = _linear_search(rho=5.0)
+    u0 = np.zeros(4)
+    base = trial(u0)
+    p_meas = base.p[1:]
+    # 20 bar of change in the last sample (60 bar, far below the peak) and none near it: no margin
+    far = trial(np.array([0.0, 0.0, 0.0, 20.0]))
+    assert s.worst_peak(p_meas + far.p[1:] - base.p[1:], p_meas, far, base, 1.0) == pytest.approx(95.0 * BAR)
+    # 0.2 bar near the peak: 95.2 + 5 x 0.2
+    near = trial(np.array([0.0, 0.2, 0.2, 0.0]))
+    assert s.worst_peak(p_meas + near.p[1:] - base.p[1:], p_meas, near, base, 1.0) == pytest.approx(96.2 * BAR)
+    # with the gain correction on p (0.5) the prediction is 95.1 bar; the margin is on the model's own change
+    p_half = p_meas + 0.5 * (near.p[1:] - base.p[1:])
+    assert s.worst_peak(p_half, p_meas, near, base, 0.5) == pytest.approx(96.1 * BAR)
 
 
 #: a short cycle (N = 800) on a plant whose melt is 20 % softer than the model's, 97 bar ceiling: without the

@@ -531,7 +531,7 @@ class Learner:
             sig_p = self._sigmas(*errors_eng(trial))[1] / TO_ENG["p"]
             if self._ceiling() is not None:
                 near = tr.base.p[1:] >= PEAK_NEAR * P0
-                change = tr.alpha_p * float(np.max(np.abs(dp[near])))
+                change = float(np.max(np.abs(dp[near])))
                 tr.peak_error = peak_error_ratio(tr.p_pred, peak, change, sig_p, tr.peak_error)
             # the trust radius: what noise explains, half the predicted rise, a quarter of the room it left
             room = self._peak_bound(tr.base, record=False) - tr.p_pred
@@ -786,6 +786,12 @@ class Learner:
                                         sig_x, sig_p, weak, misfit)
             if polished:
                 rule, (eta, u_next, mt, J_pred, p_pred) = "polish", polished
+        if not held and eta > 0:
+            # whichever rule chose the step: its worst case within the ceiling's margin (or a part of it)
+            scaled = search.within_margin(base, tr.base_model, u_next, mt, peak, self.gain)
+            if scaled is not None:
+                f, u_next, mt, J_pred, p_pred = scaled
+                eta *= f
         if verdict.rule in ("reject", "rebase", "switch") and not held:
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule

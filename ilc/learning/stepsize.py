@@ -336,7 +336,9 @@ def peak_error_ratio(P_pred: float, P: float, change: float, sigma: float, prior
     ``sigma`` the pressure noise's standard deviation.  Over- and under-predictions count alike (either
     says how far the prediction is off on this plant):
 
-    .. math:: ho = \max\Bigl(rac{\max(0, |P - \hat P| - 3\sigma)}{\max(c, c_{min})},\ d\, ho_0\Bigr),
+    .. math:: 
+ho = \max\Bigl(rac{\max(0, |P - \hat P| - 3\sigma)}{\max(c, c_{min})},\ d\, 
+ho_0\Bigr),
 
     :math:`c_{min}` = :data:`PEAK_ERROR_MIN_CHANGE`, :math:`d` = :data:`PEAK_ERROR_DECAY`: an error is
     learned at once and forgotten by half per measured step.
@@ -408,7 +410,7 @@ class ModelLineSearch:
         self.peak_rise = 1.0
         #: the factor on the rise of the model's own peak in :meth:`predicted_peak` (0: sample by sample only)
         self.peak_own = 0.0
-        #: the ceiling (Pa) and the error ratio its margin is scaled by (:meth:`peak_check`; None, 0: no margin)
+        #: the ceiling (Pa) and the error ratio of its margin (:meth:`within_margin`; None, 0: no margin)
         self.peak_limit, self.peak_error = None, 0.0
 
     def checked_peak(self, p_pred: np.ndarray, p_meas: np.ndarray) -> float:
@@ -444,27 +446,57 @@ class ModelLineSearch:
         rise = gain_p * (float(np.max(model_trial.p[1:])) - float(np.max(base.p[1:])))
         return max(P, float(np.max(p_meas)) + self.peak_own * rise) if rise > 0 else P
 
-    def peak_check(self, p_pred: np.ndarray, p_meas: np.ndarray, model_trial: TrialResult, base: TrialResult,
-                   gain_p: float, allowed: float | None) -> tuple[float, float]:
-        r"""``(peak, checked)`` (Pa): the predicted peak and the one the bound ``allowed`` judges; every step passes it.
+    def worst_peak(self, p_pred: np.ndarray, p_meas: np.ndarray, model_trial: TrialResult, base: TrialResult,
+                   gain_p: float) -> float:
+        r"""Pa: the peak's worst case, :meth:`predicted_peak` plus the margin the plant's record gives it.
 
-        ``peak`` is :meth:`predicted_peak`.  Under a ceiling (:attr:`peak_limit`) the prediction's error on
-        this plant is added as a margin: :attr:`peak_error` :math:`ho` (the largest measured peak error
+        The margin is :attr:`peak_error` :math:`\rho` (what the plant's peak missed its prediction by,
         relative to the change of the pressure near its peak that the step made, :func:`peak_error_ratio`)
-        times this step's change there, :math:`m = ho\, lpha_p \max_{k \in K} |\Delta p_{model}(k)|`,
-        :math:`K` the samples whose measured pressure is at least :data:`PEAK_NEAR` of its peak.  The
-        prediction must be within ``allowed`` and the worst case :math:`\hat P + m` within the ceiling
-        (or ``allowed``, if higher) plus :data:`PEAK_SLACK`: ``checked`` is :math:`\hat P` raised by what
-        the margin exceeds that head-room by, so that ``checked <= allowed`` says both.  The margin vanishes
-        with the step: a small step is always allowed.
+        times this step's change there, :math:`m = \rho \max_{k \in K} |\Delta p_{model}(k)|`, :math:`K`
+        the samples whose measured pressure is at least :data:`PEAK_NEAR` of its peak (the model's own
+        change: the gain correction is fitted over the whole cycle, and drive x2 rose 1.5 x the model's
+        near its peak where it said 0.68).  It vanishes with the step.
         """
         peak = self.predicted_peak(p_pred, p_meas, model_trial, base, gain_p)
-        if allowed is None or self.peak_limit is None or not self.peak_error > 0:
-            return peak, peak
         near = p_meas >= PEAK_NEAR * float(np.max(p_meas))
-        change = gain_p * float(np.max(np.abs(model_trial.p[1:][near] - base.p[1:][near])))
-        room = max(self.peak_limit, allowed) + PEAK_SLACK - allowed
-        return peak, peak + max(0.0, self.peak_error * change - room)
+        change = float(np.max(np.abs(model_trial.p[1:][near] - base.p[1:][near])))
+        return peak + self.peak_error * change
+
+    def within_margin(self, trial: TrialResult, base: TrialResult, u_next: np.ndarray, model_trial: TrialResult,
+                      allowed: float, gain: tuple[float, float] = (1.0, 1.0), tries: int = 3):
+        """The step to ``u_next`` (whichever rule chose it) cut to what the ceiling's margin allows, or None.
+
+        Under a ceiling (:attr:`peak_limit`) with an error ratio learned (:attr:`peak_error`), the worst
+        case of the step's peak (:meth:`worst_peak`) must be within the ceiling (or ``allowed``, if higher)
+        plus :data:`PEAK_SLACK`.  If it is not, the same step is scaled by a factor ``f < 1`` (its rise and
+        its margin shrink with it: ``f`` from the worst case's rise over the base's peak, on the model
+        again, at most ``tries`` times): the direction the rule chose is kept, the plant shows a part of
+        it first.  Returns ``(f, u, model_trial, J_pred, p_peak)`` for a scaled step, None where the step
+        is within the margin as it is.
+        """
+        if self.peak_limit is None or not self.peak_error > 0:
+            return None
+        d = u_next - trial.u_ff
+        e_x, e_p = errors_eng(trial)
+        p_meas = trial.p[1:]
+        P0 = float(np.max(p_meas))
+        limit = max(self.peak_limit, allowed) + PEAK_SLACK
+        p_pred = p_meas + gain[1] * (model_trial.p[1:] - base.p[1:])
+        worst = self.worst_peak(p_pred, p_meas, model_trial, base, gain[1])
+        if worst <= limit:
+            return None
+        f, out = 1.0, None
+        for _ in range(tries):
+            f *= max(0.0, limit - P0) / (worst - P0) if worst > P0 and limit > P0 else 0.5
+            c = self._candidate(trial.u_ff, d, f, base, e_x, e_p, p_meas, gain)
+            if c is None:
+                return None
+            cand, mt, px, pp, p_pred = c
+            out = (f, cand, mt, self._J(px, pp), self.predicted_peak(p_pred, p_meas, mt, base, gain[1]))
+            worst = self.worst_peak(p_pred, p_meas, mt, base, gain[1])
+            if worst <= limit:
+                break
+        return out
 
     def model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref
@@ -518,7 +550,7 @@ class ModelLineSearch:
         # the iterations on the model may pass above the bound (only the model sees them): the sent
         # step is the last iterate within it; if none is, the search again with the bound on every candidate
         chain = self._chain(trial, base, g, step_along, radius, None, J_far, bias, gain, peak_goal=peak_allowed)
-        ok = [c for c in chain if peak_allowed is None or c[7] <= peak_allowed]     # the checked peak
+        ok = [c for c in chain if peak_allowed is None or c[7] <= peak_allowed]
         if peak_allowed is not None and not ok:
             chain = self._chain(trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain)
             ok = chain
@@ -533,8 +565,7 @@ class ModelLineSearch:
 
     def _chain(self, trial, base, g, step_along, radius, peak_allowed, J_far, bias, gain,
                peak_goal: float | None = None) -> list[tuple]:
-        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak, checked peak), ...]``, one each
-        (the peaks of :meth:`peak_check` against ``peak_allowed``, or ``peak_goal`` where that is None).
+        """The model iterations: ``[(J, etas, u, model_trial, e_x, e_p, peak, checked peak), ...]``, one each.
 
         With ``peak_goal`` (Pa), up to :data:`EXTRA_ITERATIONS` more while no iterate is within it: the
         iterations converge on the model, the first ones overshoot the pressure (switch 60 bar, cycle 2:
@@ -545,7 +576,6 @@ class ModelLineSearch:
         u, J_cur, p_cur, mt_cur = trial.u_ff.copy(), self._J(e_x, e_p), p_meas, base
         ecx, ecp = e_x, e_p
         etas, total, chain = [], 0.0, []
-        allowed = peak_allowed if peak_allowed is not None else peak_goal
         directions = list(g) if isinstance(g, (list, tuple)) else [g]
         steps = [c for c in self.candidates if c < radius * (1 - 1e-9)]
         steps = [min(radius, 1.0)] + steps
@@ -564,12 +594,12 @@ class ModelLineSearch:
                     if c is None:
                         continue
                     cand, mt, px, pp, p_pred = c
-                    peak, checked = self.peak_check(p_pred, p_meas, mt, base, gain[1], allowed)
-                    if peak_allowed is not None and checked > peak_allowed:
+                    peak = self.predicted_peak(p_pred, p_meas, mt, base, gain[1])
+                    if peak_allowed is not None and peak > peak_allowed:
                         continue
                     J = self._J(px, pp) + 2.0 * (total + eta) * bias
                     if J < J_cur * (1.0 - self.min_decrease):
-                        tried.append((J, eta, cand, mt, px, pp, p_pred, checked, peak))
+                        tried.append((J, eta, cand, mt, px, pp, p_pred, peak))
                         if best is None or J < best[0]:
                             best = tried[-1]
                     if prev is not None and J > prev and best is not None:
@@ -580,21 +610,19 @@ class ModelLineSearch:
                 if not small:     # near the floor: the paper's averaging step, tried now
                     for d in directions:
                         c = self._candidate(u, d, self.floor_eta, base, e_x, e_p, p_meas, gain)
-                        if c is None:
-                            continue
-                        peak, checked = self.peak_check(c[4], p_meas, c[1], base, gain[1], allowed)
-                        if peak_allowed is not None and checked > peak_allowed:
+                        peak = None if c is None else self.predicted_peak(c[4], p_meas, c[1], base, gain[1])
+                        if c is None or (peak_allowed is not None and peak > peak_allowed):
                             continue
                         J = self._J(c[2], c[3]) + 2.0 * (total + self.floor_eta) * bias
                         if J < J_cur * (1.0 - self.min_decrease):
-                            small.append((J, self.floor_eta, c[0], c[1], c[2], c[3], c[4], checked, peak))
+                            small.append((J, self.floor_eta, c[0], c[1], c[2], c[3], c[4], peak))
                 best = min(small, key=lambda c: c[0]) if small else None
             if best is None:
                 break
-            J_cur, eta, u, mt_cur, ecx, ecp, p_cur, checked, peak = best
+            J_cur, eta, u, mt_cur, ecx, ecp, p_cur, peak = best
             etas.append(eta)
             total += eta
-            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, peak, checked))
+            chain.append((J_cur, tuple(etas), u, mt_cur, ecx, ecp, peak, peak))
         return chain
 
     def polish(self, trial: TrialResult, base: TrialResult, d: np.ndarray, radius: float,
@@ -616,8 +644,8 @@ class ModelLineSearch:
             if c is None:
                 continue
             cand, mt, px, pp, p_pred = c
-            peak, checked = self.peak_check(p_pred, trial.p[1:], mt, base, gain[1], peak_allowed)
-            if peak_allowed is not None and checked > peak_allowed:
+            peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])   # the peak the bound judges
+            if peak_allowed is not None and peak > peak_allowed:
                 continue
             J = self._J(px, pp)
             E = tolerance_excess(self.weights, px, pp, *tol)
@@ -638,8 +666,8 @@ class ModelLineSearch:
             if c is None:
                 continue
             cand, mt, px, pp, p_pred = c
-            peak, checked = self.peak_check(p_pred, trial.p[1:], mt, base, gain[1], peak_allowed)
-            if peak_allowed is not None and checked > peak_allowed:
+            peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
+            if peak_allowed is not None and peak > peak_allowed:
                 continue
             J = self._J(px, pp)
             E = tolerance_excess(self.weights, px, pp, *tol)
@@ -662,8 +690,8 @@ class ModelLineSearch:
             c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
             if c is not None:
                 cand, mt, px, pp, p_pred = c
-                peak, checked = self.peak_check(p_pred, trial.p[1:], mt, base, gain[1], peak_allowed)
-                if peak_allowed is None or checked <= peak_allowed:
+                peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
+                if peak_allowed is None or peak <= peak_allowed:
                     last = (eta, cand, mt, self._J(px, pp), peak)
                     if last[3] <= J0 or eta * 0.5 < smallest:
                         return last
