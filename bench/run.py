@@ -86,8 +86,9 @@ HEADLINE = (
      "eta auto cycles that kept the feedforward with the errors above the tolerance, all points"),
     ("learning_ceiling_excess_bar", "learning", "learning_ceiling_excess_bar", "bar",
      "largest plant peak above p_max from cycle 2, eta auto, over every point with a ceiling: the benchmark's "
-     "and both held-out sets (bench_learning.py CEILING_HOLDOUT: ceilings 1-3 bar above the reference on "
-     "mismatched plants)"),
+     "and the three held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
+     "the reference on mismatched plants; CEILING_HOLDOUT_2: the same on ramps, a higher switch-over, pump, "
+     "leakage, drive and melt, noise)"),
     ("eta_auto_cost_ratio", "learning", "eta_auto_cost_ratio", "",
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",

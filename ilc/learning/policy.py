@@ -13,11 +13,12 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 3. re-linearises the closed loop along it when due (after the first
    learned cycle, then every ``ilc.relinearise`` cycles); the cost's phase
    switch (eq. 8) follows that trial (:func:`cost_switch`);
-4. computes the learning step ``g_j`` (eq. 13) in the paper's engineering
-   scaling (errors in mm and bar, feedforward in 1/min: that is where
-   ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
-   or, with ``ilc.constraints``, within the input, rate and pressure limits
-   (a sparse QP, :mod:`ilc.learning.constrained`);
+4. asks for the learning step ``g_j`` (eq. 13) along the linearisation
+   (:class:`~ilc.learning.solve.LearningSolver`, which evaluates the cost in
+   the paper's engineering scaling, where ``q_x``, ``q_p``, ``q_u`` are
+   defined): unconstrained (Riccati or lifted), or, with
+   ``ilc.constraints``, within the input, rate and pressure limits (a sparse
+   QP, :mod:`ilc.learning.constrained`);
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
    up where the inverter saturates; or, with ``eta: auto``, by trying
@@ -49,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ilc.campaign import Campaign
-from ilc.learning.constrained import ConstrainedSolver, Limits
+from ilc.learning.constrained import Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
 from ilc.learning.linearise import lifted_reference, linearise
@@ -57,13 +58,14 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, PEAK_NEAR, POLISH_SLACK, RULES, ModelLineSearch, Verdict,
-                                   gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_error_ratio,
-                                   peak_rise, tolerance_excess, tolerance_weights)
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RULES, ModelLineSearch, Verdict, gain_correction,
+                                   judge, noise_bias, noise_margin, noise_sigma, peak_rise, tolerance_excess,
+                                   tolerance_weights)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
-from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
+from ilc.learning.solve import LearningSolver
+from ilc.learning.update import Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
@@ -115,11 +117,9 @@ class LearningStep:
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
 #: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
-#: (bar), the factor the plant's peak rose by against the predicted rise, the factor on the rise of the model's
-#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`), and the error
-#: ratio of the ceiling's margin (:meth:`ModelLineSearch.peak_check`)
-CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own",
-                   "peak_error")
+#: (bar), the factor the plant's peak rose by against the predicted rise, and the factor on the rise of the model's
+#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`)
+CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
 
 
 @dataclass
@@ -142,7 +142,6 @@ class _Trust:
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
     peak_own: float = 0.0                   # the factor on the rise of the model's own peak (ModelLineSearch.predicted_peak)
     alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
-    peak_error: float = 0.0                 # under a ceiling: the peak's error ratio (stepsize.peak_error_ratio)
 
 
 class Learner:
@@ -155,11 +154,9 @@ class Learner:
 
     def __init__(self, campaign: Campaign, ref: Reference, model, controller):
         self.c, self.ref, self.model, self.controller = campaign, ref, model, controller
-        self.solver: LiftedSolver | RiccatiSolver | None = None
-        self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
-        self._own = None    # eta auto, model != plant: (eng, solver) along the model's own trial
+        self.solver: LearningSolver | None = None     # the step along the last linearisation
+        self._own = None    # eta auto, model != plant: the LearningSolver along the model's own trial
         self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
-        self._qp: ConstrainedSolver | None = None
         # eta auto: the last cycle's outputs and the model's change for the step sent after it
         self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
@@ -217,8 +214,6 @@ class Learner:
         import pandas as pd     # here, not at the top: a run's cycles do not import pandas (test_cli)
 
         tr.peak_own = float(last["peak_own"]) if "peak_own" in history and not pd.isna(last["peak_own"]) else 0.0
-        tr.peak_error = float(last["peak_error"]) if "peak_error" in history and not pd.isna(last["peak_error"]) \
-            else 0.0
         if np.isfinite(float(last["gain_p"])):     # the gain the last prediction was made with (see _peak_bound)
             tr.alpha_p = float(last["gain_p"])
         # "hold" is chosen exactly while the base's feedforward is the one held (_judge, _update_auto)
@@ -302,10 +297,8 @@ class Learner:
         il = self.c.ilc
         self.k_cost = cost_switch(self.c, self.ref, trial)
         self.weights = self.weights_for(self.k_cost)
-        su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
                    check_stiffness=check_stiffness)
-        self._qp = None
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
             problem = reference_with_constraints(il.linearisation.method, il.constraints is not None)
             if problem is not None:    # ilc validate says so too (ilc.plant.prerequisites)
@@ -317,17 +310,17 @@ class Learner:
             M = lifted_reference(self.model, self.controller, trial, switch=il.linearisation.switch, **how)
             self._check_model(j, (("M_x", M.M_x[np.diag_indices(self.ref.N)]),
                                   ("M_p", M.M_p[np.diag_indices(self.ref.N)])), (M.M_x, M.M_p))
-            self.solver = LiftedSolver(M.M_x * sx / su, M.M_p * sp / su, self.weights)
-            self.eng = None
+            self.solver = LearningSolver.from_lifted(M.M_x, M.M_p, self.weights)
         else:
-            self.eng, self.solver = self._solver_along(trial, j, **how)
+            self.solver = self._solver_along(trial, j, **how)
             # along the model's own trial: built when a search first needs it (not near the floor)
             self._own, self._own_due = None, (trial, j, how)
         self.last_linearised = j
         self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
 
-    def _own_solver(self):
-        """``(eng, solver)`` along the model's own trial for the last linearisation (built on first use), or None."""
+    def _own_solver(self) -> LearningSolver | None:
+        """The :class:`LearningSolver` along the model's own trial for the last linearisation (built on first
+        use), or None."""
         if self._own_due is not None:
             trial, j, how = self._own_due
             self._own_due = None
@@ -353,10 +346,9 @@ class Learner:
                         parameters=self.c.model.parameters)
         return own if own.ok and own.k_switch is not None else None
 
-    def _solver_along(self, trial: TrialResult, j: int, **how):
-        """The linearisation along ``trial`` (after cycle ``j``) in the cost's units, and its unconstrained solver."""
+    def _solver_along(self, trial: TrialResult, j: int, **how) -> LearningSolver:
+        """The learning step along the linearisation along ``trial`` (after cycle ``j``)."""
         il = self.c.ilc
-        su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         try:
             lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
                                               central=il.linearisation.central, switch=il.linearisation.switch,
@@ -372,12 +364,7 @@ class Learner:
         first = np.einsum("kqn,kn->kq", lin.C[1:], lin.B)
         self._check_model(j, tuple((f"M_{o}", first[:, lin.output(o)]) for o in ("x", "p")),
                           (lin.A, lin.B, lin.C))
-        eng = lin.scaled(su, {"x": sx, "p": sp})
-        return eng, self._unconstrained(eng, self.weights)
-
-    def _unconstrained(self, eng: TimeVaryingModel, weights: Weights):
-        """The unconstrained solver ``ilc.solver`` names, on the model in the cost's units, with ``weights``."""
-        return RiccatiSolver(eng, weights) if self.c.ilc.solver == "riccati" else LiftedSolver.from_model(eng, weights)
+        return LearningSolver(lin, self.weights, il.solver)
 
     def _check_model(self, j: int, diagonals, arrays) -> None:
         """A linearisation must be finite and move the outputs, or learning silently does nothing."""
@@ -408,7 +395,7 @@ class Learner:
     # -- the step ------------------------------------------------------------
 
     def limits(self) -> Limits | None:
-        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None.
+        """``ilc.constraints`` in SI (1/s, 1/s per sample, Pa), or None.
 
         With eta auto the ceiling is lowered by the back-off learned from the
         plant (its measured peak above the predicted one), so that it holds on
@@ -417,20 +404,10 @@ class Learner:
         cons, ctl = self.c.ilc.constraints, self.c.controller
         if cons is None:
             return None
-        su, sp = TO_ENG["u"], TO_ENG["p"]
-        return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
-                      u_max=ctl.u_max * su if cons.u_limits else None,
-                      du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
-                      p_max=(cons.p_max - self._trust.backoff) * sp if cons.p_max is not None else None)
-
-    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
-        """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
-        su, sp = TO_ENG["u"], TO_ENG["p"]
-        lim = self.limits()
-        if lim is None:
-            return solver.step(e_x, e_p, u * su) / su, qp
-        qp = qp or ConstrainedSolver(eng, self.weights)
-        return qp.step(e_x, e_p, u * su, lim, p=p * sp).g / su, qp
+        return Limits(u_min=ctl.u_min if cons.u_limits else None,
+                      u_max=ctl.u_max if cons.u_limits else None,
+                      du_max=cons.du_max * self.ref.T_a if cons.du_max is not None else None,
+                      p_max=(cons.p_max - self._trust.backoff) if cons.p_max is not None else None)
 
     def _update(self, j: int, trial: TrialResult) -> tuple[np.ndarray, float]:
         """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13) and the step eta taken."""
@@ -438,7 +415,7 @@ class Learner:
         e_x, e_p = errors_eng(trial)
         u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
         if il.eta != "auto":
-            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
+            g = self.solver.step(e_x, e_p, trial.u_ff, trial.p[1:], self.limits())
             u_next = self._finite(trial.u_ff + il.eta * g)
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
         raise AssertionError("eta auto steps through _update_auto")
@@ -485,11 +462,6 @@ class Learner:
         m = cycle_metrics(trial, self.weights)
         return m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR
 
-    def _ceiling(self) -> float | None:
-        """Pa: ``ilc.constraints.p_max``, or None."""
-        cons = self.c.ilc.constraints
-        return cons.p_max if cons is not None and cons.p_max is not None else None
-
     def _peak_bound(self, base: TrialResult, record: bool = True) -> float:
         """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
 
@@ -517,22 +489,15 @@ class Learner:
         peak is predicted peak by peak too (as the first step's is on a model
         that is not the plant) and the trust radius is at most
         :data:`DEPARTED_RADIUS` (no full step after it); and a back-off after a
-        violation of the ceiling.  Under a ceiling, the peak's error against the peak the bound judged,
-        relative to the step's change near the peak (:func:`peak_error_ratio`): the margin every later step's
-        peak is checked with (:meth:`ModelLineSearch.peak_check`).
+        violation of the ceiling.
         """
         tr, cons = self._trust, self.c.ilc.constraints
         peak = float(np.max(trial.p[1:]))
         if tr.p_pred is not None and tr.base is not None and tr.sent_model is not None and tr.base_model is not None:
             P0 = float(np.max(tr.base.p[1:]))
-            dp = tr.sent_model.p[1:] - tr.base_model.p[1:]
-            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * dp))
+            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * (tr.sent_model.p[1:] - tr.base_model.p[1:])))
             tr.kappa = peak_rise(P0, P_s, peak, tr.kappa)
             sig_p = self._sigmas(*errors_eng(trial))[1] / TO_ENG["p"]
-            if self._ceiling() is not None:
-                near = tr.base.p[1:] >= PEAK_NEAR * P0
-                change = float(np.max(np.abs(dp[near])))
-                tr.peak_error = peak_error_ratio(tr.p_pred, peak, change, sig_p, tr.peak_error)
             # the trust radius: what noise explains, half the predicted rise, a quarter of the room it left
             room = self._peak_bound(tr.base, record=False) - tr.p_pred
             departed = peak > tr.p_pred + max(PEAK_TRUST, 3.0 * sig_p, 0.5 * (tr.p_pred - P0), 0.25 * room)
@@ -565,17 +530,14 @@ class Learner:
         out = []
         mine = self._own_solver() if own or self.limits() is not None else None
         if not constrained:
-            su = TO_ENG["u"]
-            out.append(self.solver.step(e_x, e_p, base.u_ff * su) / su)
+            out.append(self.solver.step(e_x, e_p, base.u_ff))
             if mine is not None:
-                out.append(mine[1].step(e_x, e_p, base.u_ff * su) / su)
+                out.append(mine.step(e_x, e_p, base.u_ff))
             return out
         if mine is None or self.limits() is None:
-            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, base.u_ff, base.p[1:])
-            out.append(g)
+            out.append(self.solver.step(e_x, e_p, base.u_ff, base.p[1:], self.limits()))
         if mine is not None:
-            eng_own, solver_own = mine
-            out.append(self._g(solver_own, eng_own, None, e_x, e_p, base.u_ff, base.p[1:])[0])
+            out.append(mine.step(e_x, e_p, base.u_ff, base.p[1:], self.limits()))
         return out
 
     def _bias(self, sig_x: float, sig_p: float) -> float:
@@ -589,7 +551,7 @@ class Learner:
             def change(g_eng):
                 pe = self.solver.predicted_errors(zero, zero, g_eng)
                 return -pe.e_x, -pe.e_p
-            step = lambda n_x, n_p: self.solver.step(n_x, n_p, zero)   # noqa: E731
+            step = lambda n_x, n_p: self.solver.cost_step(n_x, n_p, zero)   # noqa: E731
             seed = int(self.last_linearised or 0)
             tr.bias = (self.last_linearised, noise_bias(step, change, self.weights, 1.0, 0.0, seed=seed),
                        noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
@@ -604,9 +566,8 @@ class Learner:
         \\langle e, M g \\rangle_W`, less the noise ``bias`` per unit step (:func:`noise_bias`, as the
         model search adds :math:`2 \\eta\\, bias` to each prediction): the noise a step learns is no gain.
         """
-        su = TO_ENG["u"]
         e_x, e_p = errors_eng(base)
-        g = self.solver.step(e_x, e_p, base.u_ff * su)
+        g = self.solver.cost_step(e_x, e_p, base.u_ff)
         zero = np.zeros(self.ref.N)
         pe = self.solver.predicted_errors(zero, zero, g)
         w = self.weights
@@ -698,7 +659,6 @@ class Learner:
             tr.rejects += 1
         base = tr.base
         search.peak_rise, search.peak_own = tr.kappa, tr.peak_own
-        search.peak_limit, search.peak_error = self._ceiling(), tr.peak_error
         e_x, e_p = errors_eng(base)
         sig_x, sig_p = self._sigmas(e_x, e_p)
         peak = self._peak_bound(base)
@@ -786,20 +746,13 @@ class Learner:
                                         sig_x, sig_p, weak, misfit)
             if polished:
                 rule, (eta, u_next, mt, J_pred, p_pred) = "polish", polished
-        if not held and eta > 0:
-            # whichever rule chose the step: its worst case within the ceiling's margin (or a part of it)
-            scaled = search.within_margin(base, tr.base_model, u_next, mt, peak, self.gain)
-            if scaled is not None:
-                f, u_next, mt, J_pred, p_pred = scaled
-                eta *= f
         if verdict.rule in ("reject", "rebase", "switch") and not held:
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
         self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
         sp = TO_ENG["p"]
         control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
-                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own,
-                   "peak_error": tr.peak_error}
+                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own}
         assert rule in RULES
         return self._finite(u_next), eta, control
 
@@ -821,7 +774,7 @@ class Learner:
         tried, False where it was tried and no step did better.
         """
         tol = (E_X_TOL_MM, E_P_TOL_BAR)
-        if self.eng is None or not self._quiet(sig_x, sig_p):
+        if self.solver.cost_model is None or not self._quiet(sig_x, sig_p):
             return None
         e_x, e_p = errors_eng(base)
         if tolerance_excess(self.weights, e_x, e_p, *tol) <= 1.0:
@@ -833,9 +786,7 @@ class Learner:
         if E_std <= 1.0 or (not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base):
             return None     # J's step is predicted within the tolerance, or far from J's floor: J's step
         w = tolerance_weights(self.weights, e_x, e_p, *tol)
-        solver = self._unconstrained(self.eng, w)
-        su = TO_ENG["u"]
-        d = solver.step(e_x, e_p, base.u_ff * su) / su
+        d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
         if self.c.model != self.c.plant:
             # on a mismatched model J's change under a step that moves it little is mostly the model's error:
@@ -860,8 +811,8 @@ class Learner:
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
         il = self.c.ilc
-        eng, solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
-                                         parameters=self.c.model.parameters)
+        solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
+                                    parameters=self.c.model.parameters)
         if getattr(self, "_free", False):    # the ceiling is the model's to check (see _free_first)
-            return solver.step(e_x, e_p, u * TO_ENG["u"]) / TO_ENG["u"]
-        return self._g(solver, eng, None, e_x, e_p, u, p)[0]
+            return solver.step(e_x, e_p, u)
+        return solver.step(e_x, e_p, u, p, self.limits())

@@ -108,7 +108,6 @@ from ilc.units import TO_ENG
 from ilc.learning.update import Weights
 
 __all__ = ["StepChoice", "ModelLineSearch", "noise_sigma", "noise_bias", "gain_correction", "peak_rise",
-           "peak_error_ratio",
            "tolerance_excess", "tolerance_weights"]
 
 #: the bounds of the gain correction
@@ -207,16 +206,6 @@ RATIO_SHRINK, RATIO_EXPAND = 0.25, 0.75
 #: the smallest trust radius (a step this small is still a step: the guarantee never keeps u)
 MIN_RADIUS = 0.04
 
-
-#: Pa: what the peak's worst case (its prediction plus the margin the plant's record gives it,
-#: :meth:`ModelLineSearch.peak_check`) may reach above the ceiling: the trust radius of the peak (issue 17: the
-#: plant's peak at most p_max + 0.5 bar)
-PEAK_SLACK = 0.5e5
-#: the ceiling's margin: the share of its earlier value the error ratio keeps per measured step, and the
-#: smallest change of the pressure near its peak (Pa) a measured error is divided by
-PEAK_ERROR_DECAY, PEAK_ERROR_MIN_CHANGE = 0.5, 1e5
-#: near the peak: the samples whose measured pressure is at least this share of the measured peak
-PEAK_NEAR = 0.9
 
 #: model iterations beyond ``model_iterations`` while none is within the pressure bound (ModelLineSearch._chain)
 EXTRA_ITERATIONS = 2
@@ -328,25 +317,6 @@ def peak_rise(P0: float, P_pred: float, P: float, prior: float) -> float:
     return float(min(max(1.0, (P - P0) / (P_pred - P0), relaxed), 5.0))
 
 
-def peak_error_ratio(P_pred: float, P: float, change: float, sigma: float, prior: float) -> float:
-    r"""The ceiling's margin per unit of change near the peak: what the plant's peak missed its prediction by.
-
-    ``P_pred`` is the peak the bound judged for a step, ``P`` the plant's peak with it, ``change`` the
-    largest change of the pressure near its peak the model predicted for the step (Pa, gain-corrected),
-    ``sigma`` the pressure noise's standard deviation.  Over- and under-predictions count alike (either
-    says how far the prediction is off on this plant):
-
-    .. math:: 
-ho = \max\Bigl(rac{\max(0, |P - \hat P| - 3\sigma)}{\max(c, c_{min})},\ d\, 
-ho_0\Bigr),
-
-    :math:`c_{min}` = :data:`PEAK_ERROR_MIN_CHANGE`, :math:`d` = :data:`PEAK_ERROR_DECAY`: an error is
-    learned at once and forgotten by half per measured step.
-    """
-    r = max(0.0, abs(P - P_pred) - 3.0 * sigma) / max(change, PEAK_ERROR_MIN_CHANGE)
-    return float(max(r, PEAK_ERROR_DECAY * prior))
-
-
 @dataclass(frozen=True)
 class StepChoice:
     """What the search sent to the machine, and why."""
@@ -410,8 +380,6 @@ class ModelLineSearch:
         self.peak_rise = 1.0
         #: the factor on the rise of the model's own peak in :meth:`predicted_peak` (0: sample by sample only)
         self.peak_own = 0.0
-        #: the ceiling (Pa) and the error ratio of its margin (:meth:`within_margin`; None, 0: no margin)
-        self.peak_limit, self.peak_error = None, 0.0
 
     def checked_peak(self, p_pred: np.ndarray, p_meas: np.ndarray) -> float:
         r"""Pa: the sample-wise prediction's peak, :math:`P_0 + \kappa (\hat P - P_0)` when the step raises it.
@@ -445,58 +413,6 @@ class ModelLineSearch:
             return P
         rise = gain_p * (float(np.max(model_trial.p[1:])) - float(np.max(base.p[1:])))
         return max(P, float(np.max(p_meas)) + self.peak_own * rise) if rise > 0 else P
-
-    def worst_peak(self, p_pred: np.ndarray, p_meas: np.ndarray, model_trial: TrialResult, base: TrialResult,
-                   gain_p: float) -> float:
-        r"""Pa: the peak's worst case, :meth:`predicted_peak` plus the margin the plant's record gives it.
-
-        The margin is :attr:`peak_error` :math:`\rho` (what the plant's peak missed its prediction by,
-        relative to the change of the pressure near its peak that the step made, :func:`peak_error_ratio`)
-        times this step's change there, :math:`m = \rho \max_{k \in K} |\Delta p_{model}(k)|`, :math:`K`
-        the samples whose measured pressure is at least :data:`PEAK_NEAR` of its peak (the model's own
-        change: the gain correction is fitted over the whole cycle, and drive x2 rose 1.5 x the model's
-        near its peak where it said 0.68).  It vanishes with the step.
-        """
-        peak = self.predicted_peak(p_pred, p_meas, model_trial, base, gain_p)
-        near = p_meas >= PEAK_NEAR * float(np.max(p_meas))
-        change = float(np.max(np.abs(model_trial.p[1:][near] - base.p[1:][near])))
-        return peak + self.peak_error * change
-
-    def within_margin(self, trial: TrialResult, base: TrialResult, u_next: np.ndarray, model_trial: TrialResult,
-                      allowed: float, gain: tuple[float, float] = (1.0, 1.0), tries: int = 3):
-        """The step to ``u_next`` (whichever rule chose it) cut to what the ceiling's margin allows, or None.
-
-        Under a ceiling (:attr:`peak_limit`) with an error ratio learned (:attr:`peak_error`), the worst
-        case of the step's peak (:meth:`worst_peak`) must be within the ceiling (or ``allowed``, if higher)
-        plus :data:`PEAK_SLACK`.  If it is not, the same step is scaled by a factor ``f < 1`` (its rise and
-        its margin shrink with it: ``f`` from the worst case's rise over the base's peak, on the model
-        again, at most ``tries`` times): the direction the rule chose is kept, the plant shows a part of
-        it first.  Returns ``(f, u, model_trial, J_pred, p_peak)`` for a scaled step, None where the step
-        is within the margin as it is.
-        """
-        if self.peak_limit is None or not self.peak_error > 0:
-            return None
-        d = u_next - trial.u_ff
-        e_x, e_p = errors_eng(trial)
-        p_meas = trial.p[1:]
-        P0 = float(np.max(p_meas))
-        limit = max(self.peak_limit, allowed) + PEAK_SLACK
-        p_pred = p_meas + gain[1] * (model_trial.p[1:] - base.p[1:])
-        worst = self.worst_peak(p_pred, p_meas, model_trial, base, gain[1])
-        if worst <= limit:
-            return None
-        f, out = 1.0, None
-        for _ in range(tries):
-            f *= max(0.0, limit - P0) / (worst - P0) if worst > P0 and limit > P0 else 0.5
-            c = self._candidate(trial.u_ff, d, f, base, e_x, e_p, p_meas, gain)
-            if c is None:
-                return None
-            cand, mt, px, pp, p_pred = c
-            out = (f, cand, mt, self._J(px, pp), self.predicted_peak(p_pred, p_meas, mt, base, gain[1]))
-            worst = self.worst_peak(p_pred, p_meas, mt, base, gain[1])
-            if worst <= limit:
-                break
-        return out
 
     def model_trial(self, u: np.ndarray) -> TrialResult:
         r = self.ref

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
 
+from ilc.units import TO_ENG
+
 if TYPE_CHECKING:      # pandas is imported where a frame is built: a run's cycles do not need it
     import pandas as pd
 
@@ -56,6 +58,8 @@ COLUMNS: tuple[Column, ...] = (
                                "and the expectations watch"),
     Column("e_x_max", "float64", "mm", "largest |e_x| before the cost's switch"),
     Column("e_p_max", "float64", "bar", "largest |e_p| from the cost's switch on"),
+    Column("p_peak_bar", "float64", "bar", "the largest hydraulic pressure the cycle's trial measured (the plant's, "
+                                           "noise included): what ilc.constraints.p_max bounds"),
     Column("k_switch", "Int64", "", "the sample at which the controller switched to pressure control "
                                     "(empty: no switch)"),
     Column("t_switch", "float64", "s", "the time of that switch"),
@@ -76,16 +80,13 @@ COLUMNS: tuple[Column, ...] = (
     Column("peak_own", "float64", "", "eta auto: the factor on the rise of the model's own peak in the predicted peak "
                                       "(1: the peak also predicted peak by peak, before the plant has shown a step "
                                       "and after a shot whose peak departed from its prediction; 0: sample by sample)"),
-    Column("peak_error", "float64", "", "eta auto under a ceiling: the peak's error ratio, the plant's peak against "
-                                        "its prediction per bar of change near the peak; the margin the next "
-                                        "step's peak is checked with is this times its change there"),
     Column("wall_s", "float64", "s", "wall time of the cycle: trial and learning (storing it overlaps the next)"),
     Column("outcome", "string", "", "on the row the run stopped at: why (completed, diverged, trial_failed, "
                                     "learning_failed); empty on the others"),
 )
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
 #: the step control's columns (ilc.learning.policy.CONTROL_COLUMNS), filled from LearningStep.control
-CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own", "peak_error")
+CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 
@@ -105,15 +106,17 @@ def cost(J_ex, J_ep):
 
 
 def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None = None, T_a: float = float("nan"),
-        wall_s: float = float("nan"), outcome: str = "") -> dict:
+        wall_s: float = float("nan"), outcome: str = "", p_peak: float = float("nan")) -> dict:
     """A summary row: ``metrics`` a :class:`~ilc.learning.metrics.CycleMetrics` (None: no learning step),
-    ``step`` the :class:`~ilc.learning.policy.LearningStep` (None: none)."""
+    ``step`` the :class:`~ilc.learning.policy.LearningStep` (None: none), ``p_peak`` the trial's largest
+    measured pressure (Pa; NaN: none measured)."""
     nan = float("nan")
     m = metrics
     return {
         "cycle": cycle, "status": status,
         "J_ex": m.J_ex if m else nan, "J_ep": m.J_ep if m else nan, "J": cost(m.J_ex, m.J_ep) if m else nan,
         "e_x_max": m.e_x_max if m else nan, "e_p_max": m.e_p_max if m else nan,
+        "p_peak_bar": p_peak * TO_ENG["p"],
         "k_switch": k_switch, "t_switch": k_switch * T_a if k_switch is not None else nan,
         "k_cost": step.k_cost if step else None,
         "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
@@ -122,6 +125,20 @@ def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None =
         **{k: (step.control.get(k) if step else None) for k in CONTROL},   # which rule chose the step, ...
         "wall_s": wall_s, "outcome": outcome,
     }
+
+
+def largest_peak(df: pd.DataFrame, from_cycle: int = 2) -> tuple[float, int] | None:
+    """``(p_peak_bar, cycle)`` of the cycle from ``from_cycle`` on with the largest measured pressure, or None
+    (no such cycle, or a run begun before ``p_peak_bar`` was recorded).  Cycle 1 runs before any learned step."""
+    if "p_peak_bar" not in df or not len(df):
+        return None
+    peak = df["p_peak_bar"].to_numpy(dtype=float, na_value=np.nan)
+    cycles = df["cycle"].to_numpy(dtype=int)
+    peak = np.where(cycles >= from_cycle, peak, np.nan)
+    if not np.isfinite(peak).any():
+        return None
+    k = int(np.nanargmax(peak))
+    return float(peak[k]), int(cycles[k])
 
 
 # --------------------------------------------------------------------------
@@ -148,8 +165,10 @@ def cell_form(name: str) -> tuple[str, re.Pattern] | None:
 
 def cell(value: Any) -> str:
     """One summary value as CSV text; floats in shortest round-trip form, missing values empty."""
-    pandas = sys.modules.get("pandas")      # a pd.NA exists only once pandas is imported
-    if value is None or (pandas is not None and value is pandas.NA):
+    # a pd.NA exists only once pandas is imported (ilc run imports it in a thread during the cycles:
+    # a module still being imported may have no NA yet)
+    na = getattr(sys.modules.get("pandas"), "NA", None)
+    if value is None or (na is not None and value is na):
         return ""
     if isinstance(value, (bool, np.bool_)):
         return "True" if value else "False"
