@@ -74,7 +74,6 @@ def summary_row(j: int, trial: TrialResult, learned: bool = True) -> dict:
         "J_ep": float(RESOLVED["ilc"]["q_p"] * e_p @ e_p),
         "e_x_max": float(np.max(np.abs(e_x))),
         "e_p_max": float(np.max(np.abs(e_p))) if e_p.size else float("nan"),
-        "p_peak_bar": float(np.nanmax(trial.p)) / BAR,
         "k_switch": trial.k_switch,
         "t_switch": float(trial.t[trial.k_switch]) if trial.k_switch is not None else None,
         "learned": learned,
@@ -226,7 +225,7 @@ def test_summary_types_and_values(tmp_path):
     store = synthetic_run(tmp_path, cycles=4)
     df = store.summary()
     # the schema's columns, in its order (the checksums stay in the file)
-    assert list(df.columns) == ["cycle", "status", "J_ex", "J_ep", "J", "e_x_max", "e_p_max", "p_peak_bar", "k_switch",
+    assert list(df.columns) == ["cycle", "status", "J_ex", "J_ep", "J", "e_x_max", "e_p_max", "k_switch",
                                 "t_switch", "k_cost", "learned", "linearised", "eta", "gain_x", "gain_p",
                                 "step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own",
                                 "wall_s", "outcome"]

@@ -13,12 +13,11 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
 3. re-linearises the closed loop along it when due (after the first
    learned cycle, then every ``ilc.relinearise`` cycles); the cost's phase
    switch (eq. 8) follows that trial (:func:`cost_switch`);
-4. asks for the learning step ``g_j`` (eq. 13) along the linearisation
-   (:class:`~ilc.learning.solve.LearningSolver`, which evaluates the cost in
-   the paper's engineering scaling, where ``q_x``, ``q_p``, ``q_u`` are
-   defined): unconstrained (Riccati or lifted), or, with
-   ``ilc.constraints``, within the input, rate and pressure limits (a sparse
-   QP, :mod:`ilc.learning.constrained`);
+4. computes the learning step ``g_j`` (eq. 13) in the paper's engineering
+   scaling (errors in mm and bar, feedforward in 1/min: that is where
+   ``q_x``, ``q_p``, ``q_u`` are defined): unconstrained (Riccati or lifted),
+   or, with ``ilc.constraints``, within the input, rate and pressure limits
+   (a sparse QP, :mod:`ilc.learning.constrained`);
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
    up where the inverter saturates; or, with ``eta: auto``, by trying
@@ -50,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ilc.campaign import Campaign
-from ilc.learning.constrained import Limits
+from ilc.learning.constrained import ConstrainedSolver, Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
 from ilc.learning.linearise import lifted_reference, linearise
@@ -64,8 +63,7 @@ from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RULES,
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
-from ilc.learning.solve import LearningSolver
-from ilc.learning.update import Weights
+from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
@@ -154,9 +152,11 @@ class Learner:
 
     def __init__(self, campaign: Campaign, ref: Reference, model, controller):
         self.c, self.ref, self.model, self.controller = campaign, ref, model, controller
-        self.solver: LearningSolver | None = None     # the step along the last linearisation
-        self._own = None    # eta auto, model != plant: the LearningSolver along the model's own trial
+        self.solver: LiftedSolver | RiccatiSolver | None = None
+        self.eng: TimeVaryingModel | None = None     # the linearisation in the cost's units
+        self._own = None    # eta auto, model != plant: (eng, solver) along the model's own trial
         self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
+        self._qp: ConstrainedSolver | None = None
         # eta auto: the last cycle's outputs and the model's change for the step sent after it
         self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
@@ -297,8 +297,10 @@ class Learner:
         il = self.c.ilc
         self.k_cost = cost_switch(self.c, self.ref, trial)
         self.weights = self.weights_for(self.k_cost)
+        su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
                    check_stiffness=check_stiffness)
+        self._qp = None
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
             problem = reference_with_constraints(il.linearisation.method, il.constraints is not None)
             if problem is not None:    # ilc validate says so too (ilc.plant.prerequisites)
@@ -310,17 +312,17 @@ class Learner:
             M = lifted_reference(self.model, self.controller, trial, switch=il.linearisation.switch, **how)
             self._check_model(j, (("M_x", M.M_x[np.diag_indices(self.ref.N)]),
                                   ("M_p", M.M_p[np.diag_indices(self.ref.N)])), (M.M_x, M.M_p))
-            self.solver = LearningSolver.from_lifted(M.M_x, M.M_p, self.weights)
+            self.solver = LiftedSolver(M.M_x * sx / su, M.M_p * sp / su, self.weights)
+            self.eng = None
         else:
-            self.solver = self._solver_along(trial, j, **how)
+            self.eng, self.solver = self._solver_along(trial, j, **how)
             # along the model's own trial: built when a search first needs it (not near the floor)
             self._own, self._own_due = None, (trial, j, how)
         self.last_linearised = j
         self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
 
-    def _own_solver(self) -> LearningSolver | None:
-        """The :class:`LearningSolver` along the model's own trial for the last linearisation (built on first
-        use), or None."""
+    def _own_solver(self):
+        """``(eng, solver)`` along the model's own trial for the last linearisation (built on first use), or None."""
         if self._own_due is not None:
             trial, j, how = self._own_due
             self._own_due = None
@@ -346,9 +348,10 @@ class Learner:
                         parameters=self.c.model.parameters)
         return own if own.ok and own.k_switch is not None else None
 
-    def _solver_along(self, trial: TrialResult, j: int, **how) -> LearningSolver:
-        """The learning step along the linearisation along ``trial`` (after cycle ``j``)."""
+    def _solver_along(self, trial: TrialResult, j: int, **how):
+        """The linearisation along ``trial`` (after cycle ``j``) in the cost's units, and its unconstrained solver."""
         il = self.c.ilc
+        su, sx, sp = TO_ENG["u"], TO_ENG["x"], TO_ENG["p"]
         try:
             lin: TimeVaryingModel = linearise(self.model, self.controller, trial, method=il.linearisation.method,
                                               central=il.linearisation.central, switch=il.linearisation.switch,
@@ -364,7 +367,12 @@ class Learner:
         first = np.einsum("kqn,kn->kq", lin.C[1:], lin.B)
         self._check_model(j, tuple((f"M_{o}", first[:, lin.output(o)]) for o in ("x", "p")),
                           (lin.A, lin.B, lin.C))
-        return LearningSolver(lin, self.weights, il.solver)
+        eng = lin.scaled(su, {"x": sx, "p": sp})
+        return eng, self._unconstrained(eng, self.weights)
+
+    def _unconstrained(self, eng: TimeVaryingModel, weights: Weights):
+        """The unconstrained solver ``ilc.solver`` names, on the model in the cost's units, with ``weights``."""
+        return RiccatiSolver(eng, weights) if self.c.ilc.solver == "riccati" else LiftedSolver.from_model(eng, weights)
 
     def _check_model(self, j: int, diagonals, arrays) -> None:
         """A linearisation must be finite and move the outputs, or learning silently does nothing."""
@@ -395,7 +403,7 @@ class Learner:
     # -- the step ------------------------------------------------------------
 
     def limits(self) -> Limits | None:
-        """``ilc.constraints`` in SI (1/s, 1/s per sample, Pa), or None.
+        """``ilc.constraints`` in the cost's units (1/min, 1/min per sample, bar), or None.
 
         With eta auto the ceiling is lowered by the back-off learned from the
         plant (its measured peak above the predicted one), so that it holds on
@@ -404,10 +412,20 @@ class Learner:
         cons, ctl = self.c.ilc.constraints, self.c.controller
         if cons is None:
             return None
-        return Limits(u_min=ctl.u_min if cons.u_limits else None,
-                      u_max=ctl.u_max if cons.u_limits else None,
-                      du_max=cons.du_max * self.ref.T_a if cons.du_max is not None else None,
-                      p_max=(cons.p_max - self._trust.backoff) if cons.p_max is not None else None)
+        su, sp = TO_ENG["u"], TO_ENG["p"]
+        return Limits(u_min=ctl.u_min * su if cons.u_limits else None,
+                      u_max=ctl.u_max * su if cons.u_limits else None,
+                      du_max=cons.du_max * self.ref.T_a * su if cons.du_max is not None else None,
+                      p_max=(cons.p_max - self._trust.backoff) * sp if cons.p_max is not None else None)
+
+    def _g(self, solver, eng, qp, e_x, e_p, u: np.ndarray, p: np.ndarray):
+        """The learning step g (1/s) of eq. (13), within ``ilc.constraints`` if any; and the QP it used."""
+        su, sp = TO_ENG["u"], TO_ENG["p"]
+        lim = self.limits()
+        if lim is None:
+            return solver.step(e_x, e_p, u * su) / su, qp
+        qp = qp or ConstrainedSolver(eng, self.weights)
+        return qp.step(e_x, e_p, u * su, lim, p=p * sp).g / su, qp
 
     def _update(self, j: int, trial: TrialResult) -> tuple[np.ndarray, float]:
         """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13) and the step eta taken."""
@@ -415,7 +433,7 @@ class Learner:
         e_x, e_p = errors_eng(trial)
         u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
         if il.eta != "auto":
-            g = self.solver.step(e_x, e_p, trial.u_ff, trial.p[1:], self.limits())
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, trial.u_ff, trial.p[1:])
             u_next = self._finite(trial.u_ff + il.eta * g)
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
         raise AssertionError("eta auto steps through _update_auto")
@@ -530,14 +548,17 @@ class Learner:
         out = []
         mine = self._own_solver() if own or self.limits() is not None else None
         if not constrained:
-            out.append(self.solver.step(e_x, e_p, base.u_ff))
+            su = TO_ENG["u"]
+            out.append(self.solver.step(e_x, e_p, base.u_ff * su) / su)
             if mine is not None:
-                out.append(mine.step(e_x, e_p, base.u_ff))
+                out.append(mine[1].step(e_x, e_p, base.u_ff * su) / su)
             return out
         if mine is None or self.limits() is None:
-            out.append(self.solver.step(e_x, e_p, base.u_ff, base.p[1:], self.limits()))
+            g, self._qp = self._g(self.solver, self.eng, self._qp, e_x, e_p, base.u_ff, base.p[1:])
+            out.append(g)
         if mine is not None:
-            out.append(mine.step(e_x, e_p, base.u_ff, base.p[1:], self.limits()))
+            eng_own, solver_own = mine
+            out.append(self._g(solver_own, eng_own, None, e_x, e_p, base.u_ff, base.p[1:])[0])
         return out
 
     def _bias(self, sig_x: float, sig_p: float) -> float:
@@ -551,7 +572,7 @@ class Learner:
             def change(g_eng):
                 pe = self.solver.predicted_errors(zero, zero, g_eng)
                 return -pe.e_x, -pe.e_p
-            step = lambda n_x, n_p: self.solver.cost_step(n_x, n_p, zero)   # noqa: E731
+            step = lambda n_x, n_p: self.solver.step(n_x, n_p, zero)   # noqa: E731
             seed = int(self.last_linearised or 0)
             tr.bias = (self.last_linearised, noise_bias(step, change, self.weights, 1.0, 0.0, seed=seed),
                        noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
@@ -566,8 +587,9 @@ class Learner:
         \\langle e, M g \\rangle_W`, less the noise ``bias`` per unit step (:func:`noise_bias`, as the
         model search adds :math:`2 \\eta\\, bias` to each prediction): the noise a step learns is no gain.
         """
+        su = TO_ENG["u"]
         e_x, e_p = errors_eng(base)
-        g = self.solver.cost_step(e_x, e_p, base.u_ff)
+        g = self.solver.step(e_x, e_p, base.u_ff * su)
         zero = np.zeros(self.ref.N)
         pe = self.solver.predicted_errors(zero, zero, g)
         w = self.weights
@@ -774,7 +796,7 @@ class Learner:
         tried, False where it was tried and no step did better.
         """
         tol = (E_X_TOL_MM, E_P_TOL_BAR)
-        if self.solver.cost_model is None or not self._quiet(sig_x, sig_p):
+        if self.eng is None or not self._quiet(sig_x, sig_p):
             return None
         e_x, e_p = errors_eng(base)
         if tolerance_excess(self.weights, e_x, e_p, *tol) <= 1.0:
@@ -786,7 +808,9 @@ class Learner:
         if E_std <= 1.0 or (not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base):
             return None     # J's step is predicted within the tolerance, or far from J's floor: J's step
         w = tolerance_weights(self.weights, e_x, e_p, *tol)
-        d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
+        solver = self._unconstrained(self.eng, w)
+        su = TO_ENG["u"]
+        d = solver.step(e_x, e_p, base.u_ff * su) / su
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
         if self.c.model != self.c.plant:
             # on a mismatched model J's change under a step that moves it little is mostly the model's error:
@@ -811,8 +835,8 @@ class Learner:
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
         il = self.c.ilc
-        solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
-                                    parameters=self.c.model.parameters)
+        eng, solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
+                                         parameters=self.c.model.parameters)
         if getattr(self, "_free", False):    # the ceiling is the model's to check (see _free_first)
-            return solver.step(e_x, e_p, u)
-        return solver.step(e_x, e_p, u, p, self.limits())
+            return solver.step(e_x, e_p, u * TO_ENG["u"]) / TO_ENG["u"]
+        return self._g(solver, eng, None, e_x, e_p, u, p)[0]

@@ -24,8 +24,6 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 
 import numpy as np
 
-from ilc.units import TO_ENG
-
 if TYPE_CHECKING:      # pandas is imported where a frame is built: a run's cycles do not need it
     import pandas as pd
 
@@ -58,8 +56,6 @@ COLUMNS: tuple[Column, ...] = (
                                "and the expectations watch"),
     Column("e_x_max", "float64", "mm", "largest |e_x| before the cost's switch"),
     Column("e_p_max", "float64", "bar", "largest |e_p| from the cost's switch on"),
-    Column("p_peak_bar", "float64", "bar", "the largest hydraulic pressure the cycle's trial measured (the plant's, "
-                                           "noise included): what ilc.constraints.p_max bounds"),
     Column("k_switch", "Int64", "", "the sample at which the controller switched to pressure control "
                                     "(empty: no switch)"),
     Column("t_switch", "float64", "s", "the time of that switch"),
@@ -106,17 +102,15 @@ def cost(J_ex, J_ep):
 
 
 def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None = None, T_a: float = float("nan"),
-        wall_s: float = float("nan"), outcome: str = "", p_peak: float = float("nan")) -> dict:
+        wall_s: float = float("nan"), outcome: str = "") -> dict:
     """A summary row: ``metrics`` a :class:`~ilc.learning.metrics.CycleMetrics` (None: no learning step),
-    ``step`` the :class:`~ilc.learning.policy.LearningStep` (None: none), ``p_peak`` the trial's largest
-    measured pressure (Pa; NaN: none measured)."""
+    ``step`` the :class:`~ilc.learning.policy.LearningStep` (None: none)."""
     nan = float("nan")
     m = metrics
     return {
         "cycle": cycle, "status": status,
         "J_ex": m.J_ex if m else nan, "J_ep": m.J_ep if m else nan, "J": cost(m.J_ex, m.J_ep) if m else nan,
         "e_x_max": m.e_x_max if m else nan, "e_p_max": m.e_p_max if m else nan,
-        "p_peak_bar": p_peak * TO_ENG["p"],
         "k_switch": k_switch, "t_switch": k_switch * T_a if k_switch is not None else nan,
         "k_cost": step.k_cost if step else None,
         "learned": bool(step and step.learned), "linearised": bool(step and step.linearised),
@@ -125,20 +119,6 @@ def row(cycle: int, status: str, metrics=None, step=None, k_switch: int | None =
         **{k: (step.control.get(k) if step else None) for k in CONTROL},   # which rule chose the step, ...
         "wall_s": wall_s, "outcome": outcome,
     }
-
-
-def largest_peak(df: pd.DataFrame, from_cycle: int = 2) -> tuple[float, int] | None:
-    """``(p_peak_bar, cycle)`` of the cycle from ``from_cycle`` on with the largest measured pressure, or None
-    (no such cycle, or a run begun before ``p_peak_bar`` was recorded).  Cycle 1 runs before any learned step."""
-    if "p_peak_bar" not in df or not len(df):
-        return None
-    peak = df["p_peak_bar"].to_numpy(dtype=float, na_value=np.nan)
-    cycles = df["cycle"].to_numpy(dtype=int)
-    peak = np.where(cycles >= from_cycle, peak, np.nan)
-    if not np.isfinite(peak).any():
-        return None
-    k = int(np.nanargmax(peak))
-    return float(peak[k]), int(cycles[k])
 
 
 # --------------------------------------------------------------------------
@@ -165,10 +145,8 @@ def cell_form(name: str) -> tuple[str, re.Pattern] | None:
 
 def cell(value: Any) -> str:
     """One summary value as CSV text; floats in shortest round-trip form, missing values empty."""
-    # a pd.NA exists only once pandas is imported (ilc run imports it in a thread during the cycles:
-    # a module still being imported may have no NA yet)
-    na = getattr(sys.modules.get("pandas"), "NA", None)
-    if value is None or (na is not None and value is na):
+    pandas = sys.modules.get("pandas")      # a pd.NA exists only once pandas is imported
+    if value is None or (pandas is not None and value is pandas.NA):
         return ""
     if isinstance(value, (bool, np.bool_)):
         return "True" if value else "False"
