@@ -295,7 +295,7 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
 
     try:
         result = _run_or_resume(console, campaign, out, cycles, parse_settings(settings), resume_dir, branch,
-                                verbose=level > 0, reporter=reporter)
+                                verbose=level > 0, reporter=reporter, settings=settings)
     except (IlcError, FileNotFoundError) as exc:
         if junit is not None:       # the CI report says why there are no expectations to show
             from ilc.runs.expect import ERROR, Outcome, write_junit
@@ -328,9 +328,24 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
     _exit_on_failures(result, failed, strict)
 
 
+def _begin(reporter) -> None:
+    """Before the cycles: what is loaded by now moved out of the garbage collector's way (``gc.freeze``:
+    the imported libraries' objects are not walked again by each full collection during the run, and
+    the report's child, forked next, shares their pages), then the child begun."""
+    import gc
+
+    gc.freeze()
+    if reporter is not None:
+        reporter.begin()
+
+
 def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int | None,
-                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool, reporter=None):
+                   overrides: dict | None, resume_dir: Path | None, branch: bool, verbose: bool, reporter=None,
+                   settings: tuple[str, ...] = ()):
     """The run of ``ilc run``: new, resumed or branched, with a progress line per cycle.
+
+    A new run's meta.json records how it was asked for (``requested``: the campaign file as given,
+    ``--set`` as typed, ``--cycles``), beside the resolved campaign it ran.
 
     ``reporter`` (:class:`ilc.report.child.ReportProcess`) is begun before the run opens its plant
     (a fork then shares what is imported by then, and no FMU).  Ctrl-C becomes :class:`Interrupted`
@@ -341,7 +356,11 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
     from ilc.runs.session import branch as branch_run, prepare, resume as resume_run, start
 
     def show(total):
-        return lambda row: console.print(progress_line(row, total or row["cycle"]))
+        def on_cycle(row):
+            console.print(progress_line(row, total or row["cycle"]))
+            if row["cycle"] >= min(END_IMPORTS_CYCLE, total or END_IMPORTS_CYCLE):
+                _import_end_of_run()
+        return on_cycle
 
     t0 = time.time()
     where: Path | None = resume_dir if not branch else out
@@ -349,23 +368,21 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
     try:
         if branch:
             console.print(f"branching from {resume_dir}")
-            if reporter is not None:
-                reporter.begin()
+            _begin(reporter)
             return branch_run(resume_dir, out=out, cycles=cycles, on_cycle=show(cycles))
         if resume_dir is not None:
             console.print(f"resuming {resume_dir}")
-            if reporter is not None:
-                reporter.begin()
+            _begin(reporter)
             return resume_run(resume_dir, cycles=cycles, on_cycle=show(cycles))
         c = prepare(campaign, overrides=overrides)
-        if reporter is not None:
-            reporter.begin()
+        _begin(reporter)
         name = c.name
         if verbose:
             console.print("campaign: " + ", ".join(display_path(p) for p in c.sources))
             console.print("FMU: " + display_path(c.plant.fmu))
         where = out
-        return start(c, cycles=cycles, out=out, on_cycle=show(cycles or c.ilc.cycles))
+        requested = {"campaign": str(campaign), "set": list(settings), "cycles": cycles}
+        return start(c, cycles=cycles, out=out, on_cycle=show(cycles or c.ilc.cycles), meta={"requested": requested})
     except KeyboardInterrupt:
         if where is None and name is not None:     # the run folder the store chose, if it is still there
             made = [d for d in (runs_dir() / name).glob("*")
@@ -376,6 +393,36 @@ def _run_or_resume(console, campaign: Path | None, out: Path | None, cycles: int
         raise Interrupted(Path(where) if where is not None else None) from None
 
 
+#: from the cycle that ``ilc run`` stores as this one (or its last), a thread imports what the end of the run needs
+END_IMPORTS_CYCLE = 20
+_end_imports: list = []
+
+
+def _import_end_of_run() -> None:
+    """Import what the end of ``ilc run`` needs in this process (pandas: the summary lines and the
+    checks), once, in a thread during the cycles.
+
+    The cycles' work runs mostly in compiled code without the GIL (the trial, the Jacobians), so the
+    import takes little from them, while after the last cycle it would take a core from the report's
+    drawing (about 0.4 s of CPU: docs/speed.md).  From :data:`END_IMPORTS_CYCLE` on: before it the
+    report's child process imports its own on the other core.
+    """
+    if _end_imports:
+        return
+    import threading
+
+    def work():
+        try:
+            import pandas  # noqa: F401
+            import ilc.report.rates  # noqa: F401
+        except Exception:  # noqa: BLE001 - imported again (and said) where it is used
+            pass
+
+    thread = threading.Thread(target=work, name="ilc-end-imports", daemon=True)
+    _end_imports.append(thread)
+    thread.start()
+
+
 def _check(result, junit: Path | None, strict: bool = False, level: int = 0) -> list:
     """Judge the campaign's expectations, list them, write JUnit; returns the failed ones
     (with ``strict``, the skipped ones count as failed)."""
@@ -384,7 +431,7 @@ def _check(result, junit: Path | None, strict: bool = False, level: int = 0) -> 
     outcomes = result.check()
     if strict:
         outcomes = strictly(outcomes)
-    if result.campaign.expect is not None:
+    if result.campaign.expect is not None or result.campaign.ilc.constraints is not None:
         colour = {PASSED: "green", FAILED: "red"}
         for o in outcomes:
             if level >= -1 or o.status != PASSED:
@@ -424,6 +471,7 @@ def _print_summary(console, result) -> None:
     """The end-of-run lines: last errors, the first cycle within tolerance, fitted rates."""
     from ilc.learning.metrics import first_within_tolerance
     from ilc.report.rates import exponential_rate
+    from ilc.runs.summary import largest_peak
 
     df = result.summary
     if not len(df):
@@ -433,6 +481,8 @@ def _print_summary(console, result) -> None:
                   f"e_x_max {last.e_x_max:.4f} mm, e_p_max {last.e_p_max:.4f} bar")
     reached = first_within_tolerance(df)
     console.print(f"within 0.1 mm and 1 bar from cycle: {reached if reached else 'not reached'}")
+    if (peak := largest_peak(df)) is not None:
+        console.print(f"largest pressure from cycle 2: {peak[0]:.2f} bar at cycle {peak[1]}")
     for col in ("J_ex", "J_ep"):
         console.print(f"{col}: {exponential_rate(df[col].to_numpy(dtype=float)).text()}")
 
@@ -494,8 +544,9 @@ def check(run_dir: Path, junit: Path | None, strict: bool):
     from ilc.api import open_run
 
     result = open_run(run_dir, purpose="ilc check")
-    if result.campaign.expect is None and junit is None:
-        click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:)")
+    if result.campaign.expect is None and result.campaign.ilc.constraints is None and junit is None:
+        click.echo(f"{run_dir}: its campaign {result.campaign.name} states no expectations (expect:) and no "
+                   "pressure ceiling (ilc.constraints)")
         return
     _exit_on_failures(result, _check(result, junit, strict, _level()), strict)
 
