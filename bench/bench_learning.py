@@ -521,6 +521,16 @@ def figure(data: dict, path: Path) -> None:
     print(f"wrote {path.relative_to(ROOT)}")
 
 
+def paper_eta_auto_cycles(data: dict) -> int | None:
+    """paper.yaml with eta auto: its first cycle within 0.1 mm / 1 bar, from the ``campaigns`` part
+    (re-linearised every cycle) if it ran, else from the robustness suite's ``paper`` point (the shipped
+    ``relinearise``): ``make bench`` runs only the latter."""
+    if "campaigns" in data:
+        return data["campaigns"]["paper, eta auto"]["first_within_tolerance"]
+    paper = next((r for r in data.get("robustness", []) if r["name"] == "paper"), None)
+    return paper["auto_first_within"] if paper is not None else None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns", "robustness"])
@@ -565,8 +575,7 @@ def main(argv: list[str] | None = None) -> int:
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]
-    if "campaigns" in data:
-        data["paper_eta_auto_cycles_to_tolerance"] = data["campaigns"]["paper, eta auto"]["first_within_tolerance"]
+    data["paper_eta_auto_cycles_to_tolerance"] = paper_eta_auto_cycles(data)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(data, indent=2) + "\n")
     print(f"wrote {OUT.relative_to(ROOT)}")

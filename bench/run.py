@@ -75,7 +75,7 @@ HEADLINE = (
      "constrained update (sparse QP: input and rate limits, 99 bar ceiling), build + solve, N = 4000"),
     ("qp_constrained_update_s_N16000", "learning", "qp_constrained_update_s_N16000", "s", "the same at N = 16 000"),
     ("paper_eta_auto_cycles_to_tolerance", "learning", "paper_eta_auto_cycles_to_tolerance", "cycles",
-     "paper.yaml with eta: auto: first cycle within 0.1 mm and 1 bar (bench_learning.py campaigns)"),
+     "paper.yaml with eta: auto: first cycle within 0.1 mm and 1 bar (bench_learning.py campaigns, else its robustness suite's paper point)"),
     ("learning_robust_points", "learning", "learning_robust_points", "",
      "operating points of bench_learning.py robustness (eta auto against 0.15)"),
     ("learning_robust_within8", "learning", "learning_robust_within8", "",
