@@ -586,6 +586,17 @@ class ModelLineSearch:
         # linearised along its own trial from the lowest-excess one, may come back below J_max
         E1, eta1, u1, mt1, px1, pp1, p1 = over
         d2 = step_along(mt1, px1, pp1, u1, p1)
+        for cand, mt, px, pp, J, peak in self._second_steps(trial, base, u1, d2, steps, gain, peak_allowed, J_max):
+            E = tolerance_excess(self.weights, px, pp, *tol)
+            if best is None or E < best[0]:
+                best = (E, eta1, cand, mt, J, peak)
+        return best
+
+    def _second_steps(self, trial: TrialResult, base: TrialResult, u1: np.ndarray, d2: np.ndarray, steps,
+                      gain: tuple[float, float], peak_allowed: float | None, J_max: float):
+        """The steps ``eta`` along ``d2`` from ``u1`` (a first step's candidate) whose predicted peak is within
+        ``peak_allowed`` and predicted J at most ``J_max``: ``(u, model_trial, e_x, e_p, J, peak)`` each."""
+        e_x, e_p = errors_eng(trial)
         for eta in steps:
             c = self._candidate(u1, d2, eta, base, e_x, e_p, trial.p[1:], gain)
             if c is None:
@@ -595,10 +606,8 @@ class ModelLineSearch:
             if peak_allowed is not None and peak > peak_allowed:
                 continue
             J = self._J(px, pp)
-            E = tolerance_excess(self.weights, px, pp, *tol)
-            if J <= J_max and (best is None or E < best[0]):
-                best = (E, eta1, cand, mt, J, peak)
-        return best
+            if J <= J_max:
+                yield cand, mt, px, pp, J, peak
 
     def through(self, trial: TrialResult, base: TrialResult, u1: np.ndarray, mt1: TrialResult,
                 step_along: Callable, radius: float, peak_allowed: float | None, J_max: float,
@@ -620,16 +629,8 @@ class ModelLineSearch:
         d2 = step_along(mt1, px, pp, u1, p1)
         steps = sorted({min(radius, 1.0), *[c for c in self.candidates if c < radius]}, reverse=True)
         best = None
-        for eta in steps:
-            c = self._candidate(u1, d2, eta, base, e_x, e_p, trial.p[1:], gain)
-            if c is None:
-                continue
-            cand, mt, qx, qp, p_pred = c
-            peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
-            if peak_allowed is not None and peak > peak_allowed:
-                continue
-            J = self._J(qx, qp)
-            if J <= J_max and (best is None or J < best[2]):
+        for cand, mt, _, _, J, peak in self._second_steps(trial, base, u1, d2, steps, gain, peak_allowed, J_max):
+            if best is None or J < best[2]:
                 best = (cand, mt, J, peak)
         return best
 
