@@ -61,7 +61,7 @@ from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
 from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, ModelLineSearch, Verdict,
                                    gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_rise,
-                                   tolerance_excess, tolerance_weights)
+                                   predicted, tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
@@ -822,9 +822,7 @@ class Learner:
         e_x, e_p = errors_eng(base)
         if tolerance_excess(self.weights, e_x, e_p, *tol) <= 1.0:
             return None
-        sx, sp = TO_ENG["x"], TO_ENG["p"]
-        px = e_x - self.gain[0] * (mt.x[1:] - base_model.x[1:]) * sx
-        pp = e_p - self.gain[1] * (mt.p[1:] - base_model.p[1:]) * sp
+        px, pp, _ = predicted(e_x, e_p, base.p[1:], mt, base_model, self.gain)
         E_std = tolerance_excess(self.weights, px, pp, *tol)
         if E_std <= 1.0 or (not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base):
             return None     # J's step is predicted within the tolerance, or far from J's floor: J's step

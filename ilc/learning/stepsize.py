@@ -223,6 +223,16 @@ EXTRA_ITERATIONS = 2
 POLISH_FOCUS, POLISH_FROM, POLISH_SLACK = 30.0, 0.5, 0.005
 
 
+def predicted(e_x: np.ndarray, e_p: np.ndarray, p_meas: np.ndarray, mt: TrialResult, base: TrialResult,
+              gain: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the plant is predicted to show after a step: ``(e_x, e_p, p)`` over samples 1..N (mm, bar, Pa),
+    the measured errors ``e_x``, ``e_p`` and pressure ``p_meas`` less (plus) the model's change, its trial
+    ``mt`` against ``base``, scaled by the gain correction ``gain`` (alpha_x, alpha_p)."""
+    dp = mt.p[1:] - base.p[1:]
+    return (e_x - gain[0] * (mt.x[1:] - base.x[1:]) * TO_ENG["x"], e_p - gain[1] * dp * TO_ENG["p"],
+            p_meas + gain[1] * dp)
+
+
 def tolerance_excess(weights: Weights, e_x: np.ndarray, e_p: np.ndarray, tol_x: float, tol_p: float) -> float:
     """The largest error relative to the tolerance, where the tolerance is checked (``r >= 1/2``, ``s > 1/2``).
 
@@ -447,11 +457,7 @@ class ModelLineSearch:
         mt = self.model_trial(cand)
         if not mt.ok:
             return None
-        sx, sp = TO_ENG["x"], TO_ENG["p"]
-        px = e_x - gain[0] * (mt.x[1:] - base.x[1:]) * sx
-        pp = e_p - gain[1] * (mt.p[1:] - base.p[1:]) * sp
-        p_pred = p_meas + gain[1] * (mt.p[1:] - base.p[1:])
-        return cand, mt, px, pp, p_pred
+        return (cand, mt, *predicted(e_x, e_p, p_meas, mt, base, gain))
 
     def choose(self, trial: TrialResult, base: TrialResult, g: np.ndarray | list[np.ndarray],
                step_along: Callable[[TrialResult, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
@@ -621,11 +627,7 @@ class ModelLineSearch:
         up to ``radius``; the best whose J is at most ``J_max`` and whose peak is within ``peak_allowed``
         is sent as one step with the first.  Returns ``(u, model_trial, J_pred, p_peak)`` or None.
         """
-        e_x, e_p = errors_eng(trial)
-        sx, sp = TO_ENG["x"], TO_ENG["p"]
-        px = e_x - gain[0] * (mt1.x[1:] - base.x[1:]) * sx
-        pp = e_p - gain[1] * (mt1.p[1:] - base.p[1:]) * sp
-        p1 = trial.p[1:] + gain[1] * (mt1.p[1:] - base.p[1:])
+        px, pp, p1 = predicted(*errors_eng(trial), trial.p[1:], mt1, base, gain)
         d2 = step_along(mt1, px, pp, u1, p1)
         steps = sorted({min(radius, 1.0), *[c for c in self.candidates if c < radius]}, reverse=True)
         best = None

@@ -212,29 +212,24 @@ def _ceiling(df, p_max: float) -> Outcome:
     allowed = p_max_bar + CEILING_SLACK_BAR
     key = "ilc.constraints.p_max"
     name = f"the plant's peak pressure <= {_num(p_max_bar, 'bar')} + {CEILING_SLACK_BAR:g} bar from cycle 2"
-    peak = _column(df, "p_peak_bar")
-    cycles = df["cycle"].to_numpy(dtype=int) if len(df) else np.zeros(0, dtype=int)
-    later = cycles >= 2
-    first = ""
-    if (~later).any() and np.isfinite(peak[~later]).any():
-        top1 = float(np.nanmax(peak[~later]))
-        if top1 > allowed:
-            first = f"; cycle 1 (before any learned step) peaked at {_num(top1, 'bar')}"
-    if not later.any():
-        return Outcome(key, name, SKIPPED, "no cycle after the first" + first)
-    if not np.isfinite(peak[later]).any():
-        return Outcome(key, name, SKIPPED, "the summary has no p_peak_bar (a run begun before it was recorded)")
-    over = later & (peak > allowed)
-    if over.any():
-        idx = np.flatnonzero(over)
-        worst = int(idx[np.argmax(peak[idx])])
-        listed = ", ".join(str(c) for c in cycles[idx][:8]) + (f" ... ({idx.size} cycles)" if idx.size > 8 else "")
-        return Outcome(key, name, FAILED,
-                       f"above it in cycle{'s' if idx.size > 1 else ''} {listed}; the largest {_num(peak[worst], 'bar')} at cycle {cycles[worst]} "
-                       f"({peak[worst] - p_max_bar:+.2f} bar against p_max){first}")
-    top = float(np.nanmax(peak[later]))
-    return Outcome(key, name, PASSED, f"largest peak from cycle 2: {_num(top, 'bar')} "
-                                      f"({top - p_max_bar:+.2f} bar against p_max){first}")
+    first = summary_schema.largest_peak(df.iloc[:1], from_cycle=1) if len(df) else None
+    first = (f"; cycle 1 (before any learned step) peaked at {_num(first[0], 'bar')}"
+             if first is not None and first[0] > allowed else "")
+    top = summary_schema.largest_peak(df)
+    if top is None:
+        why = "no cycle after the first" if len(df) < 2 else \
+            "the summary has no p_peak_bar (a run begun before it was recorded)"
+        return Outcome(key, name, SKIPPED, why + first)
+    peak, worst = top
+    if peak <= allowed:
+        return Outcome(key, name, PASSED, f"largest peak from cycle 2: {_num(peak, 'bar')} "
+                                          f"({peak - p_max_bar:+.2f} bar against p_max){first}")
+    cycles = df["cycle"].to_numpy(dtype=int)
+    over = cycles[(cycles >= 2) & (_column(df, "p_peak_bar") > allowed)]
+    listed = ", ".join(str(c) for c in over[:8]) + (f" ... ({over.size} cycles)" if over.size > 8 else "")
+    return Outcome(key, name, FAILED,
+                   f"above it in cycle{'s' if over.size > 1 else ''} {listed}; the largest {_num(peak, 'bar')} at "
+                   f"cycle {worst} ({peak - p_max_bar:+.2f} bar against p_max){first}")
 
 
 def evaluate(summary: pd.DataFrame, expect: Any, planned: int | None = None,
