@@ -265,6 +265,27 @@ CEILING_HOLDOUT_2 = {
                                                                         **{"mould.K_melt": "1.725 GPa"})), None),
     "ceiling 98 bar, noise 0.3 bar": (_merge(_CEIL(98), _NOISE_03), None),
 }
+#: the fourth held-out set: ceilings 1-3 bar above the reference's peak on plants that differ from the model in
+#: parts MODEL_FIT does not fit (friction, nozzle, motor gain, cavity, flow index, mass, leakage), alone and with a
+#: part it fits; defined before the fit was run on any of them
+CEILING_HOLDOUT_3 = {
+    "ceiling 97 bar, friction x2": (_merge(_CEIL(97), _plant(**{"ram.d": "4e4 N*s/m"})), None),
+    "ceiling 98 bar, nozzle -20 %": (_merge(_CEIL(98), _plant(**{"mould.Q_ref": "40 cm^3/s"})), None),
+    "ceiling 97 bar, motor gain -10 %": (_merge(_CEIL(97), _plant(**{"drive.K_sy": "3.744 1/(V*s)"})), None),
+    "ceiling 98 bar, cavity +10 %": (_merge(_CEIL(98), _plant(**{"mould.V_cav": "72.6 cm^3"})), None),
+    "ceiling 97 bar, flow index 0.3": (_merge(_CEIL(97), _plant(**{"mould.n_flow": "0.3"})), None),
+    "ceiling 99 bar, mass x1.5": (_merge(_CEIL(99), _plant(**{"ram.m": "225 kg"})), None),
+    "ceiling 97 bar, drive x2, friction x2": (_merge(_CEIL(97), _plant(**_drive(2), **{"ram.d": "4e4 N*s/m"})),
+                                              None),
+    "ceiling 98 bar, melt -20 %, leakage x2": (_merge(_CEIL(98), _plant(**{"mould.K_melt": "1.2 GPa",
+                                                                             "pump.G_p": "1.86e-11 m^5/(N*s)"})),
+                                               None),
+}
+#: every run of the benchmark fits these of the model's parameters to the machine's cycle 1 (model.fit,
+#: ilc.learning.fit): the parts a machine builder knows least on a new machine (the drive's dynamics, the melt,
+#: the oil); the pump, leakage, nozzle and the rest of Table 1 stay nominal, so the points that differ there
+#: show the fit where the machine differs in a part it does not fit
+MODEL_FIT = {"model": {"fit": {"parameters": ["drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_prime"]}}}
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 
 
@@ -285,7 +306,7 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
     from ilc.runs.runner import noise_for, plant_parameters
     from ilc.runs.session import prepare
 
-    ov = _merge(overrides, {"ilc": {"eta": eta, "cycles": cycles}})
+    ov = _merge(MODEL_FIT, overrides, {"ilc": {"eta": eta, "cycles": cycles}})
     c = prepare(CAMPAIGNS / "paper.yaml", overrides=ov)
     ref = references(c)
     ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
@@ -549,29 +570,34 @@ def main(argv: list[str] | None = None) -> int:
     if "robustness" in args.parts:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or any(o in k for o in args.only)}  # noqa: E731
         both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT),
-                                 **pick(CEILING_HOLDOUT_2)}, args.workers)
+                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3)}, args.workers)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
         ceil = [r for r in both if r["name"] in CEILING_HOLDOUT]
         ceil2 = [r for r in both if r["name"] in CEILING_HOLDOUT_2]
+        ceil3 = [r for r in both if r["name"] in CEILING_HOLDOUT_3]
         if args.only:
             print(ceiling_table(both))
         else:
             data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
             data["robustness_ceiling_holdout_2"] = ceil2
+            data["robustness_ceiling_holdout_3"] = ceil3
             data.update(robust_keys(rows))
             data["holdout"] = robust_keys(held)
             data["ceiling_holdout"] = robust_keys(ceil)
             data["ceiling_holdout_2"] = robust_keys(ceil2)
+            data["ceiling_holdout_3"] = robust_keys(ceil3)
             # the ceiling's target holds on every point with a ceiling: the benchmark's and the three held-out sets
-            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2
+            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2 + ceil3
                                                       if r["ceiling_excess_bar"] is not None)
             data["learning_ceiling_excess_bar_benchmark"] = robust_keys(rows)["learning_ceiling_excess_bar"]
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
+                  + "\nheld-out ceilings, parts the fit does not fit:\n" + robust_table(ceil3)
                   + "\nceilings, the benchmark's and the first held-out set:\n"
                   + ceiling_table(rows + held) + "\nheld-out ceilings:\n" + ceiling_table(ceil)
-                  + "\nheld-out ceilings, the third set:\n" + ceiling_table(ceil2))
+                  + "\nheld-out ceilings, the third set:\n" + ceiling_table(ceil2)
+                  + "\nheld-out ceilings, parts the fit does not fit:\n" + ceiling_table(ceil3))
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]

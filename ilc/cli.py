@@ -311,6 +311,7 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
     if level >= -1:
         _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
     _print_accuracy(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
+    _print_fit(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
     if reporter is not None:
         from ilc.runs.store import StoreWriteError
 
@@ -465,6 +466,21 @@ def _print_accuracy(console, result) -> None:
         console.print(line(record))
     if record.get("warning"):
         click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
+
+
+def _print_fit(console, result) -> None:
+    """What ``model.fit`` found (the line only with a ``console``), and a warning when it was not used or a
+    parameter ended at its range."""
+    fit = result.model_fit
+    if fit is None:
+        return
+    from ilc.learning.fit import ModelFit
+
+    rec = ModelFit.from_dict(fit)
+    if console is not None:
+        console.print(rec.line())
+    if not rec.used or rec.at_bound:
+        click.secho(f"warning: {rec.line()}", fg="yellow", err=True)
 
 
 def _print_summary(console, result) -> None:

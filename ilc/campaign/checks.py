@@ -6,12 +6,13 @@ binds with too, so ``ilc validate`` and ``ilc run`` agree.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
-from ilc.plant.description import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+from ilc.plant.description import PINT_DIMENSIONS, REAL_TYPES, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
 from ilc.plant.prerequisites import FMU, Capabilities, reference_with_constraints, unmet
 
 from .messages import _valid_fields
@@ -215,7 +216,9 @@ def _check_fmus(r: Resolver) -> None:
         model_sec = {k: (getattr(raw_model, k), ("model", k)) if getattr(raw_model, k) is not None
                      else plant_sec[k] for k in keys}
         model_sec["parameter_map"] = model_parameter_map(raw_model, plant)
-        todo.append(("model", model_sec, names(model_sec)))
+        fitted = [(("model", "fit", "parameters", i), n, "fit", None)
+                  for i, n in enumerate(raw_model.fit.parameters if raw_model.fit is not None else [])]
+        todo.append(("model", model_sec, names(model_sec) + fitted))
     descriptions: dict[str, Any] = {}
     for section, sec, wanted in todo:
         fmu, fmu_at = sec["fmu"]
@@ -233,19 +236,41 @@ def _check_fmus(r: Resolver) -> None:
             if problem is not None:
                 r.p.add(pmap_at + (key,), problem)
         for at, name, what, extra in wanted:
-            kind = {"role u": "input", "parameter": "parameter", "record": "record"}.get(what, "output")
+            kind = {"role u": "input", "parameter": "parameter", "fit": "parameter",
+                    "record": "record"}.get(what, "output")
             if kind == "parameter" and name in (pmap or {}):
                 target = pmap[name]  # a bad target is reported at the map's own key, above
                 if desc.problem(target.name, "parameter") is None:
                     _check_parameter_unit(r, desc, at, target.name, extra, target.unit, pmap_at + (name,))
                 continue
             problem = desc.problem(name, kind)
+            if problem is None and what == "fit":
+                problem = _fit_problem(desc, name)
             if problem is not None:
                 r.p.add(at, problem)
+            elif what == "fit":
+                continue
             elif kind == "parameter":
                 _check_parameter_unit(r, desc, at, name, extra, None, pmap_at + (name,))
             else:
                 _check_unit(r, desc, at, name, what, extra)
+
+
+def _fit_problem(desc: FmuDescription, name: str) -> str | None:
+    """A fitted parameter (``model.fit``) must be a real one with a finite, non-zero start (the fit scales it)."""
+    v = desc.variables.get(name)
+    if v is None:     # a name inside an array: problem() has judged it
+        return None
+    if v.type not in REAL_TYPES:
+        return f"expected a real parameter of {desc.name} to fit, found {name!r}, which is {v.type}"
+    try:
+        start = float(v.start)
+    except (TypeError, ValueError):
+        start = float("nan")
+    if not (math.isfinite(start) and start != 0):
+        return (f"expected a parameter of {desc.name} with a finite, non-zero start value to fit (the fit scales "
+                f"it), found {name!r} with start {v.start!r}")
+    return None
 
 
 def _check_linearisation(r: Resolver, desc: FmuDescription, fmu_at: KeyPath, plant, raw_model) -> None:

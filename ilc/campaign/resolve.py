@@ -18,7 +18,7 @@ from .messages import _report, _valid_fields
 from .quantities import _Q, KINDS, ROLE_KINDS, QuantityProblem, show_quantity, expand_cycles, quantity_to_si, unit_scale
 from ilc.plant.description import VarSpec
 
-from .resolved import (Campaign, Controller, Credentials, FolderPlantSpec, NodeMap, NodeSpec, OpcuaPlantSpec,
+from .resolved import (Campaign, Controller, Credentials, FitSpec, FolderPlantSpec, NodeMap, NodeSpec, OpcuaPlantSpec,
                        SafetySpec, SecuritySpec, ShotChecks, Timeouts, DriftDisturbance, Expectations, IlcSettings,
                        IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles,
                        Segment, Staircase, Step, StoreSpec, Switch, Table, Trajectories)
@@ -154,11 +154,12 @@ class Resolver:
         expect = self.expect(s["expect"]) if s.get("expect") is not None else None
         if expect is not None and parts["ilc"] is not None:
             self.expect_fits(expect, parts["ilc"].cycles)
+        model_fit = self.fit(s.get("model"))
         if self.p.items or "name" not in s or any(v is None for v in parts.values()):
             return None
         sources = [str(p) for p in self.chain] + ([str(self.mould_source)] if self.mould_source else [])
         return Campaign(name=s["name"], description=s.get("description", ""), source=str(self.top),
-                        sources=tuple(sources), expect=expect, **parts)
+                        sources=tuple(sources), expect=expect, model_fit=model_fit, **parts)
 
     def mould(self, raw: str | RawMould) -> Mould | None:
         if isinstance(raw, str):
@@ -230,6 +231,17 @@ class Resolver:
         params = mould.parameters | {k: quantity_to_si(v, None) for k, v in params.items()}
         return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
                          pick("isolate")[0], model_parameter_map(raw, plant), pick("timeout")[0])
+
+    def fit(self, raw: RawModel | None) -> FitSpec | None:
+        """``model.fit`` resolved (its names are checked against the model's FMU by ``ilc validate``)."""
+        if raw is None or raw.fit is None:
+            return None
+        seen: set[str] = set()
+        for i, name in enumerate(raw.fit.parameters):
+            if name in seen:
+                self.p.add(("model", "fit", "parameters", i), f"expected each parameter once, found {name!r} again")
+            seen.add(name)
+        return FitSpec(parameters=tuple(raw.fit.parameters), range=raw.fit.range)
 
     # -- a real machine (plant.kind: opcua | folder) --------------------------------------------------
     def machine(self, raw: RawOpcuaPlant | RawFolderPlant, traj_raw: RawTrajectories | None):

@@ -40,6 +40,15 @@ class IntegratorSpec(_Resolved):
     """cvode relative tolerance."""
 
 
+class FitSpec(_Resolved):
+    """``model.fit``: which of the model's parameters are fitted to the machine's first cycle (ilc.learning.fit)."""
+
+    parameters: tuple[str, ...]
+    """Campaign names of the fitted parameters."""
+    range: float
+    """Each stays within nominal / range .. nominal x range."""
+
+
 class PlantSpec(_Resolved):
     """An FMU with everything needed to simulate it (used for the plant and the model)."""
 
@@ -510,6 +519,8 @@ class Campaign(_Resolved):
         Annotated[Union[ParameterDisturbance, NoiseDisturbance, DriftDisturbance],
                   Field(discriminator="kind")], ...]
     """Disturbances."""
+    model_fit: FitSpec | None = None
+    """The model's parameters fitted to the machine's first cycle (``model.fit``), or None."""
     store: StoreSpec = StoreSpec()
     """What the run keeps on disk (absent in run directories written before the key existed: all)."""
     expect: Expectations | None = None

@@ -270,6 +270,15 @@ PlantField = Annotated[
 ]
 
 
+class RawFit(_Raw):
+    """The learning model's parameters fitted to the machine's first cycle (docs/learning.md, "A model fitted to the machine")."""
+
+    parameters: list[str] = Field(min_length=1)
+    """FMU parameters (campaign names, as under ``parameters``) fitted, after cycle 1, so that the model's closed-loop trial with cycle 1's feedforward shows the machine's measured x and p; every step after that learns on the fitted model."""
+    range: float = Field(4.0, gt=1.0)
+    """Each fitted value stays within its nominal value (the model's, else the FMU's start) divided and multiplied by this factor."""
+
+
 class RawModel(_Raw):
     """The ILC's own model for linearisation; every key absent = the plant's."""
 
@@ -289,6 +298,8 @@ class RawModel(_Raw):
     """As plant.isolate; absent = the plant's."""
     timeout: PositiveTime | None = None
     """As plant.timeout; absent = the plant's."""
+    fit: RawFit | None = None
+    """Parameters of the model fitted to the machine's first cycle (``{parameters: [...], range: 4}``); absent = the model as given."""
 
 
 class RawMould(_Raw):

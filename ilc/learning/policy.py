@@ -54,6 +54,7 @@ from ilc.campaign import Campaign
 from ilc.learning.constrained import Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
+from ilc.learning.fit import ModelFit, fit_model, nominal_values
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
@@ -113,6 +114,7 @@ class LearningStep:
     eta: float = float("nan")   #: the step taken (eq. 10); NaN if not learned from; 0: eta auto kept u
     gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
     control: dict = field(default_factory=dict)  #: the step control's summary columns (:data:`CONTROL_COLUMNS`)
+    fit: ModelFit | None = None   #: the model fitted to this cycle (``model.fit``), on the cycle it was fitted
 
 
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
@@ -155,6 +157,10 @@ class Learner:
 
     def __init__(self, campaign: Campaign, ref: Reference, model, controller):
         self.c, self.ref, self.model, self.controller = campaign, ref, model, controller
+        #: the model's parameters every model trial and linearisation uses (SI): the campaign's, fitted to the
+        #: machine's first cycle with ``model.fit`` (:meth:`_fit`)
+        self.model_parameters: dict[str, float] = dict(campaign.model.parameters)
+        self.fit: ModelFit | None = None
         self.solver: LearningSolver | None = None     # the step along the last linearisation
         self._own = None    # eta auto, model != plant: the LearningSolver along the model's own trial
         self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
@@ -187,6 +193,8 @@ class Learner:
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
+        if self.c.model_fit is not None and len(history):
+            self._fit(load_cycle(int(history["cycle"].iloc[0])), int(history["cycle"].iloc[0]))
         if lin:
             # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
             k = history["k_cost"].iloc[-1] if "k_cost" in history and len(history) else None
@@ -260,6 +268,7 @@ class Learner:
             # mispredicted is, at once: the model is re-linearised along the new trial
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
+        fitted = self._fit(trial, j) if relin and self.fit is None and self.c.model_fit is not None else None
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -284,7 +293,19 @@ class Learner:
         judged = learned and (verdict is None or (verdict.accepted and verdict.rule != "switch"))
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
-                            gain=self.gain if auto else (float("nan"), float("nan")), control=control)
+                            gain=self.gain if auto else (float("nan"), float("nan")), control=control,
+                            fit=fitted)
+
+    def _fit(self, trial: TrialResult, j: int) -> ModelFit:
+        """``model.fit``: the model's named parameters fitted to cycle ``j`` (:mod:`ilc.learning.fit`), once, before
+        the first linearisation; every later model trial uses them."""
+        spec = self.c.model_fit
+        nominal = nominal_values(self.c.model, spec.parameters)
+        self.fit = fit_model(self.model, self.controller, self.ref, trial, self.model_parameters, nominal,
+                             spec.range, cycle=j)
+        if self.fit.used:
+            self.model_parameters.update(self.fit.fitted)
+        return self.fit
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
         """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
@@ -314,7 +335,7 @@ class Learner:
             k_new = self.k_cost
         self.k_cost = k_new
         self.weights = self.weights_for(self.k_cost)
-        how = dict(rel_step=il.linearisation.rel_step, parameters=self.c.model.parameters,
+        how = dict(rel_step=il.linearisation.rel_step, parameters=self.model_parameters,
                    check_stiffness=check_stiffness)
         if il.linearisation.method == "reference":  # the column reference gives lifted matrices directly
             problem = reference_with_constraints(il.linearisation.method, il.constraints is not None)
@@ -375,7 +396,7 @@ class Learner:
         from ilc.loop.trial import run_trial
 
         own = run_trial(self.model, self.controller, self.ref.t, self.ref.w_x, self.ref.w_p, trial.u_ff,
-                        parameters=self.c.model.parameters)
+                        parameters=self.model_parameters)
         return own if own.ok and own.k_switch is not None else None
 
     def _solver_along(self, trial: TrialResult, j: int, **how) -> LearningSolver:
@@ -847,7 +868,7 @@ class Learner:
         il, ctl = self.c.ilc, self.c.controller
         cons = il.constraints
         u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
-        return ModelLineSearch(self.model, self.controller, self.ref, self.c.model.parameters, self.weights,
+        return ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
                                il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
                                min_decrease=il.line_search.min_decrease,
                                near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
@@ -856,7 +877,7 @@ class Learner:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
         il = self.c.ilc
         solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
-                                    parameters=self.c.model.parameters)
+                                    parameters=self.model_parameters)
         if getattr(self, "_free", False):    # the ceiling is the model's to check (see _free_first)
             return solver.step(e_x, e_p, u)
         return solver.step(e_x, e_p, u, p, self.limits())

@@ -66,6 +66,8 @@ class RunResult:
     outcome: RunOutcome = RunOutcome(outcomes.COMPLETED)
     #: the cycles the campaign asks for before a ``cycles`` override (None: as run)
     planned_cycles: int | None = None
+    #: what ``model.fit`` found (:meth:`ilc.learning.fit.ModelFit.to_dict`), or None
+    model_fit: dict | None = None
 
     def __repr__(self) -> str:
         """One line: the campaign, the cycles, the last costs, where it is (not the whole campaign)."""
@@ -332,6 +334,14 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                     store.write_json(ACCURACY_FILE, record)
                 except StoreWriteError as exc:
                     raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
+            if step.fit is not None and getattr(store, "path", None) is not None:   # the model fitted to this cycle
+                from ilc.learning.fit import FIT_FILE
+
+                committer.wait()
+                try:
+                    store.write_json(FIT_FILE, step.fit.to_dict())
+                except StoreWriteError as exc:
+                    raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
             if outcome is not None:
                 break
             u_ff = step.u_next
@@ -364,7 +374,8 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             if model is not plant:
                 model.close()
             plant.close()
-    return RunResult(campaign=campaign, store=store, outcome=outcome)
+    return RunResult(campaign=campaign, store=store, outcome=outcome,
+                     model_fit=learner.fit.to_dict() if learner.fit is not None else None)
 
 
 def _measures_accuracy(store) -> bool:

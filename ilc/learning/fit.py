@@ -1,0 +1,161 @@
+"""The learning model fitted to the machine (``model.fit``): grey-box identification from cycle 1.
+
+The step control predicts the machine by the model's change (measured
+errors less the model's predicted change, :mod:`ilc.learning.stepsize`).
+Where the machine answers a change of the feedforward differently from the
+model (a drive twice as slow, a softer melt) no rule built on that
+prediction can hold a ceiling 1 bar above the reference: the overshoot after
+the switch-over rises 2-5 times what the model predicts for it, with no
+sign of it in the steps before (docs/learning.md).  The remedy is a better
+model, and cycle 1 is the data to build it from: the machine's closed loop
+with the feedforward it was given.
+
+:func:`fit_model` chooses the named parameters ``theta`` (each a factor
+on its nominal value, searched in log space within ``1/range .. range``)
+that make the model's closed-loop trial with cycle 1's feedforward show the
+machine's measured outputs:
+
+.. math::
+
+    \\min_\\theta \\; \\sum_k \\Big(\\frac{x_{model,k}(\\theta) - x_k}{0.1\\,mm}\\Big)^2
+                    + \\Big(\\frac{p_{model,k}(\\theta) - p_k}{1\\,bar}\\Big)^2
+
+(the residuals in units of the paper's tolerance), by
+:func:`scipy.optimize.least_squares` (trust-region reflective, finite
+differences): 30-60 model trials, under a second.  Every linearisation and
+every candidate step after that runs on the fitted parameters.
+
+A fit that does not lower the misfit is not used (the model stays as
+given); one whose parameter ends at its range is used but says so.  The fit
+is deterministic in the stored cycle 1, so a resumed run fits again and
+gets the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ilc.errors import LearningError
+from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
+from ilc.loop.trial import TrialResult, run_trial
+from ilc.units import TO_ENG
+
+__all__ = ["ModelFit", "fit_model", "nominal_values", "FIT_FILE"]
+
+#: the run directory's record of the fit (written by the runner)
+FIT_FILE = "model_fit.json"
+#: relative step of the finite differences, in log space (the trial is smooth in its parameters to ~1e-9)
+DIFF_STEP = 1e-3
+#: a parameter this close (in log space) to the end of its range is reported as at its bound
+AT_BOUND = 1e-3
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """What the fit found: SI values by campaign name, and the misfit (RMS, mm and bar) before and after."""
+
+    cycle: int
+    nominal: dict[str, float]
+    fitted: dict[str, float]
+    rms_before: tuple[float, float]
+    rms_after: tuple[float, float]
+    trials: int
+    used: bool
+    at_bound: tuple[str, ...] = field(default=())
+    message: str = ""
+
+    def factors(self) -> dict[str, float]:
+        return {k: self.fitted[k] / self.nominal[k] for k in self.nominal}
+
+    def to_dict(self) -> dict:
+        return {"cycle": self.cycle, "used": self.used, "nominal": self.nominal, "fitted": self.fitted,
+                "factor": self.factors(), "rms_before_mm_bar": list(self.rms_before),
+                "rms_after_mm_bar": list(self.rms_after), "trials": self.trials, "at_bound": list(self.at_bound),
+                "message": self.message}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelFit":
+        """The inverse of :meth:`to_dict` (a run's ``model_fit.json``)."""
+        return cls(d["cycle"], d["nominal"], d["fitted"], tuple(d["rms_before_mm_bar"]), tuple(d["rms_after_mm_bar"]),
+                   d["trials"], d["used"], tuple(d["at_bound"]), d["message"])
+
+    def line(self) -> str:
+        """One line for the run's log."""
+        if not self.used:
+            return f"model.fit: {self.message}"
+        parts = ", ".join(f"{k} x{v:.3g}" for k, v in self.factors().items())
+        (bx, bp), (ax, ap) = self.rms_before, self.rms_after
+        return (f"model.fit: the model fitted to cycle {self.cycle}: {parts}; misfit (RMS) {bx:.3g} mm, "
+                f"{bp:.3g} bar -> {ax:.3g} mm, {ap:.3g} bar ({self.trials} model trials)" + self.message)
+
+
+def nominal_values(model_spec, names) -> dict[str, float]:
+    """SI nominal value of each fitted parameter: the model's own (``model.parameters``, the mould's), else
+    the FMU's start value; a :class:`LearningError` for one that is zero or not finite (it cannot be scaled)."""
+    from ilc.plant.description import FmuDescription
+
+    out, desc = {}, None
+    for name in names:
+        if name in model_spec.parameters:
+            value = float(model_spec.parameters[name])
+        else:
+            desc = desc or FmuDescription(model_spec.fmu, require_model_exchange=False)
+            _, conv, _ = desc.parameter(name, model_spec.parameter_map)
+            spec = model_spec.parameter_map.get(name)
+            start = desc.variables[spec.name if spec is not None else name].start
+            value = float(conv.to_si(float(start))) if start is not None else float("nan")
+        if not (math.isfinite(value) and value != 0):
+            raise LearningError(f"model.fit.parameters: expected {name} to have a finite, non-zero nominal value "
+                                f"(the fit scales it), found {value:g}; set it under model.parameters")
+        out[name] = value
+    return out
+
+
+def _rms(r: np.ndarray, n: int) -> tuple[float, float]:
+    """RMS of the stacked residual's halves, back in mm and bar."""
+    return (float(np.sqrt(np.mean(r[:n] ** 2))) * E_X_TOL_MM, float(np.sqrt(np.mean(r[n:] ** 2))) * E_P_TOL_BAR)
+
+
+def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, float],
+              nominal: dict[str, float], span: float, cycle: int = 1) -> ModelFit:
+    """Fit ``nominal``'s parameters of ``model`` (the others as in ``parameters``, SI) to the measured ``trial``."""
+    from scipy.optimize import least_squares
+
+    names = list(nominal)
+    N = len(trial.u_ff)
+    x_meas, p_meas = trial.x[1:], trial.p[1:]
+    trials = [0]
+    worst = [None]
+
+    def values(theta: np.ndarray) -> dict[str, float]:
+        return {**parameters, **{k: nominal[k] * math.exp(v) for k, v in zip(names, theta)}}
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        trials[0] += 1
+        m = run_trial(model, controller, ref.t, ref.w_x, ref.w_p, trial.u_ff, parameters=values(theta))
+        if not m.ok or not (np.all(np.isfinite(m.x)) and np.all(np.isfinite(m.p))):
+            if worst[0] is None:
+                worst[0] = np.full(2 * N, 1e6)
+            return worst[0]     # a trial the model fails is far from the machine: the step is refused
+        return np.concatenate([(m.x[1:] - x_meas) * TO_ENG["x"] / E_X_TOL_MM,
+                               (m.p[1:] - p_meas) * TO_ENG["p"] / E_P_TOL_BAR])
+
+    r0 = residual(np.zeros(len(names)))
+    before = _rms(r0, N)
+    lim = math.log(span)
+    sol = least_squares(residual, np.zeros(len(names)), bounds=(-lim, lim), diff_step=DIFF_STEP, method="trf",
+                        x_scale=1.0)
+    after = _rms(sol.fun, N)
+    fitted = values(sol.x)
+    fitted = {k: fitted[k] for k in names}
+    at_bound = tuple(k for k, v in zip(names, sol.x) if abs(abs(v) - lim) < AT_BOUND)
+    if not float(sol.fun @ sol.fun) < float(r0 @ r0):
+        return ModelFit(cycle, nominal, dict(nominal), before, before, trials[0], False,
+                        message=f"no values of {', '.join(names)} within x1/{span:g}..x{span:g} fit cycle {cycle} "
+                                "better than the model's own: the model is used as given")
+    note = ("; at the end of its range (model.fit.range): " + ", ".join(at_bound)
+            + ": the machine differs from the model by more, or in another part") if at_bound else ""
+    return ModelFit(cycle, nominal, fitted, before, after, trials[0], True, at_bound, note)
