@@ -228,3 +228,25 @@ def test_polish_brings_the_lti_loop_within_the_tolerance_where_js_steps_flatten(
     assert first_j is None, _rules(steps_j)
     assert min(s.metrics.e_p_max for s in steps_j) > 1.2
     assert J[-1] < 0.8 * steps_j[-1].metrics.J
+
+
+@pytest.mark.slow
+def test_after_a_large_step_its_miss_does_not_forbid_the_polish(tmp_path, injection_fmu):
+    """An exact model of a stiffer melt (plant and model at K_melt 1.95 GPa): cycle 2's step took J from 848 to
+    0.475 against 0.590 predicted.  Charged whole against the polish step (J may change by a fraction of 0.475),
+    that miss forbade it until the next re-linearisation: the fallback's 0.075 for five cycles, 0.119 -> 0.114 mm,
+    within at cycle 9.  Per unit of the change the step was predicted to make it is 1.4e-4 x J: within at 4."""
+    from pathlib import Path
+
+    from ilc.api import run
+
+    stiff = {"mould.K_melt": "1.95 GPa"}
+    res = run(Path(__file__).resolve().parents[1] / "campaigns" / "paper.yaml", cycles=5, out=tmp_path / "run",
+              overrides={"plant": {"parameters": stiff}, "model": {"parameters": stiff},
+                         "ilc": {"eta": "auto"}, "expect": None})
+    df = res.summary
+    within = df[(df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)]["cycle"]
+    assert len(within) and int(within.iloc[0]) <= 4, df[["cycle", "e_x_max", "e_p_max", "step_rule"]]
+    assert "polish" in list(df["step_rule"])
+    J = df["J"].to_numpy()
+    assert all(b <= a * 1.01 for a, b in zip(J[1:], J[2:])), J     # J never up by more than 1 %

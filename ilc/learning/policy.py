@@ -691,6 +691,7 @@ class Learner:
         rule = verdict.rule
         m_trial, tr_J_pred = cycle_metrics(trial, self.weights), tr.J_pred    # this cycle, and what was predicted
         tr_rule = tr.rule      # the rule that chose this cycle's step
+        from_cycle = tr.base_cycle     # the cycle this cycle's step was chosen from
         tr.radius = verdict.radius
         if tr.base is None and self.c.model != self.c.plant:
             # before the plant has shown how its peak answers a step: the gain correction's bound
@@ -796,6 +797,12 @@ class Learner:
             weak = choice is None or not choice.found    # no candidate lowered J: the fallback's step
             # what the model missed of the last cycle's J: a polish step's predicted change of J must exceed it
             misfit = abs(m_trial.J - tr_J_pred) if tr_J_pred is not None and np.isfinite(tr_J_pred) else 0.0
+            if misfit > 0 and from_cycle is not None:
+                # ... per unit of the change the last step was predicted to make, times J (a polish step changes J
+                # by a fraction of it): after a large step (J 848 -> 0.475, predicted 0.590, on an exact model) its
+                # miss says little of a small one's, near the floor (a small step) it is the miss itself
+                change = abs(self._J[from_cycle - 1] - tr_J_pred)
+                misfit = min(misfit, misfit / change * J_base) if change > 0 else misfit
             polished = self._polish(base, tr.base_model, search, tr.radius, peak, mt, J_pred, J_base, sig_x, sig_p,
                                     weak, misfit)
             if polished is False and not linearised and not self._relinearised \
