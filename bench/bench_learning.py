@@ -266,8 +266,8 @@ CEILING_HOLDOUT_2 = {
     "ceiling 98 bar, noise 0.3 bar": (_merge(_CEIL(98), _NOISE_03), None),
 }
 #: the fourth held-out set: ceilings 1-3 bar above the reference's peak on plants that differ from the model in
-#: parts MODEL_FIT does not fit (friction, nozzle, motor gain, cavity, flow index, mass, leakage), alone and with a
-#: part it fits; defined before the fit was run on any of them
+#: parts FIT_PARAMETERS does not name (friction, nozzle, motor gain, cavity, flow index, mass), alone and with a
+#: part it names (the drive; the melt with leakage); defined before the fit was run on any of them
 CEILING_HOLDOUT_3 = {
     "ceiling 97 bar, friction x2": (_merge(_CEIL(97), _plant(**{"ram.d": "4e4 N*s/m"})), None),
     "ceiling 98 bar, nozzle -20 %": (_merge(_CEIL(98), _plant(**{"mould.Q_ref": "40 cm^3/s"})), None),
@@ -281,11 +281,13 @@ CEILING_HOLDOUT_3 = {
                                                                              "pump.G_p": "1.86e-11 m^5/(N*s)"})),
                                                None),
 }
-#: every run of the benchmark fits these of the model's parameters to the machine's cycle 1 (model.fit,
-#: ilc.learning.fit): the parts a machine builder knows least on a new machine (the drive's dynamics, the melt,
-#: the oil); the pump, leakage, nozzle and the rest of Table 1 stay nominal, so the points that differ there
-#: show the fit where the machine differs in a part it does not fit
-MODEL_FIT = {"model": {"fit": {"parameters": ["drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_prime"]}}}
+#: ``robustness --fit``: every run fits these of the model's parameters to the machine's cycle 1 (model.fit,
+#: ilc.learning.fit): the drive's dynamics, the melt, the oil and the pump (displacement and leakage), the parts a
+#: machine builder knows least on a new machine; friction, nozzle, motor gain, cavity, flow index and mass stay
+#: nominal, so CEILING_HOLDOUT_3 shows the fit where the machine differs in a part it does not fit
+FIT_PARAMETERS = ["drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_prime", "pump.V_g", "pump.G_p"]
+#: the campaign overrides every run of ``robustness --fit`` takes
+MODEL_FIT = {"model": {"fit": {"parameters": FIT_PARAMETERS}}}
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 
 
@@ -306,7 +308,7 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
     from ilc.runs.runner import noise_for, plant_parameters
     from ilc.runs.session import prepare
 
-    ov = _merge(MODEL_FIT, overrides, {"ilc": {"eta": eta, "cycles": cycles}})
+    ov = _merge(overrides, {"ilc": {"eta": eta, "cycles": cycles}})
     c = prepare(CAMPAIGNS / "paper.yaml", overrides=ov)
     ref = references(c)
     ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
@@ -426,9 +428,12 @@ def _point(item) -> dict:
     return {**_point_summary(name, auto, fixed, block), "noise_free": not _noisy(ov)}
 
 
-def bench_robustness(points: dict, workers: int = 2) -> list[dict]:
-    """Each point's two runs in one worker process (so their wall times compare), ``workers`` points at a time."""
+def bench_robustness(points: dict, workers: int = 2, fit: dict | None = None) -> list[dict]:
+    """Each point's two runs in one worker process (so their wall times compare), ``workers`` points at a time;
+    ``fit``: overrides every point takes first (``--fit``: model.fit)."""
     from concurrent.futures import ProcessPoolExecutor
+
+    points = {k: (_merge(fit or {}, ov), block) for k, (ov, block) in points.items()}
 
     out = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -558,6 +563,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", action="append",
                     help="robustness: only the points whose name contains this (repeatable: any of them)")
     ap.add_argument("--workers", type=int, default=2, help="robustness: points run at the same time")
+    ap.add_argument("--fit", action="store_true",
+                    help="robustness: every point with model.fit (FIT_PARAMETERS); its keys are learning_fit_*")
     ap.add_argument("--figure", type=Path, help="draw J per cycle from the stored campaign results")
     args = ap.parse_args(argv)
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
@@ -570,7 +577,8 @@ def main(argv: list[str] | None = None) -> int:
     if "robustness" in args.parts:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or any(o in k for o in args.only)}  # noqa: E731
         both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT),
-                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3)}, args.workers)
+                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3)}, args.workers,
+                                MODEL_FIT if args.fit else None)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
         ceil = [r for r in both if r["name"] in CEILING_HOLDOUT]
@@ -578,6 +586,16 @@ def main(argv: list[str] | None = None) -> int:
         ceil3 = [r for r in both if r["name"] in CEILING_HOLDOUT_3]
         if args.only:
             print(ceiling_table(both))
+        elif args.fit:
+            data["fit"] = {"parameters": FIT_PARAMETERS, "robustness": rows, "holdout": held,
+                           "ceiling_holdout": ceil, "ceiling_holdout_2": ceil2, "ceiling_holdout_3": ceil3}
+            keys = robust_keys(rows)
+            data.update({k.replace("learning_", "learning_fit_", 1) if k.startswith("learning_") else f"fit_{k}": v
+                         for k, v in keys.items()})
+            data["learning_fit_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2
+                                                          + ceil3 if r["ceiling_excess_bar"] is not None)
+            print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3))
+            print({k: data[k] for k in data if k.startswith("learning_fit_")})
         else:
             data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
             data["robustness_ceiling_holdout_2"] = ceil2

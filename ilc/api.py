@@ -43,7 +43,7 @@ class RunResult(runner.RunResult):
 
 def _shown(result: runner.RunResult) -> RunResult:
     return RunResult(campaign=result.campaign, store=result.store, outcome=result.outcome,
-                     planned_cycles=result.planned_cycles)
+                     planned_cycles=result.planned_cycles, model_fit=result.model_fit)
 
 
 def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None = None,
@@ -104,10 +104,13 @@ def open_run(run_dir: str | os.PathLike, purpose: str = "opening the run") -> Ru
     (``purpose`` names the reader in the refusal)."""
     from ilc.runs.session import checked_campaign
 
+    from ilc.learning.fit import FIT_FILE
+
     store = RunStore.open(Path(run_dir))
     return RunResult(campaign=checked_campaign(store, purpose), store=store,
                      outcome=outcomes.recorded(store.meta, store.summary()),
-                     planned_cycles=store.meta.get("planned_cycles"))
+                     planned_cycles=store.meta.get("planned_cycles"),
+                     model_fit=store.read_json(FIT_FILE) if (store.path / FIT_FILE).is_file() else None)
 
 
 __all__ = ["run", "validate", "open_run", "load_campaign", "RunResult"]

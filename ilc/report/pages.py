@@ -221,7 +221,28 @@ def _plant_section(store: RunStore) -> _Section:
                                  rows, numeric={1, 2}))
     else:
         sec.blocks.append("The campaign sets no parameters: the FMU's start values hold.")
+    _fit_blocks(store, sec, model.get("fmu"), cache)
     return sec
+
+
+def _fit_blocks(store: RunStore, sec: _Section, fmu, cache: dict) -> None:
+    """What ``model.fit`` found (model_fit.json), if the run fitted its model."""
+    from ilc.learning.fit import FIT_FILE, ModelFit
+    from ilc.report.quantities import parameter_text
+
+    path = store.path / FIT_FILE if store.path is not None else None
+    if path is None or not path.is_file():
+        return
+    fit = ModelFit.from_dict(store.read_json(FIT_FILE))
+    text = fit.line().removeprefix("model.fit: ")
+    sec.blocks.append(text[:1].upper() + text[1:] + ".")
+    if fit.used:
+        rows = []
+        for name, nominal in fit.nominal.items():
+            v0, unit, _ = parameter_text(nominal, fmu, name, cache)
+            v1 = parameter_text(fit.fitted[name], fmu, name, cache)[0]
+            rows.append([name, v0, v1, f"{fit.fitted[name] / nominal:.4g}", unit])
+        sec.blocks.append(_Table(["fitted parameter", "nominal", "fitted", "factor", "unit"], rows, numeric={1, 2, 3}))
 
 
 def _disturbances_section(store: RunStore) -> _Section:
