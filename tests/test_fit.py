@@ -172,3 +172,24 @@ def test_with_the_drive_fitted_a_97_bar_ceiling_holds_where_the_nominal_model_br
     assert len(within) and int(within.iloc[0]) <= 5, df[["cycle", "e_x_max", "e_p_max", "step_rule"]]
     nominal, _ = peaks(False)      # not vacuous: the nominal model's learner breaks the ceiling
     assert max(nominal[1:]) > 97.0 + 0.5, nominal
+
+
+@pytest.mark.slow
+def test_a_model_fitted_within_a_tenth_of_the_tolerance_is_polished_as_an_exact_one(tmp_path):
+    """A melt 30 % stiffer than the model's, its K_melt fitted: the polish judged the fitted model as a mismatched
+    one (at most the paper's step, J to fall by 1 %), which left e_x at 0.102-0.104 mm from cycle 4 to 20.  Fitted
+    to within a tenth of the tolerance it is judged as exact: within at cycle 4, J never up."""
+    from ilc.api import run
+
+    stiff = {"mould.K_melt": "1.95 GPa"}
+    res = run(PAPER, cycles=5, out=tmp_path / "run",
+              overrides={"plant": {"parameters": stiff}, "model": {"parameters": {}, "fit": {"parameters": FIT}},
+                         "ilc": {"eta": "auto"}, "expect": None})
+    f = res.model_fit
+    assert f["used"] and f["rms_after_mm_bar"][0] <= 0.01 and f["rms_after_mm_bar"][1] <= 0.1
+    assert f["factor"]["mould.K_melt"] == pytest.approx(1.3, rel=1e-3)
+    df = res.summary
+    within = df[(df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)]["cycle"]
+    assert len(within) and int(within.iloc[0]) <= 4, df[["cycle", "e_x_max", "e_p_max", "step_rule"]]
+    J = df["J"].to_numpy()
+    assert all(b <= a * 1.01 for a, b in zip(J[1:], J[2:])), J

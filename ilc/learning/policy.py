@@ -307,6 +307,18 @@ class Learner:
             self.model_parameters.update(self.fit.fitted)
         return self.fit
 
+    def _model_is_plant(self) -> bool:
+        """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
+        a tenth of the tolerance (RMS 0.01 mm and 0.1 bar; measured noise alone stays above that): the polish then
+        judges its steps as on an exact model (:meth:`_polish`).  The other cautions of a model that is not the
+        machine (the search along the model's own trial, the first step's peak bound) stay: treated as exact there
+        too, a fitted melt +20 % model raised J by 85 % at its floor (a 0.5 step, cycle 6)."""
+        if self.c.model == self.c.plant:
+            return True
+        f = self.fit
+        return (f is not None and f.used and f.rms_after[0] <= 0.1 * E_X_TOL_MM
+                and f.rms_after[1] <= 0.1 * E_P_TOL_BAR)
+
     def _divergence(self, j: int, J: float, learned: bool) -> str:
         """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
         il = self.c.ilc
@@ -857,7 +869,7 @@ class Learner:
         w = tolerance_weights(self.weights, e_x, e_p, *tol)
         d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
-        if self.c.model != self.c.plant:
+        if not self._model_is_plant():
             # on a mismatched model J's change under a step that moves it little is mostly the model's error:
             # at most the paper's step (ceiling 99 bar, melt -15 %: 0.5 predicted 1.23, measured 1.42), and J
             # predicted to fall by RISE at least, not to rise by up to POLISH_SLACK (there: 0.15 predicted
