@@ -97,6 +97,16 @@ def test_a_model_that_already_fits_is_used_as_given():
     assert "used as given" in fit.line()
 
 
+def test_a_fit_that_still_misses_cycle_1_by_more_than_the_tolerance_is_not_used():
+    """A cavity 10 % larger than the model's, which the fit does not name: the best drive, melt and oil leave 0.46 mm
+    and 2.3 bar (RMS), one at its range; a model fitted in the wrong parts is not trusted (docs/learning.md)."""
+    c = _campaign(plant={"mould.V_cav": "72.6 cm^3"}, fit=FIT + ["chamber.K_prime"])
+    fit, plant, model, _, _ = _fit(c)
+    plant.close(), model.close()
+    assert not fit.used and fit.rms_after[0] > 0.1 and fit.rms_after[0] < 0.2 * fit.rms_before[0]
+    assert "still misses it by" in fit.line() and "used as given" in fit.line()
+
+
 def test_nominal_values_come_from_the_model_else_the_fmu_start():
     from ilc.learning.fit import nominal_values
 

@@ -25,8 +25,14 @@ machine's measured outputs:
 differences): 30-60 model trials, under a second.  Every linearisation and
 every candidate step after that runs on the fitted parameters.
 
-A fit that does not lower the misfit is not used (the model stays as
-given); one whose parameter ends at its range is used but says so.  The fit
+A fit that does not lower the misfit, or still misses cycle 1 by more than
+the tolerance (RMS; or twice the sensor noise where that is more), is not
+used: the machine differs in a part the fit does not name, and a model
+fitted in the wrong parts predicts a step worse than the nominal one (a
+cavity 10 % larger: 0.46 mm and 2.3 bar left after the fit, the drive's
+time constant at its range, and the 98 bar ceiling broken by 7.6 bar
+against 4.0 on the model as given).  One whose parameter ends at its range
+is used but says so.  The fit
 is deterministic in the stored cycle 1, so a resumed run fits again and
 gets the same bits.
 """
@@ -40,6 +46,7 @@ import numpy as np
 
 from ilc.errors import LearningError
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
+from ilc.learning.stepsize import noise_sigma
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 
@@ -158,4 +165,15 @@ def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, 
                                 "better than the model's own: the model is used as given")
     note = ("; at the end of its range (model.fit.range): " + ", ".join(at_bound)
             + ": the machine differs from the model by more, or in another part") if at_bound else ""
+    # what a model of the machine should miss it by: the tolerance, or twice the sensor noise where that is more
+    allowed = (max(E_X_TOL_MM, 2.0 * noise_sigma(x_meas * TO_ENG["x"])),
+               max(E_P_TOL_BAR, 2.0 * noise_sigma(p_meas * TO_ENG["p"])))
+    if after[0] > allowed[0] or after[1] > allowed[1]:
+        bound = f" (at the end of model.fit.range: {', '.join(at_bound)})" if at_bound else ""
+        return ModelFit(cycle, nominal, fitted, before, after, trials[0], False, at_bound,
+                        message=f"the model fitted to cycle {cycle} ("
+                                + ", ".join(f"{k} x{fitted[k] / nominal[k]:.3g}" for k in names)
+                                + f") still misses it by {after[0]:.3g} mm, {after[1]:.3g} bar (RMS; more than "
+                                f"{allowed[0]:.3g} mm, {allowed[1]:.3g} bar): the machine differs in a part "
+                                f"model.fit.parameters does not name{bound}; the model is used as given")
     return ModelFit(cycle, nominal, fitted, before, after, trials[0], True, at_bound, note)
