@@ -40,6 +40,8 @@ SUITES = {
     "hardening": ("bench_hardening.py", lambda a: ["--repeat", str(a.repeat)]),
     # eta auto against the paper's 0.15 over >= 20 operating points, 2 worker processes (a few minutes)
     "learning_robust": ("bench_learning.py", lambda a: ["robustness"]),
+    # the same points with model.fit (the drive, melt, oil and pump fitted to cycle 1): the learning_fit_* keys
+    "learning_fit": ("bench_learning.py", lambda a: ["robustness", "--fit"]),
     # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots;
     # it writes results/machine_loop.json ("machine" in results.json is the host)
     "machine": ("bench_machine.py", lambda a: ["--repeat", str(max(10 * a.repeat, 30))]),
@@ -93,7 +95,18 @@ HEADLINE = (
      "largest plant peak above p_max from cycle 2, eta auto, over every point with a ceiling: the benchmark's "
      "and the three held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
      "the reference on mismatched plants; CEILING_HOLDOUT_2: the same on ramps, a higher switch-over, pump, "
-     "leakage, drive and melt, noise)"),
+     "leakage, drive and melt, noise; CEILING_HOLDOUT_3: plants that differ where the fit of learning_fit does "
+     "not look: friction, nozzle, motor gain, cavity, flow index, mass)"),
+    ("learning_fit_robust_within8", "learning", "learning_fit_robust_within8", "",
+     "learning_robust_within8 with model.fit (bench_learning.py FIT_PARAMETERS: the drive's time constants, the "
+     "melt's and the oil's stiffness, the pump's displacement and leakage, fitted to cycle 1) on every point"),
+    ("learning_fit_stalls", "learning", "learning_fit_stalls", "cycles", "learning_stalls with model.fit"),
+    ("learning_fit_rises_noise_free", "learning", "learning_fit_rises_noise_free", "cycles",
+     "learning_rises_noise_free with model.fit"),
+    ("learning_fit_behind_fixed", "learning", "learning_fit_behind_fixed", "points",
+     "learning_behind_fixed with model.fit (the fixed step fitted too)"),
+    ("learning_fit_ceiling_excess_bar", "learning", "learning_fit_ceiling_excess_bar", "bar",
+     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the four held-out sets included)"),
     ("eta_auto_cost_ratio", "learning", "eta_auto_cost_ratio", "",
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",
@@ -122,6 +135,12 @@ TARGETS = (
     ("J never up by more than 1 % without noise", "learning_rises_noise_free", lambda v, r: v == 0),
     ("never behind the fixed step from cycle 3 (1 %)", "learning_behind_fixed", lambda v, r: v == 0),
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
+    ("with model.fit: within tolerance in <= 8 cycles wherever 0.15 is in 60", "learning_fit_robust_within8",
+     lambda v, r: v >= 1.0),
+    ("with model.fit: no stall, no rise without noise, never behind", "learning_fit_stalls",
+     lambda v, r: v == 0 and r.get("learning_fit_rises_noise_free") == 0 and r.get("learning_fit_behind_fixed") == 0),
+    ("with model.fit: plant peak <= p_max + 0.5 bar from cycle 2", "learning_fit_ceiling_excess_bar",
+     lambda v, r: v <= 0.5),
     ("eta auto <= 3 x a fixed-step cycle", "eta_auto_cost_ratio", lambda v, r: v <= 3.0),
     ("eta auto <= 5 x a fixed-step cycle with a ceiling", "eta_auto_cost_ratio_ceiling", lambda v, r: v <= 5.0),
     ("machine_exchange_s_N4000 <= 0.01 s", "machine_exchange_s_N4000", lambda v, r: v <= 0.01),
