@@ -104,13 +104,13 @@ def open_run(run_dir: str | os.PathLike, purpose: str = "opening the run") -> Ru
     (``purpose`` names the reader in the refusal)."""
     from ilc.runs.session import checked_campaign
 
-    from ilc.learning.fit import FIT_FILE
+    from ilc.learning.fit import stored_fit
 
     store = RunStore.open(Path(run_dir))
     return RunResult(campaign=checked_campaign(store, purpose), store=store,
                      outcome=outcomes.recorded(store.meta, store.summary()),
                      planned_cycles=store.meta.get("planned_cycles"),
-                     model_fit=store.read_json(FIT_FILE) if (store.path / FIT_FILE).is_file() else None)
+                     model_fit=stored_fit(store))
 
 
 __all__ = ["run", "validate", "open_run", "load_campaign", "RunResult"]

@@ -203,3 +203,16 @@ def test_a_model_fitted_within_a_tenth_of_the_tolerance_is_polished_as_an_exact_
     assert len(within) and int(within.iloc[0]) <= 4, df[["cycle", "e_x_max", "e_p_max", "step_rule"]]
     J = df["J"].to_numpy()
     assert all(b <= a * 1.01 for a, b in zip(J[1:], J[2:])), J
+
+
+def test_validate_refuses_a_fitted_parameter_the_model_sets_to_zero(tmp_path):
+    import yaml
+
+    from ilc.campaign.checks import validate_campaign
+
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({"name": "c", "extends": str(PAPER), "model": {
+        "parameters": {"mould.K_melt": "0 GPa"}, "fit": {"parameters": ["drive.T_0", "mould.K_melt"]}}}))
+    problems = list(validate_campaign(path))
+    assert any(": model.fit.parameters[1]: expected a parameter the fit can scale" in p and "'mould.K_melt' set to 0"
+               in p for p in problems), problems

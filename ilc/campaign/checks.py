@@ -263,10 +263,7 @@ def _fit_problem(desc: FmuDescription, name: str) -> str | None:
         return None
     if v.type not in REAL_TYPES:
         return f"expected a real parameter of {desc.name} to fit, found {name!r}, which is {v.type}"
-    try:
-        start = float(v.start)
-    except (TypeError, ValueError):
-        start = float("nan")
+    start = desc.start_si(name)
     if not (math.isfinite(start) and start != 0):
         return (f"expected a parameter of {desc.name} with a finite, non-zero start value to fit (the fit scales "
                 f"it), found {name!r} with start {v.start!r}")

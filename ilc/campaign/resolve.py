@@ -154,7 +154,7 @@ class Resolver:
         expect = self.expect(s["expect"]) if s.get("expect") is not None else None
         if expect is not None and parts["ilc"] is not None:
             self.expect_fits(expect, parts["ilc"].cycles)
-        model_fit = self.fit(s.get("model"))
+        model_fit = self.fit(s.get("model"), parts["model"])
         if self.p.items or "name" not in s or any(v is None for v in parts.values()):
             return None
         sources = [str(p) for p in self.chain] + ([str(self.mould_source)] if self.mould_source else [])
@@ -232,15 +232,21 @@ class Resolver:
         return self.spec(pick("fmu"), pick("roles"), pick("record"), params, pick("integrator")[0],
                          pick("isolate")[0], model_parameter_map(raw, plant), pick("timeout")[0])
 
-    def fit(self, raw: RawModel | None) -> FitSpec | None:
-        """``model.fit`` resolved (its names are checked against the model's FMU by ``ilc validate``)."""
+    def fit(self, raw: RawModel | None, model: PlantSpec | None) -> FitSpec | None:
+        """``model.fit`` resolved (its names are checked against the model's FMU by ``ilc validate``); each name once,
+        and one the model sets must be set to a value the fit can scale."""
         if raw is None or raw.fit is None:
             return None
         seen: set[str] = set()
         for i, name in enumerate(raw.fit.parameters):
+            at = ("model", "fit", "parameters", i)
             if name in seen:
-                self.p.add(("model", "fit", "parameters", i), f"expected each parameter once, found {name!r} again")
+                self.p.add(at, f"expected each parameter once, found {name!r} again")
             seen.add(name)
+            value = (model.parameters.get(name) if model is not None else None)
+            if value is not None and not (math.isfinite(value) and value != 0):
+                self.p.add(at, f"expected a parameter the fit can scale (a finite, non-zero value), found {name!r} "
+                              f"set to {value:g} (model.parameters or the mould)")
         return FitSpec(parameters=tuple(raw.fit.parameters), range=raw.fit.range)
 
     # -- a real machine (plant.kind: opcua | folder) --------------------------------------------------

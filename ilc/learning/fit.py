@@ -50,7 +50,7 @@ from ilc.learning.stepsize import noise_sigma
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 
-__all__ = ["ModelFit", "fit_model", "nominal_values", "FIT_FILE"]
+__all__ = ["ModelFit", "fit_model", "nominal_values", "stored_fit", "FIT_FILE"]
 
 #: the run directory's record of the fit (written by the runner)
 FIT_FILE = "model_fit.json"
@@ -99,6 +99,12 @@ class ModelFit:
                 f"{bp:.3g} bar -> {ax:.3g} mm, {ap:.3g} bar ({self.trials} model trials)" + self.message)
 
 
+def stored_fit(store) -> dict | None:
+    """A run directory's ``model_fit.json`` (:meth:`ModelFit.to_dict`), or None (no fit, or a run in memory)."""
+    path = getattr(store, "path", None)
+    return store.read_json(FIT_FILE) if path is not None and (path / FIT_FILE).is_file() else None
+
+
 def nominal_values(model_spec, names) -> dict[str, float]:
     """SI nominal value of each fitted parameter: the model's own (``model.parameters``, the mould's), else
     the FMU's start value; a :class:`LearningError` for one that is zero or not finite (it cannot be scaled)."""
@@ -110,10 +116,7 @@ def nominal_values(model_spec, names) -> dict[str, float]:
             value = float(model_spec.parameters[name])
         else:
             desc = desc or FmuDescription(model_spec.fmu, require_model_exchange=False)
-            _, conv, _ = desc.parameter(name, model_spec.parameter_map)
-            spec = model_spec.parameter_map.get(name)
-            start = desc.variables[spec.name if spec is not None else name].start
-            value = float(conv.to_si(float(start))) if start is not None else float("nan")
+            value = desc.start_si(name, model_spec.parameter_map)
         if not (math.isfinite(value) and value != 0):
             raise LearningError(f"model.fit.parameters: expected {name} to have a finite, non-zero nominal value "
                                 f"(the fit scales it), found {value:g}; set it under model.parameters")
@@ -135,7 +138,7 @@ def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, 
     N = len(trial.u_ff)
     x_meas, p_meas = trial.x[1:], trial.p[1:]
     trials = [0]
-    worst = [None]
+    failed = np.full(2 * N, 1e6)     # a trial the model fails is far from the machine: the step is refused
 
     def values(theta: np.ndarray) -> dict[str, float]:
         return {**parameters, **{k: nominal[k] * math.exp(v) for k, v in zip(names, theta)}}
@@ -144,9 +147,7 @@ def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, 
         trials[0] += 1
         m = run_trial(model, controller, ref.t, ref.w_x, ref.w_p, trial.u_ff, parameters=values(theta))
         if not m.ok or not (np.all(np.isfinite(m.x)) and np.all(np.isfinite(m.p))):
-            if worst[0] is None:
-                worst[0] = np.full(2 * N, 1e6)
-            return worst[0]     # a trial the model fails is far from the machine: the step is refused
+            return failed
         return np.concatenate([(m.x[1:] - x_meas) * TO_ENG["x"] / E_X_TOL_MM,
                                (m.p[1:] - p_meas) * TO_ENG["p"] / E_P_TOL_BAR])
 

@@ -482,6 +482,16 @@ class FmuDescription:
                 else conversion(self.md, v) or Conversion(""))
         return v.valueReference, conv, v.type
 
+    def start_si(self, name: str, parameter_map: Mapping[str, VarSpec] | None = None) -> float:
+        """The SI start value of the parameter campaign name ``name`` maps to (:meth:`parameter`); NaN when it has
+        none or none that reads as a number."""
+        spec = (parameter_map or {}).get(name, VarSpec(name))
+        _, conv, _ = self.parameter(name, parameter_map)
+        try:
+            return float(conv.to_si(float(self.variables[spec.name].start)))
+        except (TypeError, ValueError):
+            return float("nan")
+
     def bind(self, what: str, spec: VarSpec, kind: str, role: str | None = None, how: str = "") -> BoundVariable:
         """Find ``spec`` as ``kind`` with its unit; :class:`FmuError` naming ``what`` if it is not there.
 

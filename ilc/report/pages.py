@@ -227,13 +227,13 @@ def _plant_section(store: RunStore) -> _Section:
 
 def _fit_blocks(store: RunStore, sec: _Section, fmu, cache: dict) -> None:
     """What ``model.fit`` found (model_fit.json), if the run fitted its model."""
-    from ilc.learning.fit import FIT_FILE, ModelFit
+    from ilc.learning.fit import ModelFit, stored_fit
     from ilc.report.quantities import parameter_text
 
-    path = store.path / FIT_FILE if store.path is not None else None
-    if path is None or not path.is_file():
+    record = stored_fit(store)
+    if record is None:
         return
-    fit = ModelFit.from_dict(store.read_json(FIT_FILE))
+    fit = ModelFit.from_dict(record)
     text = fit.line().removeprefix("model.fit: ")
     sec.blocks.append(text[:1].upper() + text[1:] + ".")
     if fit.used:

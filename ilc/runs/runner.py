@@ -329,19 +329,11 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 # measured while cycle 1 is stored, written once it is
                 record = measure(campaign, ref, ctl, trial, step.metrics, learner.weights,
                                  cosimulation=getattr(plant, "cosimulation", None))
-                committer.wait()
-                try:
-                    store.write_json(ACCURACY_FILE, record)
-                except StoreWriteError as exc:
-                    raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
+                _write_record(store, committer, ACCURACY_FILE, record)
             if step.fit is not None and getattr(store, "path", None) is not None:   # the model fitted to this cycle
                 from ilc.learning.fit import FIT_FILE
 
-                committer.wait()
-                try:
-                    store.write_json(FIT_FILE, step.fit.to_dict())
-                except StoreWriteError as exc:
-                    raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
+                _write_record(store, committer, FIT_FILE, step.fit.to_dict())
             if outcome is not None:
                 break
             u_ff = step.u_next
@@ -376,6 +368,16 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             plant.close()
     return RunResult(campaign=campaign, store=store, outcome=outcome,
                      model_fit=learner.fit.to_dict() if learner.fit is not None else None)
+
+
+def _write_record(store, committer: "_Committer", name: str, record: dict) -> None:
+    """A JSON record beside the cycles (integrator.json, model_fit.json), once the cycle in flight is stored; a
+    refused write says what is safe."""
+    committer.wait()
+    try:
+        store.write_json(name, record)
+    except StoreWriteError as exc:
+        raise StoreWriteError(exc.path, exc.error, store.what_is_safe()) from None
 
 
 def _measures_accuracy(store) -> bool:
