@@ -281,6 +281,24 @@ CEILING_HOLDOUT_3 = {
                                                                              "pump.G_p": "1.86e-11 m^5/(N*s)"})),
                                                None),
 }
+#: the fifth held-out set: a mould whose cavity is not the model's (the machine switches over tens of ms after or
+#: before the model), with and without a ceiling, on other operating points and with other mismatch; defined
+#: before the rule for a model that switches over apart from the machine (policy._switch_apart) was run on any
+CAVITY_HOLDOUT = {
+    "ceiling 98 bar, cavity +5 %": (_merge(_CEIL(98), _plant(**{"mould.V_cav": "69.3 cm^3"})), None),
+    "ceiling 98 bar, cavity +15 %": (_merge(_CEIL(98), _plant(**{"mould.V_cav": "75.9 cm^3"})), None),
+    "ceiling 97 bar, cavity -10 %": (_merge(_CEIL(97), _plant(**{"mould.V_cav": "59.4 cm^3"})), None),
+    "ceiling 99 bar, cavity +10 %, drive x1.5": (_merge(_CEIL(99), _plant(**_drive(1.5),
+                                                                          **{"mould.V_cav": "72.6 cm^3"})), None),
+    "ceiling 97 bar, cavity +10 %, melt +15 %": (_merge(_CEIL(97), _plant(**{"mould.V_cav": "72.6 cm^3",
+                                                                              "mould.K_melt": "1.725 GPa"})), None),
+    "cavity +10 %": (_plant(**{"mould.V_cav": "72.6 cm^3"}), None),
+    "cavity -10 %": (_plant(**{"mould.V_cav": "59.4 cm^3"}), None),
+    "ceiling 98 bar, cavity +10 %, ramp 40 mm/s": (_merge(_CEIL(98), _ramp(40),
+                                                          _plant(**{"mould.V_cav": "72.6 cm^3"})), None),
+    "ceiling 98 bar, cavity +8 %, noise 0.3 bar": (_merge(_CEIL(98), _NOISE_03,
+                                                          _plant(**{"mould.V_cav": "71.28 cm^3"})), None),
+}
 #: ``robustness --fit``: every run fits these of the model's parameters to the machine's cycle 1 (model.fit,
 #: ilc.learning.fit): the drive's dynamics, the melt, the oil and the pump (displacement and leakage), the parts a
 #: machine builder knows least on a new machine; friction, nozzle, motor gain, cavity, flow index and mass stay
@@ -304,6 +322,7 @@ def _true_errors(trial, weights, m) -> tuple[float, float]:
 
 def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | None, block: int | None) -> dict:
     """One run in memory, cycle by cycle (trial, then the learner), stopped early for eta auto."""
+    from ilc.errors import LearningError
     from ilc.learning.policy import Learner
     from ilc.runs.runner import noise_for, plant_parameters
     from ilc.runs.session import prepare
@@ -328,7 +347,15 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
                 if not trial.ok:
                     rows.append({"cycle": j, "failed": trial.message})
                     break
-                step = learner.observe(j, trial)
+                try:
+                    step = learner.observe(j, trial)
+                except LearningError as exc:    # the learner refuses to go on (a model it cannot check steps on)
+                    m = learner.measure(trial)
+                    rows.append({"cycle": j, "J": m.J, "e_x_max": m.e_x_max, "e_p_max": m.e_p_max, "eta": float("nan"),
+                                 "e_x_max_true": m.e_x_max, "e_p_max_true": m.e_p_max, "rule": "refused",
+                                 "peak_bar": float(np.max(trial.p)) / 1e5, "p_pred_bar": None, "backoff": None,
+                                 "wall_s": time.perf_counter() - t0, "refused": str(exc)})
+                    break
                 dt = time.perf_counter() - t0
                 m = step.metrics
                 p_true = trial.extras.get("p_true", trial.p) if hasattr(trial, "extras") else trial.p
@@ -379,7 +406,8 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
     behind = [r["cycle"] for r, J in zip(ra, Ja) if r["cycle"] >= 3 and r["cycle"] <= len(Jf)
               and J > Jf[r["cycle"] - 1] * (1.0 + BEHIND_TOLERANCE) and r["cycle"] not in skip]
     p_max = auto["p_max"]
-    excess = max((r["peak_bar"] - p_max for r in ra if r["cycle"] >= 2), default=0.0) if p_max else None
+    # (a run the learner refused after cycle 1 sent no learned step: no peak from cycle 2 to judge)
+    excess = max((r["peak_bar"] - p_max for r in ra if r["cycle"] >= 2), default=None) if p_max else None
     out = {"name": name, "auto_first_within": first(ra), "fixed_first_within": first(rf),
            # the same for the noise-free outputs (differs only with sensor noise)
            "auto_first_within_true": first(ra, True), "fixed_first_within_true": first(rf, True),
@@ -404,7 +432,9 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
            # per cycle: the plant's peak, and the peak the bound judged for the next cycle (bar)
            "auto_peaks_bar": [r["peak_bar"] for r in ra], "auto_p_pred_bar": [r["p_pred_bar"] for r in ra],
            "stopped": next((r.get("diverged") or r.get("failed") for r in auto["rows"]
-                            if r.get("diverged") or r.get("failed")), "")}
+                            if r.get("diverged") or r.get("failed")), ""),
+           # the learner stopped with an error after this cycle, saying why (policy.Learner._check_switch)
+           "refused": next((r["refused"] for r in auto["rows"] if r.get("refused")), "")}
     if block is not None:
         before = float(Ja[block - 2]) if len(Ja) >= block - 1 else float("nan")
         after = [r for r in ra if r["cycle"] > block]
@@ -443,15 +473,21 @@ def bench_robustness(points: dict, workers: int = 2, fit: dict | None = None) ->
     return out
 
 
+def _f(v, spec: str) -> str:
+    """``v`` formatted, or "-" where there is none (a run refused after cycle 1)."""
+    return "-" if v is None else format(v, spec)
+
+
 def _print_point(s: dict) -> None:
     if True:
         name = s["name"]
         print(f"{name:42s} within: auto {s['auto_first_within']}, 0.15 {s['fixed_first_within']}; stalls "
               f"{s['auto_stalls']}, rises {s['auto_rises']}, behind {s['auto_behind_fixed_at']}; peak "
-              f"{s['auto_peak_bar']:.1f} bar; floor {s['auto_floor']:.3g} (0.15: {s['fixed_J_at_auto_last']:.3g} at "
+              f"{_f(s['auto_peak_bar'], '.1f')} bar; floor {s['auto_floor']:.3g} (0.15: {s['fixed_J_at_auto_last']:.3g} at "
               f"the same cycle, {s['fixed_floor']:.3g} at {FIXED_CYCLES}); wall {s['auto_wall_per_cycle_s']:.3f} / "
               f"{s['fixed_wall_per_cycle_s']:.3f} s per cycle, over {FIXED_CYCLES} cycles "
-              f"{s['auto_campaign_over_fixed']:.2f} x {s['stopped']}", flush=True)
+              f"{s['auto_campaign_over_fixed']:.2f} x {s['stopped']}"
+              + (f"; refused: {s['refused']}" if s.get("refused") else ""), flush=True)
 
 
 def robust_keys(rows: list[dict]) -> dict:
@@ -463,8 +499,9 @@ def robust_keys(rows: list[dict]) -> dict:
     reach_t = [r for r in rows if r.get("fixed_first_within_true") is not None]
     within8_t = [r for r in reach_t if r["auto_first_within_true"] is not None and r["auto_first_within_true"] <= 8]
     ceil = [r["ceiling_excess_bar"] for r in rows if r["ceiling_excess_bar"] is not None]
-    free = [r for r in rows if r["ceiling_excess_bar"] is None]
-    capped = [r for r in rows if r["ceiling_excess_bar"] is not None]
+    # the cost over a campaign: not of a run the learner refused after cycle 1 (it ran no campaign)
+    free = [r for r in rows if r["p_max_bar"] is None and not r.get("refused")]
+    capped = [r for r in rows if r["p_max_bar"] is not None and not r.get("refused")]
 
     def early(rs):   # per cycle over the cycles eta auto ran (to the tolerance + 3: its dearest ones)
         a = sum(r["auto_wall_per_cycle_s"] * r["auto_cycles"] for r in rs) / sum(r["auto_cycles"] for r in rs)
@@ -487,6 +524,8 @@ def robust_keys(rows: list[dict]) -> dict:
             "learning_behind_fixed_at": {r["name"]: r["auto_behind_fixed_at"] for r in rows
                                          if r["auto_behind_fixed_at"]},
             "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
+            # eta auto stopped with an error after cycle 1: a model it cannot check a step on (_check_switch)
+            "learning_refused": [r["name"] for r in rows if r.get("refused")],
             "eta_auto_cost_ratio": campaign(free) if free else float("nan"),
             "eta_auto_cost_ratio_ceiling": campaign(capped) if capped else float("nan"),
             "eta_auto_cost_ratio_first_cycles": early(free) if free else float("nan"),
@@ -504,7 +543,7 @@ def robust_table(rows: list[dict]) -> str:
     lines = []
     for r in rows:
         lines.append(f"| {r['name']} | {r['auto_first_within']} | {r['fixed_first_within']} | {r['auto_stalls']} | "
-                     f"{r['auto_rises']} | {r['auto_peak_bar']:.1f} | {r['auto_floor']:.3g} | "
+                     f"{r['auto_rises']} | {_f(r['auto_peak_bar'], '.1f')} | {r['auto_floor']:.3g} | "
                      f"{r['fixed_J_at_auto_last']:.3g} | {r['fixed_floor']:.3g} | "
                      f"{r['auto_wall_per_cycle_s'] / r['fixed_wall_per_cycle_s']:.1f} | "
                      f"{r['auto_campaign_over_fixed']:.1f} |")
@@ -517,7 +556,8 @@ def ceiling_table(rows: list[dict]) -> str:
             "first within: auto | peak: 0.15 [bar] | excess: 0.15 [bar] | first within: 0.15 |\n"
             "|---|---|---|---|---|---|---|---|\n")
     rows = [r for r in rows if r.get("p_max_bar")]
-    lines = [f"| {r['name']} | {r['p_max_bar']:g} | {r['auto_peak_bar']:.2f} | {r['ceiling_excess_bar']:+.2f} | "
+    lines = [f"| {r['name']} | {r['p_max_bar']:g} | {_f(r['auto_peak_bar'], '.2f')} | "
+             f"{_f(r['ceiling_excess_bar'], '+.2f') if not r.get('refused') else 'refused'} | "
              f"{r['auto_first_within']} | {r['fixed_peak_bar']:.2f} | {r['fixed_ceiling_excess_bar']:+.2f} | "
              f"{r['fixed_first_within']} |" for r in rows]
     return head + "\n".join(lines) + "\n"
@@ -565,6 +605,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="robustness: points run at the same time")
     ap.add_argument("--fit", action="store_true",
                     help="robustness: every point with model.fit (FIT_PARAMETERS); its keys are learning_fit_*")
+    ap.add_argument("--fit-also", action="append", default=[], metavar="PARAMETER",
+                    help="robustness --fit: fit this parameter too (repeatable; with --only the tables are printed)")
     ap.add_argument("--figure", type=Path, help="draw J per cycle from the stored campaign results")
     args = ap.parse_args(argv)
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
@@ -576,25 +618,32 @@ def main(argv: list[str] | None = None) -> int:
         data["campaigns"] = bench_campaigns()
     if "robustness" in args.parts:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or any(o in k for o in args.only)}  # noqa: E731
+        fit = {"model": {"fit": {"parameters": FIT_PARAMETERS + args.fit_also}}}
         both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT),
-                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3)}, args.workers,
-                                MODEL_FIT if args.fit else None)
+                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3), **pick(CAVITY_HOLDOUT)},
+                                args.workers, fit if args.fit else None)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
         ceil = [r for r in both if r["name"] in CEILING_HOLDOUT]
         ceil2 = [r for r in both if r["name"] in CEILING_HOLDOUT_2]
         ceil3 = [r for r in both if r["name"] in CEILING_HOLDOUT_3]
-        if args.only:
-            print(ceiling_table(both))
+        cav = [r for r in both if r["name"] in CAVITY_HOLDOUT]
+        if args.only or args.fit_also:
+            print(robust_table(both) + "\n" + ceiling_table(both))
         elif args.fit:
             data["fit"] = {"parameters": FIT_PARAMETERS, "robustness": rows, "holdout": held,
-                           "ceiling_holdout": ceil, "ceiling_holdout_2": ceil2, "ceiling_holdout_3": ceil3}
+                           "ceiling_holdout": ceil, "ceiling_holdout_2": ceil2, "ceiling_holdout_3": ceil3,
+                           "cavity_holdout": cav}
             keys = robust_keys(rows)
             data.update({k.replace("learning_", "learning_fit_", 1) if k.startswith("learning_") else f"fit_{k}": v
                          for k, v in keys.items()})
             data["learning_fit_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2
-                                                          + ceil3 if r["ceiling_excess_bar"] is not None)
-            print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3))
+                                                          + ceil3 + cav if r["ceiling_excess_bar"] is not None)
+            data["fit_cavity_holdout"] = robust_keys(cav)
+            data["learning_fit_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav
+                                            if r.get("refused")]
+            print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
+                  + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav))
             print({k: data[k] for k in data if k.startswith("learning_fit_")})
         else:
             data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
@@ -605,17 +654,21 @@ def main(argv: list[str] | None = None) -> int:
             data["ceiling_holdout"] = robust_keys(ceil)
             data["ceiling_holdout_2"] = robust_keys(ceil2)
             data["ceiling_holdout_3"] = robust_keys(ceil3)
-            # the ceiling's target holds on every point with a ceiling: the benchmark's and the three held-out sets
+            data["robustness_cavity_holdout"], data["cavity_holdout"] = cav, robust_keys(cav)
+            # the ceiling's target holds on every point with a ceiling: the benchmark's and the held-out sets
             data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2 + ceil3
-                                                      if r["ceiling_excess_bar"] is not None)
+                                                      + cav if r["ceiling_excess_bar"] is not None)
             data["learning_ceiling_excess_bar_benchmark"] = robust_keys(rows)["learning_ceiling_excess_bar"]
+            data["learning_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav if r.get("refused")]
+            data["learning_refused_points"] = len(data["learning_refused"])
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + robust_table(ceil3)
                   + "\nceilings, the benchmark's and the first held-out set:\n"
                   + ceiling_table(rows + held) + "\nheld-out ceilings:\n" + ceiling_table(ceil)
                   + "\nheld-out ceilings, the third set:\n" + ceiling_table(ceil2)
-                  + "\nheld-out ceilings, parts the fit does not fit:\n" + ceiling_table(ceil3))
+                  + "\nheld-out ceilings, parts the fit does not fit:\n" + ceiling_table(ceil3)
+                  + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav))
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]

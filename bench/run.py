@@ -96,7 +96,11 @@ HEADLINE = (
      "and the three held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
      "the reference on mismatched plants; CEILING_HOLDOUT_2: the same on ramps, a higher switch-over, pump, "
      "leakage, drive and melt, noise; CEILING_HOLDOUT_3: plants that differ where the fit of learning_fit does "
-     "not look: friction, nozzle, motor gain, cavity, flow index, mass)"),
+     "not look: friction, nozzle, motor gain, cavity, flow index, mass; CAVITY_HOLDOUT: cavities 5-15 % off the "
+     "model's, with other mismatch, a slower ramp and noise; a run refused after cycle 1 has no peak to judge)"),
+    ("learning_refused_points", "learning", "learning_refused_points", "points",
+     "eta auto runs stopped after cycle 1 with an error, every set: the model switches over further from the "
+     "machine than its pressure overshoot lasts (ilc.learning.policy.switch_apart; names in learning_refused)"),
     ("learning_fit_robust_within8", "learning", "learning_fit_robust_within8", "",
      "learning_robust_within8 with model.fit (bench_learning.py FIT_PARAMETERS: the drive's time constants, the "
      "melt's and the oil's stiffness, the pump's displacement and leakage, fitted to cycle 1) on every point"),
@@ -106,7 +110,7 @@ HEADLINE = (
     ("learning_fit_behind_fixed", "learning", "learning_fit_behind_fixed", "points",
      "learning_behind_fixed with model.fit (the fixed step fitted too)"),
     ("learning_fit_ceiling_excess_bar", "learning", "learning_fit_ceiling_excess_bar", "bar",
-     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the four held-out sets included)"),
+     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the five held-out sets included)"),
     ("eta_auto_cost_ratio", "learning", "eta_auto_cost_ratio", "",
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",

@@ -216,3 +216,25 @@ def test_validate_refuses_a_fitted_parameter_the_model_sets_to_zero(tmp_path):
     problems = list(validate_campaign(path))
     assert any(": model.fit.parameters[1]: expected a parameter the fit can scale" in p and "'mould.K_melt' set to 0"
                in p for p in problems), problems
+
+
+def test_the_machines_safety_check_predicts_with_the_fitted_model(monkeypatch):
+    """On a machine (ilc.machine) every feedforward is checked on the model before it is written: with model.fit,
+    on the model fitted to cycle 1 (the runner hands the learner's parameters to the machine)."""
+    from ilc.machine import safety
+    from ilc.machine.safety import UnsafeFeedforward, check_feedforward
+    from ilc.plant.factory import open_plant
+    from ilc.runs.session import prepare
+
+    # no feedforward: the nominal model peaks at 87.5 bar, one with a melt 30 % stiffer at 89.5 bar
+    c = prepare(PAPER, overrides={"expect": None})
+    # the machine's plant.safety.p_max, set where the two models part (an FMU plant has no safety keys)
+    monkeypatch.setattr(safety, "limits", lambda campaign: (88.5 * BAR, None))
+    ref, ctl = _loop(c)
+    u = np.zeros(ref.N)
+    with open_plant(c.model, ref.T_a) as model:
+        nominal = check_feedforward(u, 1, c, ref, ctl, model)
+        assert nominal < 88.5 * BAR
+        stiff = {**c.model.parameters, "mould.K_melt": 1.95e9}
+        with pytest.raises(UnsafeFeedforward, match=r"the model predicts 89\.\d+ bar .* above p_max = 88\.5 bar"):
+            check_feedforward(u, 1, c, ref, ctl, model, stiff)

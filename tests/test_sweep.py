@@ -247,3 +247,33 @@ def test_an_existing_scheduler_runs_the_sweep(tmp_path, injection_fmu):
                       report=False).table
     cols = [c for c in t.columns if c != "wall_s"]
     pd.testing.assert_frame_equal(t[cols], serial[cols], check_exact=True)
+
+
+def test_a_sweep_with_model_fit_tabulates_the_fitted_factors(tmp_path, injection_fmu):
+    """model.fit in a sweep: each variant's fitted factors are columns of the table (the machine's drive T_0 is
+    the model's, then twice it: the fit must find 2), and a sweep without a fit has no such columns."""
+    s = load_sweep(write(tmp_path, f"""\
+name: fitted
+base: {MACHINE}
+overrides:
+  ilc: {{cycles: 2}}
+  plant: {{integrator: {{substeps: 16}}, parameters: {{mould.K_melt: 1.5 GPa, mould.Q_ref: 50 cm^3/s}}}}
+  model: {{parameters: {{}}, fit: {{parameters: [drive.T_0]}}}}
+  disturbances: []
+  trajectories:
+    T_a: 4 ms
+    duration: 1.6 s
+    x: {{segments: [{{ramp: 55 mm/s, until: 1.6 s}}]}}
+    p: {{steps: [{{t: 1.38 s, value: 96 bar}}]}}
+grid:
+  plant.parameters.drive.T_0: [20 ms, 40 ms]
+"""))
+    t = run_sweep(s, out=tmp_path / "out", workers=0, progress=False).table
+    assert list(t["status"]) == ["ok", "ok"], t["reason"].tolist()
+    assert "fit drive.T_0 [x]" in (tmp_path / "out" / "report.md").read_text()      # the report shows them
+    # the first machine is the model: nothing fits it better, the fit is not used (no factor)
+    assert list(t["fit_used"]) == [False, True]
+    assert pd.isna(t["fit drive.T_0 [x]"].iloc[0]) and t["fit drive.T_0 [x]"].iloc[1] == pytest.approx(2.0, rel=0.03)
+    plain = run_sweep(load_sweep(short_sweep(tmp_path)), out=tmp_path / "plain", workers=0, progress=False,
+                      report=False).table
+    assert not [c for c in plain.columns if c.startswith("fit")]

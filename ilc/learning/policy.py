@@ -63,7 +63,7 @@ from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
 from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, ModelLineSearch, Verdict,
                                    gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_rise,
                                    predicted, tolerance_excess, tolerance_weights)
-from ilc.loop.trial import TrialResult
+from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
 from ilc.learning.solve import LearningSolver
@@ -147,6 +147,26 @@ class _Trust:
     alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
 
 
+def switch_apart(trial: TrialResult, model_trial: TrialResult) -> tuple[int, int, int] | None:
+    """``(k_machine, k_model, lead)`` when the model switches over further from the machine than the model's
+    pressure overshoot lasts (``lead`` samples), else None.
+
+    The overshoot lasts from the model's switch-over to its pressure's first
+    maximum after it (50-80 ms on the shipped unit).  Beyond that the model's
+    change around its overshoot falls on samples where the machine has not
+    switched over yet, and the machine's overshoot on samples where the
+    model's pressure is settled: the sample-wise prediction cannot see the
+    machine's peak (a cavity 10 % larger: 125 ms later, 102 bar where 96.6
+    was predicted).
+    """
+    if trial.k_switch is None or model_trial.k_switch is None:
+        return None
+    k = model_trial.k_switch
+    falls = np.flatnonzero(np.diff(model_trial.p[k:]) < 0)
+    lead = int(falls[0]) if falls.size else len(model_trial.p) - k
+    return (trial.k_switch, k, lead) if abs(trial.k_switch - k) > lead else None
+
+
 class Learner:
     """The learning state between cycles (see the module docstring).
 
@@ -180,6 +200,7 @@ class Learner:
                 f"ilc.constraints.p_max: expected a ceiling at or above the pressure reference's peak, "
                 f"{float(np.max(ref.w_p)) / 1e5:g} bar, found {cons.p_max / 1e5:g} bar"])
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
+        self._switch_checked = False        # eta auto: the model's switch-over was compared with the machine's
 
     # -- state ---------------------------------------------------------------
 
@@ -192,6 +213,7 @@ class Learner:
         """
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
+        self._switch_checked = bool(len(history))    # on the first cycle, which the run went on from
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         if self.c.model_fit is not None and len(history):
             self._fit(load_cycle(int(history["cycle"].iloc[0])), int(history["cycle"].iloc[0]))
@@ -248,6 +270,11 @@ class Learner:
 
     # -- one cycle -----------------------------------------------------------
 
+    def measure(self, trial: TrialResult) -> CycleMetrics:
+        """The trial's errors and costs with the cost's weights in force (the trial's own before the first
+        linearisation), without learning from it: the summary row of a cycle whose learning step failed."""
+        return cycle_metrics(trial, self.weights or self.weights_for(cost_switch(self.c, self.ref, trial)))
+
     def observe(self, j: int, trial: TrialResult) -> LearningStep:
         """Measure cycle ``j``, learn from it (or not) and return the next feedforward."""
         il = self.c.ilc
@@ -269,6 +296,8 @@ class Learner:
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
         fitted = self._fit(trial, j) if relin and self.fit is None and self.c.model_fit is not None else None
+        if auto and learned and not self._switch_checked:
+            self._check_switch(trial, j)
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -306,6 +335,28 @@ class Learner:
         if self.fit.used:
             self.model_parameters.update(self.fit.fitted)
         return self.fit
+
+    def _check_switch(self, trial: TrialResult, j: int) -> None:
+        """eta auto, on the first cycle (after ``model.fit``): a :class:`LearningError` when the model's trial with
+        its feedforward switches over apart from the machine (:func:`switch_apart`): no step could be checked."""
+        self._switch_checked = True
+        if self.c.model == self.c.plant:
+            return
+        r = self.ref
+        mt = run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, trial.u_ff, parameters=self.model_parameters)
+        apart = switch_apart(trial, mt) if mt.ok else None
+        if apart is None:
+            return
+        k_mach, k_model, lead = apart
+        ms = 1e3 * r.T_a
+        raise LearningError(
+            f"eta auto after cycle {j}: the learning model switches over at {k_model * r.T_a:.3f} s, the machine at "
+            f"{k_mach * r.T_a:.3f} s ({abs(k_mach - k_model) * ms:.0f} ms {'later' if k_mach > k_model else 'earlier'}),"
+            f" further apart than the model's pressure overshoot lasts ({lead * ms:.0f} ms): its predictions cannot "
+            f"see the machine's pressure peak, so no step can be checked against the pressure bound (a cavity that is "
+            f"not the model's fills at another time). Give the model the machine's parameters (model.parameters), "
+            f"fit them to cycle 1 (model.fit, e.g. mould.V_cav), or set ilc.eta to a number (its steps are not "
+            f"checked on the model)")
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
@@ -405,8 +456,6 @@ class Learner:
         """
         if self.c.ilc.eta != "auto" or self.c.model == self.c.plant:
             return None
-        from ilc.loop.trial import run_trial
-
         own = run_trial(self.model, self.controller, self.ref.t, self.ref.w_x, self.ref.w_p, trial.u_ff,
                         parameters=self.model_parameters)
         return own if own.ok and own.k_switch is not None else None

@@ -65,6 +65,9 @@ class MachinePlant:
     def __init__(self, campaign: Campaign, ref: Reference, controller: SwitchedController, model, link, store=None):
         self.campaign, self.spec, self.ref, self.controller, self.model = campaign, campaign.plant, ref, controller, model
         self.link, self.store = link, store
+        #: the model's parameters the safety check predicts with: the learner's (fitted with model.fit), set by
+        #: the runner; None: the campaign's
+        self.model_parameters: dict | None = None
         self.rejected: list[dict] = []              #: every refused shot: cycle, counter, reason
         self.between: list[float] = []              #: s from a received shot to the next feedforward written
         self._received_at: float | None = None
@@ -84,7 +87,7 @@ class MachinePlant:
     def shot(self, j: int, u_ff: np.ndarray) -> TrialResult:
         spec = self.spec
         u_ff = np.asarray(u_ff, float)
-        check_feedforward(u_ff, j, self.campaign, self.ref, self.controller, self.model)
+        check_feedforward(u_ff, j, self.campaign, self.ref, self.controller, self.model, self.model_parameters)
         if spec.approve and not spec.dry_run:
             self._approve(j)
         refused = 0

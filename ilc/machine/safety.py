@@ -44,8 +44,12 @@ def limits(campaign: Campaign) -> tuple[float | None, float | None]:
 
 
 def check_feedforward(u_ff: np.ndarray, j: int, campaign: Campaign, ref: Reference,
-                      controller: SwitchedController, model) -> float | None:
-    """Check the feedforward of cycle ``j``; return the model's predicted peak pressure (Pa), if checked."""
+                      controller: SwitchedController, model, parameters=None) -> float | None:
+    """Check the feedforward of cycle ``j``; return the model's predicted peak pressure (Pa), if checked.
+
+    ``parameters``: the model's parameters (SI) the prediction runs with: the learner's, fitted to the
+    machine's cycle 1 with ``model.fit`` (:attr:`ilc.learning.policy.Learner.model_parameters`); None: the
+    campaign's ``model.parameters``."""
     u = np.asarray(u_ff, float)
     to_rpm = 60.0
     where = f"cycle {j}: the feedforward is not written"
@@ -70,7 +74,8 @@ def check_feedforward(u_ff: np.ndarray, j: int, campaign: Campaign, ref: Referen
                                     f"faster than du_max = {du_max * to_rpm / 1e3:g} 1/min/ms")
     if p_max is None:
         return None
-    trial = run_trial(model, controller, ref.t, ref.w_x, ref.w_p, u, parameters=campaign.model.parameters)
+    trial = run_trial(model, controller, ref.t, ref.w_x, ref.w_p, u,
+                      parameters=campaign.model.parameters if parameters is None else parameters)
     if not trial.ok:
         raise UnsafeFeedforward(f"{where}: the model cannot predict its pressure ({trial.message})")
     k = int(np.argmax(trial.p))

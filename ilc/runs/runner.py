@@ -168,8 +168,9 @@ def noise_for(campaign: Campaign, cycle: int) -> Noise | None:
 
 
 def _row(j: int, step: LearningStep | None, trial: TrialResult, dt: float, T_a: float, status: str | None = None,
-         outcome: str = "") -> dict:
-    return summary_schema.row(j, status or trial.status, step.metrics if step else None, step, trial.k_switch,
+         outcome: str = "", metrics=None) -> dict:
+    """``metrics``: the cycle's errors where no step was made (a learning step that failed), else the step's."""
+    return summary_schema.row(j, status or trial.status, step.metrics if step else metrics, step, trial.k_switch,
                               T_a, dt, outcome, p_peak=peak_pressure(trial))
 
 
@@ -286,6 +287,8 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             model.close()
             raise
     learner = Learner(campaign, ref, model, ctl)
+    if machine:    # its safety check predicts with the learner's model (fitted to cycle 1 with model.fit, in place)
+        plant.model_parameters = learner.model_parameters
     outcome: RunOutcome | None = None
     raising: BaseException | None = None     # the run's own exception, which a failed outcome write must not mask
     j = store.completed_cycles()
@@ -314,7 +317,8 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             except LearningError as exc:  # the trial is kept; nothing the learner made is stored or applied
                 outcome = RunOutcome(outcomes.LEARNING_FAILED, f"cycle {j}: {exc}; the campaign stops here{kept}", j)
                 committer.submit(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
-                                                status=LEARNING_FAILED, outcome=outcome.status), None, notify=False)
+                                                status=LEARNING_FAILED, outcome=outcome.status,
+                                                metrics=learner.measure(trial)), None, notify=False)
                 break
             if step.diverged:
                 outcome = RunOutcome(outcomes.DIVERGED, step.diverged + "; the run stops here"

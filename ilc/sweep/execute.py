@@ -150,7 +150,7 @@ def run_variant(payload: dict) -> dict:
     run_dir = Path(payload["run_dir"])
     fault = Path(payload["fault_file"])
     fault.parent.mkdir(parents=True, exist_ok=True)
-    summary, status, reason = None, "ok", ""
+    summary, status, reason, model_fit = None, "ok", "", None
     was_enabled = faulthandler.is_enabled()
     with open(fault, "w", encoding="utf-8") as fh:
         faulthandler.enable(file=fh)
@@ -163,7 +163,7 @@ def run_variant(payload: dict) -> dict:
             store = create_store(campaign, run_dir, meta={"sweep_variant": v.label, "sweep_key": v.key},
                                  options=options)
             result = run_campaign(campaign, store)
-            summary = result.summary
+            summary, model_fit = result.summary, result.model_fit
             status, reason = classify(result)
             if options.lean:   # a finished variant is never resumed: a restart runs it again
                 store.discard_resume_state()
@@ -178,7 +178,7 @@ def run_variant(payload: dict) -> dict:
     fault.unlink(missing_ok=True)
     # the reason names the variant's directory relative to the sweep's: the same wherever it ran
     reason = reason.replace(str(run_dir), f"{VARIANTS_DIR}/{v.key}")
-    rec = variant_record(v, status, reason, summary, time.perf_counter() - t0)
+    rec = variant_record(v, status, reason, summary, time.perf_counter() - t0, model_fit)
     rec["cpu_s"] = time.process_time() - c0   # this process's CPU time: what the variant cost, load aside
     return rec
 

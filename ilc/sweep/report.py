@@ -289,9 +289,12 @@ def _sections(out: Path, figures: list[Path]) -> tuple[str, list[_Section]]:
                                     for _, r in bad.iterrows()]))
     else:
         fails.blocks.append("None.")
-    shown = ["variant", *cols, *[c for c in OUTCOME_COLUMNS if c != "reason"]]
+    fit_cols = [c for c in table.columns if c == "fit_used" or (c.startswith("fit ") and c.endswith(" [x]"))]
+    shown = ["variant", *cols, *[c for c in OUTCOME_COLUMNS if c != "reason"], *fit_cols]
     full = _Section("All variants", [
-        "Final values of the last completed cycle: "
+        ("model.fit: fit_used, and the factor fitted on each named parameter (fit NAME [x]) to the variant's "
+         "cycle 1. " if fit_cols else "")
+        + "Final values of the last completed cycle: "
         + ", ".join(summary_schema.label(k) for k in ("J_ex", "J_ep", "e_x_max", "e_p_max")) + "; "
         f"{summary_schema.label('p_peak_bar')}: the largest measured pressure from cycle 2; "
         f"cycle_within: the first cycle within {E_X_TOL_MM:g} mm and {E_P_TOL_BAR:g} bar (never: not reached). "

@@ -26,6 +26,8 @@ varied columns         each varied key in its column's unit (``plant.parameters.
                        :func:`ilc.learning.metrics.fit_rate`)
 ``rate``               fitted J_{j+1}/J_j per cycle over that range (:func:`ilc.learning.metrics.fit_rate`)
 ``wall_s``             the variant's wall time, in the worker
+``fit <name> [x]``     with ``model.fit``: the factor fitted on each named parameter (NaN where the fit was
+                       not used, :mod:`ilc.learning.fit`); ``fit_used`` whether it was; neither column without
 =====================  =====================================================================
 """
 
@@ -66,8 +68,9 @@ def monotone(J: np.ndarray) -> bool | None:
 
 
 def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | None,
-                   wall_s: float) -> dict:
-    """The record of one variant: its values, its outcome, its per-cycle costs."""
+                   wall_s: float, model_fit: dict | None = None) -> dict:
+    """The record of one variant: its values, its outcome, its per-cycle costs, and what ``model.fit`` found
+    (``model_fit``: :meth:`ilc.learning.fit.ModelFit.to_dict`, None without a fit)."""
     from ilc.learning.metrics import first_within_tolerance, fit_rate
     from ilc.runs.summary import largest_peak
 
@@ -76,6 +79,10 @@ def variant_record(variant, status: str, reason: str, summary: pd.DataFrame | No
     rec: dict[str, Any] = {"variant": variant.label, "index": variant.index, "key": variant.key,
                            "values": variant.shown, "status": status, "reason": reason,
                            "wall_s": float(wall_s), "cycles": 0, "per_cycle": {c: [] for c in CYCLE_COLUMNS}}
+    if model_fit is not None:
+        rec["fit_used"] = bool(model_fit["used"])
+        rec["fit_factor"] = {k: float(v) for k, v in model_fit["factor"].items()} if model_fit["used"] else {}
+        rec["fit_parameters"] = list(model_fit["nominal"])
     nan = float("nan")
     rec.update(J_ex=nan, J_ep=nan, e_x_max=nan, e_p_max=nan, p_peak_bar=nan, cycle_within=None, monotone=None,
                rate=nan)
@@ -126,6 +133,15 @@ def results_table(records: Sequence[dict], columns: Sequence[str]) -> pd.DataFra
                      **{c: r["values"].get(c) for c in columns},
                      **{c: r.get(c, np.nan) for c in OUTCOME_COLUMNS}})   # a record from before a column: NaN
     df = pd.DataFrame(rows, columns=["variant", "key", *columns, *OUTCOME_COLUMNS])
+    fitted = [r for r in sorted(records, key=lambda r: r["index"]) if "fit_used" in r]
+    if fitted:     # model.fit: the factor on each parameter, per variant
+        names = list(dict.fromkeys(n for r in fitted for n in r["fit_parameters"]))
+        by_key = {r["key"]: r for r in fitted}
+        df["fit_used"] = pd.array([by_key[k]["fit_used"] if k in by_key else None for k in df["key"]],
+                                  dtype="boolean")
+        for n in names:
+            df[f"fit {n} [x]"] = [float(by_key[k]["fit_factor"].get(n, np.nan)) if k in by_key else np.nan
+                                  for k in df["key"]]
     df["cycle_within"] = df["cycle_within"].astype("Int64")
     df["monotone"] = df["monotone"].astype("boolean")
     df["cycles"] = df["cycles"].astype("int64")

@@ -1,0 +1,94 @@
+"""eta auto refuses a model that switches over apart from the machine (issue 17: ceilings that hold on the plant).
+
+A cavity 10 % larger than the model's fills 125 ms later: the model's pressure overshoot (59 ms from its
+switch-over to its first maximum) and the machine's do not overlap, and the sample-wise prediction of the
+machine's peak misses it (predicted 96.6 bar, measured 102.0 bar under a 98 bar ceiling; a 10 % smaller cavity
+reached 108.8 bar under 97 bar).  Such a run stops after cycle 1 with an error that says why and what to do;
+fitted to cycle 1 (``model.fit`` naming the cavity) the model is no longer apart and the run learns.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "campaigns" / "paper.yaml"
+CAVITY = {"mould.V_cav": "72.6 cm^3"}      # the FMU's is 66 cm^3
+CEILING = {"p_max": "98 bar", "u_limits": True}
+
+
+@pytest.fixture(autouse=True)
+def _fmu(injection_fmu):
+    """Every test here runs the project's FMU: built (once) first."""
+
+
+def _overrides(plant, fit=None, **ilc):
+    model = {"parameters": {}, **({"fit": {"parameters": fit}} if fit else {})}
+    return {"plant": {"parameters": plant}, "model": model, "ilc": {"eta": "auto", **ilc}, "expect": None}
+
+
+def _first_trials(plant):
+    """The machine's and the model's trial with no feedforward (cycle 1)."""
+    from ilc.loop.controller import SwitchedController
+    from ilc.loop.reference import references
+    from ilc.loop.trial import run_trial
+    from ilc.plant.factory import open_plant
+    from ilc.runs.session import prepare
+
+    c = prepare(PAPER, overrides=_overrides(plant))
+    ref = references(c)
+    ctl = SwitchedController(c.controller.K_px, c.controller.K_pp, c.switch.sp, c.controller.u_min,
+                             c.controller.u_max)
+    out = []
+    for spec in (c.plant, c.model):
+        with open_plant(spec, ref.T_a) as p:
+            out.append(run_trial(p, ctl, ref.t, ref.w_x, ref.w_p, np.zeros(ref.N), parameters=spec.parameters))
+    return out
+
+
+def test_the_switch_over_apart_is_measured_against_the_models_overshoot():
+    from ilc.learning.policy import switch_apart
+
+    machine, model = _first_trials(CAVITY)
+    k_mach, k_model, lead = switch_apart(machine, model)
+    assert (k_mach, k_model) == (machine.k_switch, model.k_switch)
+    assert k_mach - k_model > 100                      # the larger cavity fills later: 125 samples of 1 ms
+    # the lead is where the model's pressure first falls after its switch-over (an independent count)
+    p = model.p[k_model:]
+    first_fall = next(i for i in range(len(p) - 1) if p[i + 1] < p[i])
+    assert lead == first_fall and 40 <= lead <= 90
+    # a melt 15 % stiffer switches over 13 ms earlier: within the overshoot, not apart
+    machine, model = _first_trials({"mould.K_melt": "1.725 GPa"})
+    assert machine.k_switch != model.k_switch and switch_apart(machine, model) is None
+
+
+def test_eta_auto_stops_after_cycle_1_on_a_model_apart_and_says_why(tmp_path):
+    from ilc.api import run
+    from ilc.runs.outcome import LEARNING_FAILED
+
+    res = run(PAPER, overrides=_overrides(CAVITY, constraints=CEILING), out=tmp_path / "run", cycles=4)
+    assert res.outcome.status == LEARNING_FAILED
+    msg = res.outcome.message
+    assert "cycle 1" in msg and "125 ms later" in msg and "59 ms" in msg, msg
+    assert "model.fit" in msg and "mould.V_cav" in msg and "ilc.eta" in msg, msg
+    assert list(res.summary["cycle"]) == [1]        # cycle 1 is kept; no learned step was sent
+    row = res.summary.iloc[0]                       # with its errors, measured as any cycle's
+    assert row["e_x_max"] > 1.0 and row["J"] == pytest.approx(row["J_ex"] + row["J_ep"], rel=1e-12)
+    assert float(np.max(res.trial(1).p)) / 1e5 < 98.0
+
+
+def test_fitted_to_cycle_1_the_model_is_no_longer_apart_and_the_ceiling_holds(tmp_path):
+    from ilc.api import run
+    from ilc.runs.outcome import COMPLETED
+
+    res = run(PAPER, overrides=_overrides(CAVITY, fit=["mould.V_cav"], constraints=CEILING), out=tmp_path / "run",
+              cycles=5)
+    assert res.outcome.status == COMPLETED, res.outcome.message
+    assert res.model_fit["used"] and res.model_fit["factor"]["mould.V_cav"] == pytest.approx(1.1, rel=0.01)
+    peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(2, 6)]
+    assert max(peaks) <= 98.0 + 0.5, peaks
+    J = res.summary["J"].to_numpy()
+    assert J[-1] < 0.05 * J[0], J                 # it learns
