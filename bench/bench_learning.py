@@ -363,7 +363,7 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
                 rows.append({"cycle": j, "J": m.J, "e_x_max": m.e_x_max, "e_p_max": m.e_p_max, "eta": step.eta,
                              "e_x_max_true": ex_true, "e_p_max_true": ep_true,
                              "rule": step.control.get("step_rule", ""), "peak_bar": float(np.max(p_true)) / 1e5,
-                             "p_pred_bar": step.control.get("p_pred_bar"), "backoff": step.control.get("p_backoff_bar"),
+                             "p_pred_bar": step.control.get("p_pred_bar"), "J_pred": step.control.get("J_pred"), "backoff": step.control.get("p_backoff_bar"),
                              "wall_s": dt})
                 u = step.u_next
                 if step.diverged:
