@@ -93,7 +93,7 @@ HEADLINE = (
      "the benchmark's points where eta auto's J is above 1.01 x the fixed step's (0.15) at some cycle >= 3"),
     ("learning_ceiling_excess_bar", "learning", "learning_ceiling_excess_bar", "bar",
      "largest plant peak above p_max from cycle 2, eta auto, over every point with a ceiling: the benchmark's "
-     "and the three held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
+     "and the five held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
      "the reference on mismatched plants; CEILING_HOLDOUT_2: the same on ramps, a higher switch-over, pump, "
      "leakage, drive and melt, noise; CEILING_HOLDOUT_3: plants that differ where the fit of learning_fit does "
      "not look: friction, nozzle, motor gain, cavity, flow index, mass; CAVITY_HOLDOUT: cavities 5-15 % off the "
