@@ -92,3 +92,27 @@ def test_fitted_to_cycle_1_the_model_is_no_longer_apart_and_the_ceiling_holds(tm
     assert max(peaks) <= 98.0 + 0.5, peaks
     J = res.summary["J"].to_numpy()
     assert J[-1] < 0.05 * J[0], J                 # it learns
+
+
+def test_a_run_branched_onto_eta_auto_is_checked_too(tmp_path):
+    """A fixed-eta run on the larger cavity, branched with eta auto: refused as the first cycle would have been,
+    and said as a learning failure of the resume, no cycle run."""
+    import yaml
+
+    from ilc.api import run
+    from ilc.runs.outcome import COMPLETED, LEARNING_FAILED
+    from ilc.runs.session import branch
+
+    ov = _overrides(CAVITY, constraints=CEILING)
+    ov["ilc"]["eta"] = 0.15
+    first = run(PAPER, overrides=ov, out=tmp_path / "fixed", cycles=2)
+    assert first.outcome.status == COMPLETED
+    path = tmp_path / "fixed" / "campaign.yaml"
+    c = yaml.safe_load(path.read_text())
+    c["ilc"]["eta"] = "auto"
+    path.write_text(yaml.safe_dump(c))
+    res = branch(tmp_path / "fixed", out=tmp_path / "auto", cycles=4)
+    assert res.outcome.status == LEARNING_FAILED
+    assert res.outcome.message.startswith("resuming after cycle 2: eta auto after cycle 1: the learning model "
+                                          "switches over"), res.outcome.message
+    assert list(res.summary["cycle"]) == [1, 2]

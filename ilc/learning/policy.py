@@ -213,10 +213,13 @@ class Learner:
         """
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
-        self._switch_checked = bool(len(history))    # on the first cycle, which the run went on from
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
-        if self.c.model_fit is not None and len(history):
-            self._fit(load_cycle(int(history["cycle"].iloc[0])), int(history["cycle"].iloc[0]))
+        first = int(history["cycle"].iloc[0]) if len(history) else None
+        if self.c.model_fit is not None and first is not None:
+            self._fit(load_cycle(first), first)
+        if self.c.ilc.eta == "auto" and first is not None:
+            # checked again (a run branched from a fixed eta onto eta auto never was): an error as on the first cycle
+            self._check_switch(load_cycle(first), first)
         if lin:
             # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
             k = history["k_cost"].iloc[-1] if "k_cost" in history and len(history) else None

@@ -295,13 +295,18 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     store.write_outcome(outcomes.running())
     committer = _Committer(store, on_cycle)
     try:
-        done = j
+        done, last = j, il.cycles
         if done:
-            learner.resume(store.summary(), store.load_cycle, store.load_feedforward)
-            u_ff = store.load_feedforward(done + 1)
+            try:
+                learner.resume(store.summary(), store.load_cycle, store.load_feedforward)
+            except LearningError as exc:   # e.g. eta auto branched onto a model it cannot check a step on
+                outcome = RunOutcome(outcomes.LEARNING_FAILED, f"resuming after cycle {done}: {exc}; no cycle "
+                                                               f"was run{kept}", done)
+                last = done
+            u_ff = store.load_feedforward(done + 1) if outcome is None else None
         else:
             u_ff = np.zeros(ref.N)
-        for j in range(done + 1, il.cycles + 1):
+        for j in range(done + 1, last + 1):
             t0 = time.perf_counter()
             trial = plant.shot(j, u_ff) if machine else run_trial(  # machine in the loop: a whole shot
                 plant, ctl, ref.t, ref.w_x, ref.w_p, u_ff,
