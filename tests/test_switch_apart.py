@@ -116,3 +116,20 @@ def test_a_run_branched_onto_eta_auto_is_checked_too(tmp_path):
     assert res.outcome.message.startswith("resuming after cycle 2: eta auto after cycle 1: the learning model "
                                           "switches over"), res.outcome.message
     assert list(res.summary["cycle"]) == [1, 2]
+
+
+def test_a_model_that_never_switches_over_where_the_machine_does_is_refused(tmp_path):
+    """A model whose leakage is a hundred times the machine's: its pressure stays at 20 bar, the machine's reaches
+    sp.  (The converse, a machine that never reaches sp, is refused before: switch.cost cannot be placed.)"""
+    from ilc.api import run
+    from ilc.learning.policy import switch_apart
+    from ilc.runs.outcome import LEARNING_FAILED
+
+    ov = _overrides({})
+    ov["model"]["parameters"] = {"pump.G_p": "9.3e-10 m^5/(N*s)"}
+    res = run(PAPER, overrides=ov, out=tmp_path / "run", cycles=3)
+    assert res.outcome.status == LEARNING_FAILED
+    assert ("the machine switches over at 1.501 s, the learning model does not (its pressure never reaches sp = "
+            "77 bar)" in res.outcome.message), res.outcome.message
+    machine, model = _first_trials({"pump.G_p": "9.3e-10 m^5/(N*s)"})     # the same pair, the other way round
+    assert machine.k_switch is None and switch_apart(model, machine) == (model.k_switch, None, 0)

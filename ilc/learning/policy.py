@@ -147,9 +147,10 @@ class _Trust:
     alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
 
 
-def switch_apart(trial: TrialResult, model_trial: TrialResult) -> tuple[int, int, int] | None:
+def switch_apart(trial: TrialResult, model_trial: TrialResult) -> tuple[int | None, int | None, int] | None:
     """``(k_machine, k_model, lead)`` when the model switches over further from the machine than the model's
-    pressure overshoot lasts (``lead`` samples), else None.
+    pressure overshoot lasts (``lead`` samples), or only one of the two switches over (its ``k`` the other's
+    None), else None.
 
     The overshoot lasts from the model's switch-over to its pressure's first
     maximum after it (50-80 ms on the shipped unit).  Beyond that the model's
@@ -159,8 +160,10 @@ def switch_apart(trial: TrialResult, model_trial: TrialResult) -> tuple[int, int
     machine's peak (a cavity 10 % larger: 125 ms later, 102 bar where 96.6
     was predicted).
     """
-    if trial.k_switch is None or model_trial.k_switch is None:
+    if trial.k_switch is None and model_trial.k_switch is None:
         return None
+    if trial.k_switch is None or model_trial.k_switch is None:
+        return trial.k_switch, model_trial.k_switch, 0
     k = model_trial.k_switch
     falls = np.flatnonzero(np.diff(model_trial.p[k:]) < 0)
     lead = int(falls[0]) if falls.size else len(model_trial.p) - k
@@ -351,15 +354,22 @@ class Learner:
         if apart is None:
             return
         k_mach, k_model, lead = apart
-        ms = 1e3 * r.T_a
+        ms, sp = 1e3 * r.T_a, f"{self.c.switch.sp * TO_ENG['p']:g} bar"
+        if k_mach is None or k_model is None:
+            one, other, k = ("the learning model", "the machine", k_model) if k_mach is None else \
+                ("the machine", "the learning model", k_mach)
+            what = (f"{one} switches over at {k * r.T_a:.3f} s, {other} does not (its pressure never reaches sp = "
+                    f"{sp}): its predictions cannot see the machine's packing")
+        else:
+            what = (f"the learning model switches over at {k_model * r.T_a:.3f} s, the machine at {k_mach * r.T_a:.3f}"
+                    f" s ({abs(k_mach - k_model) * ms:.0f} ms {'later' if k_mach > k_model else 'earlier'}), further "
+                    f"apart than the model's pressure overshoot lasts ({lead * ms:.0f} ms): its predictions cannot "
+                    f"see the machine's pressure peak")
         raise LearningError(
-            f"eta auto after cycle {j}: the learning model switches over at {k_model * r.T_a:.3f} s, the machine at "
-            f"{k_mach * r.T_a:.3f} s ({abs(k_mach - k_model) * ms:.0f} ms {'later' if k_mach > k_model else 'earlier'}),"
-            f" further apart than the model's pressure overshoot lasts ({lead * ms:.0f} ms): its predictions cannot "
-            f"see the machine's pressure peak, so no step can be checked against the pressure bound (a cavity that is "
-            f"not the model's fills at another time). Give the model the machine's parameters (model.parameters), "
-            f"fit them to cycle 1 (model.fit, e.g. mould.V_cav), or set ilc.eta to a number (its steps are not "
-            f"checked on the model)")
+            f"eta auto after cycle {j}: {what}, so no step can be checked against the pressure bound (a cavity that "
+            f"is not the model's fills at another time). Give the model the machine's parameters "
+            f"(model.parameters), fit them to cycle 1 (model.fit, e.g. mould.V_cav), or set ilc.eta to a number "
+            f"(its steps are not checked on the model)")
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
