@@ -312,6 +312,7 @@ def _run_reported(console, reporter, campaign, out, cycles, settings, resume_dir
         _print_summary(Console(stderr=True, highlight=False, soft_wrap=True), result)
     _print_accuracy(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
     _print_fit(Console(stderr=True, highlight=False, soft_wrap=True) if level >= -1 else None, result)
+    _print_notice(result)
     if reporter is not None:
         from ilc.runs.store import StoreWriteError
 
@@ -466,6 +467,17 @@ def _print_accuracy(console, result) -> None:
         console.print(line(record))
     if record.get("warning"):
         click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
+
+
+def _print_notice(result) -> None:
+    """A warning the learner found during the run (learning_notice.json, :attr:`ilc.learning.policy.LearningStep.notice`)."""
+    import json
+
+    from ilc.learning.policy import NOTICE_FILE
+
+    path = result.run_dir / NOTICE_FILE if result.run_dir is not None else None
+    if path is not None and path.is_file():
+        click.secho(f"warning: {json.loads(path.read_text(encoding='utf-8'))['warning']}", fg="yellow", err=True)
 
 
 def _print_fit(console, result) -> None:

@@ -133,3 +133,32 @@ def test_a_model_that_never_switches_over_where_the_machine_does_is_refused(tmp_
             "77 bar)" in res.outcome.message), res.outcome.message
     machine, model = _first_trials({"pump.G_p": "9.3e-10 m^5/(N*s)"})     # the same pair, the other way round
     assert machine.k_switch is None and switch_apart(model, machine) == (model.k_switch, None, 0)
+
+
+def test_a_fixed_eta_on_a_model_apart_runs_and_ilc_run_warns(tmp_path):
+    """A fixed eta is the user's choice and is not refused; ``ilc run`` says what the model misses."""
+    import json
+    import subprocess
+    import sys
+
+    import yaml
+
+    from ilc.learning.policy import NOTICE_FILE
+
+    campaign = tmp_path / "c.yaml"
+    campaign.write_text(yaml.safe_dump({"name": "cavity", "extends": str(PAPER), "plant": {"parameters": CAVITY},
+                                        "model": {"parameters": {}}, "ilc": {"eta": 0.15, "cycles": 2},
+                                        "expect": None}))
+    r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(tmp_path / "run"),
+                        "--no-report"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "warning: cycle 1: the learning model switches over at 1.501 s, the machine at 1.626 s (125 ms later)" \
+        in r.stderr, r.stderr
+    assert json.loads((tmp_path / "run" / NOTICE_FILE).read_text())["cycle"] == 1
+    # the model that is the machine's: no warning, no file
+    campaign.write_text(yaml.safe_dump({"name": "same", "extends": str(PAPER), "ilc": {"eta": 0.15, "cycles": 2},
+                                        "expect": None}))
+    r = subprocess.run([sys.executable, "-m", "ilc.cli", "run", str(campaign), "--out", str(tmp_path / "same"),
+                        "--no-report"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0 and "switches over" not in r.stderr, r.stderr
+    assert not (tmp_path / "same" / NOTICE_FILE).exists()

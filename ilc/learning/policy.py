@@ -115,7 +115,12 @@ class LearningStep:
     gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
     control: dict = field(default_factory=dict)  #: the step control's summary columns (:data:`CONTROL_COLUMNS`)
     fit: ModelFit | None = None   #: the model fitted to this cycle (``model.fit``), on the cycle it was fitted
+    #: a warning on the cycle it is found (a fixed eta on a model that switches over apart from the machine)
+    notice: str = ""
 
+
+#: the run directory's record of a :attr:`LearningStep.notice` (``ilc run`` prints it as a warning)
+NOTICE_FILE = "learning_notice.json"
 
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
@@ -203,7 +208,7 @@ class Learner:
                 f"ilc.constraints.p_max: expected a ceiling at or above the pressure reference's peak, "
                 f"{float(np.max(ref.w_p)) / 1e5:g} bar, found {cons.p_max / 1e5:g} bar"])
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
-        self._switch_checked = False        # eta auto: the model's switch-over was compared with the machine's
+        self._switch_checked = False        # the model's switch-over was compared with the machine's (cycle 1)
 
     # -- state ---------------------------------------------------------------
 
@@ -220,8 +225,9 @@ class Learner:
         first = int(history["cycle"].iloc[0]) if len(history) else None
         if self.c.model_fit is not None and first is not None:
             self._fit(load_cycle(first), first)
-        if self.c.ilc.eta == "auto" and first is not None:
-            # checked again (a run branched from a fixed eta onto eta auto never was): an error as on the first cycle
+        if first is not None:
+            # checked again (a run branched from a fixed eta onto eta auto never was): an error as on the first
+            # cycle; a fixed eta's warning was said then
             self._check_switch(load_cycle(first), first)
         if lin:
             # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
@@ -302,8 +308,7 @@ class Learner:
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
         fitted = self._fit(trial, j) if relin and self.fit is None and self.c.model_fit is not None else None
-        if auto and learned and not self._switch_checked:
-            self._check_switch(trial, j)
+        notice = self._check_switch(trial, j) if learned and not self._switch_checked else ""
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -329,7 +334,7 @@ class Learner:
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control,
-                            fit=fitted)
+                            fit=fitted, notice=notice)
 
     def _fit(self, trial: TrialResult, j: int) -> ModelFit:
         """``model.fit``: the model's named parameters fitted to cycle ``j`` (:mod:`ilc.learning.fit`), once, before
@@ -342,17 +347,18 @@ class Learner:
             self.model_parameters.update(self.fit.fitted)
         return self.fit
 
-    def _check_switch(self, trial: TrialResult, j: int) -> None:
-        """eta auto, on the first cycle (after ``model.fit``): a :class:`LearningError` when the model's trial with
-        its feedforward switches over apart from the machine (:func:`switch_apart`): no step could be checked."""
+    def _check_switch(self, trial: TrialResult, j: int) -> str:
+        """On the first cycle (after ``model.fit``): whether the model's trial with its feedforward switches over
+        apart from the machine (:func:`switch_apart`).  With eta auto a :class:`LearningError` (no step could be
+        checked); with a fixed eta the warning, "" if not apart."""
         self._switch_checked = True
         if self.c.model == self.c.plant:
-            return
+            return ""
         r = self.ref
         mt = run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, trial.u_ff, parameters=self.model_parameters)
         apart = switch_apart(trial, mt) if mt.ok else None
         if apart is None:
-            return
+            return ""
         k_mach, k_model, lead = apart
         ms, sp = 1e3 * r.T_a, f"{self.c.switch.sp * TO_ENG['p']:g} bar"
         if k_mach is None or k_model is None:
@@ -365,11 +371,15 @@ class Learner:
                     f" s ({abs(k_mach - k_model) * ms:.0f} ms {'later' if k_mach > k_model else 'earlier'}), further "
                     f"apart than the model's pressure overshoot lasts ({lead * ms:.0f} ms): its predictions cannot "
                     f"see the machine's pressure peak")
+        fix = "Give the model the machine's parameters (model.parameters) or fit them to cycle 1 (model.fit, e.g. " \
+              "mould.V_cav)"
+        if self.c.ilc.eta != "auto":
+            return (f"cycle {j}: {what}; the learning steps (and a ceiling's constraint) are computed on it: a cavity "
+                    f"that is not the model's fills at another time. {fix}")
         raise LearningError(
             f"eta auto after cycle {j}: {what}, so no step can be checked against the pressure bound (a cavity that "
-            f"is not the model's fills at another time). Give the model the machine's parameters "
-            f"(model.parameters), fit them to cycle 1 (model.fit, e.g. mould.V_cav), or set ilc.eta to a number "
-            f"(its steps are not checked on the model)")
+            f"is not the model's fills at another time). {fix}, or set ilc.eta to a number (its steps are not "
+            f"checked on the model)")
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
