@@ -102,3 +102,35 @@ def test_a_lean_run_resumes_to_the_uninterrupted_result(tmp_path, injection_fmu)
     got = resume(tmp_path / "lean", cycles=4).summary
     cols = ["J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "learned", "linearised"]
     assert got[cols].equals(ref[cols])
+
+
+def test_a_lean_run_with_model_fit_resumes_with_its_stored_fit(tmp_path, injection_fmu):
+    """A lean store keeps no cycle 1: the resume takes the fit from model_fit.json, and ends as the run that
+    was not stopped (exactly)."""
+    import json
+
+    from ilc.campaign import load_campaign
+    from ilc.learning.fit import FIT_FILE
+    from ilc.runs.runner import run_campaign
+    from ilc.runs.session import resume
+
+    over = {"ilc": {"cycles": 4, "relinearise": 1}, "plant": {"integrator": {"substeps": 16}},
+            "model": {"parameters": {}, "fit": {"parameters": ["mould.K_melt", "mould.Q_ref"]}},
+            "disturbances": [],
+            "trajectories": {"T_a": "4 ms", "duration": "1.6 s",
+                             "x": {"segments": [{"ramp": "55 mm/s", "until": "1.6 s"}]},
+                             "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}}
+    root = Path(__file__).resolve().parents[1]
+    full_c = load_campaign(root / "campaigns" / "machine.yaml", overrides=over)
+    full = RunStore.create(tmp_path, "m", full_c.model_dump(mode="json"), {}, run_dir=tmp_path / "full")
+    ref = run_campaign(full_c, full)
+    assert ref.model_fit["used"] and ref.model_fit["factor"]["mould.K_melt"] == pytest.approx(1.2, rel=0.02)
+    short = load_campaign(root / "campaigns" / "machine.yaml", overrides={**over, "ilc": {"cycles": 2, "relinearise": 1}})
+    lean = RunStore.create(tmp_path, "m", short.model_dump(mode="json"), {}, run_dir=tmp_path / "lean",
+                           options=StoreOptions(trajectories="none", figures=False, fsync=False))
+    run_campaign(short, lean)
+    assert 1 not in lean.stored_cycles() and (tmp_path / "lean" / FIT_FILE).is_file()
+    got = resume(tmp_path / "lean", cycles=4).summary
+    cols = ["J_ex", "J_ep", "e_x_max", "e_p_max", "k_switch", "learned", "linearised"]
+    assert got[cols].equals(ref.summary[cols])
+    assert json.loads((tmp_path / "lean" / FIT_FILE).read_text()) == json.loads(json.dumps(ref.model_fit))

@@ -212,23 +212,37 @@ class Learner:
 
     # -- state ---------------------------------------------------------------
 
-    def resume(self, history, load_cycle, load_feedforward=None) -> None:
+    def resume(self, history, load_cycle, load_feedforward=None, kept=None, fit_record: dict | None = None) -> None:
         """Rebuild the state from a run's summary and its stored trials (``load_cycle(j)``).
 
         With ``eta: auto`` also the model's predicted change for the step sent
         after the last cycle (from ``load_feedforward(j + 1)``), which the
         next cycle's gain correction compares with what the machine does.
+        ``kept``: the cycles whose trials are stored (None: all); where the
+        first one is not (a lean store), ``model.fit`` takes the stored fit
+        (``fit_record``, ``model_fit.json``) and the switch-over check is the
+        one made when that cycle ran.
         """
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         first = int(history["cycle"].iloc[0]) if len(history) else None
+        trial1 = load_cycle(first) if first is not None and (kept is None or first in kept) else None
         if self.c.model_fit is not None and first is not None:
-            self._fit(load_cycle(first), first)
-        if first is not None:
+            if trial1 is not None:
+                self._fit(trial1, first)
+            elif fit_record is not None:      # the same values: JSON keeps a float's every bit
+                self.fit = ModelFit.from_dict(fit_record)
+                if self.fit.used:
+                    self.model_parameters.update(self.fit.fitted)
+            else:
+                raise LearningError(f"resuming: model.fit needs cycle {first}'s trial or the run's model_fit.json, "
+                                    "and the run kept neither")
+        if trial1 is not None:
             # checked again (a run branched from a fixed eta onto eta auto never was): an error as on the first
             # cycle; a fixed eta's warning was said then
-            self._check_switch(load_cycle(first), first)
+            self._check_switch(trial1, first)
+        self._switch_checked = True
         if lin:
             # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
             k = history["k_cost"].iloc[-1] if "k_cost" in history and len(history) else None

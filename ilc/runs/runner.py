@@ -298,7 +298,10 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
         done, last = j, il.cycles
         if done:
             try:
-                learner.resume(store.summary(), store.load_cycle, store.load_feedforward)
+                from ilc.learning.fit import stored_fit
+
+                learner.resume(store.summary(), store.load_cycle, store.load_feedforward,
+                               kept=set(store.stored_cycles()), fit_record=stored_fit(store))
             except LearningError as exc:   # e.g. eta auto branched onto a model it cannot check a step on
                 outcome = RunOutcome(outcomes.LEARNING_FAILED, f"resuming after cycle {done}: {exc}; no cycle "
                                                                f"was run{kept}", done)
