@@ -76,6 +76,12 @@ def test_no_figures_means_no_png_and_a_report_without_them(tmp_path):
     assert "<img" not in html.read_text() and "J_ex" in md.read_text()
 
 
+#: the paper's machine cut to N = 400 samples (4 ms, 1.6 s: the switch at about 1.4 s is inside)
+SHORT = {"trajectories": {"T_a": "4 ms", "duration": "1.6 s",
+                          "x": {"segments": [{"ramp": "55 mm/s", "until": "1.6 s"}]},
+                          "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}}
+
+
 @pytest.mark.slow
 def test_a_lean_run_resumes_to_the_uninterrupted_result(tmp_path, injection_fmu):
     """Run 2 cycles keeping no trajectories, resume to 4: the summary equals a 4-cycle run keeping all.
@@ -87,10 +93,7 @@ def test_a_lean_run_resumes_to_the_uninterrupted_result(tmp_path, injection_fmu)
     from ilc.runs.runner import run_campaign
     from ilc.runs.session import resume
 
-    over = {"ilc": {"cycles": 4, "relinearise": 1}, "plant": {"integrator": {"substeps": 16}},
-            "trajectories": {"T_a": "4 ms", "duration": "1.6 s",
-                             "x": {"segments": [{"ramp": "55 mm/s", "until": "1.6 s"}]},
-                             "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}}
+    over = {"ilc": {"cycles": 4, "relinearise": 1}, "plant": {"integrator": {"substeps": 16}}, **SHORT}
     root = Path(__file__).resolve().parents[1]
     full_c = load_campaign(root / "campaigns" / "machine.yaml", overrides=over)
     full = RunStore.create(tmp_path, "m", full_c.model_dump(mode="json"), {}, run_dir=tmp_path / "full")
@@ -116,10 +119,7 @@ def test_a_lean_run_with_model_fit_resumes_with_its_stored_fit(tmp_path, injecti
 
     over = {"ilc": {"cycles": 4, "relinearise": 1}, "plant": {"integrator": {"substeps": 16}},
             "model": {"parameters": {}, "fit": {"parameters": ["mould.K_melt", "mould.Q_ref"]}},
-            "disturbances": [],
-            "trajectories": {"T_a": "4 ms", "duration": "1.6 s",
-                             "x": {"segments": [{"ramp": "55 mm/s", "until": "1.6 s"}]},
-                             "p": {"steps": [{"t": "1.38 s", "value": "96 bar"}]}}}
+            "disturbances": [], **SHORT}
     root = Path(__file__).resolve().parents[1]
     full_c = load_campaign(root / "campaigns" / "machine.yaml", overrides=over)
     full = RunStore.create(tmp_path, "m", full_c.model_dump(mode="json"), {}, run_dir=tmp_path / "full")
