@@ -455,29 +455,32 @@ def _exit_on_failures(result, failed: list, strict: bool) -> None:
 def _print_accuracy(console, result) -> None:
     """What the integrator's accuracy is (integrator.json, measured on cycle 1; the line only with a
     ``console``), and a warning when it is too coarse for the campaign's tolerance."""
-    import json
-
     from ilc.runs.accuracy import ACCURACY_FILE, line
 
-    path = result.run_dir / ACCURACY_FILE if result.run_dir is not None else None
-    if path is None or not path.is_file():
+    record = _run_record(result, ACCURACY_FILE)
+    if record is None:
         return
-    record = json.loads(path.read_text(encoding="utf-8"))
     if console is not None:
         console.print(line(record))
     if record.get("warning"):
         click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
 
 
-def _print_notice(result) -> None:
-    """A warning the learner found during the run (learning_notice.json, :attr:`ilc.learning.policy.LearningStep.notice`)."""
+def _run_record(result, name: str) -> dict | None:
+    """A JSON record the run wrote beside its cycles (integrator.json, learning_notice.json), or None."""
     import json
 
+    path = result.run_dir / name if result.run_dir is not None else None
+    return json.loads(path.read_text(encoding="utf-8")) if path is not None and path.is_file() else None
+
+
+def _print_notice(result) -> None:
+    """A warning the learner found during the run (learning_notice.json, :attr:`ilc.learning.policy.LearningStep.notice`)."""
     from ilc.learning.policy import NOTICE_FILE
 
-    path = result.run_dir / NOTICE_FILE if result.run_dir is not None else None
-    if path is not None and path.is_file():
-        click.secho(f"warning: {json.loads(path.read_text(encoding='utf-8'))['warning']}", fg="yellow", err=True)
+    record = _run_record(result, NOTICE_FILE)
+    if record is not None:
+        click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
 
 
 def _print_fit(console, result) -> None:

@@ -227,14 +227,14 @@ class Learner:
         self._learned = [bool(v) for v in history["learned"]]
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         first = int(history["cycle"].iloc[0]) if len(history) else None
-        trial1 = load_cycle(first) if first is not None and (kept is None or first in kept) else None
+        # cycle 1's trial: for the fit and the switch-over check (neither has work when the model is the machine's)
+        needed = self.c.model_fit is not None or self.c.model != self.c.plant
+        trial1 = load_cycle(first) if needed and first is not None and (kept is None or first in kept) else None
         if self.c.model_fit is not None and first is not None:
             if trial1 is not None:
                 self._fit(trial1, first)
             elif fit_record is not None:      # the same values: JSON keeps a float's every bit
-                self.fit = ModelFit.from_dict(fit_record)
-                if self.fit.used:
-                    self.model_parameters.update(self.fit.fitted)
+                self._use_fit(ModelFit.from_dict(fit_record))
             else:
                 raise LearningError(f"resuming: model.fit needs cycle {first}'s trial or the run's model_fit.json, "
                                     "and the run kept neither")
@@ -355,11 +355,15 @@ class Learner:
         the first linearisation; every later model trial uses them."""
         spec = self.c.model_fit
         nominal = nominal_values(self.c.model, spec.parameters)
-        self.fit = fit_model(self.model, self.controller, self.ref, trial, self.model_parameters, nominal,
-                             spec.range, cycle=j)
-        if self.fit.used:
-            self.model_parameters.update(self.fit.fitted)
-        return self.fit
+        return self._use_fit(fit_model(self.model, self.controller, self.ref, trial, self.model_parameters, nominal,
+                                       spec.range, cycle=j))
+
+    def _use_fit(self, fit: ModelFit) -> ModelFit:
+        """The fit in force: its values for every later model trial, if it was used."""
+        self.fit = fit
+        if fit.used:
+            self.model_parameters.update(fit.fitted)
+        return fit
 
     def _check_switch(self, trial: TrialResult, j: int) -> str:
         """On the first cycle (after ``model.fit``): whether the model's trial with its feedforward switches over
@@ -385,15 +389,12 @@ class Learner:
                     f" s ({abs(k_mach - k_model) * ms:.0f} ms {'later' if k_mach > k_model else 'earlier'}), further "
                     f"apart than the model's pressure overshoot lasts ({lead * ms:.0f} ms): its predictions cannot "
                     f"see the machine's pressure peak")
-        fix = "Give the model the machine's parameters (model.parameters) or fit them to cycle 1 (model.fit, e.g. " \
-              "mould.V_cav)"
+        why = "(a cavity that is not the model's fills at another time). Give the model the machine's parameters " \
+              "(model.parameters) or fit them to cycle 1 (model.fit, e.g. mould.V_cav)"
         if self.c.ilc.eta != "auto":
-            return (f"cycle {j}: {what}; the learning steps (and a ceiling's constraint) are computed on it: a cavity "
-                    f"that is not the model's fills at another time. {fix}")
-        raise LearningError(
-            f"eta auto after cycle {j}: {what}, so no step can be checked against the pressure bound (a cavity that "
-            f"is not the model's fills at another time). {fix}, or set ilc.eta to a number (its steps are not "
-            f"checked on the model)")
+            return f"cycle {j}: {what}; the learning steps (and a ceiling's constraint) are computed on it {why}"
+        raise LearningError(f"eta auto after cycle {j}: {what}, so no step can be checked against the pressure bound "
+                            f"{why}, or set ilc.eta to a number (its steps are not checked on the model)")
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within

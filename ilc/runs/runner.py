@@ -297,9 +297,9 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     try:
         done, last = j, il.cycles
         if done:
-            try:
-                from ilc.learning.fit import stored_fit
+            from ilc.learning.fit import stored_fit
 
+            try:
                 learner.resume(store.summary(), store.load_cycle, store.load_feedforward,
                                kept=set(store.stored_cycles()), fit_record=stored_fit(store))
             except LearningError as exc:   # e.g. eta auto branched onto a model it cannot check a step on
