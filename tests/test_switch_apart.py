@@ -162,3 +162,15 @@ def test_a_fixed_eta_on_a_model_apart_runs_and_ilc_run_warns(tmp_path):
                         "--no-report"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 0 and "switches over" not in r.stderr, r.stderr
     assert not (tmp_path / "same" / NOTICE_FILE).exists()
+
+
+def test_a_machine_that_never_reaches_sp_stops_after_cycle_1_with_the_cycle_kept(tmp_path):
+    """The converse: the machine's pressure stays at 20 bar, so the cost's phase switch cannot be placed.  The run
+    used to end with no directory at all (the shot lost); now cycle 1 is kept and the outcome says why."""
+    from ilc.api import run
+    from ilc.runs.outcome import LEARNING_FAILED
+
+    res = run(PAPER, overrides=_overrides({"pump.G_p": "9.3e-10 m^5/(N*s)"}), out=tmp_path / "run", cycles=3)
+    assert res.outcome.status == LEARNING_FAILED
+    assert "switch.cost: expected the linearised trial to reach sp = 77 bar" in res.outcome.message
+    assert list(res.summary["cycle"]) == [1] and res.summary["p_peak_bar"].iloc[0] < 30.0

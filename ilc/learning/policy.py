@@ -296,10 +296,16 @@ class Learner:
 
     # -- one cycle -----------------------------------------------------------
 
-    def measure(self, trial: TrialResult) -> CycleMetrics:
+    def measure(self, trial: TrialResult) -> CycleMetrics | None:
         """The trial's errors and costs with the cost's weights in force (the trial's own before the first
-        linearisation), without learning from it: the summary row of a cycle whose learning step failed."""
-        return cycle_metrics(trial, self.weights or self.weights_for(cost_switch(self.c, self.ref, trial)))
+        linearisation), without learning from it: the summary row of a cycle whose learning step failed; None
+        where the trial gives the cost no phase switch (a pressure that never reaches sp)."""
+        if self.weights is not None:
+            return cycle_metrics(trial, self.weights)
+        try:
+            return cycle_metrics(trial, self.weights_for(cost_switch(self.c, self.ref, trial)))
+        except CampaignError:
+            return None
 
     def observe(self, j: int, trial: TrialResult) -> LearningStep:
         """Measure cycle ``j``, learn from it (or not) and return the next feedforward."""

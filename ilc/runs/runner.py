@@ -37,7 +37,7 @@ if TYPE_CHECKING:      # pandas is imported for a frame: the cycles do not need 
 
 from ilc.campaign import Campaign, DriftDisturbance, NoiseDisturbance, ParameterDisturbance
 from ilc.loop.controller import SwitchedController
-from ilc.errors import LearningError, RunError, TrialError
+from ilc.errors import CampaignError, LearningError, RunError, TrialError
 from ilc.runs import outcome as outcomes
 from ilc.runs import summary as summary_schema
 from ilc.runs.expect import Outcome, evaluate
@@ -322,7 +322,9 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 break
             try:
                 step = learner.observe(j, trial)
-            except LearningError as exc:  # the trial is kept; nothing the learner made is stored or applied
+            except (LearningError, CampaignError) as exc:
+                # the trial is kept; nothing the learner made is stored or applied (a CampaignError: the campaign
+                # does not fit what the machine did, e.g. a pressure that never reaches sp leaves switch.cost unplaced)
                 outcome = RunOutcome(outcomes.LEARNING_FAILED, f"cycle {j}: {exc}; the campaign stops here{kept}", j)
                 committer.submit(j, trial, _row(j, None, trial, time.perf_counter() - t0, ref.T_a,
                                                 status=LEARNING_FAILED, outcome=outcome.status,
