@@ -174,3 +174,25 @@ def test_a_machine_that_never_reaches_sp_stops_after_cycle_1_with_the_cycle_kept
     assert res.outcome.status == LEARNING_FAILED
     assert "switch.cost: expected the linearised trial to reach sp = 77 bar" in res.outcome.message
     assert list(res.summary["cycle"]) == [1] and res.summary["p_peak_bar"].iloc[0] < 30.0
+
+
+def test_a_ceiling_on_a_model_neither_the_machines_nor_fitted_is_warned_of(tmp_path):
+    """eta auto under p_max on a mismatched model (a drive twice as slow) holds the ceiling on the model's
+    predictions: the run says so once, after cycle 1; fitted to cycle 1, or on the machine's own model, it does not."""
+    import json
+
+    from ilc.api import run
+    from ilc.learning.policy import NOTICE_FILE
+
+    slow = {"drive.T_0": "0.04 s", "drive.T_1": "0.06 s"}
+    res = run(PAPER, overrides=_overrides(slow, constraints=CEILING), out=tmp_path / "slow", cycles=2)
+    notice = json.loads((tmp_path / "slow" / NOTICE_FILE).read_text())
+    assert notice["cycle"] == 1 and "ilc.constraints.p_max = 98 bar is held on the learning model's predictions" \
+        in notice["warning"], notice
+    assert len(res.summary) == 2      # a warning, not a refusal
+    run(PAPER, overrides=_overrides(slow, fit=["drive.T_0", "drive.T_1"], constraints=CEILING), out=tmp_path / "fit",
+        cycles=2)
+    assert not (tmp_path / "fit" / NOTICE_FILE).exists()
+    run(PAPER, overrides={"ilc": {"eta": "auto", "constraints": CEILING}, "expect": None}, out=tmp_path / "same",
+        cycles=2)
+    assert not (tmp_path / "same" / NOTICE_FILE).exists()

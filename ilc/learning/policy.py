@@ -328,7 +328,8 @@ class Learner:
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
         fitted = self._fit(trial, j) if relin and self.fit is None and self.c.model_fit is not None else None
-        notice = self._check_switch(trial, j) if learned and not self._switch_checked else ""
+        notice = (self._check_switch(trial, j) or self._ceiling_notice(j)) if learned and not self._switch_checked \
+            else ""
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -401,6 +402,25 @@ class Learner:
             return f"cycle {j}: {what}; the learning steps (and a ceiling's constraint) are computed on it {why}"
         raise LearningError(f"eta auto after cycle {j}: {what}, so no step can be checked against the pressure bound "
                             f"{why}, or set ilc.eta to a number (its steps are not checked on the model)")
+
+    def _ceiling_notice(self, j: int) -> str:
+        """eta auto under ``ilc.constraints.p_max`` with a model that is neither the machine's nor fitted to it: the
+        warning that the ceiling is held on the model's predictions, "" otherwise.
+
+        On such a model the peak of a large step is predicted to within a few bar only: on the benchmark 2 of 28
+        mismatched operating points with a ceiling broke it by more than 0.5 bar (by up to 1.6 bar, before the
+        back-off learned it); fitted to cycle 1 (``model.fit``) none did.  Every other prediction of the peak tried
+        moved the breaks to other points or doubled the cycles to the tolerance (docs/learning.md).
+        """
+        cons = self.c.ilc.constraints
+        if self.c.ilc.eta != "auto" or cons is None or cons.p_max is None or self._model_is_plant() \
+                or (self.fit is not None and self.fit.used):
+            return ""
+        return (f"cycle {j}: ilc.constraints.p_max = {cons.p_max * TO_ENG['p']:g} bar is held on the learning "
+                "model's predictions, corrected by what the machine shows; the model is not the machine's and was not "
+                "fitted to it, and a large step's peak can then exceed its prediction by a few bar before the back-off "
+                "learns it. Where p_max is a safety limit, fit the parameters the machine may differ in to cycle 1 "
+                "(model.fit, e.g. drive.T_1, mould.K_melt, pump.G_p)")
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
