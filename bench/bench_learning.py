@@ -281,6 +281,24 @@ CEILING_HOLDOUT_3 = {
                                                                              "pump.G_p": "1.86e-11 m^5/(N*s)"})),
                                                None),
 }
+#: the sixth held-out set: ceilings 1-3 bar above the reference's peak on mismatched plants not run before (other
+#: drive factors, melts, pump, leakage, ramp), defined before the margin for a moving switch-over
+#: (stepsize.SWITCH_MARGIN) was run on any of them
+CEILING_HOLDOUT_4 = {
+    "ceiling 97 bar, drive x1.7": (_merge(_CEIL(97), _plant(**_drive(1.7))), None),
+    "ceiling 98 bar, melt -25 %": (_merge(_CEIL(98), _plant(**{"mould.K_melt": "1.125 GPa"})), None),
+    "ceiling 97 bar, drive x0.6, melt +10 %": (_merge(_CEIL(97), _plant(**_drive(0.6), **{"mould.K_melt": "1.65 GPa"})),
+                                               None),
+    "ceiling 98 bar, drive x1.3, pump -15 %": (_merge(_CEIL(98), _plant(**_drive(1.3), **{"pump.V_g": "43.01 cm^3"})),
+                                               None),
+    "ceiling 97 bar, melt -10 %, leakage x2": (_merge(_CEIL(97), _plant(**{"mould.K_melt": "1.35 GPa",
+                                                                             "pump.G_p": "1.86e-11 m^5/(N*s)"})),
+                                               None),
+    "ceiling 99 bar, drive x2.5": (_merge(_CEIL(99), _plant(**_drive(2.5))), None),
+    "ceiling 98 bar, ramp 60 mm/s, drive x1.5": (_merge(_CEIL(98), _ramp(60), _plant(**_drive(1.5))), None),
+    "ceiling 97 bar, melt +25 %, drive x1.2": (_merge(_CEIL(97), _plant(**_drive(1.2), **{"mould.K_melt": "1.875 GPa"})),
+                                               None),
+}
 #: the fifth held-out set: a mould whose cavity is not the model's (the machine switches over tens of ms after or
 #: before the model), with and without a ceiling, on other operating points and with other mismatch; defined
 #: before the rule for a model that switches over apart from the machine (policy._switch_apart) was run on any
