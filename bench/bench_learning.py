@@ -638,7 +638,8 @@ def main(argv: list[str] | None = None) -> int:
         pick = lambda pts: {k: v for k, v in pts.items() if not args.only or any(o in k for o in args.only)}  # noqa: E731
         fit = {"model": {"fit": {"parameters": FIT_PARAMETERS + args.fit_also}}}
         both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT),
-                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3), **pick(CAVITY_HOLDOUT)},
+                                 **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3), **pick(CAVITY_HOLDOUT),
+                                 **pick(CEILING_HOLDOUT_4)},
                                 args.workers, fit if args.fit else None)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
@@ -646,22 +647,25 @@ def main(argv: list[str] | None = None) -> int:
         ceil2 = [r for r in both if r["name"] in CEILING_HOLDOUT_2]
         ceil3 = [r for r in both if r["name"] in CEILING_HOLDOUT_3]
         cav = [r for r in both if r["name"] in CAVITY_HOLDOUT]
+        ceil4 = [r for r in both if r["name"] in CEILING_HOLDOUT_4]
         if args.only or args.fit_also:
             print(robust_table(both) + "\n" + ceiling_table(both))
         elif args.fit:
             data["fit"] = {"parameters": FIT_PARAMETERS, "robustness": rows, "holdout": held,
                            "ceiling_holdout": ceil, "ceiling_holdout_2": ceil2, "ceiling_holdout_3": ceil3,
-                           "cavity_holdout": cav}
+                           "cavity_holdout": cav, "ceiling_holdout_4": ceil4}
             keys = robust_keys(rows)
             data.update({k.replace("learning_", "learning_fit_", 1) if k.startswith("learning_") else f"fit_{k}": v
                          for k, v in keys.items()})
             data["learning_fit_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2
-                                                          + ceil3 + cav if r["ceiling_excess_bar"] is not None)
+                                                          + ceil3 + cav + ceil4 if r["ceiling_excess_bar"] is not None)
             data["fit_cavity_holdout"] = robust_keys(cav)
-            data["learning_fit_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav
+            data["fit_ceiling_holdout_4"] = robust_keys(ceil4)
+            data["learning_fit_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav + ceil4
                                             if r.get("refused")]
             print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
-                  + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav))
+                  + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav)
+                  + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4))
             print({k: data[k] for k in data if k.startswith("learning_fit_")})
         else:
             data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
@@ -673,11 +677,13 @@ def main(argv: list[str] | None = None) -> int:
             data["ceiling_holdout_2"] = robust_keys(ceil2)
             data["ceiling_holdout_3"] = robust_keys(ceil3)
             data["robustness_cavity_holdout"], data["cavity_holdout"] = cav, robust_keys(cav)
+            data["robustness_ceiling_holdout_4"], data["ceiling_holdout_4"] = ceil4, robust_keys(ceil4)
             # the ceiling's target holds on every point with a ceiling: the benchmark's and the held-out sets
             data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2 + ceil3
-                                                      + cav if r["ceiling_excess_bar"] is not None)
+                                                      + cav + ceil4 if r["ceiling_excess_bar"] is not None)
             data["learning_ceiling_excess_bar_benchmark"] = robust_keys(rows)["learning_ceiling_excess_bar"]
-            data["learning_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav if r.get("refused")]
+            data["learning_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav + ceil4
+                                        if r.get("refused")]
             data["learning_refused_points"] = len(data["learning_refused"])
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
@@ -686,7 +692,8 @@ def main(argv: list[str] | None = None) -> int:
                   + ceiling_table(rows + held) + "\nheld-out ceilings:\n" + ceiling_table(ceil)
                   + "\nheld-out ceilings, the third set:\n" + ceiling_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + ceiling_table(ceil3)
-                  + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav))
+                  + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav)
+                  + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4))
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]
