@@ -405,6 +405,27 @@ def _noisy(overrides: dict) -> bool:
 
 #: eta auto's J may be this fraction above the fixed step's at the same cycle before it counts as behind
 BEHIND_TOLERANCE = 0.01
+#: a flat cycle: J at most this fraction below its value FLAT_CYCLES cycles before (see flat_cycles)
+FLAT_DECREASE, FLAT_CYCLES = 1e-3, 5
+
+
+def flat_cycles(r: dict) -> list[int]:
+    """The cycles of a stored point whose step was sent (eta > 0) and yet, outside the tolerance and without
+    noise, J has fallen by less than FLAT_DECREASE over the FLAT_CYCLES cycles before, where the fixed step
+    gets within the tolerance in 60: no feedforward is kept, so learning_stalls does not count it, but the
+    learner has stopped improving far from the tolerance as surely."""
+    if not r.get("noise_free") or r.get("fixed_first_within") is None:
+        return []
+    J, eta, ex, ep = r["auto_J"], r["auto_eta"], r["auto_e_x_max"], r["auto_e_p_max"]
+    return [k + 1 for k in range(FLAT_CYCLES, len(J))
+            if (ex[k] > 0.1 or ep[k] > 1.0) and (eta[k - 1] or 0) > 0
+            and J[k] > (1 - FLAT_DECREASE) * J[k - FLAT_CYCLES]]
+
+
+def flat_everywhere(rows: list[dict]) -> tuple[int, dict]:
+    """learning_flat_points over every set run (the benchmark's and the held-out ones), and where."""
+    at = {r["name"]: flat_cycles(r) for r in rows if flat_cycles(r)}
+    return len(at), at
 
 
 def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dict:
@@ -542,6 +563,9 @@ def robust_keys(rows: list[dict]) -> dict:
             "learning_behind_fixed_at": {r["name"]: r["auto_behind_fixed_at"] for r in rows
                                          if r["auto_behind_fixed_at"]},
             "learning_ceiling_excess_bar": max(ceil) if ceil else float("nan"),
+            # a step sent every cycle and yet no progress outside the tolerance (flat_cycles)
+            "learning_flat_points": int(sum(1 for r in rows if flat_cycles(r))),
+            "learning_flat_at": {r["name"]: flat_cycles(r) for r in rows if flat_cycles(r)},
             # eta auto stopped with an error after cycle 1: a model it cannot check a step on (_check_switch)
             "learning_refused": [r["name"] for r in rows if r.get("refused")],
             "eta_auto_cost_ratio": campaign(free) if free else float("nan"),
@@ -661,6 +685,8 @@ def main(argv: list[str] | None = None) -> int:
                                                           + ceil3 + cav + ceil4 if r["ceiling_excess_bar"] is not None)
             data["fit_cavity_holdout"] = robust_keys(cav)
             data["fit_ceiling_holdout_4"] = robust_keys(ceil4)
+            data["learning_fit_flat_everywhere_points"], data["learning_fit_flat_everywhere_at"] = flat_everywhere(
+                rows + held + ceil + ceil2 + ceil3 + cav + ceil4)
             data["learning_fit_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav + ceil4
                                             if r.get("refused")]
             print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
@@ -685,6 +711,8 @@ def main(argv: list[str] | None = None) -> int:
             data["learning_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav + ceil4
                                         if r.get("refused")]
             data["learning_refused_points"] = len(data["learning_refused"])
+            data["learning_flat_everywhere_points"], data["learning_flat_everywhere_at"] = flat_everywhere(
+                rows + held + ceil + ceil2 + ceil3 + cav + ceil4)
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + robust_table(ceil3)

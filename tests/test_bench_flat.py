@@ -1,0 +1,40 @@
+"""The benchmark's count of flat learning (bench/bench_learning.py flat_cycles): a step sent every cycle and yet no
+progress outside the tolerance, the stall that learning_stalls (a kept feedforward) cannot see."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def bl():
+    spec = importlib.util.spec_from_file_location("bench_learning", ROOT / "bench" / "bench_learning.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _row(J, e_x=0.161, eta=0.075, noise_free=True, fixed=40):
+    n = len(J)
+    return {"name": "p", "auto_J": list(J), "auto_eta": [eta] * n, "auto_e_x_max": [e_x] * n,
+            "auto_e_p_max": [0.3] * n, "noise_free": noise_free, "fixed_first_within": fixed}
+
+
+def test_a_step_every_cycle_that_moves_J_by_nothing_outside_the_tolerance_is_flat(bl):
+    J = [100.0, 10.0, 1.0, 0.72] + [0.6087 * (1 + 4e-6 * k) for k in range(10)]   # the fitted melt -10 %, leakage x2
+    assert bl.flat_cycles(_row(J)) == list(range(10, 15))      # five cycles after it reached the floor (cycle 5)
+    assert bl.flat_everywhere([_row(J)]) == (1, {"p": list(range(10, 15))})
+
+
+def test_progress_the_tolerance_noise_or_a_point_the_fixed_step_cannot_reach_are_not_flat(bl):
+    flat = [100.0, 10.0, 1.0] + [0.6] * 8
+    assert bl.flat_cycles(_row([0.6 * 0.998 ** k for k in range(12)])) == []   # 1 % in 5 cycles: progress
+    assert bl.flat_cycles(_row(flat, e_x=0.09)) == []                           # within the tolerance: the floor
+    assert bl.flat_cycles(_row(flat, noise_free=False)) == []                  # the noise's floor
+    assert bl.flat_cycles(_row(flat, fixed=None)) == []                        # 0.15 does not get there either
+    assert bl.flat_cycles(_row(flat, eta=0.0)) == []                           # a kept feedforward: learning_stalls
