@@ -590,3 +590,37 @@ def test_the_shipped_machine_campaign_passes_its_expectations_on_the_virtual_mac
     bad = [o.line() for o in outcomes if o.status != PASSED]
     assert not bad, "\n".join(bad)
     assert len(outcomes) >= 3
+
+
+def test_the_safety_check_predicts_with_the_parameters_fitted_to_the_machines_cycle_1(sim, pki, tmp_path,
+                                                                                      monkeypatch):
+    """A machine whose drive is twice as slow as the model's, a campaign with model.fit: from cycle 2 the check
+    of each feedforward before it is written runs the model with the fitted time constants, not the nominal."""
+    import ilc.machine.plant as machine_plant
+
+    slow = tmp_path / "slow.yaml"
+    slow.write_text(yaml.safe_dump({"name": "slow", "extends": str(sim),
+                                    "plant": {"parameters": {"drive.T_0": "40 ms", "drive.T_1": "60 ms"}}}))
+    seen = []
+    check = machine_plant.check_feedforward
+
+    def recording(u_ff, j, campaign, ref, controller, model, parameters=None):
+        seen.append((j, None if parameters is None else dict(parameters)))
+        return check(u_ff, j, campaign, ref, controller, model, parameters)
+    monkeypatch.setattr(machine_plant, "check_feedforward", recording)
+    s = _Server(slow, pki).start()
+    try:
+        path = _machine_campaign(tmp_path, sim, pki, s.port, safety={"p_max": "500 bar"})
+        spec = yaml.safe_load(path.read_text())
+        spec["model"]["fit"] = {"parameters": ["drive.T_0", "drive.T_1"]}
+        spec["ilc"] = {"cycles": 2}
+        path.write_text(yaml.safe_dump(spec))
+        result = run_campaign(load_campaign(path))
+    finally:
+        s.close()
+    assert result.stopped == ""
+    assert [j for j, _ in seen] == [1, 2]
+    fitted = seen[1][1]
+    assert fitted is not None, "cycle 2's check ran with the campaign's parameters, not the fitted ones"
+    assert fitted["drive.T_0"] == pytest.approx(0.040, rel=0.1) and fitted["drive.T_1"] == pytest.approx(0.060, rel=0.1)
+    assert seen[0][1] is None or seen[0][1].get("drive.T_1", 0.030) == pytest.approx(0.030, rel=1e-6)
