@@ -681,13 +681,12 @@ def main(argv: list[str] | None = None) -> int:
             keys = robust_keys(rows)
             data.update({k.replace("learning_", "learning_fit_", 1) if k.startswith("learning_") else f"fit_{k}": v
                          for k, v in keys.items()})
-            data["learning_fit_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2
-                                                          + ceil3 + cav + ceil4 if r["ceiling_excess_bar"] is not None)
+            data["learning_fit_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in both
+                                                          if r["ceiling_excess_bar"] is not None)
             data["fit_cavity_holdout"] = robust_keys(cav)
             data["fit_ceiling_holdout_4"] = robust_keys(ceil4)
-            data["learning_fit_flat_everywhere_points"], data["learning_fit_flat_everywhere_at"] = flat_everywhere(
-                rows + held + ceil + ceil2 + ceil3 + cav + ceil4)
-            data["learning_fit_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav + ceil4
+            data["learning_fit_flat_everywhere_points"], data["learning_fit_flat_everywhere_at"] = flat_everywhere(both)
+            data["learning_fit_refused"] = [r["name"] for r in both
                                             if r.get("refused")]
             print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
                   + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav)
@@ -705,14 +704,13 @@ def main(argv: list[str] | None = None) -> int:
             data["robustness_cavity_holdout"], data["cavity_holdout"] = cav, robust_keys(cav)
             data["robustness_ceiling_holdout_4"], data["ceiling_holdout_4"] = ceil4, robust_keys(ceil4)
             # the ceiling's target holds on every point with a ceiling: the benchmark's and the held-out sets
-            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in rows + held + ceil + ceil2 + ceil3
-                                                      + cav + ceil4 if r["ceiling_excess_bar"] is not None)
+            data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in both
+                                                      if r["ceiling_excess_bar"] is not None)
             data["learning_ceiling_excess_bar_benchmark"] = robust_keys(rows)["learning_ceiling_excess_bar"]
-            data["learning_refused"] = [r["name"] for r in rows + held + ceil + ceil2 + ceil3 + cav + ceil4
+            data["learning_refused"] = [r["name"] for r in both
                                         if r.get("refused")]
             data["learning_refused_points"] = len(data["learning_refused"])
-            data["learning_flat_everywhere_points"], data["learning_flat_everywhere_at"] = flat_everywhere(
-                rows + held + ceil + ceil2 + ceil3 + cav + ceil4)
+            data["learning_flat_everywhere_points"], data["learning_flat_everywhere_at"] = flat_everywhere(both)
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + robust_table(ceil3)

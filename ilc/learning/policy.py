@@ -407,7 +407,7 @@ class Learner:
         """eta auto under ``ilc.constraints.p_max`` with a model that is neither the machine's nor fitted to it: the
         warning that the ceiling is held on the model's predictions, "" otherwise.
 
-        On such a model the peak of a large step is predicted to within a few bar only: on the benchmark 2 of 28
+        On such a model the peak of a large step is predicted to within a few bar only: on the benchmark 2 of 36
         mismatched operating points with a ceiling broke it by more than 0.5 bar (by up to 1.6 bar, before the
         back-off learned it); fitted to cycle 1 (``model.fit``) none did.  Every other prediction of the peak tried
         moved the breaks to other points or doubled the cycles to the tolerance (docs/learning.md).
