@@ -44,6 +44,8 @@ sys.path.insert(0, str(ROOT))
 from ilc.api import run  # noqa: E402
 from ilc.campaign import load_campaign  # noqa: E402
 from ilc.learning.constrained import ConstrainedSolver, Limits  # noqa: E402
+from ilc.learning.fit import DEFAULT_FIT_PARAMETERS  # noqa: E402
+from ilc.learning.policy import FLAT_CYCLES, FLAT_DECREASE  # noqa: E402  (a flat cycle, as the run warns of it)
 from ilc.loop.controller import SwitchedController  # noqa: E402
 from ilc.learning.linearise import linearise  # noqa: E402
 from ilc.learning.metrics import errors_eng, first_within_tolerance  # noqa: E402
@@ -318,10 +320,10 @@ CAVITY_HOLDOUT = {
                                                           _plant(**{"mould.V_cav": "71.28 cm^3"})), None),
 }
 #: ``robustness --fit``: every run fits these of the model's parameters to the machine's cycle 1 (model.fit,
-#: ilc.learning.fit): the drive's dynamics, the melt, the oil and the pump (displacement and leakage), the parts a
-#: machine builder knows least on a new machine; friction, nozzle, motor gain, cavity, flow index and mass stay
+#: ilc.learning.fit): the ones eta auto fits by default under a ceiling (DEFAULT_FIT_PARAMETERS: the drive's
+#: dynamics, the melt, the oil and the pump); friction, nozzle, motor gain, cavity, flow index and mass stay
 #: nominal, so CEILING_HOLDOUT_3 shows the fit where the machine differs in a part it does not fit
-FIT_PARAMETERS = ["drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_prime", "pump.V_g", "pump.G_p"]
+FIT_PARAMETERS = list(DEFAULT_FIT_PARAMETERS)
 #: the campaign overrides every run of ``robustness --fit`` takes
 MODEL_FIT = {"model": {"fit": {"parameters": FIT_PARAMETERS}}}
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
@@ -383,6 +385,8 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
                              "rule": step.control.get("step_rule", ""), "peak_bar": float(np.max(p_true)) / 1e5,
                              "p_pred_bar": step.control.get("p_pred_bar"), "J_pred": step.control.get("J_pred"), "backoff": step.control.get("p_backoff_bar"),
                              "wall_s": dt})
+                if step.notice:      # a warning the run gives (policy.LearningStep.notice)
+                    rows[-1]["notice"] = step.notice
                 u = step.u_next
                 if step.diverged:
                     rows[-1]["diverged"] = step.diverged
@@ -405,8 +409,6 @@ def _noisy(overrides: dict) -> bool:
 
 #: eta auto's J may be this fraction above the fixed step's at the same cycle before it counts as behind
 BEHIND_TOLERANCE = 0.01
-#: a flat cycle: J at most this fraction below its value FLAT_CYCLES cycles before (see flat_cycles)
-FLAT_DECREASE, FLAT_CYCLES = 1e-3, 5
 
 
 def flat_cycles(r: dict) -> list[int]:
@@ -472,6 +474,8 @@ def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dic
            "auto_peaks_bar": [r["peak_bar"] for r in ra], "auto_p_pred_bar": [r["p_pred_bar"] for r in ra],
            "stopped": next((r.get("diverged") or r.get("failed") for r in auto["rows"]
                             if r.get("diverged") or r.get("failed")), ""),
+           # the warnings eta auto's run gave, with their cycle (ilc run prints them; learning_notice.json)
+           "auto_notices": [[r["cycle"], r["notice"]] for r in ra if r.get("notice")],
            # the learner stopped with an error after this cycle, saying why (policy.Learner._check_switch)
            "refused": next((r["refused"] for r in auto["rows"] if r.get("refused")), "")}
     if block is not None:

@@ -479,8 +479,8 @@ def _print_notice(result) -> None:
     from ilc.learning.policy import NOTICE_FILE
 
     record = _run_record(result, NOTICE_FILE)
-    if record is not None:
-        click.secho(f"warning: {record['warning']}", fg="yellow", err=True)
+    for notice in (record.get("notices") or [record]) if record is not None else []:
+        click.secho(f"warning: {notice['warning']}", fg="yellow", err=True)
 
 
 def _print_fit(console, result) -> None:

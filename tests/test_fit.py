@@ -165,12 +165,13 @@ def test_a_run_fits_once_stores_the_fit_and_resumes_to_the_same_bits(tmp_path):
 def test_with_the_drive_fitted_a_97_bar_ceiling_holds_where_the_nominal_model_broke_it(tmp_path):
     """issue 17: ceiling 97 bar (1 bar above the reference's peak) on a drive twice as slow.  On the nominal model
     eta auto's step at cycle 4 raised the overshoot after the switch-over 2.2 times what the model predicted (94.4
-    -> 98.6 bar); on the model fitted to cycle 1 the prediction is the machine's."""
+    -> 98.6 bar); on the model fitted to cycle 1 the prediction is the machine's.  (Without model.fit eta auto
+    fits by default under a ceiling: the nominal model is asked for with model.fit: false.)"""
     from ilc.api import run
 
     def peaks(fit):
-        ov = {"plant": {"parameters": DRIVE_X2}, "model": {"parameters": {}, **({"fit": {"parameters": FIT}} if fit
-                                                                               else {})},
+        ov = {"plant": {"parameters": DRIVE_X2}, "model": {"parameters": {}, "fit": {"parameters": FIT} if fit
+                                                           else False},
               "ilc": {"eta": "auto", "constraints": {"p_max": "97 bar", "u_limits": True}}, "expect": None}
         res = run(PAPER, overrides=ov, out=tmp_path / ("fit" if fit else "nominal"), cycles=6)
         df = res.summary

@@ -176,23 +176,45 @@ def test_a_machine_that_never_reaches_sp_stops_after_cycle_1_with_the_cycle_kept
     assert list(res.summary["cycle"]) == [1] and res.summary["p_peak_bar"].iloc[0] < 30.0
 
 
-def test_a_ceiling_on_a_model_neither_the_machines_nor_fitted_is_warned_of(tmp_path):
-    """eta auto under p_max on a mismatched model (a drive twice as slow) holds the ceiling on the model's
-    predictions: the run says so once, after cycle 1; fitted to cycle 1, or on the machine's own model, it does not."""
+def test_under_a_ceiling_eta_auto_fits_the_model_by_default_and_warns_where_it_cannot(tmp_path):
+    """eta auto under p_max on a mismatched model (a drive twice as slow) fits the default parameters to cycle 1
+    without model.fit (ilc.learning.fit.default_fit): the drive's time constants come out about twice the model's,
+    and no warning.  With model.fit: false it holds the ceiling on the model as given and says so once, after
+    cycle 1; where the machine differs in a part the default fit does not name (friction x5) the fit is not used and
+    the warning says that; on the machine's own model, or with a fixed eta, nothing is fitted."""
     import json
 
     from ilc.api import run
+    from ilc.learning.fit import DEFAULT_FIT_PARAMETERS, FIT_FILE
     from ilc.learning.policy import NOTICE_FILE
 
-    slow = {"drive.T_0": "0.04 s", "drive.T_1": "0.06 s"}
-    res = run(PAPER, overrides=_overrides(slow, constraints=CEILING), out=tmp_path / "slow", cycles=2)
-    notice = json.loads((tmp_path / "slow" / NOTICE_FILE).read_text())
+    slow = {"drive.T_0": "0.04 s", "drive.T_1": "0.06 s"}     # the FMU's: 0.02 s, 0.03 s
+    res = run(PAPER, overrides=_overrides(slow, constraints=CEILING), out=tmp_path / "default", cycles=2)
+    assert not (tmp_path / "default" / NOTICE_FILE).exists()
+    fit = json.loads((tmp_path / "default" / FIT_FILE).read_text())
+    assert fit["default"] and fit["used"] and list(fit["nominal"]) == list(DEFAULT_FIT_PARAMETERS), fit
+    assert fit["factor"]["drive.T_0"] == pytest.approx(2.0, rel=0.1) and \
+        fit["factor"]["drive.T_1"] == pytest.approx(2.0, rel=0.1), fit["factor"]
+    assert res.model_fit == fit and len(res.summary) == 2
+
+    off = _overrides(slow, constraints=CEILING)
+    off["model"]["fit"] = False
+    res = run(PAPER, overrides=off, out=tmp_path / "off", cycles=2)
+    notice = json.loads((tmp_path / "off" / NOTICE_FILE).read_text())
     assert notice["cycle"] == 1 and "ilc.constraints.p_max = 98 bar is held on the learning model's predictions" \
-        in notice["warning"], notice
-    assert len(res.summary) == 2      # a warning, not a refusal
-    run(PAPER, overrides=_overrides(slow, fit=["drive.T_0", "drive.T_1"], constraints=CEILING), out=tmp_path / "fit",
+        in notice["warning"] and "was not fitted to it" in notice["warning"], notice
+    assert len(res.summary) == 2 and not (tmp_path / "off" / FIT_FILE).exists()     # a warning, not a refusal
+
+    run(PAPER, overrides=_overrides({"ram.d": "1e5 N*s/m"}, constraints=CEILING), out=tmp_path / "friction",
         cycles=2)
-    assert not (tmp_path / "fit" / NOTICE_FILE).exists()
+    fit = json.loads((tmp_path / "friction" / FIT_FILE).read_text())
+    notice = json.loads((tmp_path / "friction" / NOTICE_FILE).read_text())
+    assert fit["default"] and not fit["used"], fit
+    assert "its fit (drive.T_0, drive.T_1, mould.K_melt" in notice["warning"] and "did not match cycle 1" \
+        in notice["warning"], notice
+
     run(PAPER, overrides={"ilc": {"eta": "auto", "constraints": CEILING}, "expect": None}, out=tmp_path / "same",
         cycles=2)
-    assert not (tmp_path / "same" / NOTICE_FILE).exists()
+    assert not (tmp_path / "same" / NOTICE_FILE).exists() and not (tmp_path / "same" / FIT_FILE).exists()
+    run(PAPER, overrides=_overrides(slow, constraints=CEILING, eta=0.15), out=tmp_path / "fixed", cycles=2)
+    assert not (tmp_path / "fixed" / FIT_FILE).exists()

@@ -6,13 +6,12 @@ binds with too, so ``ilc validate`` and ``ilc run`` agree.
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
 
 from ilc.errors import FmuError
-from ilc.plant.description import PINT_DIMENSIONS, REAL_TYPES, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
+from ilc.plant.description import PINT_DIMENSIONS, ROLE_DIMENSIONS, FmuDescription, conversion, dimension_text, from_pint, si_by_rule
 from ilc.plant.prerequisites import FMU, Capabilities, reference_with_constraints, unmet
 
 from .messages import _valid_fields
@@ -217,7 +216,7 @@ def _check_fmus(r: Resolver) -> None:
                      else plant_sec[k] for k in keys}
         model_sec["parameter_map"] = model_parameter_map(raw_model, plant)
         fitted = [(("model", "fit", "parameters", i), n, "fit", None)
-                  for i, n in enumerate(raw_model.fit.parameters if raw_model.fit is not None else [])]
+                  for i, n in enumerate(raw_model.fit.parameters if raw_model.fit else [])]
         todo.append(("model", model_sec, names(model_sec) + fitted))
     descriptions: dict[str, Any] = {}
     for section, sec, wanted in todo:
@@ -243,9 +242,7 @@ def _check_fmus(r: Resolver) -> None:
                 if desc.problem(target.name, "parameter") is None:
                     _check_parameter_unit(r, desc, at, target.name, extra, target.unit, pmap_at + (name,))
                 continue
-            problem = desc.problem(name, kind)
-            if problem is None and what == "fit":
-                problem = _fit_problem(desc, name)
+            problem = desc.fit_problem(name) if what == "fit" else desc.problem(name, kind)
             if problem is not None:
                 r.p.add(at, problem)
             elif what == "fit":
@@ -254,20 +251,6 @@ def _check_fmus(r: Resolver) -> None:
                 _check_parameter_unit(r, desc, at, name, extra, None, pmap_at + (name,))
             else:
                 _check_unit(r, desc, at, name, what, extra)
-
-
-def _fit_problem(desc: FmuDescription, name: str) -> str | None:
-    """A fitted parameter (``model.fit``) must be a real one with a finite, non-zero start (the fit scales it)."""
-    v = desc.variables.get(name)
-    if v is None:     # a name inside an array: problem() has judged it
-        return None
-    if v.type not in REAL_TYPES:
-        return f"expected a real parameter of {desc.name} to fit, found {name!r}, which is {v.type}"
-    start = desc.start_si(name)
-    if not (math.isfinite(start) and start != 0):
-        return (f"expected a parameter of {desc.name} with a finite, non-zero start value to fit (the fit scales "
-                f"it), found {name!r} with start {v.start!r}")
-    return None
 
 
 def _check_linearisation(r: Resolver, desc: FmuDescription, fmu_at: KeyPath, plant, raw_model) -> None:

@@ -22,7 +22,7 @@ from .resolved import (Campaign, Controller, Credentials, FitSpec, FolderPlantSp
                        SafetySpec, SecuritySpec, ShotChecks, Timeouts, DriftDisturbance, Expectations, IlcSettings,
                        IntegratorSpec, Mould, NoiseDisturbance, ParameterDisturbance, Piecewise, PlantSpec, Roles,
                        Segment, Staircase, Step, StoreSpec, Switch, Table, Trajectories)
-from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, RawCampaign, RawController, RawCsv, RawExpect,
+from .schema import (_MOULD_ADAPTER, _SECTION_ADAPTERS, DEFAULT_FIT_RANGE, RawCampaign, RawController, RawCsv, RawExpect,
                      RawIlc, RawIntegrator, RawModel, RawMould, RawNoise, RawParameterDisturbance, RawPiecewise,
                      RawFolderPlant, RawNode, RawNodeMap, RawOpcuaPlant, RawPlant, RawRoles, RawSecurity,
                      RawStaircase, RawStore, RawSwitch, RawTrajectories, RawVariable)
@@ -237,6 +237,8 @@ class Resolver:
         and one the model sets must be set to a value the fit can scale."""
         if raw is None or raw.fit is None:
             return None
+        if raw.fit is False:       # never fitted, not even by default (ilc.learning.fit.default_fit)
+            return FitSpec(parameters=(), range=DEFAULT_FIT_RANGE)
         seen: set[str] = set()
         for i, name in enumerate(raw.fit.parameters):
             at = ("model", "fit", "parameters", i)

@@ -44,9 +44,11 @@ class FitSpec(_Resolved):
     """``model.fit``: which of the model's parameters are fitted to the machine's first cycle (ilc.learning.fit)."""
 
     parameters: tuple[str, ...]
-    """Campaign names of the fitted parameters."""
+    """Campaign names of the fitted parameters; empty for ``model.fit: false`` (never fitted)."""
     range: float
     """Each stays within nominal / range .. nominal x range."""
+    default: bool = False
+    """Made by the learner without ``model.fit`` (:func:`ilc.learning.fit.default_fit`)."""
 
 
 class PlantSpec(_Resolved):
@@ -520,7 +522,8 @@ class Campaign(_Resolved):
                   Field(discriminator="kind")], ...]
     """Disturbances."""
     model_fit: FitSpec | None = None
-    """The model's parameters fitted to the machine's first cycle (``model.fit``), or None."""
+    """The model's parameters fitted to the machine's first cycle (``model.fit``), or None (absent: the learner may
+    fit its default ones, :func:`ilc.learning.fit.default_fit`)."""
     store: StoreSpec = StoreSpec()
     """What the run keeps on disk (absent in run directories written before the key existed: all)."""
     expect: Expectations | None = None

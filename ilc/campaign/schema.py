@@ -270,13 +270,30 @@ PlantField = Annotated[
 ]
 
 
+#: model.fit.range when not given (each fitted value within nominal / 4 .. nominal x 4)
+DEFAULT_FIT_RANGE = 4.0
+
+
 class RawFit(_Raw):
     """The learning model's parameters fitted to the machine's first cycle (docs/learning.md, "A model fitted to the machine")."""
 
     parameters: list[str] = Field(min_length=1)
     """FMU parameters (campaign names, as under ``parameters``) fitted, after cycle 1, so that the model's closed-loop trial with cycle 1's feedforward shows the machine's measured x and p; every step after that learns on the fitted model."""
-    range: float = Field(4.0, gt=1.0)
+    range: float = Field(DEFAULT_FIT_RANGE, gt=1.0)
     """Each fitted value stays within its nominal value (the model's, else the FMU's start) divided and multiplied by this factor."""
+
+
+def _fit_tag(v: Any) -> str | None:
+    if v is False:
+        return "<off>"
+    return "<fit>" if isinstance(v, (dict, BaseModel)) else None
+
+
+FitField = Annotated[
+    Union[Annotated[RawFit, Tag("<fit>")], Annotated[Literal[False], Tag("<off>")]],
+    Discriminator(_fit_tag, custom_error_type="campaign",
+                  custom_error_message="expected a mapping {parameters: [...], range: 4}, or false (never fitted)"),
+]
 
 
 class RawModel(_Raw):
@@ -298,8 +315,8 @@ class RawModel(_Raw):
     """As plant.isolate; absent = the plant's."""
     timeout: PositiveTime | None = None
     """As plant.timeout; absent = the plant's."""
-    fit: RawFit | None = None
-    """Parameters of the model fitted to the machine's first cycle (``{parameters: [...], range: 4}``); absent = the model as given."""
+    fit: FitField | None = None
+    """Parameters of the model fitted to the machine's first cycle (``{parameters: [...], range: 4}``); ``false`` = the model as given, always; absent = the model as given, except with ``eta: auto`` under ``ilc.constraints.p_max`` on a model that is not the machine's, which fits the default parameters (docs/learning.md, "A model fitted to the machine")."""
 
 
 class RawMould(_Raw):

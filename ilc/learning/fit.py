@@ -50,7 +50,8 @@ from ilc.learning.stepsize import noise_sigma
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 
-__all__ = ["ModelFit", "fit_model", "nominal_values", "stored_fit", "FIT_FILE"]
+__all__ = ["ModelFit", "default_fit", "fit_model", "nominal_values", "stored_fit", "DEFAULT_FIT_PARAMETERS",
+           "FIT_FILE"]
 
 #: the run directory's record of the fit (written by the runner)
 FIT_FILE = "model_fit.json"
@@ -58,6 +59,10 @@ FIT_FILE = "model_fit.json"
 DIFF_STEP = 1e-3
 #: a parameter this close (in log space) to the end of its range is reported as at its bound
 AT_BOUND = 1e-3
+#: what eta auto fits under ilc.constraints.p_max when model.fit is absent (:func:`default_fit`), of those the
+#: model's FMU has: the drive's dynamics, the melt, the oil and the pump (displacement and leakage), the parts a
+#: machine builder knows least on a new machine; friction, nozzle, motor gain, cavity, flow index and mass stay
+DEFAULT_FIT_PARAMETERS = ("drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_prime", "pump.V_g", "pump.G_p")
 
 
 @dataclass(frozen=True)
@@ -73,6 +78,7 @@ class ModelFit:
     used: bool
     at_bound: tuple[str, ...] = field(default=())
     message: str = ""
+    default: bool = False    #: the fit made without model.fit (:func:`default_fit`)
 
     def factors(self) -> dict[str, float]:
         return {k: self.fitted[k] / self.nominal[k] for k in self.nominal}
@@ -81,21 +87,27 @@ class ModelFit:
         return {"cycle": self.cycle, "used": self.used, "nominal": self.nominal, "fitted": self.fitted,
                 "factor": self.factors(), "rms_before_mm_bar": list(self.rms_before),
                 "rms_after_mm_bar": list(self.rms_after), "trials": self.trials, "at_bound": list(self.at_bound),
-                "message": self.message}
+                "message": self.message, "default": self.default}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ModelFit":
         """The inverse of :meth:`to_dict` (a run's ``model_fit.json``)."""
         return cls(d["cycle"], d["nominal"], d["fitted"], tuple(d["rms_before_mm_bar"]), tuple(d["rms_after_mm_bar"]),
-                   d["trials"], d["used"], tuple(d["at_bound"]), d["message"])
+                   d["trials"], d["used"], tuple(d["at_bound"]), d["message"], d.get("default", False))
 
     def line(self) -> str:
-        """One line for the run's log."""
+        """One line for the run's log: ``model.fit`` (and why, for the default fit), then :meth:`text`."""
+        key = ("model.fit (by default: eta auto under ilc.constraints.p_max on a model that is not the machine's; "
+               "model.fit: false learns on the model as given)") if self.default else "model.fit"
+        return f"{key}: {self.text()}"
+
+    def text(self) -> str:
+        """What the fit found, or why it is not used."""
         if not self.used:
-            return f"model.fit: {self.message}"
+            return self.message
         parts = ", ".join(f"{k} x{v:.3g}" for k, v in self.factors().items())
         (bx, bp), (ax, ap) = self.rms_before, self.rms_after
-        return (f"model.fit: the model fitted to cycle {self.cycle}: {parts}; misfit (RMS) {bx:.3g} mm, "
+        return (f"the model fitted to cycle {self.cycle}: {parts}; misfit (RMS) {bx:.3g} mm, "
                 f"{bp:.3g} bar -> {ax:.3g} mm, {ap:.3g} bar ({self.trials} model trials)" + self.message)
 
 
@@ -103,6 +115,39 @@ def stored_fit(store) -> dict | None:
     """A run directory's ``model_fit.json`` (:meth:`ModelFit.to_dict`), or None (no fit, or a run in memory)."""
     path = getattr(store, "path", None)
     return store.read_json(FIT_FILE) if path is not None and (path / FIT_FILE).is_file() else None
+
+
+def default_fit(campaign):
+    """The :class:`~ilc.campaign.resolved.FitSpec` the learner fits with: ``model.fit`` as written (None for
+    ``model.fit: false``); absent, with eta auto under ``ilc.constraints.p_max`` on a model that is not the
+    machine's, those of :data:`DEFAULT_FIT_PARAMETERS` the model has (a real parameter with a finite, non-zero
+    value: its own, the mould's or the FMU's start), and None otherwise or if it has none of them.
+
+    Why by default: on such a model the peak of a large step is predicted to within a few bar only, and the
+    ceiling is a safety limit; fitted to cycle 1 no held-out point of the benchmark broke its ceiling by more than
+    0.5 bar, as given two did, by up to 1.6 bar (docs/learning.md).  A fit that does not match cycle 1 is not used
+    (:func:`fit_model`), and the run then warns that the ceiling is held on the model as given."""
+    from ilc.campaign.resolved import FitSpec
+    from ilc.campaign.schema import DEFAULT_FIT_RANGE
+    from ilc.plant.description import FmuDescription, VarSpec
+
+    spec = campaign.model_fit
+    if spec is not None:
+        return spec if spec.parameters else None
+    cons, model = campaign.ilc.constraints, campaign.model
+    if campaign.ilc.eta != "auto" or cons is None or cons.p_max is None or model == campaign.plant:
+        return None
+    desc, names = None, []
+    for name in DEFAULT_FIT_PARAMETERS:
+        if name in model.parameters:
+            value = float(model.parameters[name])
+            ok = math.isfinite(value) and value != 0
+        else:
+            desc = desc or FmuDescription(model.fmu, require_model_exchange=False)
+            ok = desc.fit_problem((model.parameter_map or {}).get(name, VarSpec(name)).name) is None
+        if ok:
+            names.append(name)
+    return FitSpec(parameters=tuple(names), range=DEFAULT_FIT_RANGE, default=True) if names else None
 
 
 def nominal_values(model_spec, names) -> dict[str, float]:
@@ -130,8 +175,9 @@ def _rms(r: np.ndarray, n: int) -> tuple[float, float]:
 
 
 def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, float],
-              nominal: dict[str, float], span: float, cycle: int = 1) -> ModelFit:
-    """Fit ``nominal``'s parameters of ``model`` (the others as in ``parameters``, SI) to the measured ``trial``."""
+              nominal: dict[str, float], span: float, cycle: int = 1, default: bool = False) -> ModelFit:
+    """Fit ``nominal``'s parameters of ``model`` (the others as in ``parameters``, SI) to the measured ``trial``
+    (``default``: the fit :func:`default_fit` made without model.fit, which its record and log line say)."""
     from scipy.optimize import least_squares
 
     names = list(nominal)
@@ -161,7 +207,7 @@ def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, 
     fitted = {k: fitted[k] for k in names}
     at_bound = tuple(k for k, v in zip(names, sol.x) if abs(abs(v) - lim) < AT_BOUND)
     if not float(sol.fun @ sol.fun) < float(r0 @ r0):
-        return ModelFit(cycle, nominal, dict(nominal), before, before, trials[0], False,
+        return ModelFit(cycle, nominal, dict(nominal), before, before, trials[0], False, default=default,
                         message=f"no values of {', '.join(names)} within x1/{span:g}..x{span:g} fit cycle {cycle} "
                                 "better than the model's own: the model is used as given")
     note = ("; at the end of its range (model.fit.range): " + ", ".join(at_bound)
@@ -171,10 +217,10 @@ def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, 
                max(E_P_TOL_BAR, 2.0 * noise_sigma(p_meas * TO_ENG["p"])))
     if after[0] > allowed[0] or after[1] > allowed[1]:
         bound = f" (at the end of model.fit.range: {', '.join(at_bound)})" if at_bound else ""
-        return ModelFit(cycle, nominal, fitted, before, after, trials[0], False, at_bound,
+        return ModelFit(cycle, nominal, fitted, before, after, trials[0], False, at_bound, default=default,
                         message=f"the model fitted to cycle {cycle} ("
                                 + ", ".join(f"{k} x{fitted[k] / nominal[k]:.3g}" for k in names)
                                 + f") still misses it by {after[0]:.3g} mm, {after[1]:.3g} bar (RMS; more than "
                                 f"{allowed[0]:.3g} mm, {allowed[1]:.3g} bar): the machine differs in a part "
                                 f"model.fit.parameters does not name{bound}; the model is used as given")
-    return ModelFit(cycle, nominal, fitted, before, after, trials[0], True, at_bound, note)
+    return ModelFit(cycle, nominal, fitted, before, after, trials[0], True, at_bound, note, default)

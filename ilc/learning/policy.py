@@ -54,7 +54,7 @@ from ilc.campaign import Campaign
 from ilc.learning.constrained import Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
-from ilc.learning.fit import ModelFit, fit_model, nominal_values
+from ilc.learning.fit import ModelFit, default_fit, fit_model, nominal_values
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
@@ -122,6 +122,16 @@ class LearningStep:
 #: the run directory's record of a :attr:`LearningStep.notice` (``ilc run`` prints it as a warning)
 NOTICE_FILE = "learning_notice.json"
 
+
+def notice_record(store, j: int, warning: str) -> dict:
+    """``learning_notice.json`` with cycle ``j``'s warning added: ``cycle`` and ``warning`` of the first one, and
+    ``notices``, every one in order (``[{cycle, warning}]``; a resumed run keeps the ones before)."""
+    path = getattr(store, "path", None)
+    old = store.read_json(NOTICE_FILE) if path is not None and (path / NOTICE_FILE).is_file() else None
+    notices = (old.get("notices") or [{"cycle": old["cycle"], "warning": old["warning"]}]) if old else []
+    notices = [n for n in notices if (n["cycle"], n["warning"]) != (j, warning)] + [{"cycle": j, "warning": warning}]
+    return {**notices[0], "notices": notices}
+
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
 #: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
@@ -150,6 +160,45 @@ class _Trust:
     bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
     peak_own: float = 0.0                   # the factor on the rise of the model's own peak (ModelLineSearch.predicted_peak)
     alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
+
+
+#: learning is flat (Learner._flat_notice): J down by less than this fraction over FLAT_CYCLES cycles, each with a
+#: step, outside the tolerance (bench/bench_learning.py counts such points)
+FLAT_DECREASE, FLAT_CYCLES = 1e-3, 5
+#: a trial whose pressure shows less sensor noise than this (bar, noise_sigma) is noise-free for _flat_notice
+NOISE_FREE_BAR = 0.02
+#: a measured pressure that came this close below sp before the switch-over and fell back grazes sp (switch_graze)
+GRAZE_BAR = 0.5
+#: ... if it fell back by at least this much (or four times the sensor noise), at least GRAZE_LEAD samples before
+GRAZE_DIP_BAR, GRAZE_LEAD = 0.1, 5
+
+
+def switch_graze(trial: TrialResult, sp: float) -> tuple[int, float, float] | None:
+    """``(k, p_k, dip)`` (Pa) when the measured pressure came to ``p_k`` within :data:`GRAZE_BAR` below ``sp`` at
+    sample ``k``, fell back by ``dip`` and reached ``sp`` only later (``trial.k_switch``), else None.
+
+    There the switch-over is not a smooth function of the feedforward: a
+    change far below the tolerance lifts the local maximum over ``sp`` and
+    the packing starts that much earlier (melt 25 % stiffer, drive x1.2, sp
+    77 bar: a maximum of 76.92 bar at 1.364 s, the switch-over at 1.381 s
+    or 1.363 s from one cycle to the next, J 3 or 11 with it).
+    """
+    k_s = trial.k_switch
+    if k_s is None or k_s < GRAZE_LEAD + 2:
+        return None
+    p = np.asarray(trial.p[:k_s], dtype=float)
+    k_r = len(p) - 1
+    while k_r > 0 and p[k_r - 1] < p[k_r]:     # back along the last rise to sp: it starts at a local minimum
+        k_r -= 1
+    if k_r == 0:
+        return None
+    k = int(np.argmax(p[:k_r + 1]))
+    dip = float(p[k] - np.min(p[k:]))
+    noise = noise_sigma(p * TO_ENG["p"]) / TO_ENG["p"]
+    if k_s - k < GRAZE_LEAD or sp - p[k] > GRAZE_BAR / TO_ENG["p"] \
+            or dip < max(GRAZE_DIP_BAR / TO_ENG["p"], 4.0 * noise):
+        return None
+    return k, float(p[k]), dip
 
 
 def switch_apart(trial: TrialResult, model_trial: TrialResult) -> tuple[int | None, int | None, int] | None:
@@ -189,6 +238,8 @@ class Learner:
         #: machine's first cycle with ``model.fit`` (:meth:`_fit`)
         self.model_parameters: dict[str, float] = dict(campaign.model.parameters)
         self.fit: ModelFit | None = None
+        #: what is fitted to the machine's first cycle: model.fit, or by default under a ceiling (default_fit)
+        self.fit_spec = default_fit(campaign)
         self.solver: LearningSolver | None = None     # the step along the last linearisation
         self._own = None    # eta auto, model != plant: the LearningSolver along the model's own trial
         self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
@@ -209,6 +260,9 @@ class Learner:
                 f"{float(np.max(ref.w_p)) / 1e5:g} bar, found {cons.p_max / 1e5:g} bar"])
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
         self._switch_checked = False        # the model's switch-over was compared with the machine's (cycle 1)
+        self._graze_said = False            # the warning that the pressure grazes sp was given (_graze_notice)
+        self._etas: list[float] = []        # the step sent after each cycle (NaN: the feedforward kept)
+        self._flat_said = False             # the warning that learning is flat outside the tolerance was given
 
     # -- state ---------------------------------------------------------------
 
@@ -225,12 +279,13 @@ class Learner:
         """
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
+        self._etas = [float(v) for v in history["eta"]] if "eta" in history else [float("nan")] * len(self._J)
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         first = int(history["cycle"].iloc[0]) if len(history) else None
         # cycle 1's trial: for the fit and the switch-over check (neither has work when the model is the machine's)
-        needed = self.c.model_fit is not None or self.c.model != self.c.plant
+        needed = self.fit_spec is not None or self.c.model != self.c.plant
         trial1 = load_cycle(first) if needed and first is not None and (kept is None or first in kept) else None
-        if self.c.model_fit is not None and first is not None:
+        if self.fit_spec is not None and first is not None:
             if trial1 is not None:
                 self._fit(trial1, first)
             elif fit_record is not None:      # the same values: JSON keeps a float's every bit
@@ -327,9 +382,10 @@ class Learner:
             # mispredicted is, at once: the model is re-linearised along the new trial
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
-        fitted = self._fit(trial, j) if relin and self.fit is None and self.c.model_fit is not None else None
+        fitted = self._fit(trial, j) if relin and self.fit is None and self.fit_spec is not None else None
         notice = (self._check_switch(trial, j) or self._ceiling_notice(j)) if learned and not self._switch_checked \
             else ""
+        notice = notice or self._graze_notice(trial, j)
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -349,6 +405,8 @@ class Learner:
             u_next, eta = self._update(j, trial)
         self._J.append(m.J)
         self._learned.append(learned)
+        self._etas.append(float(eta))
+        notice = notice or self._flat_notice(trial, j, m)
         # a cycle the step control rejected is undone by the next step: no divergence by itself
         # and neither is the cycle a moved switch-over made worse (rule "switch": learning goes on from it)
         judged = learned and (verdict is None or (verdict.accepted and verdict.rule != "switch"))
@@ -360,10 +418,10 @@ class Learner:
     def _fit(self, trial: TrialResult, j: int) -> ModelFit:
         """``model.fit``: the model's named parameters fitted to cycle ``j`` (:mod:`ilc.learning.fit`), once, before
         the first linearisation; every later model trial uses them."""
-        spec = self.c.model_fit
+        spec = self.fit_spec
         nominal = nominal_values(self.c.model, spec.parameters)
         return self._use_fit(fit_model(self.model, self.controller, self.ref, trial, self.model_parameters, nominal,
-                                       spec.range, cycle=j))
+                                       spec.range, cycle=j, default=spec.default))
 
     def _use_fit(self, fit: ModelFit) -> ModelFit:
         """The fit in force: its values for every later model trial, if it was used."""
@@ -416,11 +474,66 @@ class Learner:
         if self.c.ilc.eta != "auto" or cons is None or cons.p_max is None or self._model_is_plant() \
                 or (self.fit is not None and self.fit.used):
             return ""
+        unfit = ("the model is not the machine's and was not fitted to it" if self.fit is None else
+                 f"the model is not the machine's and its fit ({', '.join(self.fit.nominal)}) did not match cycle "
+                 f"{self.fit.cycle}")
         return (f"cycle {j}: ilc.constraints.p_max = {cons.p_max * TO_ENG['p']:g} bar is held on the learning "
-                "model's predictions, corrected by what the machine shows; the model is not the machine's and was not "
-                "fitted to it, and a large step's peak can then exceed its prediction by a few bar before the back-off "
-                "learns it. Where p_max is a safety limit, fit the parameters the machine may differ in to cycle 1 "
-                "(model.fit, e.g. drive.T_1, mould.K_melt, pump.G_p)")
+                f"model's predictions, corrected by what the machine shows; {unfit}, and a large step's peak can then "
+                "exceed its prediction by a few bar before the back-off learns it. Where p_max is a safety limit, fit "
+                "the parameters the machine may differ in to cycle 1 (model.fit, e.g. drive.T_1, mould.K_melt, "
+                "pump.G_p, mould.V_cav)")
+
+    def _graze_notice(self, trial: TrialResult, j: int) -> str:
+        """The warning, once a run, that the machine's pressure grazed sp before it switched over (:func:`switch_graze`),
+        "" otherwise."""
+        g = None if self._graze_said else switch_graze(trial, self.c.switch.sp)
+        if g is None:
+            return ""
+        self._graze_said = True
+        k, p_k, dip = g
+        T, bar, sp = self.ref.T_a, TO_ENG["p"], self.c.switch.sp * TO_ENG["p"]
+        return (f"cycle {j}: the pressure came to {p_k * bar:.2f} bar at {k * T:.3f} s, {sp - p_k * bar:.2f} bar below "
+                f"sp = {sp:g} bar, fell back by {dip * bar:.2f} bar and switched over only at {trial.k_switch * T:.3f} s "
+                f"({(trial.k_switch - k) * T * 1e3:.0f} ms later): where the pressure grazes sp, a change of the "
+                "feedforward far below the tolerance moves the switch-over by that much and J with it, so J can rise "
+                "from one cycle to the next however small the step. Move switch.sp clear of the graze (by a bar or "
+                "more) or change the injection ramp")
+
+    def _flat_notice(self, trial: TrialResult, j: int, m) -> str:
+        """The warning, once a run, that learning is flat outside the tolerance: a step sent after each of the last
+        :data:`FLAT_CYCLES` cycles and J down by less than :data:`FLAT_DECREASE` over them, on a trial without
+        sensor noise; where the largest error lies and how much the cost weighs it.  "" otherwise.
+
+        The cost's floor need not lie within the tolerance: on the benchmark, fitted, under a 97 bar ceiling with
+        the melt 10 % softer and leakage x2, J stayed at 0.609 (+-4e-6) from cycle 7 with e_x at 0.161 mm, on the
+        three samples before the cost's phase switch that J weighs by about half (docs/learning.md)."""
+        n = FLAT_CYCLES
+        if self._flat_said or len(self._J) <= n or (m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR):
+            return ""
+        sent = self._etas[-n - 1:-1]
+        if not all(np.isfinite(e) and e > 0 for e in sent) or not self._J[-1] > (1.0 - FLAT_DECREASE) * self._J[-n - 1]:
+            return ""
+        e_x, e_p = errors_eng(trial)
+        if noise_sigma(e_p) > NOISE_FREE_BAR:
+            return ""      # a noisy J at its floor: the noise alone is outside the tolerance somewhere
+        self._flat_said = True
+        w = self.weights
+        if m.e_x_max > E_X_TOL_MM:
+            k = int(np.argmax(np.where(w.r >= 0.5, np.abs(e_x), -1.0)))
+            where = (f"e_x_max = {m.e_x_max:.3g} mm (tolerance {E_X_TOL_MM:g} mm) at {(k + 1) * self.ref.T_a:.3f} s, "
+                     f"where the cost weighs it by {w.w_x[k] / max(float(np.max(w.w_x)), 1e-300):.2g} of q_x")
+        else:
+            k = int(np.argmax(np.where(w.s > 0.5, np.abs(e_p), -1.0)))
+            where = (f"e_p_max = {m.e_p_max:.3g} bar (tolerance {E_P_TOL_BAR:g} bar) at {(k + 1) * self.ref.T_a:.3f} "
+                     f"s, where the cost weighs it by {w.w_p[k] / max(float(np.max(w.w_p)), 1e-300):.2g} of q_p")
+        cons = self.c.ilc.constraints
+        ceiling = " under ilc.constraints.p_max" if cons is not None and cons.p_max is not None else ""
+        drop = 100.0 * (1.0 - self._J[-1] / self._J[-n - 1])
+        return (f"cycle {j}: learning is flat outside the tolerance: a step after each of the last {n} cycles, and J "
+                f"{self._J[-1]:.4g} ({-drop:+.2g} % over them), with {where}: the cost's floor{ceiling} is not "
+                f"within the tolerance. Narrow ilc.transition (the cost blends its phase weights over "
+                f"{self.c.ilc.transition * 1e3:g} ms around the switch-over), weigh that error more (ilc.q_x, ilc.q_p)"
+                " or give the ceiling more room")
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within

@@ -452,6 +452,21 @@ class FmuDescription:
             return f"expected a real variable of {self.name}, found {name!r}, which is {v.type}"
         return None
 
+    def fit_problem(self, name: str) -> str | None:
+        """What keeps parameter ``name`` from being fitted (``model.fit`` scales it: a real one with a finite,
+        non-zero start), or None; a name :meth:`problem` refuses as a parameter is refused with its text."""
+        problem = self.problem(name, "parameter")
+        v = self.variables.get(name)
+        if problem is not None or v is None:     # v None: an element of an array, judged by problem()
+            return problem
+        if v.type not in REAL_TYPES:
+            return f"expected a real parameter of {self.name} to fit, found {name!r}, which is {v.type}"
+        start = self.start_si(name)
+        if not (math.isfinite(start) and start != 0):
+            return (f"expected a parameter of {self.name} with a finite, non-zero start value to fit (the fit scales "
+                    f"it), found {name!r} with start {v.start!r}")
+        return None
+
     def unit_of(self, what: str, name: str, campaign_scale: float | None = None,
                 expected: dict[str, int] | None = None, how: str = "") -> Conversion:
         """The unit of variable ``name`` for key ``what``: the campaign's scale, else :func:`resolve`."""

@@ -234,8 +234,10 @@ def _fit_blocks(store: RunStore, sec: _Section, fmu, cache: dict) -> None:
     if record is None:
         return
     fit = ModelFit.from_dict(record)
-    text = fit.line().removeprefix("model.fit: ")
-    sec.blocks.append(text[:1].upper() + text[1:] + ".")
+    text = fit.text()
+    sec.blocks.append(text[:1].upper() + text[1:] + "."
+                      + (" Fitted by default: eta auto under ilc.constraints.p_max on a model that is not the "
+                         "machine's (model.fit: false learns on the model as given)." if fit.default else ""))
     if fit.used:
         rows = []
         for name, nominal in fit.nominal.items():

@@ -349,9 +349,9 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
 
                 _write_record(store, committer, FIT_FILE, step.fit.to_dict())
             if step.notice and getattr(store, "path", None) is not None:   # a warning the learner found here
-                from ilc.learning.policy import NOTICE_FILE
+                from ilc.learning.policy import NOTICE_FILE, notice_record
 
-                _write_record(store, committer, NOTICE_FILE, {"cycle": j, "warning": step.notice})
+                _write_record(store, committer, NOTICE_FILE, notice_record(store, j, step.notice))
             if outcome is not None:
                 break
             u_ff = step.u_next

@@ -1,0 +1,126 @@
+"""The warnings a learning run gives where its answer may not be what the user wants (issue 17: no silent stall).
+
+* the pressure grazes sp before it switches over (``policy.switch_graze``): the switch-over, and J with it, jumps
+  between cycles with changes of the feedforward far below the tolerance;
+* learning is flat outside the tolerance (``Learner._flat_notice``): a step every cycle and J no longer falling;
+* every warning of a run is kept in ``learning_notice.json`` (``notices``), not only the last.
+
+The synthetic pressures test the rule against hand-made answers; the real-FMU runs are the two held-out points
+where the benchmark met each (docs/learning.md), and the same points with the change the warning advises.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "campaigns" / "paper.yaml"
+BAR = 1e5
+SP = 77 * BAR
+
+
+def _trial(p_bar: np.ndarray) -> SimpleNamespace:
+    """What switch_graze reads of a trial: the pressure and the first sample at or above sp."""
+    p = np.asarray(p_bar, dtype=float) * BAR
+    hit = np.flatnonzero(p >= SP)
+    return SimpleNamespace(p=p, k_switch=int(hit[0]) if hit.size else None)
+
+
+def test_a_pressure_that_comes_within_half_a_bar_of_sp_and_falls_back_grazes_it():
+    from ilc.learning.policy import switch_graze
+
+    rise = np.linspace(60.0, 76.9, 101)                     # to 76.9 bar at sample 100
+    dip = np.linspace(76.9, 76.4, 11)[1:]                   # falls back by 0.5 bar (samples 101-110)
+    again = np.linspace(76.4, 78.0, 17)[1:]                 # and rises through sp later
+    k, p_k, d = switch_graze(_trial(np.concatenate([rise, dip, again])), SP)
+    assert k == 100 and p_k == pytest.approx(76.9 * BAR) and d == pytest.approx(0.5 * BAR)
+    # a maximum 1 bar below sp is no graze; nor is a straight crossing; nor a run that never switches over
+    low = np.concatenate([np.linspace(60, 76, 101), np.linspace(76, 75.5, 11)[1:], np.linspace(75.5, 78, 17)[1:]])
+    assert switch_graze(_trial(low), SP) is None
+    assert switch_graze(_trial(np.linspace(60.0, 80.0, 201)), SP) is None
+    assert switch_graze(_trial(np.linspace(60.0, 76.0, 201)), SP) is None
+
+
+def test_sensor_noise_on_a_straight_crossing_is_no_graze():
+    from ilc.learning.policy import switch_graze
+
+    rng = np.random.default_rng(3)
+    for sigma in (0.1, 0.3, 1.0):
+        p = np.linspace(60.0, 80.0, 2001) + rng.normal(0.0, sigma, 2001)
+        assert switch_graze(_trial(p), SP) is None, sigma
+
+
+def test_every_warning_of_a_run_is_kept(tmp_path):
+    from ilc.learning.policy import NOTICE_FILE, notice_record
+
+    class Store:
+        path = tmp_path
+
+        def read_json(self, name):
+            return json.loads((tmp_path / name).read_text())
+
+    store = Store()
+    first = notice_record(store, 1, "first")
+    (tmp_path / NOTICE_FILE).write_text(json.dumps(first))
+    second = notice_record(store, 8, "second")
+    assert (second["cycle"], second["warning"]) == (1, "first")
+    assert second["notices"] == [{"cycle": 1, "warning": "first"}, {"cycle": 8, "warning": "second"}]
+    (tmp_path / NOTICE_FILE).write_text(json.dumps(second))
+    assert notice_record(store, 8, "second")["notices"] == second["notices"]      # a resumed run: not twice
+
+
+def _notices(out: Path) -> list[dict]:
+    from ilc.learning.policy import NOTICE_FILE
+
+    f = out / NOTICE_FILE
+    return json.loads(f.read_text())["notices"] if f.is_file() else []
+
+
+def _ceiling_point(tmp_path, name, plant, cycles, **more):
+    from ilc.api import run
+
+    ov = {"plant": {"parameters": plant}, "model": {"parameters": {}},
+          "ilc": {"eta": "auto", "constraints": {"p_max": "97 bar", "u_limits": True}}, "expect": None}
+    for key, value in more.items():
+        ov[key] = {**ov.get(key, {}), **value}
+    res = run(PAPER, overrides=ov, out=tmp_path / name, cycles=cycles)
+    return res, _notices(tmp_path / name)
+
+
+@pytest.mark.slow
+def test_the_run_warns_where_the_pressure_grazes_sp_and_not_once_sp_is_clear_of_it(injection_fmu, tmp_path):
+    """Melt 25 % stiffer, drive x1.2, under 97 bar: the pressure peaks at 76.9 bar just before the 77 bar
+    switch-over, which jumps between 1.363 s and 1.381 s from cycle to cycle and J between 3 and 11 with it.
+    With sp at 79 bar the same point learns without a rise and without the warning."""
+    plant = {"drive.T_0": "24 ms", "drive.T_1": "36 ms", "mould.K_melt": "1.875 GPa"}
+    res, notes = _ceiling_point(tmp_path, "graze", plant, 9)
+    graze = [n for n in notes if "grazes sp" in n["warning"]]
+    assert len(graze) == 1 and "below sp = 77 bar" in graze[0]["warning"], notes
+    J = res.summary["J"].to_numpy()
+    assert np.any(J[1:] > 1.01 * J[:-1]), J       # not vacuous: J rises with the jumping switch-over
+    res, notes = _ceiling_point(tmp_path, "clear", plant, 9, switch={"sp": "79 bar"})
+    assert not [n for n in notes if "grazes sp" in n["warning"]], notes
+    J = res.summary["J"].to_numpy()
+    assert not np.any(J[1:] > 1.01 * J[:-1]), J
+
+
+@pytest.mark.slow
+def test_the_run_warns_where_learning_is_flat_outside_the_tolerance(injection_fmu, tmp_path):
+    """Melt 10 % softer, leakage x2, under 97 bar (the model fitted by default): from cycle 7 J stays at 0.609
+    with e_x at 0.161 mm on the samples the cost's phase blend weighs by about 0.6.  The warning says so and
+    where; with ilc.transition 5 ms the same point gets within the tolerance and there is nothing to warn of."""
+    plant = {"mould.K_melt": "1.35 GPa", "pump.G_p": "1.86e-11 m^5/(N*s)"}
+    res, notes = _ceiling_point(tmp_path, "flat", plant, 13)
+    flat = [n for n in notes if "learning is flat outside the tolerance" in n["warning"]]
+    assert len(flat) == 1 and "e_x_max = 0.16" in flat[0]["warning"] and "20 ms" in flat[0]["warning"], notes
+    df = res.summary
+    assert df["e_x_max"].iloc[-1] > 0.1          # not vacuous: still outside the tolerance
+    res, notes = _ceiling_point(tmp_path, "narrow", plant, 13, ilc={"transition": "5 ms"})
+    assert not [n for n in notes if "flat" in n["warning"]], notes
+    df = res.summary
+    assert ((df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)).any(), df[["cycle", "e_x_max", "e_p_max"]]
