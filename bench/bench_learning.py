@@ -430,6 +430,21 @@ def flat_everywhere(rows: list[dict]) -> tuple[int, dict]:
     return len(at), at
 
 
+def unwarned(rows: list[dict]) -> tuple[int, dict]:
+    """The points, noise-free and not refused, where eta auto's run ends outside the tolerance, raised J by more
+    than 1 % or was flat, and said nothing (no warning, policy.LearningStep.notice): the silent misses; with
+    what each missed."""
+    at = {}
+    for r in rows:
+        if not r.get("noise_free") or r.get("refused") or r.get("auto_notices"):
+            continue
+        miss = (["never within"] if r["auto_first_within"] is None else []) \
+            + ([f"rises {r['auto_rise_cycles']}"] if r["auto_rises"] else []) + (["flat"] if flat_cycles(r) else [])
+        if miss:
+            at[r["name"]] = miss
+    return len(at), at
+
+
 def _point_summary(name: str, auto: dict, fixed: dict, block: int | None) -> dict:
     def first(rows, true=False):
         kx, kp = ("e_x_max_true", "e_p_max_true") if true else ("e_x_max", "e_p_max")
@@ -690,6 +705,7 @@ def main(argv: list[str] | None = None) -> int:
             data["fit_cavity_holdout"] = robust_keys(cav)
             data["fit_ceiling_holdout_4"] = robust_keys(ceil4)
             data["learning_fit_flat_everywhere_points"], data["learning_fit_flat_everywhere_at"] = flat_everywhere(both)
+            data["learning_fit_unwarned_points"], data["learning_fit_unwarned_at"] = unwarned(both)
             data["learning_fit_refused"] = [r["name"] for r in both
                                             if r.get("refused")]
             print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
@@ -715,6 +731,7 @@ def main(argv: list[str] | None = None) -> int:
                                         if r.get("refused")]
             data["learning_refused_points"] = len(data["learning_refused"])
             data["learning_flat_everywhere_points"], data["learning_flat_everywhere_at"] = flat_everywhere(both)
+            data["learning_unwarned_points"], data["learning_unwarned_at"] = unwarned(both)
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + robust_table(ceil3)

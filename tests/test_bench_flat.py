@@ -38,3 +38,21 @@ def test_progress_the_tolerance_noise_or_a_point_the_fixed_step_cannot_reach_are
     assert bl.flat_cycles(_row(flat, noise_free=False)) == []                  # the noise's floor
     assert bl.flat_cycles(_row(flat, fixed=None)) == []                        # 0.15 does not get there either
     assert bl.flat_cycles(_row(flat, eta=0.0)) == []                           # a kept feedforward: learning_stalls
+
+
+def test_a_miss_the_run_did_not_warn_of_is_counted_as_unwarned(bl):
+    """bench_learning.unwarned: noise-free points that end outside the tolerance, raise J or are flat, with no
+    warning from the run (policy.LearningStep.notice); a warned, refused or noisy one is not silent."""
+    J = [100.0, 10.0, 1.0, 0.72] + [0.6087 * (1 + 4e-6 * k) for k in range(10)]
+
+    def row(**kw):
+        r = {**_row(J), "auto_first_within": None, "auto_rises": 0, "auto_rise_cycles": [], "auto_notices": []}
+        return {**r, **kw}
+
+    assert bl.unwarned([row()]) == (1, {"p": ["never within", "flat"]})
+    assert bl.unwarned([row(auto_first_within=4, auto_e_x_max=[0.05] * len(J), auto_rises=1,
+                            auto_rise_cycles=[9])]) == (1, {"p": ["rises [9]"]})
+    assert bl.unwarned([row(auto_notices=[[12, "cycle 12: learning is flat outside the tolerance: ..."]])]) == (0, {})
+    assert bl.unwarned([row(refused="eta auto after cycle 1: ...")]) == (0, {})
+    assert bl.unwarned([row(noise_free=False)]) == (0, {})
+    assert bl.unwarned([row(auto_first_within=4, auto_e_x_max=[0.05] * len(J))]) == (0, {})
