@@ -33,7 +33,8 @@ def test_a_step_every_cycle_that_moves_J_by_nothing_outside_the_tolerance_is_fla
 
 def test_progress_the_tolerance_noise_or_a_point_the_fixed_step_cannot_reach_are_not_flat(bl):
     flat = [100.0, 10.0, 1.0] + [0.6] * 8
-    assert bl.flat_cycles(_row([0.6 * 0.998 ** k for k in range(12)])) == []   # 1 % in 5 cycles: progress
+    assert bl.flat_cycles(_row([0.6 * 0.99 ** k for k in range(12)])) == []    # 5 % in 5 cycles: progress
+    assert bl.flat_cycles(_row([0.6 * 0.999 ** k for k in range(12)])) != []   # 0.5 %: flat (FLAT_DECREASE 1 %)
     assert bl.flat_cycles(_row(flat, e_x=0.09)) == []                           # within the tolerance: the floor
     assert bl.flat_cycles(_row(flat, noise_free=False)) == []                  # the noise's floor
     assert bl.flat_cycles(_row(flat, fixed=None)) == []                        # 0.15 does not get there either

@@ -132,6 +132,7 @@ def notice_record(store, j: int, warning: str) -> dict:
     notices = [n for n in notices if (n["cycle"], n["warning"]) != (j, warning)] + [{"cycle": j, "warning": warning}]
     return {**notices[0], "notices": notices}
 
+
 #: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
 #: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
 #: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
@@ -163,14 +164,17 @@ class _Trust:
 
 
 #: learning is flat (Learner._flat_notice): J down by less than this fraction over FLAT_CYCLES cycles, each with a
-#: step, outside the tolerance (bench/bench_learning.py counts such points)
-FLAT_DECREASE, FLAT_CYCLES = 1e-3, 5
+#: step, outside the tolerance (bench/bench_learning.py counts such points); at 1 % in 5 cycles J would take some
+#: 350 cycles to halve (drive x1.5, melt -15 %: 0.48 % over cycles 15-20, e_x 0.27 mm)
+FLAT_DECREASE, FLAT_CYCLES = 1e-2, 5
 #: a trial whose pressure shows less sensor noise than this (bar, noise_sigma) is noise-free for _flat_notice
 NOISE_FREE_BAR = 0.02
 #: a measured pressure that came this close below sp before the switch-over and fell back grazes sp (switch_graze)
 GRAZE_BAR = 0.5
-#: ... if it fell back by at least this much (or four times the sensor noise), at least GRAZE_LEAD samples before
-GRAZE_DIP_BAR, GRAZE_LEAD = 0.1, 5
+#: ... if it fell back by at least this much (or four times the sensor noise), at least GRAZE_LEAD samples before;
+#: warned of (Learner._graze_notice) once the errors are within GRAZE_NEAR x the tolerance, where the learner
+#: settles and the jumps show in J (before that, on the way, the switch-over moves anyway: switch 60 bar, cycle 3)
+GRAZE_DIP_BAR, GRAZE_LEAD, GRAZE_NEAR = 0.1, 5, 3.0
 
 
 def switch_graze(trial: TrialResult, sp: float) -> tuple[int, float, float] | None:
@@ -385,7 +389,7 @@ class Learner:
         fitted = self._fit(trial, j) if relin and self.fit is None and self.fit_spec is not None else None
         notice = (self._check_switch(trial, j) or self._ceiling_notice(j)) if learned and not self._switch_checked \
             else ""
-        notice = notice or self._graze_notice(trial, j)
+        notice = notice or self._graze_notice(trial, j, m)
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -483,10 +487,11 @@ class Learner:
                 "the parameters the machine may differ in to cycle 1 (model.fit, e.g. drive.T_1, mould.K_melt, "
                 "pump.G_p, mould.V_cav)")
 
-    def _graze_notice(self, trial: TrialResult, j: int) -> str:
-        """The warning, once a run, that the machine's pressure grazed sp before it switched over (:func:`switch_graze`),
-        "" otherwise."""
-        g = None if self._graze_said else switch_graze(trial, self.c.switch.sp)
+    def _graze_notice(self, trial: TrialResult, j: int, m: CycleMetrics) -> str:
+        """The warning, once a run, that the machine's pressure grazed sp before it switched over (:func:`switch_graze`)
+        in a cycle within :data:`GRAZE_NEAR` x the tolerance, "" otherwise."""
+        near = m.e_x_max <= GRAZE_NEAR * E_X_TOL_MM and m.e_p_max <= GRAZE_NEAR * E_P_TOL_BAR
+        g = None if self._graze_said or not near else switch_graze(trial, self.c.switch.sp)
         if g is None:
             return ""
         self._graze_said = True
