@@ -95,12 +95,14 @@ def _ceiling_point(tmp_path, name, plant, cycles, **more):
 @pytest.mark.slow
 def test_the_run_warns_where_the_pressure_grazes_sp_and_not_once_sp_is_clear_of_it(injection_fmu, tmp_path):
     """Melt 25 % stiffer, drive x1.2, under 97 bar: the pressure peaks at 76.9 bar just before the 77 bar
-    switch-over, which jumps between 1.363 s and 1.381 s from cycle to cycle and J between 3 and 11 with it.
+    switch-over, which jumps between 1.363 s and 1.381 s from cycle to cycle and J between 3 and 11 with it: the
+    warning comes with the first rise (cycle 9, J +92 %).
     With sp at 79 bar the same point learns without a rise and without the warning."""
     plant = {"drive.T_0": "24 ms", "drive.T_1": "36 ms", "mould.K_melt": "1.875 GPa"}
     res, notes = _ceiling_point(tmp_path, "graze", plant, 9)
     graze = [n for n in notes if "grazes sp" in n["warning"]]
-    assert len(graze) == 1 and "below sp = 77 bar" in graze[0]["warning"], notes
+    assert len(graze) == 1 and graze[0]["cycle"] == 9 and "J rose by" in graze[0]["warning"] \
+        and "below sp = 77 bar" in graze[0]["warning"], notes
     J = res.summary["J"].to_numpy()
     assert np.any(J[1:] > 1.01 * J[:-1]), J       # not vacuous: J rises with the jumping switch-over
     res, notes = _ceiling_point(tmp_path, "clear", plant, 9, switch={"sp": "79 bar"})

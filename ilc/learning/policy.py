@@ -172,8 +172,9 @@ NOISE_FREE_BAR = 0.02
 #: a measured pressure that came this close below sp before the switch-over and fell back grazes sp (switch_graze)
 GRAZE_BAR = 0.5
 #: ... if it fell back by at least this much (or four times the sensor noise), at least GRAZE_LEAD samples before;
-#: warned of (Learner._graze_notice) once the errors are within GRAZE_NEAR x the tolerance, where the learner
-#: settles and the jumps show in J (before that, on the way, the switch-over moves anyway: switch 60 bar, cycle 3)
+#: warned of (Learner._graze_notice) where J then rose by more than RISE as the switch-over jumped by GRAZE_LEAD
+#: samples or more, with the errors within GRAZE_NEAR x the tolerance (a graze passed on the way is not: switch 60
+#: and 65 bar, melt +30 %, within the tolerance 1-3 cycles later with J falling)
 GRAZE_DIP_BAR, GRAZE_LEAD, GRAZE_NEAR = 0.1, 5, 3.0
 
 
@@ -265,6 +266,8 @@ class Learner:
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
         self._switch_checked = False        # the model's switch-over was compared with the machine's (cycle 1)
         self._graze_said = False            # the warning that the pressure grazes sp was given (_graze_notice)
+        self._graze_last = None             # (cycle, k_switch, switch_graze) of the last cycle that grazed sp
+        self._k_last = None                 # the last cycle's switch-over sample
         self._etas: list[float] = []        # the step sent after each cycle (NaN: the feedforward kept)
         self._flat_said = False             # the warning that learning is flat outside the tolerance was given
 
@@ -488,21 +491,30 @@ class Learner:
                 "pump.G_p, mould.V_cav)")
 
     def _graze_notice(self, trial: TrialResult, j: int, m: CycleMetrics) -> str:
-        """The warning, once a run, that the machine's pressure grazed sp before it switched over (:func:`switch_graze`)
-        in a cycle within :data:`GRAZE_NEAR` x the tolerance, "" otherwise."""
+        """The warning, once a run, that J rose by more than :data:`RISE` as the switch-over jumped, in a cycle or
+        after one whose pressure grazed sp before it switched over (:func:`switch_graze`), within
+        :data:`GRAZE_NEAR` x the tolerance; "" otherwise."""
         near = m.e_x_max <= GRAZE_NEAR * E_X_TOL_MM and m.e_p_max <= GRAZE_NEAR * E_P_TOL_BAR
-        g = None if self._graze_said or not near else switch_graze(trial, self.c.switch.sp)
-        if g is None:
+        seen = None if self._graze_said or not near else switch_graze(trial, self.c.switch.sp)
+        last, self._graze_last = self._graze_last, ((j, trial.k_switch, seen) if seen is not None else None)
+        before, k_before = (self._J[-1], self._k_last) if self._J else (None, None)
+        self._k_last = trial.k_switch
+        g = seen if seen is not None else (last[2] if last is not None and last[0] == j - 1 else None)
+        if g is None or before is None or trial.k_switch is None or k_before is None \
+                or not m.J > (1.0 + RISE) * before or abs(trial.k_switch - k_before) < GRAZE_LEAD:
             return ""
         self._graze_said = True
         k, p_k, dip = g
+        at = j if seen is not None else j - 1
+        k_s = trial.k_switch if seen is not None else last[1]
         T, bar, sp = self.ref.T_a, TO_ENG["p"], self.c.switch.sp * TO_ENG["p"]
-        return (f"cycle {j}: the pressure came to {p_k * bar:.2f} bar at {k * T:.3f} s, {sp - p_k * bar:.2f} bar below "
-                f"sp = {sp:g} bar, fell back by {dip * bar:.2f} bar and switched over only at {trial.k_switch * T:.3f} s "
-                f"({(trial.k_switch - k) * T * 1e3:.0f} ms later): where the pressure grazes sp, a change of the "
-                "feedforward far below the tolerance moves the switch-over by that much and J with it, so J can rise "
-                "from one cycle to the next however small the step. Move switch.sp clear of the graze (by a bar or "
-                "more) or change the injection ramp")
+        return (f"cycle {j}: J rose by {100.0 * (m.J / before - 1.0):.0f} % as the switch-over moved from "
+                f"{k_before * T:.3f} s to {trial.k_switch * T:.3f} s: in cycle {at} the pressure came to "
+                f"{p_k * bar:.2f} bar at {k * T:.3f} s, {sp - p_k * bar:.2f} bar below sp = {sp:g} bar, fell back by "
+                f"{dip * bar:.2f} bar and switched over only at {k_s * T:.3f} s: where the pressure grazes sp, a "
+                "change of the feedforward far below the tolerance moves the switch-over by tens of ms and J with it, "
+                "however small the step. Move switch.sp clear of the graze (by a bar or more) or change the injection "
+                "ramp")
 
     def _flat_notice(self, trial: TrialResult, j: int, m) -> str:
         """The warning, once a run, that learning is flat outside the tolerance: a step sent after each of the last
