@@ -105,8 +105,11 @@ HEADLINE = (
      "machine than its pressure overshoot lasts (ilc.learning.policy.switch_apart; names in learning_refused)"),
     ("learning_flat_everywhere_points", "learning", "learning_flat_everywhere_points", "points",
      "points of every set where eta auto sent a step every cycle and yet, outside the tolerance and without noise, "
-     "J fell by less than 0.1 % over 5 cycles, where 0.15 gets within in 60 (bench_learning.flat_cycles: a stall "
+     "J fell by less than 1 % over 5 cycles, where 0.15 gets within in 60 (bench_learning.flat_cycles: a stall "
      "learning_stalls cannot see, as no feedforward is kept; names in learning_flat_everywhere_at)"),
+    ("learning_unwarned_points", "learning", "learning_unwarned_points", "points",
+     "noise-free points of every set where eta auto ended outside the tolerance, raised J by more than 1 % or was "
+     "flat, and its run gave no warning (bench_learning.unwarned; names in learning_unwarned_at)"),
     ("learning_fit_flat_everywhere_points", "learning", "learning_fit_flat_everywhere_points", "points",
      "learning_flat_everywhere_points with model.fit"),
     ("learning_fit_robust_within8", "learning", "learning_fit_robust_within8", "",
@@ -149,6 +152,7 @@ TARGETS = (
      lambda v, r: v == 0),
     ("with model.fit: no flat learning outside the tolerance, every set", "learning_fit_flat_everywhere_points",
      lambda v, r: v == 0),
+    ("no miss the run says nothing of (noise-free, every set)", "learning_unwarned_points", lambda v, r: v == 0),
     ("never behind the fixed step from cycle 3 (1 %)", "learning_behind_fixed", lambda v, r: v == 0),
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
     ("with model.fit: within tolerance in <= 8 cycles wherever 0.15 is in 60", "learning_fit_robust_within8",
