@@ -62,7 +62,11 @@ AT_BOUND = 1e-3
 #: what eta auto fits under ilc.constraints.p_max when model.fit is absent (:func:`default_fit`), of those the
 #: model's FMU has: the drive's dynamics, the melt, the oil and the pump (displacement and leakage), the parts a
 #: machine builder knows least on a new machine; friction, nozzle, motor gain, cavity, flow index and mass stay
+#: nominal
 DEFAULT_FIT_PARAMETERS = ("drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_prime", "pump.V_g", "pump.G_p")
+#: why a fit was made without model.fit (:func:`default_fit`), as the log line and the report say it
+DEFAULT_FIT_WHY = ("by default: eta auto under ilc.constraints.p_max on a model that is not the machine's; "
+                   "model.fit: false learns on the model as given")
 
 
 @dataclass(frozen=True)
@@ -97,8 +101,7 @@ class ModelFit:
 
     def line(self) -> str:
         """One line for the run's log: ``model.fit`` (and why, for the default fit), then :meth:`text`."""
-        key = ("model.fit (by default: eta auto under ilc.constraints.p_max on a model that is not the machine's; "
-               "model.fit: false learns on the model as given)") if self.default else "model.fit"
+        key = f"model.fit ({DEFAULT_FIT_WHY})" if self.default else "model.fit"
         return f"{key}: {self.text()}"
 
     def text(self) -> str:
