@@ -3,8 +3,10 @@
 A cavity 10 % larger than the model's fills 125 ms later: the model's pressure overshoot (59 ms from its
 switch-over to its first maximum) and the machine's do not overlap, and the sample-wise prediction of the
 machine's peak misses it (predicted 96.6 bar, measured 102.0 bar under a 98 bar ceiling; a 10 % smaller cavity
-reached 108.8 bar under 97 bar).  Such a run stops after cycle 1 with an error that says why and what to do;
-fitted to cycle 1 (``model.fit`` naming the cavity) the model is no longer apart and the run learns.
+reached 108.8 bar under 97 bar).  Without ``model.fit`` eta auto fits the model to cycle 1 with the cavity
+(``ilc.learning.fit.apart_fit``): no longer apart, the run learns and the ceiling holds.  Where the fit cannot
+bring the model to the machine, or with ``model.fit: false``, the run stops after cycle 1 with an error that says
+why and what to do.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ def _fmu(injection_fmu):
 
 
 def _overrides(plant, fit=None, **ilc):
-    model = {"parameters": {}, **({"fit": {"parameters": fit}} if fit else {})}
+    """``fit``: the names model.fit fits, False for ``model.fit: false``, None for no model.fit."""
+    model = {"parameters": {}, **({"fit": {"parameters": fit} if fit else fit} if fit is not None else {})}
     return {"plant": {"parameters": plant}, "model": model, "ilc": {"eta": "auto", **ilc}, "expect": None}
 
 
@@ -66,10 +69,11 @@ def test_the_switch_over_apart_is_measured_against_the_models_overshoot():
 
 
 def test_eta_auto_stops_after_cycle_1_on_a_model_apart_and_says_why(tmp_path):
+    """With model.fit: false (the model as given, never fitted)."""
     from ilc.api import run
     from ilc.runs.outcome import LEARNING_FAILED
 
-    res = run(PAPER, overrides=_overrides(CAVITY, constraints=CEILING), out=tmp_path / "run", cycles=4)
+    res = run(PAPER, overrides=_overrides(CAVITY, fit=False, constraints=CEILING), out=tmp_path / "run", cycles=4)
     assert res.outcome.status == LEARNING_FAILED
     msg = res.outcome.message
     assert "cycle 1" in msg and "125 ms later" in msg and "59 ms" in msg, msg
@@ -94,12 +98,52 @@ def test_fitted_to_cycle_1_the_model_is_no_longer_apart_and_the_ceiling_holds(tm
     assert J[-1] < 0.05 * J[0], J                 # it learns
 
 
+def test_without_model_fit_eta_auto_fits_the_cavity_and_the_ceiling_holds(tmp_path):
+    """No model.fit: the model apart after cycle 1 is fitted to it with the cavity (apart_fit), said in the log's
+    record (model_fit.json, its reason), and learns under the ceiling."""
+    import json
+
+    from ilc.api import run
+    from ilc.learning.fit import APART_FIT_PARAMETERS, APART_FIT_WHY, FIT_FILE
+    from ilc.runs.outcome import COMPLETED
+
+    res = run(PAPER, overrides=_overrides(CAVITY, constraints=CEILING), out=tmp_path / "run", cycles=5)
+    assert res.outcome.status == COMPLETED, res.outcome.message
+    fit = json.loads((tmp_path / "run" / FIT_FILE).read_text())
+    assert fit["default"] == APART_FIT_WHY and fit["used"] and list(fit["nominal"]) == list(APART_FIT_PARAMETERS)
+    assert fit["factor"]["mould.V_cav"] == pytest.approx(1.1, rel=0.01), fit["factor"]
+    peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(2, 6)]
+    assert max(peaks) <= 98.0 + 0.5, peaks
+    J = res.summary["J"].to_numpy()
+    assert J[-1] < 0.05 * J[0], J
+
+
+def test_a_machine_the_fit_cannot_reach_is_still_refused_and_the_error_says_what_was_fitted(tmp_path):
+    """Cavity 10 % larger and friction five times the model's (a part the fit does not name): the fit with the
+    cavity misses cycle 1, is not used, and the model stays apart: refused after cycle 1, the fit in the message."""
+    from ilc.api import run
+    from ilc.runs.outcome import LEARNING_FAILED
+
+    res = run(PAPER, overrides=_overrides({**CAVITY, "ram.d": "1e5 N*s/m"}, constraints=CEILING),
+              out=tmp_path / "run", cycles=3)
+    assert res.outcome.status == LEARNING_FAILED
+    msg = res.outcome.message
+    assert "eta auto after cycle 1: the learning model switches over" in msg and \
+        "even after the fit with the cavity (the model fitted to cycle 1 (" in msg and "mould.V_cav x" in msg, msg
+    assert "a part the fit does not name" in msg and "name the parts in model.fit" in msg, msg
+    assert list(res.summary["cycle"]) == [1]
+
+
 def test_a_run_branched_onto_eta_auto_is_checked_too(tmp_path):
-    """A fixed-eta run on the larger cavity, branched with eta auto: refused as the first cycle would have been,
-    and said as a learning failure of the resume, no cycle run."""
+    """A fixed-eta run on the larger cavity, branched with eta auto: fitted with the cavity on resuming, as the first
+    cycle would have been (recorded in the branch), and learning goes on; with model.fit: false refused, said as a
+    learning failure of the resume, no cycle run."""
+    import json
+
     import yaml
 
     from ilc.api import run
+    from ilc.learning.fit import APART_FIT_WHY, FIT_FILE
     from ilc.runs.outcome import COMPLETED, LEARNING_FAILED
     from ilc.runs.session import branch
 
@@ -111,7 +155,15 @@ def test_a_run_branched_onto_eta_auto_is_checked_too(tmp_path):
     c = yaml.safe_load(path.read_text())
     c["ilc"]["eta"] = "auto"
     path.write_text(yaml.safe_dump(c))
-    res = branch(tmp_path / "fixed", out=tmp_path / "auto", cycles=4)
+    res = branch(tmp_path / "fixed", out=tmp_path / "auto", cycles=3)
+    assert res.outcome.status == COMPLETED, res.outcome.message
+    fit = json.loads((tmp_path / "auto" / FIT_FILE).read_text())
+    assert fit["default"] == APART_FIT_WHY and fit["used"] and fit["cycle"] == 1, fit
+    assert list(res.summary["cycle"]) == [1, 2, 3]
+
+    c["model_fit"] = {"parameters": [], "range": 4.0}     # model.fit: false, as the resolved campaign says it
+    path.write_text(yaml.safe_dump(c))
+    res = branch(tmp_path / "fixed", out=tmp_path / "off", cycles=4)
     assert res.outcome.status == LEARNING_FAILED
     assert res.outcome.message.startswith("resuming after cycle 2: eta auto after cycle 1: the learning model "
                                           "switches over"), res.outcome.message

@@ -47,8 +47,8 @@ class FitSpec(_Resolved):
     """Campaign names of the fitted parameters; empty for ``model.fit: false`` (never fitted)."""
     range: float
     """Each stays within nominal / range .. nominal x range."""
-    default: bool = False
-    """Made by the learner without ``model.fit`` (:func:`ilc.learning.fit.default_fit`)."""
+    default: str = ""
+    """Why the learner made it without ``model.fit`` (:func:`ilc.learning.fit.default_fit`, ``apart_fit``), or ""."""
 
 
 class PlantSpec(_Resolved):

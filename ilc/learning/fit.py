@@ -50,8 +50,8 @@ from ilc.learning.stepsize import noise_sigma
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 
-__all__ = ["ModelFit", "default_fit", "fit_model", "nominal_values", "stored_fit", "DEFAULT_FIT_PARAMETERS",
-           "FIT_FILE"]
+__all__ = ["ModelFit", "apart_fit", "default_fit", "fit_model", "nominal_values", "stored_fit",
+           "APART_FIT_PARAMETERS", "DEFAULT_FIT_PARAMETERS", "FIT_FILE"]
 
 #: the run directory's record of the fit (written by the runner)
 FIT_FILE = "model_fit.json"
@@ -67,6 +67,12 @@ DEFAULT_FIT_PARAMETERS = ("drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_p
 #: why a fit was made without model.fit (:func:`default_fit`), as the log line and the report say it
 DEFAULT_FIT_WHY = ("by default: eta auto under ilc.constraints.p_max on a model that is not the machine's; "
                    "model.fit: false learns on the model as given")
+#: what eta auto fits when the model switches over apart from the machine and model.fit is absent
+#: (:func:`apart_fit`): the default fit's parameters and the cavity, which fills at another time on another mould
+APART_FIT_PARAMETERS = DEFAULT_FIT_PARAMETERS + ("mould.V_cav",)
+#: why that fit was made
+APART_FIT_WHY = ("by default: eta auto on a model that switches over apart from the machine; "
+                 "model.fit: false refuses to learn on it")
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,7 @@ class ModelFit:
     used: bool
     at_bound: tuple[str, ...] = field(default=())
     message: str = ""
-    default: bool = False    #: the fit made without model.fit (:func:`default_fit`)
+    default: str = ""    #: why the fit was made without model.fit (:func:`default_fit`, :func:`apart_fit`), or ""
 
     def factors(self) -> dict[str, float]:
         return {k: self.fitted[k] / self.nominal[k] for k in self.nominal}
@@ -96,12 +102,14 @@ class ModelFit:
     @classmethod
     def from_dict(cls, d: dict) -> "ModelFit":
         """The inverse of :meth:`to_dict` (a run's ``model_fit.json``)."""
+        why = d.get("default", "")      # a run stored before the reason was kept: a bool, true under a ceiling
+        why = DEFAULT_FIT_WHY if why is True else why or ""
         return cls(d["cycle"], d["nominal"], d["fitted"], tuple(d["rms_before_mm_bar"]), tuple(d["rms_after_mm_bar"]),
-                   d["trials"], d["used"], tuple(d["at_bound"]), d["message"], d.get("default", False))
+                   d["trials"], d["used"], tuple(d["at_bound"]), d["message"], why)
 
     def line(self) -> str:
         """One line for the run's log: ``model.fit`` (and why, for the default fit), then :meth:`text`."""
-        key = f"model.fit ({DEFAULT_FIT_WHY})" if self.default else "model.fit"
+        key = f"model.fit ({self.default})" if self.default else "model.fit"
         return f"{key}: {self.text()}"
 
     def text(self) -> str:
@@ -130,18 +138,40 @@ def default_fit(campaign):
     ceiling is a safety limit; fitted to cycle 1 no held-out point of the benchmark broke its ceiling by more than
     0.5 bar, as given two did, by up to 1.6 bar (docs/learning.md).  A fit that does not match cycle 1 is not used
     (:func:`fit_model`), and the run then warns that the ceiling is held on the model as given."""
+    spec = campaign.model_fit
+    if spec is not None:
+        return spec if spec.parameters else None
+    cons = campaign.ilc.constraints
+    if cons is None or cons.p_max is None:
+        return None
+    return _default_spec(campaign, DEFAULT_FIT_PARAMETERS, DEFAULT_FIT_WHY)
+
+
+def apart_fit(campaign):
+    """The :class:`~ilc.campaign.resolved.FitSpec` eta auto fits with when the model switches over apart from the
+    machine on cycle 1 (``ilc.learning.policy.switch_apart``): absent ``model.fit``, those of
+    :data:`APART_FIT_PARAMETERS` the model has, if the cavity is one of them; else None (the run is refused).
+
+    A model apart from the machine cannot predict the machine's peak at all (a cavity 10 % smaller: 108.8 bar
+    under a 97 bar ceiling); fitted with the cavity every ceiling of the benchmark's cavity set held
+    (docs/learning.md).  ``model.fit`` as written is the user's: it is not widened."""
+    if campaign.model_fit is not None:
+        return None
+    spec = _default_spec(campaign, APART_FIT_PARAMETERS, APART_FIT_WHY)
+    return spec if spec is not None and "mould.V_cav" in spec.parameters else None
+
+
+def _default_spec(campaign, candidates, why):
+    """A default fit (eta auto, a model that is not the machine's) of those ``candidates`` the model has."""
     from ilc.campaign.resolved import FitSpec
     from ilc.campaign.schema import DEFAULT_FIT_RANGE
     from ilc.plant.description import FmuDescription, VarSpec
 
-    spec = campaign.model_fit
-    if spec is not None:
-        return spec if spec.parameters else None
-    cons, model = campaign.ilc.constraints, campaign.model
-    if campaign.ilc.eta != "auto" or cons is None or cons.p_max is None or model == campaign.plant:
+    model = campaign.model
+    if campaign.ilc.eta != "auto" or model == campaign.plant:
         return None
     desc, names = None, []
-    for name in DEFAULT_FIT_PARAMETERS:
+    for name in candidates:
         if name in model.parameters:
             value = float(model.parameters[name])
             ok = math.isfinite(value) and value != 0
@@ -150,7 +180,7 @@ def default_fit(campaign):
             ok = desc.fit_problem((model.parameter_map or {}).get(name, VarSpec(name)).name) is None
         if ok:
             names.append(name)
-    return FitSpec(parameters=tuple(names), range=DEFAULT_FIT_RANGE, default=True) if names else None
+    return FitSpec(parameters=tuple(names), range=DEFAULT_FIT_RANGE, default=why) if names else None
 
 
 def nominal_values(model_spec, names) -> dict[str, float]:
@@ -178,9 +208,9 @@ def _rms(r: np.ndarray, n: int) -> tuple[float, float]:
 
 
 def fit_model(model, controller, ref, trial: TrialResult, parameters: dict[str, float],
-              nominal: dict[str, float], span: float, cycle: int = 1, default: bool = False) -> ModelFit:
+              nominal: dict[str, float], span: float, cycle: int = 1, default: str = "") -> ModelFit:
     """Fit ``nominal``'s parameters of ``model`` (the others as in ``parameters``, SI) to the measured ``trial``
-    (``default``: the fit :func:`default_fit` made without model.fit, which its record and log line say)."""
+    (``default``: why the fit was made without model.fit, which its record and log line say)."""
     from scipy.optimize import least_squares
 
     names = list(nominal)

@@ -54,7 +54,7 @@ from ilc.campaign import Campaign
 from ilc.learning.constrained import Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
 from ilc.learning.lifted import TimeVaryingModel
-from ilc.learning.fit import ModelFit, default_fit, fit_model, nominal_values
+from ilc.learning.fit import APART_FIT_WHY, ModelFit, apart_fit, default_fit, fit_model, nominal_values
 from ilc.learning.linearise import lifted_reference, linearise
 from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
@@ -292,18 +292,18 @@ class Learner:
         # cycle 1's trial: for the fit and the switch-over check (neither has work when the model is the machine's)
         needed = self.fit_spec is not None or self.c.model != self.c.plant
         trial1 = load_cycle(first) if needed and first is not None and (kept is None or first in kept) else None
-        if self.fit_spec is not None and first is not None:
-            if trial1 is not None:
-                self._fit(trial1, first)
-            elif fit_record is not None:      # the same values: JSON keeps a float's every bit
-                self._use_fit(ModelFit.from_dict(fit_record))
-            else:
-                raise LearningError(f"resuming: model.fit needs cycle {first}'s trial or the run's model_fit.json, "
-                                    "and the run kept neither")
         if trial1 is not None:
-            # checked again (a run branched from a fixed eta onto eta auto never was): an error as on the first
-            # cycle; a fixed eta's warning was said then
+            if self.fit_spec is not None:
+                self._fit(trial1, first)
+            # checked again (a run branched from a fixed eta onto eta auto never was): fitted with the cavity, or an
+            # error, as on the first cycle; a fixed eta's warning was said then
+            self._fit_apart(trial1, first)
             self._check_switch(trial1, first)
+        elif fit_record is not None and first is not None:     # the same values: JSON keeps a float's every bit
+            self._use_fit(ModelFit.from_dict(fit_record))
+        elif self.fit_spec is not None and first is not None:
+            raise LearningError(f"resuming: model.fit needs cycle {first}'s trial or the run's model_fit.json, "
+                                "and the run kept neither")
         self._switch_checked = True
         if lin:
             # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
@@ -320,7 +320,10 @@ class Learner:
         """eta auto's state from the summary's :data:`CONTROL_COLUMNS` and the stored trials."""
         rows = list(zip(history["cycle"], history["learned"], history["step_rule"]))
         accepted = [int(c) for c, ok, r in rows if bool(ok) and r not in ("reject", "kept")]
-        if not accepted:
+        ruled = [r for _, _, r in rows if r != "kept"]
+        if not accepted or ruled[-1] == "fixed":
+            # none yet, or the last step a fixed eta's (a run branched onto eta auto): the step control starts
+            # afresh from the next cycle, as on a first one
             return
         tr, search = self._trust, self._search()
         last = history.iloc[-1]
@@ -390,8 +393,10 @@ class Learner:
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
         fitted = self._fit(trial, j) if relin and self.fit is None and self.fit_spec is not None else None
-        notice = (self._check_switch(trial, j) or self._ceiling_notice(j)) if learned and not self._switch_checked \
-            else ""
+        notice = ""
+        if learned and not self._switch_checked:
+            fitted = self._fit_apart(trial, j) or fitted
+            notice = self._check_switch(trial, j) or self._ceiling_notice(j)
         notice = notice or self._graze_notice(trial, j, m)
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
@@ -437,6 +442,27 @@ class Learner:
             self.model_parameters.update(fit.fitted)
         return fit
 
+    def _model_trial(self, u_ff: np.ndarray) -> TrialResult:
+        """The model's closed-loop trial with ``u_ff`` (its parameters in force)."""
+        r = self.ref
+        return run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, u_ff, parameters=self.model_parameters)
+
+    def _fit_apart(self, trial: TrialResult, j: int) -> ModelFit | None:
+        """eta auto without ``model.fit``, on the first cycle: where the model switches over apart from the machine
+        (:func:`switch_apart`), the model fitted to it with the cavity (:func:`~ilc.learning.fit.apart_fit`, from
+        the campaign's values: it replaces a default fit made before), else None.  Whether the fitted model is
+        still apart is :meth:`_check_switch`'s to say."""
+        spec = apart_fit(self.c) if self.c.ilc.eta == "auto" else None
+        if spec is None or self.fit is not None and self.fit.used and "mould.V_cav" in self.fit.fitted:
+            return None
+        mt = self._model_trial(trial.u_ff)
+        if not mt.ok or switch_apart(trial, mt) is None:
+            return None
+        self.fit_spec, self.fit = spec, None
+        self.model_parameters.clear()       # in place: a machine's safety check predicts with the same dict
+        self.model_parameters.update(self.c.model.parameters)
+        return self._fit(trial, j)
+
     def _check_switch(self, trial: TrialResult, j: int) -> str:
         """On the first cycle (after ``model.fit``): whether the model's trial with its feedforward switches over
         apart from the machine (:func:`switch_apart`).  With eta auto a :class:`LearningError` (no step could be
@@ -445,7 +471,7 @@ class Learner:
         if self.c.model == self.c.plant:
             return ""
         r = self.ref
-        mt = run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, trial.u_ff, parameters=self.model_parameters)
+        mt = self._model_trial(trial.u_ff)
         apart = switch_apart(trial, mt) if mt.ok else None
         if apart is None:
             return ""
@@ -463,6 +489,10 @@ class Learner:
                     f"see the machine's pressure peak")
         why = "(a cavity that is not the model's fills at another time). Give the model the machine's parameters " \
               "(model.parameters) or fit them to cycle 1 (model.fit, e.g. mould.V_cav)"
+        if self.fit is not None and self.fit.default == APART_FIT_WHY:
+            what = f"{what}, even after the fit with the cavity ({self.fit.text()})"
+            why = "(the machine differs from the model in a part the fit does not name, or by more than its range). " \
+                  "Give the model the machine's parameters (model.parameters) or name the parts in model.fit"
         if self.c.ilc.eta != "auto":
             return f"cycle {j}: {what}; the learning steps (and a ceiling's constraint) are computed on it {why}"
         raise LearningError(f"eta auto after cycle {j}: {what}, so no step can be checked against the pressure bound "
@@ -650,8 +680,7 @@ class Learner:
         """
         if self.c.ilc.eta != "auto" or self.c.model == self.c.plant:
             return None
-        own = run_trial(self.model, self.controller, self.ref.t, self.ref.w_x, self.ref.w_p, trial.u_ff,
-                        parameters=self.model_parameters)
+        own = self._model_trial(trial.u_ff)
         return own if own.ok and own.k_switch is not None else None
 
     def _solver_along(self, trial: TrialResult, j: int, **how) -> LearningSolver:

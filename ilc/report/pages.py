@@ -227,7 +227,7 @@ def _plant_section(store: RunStore) -> _Section:
 
 def _fit_blocks(store: RunStore, sec: _Section, fmu, cache: dict) -> None:
     """What ``model.fit`` found (model_fit.json), if the run fitted its model."""
-    from ilc.learning.fit import DEFAULT_FIT_WHY, ModelFit, stored_fit
+    from ilc.learning.fit import ModelFit, stored_fit
     from ilc.report.quantities import parameter_text
 
     record = stored_fit(store)
@@ -236,7 +236,7 @@ def _fit_blocks(store: RunStore, sec: _Section, fmu, cache: dict) -> None:
     fit = ModelFit.from_dict(record)
     text = fit.text()
     sec.blocks.append(text[:1].upper() + text[1:] + "."
-                      + (f" Fitted {DEFAULT_FIT_WHY}." if fit.default else ""))
+                      + (f" Fitted {fit.default}." if fit.default else ""))
     if fit.used:
         rows = []
         for name, nominal in fit.nominal.items():

@@ -300,8 +300,14 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
             from ilc.learning.fit import stored_fit
 
             try:
+                fit_record = stored_fit(store)
                 learner.resume(store.summary(), store.load_cycle, store.load_feedforward,
-                               kept=set(store.stored_cycles()), fit_record=stored_fit(store))
+                               kept=set(store.stored_cycles()), fit_record=fit_record)
+                if fit_record is None and learner.fit is not None and getattr(store, "path", None) is not None:
+                    # fitted on resuming (a fixed-eta run branched onto eta auto): recorded as on cycle 1
+                    from ilc.learning.fit import FIT_FILE
+
+                    _write_record(store, committer, FIT_FILE, learner.fit.to_dict())
             except LearningError as exc:   # e.g. eta auto branched onto a model it cannot check a step on
                 outcome = RunOutcome(outcomes.LEARNING_FAILED, f"resuming after cycle {done}: {exc}; no cycle "
                                                                f"was run{kept}", done)
