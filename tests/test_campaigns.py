@@ -229,3 +229,26 @@ def test_eta_auto_learning_from_a_blocked_shot_stays_safe_and_recovers(injection
     assert max(peaks) < 1.10 * 96, peaks               # 110 % of the reference's peak (96 bar)
     recovered = [j for j in range(9, 19) if J[j] <= 1.01 * J[7]]
     assert recovered and recovered[0] <= 18, J.tolist()
+
+
+def test_a_fixed_eta_run_branched_onto_eta_auto_under_a_ceiling_learns_from_where_it_is(tmp_path, injection_fmu):
+    """The summary rows of a fixed eta carry no trust state (their predicted peak is NaN): the step control starts
+    afresh after them, as on a first cycle, instead of building a constraint from NaN (a ValueError traceback)."""
+    import yaml
+
+    from ilc.runs.session import branch
+
+    ov = {"ilc": {"eta": 0.15, "constraints": {"p_max": "99 bar", "u_limits": True}}, "expect": None}
+    run(CAMPAIGNS / "paper.yaml", overrides=ov, out=tmp_path / "fixed", cycles=2)
+    path = tmp_path / "fixed" / "campaign.yaml"
+    c = yaml.safe_load(path.read_text())
+    c["ilc"]["eta"] = "auto"
+    path.write_text(yaml.safe_dump(c))
+    res = branch(tmp_path / "fixed", out=tmp_path / "auto", cycles=5)
+    assert res.outcome.status == "completed", res.outcome.message
+    rules = res.summary["step_rule"].tolist()
+    assert rules[:2] == ["fixed", "fixed"] and "fixed" not in rules[2:], rules
+    J = res.summary["J"].to_numpy()
+    assert J[-1] < 0.1 * J[1], J            # the fixed step's 0.15 would have taken it down by about a quarter
+    peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(3, 6)]
+    assert max(peaks) <= 99.0 + 0.5, peaks
