@@ -226,6 +226,12 @@ def validate(campaign: Path, no_fmu: bool, settings: tuple[str, ...]):
             click.echo(f"  * {p}", err=True)
         sys.exit(1)
     click.secho(f"{campaign}: ok", fg="green")
+    resolved = getattr(problems, "campaign", None)
+    if resolved is not None and not no_fmu:     # what the run does that the file does not say (an FMU is read)
+        from ilc.learning.fit import fits_planned
+
+        for line in fits_planned(resolved):
+            click.echo(f"  note: {line}")
 
 
 @cli.command()

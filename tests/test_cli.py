@@ -65,6 +65,34 @@ def test_validate_ok_and_problems(cli, tmp_path, injection_fmu):
     assert "p_hyd" in r.stderr and "p_melt" in r.stderr          # missing FMU variable, closest names listed
 
 
+def test_validate_says_what_eta_auto_will_fit_without_being_told(cli, tmp_path, injection_fmu):
+    """A mismatched model under a ceiling: the default fit and the fit with the cavity are announced (the run
+    makes them with no model.fit in the file); with model.fit: false, a fixed eta or the machine's own model,
+    nothing is."""
+    from ilc.learning.fit import APART_FIT_WHY, DEFAULT_FIT_WHY
+
+    path = tmp_path / "c.yaml"
+    head = (f"name: c\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\nexpect: null\n"
+            "plant: {parameters: {drive.T_1: 0.06 s}}\n")
+    path.write_text(head + "model: {parameters: {}}\nilc: {eta: auto, constraints: {p_max: 98 bar}}\n")
+    r = cli("validate", path)
+    assert r.exit_code == 0, r.stderr
+    notes = [line for line in r.stdout.splitlines() if line.startswith("  note: ")]
+    assert notes == [f"  note: eta auto fits drive.T_0, drive.T_1, mould.K_melt, chamber.K_prime, pump.V_g, pump.G_p "
+                     f"to cycle 1 ({DEFAULT_FIT_WHY})",
+                     "  note: should the learning model switch over apart from the machine on cycle 1, eta auto fits "
+                     "drive.T_0, drive.T_1, mould.K_melt, chamber.K_prime, pump.V_g, pump.G_p, mould.V_cav to it "
+                     f"({APART_FIT_WHY})"], r.stdout
+    path.write_text(head + "model: {parameters: {}}\nilc: {eta: auto}\n")      # no ceiling: only the cavity's
+    assert cli("validate", path).stdout.count("note: ") == 1
+    for other in ("model: {parameters: {}, fit: false}\nilc: {eta: auto, constraints: {p_max: 98 bar}}\n",
+                  "model: {parameters: {}}\nilc: {eta: 0.15, constraints: {p_max: 98 bar}}\n",
+                  "ilc: {eta: auto, constraints: {p_max: 98 bar}}\n"):
+        path.write_text(head + other)
+        r = cli("validate", path)
+        assert r.exit_code == 0 and "note:" not in r.stdout, (other, r.stdout)
+
+
 def test_run_error_is_one_red_line(cli, tmp_path, injection_fmu):
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"name: bad\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\nilc: {{eta: 0.15, etta: 1}}\n")

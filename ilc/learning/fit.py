@@ -50,7 +50,7 @@ from ilc.learning.stepsize import noise_sigma
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 
-__all__ = ["ModelFit", "apart_fit", "default_fit", "fit_model", "nominal_values", "stored_fit",
+__all__ = ["ModelFit", "apart_fit", "default_fit", "fit_model", "fits_planned", "nominal_values", "stored_fit",
            "APART_FIT_PARAMETERS", "DEFAULT_FIT_PARAMETERS", "FIT_FILE"]
 
 #: the run directory's record of the fit (written by the runner)
@@ -159,6 +159,21 @@ def apart_fit(campaign):
         return None
     spec = _default_spec(campaign, APART_FIT_PARAMETERS, APART_FIT_WHY)
     return spec if spec is not None and "mould.V_cav" in spec.parameters else None
+
+
+def fits_planned(campaign) -> list[str]:
+    """What a run of ``campaign`` fits to its first cycle without being told, one sentence each (for ``ilc
+    validate``): the default fit under a ceiling (:func:`default_fit`), and the fit with the cavity should the
+    model switch over apart from the machine (:func:`apart_fit`, known only once cycle 1 has run)."""
+    out = []
+    spec = default_fit(campaign)
+    if spec is not None and spec.default:
+        out.append(f"eta auto fits {', '.join(spec.parameters)} to cycle 1 ({spec.default})")
+    spec = apart_fit(campaign)
+    if spec is not None:
+        out.append(f"should the learning model switch over apart from the machine on cycle 1, eta auto fits "
+                   f"{', '.join(spec.parameters)} to it ({spec.default})")
+    return out
 
 
 def _default_spec(campaign, candidates, why):
