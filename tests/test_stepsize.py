@@ -250,3 +250,23 @@ def test_after_a_large_step_its_miss_does_not_forbid_the_polish(tmp_path, inject
     assert "polish" in list(df["step_rule"])
     J = df["J"].to_numpy()
     assert all(b <= a * 1.01 for a, b in zip(J[1:], J[2:])), J     # J never up by more than 1 %
+
+
+def test_the_divergence_guard_measures_from_the_switch_over_in_force():
+    """A step that moved the switch-over (rule switch) starts a new regime: its J is not judged against the best of
+    the old one (cavity -10 %: 1.23 before, 70 at the switch, 18 on the way down), but a rise within the new regime
+    still is divergence."""
+    from types import SimpleNamespace
+
+    from ilc.learning.policy import Learner
+
+    il = SimpleNamespace(divergence=10.0, divergence_cycles=1)
+    # cycle 5 moved the switch-over (rule switch); each cycle's J is recorded before it is judged (observe)
+    J = [6e4, 48.7, 7.7, 1.23, 70.3, 18.3]
+    state = SimpleNamespace(c=SimpleNamespace(ilc=il), _J=J, _learned=[True] * 6, _regime=0)
+    assert Learner._divergence(state, 6, 18.3, True).startswith("learning diverged at cycle 6: J = 18.3 is more "
+                                                                "than ilc.divergence = 10 times the best J = 1.23")
+    state._regime = 4
+    assert Learner._divergence(state, 6, 18.3, True) == ""
+    state._J, state._learned = J + [200.0], [True] * 7
+    assert "the best J = 18.3" in Learner._divergence(state, 7, 200.0, True)

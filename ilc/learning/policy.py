@@ -256,6 +256,8 @@ class Learner:
         self.last_linearised: int | None = None
         self._J: list[float] = []
         self._learned: list[bool] = []
+        #: the first cycle (index into _J) of the switch-over in force: a moved one (rule "switch") starts anew
+        self._regime = 0
         # before the plant has shown a step, a model that is not the plant predicts its peak peak by peak too
         self._trust = _Trust(peak_own=0.0 if campaign.model == campaign.plant else 1.0)
         cons = campaign.ilc.constraints
@@ -287,6 +289,8 @@ class Learner:
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
         self._etas = [float(v) for v in history["eta"]] if "eta" in history else [float("nan")] * len(self._J)
+        rules = list(history["step_rule"]) if "step_rule" in history else []
+        self._regime = max((i for i, r in enumerate(rules) if r == "switch"), default=0)
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         first = int(history["cycle"].iloc[0]) if len(history) else None
         # cycle 1's trial: for the fit and the switch-over check (neither has work when the model is the machine's)
@@ -415,6 +419,8 @@ class Learner:
             relin = relin or self._relinearised    # the row says so: resume re-linearises along it
         else:
             u_next, eta = self._update(j, trial)
+        if verdict is not None and verdict.accepted and verdict.rule == "switch":
+            self._regime = len(self._J)
         self._J.append(m.J)
         self._learned.append(learned)
         self._etas.append(float(eta))
@@ -598,7 +604,7 @@ class Learner:
         """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
         il = self.c.ilc
         learned_J = [v for v, ok in zip(self._J, self._learned) if ok]
-        best = min(learned_J, default=J)
+        best = min((v for v, ok in zip(self._J[self._regime:], self._learned[self._regime:]) if ok), default=J)
         k = il.divergence_cycles
         last = learned_J[-k:]
         if not (learned and j > 1 and len(last) == k and all(v > il.divergence * best for v in last)
@@ -777,6 +783,11 @@ class Learner:
         # candidate lowers J): a smaller one would not do better
         smallest = tr.eta <= MIN_RADIUS * (1 + 1e-9)
         foreseen = tr.J_pred is not None and np.isfinite(tr.J_pred) and tr.J_pred > bm.J
+        if not v.accepted and not self._within(tr.base) and self._to_cost_switch(tr.base, trial):
+            # the machine now switches over where the cost's phase switch is, from later: the base's pressure
+            # dipped below sp after the stroke's end and reached it only tens of ms on, samples the cost counts
+            # as packing.  The new trial is what the cost asks for; learning along it ends lower (docs/learning.md)
+            return Verdict(True, 1.0, "switch", v.ratio)
         if not v.accepted and (smallest or foreseen) and not self._within(tr.base) and trial.k_switch is not None \
                 and tr.base.k_switch is not None and trial.k_switch != tr.base.k_switch:
             # even the smallest step raised J, and it moved the switch-over: J jumps with the switch sample
@@ -794,6 +805,13 @@ class Learner:
             # or its cost jumps (the switch moving by samples), not the step's size; start from here
             return Verdict(True, v.radius, "rebase", v.ratio)
         return v
+
+    def _to_cost_switch(self, base: TrialResult, trial: TrialResult) -> bool:
+        """Whether ``trial`` switched over within :data:`GRAZE_LEAD` samples of the cost's phase switch where
+        ``base`` switched over more than that after it."""
+        k, kb, kt = self.k_cost, base.k_switch, trial.k_switch
+        return k is not None and kb is not None and kt is not None and kb - k > GRAZE_LEAD \
+            and abs(kt - k) <= GRAZE_LEAD
 
     def _within(self, trial: TrialResult) -> bool:
         m = cycle_metrics(trial, self.weights)

@@ -191,10 +191,11 @@ RULES = {
     "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
               "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "
               "from this cycle",
-    "switch": "the smallest step raised J and moved the switch-over, with the errors above the tolerance: J "
-              "jumps with the switch sample, not with the step's size; the new trial is the base, the model is "
-              "re-linearised along it (the cost's phase switch and the mode schedule follow it), and the rise "
-              "is no divergence",
+    "switch": "the smallest step raised J and moved the switch-over, or a step raised J and brought the "
+              "switch-over to the cost's phase switch from more than 5 samples after it, with the errors above the "
+              "tolerance: J jumps with the switch sample, not with the step's size; the new trial is the base, the "
+              "model is re-linearised along it (the cost's phase switch and the mode schedule follow it), and the "
+              "rise is no divergence (the guard measures from it)",
     "hold": "within the tolerance, even the smallest step (MIN_RADIUS) from the last accepted cycle raised J: "
             "no smaller step helps, so its feedforward stays (a worse trial is not learned from) until a new "
             "cycle is accepted with another feedforward",
