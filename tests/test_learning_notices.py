@@ -92,23 +92,51 @@ def _ceiling_point(tmp_path, name, plant, cycles, **more):
     return res, _notices(tmp_path / name)
 
 
+def test_a_rise_as_the_switch_over_jumps_after_a_graze_is_warned_of_once():
+    """Learner._graze_notice on two synthetic cycles: cycle 8 grazes sp (76.9 bar at sample 100, back to 76.4) and
+    switches over at 116; cycle 9 switches over at 100 with J up 92 %: the warning, once, naming the graze."""
+    from ilc.learning.metrics import CycleMetrics
+    from ilc.learning.policy import Learner
+
+    rise, dip, again = np.linspace(60.0, 76.9, 101), np.linspace(76.9, 76.4, 11)[1:], np.linspace(76.4, 78.0, 17)[1:]
+    grazed = _trial(np.concatenate([rise, dip, again]))
+    crossed = _trial(np.concatenate([np.linspace(60.0, 77.1, 101), np.full(26, 78.0)]))
+    assert (grazed.k_switch, crossed.k_switch) == (116, 100)
+    state = SimpleNamespace(c=SimpleNamespace(switch=SimpleNamespace(sp=SP)), ref=SimpleNamespace(T_a=1e-3),
+                            _graze_said=False, _graze_last=None, _J=[], _k_last=None)
+    near = lambda J: CycleMetrics(J_ex=J, J_ep=0.0, e_x_max=0.11, e_p_max=1.2)     # noqa: E731 (within 3 x)
+    assert Learner._graze_notice(state, grazed, 8, near(5.6)) == ""
+    state._J.append(5.6)
+    text = Learner._graze_notice(state, crossed, 9, near(10.8))
+    assert text.startswith("cycle 9: J rose by 93 % as the switch-over moved from 0.116 s to 0.100 s: in cycle 8 the "
+                           "pressure came to 76.90 bar at 0.100 s, 0.10 bar below sp = 77 bar, fell back by 0.50 bar"), text
+    state._J.append(10.8)
+    assert Learner._graze_notice(state, grazed, 10, near(5.6)) == ""          # once a run
+    state._J.append(5.6)
+    assert Learner._graze_notice(state, crossed, 11, near(10.8)) == ""
+
+
 @pytest.mark.slow
-def test_the_run_warns_where_the_pressure_grazes_sp_and_not_once_sp_is_clear_of_it(injection_fmu, tmp_path):
-    """Melt 25 % stiffer, drive x1.2, under 97 bar: the pressure peaks at 76.9 bar just before the 77 bar
-    switch-over, which jumps between 1.363 s and 1.381 s from cycle to cycle and J between 3 and 11 with it: the
-    warning comes with the first rise (cycle 9, J +92 %).
-    With sp at 79 bar the same point learns without a rise and without the warning."""
+def test_a_step_that_would_lower_the_pressure_below_sp_at_the_cost_switch_is_not_sent(injection_fmu, tmp_path):
+    """Melt 25 % stiffer, drive x1.2, under 97 bar (fitted by default): the pressure's local maximum at the cost's
+    phase switch is within 0.1 bar of sp.  The step chosen after cycle 7 used to lower it below sp on the model too
+    (its trial switched over 24 ms later): the machine then flipped between switch-overs 18 ms apart, J between 3
+    and 11 (rises at 9, 11 and 14, the tolerance never reached).  Such a candidate is refused now: no rise, no
+    graze, and the tolerance by cycle 9 (0.15: 47)."""
+    from ilc.learning.metrics import first_within_tolerance
+
     plant = {"drive.T_0": "24 ms", "drive.T_1": "36 ms", "mould.K_melt": "1.875 GPa"}
-    res, notes = _ceiling_point(tmp_path, "graze", plant, 9)
-    graze = [n for n in notes if "grazes sp" in n["warning"]]
-    assert len(graze) == 1 and graze[0]["cycle"] == 9 and "J rose by" in graze[0]["warning"] \
-        and "below sp = 77 bar" in graze[0]["warning"], notes
-    J = res.summary["J"].to_numpy()
-    assert np.any(J[1:] > 1.01 * J[:-1]), J       # not vacuous: J rises with the jumping switch-over
-    res, notes = _ceiling_point(tmp_path, "clear", plant, 9, switch={"sp": "79 bar"})
+    res, notes = _ceiling_point(tmp_path, "graze", plant, 10)
     assert not [n for n in notes if "grazes sp" in n["warning"]], notes
-    J = res.summary["J"].to_numpy()
+    df = res.summary
+    J = df["J"].to_numpy()
     assert not np.any(J[1:] > 1.01 * J[:-1]), J
+    first = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
+    assert first is not None and first <= 9, df[["cycle", "J", "e_x_max", "e_p_max", "step_rule"]]
+    k_cost = df["k_cost"].to_numpy()
+    # from cycle 7 on the machine switches over at the cost's phase switch (within 5 samples), every cycle
+    assert all(abs(res.trial(c).k_switch - k_cost[c - 1]) <= 5 for c in range(7, 11)), \
+        [(res.trial(c).k_switch, k_cost[c - 1]) for c in range(7, 11)]
 
 
 @pytest.mark.slow

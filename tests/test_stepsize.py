@@ -270,3 +270,27 @@ def test_the_divergence_guard_measures_from_the_switch_over_in_force():
     assert Learner._divergence(state, 6, 18.3, True) == ""
     state._J, state._learned = J + [200.0], [True] * 7
     assert "the best J = 18.3" in Learner._divergence(state, 7, 200.0, True)
+
+
+def test_a_candidate_that_leaves_the_cost_switch_for_later_is_refused_and_one_that_comes_back_is_a_switch():
+    """The two sides of the switch-over regime (SWITCH_LEAD = 5 samples of the cost's phase switch): the line search
+    refuses a candidate whose model trial switches over later than that where the model's base switches over at it
+    (and never: a pressure that no longer reaches sp); the judge takes a measured trial that came back to it."""
+    from types import SimpleNamespace as T
+
+    from ilc.learning.stepsize import SWITCH_LEAD, ModelLineSearch, after_cost_switch, at_cost_switch
+
+    assert SWITCH_LEAD == 5
+    assert at_cost_switch(1365, 1360) and at_cost_switch(1355, 1360) and not at_cost_switch(1366, 1360)
+    assert not at_cost_switch(None, 1360) and not at_cost_switch(1360, None)
+    assert after_cost_switch(1366, 1360) and after_cost_switch(None, 1360) and not after_cost_switch(1365, 1360)
+    assert not after_cost_switch(1300, 1360) and not after_cost_switch(1400, None)
+    search = ModelLineSearch.__new__(ModelLineSearch)
+    search.k_cost = 1360
+    leaves = search._leaves_cost_switch
+    assert leaves(T(k_switch=1359), T(k_switch=1383)) and leaves(T(k_switch=1359), T(k_switch=None))
+    assert not leaves(T(k_switch=1359), T(k_switch=1363))        # stays at it
+    assert not leaves(T(k_switch=1381), T(k_switch=1390))        # the base was not at it: nothing to keep
+    assert not leaves(T(k_switch=1359), T(k_switch=1340))        # earlier: the cost's switch follows it
+    search.k_cost = None
+    assert not leaves(T(k_switch=1359), T(k_switch=1383))

@@ -293,6 +293,14 @@ def test_a_smaller_cavity_learns_once_the_machine_switches_over_where_the_cost_d
     t_sw = [res.trial(c).k_switch for c in (j, j + 1)]       # cycles j (1-based: row j - 1) and j + 1
     assert t_sw[0] - k_cost[j - 1] > 5 and abs(t_sw[1] - k_cost[j - 1]) <= 5, (t_sw, k_cost, rules)
     assert df["J"].iloc[j] > df["J"].iloc[j - 1], df["J"].tolist()       # not vacuous: the rise it accepts
+    import json
+
+    from ilc.learning.policy import NOTICE_FILE
+
+    said = [n for n in json.loads((tmp_path / "run" / NOTICE_FILE).read_text())["notices"]
+            if "came to the cost's phase switch" in n["warning"]]
+    assert len(said) == 1 and said[0]["cycle"] == j + 1 and "Learning goes on from this cycle (rule switch)" \
+        in said[0]["warning"], said
     first = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
     assert first is not None and first <= 11, (first, df[["cycle", "J", "e_x_max", "e_p_max", "step_rule"]])
     peaks = [float(np.max(res.trial(c).p)) / 1e5 for c in range(2, 13)]

@@ -60,7 +60,8 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, ModelLineSearch, Verdict,
+from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, SWITCH_LEAD, ModelLineSearch,
+                                   Verdict, after_cost_switch, at_cost_switch,
                                    gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_rise,
                                    predicted, tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult, run_trial
@@ -175,7 +176,7 @@ GRAZE_BAR = 0.5
 #: warned of (Learner._graze_notice) where J then rose by more than RISE as the switch-over jumped by GRAZE_LEAD
 #: samples or more, with the errors within GRAZE_NEAR x the tolerance (a graze passed on the way is not: switch 60
 #: and 65 bar, melt +30 %, within the tolerance 1-3 cycles later with J falling)
-GRAZE_DIP_BAR, GRAZE_LEAD, GRAZE_NEAR = 0.1, 5, 3.0
+GRAZE_DIP_BAR, GRAZE_LEAD, GRAZE_NEAR = 0.1, SWITCH_LEAD, 3.0
 
 
 def switch_graze(trial: TrialResult, sp: float) -> tuple[int, float, float] | None:
@@ -386,6 +387,7 @@ class Learner:
         recent = [J for J, ok in zip(self._J, self._learned) if ok][-REJECT_WINDOW:]
         learned = not (il.reject is not None and recent and m.J > il.reject * float(np.median(recent)))
         verdict = self._judge(trial, m) if (auto and learned) else None
+        came_back = self._switch_notice(trial, j, m, verdict)
         due = self.solver is None or (il.relinearise > 0 and self.last_linearised is not None
                                       and j - self.last_linearised >= il.relinearise)
         if verdict is not None and self._lin_u is not None and all(
@@ -401,7 +403,8 @@ class Learner:
         if learned and not self._switch_checked:
             fitted = self._fit_apart(trial, j) or fitted
             notice = self._check_switch(trial, j) or self._ceiling_notice(j)
-        notice = notice or self._graze_notice(trial, j, m)
+        grazed = self._graze_notice(trial, j, m)    # (each cycle: it compares the switch-over with the last one's)
+        notice = notice or came_back or grazed
         if relin:
             # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
             # switch-over (rule switch) it follows it
@@ -525,6 +528,24 @@ class Learner:
                 "exceed its prediction by a few bar before the back-off learns it. Where p_max is a safety limit, fit "
                 "the parameters the machine may differ in to cycle 1 (model.fit, e.g. drive.T_1, mould.K_melt, "
                 "pump.G_p, mould.V_cav)")
+
+    def _switch_notice(self, trial: TrialResult, j: int, m: CycleMetrics, verdict: Verdict | None) -> str:
+        """The warning that J rose by more than :data:`RISE` as the switch-over came back to the cost's phase switch
+        from later, the step control's verdict (rule ``switch``, :meth:`_to_cost_switch`): a jump the user sees in
+        J, and where learning goes on from; "" otherwise."""
+        base = self._trust.base
+        if verdict is None or verdict.rule != "switch" or base is None or not self._to_cost_switch(base, trial):
+            return ""
+        J0 = cycle_metrics(base, self.weights).J
+        if not m.J > (1.0 + RISE) * J0:
+            return ""
+        T = self.ref.T_a
+        return (f"cycle {j}: J rose by {100.0 * (m.J / J0 - 1.0):.0f} % as the switch-over came to the cost's phase "
+                f"switch ({trial.k_switch * T:.3f} s, the cost's {self.k_cost * T:.3f} s) from "
+                f"{base.k_switch * T:.3f} s in cycle {self._trust.base_cycle}: there the stroke had ended and the "
+                "pressure, below sp, reached it only later, on samples the cost counts as packing; the feedforward "
+                "learned for that switch-over does not fit this one yet. Learning goes on from this cycle (rule "
+                "switch), not from the lower J before it")
 
     def _graze_notice(self, trial: TrialResult, j: int, m: CycleMetrics) -> str:
         """The warning, once a run, that J rose by more than :data:`RISE` as the switch-over jumped, in a cycle or
@@ -807,11 +828,9 @@ class Learner:
         return v
 
     def _to_cost_switch(self, base: TrialResult, trial: TrialResult) -> bool:
-        """Whether ``trial`` switched over within :data:`GRAZE_LEAD` samples of the cost's phase switch where
-        ``base`` switched over more than that after it."""
-        k, kb, kt = self.k_cost, base.k_switch, trial.k_switch
-        return k is not None and kb is not None and kt is not None and kb - k > GRAZE_LEAD \
-            and abs(kt - k) <= GRAZE_LEAD
+        """Whether ``trial`` switched over at the cost's phase switch where ``base`` switched over after it."""
+        return base.k_switch is not None and after_cost_switch(base.k_switch, self.k_cost) \
+            and at_cost_switch(trial.k_switch, self.k_cost)
 
     def _within(self, trial: TrialResult) -> bool:
         m = cycle_metrics(trial, self.weights)
@@ -1177,10 +1196,12 @@ class Learner:
         il, ctl = self.c.ilc, self.c.controller
         cons = il.constraints
         u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
-        return ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
-                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
-                               min_decrease=il.line_search.min_decrease,
-                               near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
+        search = ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
+                                 il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                                 min_decrease=il.line_search.min_decrease,
+                                 near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
+        search.k_cost = self.k_cost
+        return search
 
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""

@@ -209,6 +209,21 @@ RULES = {
               "tolerance, J predicted not to rise (more than POLISH_SLACK) and to keep half the J step's gain",
 }
 
+#: samples a switch-over may lie from the cost's phase switch and still be at it (:func:`at_cost_switch`)
+SWITCH_LEAD = 5
+
+
+def at_cost_switch(k_switch: int | None, k_cost: int | None) -> bool:
+    """Whether a trial's switch-over (sample) is at the cost's phase switch, within :data:`SWITCH_LEAD`."""
+    return k_switch is not None and k_cost is not None and abs(k_switch - k_cost) <= SWITCH_LEAD
+
+
+def after_cost_switch(k_switch: int | None, k_cost: int | None) -> bool:
+    """Whether a trial switched over more than :data:`SWITCH_LEAD` samples after the cost's phase switch (or never):
+    the stroke has ended and the pressure dipped below sp, on samples the cost counts as packing."""
+    return k_cost is not None and (k_switch is None or k_switch - k_cost > SWITCH_LEAD)
+
+
 #: trust-region ratio thresholds (Nocedal & Wright, Algorithm 4.1)
 RATIO_SHRINK, RATIO_EXPAND = 0.25, 0.75
 #: the smallest trust radius (a step this small is still a step: the guarantee never keeps u)
@@ -397,6 +412,9 @@ class ModelLineSearch:
         self.min_decrease = float(min_decrease)
         self.near_floor, self.floor_eta = float(near_floor), float(floor_eta)
         self.trials = 0
+        #: the cost's phase switch (sample); with it a candidate whose model trial leaves it for later, where
+        #: the model's base switches over at it, is refused (:meth:`_leaves_cost_switch`)
+        self.k_cost: int | None = None
         self.peak_rise = 1.0
         #: the factor on the rise of the model's own peak in :meth:`predicted_peak` (0: sample by sample only)
         self.peak_own = 0.0
@@ -450,6 +468,13 @@ class ModelLineSearch:
                                 "the model cannot judge candidate steps: check model.parameters, or set ilc.eta "
                                 "to a number")
         return base
+
+    def _leaves_cost_switch(self, base: TrialResult, mt: TrialResult) -> bool:
+        """Whether the candidate's model trial ``mt`` switches over after the cost's phase switch where the model's
+        base switches over at it: its pressure falls back below sp around the phase switch, and the machine's J
+        would come from a switch-over tens of ms later, a regime the cost does not ask for (melt +25 %, drive x1.2:
+        J 5.6 there, then 11 as the next step lifted the pressure over sp again)."""
+        return at_cost_switch(base.k_switch, self.k_cost) and after_cost_switch(mt.k_switch, self.k_cost)
 
     def _candidate(self, u, d, eta, base, e_x, e_p, p_meas, gain):
         cand = u + eta * d
@@ -523,7 +548,7 @@ class ModelLineSearch:
                 prev = None
                 for eta in steps:
                     c = self._candidate(u, d, eta, base, e_x, e_p, p_meas, gain)
-                    if c is None:
+                    if c is None or self._leaves_cost_switch(base, c[1]):
                         continue
                     cand, mt, px, pp, p_pred = c
                     peak = self.predicted_peak(p_pred, p_meas, mt, base, gain[1])
@@ -543,7 +568,8 @@ class ModelLineSearch:
                     for d in directions:
                         c = self._candidate(u, d, self.floor_eta, base, e_x, e_p, p_meas, gain)
                         peak = None if c is None else self.predicted_peak(c[4], p_meas, c[1], base, gain[1])
-                        if c is None or (peak_allowed is not None and peak > peak_allowed):
+                        if c is None or self._leaves_cost_switch(base, c[1]) \
+                                or (peak_allowed is not None and peak > peak_allowed):
                             continue
                         J = self._J(c[2], c[3]) + 2.0 * (total + self.floor_eta) * bias
                         if J < J_cur * (1.0 - self.min_decrease):
@@ -573,7 +599,7 @@ class ModelLineSearch:
         best = over = None
         for eta in steps:
             c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
-            if c is None:
+            if c is None or self._leaves_cost_switch(base, c[1]):
                 continue
             cand, mt, px, pp, p_pred = c
             peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])   # the peak the bound judges
