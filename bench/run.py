@@ -102,7 +102,8 @@ HEADLINE = (
      "to judge)"),
     ("learning_refused_points", "learning", "learning_refused_points", "points",
      "eta auto runs stopped after cycle 1 with an error, every set: the model switches over further from the "
-     "machine than its pressure overshoot lasts (ilc.learning.policy.switch_apart; names in learning_refused)"),
+     "machine than its pressure overshoot lasts (ilc.learning.policy.switch_apart), even after the fit with the "
+     "cavity (ilc.learning.fit.apart_fit; names in learning_refused)"),
     ("learning_flat_everywhere_points", "learning", "learning_flat_everywhere_points", "points",
      "points of every set where eta auto sent a step every cycle and yet, outside the tolerance and without noise, "
      "J fell by less than 1 % over 5 cycles, where 0.15 gets within in 60 (bench_learning.flat_cycles: a stall "
@@ -112,6 +113,8 @@ HEADLINE = (
      "flat, and its run gave no warning (bench_learning.unwarned; names in learning_unwarned_at)"),
     ("learning_fit_flat_everywhere_points", "learning", "learning_fit_flat_everywhere_points", "points",
      "learning_flat_everywhere_points with model.fit"),
+    ("learning_fit_unwarned_points", "learning", "learning_fit_unwarned_points", "points",
+     "learning_unwarned_points with model.fit"),
     ("learning_fit_robust_within8", "learning", "learning_fit_robust_within8", "",
      "learning_robust_within8 with model.fit (bench_learning.py FIT_PARAMETERS: the drive's time constants, the "
      "melt's and the oil's stiffness, the pump's displacement and leakage, fitted to cycle 1) on every point"),
@@ -153,6 +156,7 @@ TARGETS = (
     ("with model.fit: no flat learning outside the tolerance, every set", "learning_fit_flat_everywhere_points",
      lambda v, r: v == 0),
     ("no miss the run says nothing of (noise-free, every set)", "learning_unwarned_points", lambda v, r: v == 0),
+    ("with model.fit: no miss the run says nothing of", "learning_fit_unwarned_points", lambda v, r: v == 0),
     ("never behind the fixed step from cycle 3 (1 %)", "learning_behind_fixed", lambda v, r: v == 0),
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
     ("with model.fit: within tolerance in <= 8 cycles wherever 0.15 is in 60", "learning_fit_robust_within8",
