@@ -301,6 +301,23 @@ CEILING_HOLDOUT_4 = {
     "ceiling 97 bar, melt +25 %, drive x1.2": (_merge(_CEIL(97), _plant(**_drive(1.2), **{"mould.K_melt": "1.875 GPa"})),
                                                None),
 }
+_CAV = lambda factor: {"mould.V_cav": f"{66.0 * factor:.4g} cm^3"}  # noqa: E731 (the FMU's cavity: 66 cm^3)
+#: the seventh held-out set, defined after the switch-over rules (policy.Learner._to_cost_switch, the line search's
+#: _leaves_cost_switch) and the fit with the cavity (fit.apart_fit): smaller cavities, alone and with a slower
+#: drive, a stiffer melt or more leakage; stiffer melts on slower drives, with and without a ceiling
+HOLDOUT_7 = {
+    "cavity -5 %": (_plant(**_CAV(0.95)), None),
+    "cavity -15 %": (_plant(**_CAV(0.85)), None),
+    "ceiling 98 bar, cavity -10 %, drive x1.5": (_merge(_CEIL(98), _plant(**_CAV(0.9), **_drive(1.5))), None),
+    "ceiling 97 bar, cavity -5 %, melt +15 %": (_merge(_CEIL(97), _plant(**_CAV(0.95),
+                                                                       **{"mould.K_melt": "1.725 GPa"})), None),
+    "cavity -10 %, leakage x2": (_plant(**_CAV(0.9), **{"pump.G_p": "1.86e-11 m^5/(N*s)"}), None),
+    "ceiling 97 bar, melt +20 %, drive x1.3": (_merge(_CEIL(97), _plant(**_drive(1.3), **{"mould.K_melt": "1.8 GPa"})),
+                                               None),
+    "ceiling 98 bar, melt +30 %, drive x1.2": (_merge(_CEIL(98), _plant(**_drive(1.2), **{"mould.K_melt": "1.95 GPa"})),
+                                               None),
+    "melt +25 %, drive x1.2 (no ceiling)": (_plant(**_drive(1.2), **{"mould.K_melt": "1.875 GPa"}), None),
+}
 #: the fifth held-out set: a mould whose cavity is not the model's (the machine switches over tens of ms after or
 #: before the model), with and without a ceiling, on other operating points and with other mismatch; defined
 #: before the rule for a model that switches over apart from the machine (policy._switch_apart) was run on any
@@ -682,7 +699,7 @@ def main(argv: list[str] | None = None) -> int:
         fit = {"model": {"fit": {"parameters": FIT_PARAMETERS + args.fit_also}}}
         both = bench_robustness({**pick(ROBUST_POINTS), **pick(HOLDOUT_POINTS), **pick(CEILING_HOLDOUT),
                                  **pick(CEILING_HOLDOUT_2), **pick(CEILING_HOLDOUT_3), **pick(CAVITY_HOLDOUT),
-                                 **pick(CEILING_HOLDOUT_4)},
+                                 **pick(CEILING_HOLDOUT_4), **pick(HOLDOUT_7)},
                                 args.workers, fit if args.fit else None)
         rows = [r for r in both if r["name"] in ROBUST_POINTS]
         held = [r for r in both if r["name"] in HOLDOUT_POINTS]
@@ -691,12 +708,13 @@ def main(argv: list[str] | None = None) -> int:
         ceil3 = [r for r in both if r["name"] in CEILING_HOLDOUT_3]
         cav = [r for r in both if r["name"] in CAVITY_HOLDOUT]
         ceil4 = [r for r in both if r["name"] in CEILING_HOLDOUT_4]
+        held7 = [r for r in both if r["name"] in HOLDOUT_7]
         if args.only or args.fit_also:
             print(robust_table(both) + "\n" + ceiling_table(both))
         elif args.fit:
             data["fit"] = {"parameters": FIT_PARAMETERS, "robustness": rows, "holdout": held,
                            "ceiling_holdout": ceil, "ceiling_holdout_2": ceil2, "ceiling_holdout_3": ceil3,
-                           "cavity_holdout": cav, "ceiling_holdout_4": ceil4}
+                           "cavity_holdout": cav, "ceiling_holdout_4": ceil4, "holdout_7": held7}
             keys = robust_keys(rows)
             data.update({k.replace("learning_", "learning_fit_", 1) if k.startswith("learning_") else f"fit_{k}": v
                          for k, v in keys.items()})
@@ -704,13 +722,15 @@ def main(argv: list[str] | None = None) -> int:
                                                           if r["ceiling_excess_bar"] is not None)
             data["fit_cavity_holdout"] = robust_keys(cav)
             data["fit_ceiling_holdout_4"] = robust_keys(ceil4)
+            data["fit_holdout_7"] = robust_keys(held7)
             data["learning_fit_flat_everywhere_points"], data["learning_fit_flat_everywhere_at"] = flat_everywhere(both)
             data["learning_fit_unwarned_points"], data["learning_fit_unwarned_at"] = unwarned(both)
             data["learning_fit_refused"] = [r["name"] for r in both
                                             if r.get("refused")]
             print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
                   + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav)
-                  + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4))
+                  + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4)
+                  + "\nthe seventh held-out set:\n" + robust_table(held7) + "\n" + ceiling_table(held7))
             print({k: data[k] for k in data if k.startswith("learning_fit_")})
         else:
             data["robustness"], data["robustness_holdout"], data["robustness_ceiling_holdout"] = rows, held, ceil
@@ -723,6 +743,7 @@ def main(argv: list[str] | None = None) -> int:
             data["ceiling_holdout_3"] = robust_keys(ceil3)
             data["robustness_cavity_holdout"], data["cavity_holdout"] = cav, robust_keys(cav)
             data["robustness_ceiling_holdout_4"], data["ceiling_holdout_4"] = ceil4, robust_keys(ceil4)
+            data["robustness_holdout_7"], data["holdout_7"] = held7, robust_keys(held7)
             # the ceiling's target holds on every point with a ceiling: the benchmark's and the held-out sets
             data["learning_ceiling_excess_bar"] = max(r["ceiling_excess_bar"] for r in both
                                                       if r["ceiling_excess_bar"] is not None)
@@ -740,7 +761,8 @@ def main(argv: list[str] | None = None) -> int:
                   + "\nheld-out ceilings, the third set:\n" + ceiling_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + ceiling_table(ceil3)
                   + "\nanother cavity:\n" + robust_table(cav) + "\n" + ceiling_table(cav)
-                  + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4))
+                  + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4)
+                  + "\nthe seventh held-out set:\n" + robust_table(held7) + "\n" + ceiling_table(held7))
             print({k: data[k] for k in robust_keys(rows)})
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]

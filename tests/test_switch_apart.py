@@ -305,3 +305,23 @@ def test_a_smaller_cavity_learns_once_the_machine_switches_over_where_the_cost_d
     assert first is not None and first <= 11, (first, df[["cycle", "J", "e_x_max", "e_p_max", "step_rule"]])
     peaks = [float(np.max(res.trial(c).p)) / 1e5 for c in range(2, 13)]
     assert max(peaks) <= 97.5, peaks
+
+
+def test_a_rise_the_step_control_takes_as_its_new_base_is_said(tmp_path):
+    """Cavity 5 % smaller (fitted with the cavity, no ceiling): in cycle 5 the switch-over moves by a sample under a
+    step no smaller one would improve on and J rises by 49 %; the rule switch takes the cycle as the base, and the
+    run says so once (before, only the cost's phase switch's jump was said: a rise nobody was told of)."""
+    import json
+
+    from ilc.api import run
+    from ilc.learning.policy import NOTICE_FILE
+
+    res = run(PAPER, overrides=_overrides({"mould.V_cav": "62.7 cm^3"}), out=tmp_path / "run", cycles=6)
+    df = res.summary
+    rules, J = df["step_rule"].tolist(), df["J"].to_numpy()
+    k = rules.index("switch")
+    assert J[k] > 1.01 * J[k - 1], (rules, J)            # not vacuous: a rise taken as the base
+    notes = json.loads((tmp_path / "run" / NOTICE_FILE).read_text())["notices"]
+    said = [n for n in notes if "as the switch-over moved from" in n["warning"]]
+    assert len(said) == 1 and said[0]["cycle"] == k + 1 and "rule switch" in said[0]["warning"], notes
+    assert f"J rose by {100 * (J[k] / J[k - 1] - 1):.0f} %" in said[0]["warning"], (said, J)

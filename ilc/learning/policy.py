@@ -269,6 +269,7 @@ class Learner:
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
         self._switch_checked = False        # the model's switch-over was compared with the machine's (cycle 1)
         self._graze_said = False            # the warning that the pressure grazes sp was given (_graze_notice)
+        self._switch_said = False           # the warning that J jumped with a moved switch-over (_switch_notice)
         self._graze_last = None             # (cycle, k_switch, switch_graze) of the last cycle that grazed sp
         self._k_last = None                 # the last cycle's switch-over sample
         self._etas: list[float] = []        # the step sent after each cycle (NaN: the feedforward kept)
@@ -530,22 +531,29 @@ class Learner:
                 "pump.G_p, mould.V_cav)")
 
     def _switch_notice(self, trial: TrialResult, j: int, m: CycleMetrics, verdict: Verdict | None) -> str:
-        """The warning that J rose by more than :data:`RISE` as the switch-over came back to the cost's phase switch
-        from later, the step control's verdict (rule ``switch``, :meth:`_to_cost_switch`): a jump the user sees in
-        J, and where learning goes on from; "" otherwise."""
+        """The warning, once a run, that J rose by more than :data:`RISE` and the step control took the cycle as
+        its new base because the switch-over moved (rule ``switch``): a jump the user sees in J, why, and where
+        learning goes on from; "" otherwise."""
         base = self._trust.base
-        if verdict is None or verdict.rule != "switch" or base is None or not self._to_cost_switch(base, trial):
+        if self._switch_said or verdict is None or verdict.rule != "switch" or base is None \
+                or base.k_switch is None or trial.k_switch is None:
             return ""
         J0 = cycle_metrics(base, self.weights).J
         if not m.J > (1.0 + RISE) * J0:
             return ""
+        self._switch_said = True
         T = self.ref.T_a
-        return (f"cycle {j}: J rose by {100.0 * (m.J / J0 - 1.0):.0f} % as the switch-over came to the cost's phase "
-                f"switch ({trial.k_switch * T:.3f} s, the cost's {self.k_cost * T:.3f} s) from "
-                f"{base.k_switch * T:.3f} s in cycle {self._trust.base_cycle}: there the stroke had ended and the "
-                "pressure, below sp, reached it only later, on samples the cost counts as packing; the feedforward "
-                "learned for that switch-over does not fit this one yet. Learning goes on from this cycle (rule "
-                "switch), not from the lower J before it")
+        head = f"cycle {j}: J rose by {100.0 * (m.J / J0 - 1.0):.0f} % as the switch-over "
+        tail = " Learning goes on from this cycle (rule switch), not from the lower J before it"
+        if self._to_cost_switch(base, trial):
+            return (head + f"came to the cost's phase switch ({trial.k_switch * T:.3f} s, the cost's "
+                    f"{self.k_cost * T:.3f} s) from {base.k_switch * T:.3f} s in cycle {self._trust.base_cycle}: "
+                    "there the stroke had ended and the pressure, below sp, reached it only later, on samples the "
+                    "cost counts as packing; the feedforward learned for that switch-over does not fit this one yet."
+                    + tail)
+        return (head + f"moved from {base.k_switch * T:.3f} s (cycle {self._trust.base_cycle}) to "
+                f"{trial.k_switch * T:.3f} s under a step no smaller one would improve on: J jumps with the "
+                "switch-over's sample, not with the step's size." + tail)
 
     def _graze_notice(self, trial: TrialResult, j: int, m: CycleMetrics) -> str:
         """The warning, once a run, that J rose by more than :data:`RISE` as the switch-over jumped, in a cycle or
