@@ -93,13 +93,14 @@ HEADLINE = (
      "the benchmark's points where eta auto's J is above 1.01 x the fixed step's (0.15) at some cycle >= 3"),
     ("learning_ceiling_excess_bar", "learning", "learning_ceiling_excess_bar", "bar",
      "largest plant peak above p_max from cycle 2, eta auto, over every point with a ceiling: the benchmark's "
-     "and the six held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
+     "and the seven held-out sets (bench_learning.py HOLDOUT_POINTS; CEILING_HOLDOUT: ceilings 1-3 bar above "
      "the reference on mismatched plants; CEILING_HOLDOUT_2: the same on ramps, a higher switch-over, pump, "
      "leakage, drive and melt, noise; CEILING_HOLDOUT_3: plants that differ where the fit of learning_fit does "
      "not look: friction, nozzle, motor gain, cavity, flow index, mass; CAVITY_HOLDOUT: cavities 5-15 % off the "
      "model's, with other mismatch, a slower ramp and noise; CEILING_HOLDOUT_4: ceilings on drives x0.6-x2.5, "
-     "melts -25 % to +25 %, pump and leakage, a 60 mm/s ramp, combined; a run refused after cycle 1 has no peak "
-     "to judge)"),
+     "melts -25 % to +25 %, pump and leakage, a 60 mm/s ramp, combined; HOLDOUT_7: smaller cavities, stiffer "
+     "melts on slower drives, defined after the switch-over rules; a run refused after cycle 1 has no peak to "
+     "judge)"),
     ("learning_refused_points", "learning", "learning_refused_points", "points",
      "eta auto runs stopped after cycle 1 with an error, every set: the model switches over further from the "
      "machine than its pressure overshoot lasts (ilc.learning.policy.switch_apart), even after the fit with the "
@@ -124,7 +125,8 @@ HEADLINE = (
     ("learning_fit_behind_fixed", "learning", "learning_fit_behind_fixed", "points",
      "learning_behind_fixed with model.fit (the fixed step fitted too)"),
     ("learning_fit_ceiling_excess_bar", "learning", "learning_fit_ceiling_excess_bar", "bar",
-     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the six held-out sets included)"),
+     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the held-out sets included: six in "
+     "the last --fit run, HOLDOUT_7 not yet)"),
     ("eta_auto_cost_ratio", "learning", "eta_auto_cost_ratio", "",
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",
