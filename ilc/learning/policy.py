@@ -299,11 +299,10 @@ class Learner:
         needed = self.fit_spec is not None or self.c.model != self.c.plant
         trial1 = load_cycle(first) if needed and first is not None and (kept is None or first in kept) else None
         if trial1 is not None:
-            if self.fit_spec is not None:
+            # fitted and checked again, as on the first cycle (a run branched from a fixed eta onto eta auto never
+            # was): with the cavity, or an error; a fixed eta's warning was said then
+            if self._fit_apart(trial1, first) is None and self.fit_spec is not None:
                 self._fit(trial1, first)
-            # checked again (a run branched from a fixed eta onto eta auto never was): fitted with the cavity, or an
-            # error, as on the first cycle; a fixed eta's warning was said then
-            self._fit_apart(trial1, first)
             self._check_switch(trial1, first)
         elif fit_record is not None and first is not None:     # the same values: JSON keeps a float's every bit
             self._use_fit(ModelFit.from_dict(fit_record))
@@ -399,11 +398,13 @@ class Learner:
             # mispredicted is, at once: the model is re-linearised along the new trial
             due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
         relin = learned and due
-        fitted = self._fit(trial, j) if relin and self.fit is None and self.fit_spec is not None else None
-        notice = ""
-        if learned and not self._switch_checked:
-            fitted = self._fit_apart(trial, j) or fitted
-            notice = self._check_switch(trial, j) or self._ceiling_notice(j)
+        # cycle 1's fit: with the cavity where the model as given switches over apart from the machine, else
+        # model.fit's (or the default one under a ceiling); then the switch-overs are compared on the fitted model
+        first = learned and not self._switch_checked
+        fitted = self._fit_apart(trial, j) if first else None
+        if fitted is None and relin and self.fit is None and self.fit_spec is not None:
+            fitted = self._fit(trial, j)
+        notice = (self._check_switch(trial, j) or self._ceiling_notice(j)) if first else ""
         grazed = self._graze_notice(trial, j, m)    # (each cycle: it compares the switch-over with the last one's)
         notice = notice or came_back or grazed
         if relin:
@@ -458,10 +459,10 @@ class Learner:
         return run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, u_ff, parameters=self.model_parameters)
 
     def _fit_apart(self, trial: TrialResult, j: int) -> ModelFit | None:
-        """eta auto without ``model.fit``, on the first cycle: where the model switches over apart from the machine
-        (:func:`switch_apart`), the model fitted to it with the cavity (:func:`~ilc.learning.fit.apart_fit`, from
-        the campaign's values: it replaces a default fit made before), else None.  Whether the fitted model is
-        still apart is :meth:`_check_switch`'s to say."""
+        """eta auto without ``model.fit``, on the first cycle: where the model as given switches over apart from the
+        machine (:func:`switch_apart`), the model fitted to it with the cavity (:func:`~ilc.learning.fit.apart_fit`,
+        from the campaign's values; the default fit under a ceiling is then not made: these parameters include
+        its own), else None.  Whether the fitted model is still apart is :meth:`_check_switch`'s to say."""
         spec = apart_fit(self.c) if self.c.ilc.eta == "auto" else None
         if spec is None or self.fit is not None and self.fit.used and "mould.V_cav" in self.fit.fitted:
             return None
