@@ -463,15 +463,13 @@ class Learner:
         machine (:func:`switch_apart`), the model fitted to it with the cavity (:func:`~ilc.learning.fit.apart_fit`,
         from the campaign's values; the default fit under a ceiling is then not made: these parameters include
         its own), else None.  Whether the fitted model is still apart is :meth:`_check_switch`'s to say."""
-        spec = apart_fit(self.c) if self.c.ilc.eta == "auto" else None
-        if spec is None or self.fit is not None and self.fit.used and "mould.V_cav" in self.fit.fitted:
+        spec = apart_fit(self.c)      # (None but for eta auto; called before any fit: the model is as given)
+        if spec is None:
             return None
         mt = self._model_trial(trial.u_ff)
         if not mt.ok or switch_apart(trial, mt) is None:
             return None
-        self.fit_spec, self.fit = spec, None
-        self.model_parameters.clear()       # in place: a machine's safety check predicts with the same dict
-        self.model_parameters.update(self.c.model.parameters)
+        self.fit_spec = spec
         return self._fit(trial, j)
 
     def _check_switch(self, trial: TrialResult, j: int) -> str:
@@ -1205,12 +1203,11 @@ class Learner:
         il, ctl = self.c.ilc, self.c.controller
         cons = il.constraints
         u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
-        search = ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
-                                 il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
-                                 min_decrease=il.line_search.min_decrease,
-                                 near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta)
-        search.k_cost = self.k_cost
-        return search
+        return ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
+                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                               min_decrease=il.line_search.min_decrease,
+                               near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta,
+                               k_cost=self.k_cost)
 
     def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""

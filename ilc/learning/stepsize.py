@@ -399,11 +399,15 @@ class ModelLineSearch:
     near_floor, floor_eta : float
         Where the best candidate gains less than ``near_floor`` × J, the step
         is the best one of at most ``floor_eta`` (module docstring).
+    k_cost : int or None
+        The cost's phase switch (sample): a candidate whose model trial leaves
+        it for later, where the model's base switches over at it, is refused
+        (:meth:`_leaves_cost_switch`); None: no such check.
     """
 
     def __init__(self, model, controller, ref, parameters, weights: Weights, candidates, model_iterations: int,
                  u_limits: tuple[float, float] | None = None, min_decrease: float = 0.01,
-                 near_floor: float = 0.1, floor_eta: float = 0.15):
+                 near_floor: float = 0.1, floor_eta: float = 0.15, k_cost: int | None = None):
         self.model, self.controller, self.ref, self.parameters = model, controller, ref, parameters
         self.weights = weights
         self.candidates = tuple(sorted({float(c) for c in candidates}, reverse=True))
@@ -412,9 +416,7 @@ class ModelLineSearch:
         self.min_decrease = float(min_decrease)
         self.near_floor, self.floor_eta = float(near_floor), float(floor_eta)
         self.trials = 0
-        #: the cost's phase switch (sample); with it a candidate whose model trial leaves it for later, where
-        #: the model's base switches over at it, is refused (:meth:`_leaves_cost_switch`)
-        self.k_cost: int | None = None
+        self.k_cost = k_cost
         self.peak_rise = 1.0
         #: the factor on the rise of the model's own peak in :meth:`predicted_peak` (0: sample by sample only)
         self.peak_own = 0.0
