@@ -447,6 +447,29 @@ def flat_everywhere(rows: list[dict]) -> tuple[int, dict]:
     return len(at), at
 
 
+def left_tolerance(rows: list[dict]) -> tuple[int, dict]:
+    """The noise-free points where eta auto was within the tolerance in some cycle and is outside it in its last
+    (a first cycle within that was a pass-through, which learning_robust_within8 would count as met): the cycle
+    first within and the last cycle's largest errors, each."""
+    at = {}
+    for r in rows:
+        if not r.get("noise_free") or r["auto_first_within"] is None:
+            continue
+        ex, ep = r["auto_e_x_max"][-1], r["auto_e_p_max"][-1]
+        if ex > 0.1 or ep > 1.0:
+            at[r["name"]] = {"first_within": r["auto_first_within"], "e_x_max_last": ex, "e_p_max_last": ep}
+    return len(at), at
+
+
+def within8_everywhere(rows: list[dict]) -> dict:
+    """learning_robust_within8 over every set run: the fraction of the points where 0.15 gets within in 60 on
+    which eta auto does in <= 8, of how many points, and the names of the others."""
+    reach = [r for r in rows if r["fixed_first_within"] is not None]
+    miss = [r["name"] for r in reach if r["auto_first_within"] is None or r["auto_first_within"] > 8]
+    return {"within8_everywhere": (len(reach) - len(miss)) / len(reach) if reach else float("nan"),
+            "within8_everywhere_of": len(reach), "within8_everywhere_misses": miss}
+
+
 def unwarned(rows: list[dict]) -> tuple[int, dict]:
     """The points, noise-free and not refused, where eta auto's run ends outside the tolerance, raised J by more
     than 1 % or was flat, and said nothing (no warning, policy.LearningStep.notice): the silent misses; with
@@ -725,6 +748,8 @@ def main(argv: list[str] | None = None) -> int:
             data["fit_holdout_7"] = robust_keys(held7)
             data["learning_fit_flat_everywhere_points"], data["learning_fit_flat_everywhere_at"] = flat_everywhere(both)
             data["learning_fit_unwarned_points"], data["learning_fit_unwarned_at"] = unwarned(both)
+            data["learning_fit_left_tolerance_points"], data["learning_fit_left_tolerance_at"] = left_tolerance(both)
+            data.update({f"learning_fit_{k}": v for k, v in within8_everywhere(both).items()})
             data["learning_fit_refused"] = [r["name"] for r in both
                                             if r.get("refused")]
             print(robust_table(rows + held) + "\nceilings:\n" + ceiling_table(rows + held + ceil + ceil2 + ceil3)
@@ -753,6 +778,8 @@ def main(argv: list[str] | None = None) -> int:
             data["learning_refused_points"] = len(data["learning_refused"])
             data["learning_flat_everywhere_points"], data["learning_flat_everywhere_at"] = flat_everywhere(both)
             data["learning_unwarned_points"], data["learning_unwarned_at"] = unwarned(both)
+            data["learning_left_tolerance_points"], data["learning_left_tolerance_at"] = left_tolerance(both)
+            data.update({f"learning_{k}": v for k, v in within8_everywhere(both).items()})
             print(robust_table(rows) + "\nheld out:\n" + robust_table(held) + "\nheld-out ceilings:\n"
                   + robust_table(ceil) + "\nheld-out ceilings, the third set:\n" + robust_table(ceil2)
                   + "\nheld-out ceilings, parts the fit does not fit:\n" + robust_table(ceil3)

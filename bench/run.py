@@ -112,6 +112,13 @@ HEADLINE = (
     ("learning_unwarned_points", "learning", "learning_unwarned_points", "points",
      "noise-free points of every set where eta auto ended outside the tolerance, raised J by more than 1 % or was "
      "flat, and its run gave no warning (bench_learning.unwarned; names in learning_unwarned_at)"),
+    ("learning_left_tolerance_points", "learning", "learning_left_tolerance_points", "points",
+     "noise-free points of every set where eta auto was within the tolerance and its last cycle is outside it: a "
+     "first cycle within that was a pass-through (bench_learning.left_tolerance; in learning_left_tolerance_at)"),
+    ("learning_within8_everywhere", "learning", "learning_within8_everywhere", "",
+     "learning_robust_within8 over every set: the fraction of the points where 0.15 gets within in 60 "
+     "(learning_within8_everywhere_of of them) on which eta auto does in <= 8 (the others in "
+     "learning_within8_everywhere_misses)"),
     ("learning_fit_flat_everywhere_points", "learning", "learning_fit_flat_everywhere_points", "points",
      "learning_flat_everywhere_points with model.fit"),
     ("learning_fit_unwarned_points", "learning", "learning_fit_unwarned_points", "points",
@@ -159,6 +166,8 @@ TARGETS = (
      lambda v, r: v == 0),
     ("no miss the run says nothing of (noise-free, every set)", "learning_unwarned_points", lambda v, r: v == 0),
     ("with model.fit: no miss the run says nothing of", "learning_fit_unwarned_points", lambda v, r: v == 0),
+    ("within the tolerance, eta auto stays there (noise-free, every set)", "learning_left_tolerance_points",
+     lambda v, r: v == 0),
     ("never behind the fixed step from cycle 3 (1 %)", "learning_behind_fixed", lambda v, r: v == 0),
     ("plant peak <= p_max + 0.5 bar from cycle 2", "learning_ceiling_excess_bar", lambda v, r: v <= 0.5),
     ("with model.fit: within tolerance in <= 8 cycles wherever 0.15 is in 60", "learning_fit_robust_within8",

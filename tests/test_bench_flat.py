@@ -57,3 +57,22 @@ def test_a_miss_the_run_did_not_warn_of_is_counted_as_unwarned(bl):
     assert bl.unwarned([row(refused="eta auto after cycle 1: ...")]) == (0, {})
     assert bl.unwarned([row(noise_free=False)]) == (0, {})
     assert bl.unwarned([row(auto_first_within=4, auto_e_x_max=[0.05] * len(J))]) == (0, {})
+
+
+def test_a_point_that_passed_through_the_tolerance_is_counted_as_having_left_it(bl):
+    """bench_learning.left_tolerance: within in cycle 5, 0.146 mm in the last (ceiling 97 bar, cavity -5 %, melt
+    +15 %, before the step was kept within); a point still within, one never within or a noisy one is not counted;
+    within8_everywhere counts the first cycle within against 8 where 0.15 gets there."""
+    ex = [5.9, 4.8, 4.0, 0.096, 0.093, 0.175, 0.174, 0.143, 0.135, 0.141, 0.146]
+
+    def row(**kw):
+        return {**_row([1.0] * len(ex)), "auto_e_x_max": ex, "auto_first_within": 5, **kw}
+
+    assert bl.left_tolerance([row()]) == (1, {"p": {"first_within": 5, "e_x_max_last": 0.146, "e_p_max_last": 0.3}})
+    assert bl.left_tolerance([row(auto_e_x_max=ex[:5] + [0.09] * 6)]) == (0, {})
+    assert bl.left_tolerance([row(auto_first_within=None)]) == (0, {})
+    assert bl.left_tolerance([row(noise_free=False)]) == (0, {})
+    rows = [row(name="a"), row(name="b", auto_first_within=9), row(name="c", auto_first_within=None),
+            row(name="d", fixed_first_within=None, auto_first_within=None)]
+    assert bl.within8_everywhere(rows) == {"within8_everywhere": 1 / 3, "within8_everywhere_of": 3,
+                                           "within8_everywhere_misses": ["b", "c"]}

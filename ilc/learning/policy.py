@@ -78,6 +78,9 @@ MISPREDICTED = 2.0
 PEAK_TRUST = 0.5e5
 #: the largest trust radius after a shot whose peak departed from its prediction
 DEPARTED_RADIUS = 0.5
+#: J's step far from J's floor but predicted to leave the largest error within this many tolerances: the
+#: tolerance-weighted step is tried too, and taken only if predicted within the tolerance (:meth:`Learner._polish`)
+POLISH_REACH = 1.5
 
 
 def cost_switch(campaign: Campaign, ref: Reference, trial: TrialResult) -> int:
@@ -1145,6 +1148,10 @@ class Learner:
                                         sig_x, sig_p, weak, misfit)
             if polished:
                 rule, (eta, u_next, mt, J_pred, p_pred) = "polish", polished
+        if not held and eta > 0:
+            kept = self._keep_within(base, tr.base_model, search, u_next, mt, eta, peak)
+            if kept is not None:
+                rule, (eta, u_next, mt, J_pred, p_pred) = "within", kept
         if verdict.rule in ("reject", "rebase", "switch") and not held and rule != "through":
             rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
         tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
@@ -1154,6 +1161,32 @@ class Learner:
                    "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own}
         assert rule in RULES
         return self._finite(u_next), eta, control
+
+    def _keep_within(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch,
+                     u_next: np.ndarray, mt: TrialResult, eta: float, peak: float | None):
+        """Within the tolerance, the chosen step (``u_next``, its model trial ``mt``) cut so that it is predicted
+        to stay within: halved twice, else the feedforward kept (rule within).  None where the base is outside
+        the tolerance or the step is predicted to stay within.  J weighs the whole trajectory, the tolerance
+        its worst sample: a step that lowers J may lift one sample over the tolerance (ceiling 97 bar, melt
+        +25 %, drive x1.2: within at cycle 8, e_x 0.056 mm; the next step lowered J by 21 % and left e_x at
+        0.101 mm for six cycles)."""
+        tol = (E_X_TOL_MM, E_P_TOL_BAR)
+        e_x, e_p = errors_eng(base)
+        if tolerance_excess(self.weights, e_x, e_p, *tol) > 1.0:
+            return None
+        px, pp, _ = predicted(e_x, e_p, base.p[1:], mt, base_model, self.gain)
+        if tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
+            return None
+        d = u_next - base.u_ff
+        for f in (0.5, 0.25):
+            c = search._candidate(base.u_ff, d, f, base_model, e_x, e_p, base.p[1:], self.gain)
+            if c is None:
+                continue
+            cand, mt_f, px, pp, p_pred = c
+            p_peak = search.predicted_peak(p_pred, base.p[1:], mt_f, base_model, self.gain[1])
+            if (peak is None or p_peak <= peak) and tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
+                return f * eta, cand, mt_f, search._J(px, pp), p_peak
+        return 0.0, base.u_ff.copy(), base_model, cycle_metrics(base, self.weights).J, float(np.max(base.p[1:]))
 
     def _polish(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch, radius: float,
                 peak: float, mt: TrialResult, J_pred: float, J_base: float, sig_x: float, sig_p: float,
@@ -1180,8 +1213,9 @@ class Learner:
             return None
         px, pp, _ = predicted(e_x, e_p, base.p[1:], mt, base_model, self.gain)
         E_std = tolerance_excess(self.weights, px, pp, *tol)
-        if E_std <= 1.0 or (not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base):
-            return None     # J's step is predicted within the tolerance, or far from J's floor: J's step
+        far = not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base
+        if E_std <= 1.0 or (far and E_std > POLISH_REACH):
+            return None     # J's step is predicted within the tolerance, or far from J's floor and from it
         w = tolerance_weights(self.weights, e_x, e_p, *tol)
         d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
@@ -1194,7 +1228,7 @@ class Learner:
             J_max = min(J_max, (1.0 - RISE) * J_base - misfit)
         self._free = True     # the further step on the model: unconstrained, the candidates' peak is checked
         best = search.polish(base, base_model, d, radius, peak, J_max, tol, self.gain, step_along=self._model_step)
-        if best is None or not best[0] < 0.97 * E_std:
+        if best is None or not best[0] < (1.0 if far else 0.97 * E_std):
             return False
         E, eta, u, mt_p, J, p_peak = best
         return eta, u, mt_p, J, p_peak

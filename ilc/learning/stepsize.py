@@ -188,6 +188,8 @@ RULES = {
                  "paper's fixed step (at most the radius) is sent after one check on the model, without a search "
                  "over the candidates",
     "floor": "within the tolerance and no candidate predicted to help: the paper's fixed step, averaging",
+    "within": "within the tolerance, the chosen step was predicted to lift a sample over it: the step halved "
+              "(twice at most) until it is predicted to stay within, else the feedforward kept",
     "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
               "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "
               "from this cycle",
