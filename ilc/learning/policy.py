@@ -1164,12 +1164,16 @@ class Learner:
 
     def _keep_within(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch,
                      u_next: np.ndarray, mt: TrialResult, eta: float, peak: float | None):
-        """Within the tolerance, the chosen step (``u_next``, its model trial ``mt``) cut so that it is predicted
-        to stay within: halved twice, else the feedforward kept (rule within).  None where the base is outside
-        the tolerance or the step is predicted to stay within.  J weighs the whole trajectory, the tolerance
-        its worst sample: a step that lowers J may lift one sample over the tolerance (ceiling 97 bar, melt
-        +25 %, drive x1.2: within at cycle 8, e_x 0.056 mm; the next step lowered J by 21 % and left e_x at
-        0.101 mm for six cycles)."""
+        """Within the tolerance, the chosen step (``u_next``, its model trial ``mt``) cut where it is predicted to
+        lift a sample over the tolerance: halved until it is predicted to stay within, twice at most (rule
+        within); else the tolerance-weighted step (the polish's) with the lowest predicted largest error that
+        lowers J, if it is predicted within; else the feedforward kept.  None where the base is outside the
+        tolerance or the step is predicted to stay within.  J
+        weighs the whole trajectory, the tolerance its worst sample: a step that lowers J may lift one sample
+        over it (ceiling 97 bar, melt +25 %, drive x1.2: within at cycle 8, e_x 0.056 mm; the next step lowered
+        J by 21 % and left e_x at 0.101 mm for six cycles).  At the tolerance's edge every step along J's update
+        may be predicted over it (the same plant without a ceiling: e_x 0.099 mm): keeping the feedforward froze
+        J at 1.06, twice what the full steps reach; the tolerance-weighted step takes it to 0.50, within."""
         tol = (E_X_TOL_MM, E_P_TOL_BAR)
         e_x, e_p = errors_eng(base)
         if tolerance_excess(self.weights, e_x, e_p, *tol) > 1.0:
@@ -1186,7 +1190,18 @@ class Learner:
             p_peak = search.predicted_peak(p_pred, base.p[1:], mt_f, base_model, self.gain[1])
             if (peak is None or p_peak <= peak) and tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
                 return f * eta, cand, mt_f, search._J(px, pp), p_peak
-        return 0.0, base.u_ff.copy(), base_model, cycle_metrics(base, self.weights).J, float(np.max(base.p[1:]))
+        J_base = cycle_metrics(base, self.weights).J
+        if self.solver.cost_model is not None:
+            # along the tolerance-weighted update (the polish's): the step with the lowest predicted largest
+            # error that lowers J, if it is predicted within
+            w = tolerance_weights(self.weights, e_x, e_p, *tol)
+            d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
+            best = search.polish(base, base_model, d, self.c.ilc.line_search.floor_eta, peak,
+                                 (1.0 - RISE) * J_base, tol, self.gain)
+            if best is not None and best[0] <= 1.0:
+                E, eta_w, u_w, mt_w, J_w, p_w = best
+                return eta_w, u_w, mt_w, J_w, p_w
+        return 0.0, base.u_ff.copy(), base_model, J_base, float(np.max(base.p[1:]))
 
     def _polish(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch, radius: float,
                 peak: float, mt: TrialResult, J_pred: float, J_base: float, sig_x: float, sig_p: float,

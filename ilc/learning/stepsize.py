@@ -189,7 +189,8 @@ RULES = {
                  "over the candidates",
     "floor": "within the tolerance and no candidate predicted to help: the paper's fixed step, averaging",
     "within": "within the tolerance, the chosen step was predicted to lift a sample over it: the step halved "
-              "(twice at most) until it is predicted to stay within, else the feedforward kept",
+              "until it is predicted to stay within (twice at most), else the tolerance-weighted step that "
+              "lowers J and is predicted within, else the feedforward kept",
     "rebase": "a third cycle in a row above the last accepted one, or the smallest step raised J: the plant "
               "changed or its cost jumps (the switch moving by samples), not the step's size; the step starts "
               "from this cycle",
