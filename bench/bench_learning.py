@@ -463,8 +463,9 @@ def left_tolerance(rows: list[dict]) -> tuple[int, dict]:
 
 def within8_everywhere(rows: list[dict]) -> dict:
     """learning_robust_within8 over every set run: the fraction of the points where 0.15 gets within in 60 on
-    which eta auto does in <= 8, of how many points, and the names of the others."""
-    reach = [r for r in rows if r["fixed_first_within"] is not None]
+    which eta auto does in <= 8, of how many points, and the names of the others.  A run refused after cycle 1
+    (learning_refused: an error that says why, not a miss) is not counted."""
+    reach = [r for r in rows if r["fixed_first_within"] is not None and not r.get("refused")]
     miss = [r["name"] for r in reach if r["auto_first_within"] is None or r["auto_first_within"] > 8]
     return {"within8_everywhere": (len(reach) - len(miss)) / len(reach) if reach else float("nan"),
             "within8_everywhere_of": len(reach), "within8_everywhere_misses": miss}

@@ -132,8 +132,7 @@ HEADLINE = (
     ("learning_fit_behind_fixed", "learning", "learning_fit_behind_fixed", "points",
      "learning_behind_fixed with model.fit (the fixed step fitted too)"),
     ("learning_fit_ceiling_excess_bar", "learning", "learning_fit_ceiling_excess_bar", "bar",
-     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the held-out sets included: six in "
-     "the last --fit run, HOLDOUT_7 not yet)"),
+     "learning_ceiling_excess_bar with model.fit, every point with a ceiling (the seven held-out sets included)"),
     ("eta_auto_cost_ratio", "learning", "eta_auto_cost_ratio", "",
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",

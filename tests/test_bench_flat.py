@@ -62,7 +62,7 @@ def test_a_miss_the_run_did_not_warn_of_is_counted_as_unwarned(bl):
 def test_a_point_that_passed_through_the_tolerance_is_counted_as_having_left_it(bl):
     """bench_learning.left_tolerance: within in cycle 5, 0.146 mm in the last (ceiling 97 bar, cavity -5 %, melt
     +15 %, before the step was kept within); a point still within, one never within or a noisy one is not counted;
-    within8_everywhere counts the first cycle within against 8 where 0.15 gets there."""
+    within8_everywhere counts the first cycle within against 8 where 0.15 gets there, a refused run aside."""
     ex = [5.9, 4.8, 4.0, 0.096, 0.093, 0.175, 0.174, 0.143, 0.135, 0.141, 0.146]
 
     def row(**kw):
@@ -73,6 +73,7 @@ def test_a_point_that_passed_through_the_tolerance_is_counted_as_having_left_it(
     assert bl.left_tolerance([row(auto_first_within=None)]) == (0, {})
     assert bl.left_tolerance([row(noise_free=False)]) == (0, {})
     rows = [row(name="a"), row(name="b", auto_first_within=9), row(name="c", auto_first_within=None),
-            row(name="d", fixed_first_within=None, auto_first_within=None)]
+            row(name="d", fixed_first_within=None, auto_first_within=None),
+            row(name="e", auto_first_within=None, refused="eta auto after cycle 1: ...")]
     assert bl.within8_everywhere(rows) == {"within8_everywhere": 1 / 3, "within8_everywhere_of": 3,
                                            "within8_everywhere_misses": ["b", "c"]}
