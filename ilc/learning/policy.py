@@ -1181,27 +1181,25 @@ class Learner:
         px, pp, _ = predicted(e_x, e_p, base.p[1:], mt, base_model, self.gain)
         if tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
             return None
-        d = u_next - base.u_ff
-        for f in (0.5, 0.25):
-            c = search._candidate(base.u_ff, d, f, base_model, e_x, e_p, base.p[1:], self.gain)
-            if c is None:
-                continue
-            cand, mt_f, px, pp, p_pred = c
-            p_peak = search.predicted_peak(p_pred, base.p[1:], mt_f, base_model, self.gain[1])
-            if (peak is None or p_peak <= peak) and tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
-                return f * eta, cand, mt_f, search._J(px, pp), p_peak
+        cut = search.cut(base, base_model, u_next, eta, tol, peak, self.gain)
+        if cut is not None:
+            return cut
         J_base = cycle_metrics(base, self.weights).J
         if self.solver.cost_model is not None:
             # along the tolerance-weighted update (the polish's): the step with the lowest predicted largest
             # error that lowers J, if it is predicted within
-            w = tolerance_weights(self.weights, e_x, e_p, *tol)
-            d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
-            best = search.polish(base, base_model, d, self.c.ilc.line_search.floor_eta, peak,
-                                 (1.0 - RISE) * J_base, tol, self.gain)
+            best = search.polish(base, base_model, self._tolerance_step(base, e_x, e_p),
+                                 self.c.ilc.line_search.floor_eta, peak, (1.0 - RISE) * J_base, tol, self.gain)
             if best is not None and best[0] <= 1.0:
                 E, eta_w, u_w, mt_w, J_w, p_w = best
                 return eta_w, u_w, mt_w, J_w, p_w
         return 0.0, base.u_ff.copy(), base_model, J_base, float(np.max(base.p[1:]))
+
+    def _tolerance_step(self, base: TrialResult, e_x: np.ndarray, e_p: np.ndarray) -> np.ndarray:
+        """The update from ``base``'s errors (mm, bar) with the weights raised where the error nears the tolerance
+        (:func:`tolerance_weights`): the polish's direction (1/s)."""
+        w = tolerance_weights(self.weights, e_x, e_p, E_X_TOL_MM, E_P_TOL_BAR)
+        return self.solver.weighted(w).step(e_x, e_p, base.u_ff)
 
     def _polish(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch, radius: float,
                 peak: float, mt: TrialResult, J_pred: float, J_base: float, sig_x: float, sig_p: float,
@@ -1231,8 +1229,7 @@ class Learner:
         far = not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base
         if E_std <= 1.0 or (far and E_std > POLISH_REACH):
             return None     # J's step is predicted within the tolerance, or far from J's floor and from it
-        w = tolerance_weights(self.weights, e_x, e_p, *tol)
-        d = self.solver.weighted(w).step(e_x, e_p, base.u_ff)
+        d = self._tolerance_step(base, e_x, e_p)
         J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
         if not self._model_is_plant():
             # on a mismatched model J's change under a step that moves it little is mostly the model's error:

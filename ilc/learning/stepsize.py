@@ -630,6 +630,23 @@ class ModelLineSearch:
                 best = (E, eta1, cand, mt, J, peak)
         return best
 
+    def cut(self, trial: TrialResult, base: TrialResult, u: np.ndarray, eta: float, tol: tuple[float, float],
+            peak_allowed: float | None, gain: tuple[float, float] = (1.0, 1.0), fractions=(0.5, 0.25)):
+        """The step from ``trial.u_ff`` to ``u`` (size ``eta``) cut to the first of ``fractions`` of it whose
+        predicted largest error is within the tolerance ``tol`` and predicted peak within ``peak_allowed``:
+        ``(eta, u, model_trial, J_pred, p_peak)``, or None where no fraction is."""
+        e_x, e_p = errors_eng(trial)
+        d = u - trial.u_ff
+        for f in fractions:
+            c = self._candidate(trial.u_ff, d, f, base, e_x, e_p, trial.p[1:], gain)
+            if c is None:
+                continue
+            cand, mt, px, pp, p_pred = c
+            peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
+            if (peak_allowed is None or peak <= peak_allowed) and tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
+                return f * eta, cand, mt, self._J(px, pp), peak
+        return None
+
     def _second_steps(self, trial: TrialResult, base: TrialResult, u1: np.ndarray, d2: np.ndarray, steps,
                       gain: tuple[float, float], peak_allowed: float | None, J_max: float):
         """The steps ``eta`` along ``d2`` from ``u1`` (a first step's candidate) whose predicted peak is within
