@@ -294,3 +294,33 @@ def test_a_candidate_that_leaves_the_cost_switch_for_later_is_refused_and_one_th
     assert not leaves(T(k_switch=1359), T(k_switch=1340))        # earlier: the cost's switch follows it
     search.k_cost = None
     assert not leaves(T(k_switch=1359), T(k_switch=1383))
+
+
+def test_the_cut_and_the_second_steps_refuse_a_candidate_that_leaves_the_cost_switch_for_later():
+    """Every step the line search sends is checked against leaving the cost's phase switch, not only the chain's and
+    the polish's first candidates: the within rule's cut (a fraction of the chosen step) and the second steps (the
+    polish's further step, rule through) skip a fraction whose model trial switches over later than SWITCH_LEAD
+    samples after the cost's switch where the model's base switches over at it."""
+    from types import SimpleNamespace as T
+
+    from ilc.learning.stepsize import ModelLineSearch
+
+    N = 20
+    z = np.zeros(N + 1)
+    trial = T(u_ff=np.zeros(N), w_x=z, x=z, w_p=z, p=z)
+    base = T(k_switch=10, p=z, x=z)
+    search = ModelLineSearch.__new__(ModelLineSearch)
+    search.k_cost = 10
+    search.weights = Weights(q_x=1.0, q_p=0.1, q_u=1e-6, r=np.ones(N), s=np.zeros(N))
+    search.peak_own = 0.0
+
+    def candidate(u, d, eta, base_, e_x, e_p, p_meas, gain):    # the half leaves the switch for later, the quarter not
+        mt = T(k_switch=None if eta == 0.5 else 11, p=z, x=z)
+        return u + eta * d, mt, np.full(N, 0.01), np.zeros(N), np.zeros(N)
+
+    search._candidate = candidate
+    search.checked_peak = lambda p_pred, p_meas: 0.0
+    cut = search.cut(trial, base, np.ones(N), 0.8, (0.1, 1.0), None)
+    assert cut is not None and cut[0] == pytest.approx(0.25 * 0.8) and cut[2].k_switch == 11
+    seconds = list(search._second_steps(trial, base, np.zeros(N), np.ones(N), [0.5, 0.25], (1.0, 1.0), None, 1.0))
+    assert [s[1].k_switch for s in seconds] == [11]

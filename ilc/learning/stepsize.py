@@ -639,7 +639,7 @@ class ModelLineSearch:
         d = u - trial.u_ff
         for f in fractions:
             c = self._candidate(trial.u_ff, d, f, base, e_x, e_p, trial.p[1:], gain)
-            if c is None:
+            if c is None or self._leaves_cost_switch(base, c[1]):
                 continue
             cand, mt, px, pp, p_pred = c
             peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
@@ -654,7 +654,7 @@ class ModelLineSearch:
         e_x, e_p = errors_eng(trial)
         for eta in steps:
             c = self._candidate(u1, d2, eta, base, e_x, e_p, trial.p[1:], gain)
-            if c is None:
+            if c is None or self._leaves_cost_switch(base, c[1]):
                 continue
             cand, mt, px, pp, p_pred = c
             peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
