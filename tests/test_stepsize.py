@@ -324,3 +324,34 @@ def test_the_cut_and_the_second_steps_refuse_a_candidate_that_leaves_the_cost_sw
     assert cut is not None and cut[0] == pytest.approx(0.25 * 0.8) and cut[2].k_switch == 11
     seconds = list(search._second_steps(trial, base, np.zeros(N), np.ones(N), [0.5, 0.25], (1.0, 1.0), None, 1.0))
     assert [s[1].k_switch for s in seconds] == [11]
+
+
+def test_the_smallest_step_raising_J_holds_the_feedforward_only_within_the_tolerance():
+    """Rule hold keeps the last accepted feedforward where even the smallest step raised J; outside the tolerance
+    that would be the same trial every cycle for good (the stall eta auto must never give): there the raised trial
+    becomes the base (rule rebase) and learning goes on from it."""
+    from types import SimpleNamespace as T
+
+    from ilc.learning.metrics import cycle_metrics
+    from ilc.learning.policy import Learner
+
+    N = 10
+    w = Weights(q_x=1.0, q_p=0.1, q_u=1e-6, r=np.ones(N), s=np.zeros(N))
+    z = np.zeros(N + 1)
+
+    def trial(e_x_mm):     # a ram behind its reference by e_x_mm on every sample, the same switch-over
+        return T(w_x=np.full(N + 1, 0.05), x=np.full(N + 1, 0.05 - e_x_mm * 1e-3), w_p=z, p=z, k_switch=5,
+                 u_ff=np.zeros(N))
+
+    for e_base, e_new, within in ((0.5, 0.52, False), (0.05, 0.052, True)):
+        base, new = trial(e_base), trial(e_new)
+        tr = T(base=base, eta=MIN_RADIUS, radius=MIN_RADIUS, J_pred=cycle_metrics(base, w).J * 1.001, rejects=0,
+               hold_u=None)
+        state = T(_trust=tr, weights=w, _sigmas=lambda e_x, e_p: (0.0, 0.0), k_cost=5,
+                  _to_cost_switch=lambda b, t: False)
+        state._within = lambda t: Learner._within(state, t)
+        v = Learner._judge(state, new, cycle_metrics(new, w))
+        if within:
+            assert not v.accepted and v.rule == "reject" and tr.hold_u is not None
+        else:
+            assert v.accepted and v.rule == "rebase" and tr.hold_u is None

@@ -826,9 +826,10 @@ class Learner:
             # helps and holding would stall above the tolerance.  The new trial is taken as the base and
             # the model re-linearised along it: the cost's phase switch and the mode schedule follow it
             return Verdict(True, 1.0, "switch", v.ratio)
-        if not v.accepted and smallest and tr.rejects < 2:
-            # even the smallest step raised J (within the tolerance: the floor): no smaller step helps; the
-            # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from
+        if not v.accepted and smallest and tr.rejects < 2 and self._within(tr.base):
+            # even the smallest step raised J within the tolerance (the floor): no smaller step helps; the
+            # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from.
+            # Outside the tolerance it would stay for good, the same trial each cycle: rule rebase below
             tr.hold_u = tr.base.u_ff.copy()
             return v
         if not v.accepted and (tr.rejects >= 2 or tr.eta <= MIN_RADIUS * (1 + 1e-9)):
