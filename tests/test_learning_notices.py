@@ -154,3 +154,38 @@ def test_the_run_warns_where_learning_is_flat_outside_the_tolerance(injection_fm
     assert not [n for n in notes if "flat" in n["warning"]], notes
     df = res.summary
     assert ((df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)).any(), df[["cycle", "e_x_max", "e_p_max"]]
+
+
+def test_the_flat_warning_names_the_input_limit_where_the_feedforward_sits_at_it():
+    """Where learning is flat with the feedforward at the controller's input limit (cavity +10 %: u_max on the 11-12
+    samples before the switch-over, every step clipped to it), the warning says which limit, where and what to do,
+    not the cost's transition; without the limit it gives the cost's advice as before."""
+    from ilc.learning.policy import Learner
+    from ilc.learning.update import Weights
+    from ilc.units import TO_ENG
+
+    N, T = 100, 1e-3
+    u_max = 2496 / TO_ENG["u"]
+    ctl = SimpleNamespace(u_min=-u_max, u_max=u_max)
+    w = Weights(q_x=1.0, q_p=0.1, q_u=1e-6, r=np.ones(N), s=np.zeros(N))
+
+    def state():
+        st = SimpleNamespace(_flat_said=False, _J=[27.0, 27.1, 27.2, 27.3, 27.4, 27.5], _etas=[0.04] * 6, weights=w,
+                             ref=SimpleNamespace(T_a=T),
+                             c=SimpleNamespace(controller=ctl, ilc=SimpleNamespace(transition=0.02, constraints=None)))
+        st._at_input_limit = lambda trial: Learner._at_input_limit(st, trial)
+        return st
+
+    u = np.zeros(N)
+    u[40:52] = u_max                                         # samples 40..51: 0.040 s to 0.051 s
+    x = np.zeros(N + 1)
+    x[60:] = -1.1e-3                                         # the ram 1.1 mm behind from sample 60
+    trial = SimpleNamespace(u_ff=u, w_x=np.zeros(N + 1), x=x, w_p=np.zeros(N + 1), p=np.zeros(N + 1))
+    m = SimpleNamespace(e_x_max=1.1, e_p_max=0.0)
+    said = Learner._flat_notice(state(), trial, 6, m)
+    assert "learning is flat outside the tolerance" in said
+    assert "controller.u_max = 2496 1/min on 12 samples from 0.040 s to 0.051 s" in said, said
+    assert "ilc.transition" not in said
+    trial.u_ff = np.full(N, 0.5 * u_max)                     # below the limit: the cost's advice
+    said = Learner._flat_notice(state(), trial, 6, m)
+    assert "u_max" not in said and "Narrow ilc.transition" in said, said

@@ -613,11 +613,36 @@ class Learner:
         cons = self.c.ilc.constraints
         ceiling = " under ilc.constraints.p_max" if cons is not None and cons.p_max is not None else ""
         drop = 100.0 * (1.0 - self._J[-1] / self._J[-n - 1])
-        return (f"cycle {j}: learning is flat outside the tolerance: a step after each of the last {n} cycles, and J "
-                f"{self._J[-1]:.4g} ({-drop:+.2g} % over them), with {where}: the cost's floor{ceiling} is not "
+        head = (f"cycle {j}: learning is flat outside the tolerance: a step after each of the last {n} cycles, and J "
+                f"{self._J[-1]:.4g} ({-drop:+.2g} % over them), with {where}")
+        limited = self._at_input_limit(trial)
+        if limited:
+            return (f"{head}: {limited}: the drive can give no more there, which may be what keeps the error above "
+                    "the tolerance (every step is clipped to the limits). Give the drive more room (controller.u_min, "
+                    "controller.u_max, if the inverter allows) or ask less of it there (a slower ramp before the "
+                    "switch-over)")
+        return (f"{head}: the cost's floor{ceiling} is not "
                 f"within the tolerance. Narrow ilc.transition (the cost blends its phase weights over "
                 f"{self.c.ilc.transition * 1e3:g} ms around the switch-over), weigh that error more (ilc.q_x, ilc.q_p)"
                 " or give the ceiling more room")
+
+    def _at_input_limit(self, trial: TrialResult) -> str:
+        """Where ``trial``'s feedforward sits at the controller's input limits (the line search clips every step
+        to them): which limit, on how many samples, from when to when; "" where it never does.  Cavity +10 %:
+        u_max on the 11 samples before the switch-over, and the tolerance out of reach for eta auto and 0.15."""
+        ctl, T = self.c.controller, self.ref.T_a
+        cons = self.c.ilc.constraints
+        if cons is not None and not cons.u_limits:
+            return ""
+        tol = 1e-9 * max(abs(ctl.u_max), abs(ctl.u_min), 1.0)
+        parts = []
+        for name, at in (("u_max", trial.u_ff >= ctl.u_max - tol), ("u_min", trial.u_ff <= ctl.u_min + tol)):
+            k = np.flatnonzero(at)
+            if k.size:
+                value = getattr(ctl, name) * TO_ENG["u"]
+                parts.append(f"controller.{name} = {value:.4g} 1/min on {k.size} samples from {k[0] * T:.3f} s to "
+                             f"{k[-1] * T:.3f} s")
+        return ("the feedforward is at " + " and ".join(parts)) if parts else ""
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
