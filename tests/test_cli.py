@@ -66,10 +66,10 @@ def test_validate_ok_and_problems(cli, tmp_path, injection_fmu):
 
 
 def test_validate_says_what_eta_auto_will_fit_without_being_told(cli, tmp_path, injection_fmu):
-    """A mismatched model under a ceiling: the default fit and the fit with the cavity are announced (the run
-    makes them with no model.fit in the file); with model.fit: false, a fixed eta or the machine's own model,
-    nothing is."""
-    from ilc.learning.fit import APART_FIT_WHY, DEFAULT_FIT_WHY
+    """A mismatched model, under a ceiling or not: the default fit and the fit with the cavity are announced (the
+    run makes them with no model.fit in the file), each with why; with model.fit: false, a fixed eta or the
+    machine's own model, nothing is."""
+    from ilc.learning.fit import APART_FIT_WHY, DEFAULT_FIT_WHY, FREE_FIT_WHY
 
     path = tmp_path / "c.yaml"
     head = (f"name: c\nextends: {ROOT / 'campaigns' / 'paper.yaml'}\nexpect: null\n"
@@ -83,8 +83,9 @@ def test_validate_says_what_eta_auto_will_fit_without_being_told(cli, tmp_path, 
                      "  note: should the learning model switch over apart from the machine on cycle 1, eta auto fits "
                      "drive.T_0, drive.T_1, mould.K_melt, chamber.K_prime, pump.V_g, pump.G_p, mould.V_cav to it "
                      f"({APART_FIT_WHY})"], r.stdout
-    path.write_text(head + "model: {parameters: {}}\nilc: {eta: auto}\n")      # no ceiling: only the cavity's
-    assert cli("validate", path).stdout.count("note: ") == 1
+    path.write_text(head + "model: {parameters: {}}\nilc: {eta: auto}\n")      # no ceiling: the same, and why
+    notes = [line for line in cli("validate", path).stdout.splitlines() if line.startswith("  note: ")]
+    assert len(notes) == 2 and notes[0].endswith(f"to cycle 1 ({FREE_FIT_WHY})") and "mould.V_cav" in notes[1], notes
     for other in ("model: {parameters: {}, fit: false}\nilc: {eta: auto, constraints: {p_max: 98 bar}}\n",
                   "model: {parameters: {}}\nilc: {eta: 0.15, constraints: {p_max: 98 bar}}\n",
                   "ilc: {eta: auto, constraints: {p_max: 98 bar}}\n"):

@@ -67,6 +67,9 @@ DEFAULT_FIT_PARAMETERS = ("drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_p
 #: why a fit was made without model.fit (:func:`default_fit`), as the log line and the report say it
 DEFAULT_FIT_WHY = ("by default: eta auto under ilc.constraints.p_max on a model that is not the machine's; "
                    "model.fit: false learns on the model as given")
+#: why a fit was made without model.fit and without a ceiling (:func:`default_fit`)
+FREE_FIT_WHY = ("by default: eta auto on a model that is not the machine's; model.fit: false learns on the model "
+                "as given")
 #: what eta auto fits when the model switches over apart from the machine and model.fit is absent
 #: (:func:`apart_fit`): the default fit's parameters and the cavity, which fills at another time on another mould
 APART_FIT_PARAMETERS = DEFAULT_FIT_PARAMETERS + ("mould.V_cav",)
@@ -130,21 +133,22 @@ def stored_fit(store) -> dict | None:
 
 def default_fit(campaign):
     """The :class:`~ilc.campaign.resolved.FitSpec` the learner fits with: ``model.fit`` as written (None for
-    ``model.fit: false``); absent, with eta auto under ``ilc.constraints.p_max`` on a model that is not the
-    machine's, those of :data:`DEFAULT_FIT_PARAMETERS` the model has (a real parameter with a finite, non-zero
-    value: its own, the mould's or the FMU's start), and None otherwise or if it has none of them.
+    ``model.fit: false``); absent, with eta auto on a model that is not the machine's, those of
+    :data:`DEFAULT_FIT_PARAMETERS` the model has (a real parameter with a finite, non-zero value: its own, the
+    mould's or the FMU's start), and None otherwise or if it has none of them.
 
     Why by default: on such a model the peak of a large step is predicted to within a few bar only, and the
     ceiling is a safety limit; fitted to cycle 1 no held-out point of the benchmark broke its ceiling by more than
-    0.5 bar, as given two did, by up to 1.6 bar (docs/learning.md).  A fit that does not match cycle 1 is not used
-    (:func:`fit_model`), and the run then warns that the ceiling is held on the model as given."""
+    0.5 bar, as given two did, by up to 1.6 bar.  Without a ceiling the model's errors cost cycles and rises:
+    fitted, the benchmark's drives x0.5-x2 and melts +15-30 % are within the tolerance 2-4 cycles sooner, and
+    the rise of J on a melt 30 % softer (+6.4 %, the model's error in the packing phase) is gone
+    (docs/learning.md).  A fit that does not match cycle 1 is not used (:func:`fit_model`), and the run says so."""
     spec = campaign.model_fit
     if spec is not None:
         return spec if spec.parameters else None
     cons = campaign.ilc.constraints
-    if cons is None or cons.p_max is None:
-        return None
-    return _default_spec(campaign, DEFAULT_FIT_PARAMETERS, DEFAULT_FIT_WHY)
+    ceiling = cons is not None and cons.p_max is not None
+    return _default_spec(campaign, DEFAULT_FIT_PARAMETERS, DEFAULT_FIT_WHY if ceiling else FREE_FIT_WHY)
 
 
 def apart_fit(campaign):
@@ -163,7 +167,7 @@ def apart_fit(campaign):
 
 def fits_planned(campaign) -> list[str]:
     """What a run of ``campaign`` fits to its first cycle without being told, one sentence each (for ``ilc
-    validate``): the default fit under a ceiling (:func:`default_fit`), and the fit with the cavity should the
+    validate``): the default fit (:func:`default_fit`), and the fit with the cavity should the
     model switch over apart from the machine (:func:`apart_fit`, known only once cycle 1 has run)."""
     out = []
     spec = default_fit(campaign)

@@ -247,7 +247,7 @@ class Learner:
         #: machine's first cycle with ``model.fit`` (:meth:`_fit`)
         self.model_parameters: dict[str, float] = dict(campaign.model.parameters)
         self.fit: ModelFit | None = None
-        #: what is fitted to the machine's first cycle: model.fit, or by default under a ceiling (default_fit)
+        #: what is fitted to the machine's first cycle: model.fit, or by default (default_fit)
         self.fit_spec = default_fit(campaign)
         self.solver: LearningSolver | None = None     # the step along the last linearisation
         self._own = None    # eta auto, model != plant: the LearningSolver along the model's own trial
