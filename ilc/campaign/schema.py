@@ -316,7 +316,7 @@ class RawModel(_Raw):
     timeout: PositiveTime | None = None
     """As plant.timeout; absent = the plant's."""
     fit: FitField | None = None
-    """Parameters of the model fitted to the machine's first cycle (``{parameters: [...], range: 4}``); ``false`` = the model as given, always; absent = the model as given, except with ``eta: auto`` on a model that is not the machine's: under ``ilc.constraints.p_max`` it fits the default parameters, and where the model switches over apart from the machine on cycle 1 those and ``mould.V_cav`` (docs/learning.md, "A model fitted to the machine"; ``ilc validate`` says which)."""
+    """Parameters of the model fitted to the machine's first cycle (``{parameters: [...], range: 4}``); ``false`` = the model as given, always; absent = the model as given, except with ``eta: auto`` on a model that is not the machine's: it fits the default parameters, and where the model switches over apart from the machine on cycle 1 those and ``mould.V_cav`` (docs/learning.md, "A model fitted to the machine"; ``ilc validate`` says which)."""
 
 
 class RawMould(_Raw):
