@@ -174,6 +174,7 @@ def test_the_flat_warning_names_the_input_limit_where_the_feedforward_sits_at_it
                              ref=SimpleNamespace(T_a=T),
                              c=SimpleNamespace(controller=ctl, ilc=SimpleNamespace(transition=0.02, constraints=None)))
         st._at_input_limit = lambda trial: Learner._at_input_limit(st, trial)
+        st._u_clip = lambda: Learner._u_clip(st)
         return st
 
     u = np.zeros(N)

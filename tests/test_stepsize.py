@@ -313,12 +313,9 @@ def test_the_cut_and_the_second_steps_refuse_a_candidate_that_leaves_the_cost_sw
     search.k_cost = 10
     search.weights = Weights(q_x=1.0, q_p=0.1, q_u=1e-6, r=np.ones(N), s=np.zeros(N))
     search.peak_own = 0.0
-
-    def candidate(u, d, eta, base_, e_x, e_p, p_meas, gain):    # the half leaves the switch for later, the quarter not
-        mt = T(k_switch=None if eta == 0.5 else 11, p=z, x=z)
-        return u + eta * d, mt, np.full(N, 0.01), np.zeros(N), np.zeros(N)
-
-    search._candidate = candidate
+    search.u_limits = None
+    # the model's trials: the half step (u = 0.5 on the full step of ones) leaves the switch for later, the quarter not
+    search.model_trial = lambda u: T(ok=True, k_switch=None if u[0] == 0.5 else 11, p=z, x=z)
     search.checked_peak = lambda p_pred, p_meas: 0.0
     cut = search.cut(trial, base, np.ones(N), 0.8, (0.1, 1.0), None)
     assert cut is not None and cut[0] == pytest.approx(0.25 * 0.8) and cut[2].k_switch == 11

@@ -68,8 +68,7 @@ DEFAULT_FIT_PARAMETERS = ("drive.T_0", "drive.T_1", "mould.K_melt", "chamber.K_p
 DEFAULT_FIT_WHY = ("by default: eta auto under ilc.constraints.p_max on a model that is not the machine's; "
                    "model.fit: false learns on the model as given")
 #: why a fit was made without model.fit and without a ceiling (:func:`default_fit`)
-FREE_FIT_WHY = ("by default: eta auto on a model that is not the machine's; model.fit: false learns on the model "
-                "as given")
+FREE_FIT_WHY = DEFAULT_FIT_WHY.replace(" under ilc.constraints.p_max", "")
 #: what eta auto fits when the model switches over apart from the machine and model.fit is absent
 #: (:func:`apart_fit`): the default fit's parameters and the cavity, which fills at another time on another mould
 APART_FIT_PARAMETERS = DEFAULT_FIT_PARAMETERS + ("mould.V_cav",)

@@ -630,18 +630,17 @@ class Learner:
         """Where ``trial``'s feedforward sits at the controller's input limits (the line search clips every step
         to them): which limit, on how many samples, from when to when; "" where it never does.  Cavity +10 %:
         u_max on the 11 samples before the switch-over, and the tolerance out of reach for eta auto and 0.15."""
-        ctl, T = self.c.controller, self.ref.T_a
-        cons = self.c.ilc.constraints
-        if cons is not None and not cons.u_limits:
+        clip, T = self._u_clip(), self.ref.T_a
+        if clip is None:
             return ""
-        tol = 1e-9 * max(abs(ctl.u_max), abs(ctl.u_min), 1.0)
+        lo, hi = clip
+        tol = 1e-9 * max(abs(hi), abs(lo), 1.0)
         parts = []
-        for name, at in (("u_max", trial.u_ff >= ctl.u_max - tol), ("u_min", trial.u_ff <= ctl.u_min + tol)):
+        for name, value, at in (("u_max", hi, trial.u_ff >= hi - tol), ("u_min", lo, trial.u_ff <= lo + tol)):
             k = np.flatnonzero(at)
             if k.size:
-                value = getattr(ctl, name) * TO_ENG["u"]
-                parts.append(f"controller.{name} = {value:.4g} 1/min on {k.size} samples from {k[0] * T:.3f} s to "
-                             f"{k[-1] * T:.3f} s")
+                parts.append(f"controller.{name} = {value * TO_ENG['u']:.4g} 1/min on {k.size} samples from "
+                             f"{k[0] * T:.3f} s to {k[-1] * T:.3f} s")
         return ("the feedforward is at " + " and ".join(parts)) if parts else ""
 
     def _model_is_plant(self) -> bool:
@@ -808,11 +807,17 @@ class Learner:
                       du_max=cons.du_max * self.ref.T_a if cons.du_max is not None else None,
                       p_max=(cons.p_max - self._trust.backoff) if cons.p_max is not None else None)
 
+    def _u_clip(self) -> tuple[float, float] | None:
+        """The controller's input limits (1/s) every next feedforward is clipped to, unless
+        ``ilc.constraints.u_limits`` is false."""
+        cons, ctl = self.c.ilc.constraints, self.c.controller
+        return (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
+
     def _update(self, j: int, trial: TrialResult) -> tuple[np.ndarray, float]:
         """``u_{j+1}`` (SI) from the errors of ``trial`` (eqs. 10, 13) and the step eta taken."""
-        il, ctl = self.c.ilc, self.c.controller
+        il = self.c.ilc
         e_x, e_p = errors_eng(trial)
-        u_lim = (ctl.u_min, ctl.u_max) if (il.constraints is None or il.constraints.u_limits) else None
+        u_lim = self._u_clip()
         if il.eta != "auto":
             g = self.solver.step(e_x, e_p, trial.u_ff, trial.p[1:], self.limits())
             u_next = self._finite(trial.u_ff + il.eta * g)
@@ -839,25 +844,26 @@ class Learner:
         # candidate lowers J): a smaller one would not do better
         smallest = tr.eta <= MIN_RADIUS * (1 + 1e-9)
         foreseen = tr.J_pred is not None and np.isfinite(tr.J_pred) and tr.J_pred > bm.J
-        if not v.accepted and not self._within(tr.base) and self._to_cost_switch(tr.base, trial):
+        within = bm.e_x_max <= E_X_TOL_MM and bm.e_p_max <= E_P_TOL_BAR
+        if not v.accepted and not within and self._to_cost_switch(tr.base, trial):
             # the machine now switches over where the cost's phase switch is, from later: the base's pressure
             # dipped below sp after the stroke's end and reached it only tens of ms on, samples the cost counts
             # as packing.  The new trial is what the cost asks for; learning along it ends lower (docs/learning.md)
             return Verdict(True, 1.0, "switch", v.ratio)
-        if not v.accepted and (smallest or foreseen) and not self._within(tr.base) and trial.k_switch is not None \
+        if not v.accepted and (smallest or foreseen) and not within and trial.k_switch is not None \
                 and tr.base.k_switch is not None and trial.k_switch != tr.base.k_switch:
             # even the smallest step raised J, and it moved the switch-over: J jumps with the switch sample
             # (a pressure that grazes sp before it crosses it), not with the step's size, so no smaller step
             # helps and holding would stall above the tolerance.  The new trial is taken as the base and
             # the model re-linearised along it: the cost's phase switch and the mode schedule follow it
             return Verdict(True, 1.0, "switch", v.ratio)
-        if not v.accepted and smallest and tr.rejects < 2 and self._within(tr.base):
+        if not v.accepted and smallest and tr.rejects < 2 and within:
             # even the smallest step raised J within the tolerance (the floor): no smaller step helps; the
             # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from.
             # Outside the tolerance it would stay for good, the same trial each cycle: rule rebase below
             tr.hold_u = tr.base.u_ff.copy()
             return v
-        if not v.accepted and (tr.rejects >= 2 or tr.eta <= MIN_RADIUS * (1 + 1e-9)):
+        if not v.accepted and (tr.rejects >= 2 or smallest):
             # three cycles in a row above the base, or the smallest step raised J: the plant has changed
             # or its cost jumps (the switch moving by samples), not the step's size; start from here
             return Verdict(True, v.radius, "rebase", v.ratio)
@@ -1272,11 +1278,9 @@ class Learner:
         return eta, u, mt_p, J, p_peak
 
     def _search(self) -> ModelLineSearch:
-        il, ctl = self.c.ilc, self.c.controller
-        cons = il.constraints
-        u_lim = (ctl.u_min, ctl.u_max) if (cons is None or cons.u_limits) else None
+        il = self.c.ilc
         return ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
-                               il.line_search.candidates, il.line_search.model_iterations, u_limits=u_lim,
+                               il.line_search.candidates, il.line_search.model_iterations, u_limits=self._u_clip(),
                                min_decrease=il.line_search.min_decrease,
                                near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta,
                                k_cost=self.k_cost)

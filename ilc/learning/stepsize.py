@@ -481,12 +481,15 @@ class ModelLineSearch:
         J 5.6 there, then 11 as the next step lifted the pressure over sp again)."""
         return at_cost_switch(base.k_switch, self.k_cost) and after_cost_switch(mt.k_switch, self.k_cost)
 
-    def _candidate(self, u, d, eta, base, e_x, e_p, p_meas, gain):
+    def _candidate(self, u, d, eta, base, e_x, e_p, p_meas, gain, keep_switch: bool = True):
+        """The step ``eta`` along ``d`` from ``u``, clipped to the input limits, on the model:
+        ``(u_next, model_trial, e_x, e_p, p)`` predicted for the plant, or None where the model trial fails or
+        (``keep_switch``) leaves the cost's phase switch for later (:meth:`_leaves_cost_switch`)."""
         cand = u + eta * d
         if self.u_limits is not None:
             cand = np.clip(cand, *self.u_limits)
         mt = self.model_trial(cand)
-        if not mt.ok:
+        if not mt.ok or (keep_switch and self._leaves_cost_switch(base, mt)):
             return None
         return (cand, mt, *predicted(e_x, e_p, p_meas, mt, base, gain))
 
@@ -553,7 +556,7 @@ class ModelLineSearch:
                 prev = None
                 for eta in steps:
                     c = self._candidate(u, d, eta, base, e_x, e_p, p_meas, gain)
-                    if c is None or self._leaves_cost_switch(base, c[1]):
+                    if c is None:
                         continue
                     cand, mt, px, pp, p_pred = c
                     peak = self.predicted_peak(p_pred, p_meas, mt, base, gain[1])
@@ -573,8 +576,7 @@ class ModelLineSearch:
                     for d in directions:
                         c = self._candidate(u, d, self.floor_eta, base, e_x, e_p, p_meas, gain)
                         peak = None if c is None else self.predicted_peak(c[4], p_meas, c[1], base, gain[1])
-                        if c is None or self._leaves_cost_switch(base, c[1]) \
-                                or (peak_allowed is not None and peak > peak_allowed):
+                        if c is None or (peak_allowed is not None and peak > peak_allowed):
                             continue
                         J = self._J(c[2], c[3]) + 2.0 * (total + self.floor_eta) * bias
                         if J < J_cur * (1.0 - self.min_decrease):
@@ -604,7 +606,7 @@ class ModelLineSearch:
         best = over = None
         for eta in steps:
             c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
-            if c is None or self._leaves_cost_switch(base, c[1]):
+            if c is None:
                 continue
             cand, mt, px, pp, p_pred = c
             peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])   # the peak the bound judges
@@ -639,7 +641,7 @@ class ModelLineSearch:
         d = u - trial.u_ff
         for f in fractions:
             c = self._candidate(trial.u_ff, d, f, base, e_x, e_p, trial.p[1:], gain)
-            if c is None or self._leaves_cost_switch(base, c[1]):
+            if c is None:
                 continue
             cand, mt, px, pp, p_pred = c
             peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
@@ -654,7 +656,7 @@ class ModelLineSearch:
         e_x, e_p = errors_eng(trial)
         for eta in steps:
             c = self._candidate(u1, d2, eta, base, e_x, e_p, trial.p[1:], gain)
-            if c is None or self._leaves_cost_switch(base, c[1]):
+            if c is None:
                 continue
             cand, mt, px, pp, p_pred = c
             peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
@@ -697,7 +699,7 @@ class ModelLineSearch:
         e_x, e_p = errors_eng(trial)
         J0, last = self._J(e_x, e_p), None
         for _ in range(halvings + 1):
-            c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain)
+            c = self._candidate(trial.u_ff, d, eta, base, e_x, e_p, trial.p[1:], gain, keep_switch=False)
             if c is not None:
                 cand, mt, px, pp, p_pred = c
                 peak = self.predicted_peak(p_pred, trial.p[1:], mt, base, gain[1])
