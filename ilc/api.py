@@ -22,10 +22,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+import warnings
 from typing import Callable
 
 from ilc.campaign import Campaign, Validation, load_campaign, validate_campaign
-from ilc.errors import RunError
+from ilc.errors import LearningWarning, RunError
 from ilc.runs import outcome as outcomes
 from ilc.runs import runner
 from ilc.runs.session import ensure_default_fmu, prepare, start
@@ -43,7 +44,13 @@ class RunResult(runner.RunResult):
 
 def _shown(result: runner.RunResult) -> RunResult:
     return RunResult(campaign=result.campaign, store=result.store, outcome=result.outcome,
-                     planned_cycles=result.planned_cycles, model_fit=result.model_fit)
+                     planned_cycles=result.planned_cycles, model_fit=result.model_fit, notices=result.notices)
+
+
+def _warn(result: runner.RunResult) -> None:
+    """Each of the run's notices as a :class:`~ilc.errors.LearningWarning` (``RunResult.notices`` keeps them)."""
+    for n in result.notices:
+        warnings.warn(LearningWarning(n.message), stacklevel=3)
 
 
 def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None = None,
@@ -85,6 +92,7 @@ def run(campaign_or_path: Campaign | str | os.PathLike, overrides: dict | None =
         from ilc.report.pages import write_report
 
         write_report(result.store)
+    _warn(result)
     return _shown(result)
 
 
@@ -110,7 +118,7 @@ def open_run(run_dir: str | os.PathLike, purpose: str = "opening the run") -> Ru
     return RunResult(campaign=checked_campaign(store, purpose), store=store,
                      outcome=outcomes.recorded(store.meta, store.summary()),
                      planned_cycles=store.meta.get("planned_cycles"),
-                     model_fit=stored_fit(store))
+                     model_fit=stored_fit(store), notices=tuple(runner._stored_notices(store)))
 
 
 __all__ = ["run", "validate", "open_run", "load_campaign", "RunResult"]

@@ -60,3 +60,8 @@ class RunError(IlcError, RuntimeError):
 class MachineError(TrialError):
     """A real machine (OPC UA or a folder exchange) could not be reached, refused us, or never
     sent its shot; the run stops with every completed cycle on disk (docs/machine.md)."""
+
+
+class LearningWarning(UserWarning):
+    """What the learner found during a run that the user should read (the machine changed, learning is flat, ...):
+    :attr:`ilc.runs.runner.RunResult.notices` holds each as a value; the Python API also warns with this class."""

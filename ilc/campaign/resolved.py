@@ -342,11 +342,11 @@ class LineSearch(_Resolved):
     noise: bool
     """Correct the prediction for learned measurement noise."""
     min_decrease: float
-    """Smallest predicted relative decrease of J worth a step."""
-    near_floor: float
-    """Relative predicted decrease below which the step is capped."""
-    floor_eta: float
-    """The cap near the floor."""
+    """Predicted J within this fraction of the base's counts as equal."""
+    fixed_eta: float
+    """The paper's fixed step, always a candidate."""
+    change_ratio: float
+    """A miss larger than this times the step's predicted change: the machine changed."""
 
 
 class Constraints(_Resolved):

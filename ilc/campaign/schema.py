@@ -477,21 +477,21 @@ class RawLinearisation(_Raw):
 
 
 class RawLineSearch(_Raw):
-    """How ``eta: auto`` chooses the step on the model (:mod:`ilc.learning.stepsize`)."""
+    """How ``eta: auto`` chooses the step on the model (:mod:`ilc.learning.stepcontrol`)."""
 
     candidates: list[Annotated[float, Field(gt=0, le=1)]] = Field(
         default_factory=lambda: [1.0, 0.5, 0.25, 0.15, 0.08], min_length=1)
-    """Steps η tried on the model FMU, each 0 < η <= 1, largest first and at most the trust radius; the one with the lowest predicted J wins (none lower: the paper's fixed step, ``floor_eta``, at most the radius)."""
-    model_iterations: int = Field(3, ge=1)
-    """Steps taken on the model per machine cycle: after the first, the model is re-linearised along its own trial with the chosen feedforward and searched again."""
+    """Sizes η of the norm-optimal step tried on the model, each 0 < η <= 1 (a fraction of the step of eq. 13), at most the trust radius; the selector takes the one of the lowest predicted J (docs/learning.md)."""
+    model_iterations: int = Field(3, ge=1, le=20)
+    """Steps taken on the model per machine cycle while its prediction is far from the tolerance: after the first, the model is re-linearised along its own trial with the chosen feedforward and searched again."""
     noise: bool = True
     """Correct the predicted J for the measurement noise the step would learn (estimated from the errors' first differences); off = trust the measured errors."""
     min_decrease: float = Field(0.01, ge=0, lt=1)
-    """A candidate counts only if predicted to lower J by at least this fraction (smaller gains are within what the prediction cannot see: the switch moving by a whole sample, the model's error); when none does, the step control re-linearises or falls back to floor_eta (:mod:`ilc.learning.stepsize`)."""
-    near_floor: float = Field(0.1, ge=0, lt=1)
-    """Where the best candidate is predicted to lower J by less than this fraction, the step is at most floor_eta: near its floor, a large step learns noise into the feedforward."""
-    floor_eta: float = Field(0.15, gt=0, le=1)
-    """The largest step near the floor (the paper's averaging gain)."""
+    """Predicted J within this fraction of the base's J counts as equal (what the prediction cannot see: the switch moving by a sample, the model's error); among such candidates the one with the smaller error over the tolerance, then the smaller step, wins. Also the smallest rise of J that rejects a step."""
+    fixed_eta: float = Field(0.15, gt=0, le=1)
+    """The paper's fixed step η (section 5: 0.15), always a candidate: eta auto is never behind it."""
+    change_ratio: float = Field(1.0, gt=0, le=100)
+    """A measured trial that misses its prediction by more than this times the step's predicted change (weighted squares) says the machine changed: it becomes the base, the model is re-linearised and the radius kept."""
 
 
 class RawConstraints(_Raw):

@@ -22,16 +22,16 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
    QP, :mod:`ilc.learning.constrained`);
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
-   up where the inverter saturates; or, with ``eta: auto``, by trying
-   candidate steps on the model FMU first (:mod:`ilc.learning.stepsize`), along the
-   step linearised along the machine's trial and, when the model is not the
-   machine, along the model's own trial with the same feedforward (only
-   that one under a pressure ceiling), with the model's gain corrected by
-   what the last step did;
-6. says whether learning diverged: ``J > ilc.divergence`` × the best
-   learned ``J`` so far, in ``ilc.divergence_cycles`` consecutive learned
-   cycles without falling over them (more than one survives a faulty shot
-   that learning recovers from).
+   up where the inverter saturates; or, with ``eta: auto``, by the step
+   control (:mod:`ilc.learning.stepcontrol`): the last step judged against
+   its prediction, the model corrected by what the machine did
+   (:mod:`ilc.learning.predictor`), candidates proposed and one selected;
+6. says whether the *learning* diverged: ``J > ilc.divergence`` × the best
+   learned ``J`` since the machine last changed (a change is judged the same
+   way with either method: the trial missed the prediction of its step by
+   more than the step could explain), in ``ilc.divergence_cycles``
+   consecutive learned cycles without falling over them; the message names
+   the steps.
 
 Every number it produces is checked before the runner stores or applies
 it: a linearisation that is not finite or has no effect on the outputs
@@ -46,7 +46,7 @@ resumed run continues exactly as the uninterrupted one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -60,10 +60,11 @@ from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import (GAIN_BOUNDS, MIN_RADIUS, POLISH_SLACK, RISE, RULES, SWITCH_LEAD, ModelLineSearch,
-                                   Verdict, after_cost_switch, at_cost_switch,
-                                   gain_correction, judge, noise_bias, noise_margin, noise_sigma, peak_rise,
-                                   predicted, tolerance_excess, tolerance_weights)
+from ilc.learning.predictor import Bounds, Correction, ModelPredictor
+from ilc.learning.stepcontrol import (CONTROL_COLUMNS, StepContext, StepSettings, StepState, Judgement, judge,
+                                      propose, refine, select)
+from ilc.learning.stepsize import (GAIN_BOUNDS, POLISH_FROM, RISE, SWITCH_LEAD, gain_correction, noise_bias,
+                                   noise_margin, noise_sigma, peak_rise, tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
@@ -72,15 +73,11 @@ from ilc.learning.update import Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
-#: eta auto: a cycle whose J is more than this times its predicted J is re-linearised along (Learner._mispredicted)
-MISPREDICTED = 2.0
-#: Pa: a measured peak this far above the peak its step was judged by (or 3 sigma of the noise) departs from it
+#: Pa: a measured peak this far (or half its predicted rise) above the peak its step was judged by departs from it:
+#: the next step's peak is judged peak by peak too
 PEAK_TRUST = 0.5e5
-#: the largest trust radius after a shot whose peak departed from its prediction
-DEPARTED_RADIUS = 0.5
-#: J's step far from J's floor but predicted to leave the largest error within this many tolerances: the
-#: tolerance-weighted step is tried too, and taken only if predicted within the tolerance (:meth:`Learner._polish`)
-POLISH_REACH = 1.5
+#: without a ceiling, eta auto's predicted peak may reach this factor times the reference's peak
+PEAK_ROOM = 1.10
 
 
 def cost_switch(campaign: Campaign, ref: Reference, trial: TrialResult) -> int:
@@ -119,52 +116,45 @@ class LearningStep:
     gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
     control: dict = field(default_factory=dict)  #: the step control's summary columns (:data:`CONTROL_COLUMNS`)
     fit: ModelFit | None = None   #: the model fitted to this cycle (``model.fit``), on the cycle it was fitted
-    #: a warning on the cycle it is found (a fixed eta on a model that switches over apart from the machine)
-    notice: str = ""
+    #: what the learner found on this cycle worth telling the user (:class:`Notice`)
+    notices: tuple = ()
+
+    @property
+    def notice(self) -> str:
+        """The notices' messages, one per line ("" where there is none)."""
+        return "\n".join(n.message for n in self.notices)
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something the learner found that the user should read: the machine changed, learning is flat, ..."""
+
+    cycle: int
+    kind: str       #: changed, flat, graze, switch, ceiling
+    message: str
+
+    def to_dict(self) -> dict:
+        return {"cycle": self.cycle, "kind": self.kind, "warning": self.message}
 
 
 #: the run directory's record of a :attr:`LearningStep.notice` (``ilc run`` prints it as a warning)
 NOTICE_FILE = "learning_notice.json"
 
 
-def notice_record(store, j: int, warning: str) -> dict:
-    """``learning_notice.json`` with cycle ``j``'s warning added: ``cycle`` and ``warning`` of the first one, and
-    ``notices``, every one in order (``[{cycle, warning}]``; a resumed run keeps the ones before)."""
+def notice_record(store, new) -> dict:
+    """``learning_notice.json`` with the :class:`Notice` s ``new`` added: ``cycle`` and ``warning`` of the first
+    one, and ``notices``, every one in order (``[{cycle, kind, warning}]``; a resumed run keeps the ones before)."""
     path = getattr(store, "path", None)
     old = store.read_json(NOTICE_FILE) if path is not None and (path / NOTICE_FILE).is_file() else None
     notices = (old.get("notices") or [{"cycle": old["cycle"], "warning": old["warning"]}]) if old else []
-    notices = [n for n in notices if (n["cycle"], n["warning"]) != (j, warning)] + [{"cycle": j, "warning": warning}]
+    for n in new:
+        d = n.to_dict()
+        notices = [o for o in notices if (o["cycle"], o["warning"]) != (d["cycle"], d["warning"])] + [d]
     return {**notices[0], "notices": notices}
 
 
-#: the step control's columns in each summary row: which rule chose the step (:data:`ilc.learning.stepsize.RULES`,
-#: "fixed" for a fixed eta), the trust radius it was chosen within, the J predicted for the next cycle, the
-#: predicted peak pressure of the next cycle (the one the bound judged), the ceiling's back-off learned from the plant
-#: (bar), the factor the plant's peak rose by against the predicted rise, and the factor on the rise of the model's
-#: own peak (1: the peak was predicted peak by peak too, :meth:`ModelLineSearch.predicted_peak`)
-CONTROL_COLUMNS = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
 
 
-@dataclass
-class _Trust:
-    """eta auto's state between cycles (resumable from the summary's :data:`CONTROL_COLUMNS`)."""
-
-    radius: float = 1.0
-    base: TrialResult | None = None         # the last accepted cycle: the next step starts there
-    base_cycle: int | None = None
-    base_model: TrialResult | None = None   # the model's trial with base.u_ff
-    sent_model: TrialResult | None = None   # the model's trial with the feedforward sent after the base
-    J_pred: float | None = None             # its predicted J
-    p_pred: float | None = None             # Pa, its predicted peak pressure
-    eta: float = float("nan")               # the step sent
-    backoff: float = 0.0                    # Pa, what the ceiling is lowered by (measured above predicted)
-    rejects: int = 0                        # consecutive rejected cycles
-    kappa: float = 1.0                      # the plant's peak rise over the predicted (stepsize.peak_rise)
-    hold_u: np.ndarray | None = None        # within tolerance, the smallest step from this feedforward raised J
-    rule: str = ""                          # the rule that chose the last step
-    bias: tuple | None = None               # (linearised cycle, b_x, b_p): the noise bias per unit variance
-    peak_own: float = 0.0                   # the factor on the rise of the model's own peak (ModelLineSearch.predicted_peak)
-    alpha_p: float = 1.0                    # the gain correction on p the last prediction was made with
 
 
 #: learning is flat (Learner._flat_notice): J down by less than this fraction over FLAT_CYCLES cycles, each with a
@@ -252,18 +242,25 @@ class Learner:
         self.solver: LearningSolver | None = None     # the step along the last linearisation
         self._own = None    # eta auto, model != plant: the LearningSolver along the model's own trial
         self._own_due = None    # (trial, cycle, how) of a linearisation whose _own is not built yet
-        # eta auto: the last cycle's outputs and the model's change for the step sent after it
-        self._pred: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: the step control's settings and state (:mod:`ilc.learning.stepcontrol`)
+        self.settings = StepSettings.from_campaign(campaign.ilc.line_search)
+        self.state = StepState()
+        self._base: TrialResult | None = None          # the trial the next step starts from
+        self._base_model: TrialResult | None = None    # eta auto: the model's trial with its feedforward
+        self._sent_model: TrialResult | None = None    # eta auto: the model's trial with the feedforward sent
+        #: the errors predicted for the next cycle (mm, bar) and those predicted without the step: (e_x, e_p, e0_x, e0_p)
+        self._expected: tuple | None = None
+        self._trend: tuple[np.ndarray, np.ndarray] | None = None   # the machine's own change of the errors a cycle
+        self._own_change: tuple[np.ndarray, np.ndarray] | None = None   # ... measured in the last judged cycle
+        self._bias_trace = None     # (linearised cycle, b_x, b_p): the noise bias per unit variance
         self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
         self.weights: Weights | None = None
         self.k_cost: int | None = None
         self.last_linearised: int | None = None
         self._J: list[float] = []
         self._learned: list[bool] = []
-        #: the first cycle (index into _J) of the switch-over in force: a moved one (rule "switch") starts anew
+        #: the first cycle (index into _J) since the machine last changed: the divergence guard measures from it
         self._regime = 0
-        # before the plant has shown a step, a model that is not the plant predicts its peak peak by peak too
-        self._trust = _Trust(peak_own=0.0 if campaign.model == campaign.plant else 1.0)
         cons = campaign.ilc.constraints
         if cons is not None and cons.p_max is not None and cons.p_max < float(np.max(ref.w_p)):
             raise CampaignError(campaign.source, [
@@ -272,7 +269,6 @@ class Learner:
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
         self._switch_checked = False        # the model's switch-over was compared with the machine's (cycle 1)
         self._graze_said = False            # the warning that the pressure grazes sp was given (_graze_notice)
-        self._switch_said = False           # the warning that J jumped with a moved switch-over (_switch_notice)
         self._graze_last = None             # (cycle, k_switch, switch_graze) of the last cycle that grazed sp
         self._k_last = None                 # the last cycle's switch-over sample
         self._etas: list[float] = []        # the step sent after each cycle (NaN: the feedforward kept)
@@ -294,8 +290,8 @@ class Learner:
         self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
         self._learned = [bool(v) for v in history["learned"]]
         self._etas = [float(v) for v in history["eta"]] if "eta" in history else [float("nan")] * len(self._J)
-        rules = list(history["step_rule"]) if "step_rule" in history else []
-        self._regime = max((i for i, r in enumerate(rules) if r == "switch"), default=0)
+        verdicts = list(history["verdict"]) if "verdict" in history else []
+        self._regime = max((i for i, v in enumerate(verdicts) if v == "changed"), default=0)
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
         first = int(history["cycle"].iloc[0]) if len(history) else None
         # cycle 1's trial: for the fit and the switch-over check (neither has work when the model is the machine's)
@@ -319,48 +315,53 @@ class Learner:
             import pandas as pd     # here, not at the top: a run's cycles do not import pandas (test_cli)
 
             self._linearise(load_cycle(lin[-1]), lin[-1], k_cost=None if k is None or pd.isna(k) else int(k))
-        if "gain_x" in history and len(history) and np.isfinite(float(history["gain_x"].iloc[-1])):
-            self.gain = (float(history["gain_x"].iloc[-1]), float(history["gain_p"].iloc[-1]))
-        if self.c.ilc.eta == "auto" and "step_rule" in history and load_feedforward is not None:
-            self._resume_trust(history, load_cycle, load_feedforward)
+        if len(history) and load_feedforward is not None:
+            self._resume_state(history, load_cycle, load_feedforward, kept)
 
-    def _resume_trust(self, history, load_cycle, load_feedforward) -> None:
-        """eta auto's state from the summary's :data:`CONTROL_COLUMNS` and the stored trials."""
-        rows = list(zip(history["cycle"], history["learned"], history["step_rule"]))
-        accepted = [int(c) for c, ok, r in rows if bool(ok) and r not in ("reject", "kept")]
-        ruled = [r for _, _, r in rows if r != "kept"]
-        if not accepted or ruled[-1] == "fixed":
-            # none yet, or the last step a fixed eta's (a run branched onto eta auto): the step control starts
-            # afresh from the next cycle, as on a first one
-            return
-        tr, search = self._trust, self._search()
+    def _resume_state(self, history, load_cycle, load_feedforward, kept) -> None:
+        """The step control's state exactly as the last row recorded it (:meth:`StepState.from_row`), and the
+        prediction for the step sent after it, made again from the trials that row names."""
         last = history.iloc[-1]
         j = int(last["cycle"])
-        tr.base_cycle = accepted[-1]
-        tr.base = load_cycle(tr.base_cycle)
-        tr.base_model = search.base(tr.base.u_ff)
-        tr.radius, tr.J_pred, tr.eta = float(last["radius"]), float(last["J_pred"]), float(last["eta"])
-        sp = TO_ENG["p"]
-        tr.p_pred, tr.backoff = float(last["p_pred_bar"]) / sp, float(last["p_backoff_bar"]) / sp
-        tr.rule = str(last["step_rule"])
-        tr.kappa = float(last["peak_rise"])
-        # (a run stored before the column: 0, sample by sample, as it was run)
-        import pandas as pd     # here, not at the top: a run's cycles do not import pandas (test_cli)
+        try:
+            st = StepState.from_row(last)
+        except KeyError as exc:
+            raise LearningError(f"resuming: the run was recorded by an earlier step control (its summary has no "
+                                f"column {exc.args[0]}), and its state would have to be guessed: start a new run "
+                                "from its campaign") from None
+        except (TypeError, ValueError) as exc:
+            raise LearningError(f"resuming: cycle {j}'s step-control columns hold a value that is not a number "
+                                f"({exc}): the summary was edited or damaged") from None
+        self.state, self.gain = st, (st.gain_x, st.gain_p)
+        if not bool(last["learned"]) or not st.base_cycle or self.solver is None:
+            return
+        need = [st.base_cycle] + ([st.trend_cycle, st.trend_base] if st.trend_cycle else [])
+        lost = sorted({c for c in need if kept is not None and c not in kept})
+        if lost:
+            raise LearningError(f"resuming: the step control starts from the trials of cycles "
+                                f"{', '.join(map(str, lost))}, which the run did not keep (a lean run): it cannot "
+                                "continue exactly; start a new run, or keep the trials (lean: false)")
+        base, u_next = load_cycle(st.base_cycle), load_feedforward(j + 1)
+        if self.c.ilc.eta != "auto":
+            self._expect_fixed(j, base, u_next)
+            return
+        if st.trend_cycle:       # the machine's change in that cycle, predicted as then (without a trend)
+            b0 = load_cycle(st.trend_base)
+            self._trend = None
+            p0 = self._predictor(b0, self._model_base(b0.u_ff), replace(st, gain_x=st.trend_gain_x,
+                                                                         gain_p=st.trend_gain_p))
+            c = load_cycle(st.trend_cycle)
+            pr = p0.predict(c.u_ff, 0.0)
+            e_x, e_p = errors_eng(c)
+            self._own_change = (e_x - pr.e_x, e_p - pr.e_p)
+            if st.trend_scale > 0:
+                self._trend = (st.trend_scale * self._own_change[0], st.trend_scale * self._own_change[1])
+        self._base, self._base_model = base, self._model_base(base.u_ff)
+        predictor = self._predictor(base, self._base_model, st)
+        pr = predictor.predict(u_next, st.eta)
+        self._expected = (pr.e_x, pr.e_p, predictor.e_x, predictor.e_p)
+        self._sent_model = pr.model_trial
 
-        tr.peak_own = float(last["peak_own"]) if "peak_own" in history and not pd.isna(last["peak_own"]) else 0.0
-        if np.isfinite(float(last["gain_p"])):     # the gain the last prediction was made with (see _peak_bound)
-            tr.alpha_p = float(last["gain_p"])
-        # "hold" is chosen exactly while the base's feedforward is the one held (_judge, _update_auto)
-        tr.hold_u = tr.base.u_ff.copy() if tr.rule == "hold" else None
-        tr.rejects = 0
-        for _, ok, r in reversed(rows):
-            if r != "reject":
-                break
-            tr.rejects += 1
-        tr.sent_model = search.base(load_feedforward(j + 1))
-        if bool(last["learned"]):
-            self._pred = (tr.base.x[1:], tr.base.p[1:], tr.sent_model.x[1:] - tr.base_model.x[1:],
-                          tr.sent_model.p[1:] - tr.base_model.p[1:])
 
     def weights_for(self, k_cost: int) -> Weights:
         il = self.c.ilc
@@ -389,57 +390,71 @@ class Learner:
         m = cycle_metrics(trial, weights)
         recent = [J for J, ok in zip(self._J, self._learned) if ok][-REJECT_WINDOW:]
         learned = not (il.reject is not None and recent and m.J > il.reject * float(np.median(recent)))
-        verdict = self._judge(trial, m) if (auto and learned) else None
-        came_back = self._switch_notice(trial, j, m, verdict)
+        jd = self._judge(trial, m) if learned else None
         due = self.solver is None or (il.relinearise > 0 and self.last_linearised is not None
                                       and j - self.last_linearised >= il.relinearise)
-        if verdict is not None and self._lin_u is not None and all(
-                np.array_equal(a, b) for a, b in zip(self._lin_u, (trial.u_ff, trial.x, trial.p))):
-            due = False    # the same trial again (the feedforward kept, no noise): the same linearisation
-        if verdict is not None:
-            # a rejected cycle is not linearised along (it may be a faulty shot); one the model
-            # mispredicted is, at once: the model is re-linearised along the new trial
-            due = verdict.accepted and (due or verdict.rule in ("shrink", "switch") or self._stale(trial, m))
+        if jd is not None and self.solver is not None:
+            tx, tp = self.tolerance()
+            # eta auto follows the trajectory while outside the tolerance; either method renews the model where
+            # the verdict asks (the machine changed, a step gained far less than predicted)
+            outside = auto and (m.e_x_max > tx or m.e_p_max > tp)
+            due = jd.accepted and (due or jd.refresh or outside)
+            if self._lin_u is not None and all(np.array_equal(a, b) for a, b in zip(
+                    self._lin_u, (trial.u_ff, trial.x, trial.p))):
+                due = False    # the same trial again (the feedforward kept, no noise): the same linearisation
         relin = learned and due
         # cycle 1's fit: with the cavity where the model as given switches over apart from the machine, else
-        # model.fit's (or the default one under a ceiling); then the switch-overs are compared on the fitted model
+        # model.fit's (or the default one); then the switch-overs are compared on the fitted model
         first = learned and not self._switch_checked
         fitted = self._fit_apart(trial, j) if first else None
         if fitted is None and relin and self.fit is None and self.fit_spec is not None:
             fitted = self._fit(trial, j)
-        notice = (self._check_switch(trial, j) or self._ceiling_notice(j)) if first else ""
-        grazed = self._graze_notice(trial, j, m)    # (each cycle: it compares the switch-over with the last one's)
-        notice = notice or came_back or grazed
+        notices = []
+        if first:
+            notices += [Notice(j, "switch", self._check_switch(trial, j)), Notice(j, "ceiling", self._ceiling_notice(j))]
+        notices.append(Notice(j, "graze", self._graze_notice(trial, j, m)))
+        if jd is not None and jd.changed:
+            notices.append(Notice(j, "changed", self._changed_notice(j, jd)))
+            self._regime = len(self._J)     # the guard measures the learning from the machine as it is now
         if relin:
-            # the cost's phase switch follows the trial unless that raises its J (_cost_switch_kept); after a moved
-            # switch-over (rule switch) it follows it
+            # the cost's phase switch follows the trial unless that raises its J (eta auto, _cost_switch_kept)
             self._linearise(trial, j, check_stiffness=self.solver is None,
-                            J_ref=self._J[-1] if self._J and verdict is not None and verdict.rule != "switch" else None)
+                            J_ref=self._J[-1] if self._J and jd is not None and not jd.changed else None)
             m = cycle_metrics(trial, self.weights)
+        control = {"proposal": "none", "verdict": jd.verdict if jd is not None else ""}
         if not learned:
-            self._pred = None      # the next cycle repeats this feedforward: nothing to compare
-        control = {"step_rule": "kept" if not learned else "fixed"}
-        if not learned:
+            self._expected = None      # the next cycle repeats this feedforward: nothing to compare
             u_next, eta = trial.u_ff.copy(), float("nan")
         elif auto:
-            self._relinearised = False
-            u_next, eta, control = self._update_auto(j, trial, verdict, relin)
-            relin = relin or self._relinearised    # the row says so: resume re-linearises along it
+            u_next, eta, control = self._update_auto(j, trial, jd)
         else:
             u_next, eta = self._update(j, trial)
-        if verdict is not None and verdict.accepted and verdict.rule == "switch":
-            self._regime = len(self._J)
+            self.state = replace(self.state, verdict=jd.verdict, rejects=0)
+            self._expect_fixed(j, trial, u_next)
+            control = {"proposal": "fixed", "verdict": jd.verdict}
         self._J.append(m.J)
         self._learned.append(learned)
         self._etas.append(float(eta))
-        notice = notice or self._flat_notice(trial, j, m)
+        notices.append(Notice(j, "flat", self._flat_notice(trial, j, m)))
         # a cycle the step control rejected is undone by the next step: no divergence by itself
-        # and neither is the cycle a moved switch-over made worse (rule "switch": learning goes on from it)
-        judged = learned and (verdict is None or (verdict.accepted and verdict.rule != "switch"))
+        judged = learned and (jd is None or jd.accepted)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control,
-                            fit=fitted, notice=notice)
+                            fit=fitted, notices=tuple(n for n in notices if n.message))
+
+    def _changed_notice(self, j: int, jd: Judgement) -> str:
+        """The notice that the machine changed, on the first cycle of a run of changes and once a drift is seen."""
+        st = self.state
+        if st.changes == 1:
+            what = "drifts: the change goes on cycle after cycle, and its last cycle's change is predicted for the next"
+        elif st.changes == 0:
+            what = ("changed: cycle {j}'s trial missed the prediction made for it by more than the step could "
+                    "explain").format(j=j)
+        else:
+            return ""
+        return (f"cycle {j}: the machine {what}; the model correction absorbs it (the trial is the new base, the "
+                "model is re-linearised along it) and the trust radius is kept")
 
     def _fit(self, trial: TrialResult, j: int) -> ModelFit:
         """``model.fit``: the model's named parameters fitted to cycle ``j`` (:mod:`ilc.learning.fit`), once, before
@@ -532,30 +547,6 @@ class Learner:
                 "the parameters the machine may differ in to cycle 1 (model.fit, e.g. drive.T_1, mould.K_melt, "
                 "pump.G_p, mould.V_cav)")
 
-    def _switch_notice(self, trial: TrialResult, j: int, m: CycleMetrics, verdict: Verdict | None) -> str:
-        """The warning, once a run, that J rose by more than :data:`RISE` and the step control took the cycle as
-        its new base because the switch-over moved (rule ``switch``): a jump the user sees in J, why, and where
-        learning goes on from; "" otherwise."""
-        base = self._trust.base
-        if self._switch_said or verdict is None or verdict.rule != "switch" or base is None \
-                or base.k_switch is None or trial.k_switch is None:
-            return ""
-        J0 = cycle_metrics(base, self.weights).J
-        if not m.J > (1.0 + RISE) * J0:
-            return ""
-        self._switch_said = True
-        T = self.ref.T_a
-        head = f"cycle {j}: J rose by {100.0 * (m.J / J0 - 1.0):.0f} % as the switch-over "
-        tail = " Learning goes on from this cycle (rule switch), not from the lower J before it"
-        if self._to_cost_switch(base, trial):
-            return (head + f"came to the cost's phase switch ({trial.k_switch * T:.3f} s, the cost's "
-                    f"{self.k_cost * T:.3f} s) from {base.k_switch * T:.3f} s in cycle {self._trust.base_cycle}: "
-                    "there the stroke had ended and the pressure, below sp, reached it only later, on samples the "
-                    "cost counts as packing; the feedforward learned for that switch-over does not fit this one yet."
-                    + tail)
-        return (head + f"moved from {base.k_switch * T:.3f} s (cycle {self._trust.base_cycle}) to "
-                f"{trial.k_switch * T:.3f} s under a step no smaller one would improve on: J jumps with the "
-                "switch-over's sample, not with the step's size." + tail)
 
     def _graze_notice(self, trial: TrialResult, j: int, m: CycleMetrics) -> str:
         """The warning, once a run, that J rose by more than :data:`RISE` as the switch-over jumped, in a cycle or
@@ -805,7 +796,7 @@ class Learner:
         return Limits(u_min=ctl.u_min if cons.u_limits else None,
                       u_max=ctl.u_max if cons.u_limits else None,
                       du_max=cons.du_max * self.ref.T_a if cons.du_max is not None else None,
-                      p_max=(cons.p_max - self._trust.backoff) if cons.p_max is not None else None)
+                      p_max=(cons.p_max - self.state.p_backoff_bar / TO_ENG["p"]) if cons.p_max is not None else None)
 
     def _u_clip(self) -> tuple[float, float] | None:
         """The controller's input limits (1/s) every next feedforward is clipped to, unless
@@ -826,142 +817,215 @@ class Learner:
 
     # -- eta auto: the step control (ilc.learning.stepsize) ------------------
 
+    # -- eta auto: the step control (ilc.learning.stepcontrol) ----------------
+
     def _sigmas(self, e_x, e_p) -> tuple[float, float]:
         w = self.weights
         return noise_sigma(e_x[w.r >= 0.5]), noise_sigma(e_p[w.s > 0.5])
 
-    def _judge(self, trial: TrialResult, m: CycleMetrics) -> Verdict:
-        """The trust-region test of the step that produced ``trial`` (:func:`ilc.learning.stepsize.judge`)."""
-        tr = self._trust
-        if tr.base is None:
-            return judge(None, None, m.J, tr.eta, tr.radius)
-        weights = self.weights
-        bm = cycle_metrics(tr.base, weights)
-        e_x, e_p = errors_eng(tr.base)
-        margin = max(0.01 * bm.J, noise_margin(e_x, e_p, weights, *self._sigmas(e_x, e_p)))
-        v = judge(bm.J, tr.J_pred, m.J, tr.eta, tr.radius, margin)
-        # the smallest step, or one the model already predicted to raise J (the fallback, sent when no
-        # candidate lowers J): a smaller one would not do better
-        smallest = tr.eta <= MIN_RADIUS * (1 + 1e-9)
-        foreseen = tr.J_pred is not None and np.isfinite(tr.J_pred) and tr.J_pred > bm.J
-        within = bm.e_x_max <= E_X_TOL_MM and bm.e_p_max <= E_P_TOL_BAR
-        if not v.accepted and not within and self._to_cost_switch(tr.base, trial):
-            # the machine now switches over where the cost's phase switch is, from later: the base's pressure
-            # dipped below sp after the stroke's end and reached it only tens of ms on, samples the cost counts
-            # as packing.  The new trial is what the cost asks for; learning along it ends lower (docs/learning.md)
-            return Verdict(True, 1.0, "switch", v.ratio)
-        if not v.accepted and (smallest or foreseen) and not within and trial.k_switch is not None \
-                and tr.base.k_switch is not None and trial.k_switch != tr.base.k_switch:
-            # even the smallest step raised J, and it moved the switch-over: J jumps with the switch sample
-            # (a pressure that grazes sp before it crosses it), not with the step's size, so no smaller step
-            # helps and holding would stall above the tolerance.  The new trial is taken as the base and
-            # the model re-linearised along it: the cost's phase switch and the mode schedule follow it
-            return Verdict(True, 1.0, "switch", v.ratio)
-        if not v.accepted and smallest and tr.rejects < 2 and within:
-            # even the smallest step raised J within the tolerance (the floor): no smaller step helps; the
-            # last accepted feedforward stays (rule "hold") rather than a worse trial being learned from.
-            # Outside the tolerance it would stay for good, the same trial each cycle: rule rebase below
-            tr.hold_u = tr.base.u_ff.copy()
-            return v
-        if not v.accepted and (tr.rejects >= 2 or smallest):
-            # three cycles in a row above the base, or the smallest step raised J: the plant has changed
-            # or its cost jumps (the switch moving by samples), not the step's size; start from here
-            return Verdict(True, v.radius, "rebase", v.ratio)
-        return v
+    def _norm(self, e_x: np.ndarray, e_p: np.ndarray) -> float:
+        """The cost's weighted square norm of a pair of error signals (mm, bar)."""
+        w = self.weights
+        return float(w.w_x @ e_x ** 2 + w.w_p @ e_p ** 2)
 
-    def _to_cost_switch(self, base: TrialResult, trial: TrialResult) -> bool:
-        """Whether ``trial`` switched over at the cost's phase switch where ``base`` switched over after it."""
-        return base.k_switch is not None and after_cost_switch(base.k_switch, self.k_cost) \
-            and at_cost_switch(trial.k_switch, self.k_cost)
+    def _margin(self, base: TrialResult) -> float:
+        """What sensor noise alone moves J, and the miss of a prediction, by: three standard deviations of the
+        difference of two cycles' J (:func:`noise_margin`), or three times the miss two noise draws make."""
+        e_x, e_p = errors_eng(base)
+        sx, sp = self._sigmas(e_x, e_p)
+        w = self.weights
+        two_draws = 2.0 * (sx ** 2 * float(np.sum(w.w_x)) + sp ** 2 * float(np.sum(w.w_p)))
+        return max(noise_margin(e_x, e_p, w, sx, sp), 3.0 * two_draws)
 
-    def _within(self, trial: TrialResult) -> bool:
-        m = cycle_metrics(trial, self.weights)
-        return m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR
+    def _judge(self, trial: TrialResult, m: CycleMetrics) -> Judgement:
+        """The verdict on the step that produced ``trial`` (:func:`ilc.learning.stepcontrol.judge`): its measured
+        errors against the prediction made for them, with eta auto or a fixed eta."""
+        st, exp = self.state, self._expected
+        if exp is None or self._base is None or self.weights is None:
+            return judge(None, None, m.J, 0.0, 0.0, 0.0, st.eta, st.radius, st.rejects, self.settings)
+        e_x, e_p = errors_eng(trial)
+        e_hat_x, e_hat_p, e0_x, e0_p = exp
+        J_base = self._norm(e0_x, e0_p)     # what the machine would have shown without the step
+        margin = max(self.settings.min_decrease * J_base, self._margin(self._base))
+        return judge(J_base, self._norm(e_hat_x, e_hat_p), m.J, self._norm(e_hat_x - e0_x, e_hat_p - e0_p),
+                     self._norm(e_x - e_hat_x, e_p - e_hat_p), margin, st.eta, st.radius, st.rejects, self.settings)
 
-    def _peak_bound(self, base: TrialResult, record: bool = True) -> float:
-        """Pa: the predicted peak the next cycle may reach (module docstring of :mod:`ilc.learning.stepsize`).
+    def tolerance(self) -> tuple[float, float]:
+        """``(x mm, p bar)`` eta auto aims at: the campaign's ``expect.within``, else the paper's 0.1 mm, 1 bar."""
+        w = self.c.expect.within if self.c.expect is not None else None
+        return (w.x * TO_ENG["x"], w.p * TO_ENG["p"]) if w is not None else (E_X_TOL_MM, E_P_TOL_BAR)
 
-        The ceiling lowered by what the plant showed above the prediction;
-        without one, 110 % of the reference's peak.  A base already above
-        it may not rise further.  ``record``: the search predicts the peak
-        with the gain correction in force now (:meth:`_learn_backoff` judges it by it).
-        """
+    def _peak_bound(self, base: TrialResult) -> float:
+        """Pa: the predicted peak the next cycle may reach: the ceiling lowered by what the plant showed above its
+        predictions; without one, 110 % of the reference's peak; never below the base's own peak."""
         cons = self.c.ilc.constraints
-        if record:
-            self._trust.alpha_p = self.gain[1]
         if cons is not None and cons.p_max is not None:
-            bound = cons.p_max - self._trust.backoff
+            bound = cons.p_max - self.state.p_backoff_bar / TO_ENG["p"]
         else:
-            bound = 1.10 * float(np.max(self.ref.w_p))
+            bound = PEAK_ROOM * float(np.max(self.ref.w_p))
         return max(bound, float(np.max(base.p[1:])))
 
-    def _learn_backoff(self, trial: TrialResult) -> None:
-        """What the plant's peak showed against its prediction (:meth:`ModelLineSearch.predicted_peak`).
-
-        The sample-wise rise factor; a shot whose peak is more than the trust
-        radius above the peak the bound judged (:data:`PEAK_TRUST`, three
-        standard deviations of the noise, half the predicted rise, a quarter of
-        the room it left under the bound) is a departure: the next step's
-        peak is predicted peak by peak too (as the first step's is on a model
-        that is not the plant) and the trust radius is at most
-        :data:`DEPARTED_RADIUS` (no full step after it); and a back-off after a
-        violation of the ceiling.
-        """
-        tr, cons = self._trust, self.c.ilc.constraints
+    def _correct(self, j: int, trial: TrialResult, jd: Judgement) -> StepState:
+        """The state after judging cycle ``j``: the model correction refreshed from what the machine did."""
+        st, exp, s = self.state, self._expected, self.settings
+        cons, sp = self.c.ilc.constraints, TO_ENG["p"]
+        gain, trend = (st.gain_x, st.gain_p), {}
+        changes = st.changes + 1 if jd.changed else 0
+        if exp is not None and jd.accepted and self._base is not None:
+            e_x, e_p = errors_eng(trial)
+            e_hat_x, e_hat_p, e0_x, e0_p = exp
+            # the machine's own change in this cycle, and the part of it that repeated the last cycle's (a drift)
+            own = self._change(e_x, e_p, exp, self._trend)
+            trend = dict(trend_cycle=j, trend_base=st.base_cycle, trend_gain_x=st.gain_x, trend_gain_p=st.gain_p,
+                         trend_scale=self._repeats(own, self._own_change, trial))
+            self._own_change = own
+            # what the model predicted for the step against what the machine did (first order), where the machine
+            # itself stood still: a change of its own is not the model's gain, and one cycle cannot tell them apart
+            if not jd.changed and not trend["trend_scale"] > 0:
+                sig_x, sig_p = self._sigmas(e_x, e_p)
+                # the model's change was (e0 - e_hat) / gain; the machine's, e0 - e
+                gain = tuple(gain_correction((b - eh) / g, b - e, w, sig, g) for b, eh, e, w, sig, g in (
+                    (e0_x, e_hat_x, e_x, self.weights.w_x, sig_x, st.gain_x),
+                    (e0_p, e_hat_p, e_p, self.weights.w_p, sig_p, st.gain_p)))
         peak = float(np.max(trial.p[1:]))
-        if tr.p_pred is not None and tr.base is not None and tr.sent_model is not None and tr.base_model is not None:
-            P0 = float(np.max(tr.base.p[1:]))
-            P_s = float(np.max(tr.base.p[1:] + tr.alpha_p * (tr.sent_model.p[1:] - tr.base_model.p[1:])))
-            tr.kappa = peak_rise(P0, P_s, peak, tr.kappa)
-            sig_p = self._sigmas(*errors_eng(trial))[1] / TO_ENG["p"]
-            # the trust radius: what noise explains, half the predicted rise, a quarter of the room it left
-            room = self._peak_bound(tr.base, record=False) - tr.p_pred
-            departed = peak > tr.p_pred + max(PEAK_TRUST, 3.0 * sig_p, 0.5 * (tr.p_pred - P0), 0.25 * room)
-            tr.peak_own = 1.0 if departed else 0.0
-            if departed:
-                tr.radius = min(tr.radius, DEPARTED_RADIUS)
-        if cons is None or cons.p_max is None or tr.p_pred is None:
-            return
-        b = 0.7 * tr.backoff
-        if peak > cons.p_max:     # an observed violation: back off by it at least
-            b = max(b, tr.backoff + (peak - cons.p_max))
-        tr.backoff = b
+        kappa, backoff, own = st.peak_rise, st.p_backoff_bar, st.peak_own
+        if np.isfinite(st.p_pred_bar) and self._base is not None and jd.verdict != "first":
+            P0 = float(np.max(self._base.p[1:]))
+            kappa = peak_rise(P0, st.p_pred_bar / sp, peak, st.peak_rise)
+            own = 1.0 if peak > st.p_pred_bar / sp + max(PEAK_TRUST, 0.5 * (st.p_pred_bar / sp - P0)) else 0.0
+            if cons is not None and cons.p_max is not None:
+                backoff = max(0.7 * st.p_backoff_bar, st.p_backoff_bar + (peak - cons.p_max) * sp)
+        return replace(st, radius=jd.radius, gain_x=float(gain[0]), gain_p=float(gain[1]), peak_rise=float(kappa),
+                       peak_own=float(own), p_backoff_bar=float(backoff), changes=changes,
+                       rejects=0 if jd.accepted else st.rejects + 1, verdict=jd.verdict, **trend)
 
-    def _free_first(self) -> bool:
-        """With a ceiling but no rate limit, the unconstrained steps are tried first (the model checks the ceiling)."""
-        cons = self.c.ilc.constraints
-        return cons is not None and cons.du_max is None
+    def _repeats(self, own, last, trial: TrialResult) -> float:
+        """The share of the machine's change ``own`` that repeats the change before it, ``last``: the weighted
+        projection of ``last`` on ``own`` over its square norm, in [0, 1]; 0 where there was none before or the
+        change is within what noise explains."""
+        n = self._norm(*own)
+        if last is None or not n > self._margin(trial):
+            return 0.0
+        w = self.weights
+        dot = float(w.w_x @ (own[0] * last[0]) + w.w_p @ (own[1] * last[1]))
+        return float(np.clip(dot / n, 0.0, 1.0))
 
-    def _directions(self, base: TrialResult, constrained: bool = True, own: bool = True) -> list[np.ndarray]:
-        """The steps to search along from ``base`` (1/s): along the machine's trajectory and the model's own.
+    @staticmethod
+    def _change(e_x, e_p, exp, trend) -> tuple[np.ndarray, np.ndarray]:
+        """The machine's own change of the errors in the cycle just measured: measured less what was predicted
+        without the old trend (its step's change was the model's, the rest the machine's)."""
+        e_hat_x, e_hat_p, _, _ = exp
+        tx, tp = trend if trend is not None else (0.0, 0.0)
+        return e_x - (e_hat_x - tx), e_p - (e_hat_p - tp)
 
-        With a ceiling and a model that is not the machine, the QP along the
-        machine's trajectory (where the model's pressure is least right) was
-        predicted best and was far worse on machine.yaml (J 1.99e4 against
-        1.91e4, then stuck at 1.4e3); along the model's own trajectory it
-        converged: only that one, then.  ``own=False``: only the first direction is used (the
-        paper's step near the floor), so the model's own linearisation is not built for it.
-        """
+    def _predictor(self, base: TrialResult, base_model: TrialResult, st: StepState) -> ModelPredictor:
         e_x, e_p = errors_eng(base)
-        out = []
-        mine = self._own_solver() if own or self.limits() is not None else None
-        if not constrained:
-            out.append(self.solver.step(e_x, e_p, base.u_ff))
-            if mine is not None:
-                out.append(mine.step(e_x, e_p, base.u_ff))
-            return out
-        if mine is None or self.limits() is None:
-            out.append(self.solver.step(e_x, e_p, base.u_ff, base.p[1:], self.limits()))
+        bias = self._bias(*self._sigmas(e_x, e_p)) if self.settings.noise else 0.0
+        corr = Correction(gain=(st.gain_x, st.gain_p), kappa=st.peak_rise, peak_own=st.peak_own, trend=self._trend)
+        bounds = Bounds(peak=self._peak_bound(base), u_clip=self._u_clip())
+        return ModelPredictor(self._model_trial, base, base_model, self.weights, self.tolerance(), corr, bounds, bias)
+
+    def _update_auto(self, j: int, trial: TrialResult, jd: Judgement):
+        """eta auto: ``(u_next, eta, control)``: judge, correct, propose, select (:mod:`ilc.learning.stepcontrol`)."""
+        st = self._correct(j, trial, jd)
+        if st.verdict == "first" and self.c.model != self.c.plant:
+            # before the plant has shown how its peak answers a step: the gain correction's bound, peak by peak too
+            st = replace(st, peak_rise=GAIN_BOUNDS[1], peak_own=1.0)
+        if jd.accepted:
+            sent = self._sent_model
+            same = sent is not None and np.array_equal(sent.u_ff, trial.u_ff)
+            self._base, self._base_model = trial, sent if same else self._model_base(trial.u_ff)
+            st = replace(st, base_cycle=j)
+        if jd.accepted and self._own_change is not None:
+            self._trend = (st.trend_scale * self._own_change[0], st.trend_scale * self._own_change[1]) \
+                if st.trend_scale > 0 else None
+        base, s = self._base, self.settings
+        predictor = self._predictor(base, self._base_model, st)
+        e0_x, e0_p = predictor.e_x, predictor.e_p    # where the machine goes without a step
+        ctx = StepContext(J_base=self._norm(e0_x, e0_p),
+                          excess_base=tolerance_excess(self.weights, e0_x, e0_p, *self.tolerance()),
+                          radius=st.radius, margin=self._margin(base), J_far=self._J_far(base))
+        tol_dir = None
+        if ctx.excess_base > POLISH_FROM and self.solver.cost_model is not None:
+            tol_dir = lambda: self._tolerance_step(base, e0_x, e0_p)     # noqa: E731
+        cands = propose(ctx, predictor, base.u_ff, self._directions(base, e0_x, e0_p), tol_dir, s)
+        cands += refine(ctx, predictor, cands, lambda pr: self._model_step(pr.model_trial, pr.e_x, pr.e_p, pr.u,
+                                                                          pr.p), s)
+        best = select(ctx, cands, s)
+        name = best.proposal if best is not None else "none"
+        if best is None:
+            best = next(c for c in cands if c.proposal == "keep")    # nothing is feasible: the feedforward kept
+        pr = best.prediction
+        eta = best.eta
+        self._expected = (pr.e_x, pr.e_p, e0_x, e0_p)
+        self._sent_model = pr.model_trial
+        self.state = replace(st, proposal=name, eta=float(eta), J_pred=float(pr.J), p_pred_bar=pr.peak * TO_ENG["p"])
+        self.gain = (self.state.gain_x, self.state.gain_p)
+        return self._finite(pr.u.copy()), float(eta), self.state.to_row()
+
+    def _model_base(self, u: np.ndarray) -> TrialResult:
+        """The model's trial with the base feedforward ``u``; a :class:`LearningError` if it fails."""
+        base = self._model_trial(u)
+        if not base.ok:
+            raise LearningError(f"eta auto: the learning model failed on the last feedforward ({base.message}); "
+                                "the model cannot judge candidate steps: check model.parameters, or set ilc.eta "
+                                "to a number")
+        return base
+
+    def _expect_fixed(self, j: int, trial: TrialResult, u_next: np.ndarray) -> None:
+        """A fixed eta: the errors its step is predicted to leave, along the linearisation (judged next cycle)."""
+        if self.solver is None:
+            return
+        e_x, e_p = errors_eng(trial)
+        g = (u_next - trial.u_ff) * TO_ENG["u"]
+        pe = self.solver.predicted_errors(e_x, e_p, g)
+        self._base = trial
+        self._expected = (pe.e_x, pe.e_p, e_x, e_p)
+        self.state = replace(self.state, base_cycle=j, proposal="fixed", eta=float(self.c.ilc.eta),
+                             J_pred=self._norm(pe.e_x, pe.e_p))
+
+    def _tolerance_step(self, base: TrialResult, e_x: np.ndarray, e_p: np.ndarray) -> np.ndarray:
+        """The update from errors ``e_x``, ``e_p`` (mm, bar) with the weights raised where the error nears the
+        tolerance (:func:`tolerance_weights`): the tolerance proposal's direction (1/s)."""
+        w = tolerance_weights(self.weights, e_x, e_p, *self.tolerance())
+        return self.solver.weighted(w).step(e_x, e_p, base.u_ff)
+
+    def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
+        il = self.c.ilc
+        solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
+                                    parameters=self.model_parameters)
+        return solver.step(e_x, e_p, u, p, self.limits()) if self._constrained() else solver.step(e_x, e_p, u)
+
+    def _constrained(self) -> bool:
+        """The steps are solved within ``ilc.constraints`` (a rate limit, or a ceiling the model cannot check)."""
+        cons = self.c.ilc.constraints
+        return cons is not None and cons.du_max is not None
+
+    def _directions(self, base: TrialResult, e_x: np.ndarray, e_p: np.ndarray) -> list[np.ndarray]:
+        """The norm-optimal steps (1/s) from errors ``e_x``, ``e_p``: along the machine's trajectory, and along the
+        model's own where it is not the machine; within ``ilc.constraints`` where they hold a rate limit, with
+        the unconstrained and the constrained step both where they hold a ceiling (the model checks its peak).
+
+        With a ceiling and a model that is not the machine, the QP along the machine's trajectory (where the
+        model's pressure is least right) was predicted best and was far worse on machine.yaml: only the model's
+        own then."""
+        mine = self._own_solver()
+        lim = self.limits()
+        if self._constrained():
+            return [(mine or self.solver).step(e_x, e_p, base.u_ff, base.p[1:], lim)]
+        out = [self.solver.step(e_x, e_p, base.u_ff)]
         if mine is not None:
-            out.append(mine.step(e_x, e_p, base.u_ff, base.p[1:], self.limits()))
+            out.append(mine.step(e_x, e_p, base.u_ff))
+        if lim is not None and lim.p_max is not None:
+            out.append((mine or self.solver).step(e_x, e_p, base.u_ff, base.p[1:], lim))
         return out
 
     def _bias(self, sig_x: float, sig_p: float) -> float:
         """The noise bias per unit step (:func:`noise_bias`), its trace estimated once per linearisation."""
-        if not self.c.ilc.line_search.noise or (sig_x == 0 and sig_p == 0):
+        if sig_x == 0 and sig_p == 0:
             return 0.0
-        tr = self._trust
-        if tr.bias is None or tr.bias[0] != self.last_linearised:
+        if self._bias_trace is None or self._bias_trace[0] != self.last_linearised:
             zero = np.zeros(self.ref.N)
 
             def change(g_eng):
@@ -969,327 +1033,15 @@ class Learner:
                 return -pe.e_x, -pe.e_p
             step = lambda n_x, n_p: self.solver.cost_step(n_x, n_p, zero)   # noqa: E731
             seed = int(self.last_linearised or 0)
-            tr.bias = (self.last_linearised, noise_bias(step, change, self.weights, 1.0, 0.0, seed=seed),
-                       noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
-        return sig_x ** 2 * tr.bias[1] + sig_p ** 2 * tr.bias[2]
+            self._bias_trace = (self.last_linearised, noise_bias(step, change, self.weights, 1.0, 0.0, seed=seed),
+                                noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
+        return sig_x ** 2 * self._bias_trace[1] + sig_p ** 2 * self._bias_trace[2]
 
-    def _linear_gain(self, base: TrialResult, bias: float = 0.0) -> float:
-        """The largest decrease of J the linearisation predicts along its unconstrained step from ``base``.
-
-        :math:`J(\\eta) = \\lVert e - \\eta M g \\rVert_W^2` is a parabola; its
-        drop at the best :math:`\\eta \\in (0, 1]` is :math:`b^2 / a` (or
-        :math:`2b - a` at 1), :math:`a = \\lVert M g \\rVert_W^2`, :math:`b =
-        \\langle e, M g \\rangle_W`, less the noise ``bias`` per unit step (:func:`noise_bias`, as the
-        model search adds :math:`2 \\eta\\, bias` to each prediction): the noise a step learns is no gain.
-        """
-        e_x, e_p = errors_eng(base)
-        g = self.solver.cost_step(e_x, e_p, base.u_ff)
-        zero = np.zeros(self.ref.N)
-        pe = self.solver.predicted_errors(zero, zero, g)
+    def _J_far(self, base: TrialResult) -> float:
+        """Above this predicted J the model is iterated on: 1 % of J with the whole tolerance's error on every
+        sample, or 10 x the cost of the noise alone."""
         w = self.weights
-        a = float(w.w_x @ pe.e_x ** 2 + w.w_p @ pe.e_p ** 2)
-        b = -float(w.w_x @ (e_x * pe.e_x) + w.w_p @ (e_p * pe.e_p)) - bias
-        if not (a > 0 and b > 0):
-            return 0.0
-        return b * b / a if b < a else 2 * b - a
-
-    def _tolerance_cost(self) -> float:
-        """J of an error at the paper's tolerance (0.1 mm, 1 bar) everywhere: far above it, iterate on the model."""
-        w = self.weights
-        return float(np.sum(w.w_x) * E_X_TOL_MM ** 2 + np.sum(w.w_p) * E_P_TOL_BAR ** 2)
-
-    def _J_far(self, sig_x: float, sig_p: float) -> float:
-        """Below this J the model is near its floor: 1 % of :meth:`_tolerance_cost`, or 10 x the cost of the noise alone."""
-        w = self.weights
-        return max(0.01 * self._tolerance_cost(),
-                   10.0 * (sig_x ** 2 * float(np.sum(w.w_x)) + sig_p ** 2 * float(np.sum(w.w_p))))
-
-    @staticmethod
-    def _quiet(sig_x: float, sig_p: float) -> bool:
-        """The noise is well below the tolerance: 4 sigma under half of it (the largest error is not the noise's)."""
-        return 4.0 * sig_x < 0.5 * E_X_TOL_MM and 4.0 * sig_p < 0.5 * E_P_TOL_BAR
-
-    def _stale(self, trial: TrialResult, m: CycleMetrics) -> bool:
-        """eta auto: the linearisation is renewed along this (accepted) cycle, whatever ``ilc.relinearise`` says.
-
-        While the cycle is outside the tolerance and its noise quiet (:meth:`_quiet`), or when it was
-        :meth:`_mispredicted`.  Every cycle outside the tolerance moves the trajectory the model is
-        linearised along (drive x0.5 with ``relinearise: 5``: 12 cycles to the tolerance, 8 along every
-        cycle); within it, or at the noise floor, the periodic renewal is enough.
-        """
-        cons = self.c.ilc.constraints
-        if cons is not None and cons.p_max is not None:
-            # under a ceiling the periodic renewal stays: the peak the plant reaches against the predicted one
-            # (stepsize.peak_rise) is learned along it; renewed along every cycle, the larger steps it finds
-            # overshot (ceiling 99 bar, melt -15 %: 100.4 bar in cycle 3, predicted 96.2)
-            return False
-        if m.e_x_max > E_X_TOL_MM or m.e_p_max > E_P_TOL_BAR:
-            # ... and J moved by near_floor since the cycle last linearised along (a floor outside the
-            # tolerance, e.g. ramp 90 mm/s, is not re-linearised every cycle for nothing)
-            ll = self.last_linearised
-            J_ll = self._J[ll - 1] if ll is not None and 0 < ll <= len(self._J) else None
-            moved = J_ll is None or abs(m.J - J_ll) > self.c.ilc.line_search.near_floor * J_ll
-            if moved and self._quiet(*self._sigmas(*errors_eng(trial))):
-                return True
-        return self._mispredicted(trial, m)
-
-    def _mispredicted(self, trial: TrialResult, m: CycleMetrics) -> bool:
-        """eta auto: the cycle's J is more than :data:`MISPREDICTED` x the J predicted for it, far from the floor.
-
-        The trust-region ratio judges the *decrease*: a step from J = 1554 predicted to reach 27 that
-        reached 359 has a ratio of 0.78 and is trusted, although the model saw a thirteenth of what is
-        left.  Such a model is stale for the next step: it is re-linearised along this cycle (drive x0.5:
-        the predictions of the next cycles were 1.3 against 300 measured along the old linearisation).
-        """
-        J_pred = self._trust.J_pred
-        if J_pred is None or not np.isfinite(J_pred) or not m.J > MISPREDICTED * J_pred:
-            return False
-        return m.J > self._J_far(*self._sigmas(*errors_eng(trial)))
-
-    def _update_auto(self, j: int, trial: TrialResult, verdict: Verdict, linearised: bool):
-        """eta auto: ``(u_next, eta, control)`` by the trust-region step control (:mod:`ilc.learning.stepsize`)."""
-        il, tr = self.c.ilc, self._trust
-        ls = il.line_search
-        search = self._search()
-        rule = verdict.rule
-        m_trial, tr_J_pred = cycle_metrics(trial, self.weights), tr.J_pred    # this cycle, and what was predicted
-        tr_rule = tr.rule      # the rule that chose this cycle's step
-        from_cycle = tr.base_cycle     # the cycle this cycle's step was chosen from
-        tr.radius = verdict.radius
-        if tr.base is None and self.c.model != self.c.plant:
-            # before the plant has shown how its peak answers a step: the gain correction's bound
-            tr.kappa = GAIN_BOUNDS[1]
-        if verdict.accepted:
-            if self._pred is not None:   # what the model predicted for the last step, against what the machine did
-                x0, p0, dx, dp = self._pred
-                sx, sp = TO_ENG["x"], TO_ENG["p"]
-                sig_x, sig_p = self._sigmas(*errors_eng(trial))
-                self.gain = (gain_correction(dx * sx, (trial.x[1:] - x0) * sx, self.weights.w_x, sig_x, self.gain[0]),
-                             gain_correction(dp * sp, (trial.p[1:] - p0) * sp, self.weights.w_p, sig_p,
-                                             self.gain[1]))
-            self._learn_backoff(trial)
-            same = tr.sent_model is not None and np.array_equal(tr.sent_model.u_ff, trial.u_ff)
-            tr.base, tr.base_cycle = trial, j
-            tr.base_model = tr.sent_model if same else search.base(trial.u_ff)
-            tr.rejects = 0
-        else:
-            tr.rejects += 1
-        base = tr.base
-        search.peak_rise, search.peak_own = tr.kappa, tr.peak_own
-        e_x, e_p = errors_eng(base)
-        sig_x, sig_p = self._sigmas(e_x, e_p)
-        peak = self._peak_bound(base)
-        # iterate on the model until the prediction is well within the tolerance, or near the noise floor
-        # (the cost of the noise alone, sigma^2 sum w: further iterations learn noise, at 0.4 s each)
-        J_far = self._J_far(sig_x, sig_p)
-        def search_from(constrained: bool = True):
-            free = self._free_first()
-            dirs = self._directions(base, constrained=not free)
-            self._free = free
-            ch = search.choose(base, tr.base_model, dirs, self._model_step, radius=tr.radius,
-                               peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
-            if free and not ch.found:     # the unconstrained steps break the ceiling: the QP's, then
-                self._free = False
-                dirs = self._directions(base)
-                ch = search.choose(base, tr.base_model, dirs, self._model_step, radius=tr.radius,
-                                   peak_allowed=peak, J_far=J_far, bias=self._bias(sig_x, sig_p), gain=self.gain)
-            return dirs, ch
-
-        held = tr.hold_u is not None and np.array_equal(tr.hold_u, base.u_ff)
-        J_base = cycle_metrics(base, self.weights).J
-        gain_lin = 0.0 if held else self._linear_gain(base, self._bias(sig_x, sig_p))
-        screened = held or gain_lin < il.line_search.min_decrease * J_base
-        # near the floor: the linearisation, which overrates a step's gain, sees less than near_floor x J
-        # from any step, so the search could only choose a step of at most floor_eta: the paper's step is
-        # sent after one check on the model (rule averaging), not a search over the candidates
-        averaging = not screened and verdict.rule in ("trust", "expand", "shrink", "first") \
-            and gain_lin < ls.near_floor * J_base
-        if held:      # the smallest step from here raised J (see _judge): the feedforward stays
-            directions, choice = [np.zeros(self.ref.N)], None
-        elif screened or averaging:     # no candidate search on the model: only the first direction is used
-            directions, choice = self._directions(base, constrained=not self._free_first(), own=False), None
-        else:
-            directions, choice = search_from()
-        fresh = self.last_linearised is not None and self.last_linearised >= (tr.base_cycle or 0)
-        if (choice is None or not choice.found) and not linearised and not fresh and verdict.accepted \
-                and not held and not averaging and J_base > J_far \
-                and tr.rule not in ("relinearise", "fallback", "floor", "hold"):
-            # nothing helps along the old linearisation: renew it along this cycle and search again (not
-            # near the floor, below J_far: what is left there is noise and the model's error, not staleness)
-            self._linearise(base, j, J_ref=m_trial.J)
-            search.weights = self.weights     # predicted on the definition the next cycle is measured with
-            self._relinearised = True
-            rule = "relinearise"
-            directions, choice = search_from()
-        if choice is not None and choice.found:
-            eta, u_next, mt, J_pred, p_pred = choice.eta, choice.u_next, choice.model_trial, choice.J_pred, \
-                choice.p_peak
-        else:
-            bm = cycle_metrics(base, self.weights)
-            within = bm.e_x_max <= E_X_TOL_MM and bm.e_p_max <= E_P_TOL_BAR
-            rule = "floor" if within else "fallback"
-            if held:
-                eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
-                    float(np.max(base.p[1:]))
-            else:
-                eta, u_next, mt, J_pred, p_pred = search.bounded(base, tr.base_model, directions[0],
-                                                                 min(ls.floor_eta, tr.radius), peak, self.gain,
-                                                                 smallest=MIN_RADIUS)
-            if held:
-                rule = "hold"
-            elif averaging and eta > 0 and J_pred <= bm.J:
-                rule = "averaging"
-            elif eta == 0:
-                rule = "ceiling"
-            elif within and J_pred > bm.J:    # within the tolerance, a step predicted to raise J is not sent
-                eta, u_next, mt, J_pred, p_pred = 0.0, base.u_ff.copy(), tr.base_model, bm.J, \
-                    float(np.max(base.p[1:]))
-            elif J_pred > (1.0 + RISE) * bm.J:
-                # the paper's step is foreseen to raise J (a graze of sp: the switch-over moves by samples):
-                # one further step on the model along the step's own trial may come back below (ModelLineSearch.through)
-                self._free = self._free_first()
-                two = search.through(base, tr.base_model, u_next, mt, self._model_step, 1.0, peak,
-                                     (1.0 - ls.min_decrease) * bm.J, self.gain)
-                if two is not None:
-                    rule, (u_next, mt, J_pred, p_pred) = "through", two
-        # the last cycle's polish found nothing (its step was the fallback's or the averaging one), which moved
-        # J by less than min_decrease since, along the same linearisation: the same search would find nothing
-        retry = not (tr_rule in ("fallback", "averaging") and self._J and not self._relinearised and not linearised
-                     and m_trial.J > (1.0 - ls.min_decrease) * self._J[-1])
-        if not held and retry:
-            weak = choice is None or not choice.found    # no candidate lowered J: the fallback's step
-            # what the model missed of the last cycle's J: a polish step's predicted change of J must exceed it
-            misfit = abs(m_trial.J - tr_J_pred) if tr_J_pred is not None and np.isfinite(tr_J_pred) else 0.0
-            if misfit > 0 and from_cycle is not None:
-                # ... per unit of the change the last step was predicted to make, times J (a polish step changes J
-                # by a fraction of it): after a large step (J 848 -> 0.475, predicted 0.590, on an exact model) its
-                # miss says little of a small one's, near the floor (a small step) it is the miss itself
-                change = abs(self._J[from_cycle - 1] - tr_J_pred)
-                misfit = min(misfit, misfit / change * J_base) if change > 0 else misfit
-            polished = self._polish(base, tr.base_model, search, tr.radius, peak, mt, J_pred, J_base, sig_x, sig_p,
-                                    weak, misfit)
-            if polished is False and not linearised and not self._relinearised \
-                    and (self.last_linearised or 0) < (tr.base_cycle or 0):
-                # the tolerance-weighted step along a linearisation older than the base found nothing:
-                # renewed along the base (below J_far J's own search does not re-linearise), once
-                self._linearise(base, j, J_ref=m_trial.J)
-                search.weights = self.weights     # predicted on the definition the next cycle is measured with
-                J_base = cycle_metrics(base, self.weights).J
-                self._relinearised = True
-                polished = self._polish(base, tr.base_model, search, tr.radius, peak, mt, J_pred, J_base,
-                                        sig_x, sig_p, weak, misfit)
-            if polished:
-                rule, (eta, u_next, mt, J_pred, p_pred) = "polish", polished
-        if not held and eta > 0:
-            kept = self._keep_within(base, tr.base_model, search, u_next, mt, eta, peak)
-            if kept is not None:
-                rule, (eta, u_next, mt, J_pred, p_pred) = "within", kept
-        if verdict.rule in ("reject", "rebase", "switch") and not held and rule != "through":
-            rule = verdict.rule       # the step was chosen from the last accepted cycle, within the cut radius
-        tr.sent_model, tr.J_pred, tr.p_pred, tr.eta, tr.rule = mt, J_pred, p_pred, eta, rule
-        self._pred = (base.x[1:], base.p[1:], mt.x[1:] - tr.base_model.x[1:], mt.p[1:] - tr.base_model.p[1:])
-        sp = TO_ENG["p"]
-        control = {"step_rule": rule, "radius": tr.radius, "J_pred": J_pred, "p_pred_bar": p_pred * sp,
-                   "p_backoff_bar": tr.backoff * sp, "peak_rise": tr.kappa, "peak_own": tr.peak_own}
-        assert rule in RULES
-        return self._finite(u_next), eta, control
-
-    def _keep_within(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch,
-                     u_next: np.ndarray, mt: TrialResult, eta: float, peak: float | None):
-        """Within the tolerance, the chosen step (``u_next``, its model trial ``mt``) cut where it is predicted to
-        lift a sample over the tolerance: halved until it is predicted to stay within, twice at most (rule
-        within); else the tolerance-weighted step (the polish's) with the lowest predicted largest error that
-        lowers J, if it is predicted within; else the feedforward kept.  None where the base is outside the
-        tolerance or the step is predicted to stay within.  J
-        weighs the whole trajectory, the tolerance its worst sample: a step that lowers J may lift one sample
-        over it (ceiling 97 bar, melt +25 %, drive x1.2: within at cycle 8, e_x 0.056 mm; the next step lowered
-        J by 21 % and left e_x at 0.101 mm for six cycles).  At the tolerance's edge every step along J's update
-        may be predicted over it (the same plant without a ceiling: e_x 0.099 mm): keeping the feedforward froze
-        J at 1.06, twice what the full steps reach; the tolerance-weighted step takes it to 0.50, within."""
-        tol = (E_X_TOL_MM, E_P_TOL_BAR)
-        e_x, e_p = errors_eng(base)
-        if tolerance_excess(self.weights, e_x, e_p, *tol) > 1.0:
-            return None
-        px, pp, _ = predicted(e_x, e_p, base.p[1:], mt, base_model, self.gain)
-        if tolerance_excess(self.weights, px, pp, *tol) <= 1.0:
-            return None
-        cut = search.cut(base, base_model, u_next, eta, tol, peak, self.gain)
-        if cut is not None:
-            return cut
-        J_base = cycle_metrics(base, self.weights).J
-        if self.solver.cost_model is not None:
-            # along the tolerance-weighted update (the polish's): the step with the lowest predicted largest
-            # error that lowers J, if it is predicted within
-            best = search.polish(base, base_model, self._tolerance_step(base, e_x, e_p),
-                                 self.c.ilc.line_search.floor_eta, peak, (1.0 - RISE) * J_base, tol, self.gain)
-            if best is not None and best[0] <= 1.0:
-                E, eta_w, u_w, mt_w, J_w, p_w = best
-                return eta_w, u_w, mt_w, J_w, p_w
-        return 0.0, base.u_ff.copy(), base_model, J_base, float(np.max(base.p[1:]))
-
-    def _tolerance_step(self, base: TrialResult, e_x: np.ndarray, e_p: np.ndarray) -> np.ndarray:
-        """The update from ``base``'s errors (mm, bar) with the weights raised where the error nears the tolerance
-        (:func:`tolerance_weights`): the polish's direction (1/s)."""
-        w = tolerance_weights(self.weights, e_x, e_p, E_X_TOL_MM, E_P_TOL_BAR)
-        return self.solver.weighted(w).step(e_x, e_p, base.u_ff)
-
-    def _polish(self, base: TrialResult, base_model: TrialResult, search: ModelLineSearch, radius: float,
-                peak: float, mt: TrialResult, J_pred: float, J_base: float, sig_x: float, sig_p: float,
-                weak: bool = False, misfit: float = 0.0):
-        """eta auto outside the tolerance: the tolerance-weighted step (rule polish), or None to keep J's.
-
-        Tried when the step J chose (``mt``, predicted ``J_pred``) gains less than ``near_floor`` x J
-        (J's floor: J no longer says where the error is) or is the fallback's (``weak``: no candidate
-        lowered J, e.g. all above the pressure bound), and is predicted to leave the largest error above
-        the tolerance, and the noise is well below it (:meth:`_quiet`: at the noise floor the largest error
-        is the noise's, which no step lowers).  Along the update with :func:`tolerance_weights`, the
-        step with the lowest predicted largest error wins if it is lower than J's step's, its J is
-        predicted at most :data:`POLISH_SLACK` above the base's and it keeps half of J's step's
-        predicted gain, both less ``misfit`` (what the model missed of the last cycle's J: on a mismatched
-        model a step that moves J little may raise it by that much; 0 on an exact model).  Returns
-        ``(eta, u_next, model_trial, J_pred, p_peak)``, None where no polish is
-        tried, False where it was tried and no step did better.
-        """
-        tol = (E_X_TOL_MM, E_P_TOL_BAR)
-        if self.solver.cost_model is None or not self._quiet(sig_x, sig_p):
-            return None
-        e_x, e_p = errors_eng(base)
-        if tolerance_excess(self.weights, e_x, e_p, *tol) <= 1.0:
-            return None
-        px, pp, _ = predicted(e_x, e_p, base.p[1:], mt, base_model, self.gain)
-        E_std = tolerance_excess(self.weights, px, pp, *tol)
-        far = not weak and J_base - J_pred > self.c.ilc.line_search.near_floor * J_base
-        if E_std <= 1.0 or (far and E_std > POLISH_REACH):
-            return None     # J's step is predicted within the tolerance, or far from J's floor and from it
-        d = self._tolerance_step(base, e_x, e_p)
-        J_max = min(J_base * (1.0 + POLISH_SLACK), J_base - 0.5 * max(0.0, J_base - J_pred)) - misfit
-        if not self._model_is_plant():
-            # on a mismatched model J's change under a step that moves it little is mostly the model's error:
-            # at most the paper's step (ceiling 99 bar, melt -15 %: 0.5 predicted 1.23, measured 1.42), and J
-            # predicted to fall by RISE at least, not to rise by up to POLISH_SLACK (there: 0.15 predicted
-            # 1.088 -> 1.0876, measured 1.102)
-            radius = min(radius, self.c.ilc.line_search.floor_eta)
-            J_max = min(J_max, (1.0 - RISE) * J_base - misfit)
-        self._free = True     # the further step on the model: unconstrained, the candidates' peak is checked
-        best = search.polish(base, base_model, d, radius, peak, J_max, tol, self.gain, step_along=self._model_step)
-        if best is None or not best[0] < (1.0 if far else 0.97 * E_std):
-            return False
-        E, eta, u, mt_p, J, p_peak = best
-        return eta, u, mt_p, J, p_peak
-
-    def _search(self) -> ModelLineSearch:
-        il = self.c.ilc
-        return ModelLineSearch(self.model, self.controller, self.ref, self.model_parameters, self.weights,
-                               il.line_search.candidates, il.line_search.model_iterations, u_limits=self._u_clip(),
-                               min_decrease=il.line_search.min_decrease,
-                               near_floor=il.line_search.near_floor, floor_eta=il.line_search.floor_eta,
-                               k_cost=self.k_cost)
-
-    def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
-        il = self.c.ilc
-        solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
-                                    parameters=self.model_parameters)
-        if getattr(self, "_free", False):    # the ceiling is the model's to check (see _free_first)
-            return solver.step(e_x, e_p, u)
-        return solver.step(e_x, e_p, u, p, self.limits())
+        tx, tp = self.tolerance()
+        sx, sp = self._sigmas(*errors_eng(base))
+        return max(0.01 * float(np.sum(w.w_x) * tx ** 2 + np.sum(w.w_p) * tp ** 2),
+                   10.0 * (sx ** 2 * float(np.sum(w.w_x)) + sp ** 2 * float(np.sum(w.w_p))))

@@ -68,6 +68,9 @@ class RunResult:
     planned_cycles: int | None = None
     #: what ``model.fit`` found (:meth:`ilc.learning.fit.ModelFit.to_dict`), or None
     model_fit: dict | None = None
+    #: what the learner found that the user should read (:class:`ilc.learning.policy.Notice`: cycle, kind, message),
+    #: in order; a resumed run's from its learning_notice.json too
+    notices: tuple = ()
 
     def __repr__(self) -> str:
         """One line: the campaign, the cycles, the last costs, where it is (not the whole campaign)."""
@@ -294,6 +297,7 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
     j = store.completed_cycles()
     store.write_outcome(outcomes.running())
     committer = _Committer(store, on_cycle)
+    notices: list = _stored_notices(store)
     try:
         done, last = j, il.cycles
         if done:
@@ -354,10 +358,11 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 from ilc.learning.fit import FIT_FILE
 
                 _write_record(store, committer, FIT_FILE, step.fit.to_dict())
-            if step.notice and getattr(store, "path", None) is not None:   # a warning the learner found here
+            notices.extend(step.notices)
+            if step.notices and getattr(store, "path", None) is not None:   # what the learner found here
                 from ilc.learning.policy import NOTICE_FILE, notice_record
 
-                _write_record(store, committer, NOTICE_FILE, notice_record(store, j, step.notice))
+                _write_record(store, committer, NOTICE_FILE, notice_record(store, step.notices))
             if outcome is not None:
                 break
             u_ff = step.u_next
@@ -391,7 +396,18 @@ def run_campaign(campaign: Campaign, store: RunStore | MemoryStore | None = None
                 model.close()
             plant.close()
     return RunResult(campaign=campaign, store=store, outcome=outcome,
-                     model_fit=learner.fit.to_dict() if learner.fit is not None else None)
+                     model_fit=learner.fit.to_dict() if learner.fit is not None else None, notices=tuple(notices))
+
+
+def _stored_notices(store) -> list:
+    """The notices a run directory recorded before (a resumed run), as :class:`~ilc.learning.policy.Notice` s."""
+    from ilc.learning.policy import NOTICE_FILE, Notice
+
+    path = getattr(store, "path", None)
+    if path is None or not (path / NOTICE_FILE).is_file():
+        return []
+    rec = store.read_json(NOTICE_FILE)
+    return [Notice(int(n["cycle"]), str(n.get("kind", "")), str(n["warning"])) for n in rec.get("notices") or [rec]]
 
 
 def _write_record(store, committer: "_Committer", name: str, record: dict) -> None:

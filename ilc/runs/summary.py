@@ -69,24 +69,35 @@ COLUMNS: tuple[Column, ...] = (
     Column("eta", "float64", "", "the step taken (eq. 10); empty if not learned from"),
     Column("gain_x", "float64", "", "eta auto: the model's gain correction on x"),
     Column("gain_p", "float64", "", "eta auto: the model's gain correction on p"),
-    Column("step_rule", "string", "", "eta auto: which rule of the step control chose the step "
-                                      "(ilc.learning.stepsize.RULES); fixed for a fixed eta, kept if not learned from"),
+    Column("verdict", "string", "", "the verdict on the step that produced this cycle "
+                                    "(ilc.learning.stepcontrol.VERDICTS); empty if not learned from"),
+    Column("proposal", "string", "", "the step sent after this cycle (ilc.learning.stepcontrol.PROPOSALS): "
+                                     "fixed for a fixed eta"),
     Column("radius", "float64", "", "eta auto: the trust radius the step was chosen within"),
-    Column("J_pred", "float64", "", "eta auto: the J the model predicts for the next cycle"),
+    Column("base_cycle", "Int64", "", "the cycle the step sent after this one starts from"),
+    Column("peak_rise", "float64", "", "eta auto: the factor the plant's peak rose by against the predicted rise"),
+    Column("peak_own", "float64", "", "eta auto: 1 where the peak is also predicted peak by peak (before the plant "
+                                      "has shown a step, after a shot whose peak departed from its prediction)"),
+    Column("p_backoff_bar", "float64", "bar", "eta auto: the ceiling's back-off learned from the plant"),
+    Column("rejects", "Int64", "", "rejected cycles in a row"),
+    Column("changes", "Int64", "", "cycles in a row the machine changed"),
+    Column("trend_cycle", "Int64", "", "eta auto: the cycle whose change of the machine is predicted for the next "
+                                       "(a drift; 0: none)"),
+    Column("trend_base", "Int64", "", "eta auto: the base that cycle's step started from"),
+    Column("trend_gain_x", "float64", "", "eta auto: the gain correction on x that cycle was predicted with"),
+    Column("trend_gain_p", "float64", "", "eta auto: the gain correction on p that cycle was predicted with"),
+    Column("trend_scale", "float64", "", "eta auto: the share of that cycle's change predicted to repeat (0: none)"),
+    Column("J_pred", "float64", "", "the J predicted for the next cycle"),
     Column("p_pred_bar", "float64", "bar", "eta auto: the peak pressure predicted for the next cycle, as the bound "
                                            "judged it (scaled by peak_rise; peak by peak too where peak_own is 1)"),
-    Column("p_backoff_bar", "float64", "bar", "eta auto: the ceiling's back-off learned from the plant"),
-    Column("peak_rise", "float64", "", "eta auto: the factor the plant's peak rose by against the predicted rise"),
-    Column("peak_own", "float64", "", "eta auto: the factor on the rise of the model's own peak in the predicted peak "
-                                      "(1: the peak also predicted peak by peak, before the plant has shown a step "
-                                      "and after a shot whose peak departed from its prediction; 0: sample by sample)"),
     Column("wall_s", "float64", "s", "wall time of the cycle: trial and learning (storing it overlaps the next)"),
     Column("outcome", "string", "", "on the row the run stopped at: why (completed, diverged, trial_failed, "
                                     "learning_failed); empty on the others"),
 )
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
-#: the step control's columns (ilc.learning.policy.CONTROL_COLUMNS), filled from LearningStep.control
-CONTROL = ("step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own")
+#: the step control's columns (ilc.learning.stepcontrol.CONTROL_COLUMNS), filled from LearningStep.control
+CONTROL = ("verdict", "proposal", "radius", "base_cycle", "peak_rise", "peak_own", "p_backoff_bar", "rejects",
+           "changes", "trend_cycle", "trend_base", "trend_gain_x", "trend_gain_p", "trend_scale", "J_pred", "p_pred_bar")
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 

@@ -1,0 +1,317 @@
+r"""``eta: auto``: one trust-region step control with a corrected model (paper, eq. 10).
+
+The paper's fixed :math:`\eta = 0.15` buys robustness with 45 cycles.  eta auto
+checks each step on a model first and sends the best; the machine's next
+cycle then says how far that model can be trusted.  Per cycle ``j``:
+
+1. **Judge** (:func:`judge`, pure).  The measured trial is compared with the
+   prediction made for it.  The *miss* :math:`D = \lVert y_j - \hat y_j\rVert_W^2`
+   is set against the step's own predicted change :math:`P`.  A gain error of
+   the model within its bounds cannot miss by more than the whole change, so
+   :math:`D > c P` (``change_ratio``, beyond noise and ``min_decrease`` J) says
+   **the machine changed**: the trial is accepted as the base whatever its J,
+   the radius is kept and the model is re-linearised along it.  Otherwise the
+   trust-region ratio :math:`\rho = (J_b - J_j) / (J_b - \hat J_j)` (Nocedal
+   and Wright, Alg. 4.1) rejects a step that raised J beyond noise (undone:
+   the base stays, radius a quarter of the step; after ``max_rejects`` or at
+   ``min_radius`` the trial is taken as the base instead, *refresh*), halves
+   the radius below ``shrink_below`` and doubles it above ``expand_above``.
+2. **Correct the model** (modifier adaptation).  Predictions are the measured
+   base plus the model's change (zeroth order), scaled by a gain per output
+   learned from the steps the model explained (first order), plus the
+   machine's own change per cycle: the part of the last cycle's change (measured
+   less predicted without a trend) that repeated the change of the cycle before
+   (a drift; a single jump, a new material lot, does not repeat: no trend).
+3. **Propose**: the norm-optimal step (eq. 13) along each direction at the
+   radius and the ``candidates`` below it, refined by Gauss-Newton steps on
+   the model while far from the tolerance; the paper's fixed step
+   ``fixed_eta`` (always a candidate: eta auto is never behind it); the step
+   with the weights raised where the error nears the tolerance; and keeping
+   the feedforward.
+4. **Select** one by one lexicographic merit (:func:`select`):
+
+   a. feasible (the model ran, its peak within the bound);
+   b. a base within the tolerance stays within, and J is not predicted above keeping the feedforward; outside
+      it, a step is sent;
+   c. the lowest predicted J, counting J within ``min_decrease`` of the best as equal;
+   d. among those, the lowest predicted largest error over the tolerance;
+   e. then the smaller step.
+
+Every number above is a field of :class:`StepSettings`; what a run records of
+the state is :meth:`StepState.to_row`, and exactly that is what a resume loads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Callable
+
+import numpy as np
+
+from ilc.learning.predictor import Prediction, Predictor
+
+#: what the judge can say of the step that produced a cycle
+VERDICTS = {
+    "first": "no prediction to judge by (the first learned cycle): the trial is the base",
+    "trust": "the step did about what was predicted: the radius stays",
+    "expand": "the step did what was predicted and used the whole radius: the radius doubles",
+    "shrink": "the step gained less than shrink_below of its prediction: the radius halves, re-linearised",
+    "reject": "the step raised J beyond noise: undone (the base stays), the radius a quarter of the step",
+    "refresh": "a rise that a smaller step cannot avoid (at min_radius or after max_rejects): the trial is the "
+               "base, re-linearised along it",
+    "changed": "the trial missed its prediction by more than the step could explain: the machine changed; the "
+               "trial is the base, the radius stays, re-linearised along it",
+}
+#: what the selector can send
+PROPOSALS = {
+    "optimal": "the norm-optimal step (eq. 13) at or below the trust radius, refined on the model",
+    "fixed": "the paper's fixed step (fixed_eta, halved where the pressure bound asks)",
+    "tolerance": "the step with the weights raised where the error nears the tolerance",
+    "keep": "the feedforward kept (a base within the tolerance that no step improves)",
+    "none": "no step is feasible (every one above the pressure bound): the feedforward kept",
+}
+
+
+@dataclass(frozen=True)
+class StepSettings:
+    """The tunables of the step control, each with its unit (from ``ilc.line_search``)."""
+
+    candidates: tuple = (1.0, 0.5, 0.25, 0.15, 0.08)
+    """Step sizes eta (fraction of the norm-optimal step, 1) tried at or below the radius."""
+    model_iterations: int = 3
+    """Gauss-Newton steps on the model per cycle while its prediction is far from the tolerance (count)."""
+    fixed_eta: float = 0.15
+    """The paper's fixed step (fraction, 1): always a candidate."""
+    min_decrease: float = 0.01
+    """Predicted J within this fraction of the base's J counts as equal (1): what the prediction cannot see."""
+    min_radius: float = 0.04
+    """The smallest trust radius (fraction, 1); a rise at it is no reason to shrink further."""
+    shrink_below: float = 0.25
+    """Trust-region ratio rho below which the radius halves (1)."""
+    expand_above: float = 0.75
+    """Trust-region ratio rho above which a step at the radius doubles it (1)."""
+    change_ratio: float = 1.0
+    """A miss of the prediction larger than this times the step's predicted change: the machine changed (1)."""
+    max_rejects: int = 2
+    """Rejected cycles in a row before the next rise is taken as the base (count)."""
+    noise: bool = True
+    """Correct the predicted J for the sensor noise a step learns."""
+
+    def __post_init__(self):
+        for f in ("fixed_eta", "min_radius"):
+            v = getattr(self, f)
+            if not 0 < v <= 1:
+                raise ValueError(f"StepSettings.{f}: expected a fraction in (0, 1], found {v!r}")
+        if not 0 < self.shrink_below < self.expand_above < 1:
+            raise ValueError(f"StepSettings: expected 0 < shrink_below < expand_above < 1, found "
+                             f"{self.shrink_below!r} and {self.expand_above!r}")
+        if not self.change_ratio > 0:
+            raise ValueError(f"StepSettings.change_ratio: expected > 0, found {self.change_ratio!r}")
+
+    @classmethod
+    def from_campaign(cls, line_search) -> StepSettings:
+        """From a campaign's ``ilc.line_search`` (:class:`ilc.campaign.resolved.LineSearch`)."""
+        ls = line_search
+        return cls(candidates=tuple(sorted({float(c) for c in ls.candidates}, reverse=True)),
+                   model_iterations=int(ls.model_iterations), fixed_eta=float(ls.fixed_eta),
+                   min_decrease=float(ls.min_decrease), change_ratio=float(ls.change_ratio), noise=bool(ls.noise))
+
+
+@dataclass(frozen=True)
+class StepState:
+    """What the step control carries from one cycle to the next; a run's summary row holds it whole."""
+
+    radius: float = 1.0            #: trust radius (fraction of the norm-optimal step)
+    base_cycle: int = 0            #: the cycle the next step starts from (0: none yet)
+    gain_x: float = 1.0            #: first-order modifier on the model's change of x
+    gain_p: float = 1.0            #: ... of p
+    peak_rise: float = 1.0         #: the plant's peak rise over the predicted one (kappa)
+    peak_own: float = 0.0          #: 1: the peak is judged peak by peak too
+    p_backoff_bar: float = 0.0     #: bar, what the ceiling is lowered by (measured above predicted)
+    rejects: int = 0               #: rejected cycles in a row
+    changes: int = 0               #: cycles in a row the machine changed
+    trend_cycle: int = 0           #: the last cycle whose own change of the machine was measured (0: none)
+    trend_base: int = 0            #: the base that cycle's step started from
+    trend_gain_x: float = 1.0      #: the gain its prediction was made with, x
+    trend_gain_p: float = 1.0      #: ... and p
+    trend_scale: float = 0.0       #: the share of that cycle's change predicted to repeat (0: no trend)
+    verdict: str = ""              #: :data:`VERDICTS` of the cycle that produced this state
+    proposal: str = ""             #: :data:`PROPOSALS` of the step sent
+    eta: float = float("nan")      #: its size
+    J_pred: float = float("nan")   #: its predicted J
+    p_pred_bar: float = float("nan")   #: bar, its predicted peak pressure
+
+    def to_row(self) -> dict:
+        """The summary columns (:data:`STATE_COLUMNS`)."""
+        return asdict(self)
+
+    @classmethod
+    def from_row(cls, row) -> StepState:
+        """The state a run recorded (a summary row, a mapping or a pandas Series); a row without every column
+        is a :class:`KeyError` naming the missing ones."""
+        missing = [f.name for f in fields(cls) if f.name not in row]
+        if missing:
+            raise KeyError(", ".join(missing))
+        out = {}
+        for f in fields(cls):
+            v = row[f.name]
+            if f.type == "str":
+                out[f.name] = "" if v is None or (isinstance(v, float) and np.isnan(v)) else str(v)
+            else:
+                out[f.name] = int(v) if f.type == "int" else float(v)
+        return cls(**out)
+
+
+#: the state's fields, in order
+STATE_COLUMNS = tuple(f.name for f in fields(StepState))
+#: the summary's step-control columns (the others, eta and the gains, are the summary's own)
+CONTROL_COLUMNS = tuple(n for n in STATE_COLUMNS if n not in ("eta", "gain_x", "gain_p"))
+
+
+@dataclass(frozen=True)
+class StepContext:
+    """What one cycle's choice is made from (built once per cycle)."""
+
+    J_base: float                  #: the base's measured J
+    excess_base: float             #: its largest error over the tolerance (<= 1: within)
+    radius: float                  #: the trust radius in force
+    margin: float                  #: what noise alone moves J by
+    J_far: float                   #: above this predicted J, the model is iterated on (Gauss-Newton)
+
+    @property
+    def within(self) -> bool:
+        return self.excess_base <= 1.0
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """What the measured cycle says of the step that produced it (:func:`judge`)."""
+
+    verdict: str      #: :data:`VERDICTS`
+    accepted: bool    #: the trial is the next base
+    radius: float     #: the trust radius for the next step
+    ratio: float      #: measured over predicted decrease of J (NaN where not computed)
+
+    @property
+    def changed(self) -> bool:
+        return self.verdict == "changed"
+
+    @property
+    def refresh(self) -> bool:
+        """The model is re-linearised along the trial."""
+        return self.verdict in ("shrink", "refresh", "changed")
+
+
+def judge(J_base: float | None, J_pred: float | None, J_new: float, change: float, miss: float, margin: float,
+          eta: float, radius: float, rejects: int, s: StepSettings) -> Judgement:
+    r"""The verdict on the step that produced a cycle (module docstring, step 1).
+
+    ``J_base``: the measured J the step started from; ``J_pred``: its
+    prediction; ``J_new``: measured.  ``change``: the step's predicted change
+    of the errors, :math:`\lVert \hat e - e_0 \rVert_W^2` (``e_0`` what was
+    predicted without a step); ``miss``: :math:`\lVert e - \hat e \rVert_W^2`;
+    ``margin``: what noise alone moves J (and the miss) by.
+    """
+    if J_base is None or J_pred is None or not np.isfinite(J_pred):
+        return Judgement("first", True, radius, float("nan"))
+    floor = max(margin, s.min_decrease * J_base)
+    if miss > s.change_ratio * change + floor:
+        return Judgement("changed", True, radius, float("nan"))
+    predicted, actual = J_base - J_pred, J_base - J_new
+    if J_new > J_base + margin:
+        if eta > s.min_radius * (1 + 1e-9) and rejects < s.max_rejects:
+            return Judgement("reject", False, max(s.min_radius, 0.25 * eta), float("nan"))
+        return Judgement("refresh", True, max(s.min_radius, 0.5 * min(radius, max(eta, s.min_radius))), float("nan"))
+    ratio = actual / predicted if predicted > 0 else float("nan")
+    if predicted <= floor:      # a step predicted to gain (next to) nothing: judged by the rise alone
+        grow = actual > floor and radius < 1.0
+        return Judgement("expand" if grow else "trust", True, min(1.0, 2.0 * radius) if grow else radius, ratio)
+    if ratio < s.shrink_below:
+        return Judgement("shrink", True, max(s.min_radius, 0.5 * min(radius, eta)), ratio)
+    if ratio > s.expand_above and eta >= 0.99 * radius and radius < 1.0:
+        return Judgement("expand", True, min(1.0, 2.0 * radius), ratio)
+    return Judgement("trust", True, radius, ratio)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A proposal and its prediction."""
+
+    proposal: str           #: :data:`PROPOSALS`
+    eta: float              #: its size (0: keep)
+    prediction: Prediction
+
+
+def select(ctx: StepContext, cands: list[Candidate], s: StepSettings) -> Candidate | None:
+    """The candidate of the lowest merit (module docstring, step 4); None where the list is empty."""
+    pool = [c for c in cands if c.prediction.feasible]
+    if not pool:
+        return None
+    if ctx.within:
+        keep = min((c.prediction.J for c in pool if c.eta == 0), default=np.inf)
+        pool = [c for c in pool if c.prediction.excess <= 1.0 and c.prediction.J <= keep] or pool
+    else:
+        pool = [c for c in pool if c.eta > 0] or pool
+    J_best = min(c.prediction.J for c in pool)
+    pool = [c for c in pool if c.prediction.J <= J_best + s.min_decrease * ctx.J_base]
+    # the excess compared to a hundredth of the tolerance: closer is a tie, which the smaller step breaks
+    return min(pool, key=lambda c: (round(c.prediction.excess, 2), c.eta))
+
+
+def etas(radius: float, s: StepSettings) -> list[float]:
+    """The norm-optimal step's sizes: the radius and the candidates below it, largest first."""
+    return [min(radius, 1.0)] + [c for c in s.candidates if c < radius * (1 - 1e-9)]
+
+
+def along(predictor: Predictor, u0: np.ndarray, d: np.ndarray, sizes, name: str, offset: float = 0.0) -> list:
+    """Candidates ``u0 + eta d`` for ``eta`` in ``sizes`` (largest first), stopping once one is predicted worse
+    than the one before it after a feasible one (J is unimodal along a direction to first order)."""
+    out, prev = [], None
+    for eta in sizes:
+        c = Candidate(name, offset + eta, predictor.predict(u0 + eta * d, offset + eta))
+        out.append(c)
+        J = c.prediction.J
+        if prev is not None and J > prev and any(o.prediction.feasible for o in out[:-1]):
+            break
+        prev = J
+    return out
+
+
+def propose(ctx: StepContext, predictor: Predictor, u_base: np.ndarray, directions: list[np.ndarray],
+            tolerance_direction: Callable[[], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
+    """Every proposal of one cycle with its prediction (module docstring, step 3), before refinement."""
+    cands = []
+    for d in directions:
+        cands += along(predictor, u_base, d, etas(ctx.radius, s), "optimal")
+    f = s.fixed_eta
+    cands += along(predictor, u_base, directions[0], [f, f / 2, f / 4], "fixed")
+    if tolerance_direction is not None:
+        d_t = tolerance_direction()
+        cands += along(predictor, u_base, d_t, sorted({min(ctx.radius, 1.0), f, s.min_radius}, reverse=True),
+                       "tolerance")
+    cands.append(Candidate("keep", 0.0, predictor.predict(u_base, 0.0)))
+    return cands
+
+
+def refine(ctx: StepContext, predictor: Predictor, cands: list[Candidate],
+           step_along: Callable[[Prediction], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
+    """Gauss-Newton on the model: from the norm-optimal candidate of the lowest predicted J, while that is above
+    ``ctx.J_far``, a further step linearised along its model trial (``model_iterations`` steps at most).  The
+    iterates may pass above the pressure bound (only the model sees them: the first ones overshoot where the
+    last converge); they are candidates like the others, and the selector's feasibility test sends the last one
+    within it.  The new candidates, in order."""
+    runs = [c for c in cands if c.proposal == "optimal" and np.isfinite(c.prediction.J)]
+    best = min(runs, key=lambda c: c.prediction.J, default=None)
+    out = []
+    for _ in range(s.model_iterations - 1):
+        if best is None or step_along is None or not best.prediction.J > ctx.J_far:
+            break
+        d = step_along(best.prediction)
+        nxt = [c for c in along(predictor, best.prediction.u, d, etas(ctx.radius, s), "optimal", best.eta)
+               if np.isfinite(c.prediction.J)]
+        top = min(nxt, key=lambda c: c.prediction.J, default=None)
+        if top is None or not top.prediction.J < best.prediction.J - s.min_decrease * ctx.J_base:
+            break
+        best = replace(top, eta=best.eta)     # the size of the first step: the radius it was chosen within
+        out.append(best)
+    return out
