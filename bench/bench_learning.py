@@ -346,6 +346,133 @@ MODEL_FIT = {"model": {"fit": {"parameters": FIT_PARAMETERS}}}
 FIXED_CYCLES, AUTO_MAX_CYCLES, AUTO_AFTER_TOLERANCE = 60, 20, 6
 
 
+# -- a machine that changes (issue 30): drifts of several physical kinds, rates and starts, and new lots ---------
+
+#: the FMU's values of the parameters the drifts move (plant and model start from the same)
+_BASE = {"drive.K_sy": "4.16 1/(V*s)", "pump.V_g": "50.6 cm^3", "pump.G_p": "9.3e-12 m^5/(N*s)",
+         "chamber.K_prime": "6000 bar", "ram.d": "20000 N*s/m"}
+
+
+def _drifting(*drifts: tuple[str, float, int], noise: tuple[float, float] | None = None) -> dict:
+    """Drifts ``(parameter, fraction per cycle, first cycle)`` of the machine; the model starts as the machine."""
+    base = {k: v for k, v in _BASE.items() if any(k == d[0] for d in drifts)}
+    ov = {"plant": {"parameters": base}, "model": {"parameters": base},
+          "disturbances": [{"kind": "drift", "parameter": p, "per_cycle": f"{100 * r:g} %", "from_cycle": c}
+                           for p, r, c in drifts]}
+    if noise:
+        ov["disturbances"].append(_NOISE(*noise)["disturbances"][0])
+    return ov
+
+
+def _new_lot(cycle: int, **factors: float) -> dict:
+    """A new material lot from ``cycle`` on: mould parameters times ``factors`` (the technical part's values)."""
+    mould = {"mould.K_melt": (1.5, "GPa"), "mould.Q_ref": (50.0, "cm^3/s"), "mould.dp_ref": (150.0, "bar"),
+             "mould.n_flow": (0.35, ""), "mould.p_fill": (150.0, "bar")}
+    params = {k: f"{mould[k][0] * f:.4g} {mould[k][1]}".strip() for k, f in
+              ((k.replace("_", ".", 1) if not k.startswith("mould.") else k, f) for k, f in factors.items())}
+    return {"disturbances": [{"kind": "parameters", "cycles": [f"{cycle}-{CHANGING_CYCLES}"], "parameters": params}]}
+
+
+CHANGING_CYCLES = 40
+#: name: (overrides, the cycle the machine starts to change, "drift" or "lot"); the first is the one the step
+#: control's change handling was written on, the others were run only once it was done
+CHANGING_POINTS = {
+    "melt stiffens 1 %/cycle from 5": (_drifting(("mould.K_melt", 0.01, 5)), 5, "drift"),
+    "melt stiffens 0.2 %/cycle from 2": (_drifting(("mould.K_melt", 0.002, 2)), 2, "drift"),
+    "melt stiffens 2 %/cycle from 15": (_drifting(("mould.K_melt", 0.02, 15)), 15, "drift"),
+    "melt softens 0.5 %/cycle from 8": (_drifting(("mould.K_melt", -0.005, 8)), 8, "drift"),
+    "nozzle loses 0.7 %/cycle of flow from 5": (_drifting(("mould.Q_ref", -0.007, 5)), 5, "drift"),
+    "nozzle loses 2 %/cycle of flow from 10": (_drifting(("mould.Q_ref", -0.02, 10)), 10, "drift"),
+    "oil warms: bulk modulus -0.5 %/cycle from 3": (_drifting(("chamber.K_prime", -0.005, 3)), 3, "drift"),
+    "oil warms: friction -1 %/cycle from 2": (_drifting(("ram.d", -0.01, 2)), 2, "drift"),
+    "pump wears: displacement -0.3 %/cycle from 12": (_drifting(("pump.V_g", -0.003, 12)), 12, "drift"),
+    "pump leaks 2 %/cycle more from 6": (_drifting(("pump.G_p", 0.02, 6)), 6, "drift"),
+    "drive gain +1 %/cycle from 20": (_drifting(("drive.K_sy", 0.01, 20)), 20, "drift"),
+    "melt +0.5 % and nozzle -0.5 %/cycle from 4, noise 0.1 bar": (
+        _drifting(("mould.K_melt", 0.005, 4), ("mould.Q_ref", -0.005, 4), noise=(0.005, 0.1)), 4, "drift"),
+    "new lot at 12: melt +20 %, flow -15 %, n +10 %": (_new_lot(12, mould_K_melt=1.2, mould_Q_ref=0.85,
+                                                                mould_n_flow=1.1), 12, "lot"),
+    "new lot at 12: melt -25 %, dp_ref +30 %": (_new_lot(12, mould_K_melt=0.75, mould_dp_ref=1.3), 12, "lot"),
+    "new lot at 15: melt +10 %, flow +20 %, p_fill +15 %": (_new_lot(15, mould_K_melt=1.1, mould_Q_ref=1.2,
+                                                                     mould_p_fill=1.15), 15, "lot"),
+    "new lot at 10: melt, flow, dp_ref -15 %": (_new_lot(10, mould_K_melt=0.85, mould_Q_ref=0.85,
+                                                         mould_dp_ref=0.85), 10, "lot"),
+}
+
+
+def _changing_point(item) -> dict:
+    name, (ov, start, kind) = item
+    out = {"name": name, "kind": kind, "start": start}
+    for label, eta in (("auto", "auto"), ("fixed", 0.15)):
+        r = _run_point(ov, eta, CHANGING_CYCLES, None, None)
+        rows = [x for x in r["rows"] if "J" in x]
+        within = [bool(x["e_x_max_true"] <= 0.1 and x["e_p_max_true"] <= 1.0) for x in rows]
+        first = next((k for k, w in enumerate(within) if w), None)
+        after = [w for x, w in zip(rows, within) if first is not None and x["cycle"] > rows[first]["cycle"]
+                 and x["cycle"] >= start]
+        back = None
+        if kind == "lot":
+            back = next((x["cycle"] - start for x, w in zip(rows, within) if x["cycle"] >= start and w), None)
+        out[label] = {"cycles": len(rows), "stopped": next((x.get("diverged") or x.get("failed") or x.get("refused")
+                                                           for x in r["rows"] if x.get("diverged") or x.get("failed")
+                                                           or x.get("refused")), ""),
+                      "first_within": rows[first]["cycle"] if first is not None else None,
+                      "inside_frac": float(np.mean(after)) if after else None,
+                      "recovery_cycles": back,
+                      "wall_per_cycle_s": float(np.mean([x["wall_s"] for x in rows])),
+                      "e_x_max": [x["e_x_max"] for x in rows], "e_p_max": [x["e_p_max"] for x in rows],
+                      "notices": [[x["cycle"], x["notice"]] for x in rows if x.get("notice")]}
+    out["cost_ratio"] = out["auto"]["wall_per_cycle_s"] / out["fixed"]["wall_per_cycle_s"]
+    return out
+
+
+def bench_changing(workers: int = 2) -> list[dict]:
+    from concurrent.futures import ProcessPoolExecutor
+
+    out = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for s in pool.map(_changing_point, CHANGING_POINTS.items()):
+            out.append(s)
+            a, f = s["auto"], s["fixed"]
+            print(f"{s['name']:58s} auto: within {a['first_within']}, inside {_f(a['inside_frac'], '.2f')}, back "
+                  f"{a['recovery_cycles']}, {a['stopped'][:40] or 'ran'}; 0.15: within {f['first_within']}, inside "
+                  f"{_f(f['inside_frac'], '.2f')}, back {f['recovery_cycles']}, {f['stopped'][:40] or 'ran'}; "
+                  f"cost {s['cost_ratio']:.2f}", flush=True)
+    return out
+
+
+def changing_keys(rows: list[dict]) -> dict:
+    """The issue's figures: runs stopped while the plant only changed, the share of cycles inside the tolerance
+    after first reaching it while the plant drifts, the cycles back inside after a new lot, eta auto's cost."""
+    drift = [r for r in rows if r["kind"] == "drift"]
+    lots = [r for r in rows if r["kind"] == "lot"]
+    inside = [r["auto"]["inside_frac"] for r in drift if r["auto"]["inside_frac"] is not None]
+    back = [r["auto"]["recovery_cycles"] for r in lots]
+    return {"learning_changing_points": len(rows),
+            "learning_changing_stops": sum(1 for r in rows if r["auto"]["stopped"]),
+            "learning_changing_stops_fixed": sum(1 for r in rows if r["fixed"]["stopped"]),
+            "learning_changing_inside_frac": float(min(inside)) if inside else float("nan"),
+            "learning_changing_inside_frac_mean": float(np.mean(inside)) if inside else float("nan"),
+            "learning_changing_inside_frac_fixed": float(min(r["fixed"]["inside_frac"] for r in drift
+                                                             if r["fixed"]["inside_frac"] is not None)),
+            "learning_step_change_recovery_cycles": max(back) if back and None not in back else None,
+            "learning_step_change_recovery_cycles_fixed": max((r["fixed"]["recovery_cycles"] or 10 ** 6)
+                                                              for r in lots),
+            "learning_changing_cost_ratio_max": float(max(r["cost_ratio"] for r in rows))}
+
+
+def changing_table(rows: list[dict]) -> str:
+    head = ("| point | eta auto: within at, inside after, back in | 0.15: within at, inside after, back in | cost |\n"
+            "|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        a, f = r["auto"], r["fixed"]
+        cell = lambda x: (f"{x['first_within']}, {_f(x['inside_frac'], '.2f')}, {x['recovery_cycles'] if r['kind'] == 'lot' else '-'}"  # noqa: E731
+                          + (f" (stopped: {x['stopped'][:30]})" if x["stopped"] else ""))
+        lines.append(f"| {r['name']} | {cell(a)} | {cell(f)} | {r['cost_ratio']:.2f} |")
+    return "\n".join(lines)
+
+
 def _true_errors(trial, weights, m) -> tuple[float, float]:
     """The largest errors (mm, bar) of the noise-free outputs where the tolerance is checked (the measured ones
     without sensor noise: ``x_true``, ``p_true`` of a noisy trial)."""
@@ -399,7 +526,7 @@ def _run_point(overrides: dict, eta, cycles: int, stop_after_tolerance: int | No
                 ex_true, ep_true = _true_errors(trial, learner.weights, m)
                 rows.append({"cycle": j, "J": m.J, "e_x_max": m.e_x_max, "e_p_max": m.e_p_max, "eta": step.eta,
                              "e_x_max_true": ex_true, "e_p_max_true": ep_true,
-                             "rule": step.control.get("step_rule", ""), "peak_bar": float(np.max(p_true)) / 1e5,
+                             "rule": step.control.get("proposal", ""), "peak_bar": float(np.max(p_true)) / 1e5,
                              "p_pred_bar": step.control.get("p_pred_bar"), "J_pred": step.control.get("J_pred"), "backoff": step.control.get("p_backoff_bar"),
                              "wall_s": dt})
                 if step.notice:      # a warning the run gives (policy.LearningStep.notice)
@@ -701,7 +828,7 @@ def paper_eta_auto_cycles(data: dict) -> int | None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns", "robustness"])
+    ap.add_argument("parts", nargs="*", default=["qp"], choices=["qp", "campaigns", "robustness", "changing"])
     ap.add_argument("--only", action="append",
                     help="robustness: only the points whose name contains this (repeatable: any of them)")
     ap.add_argument("--workers", type=int, default=2, help="robustness: points run at the same time")
@@ -792,6 +919,20 @@ def main(argv: list[str] | None = None) -> int:
                   + "\nheld-out ceilings, the sixth set:\n" + robust_table(ceil4) + "\n" + ceiling_table(ceil4)
                   + "\nthe seventh held-out set:\n" + robust_table(held7) + "\n" + ceiling_table(held7))
             print({k: data[k] for k in robust_keys(rows)})
+    if "changing" in args.parts:
+        pick = {k: v for k, v in CHANGING_POINTS.items() if not args.only or any(o in k for o in args.only)}
+        rows = bench_changing(args.workers) if pick == CHANGING_POINTS else [
+            _changing_point(i) for i in pick.items()]
+        print(changing_table(rows))
+        if pick == CHANGING_POINTS:
+            data["changing"] = rows
+            data.update(changing_keys(rows))
+            print({k: v for k, v in changing_keys(rows).items()})
+    cost = [data.get("learning_changing_cost_ratio_max"), data.get("eta_auto_cost_ratio"),
+            data.get("eta_auto_cost_ratio_ceiling")]
+    cost = [c for c in cost if isinstance(c, (int, float)) and np.isfinite(c)]
+    if cost:     # eta auto's learning time per cycle over the fixed step's, the largest over every point
+        data["learning_cost_ratio_max"] = float(max(cost))
     for row in data.get("qp", []):   # the headline figures bench/run.py merges
         data[f"qp_constrained_update_s_N{row['N']}"] = row["qp_build_s"] + row["qp_constrained_step_s"]
     data["paper_eta_auto_cycles_to_tolerance"] = paper_eta_auto_cycles(data)

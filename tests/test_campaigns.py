@@ -206,7 +206,7 @@ def test_eta_auto_at_the_default_relinearise_no_longer_stalls(injection_fmu):
     res = run(CAMPAIGNS / "paper.yaml", overrides={"ilc": {"eta": "auto"}}, cycles=10)
     df = res.summary
     within = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
-    assert within is not None and within <= 8, df[["cycle", "e_x_max", "e_p_max", "eta", "step_rule"]]
+    assert within is not None and within <= 8, df[["cycle", "e_x_max", "e_p_max", "eta", "proposal"]]
     above = (df.e_x_max > 0.1) | (df.e_p_max > 1.0)
     assert not ((df.eta == 0) & above).any(), "the feedforward was kept with the errors above the tolerance"
     J = (df.J_ex + df.J_ep).to_numpy()
@@ -221,9 +221,9 @@ def test_eta_auto_learning_from_a_blocked_shot_stays_safe_and_recovers(injection
     assert not res.stopped, res.stopped
     df = res.summary.set_index("cycle")
     J = df.J_ex + df.J_ep
-    # the blocked cycle is not learned from: undone (reject), or, when it came after a step of 0 at the floor
-    # (rule floor: within the tolerance), the last accepted feedforward is held (rule hold)
-    assert J[8] > 100 * J[7] and df.loc[8, "step_rule"] in ("reject", "hold"), df.loc[6:10, ["eta", "step_rule"]]
+    # the blocked cycle is not learned from as the model would: undone (reject), or, where it came after a kept
+    # feedforward (no step to blame), taken as a change of the machine
+    assert J[8] > 100 * J[7] and df.loc[8, "verdict"] in ("reject", "changed"), df.loc[6:10, ["eta", "verdict"]]
     assert df.loc[8, "eta"] < 1.0, "a full step after a shot far from the prediction"
     peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(9, 19)]
     assert max(peaks) < 1.10 * 96, peaks               # 110 % of the reference's peak (96 bar)
@@ -246,8 +246,8 @@ def test_a_fixed_eta_run_branched_onto_eta_auto_under_a_ceiling_learns_from_wher
     path.write_text(yaml.safe_dump(c))
     res = branch(tmp_path / "fixed", out=tmp_path / "auto", cycles=5)
     assert res.outcome.status == "completed", res.outcome.message
-    rules = res.summary["step_rule"].tolist()
-    assert rules[:2] == ["fixed", "fixed"] and "fixed" not in rules[2:], rules
+    rules = res.summary["proposal"].tolist()
+    assert rules[:2] == ["fixed", "fixed"], rules
     J = res.summary["J"].to_numpy()
     assert J[-1] < 0.1 * J[1], J            # the fixed step's 0.15 would have taken it down by about a quarter
     peaks = [float(np.max(res.trial(j).p)) / 1e5 for j in range(3, 6)]

@@ -180,7 +180,7 @@ def test_with_the_drive_fitted_a_97_bar_ceiling_holds_where_the_nominal_model_br
     fitted, df = peaks(True)
     assert max(fitted[1:]) <= 97.0 + 0.5, fitted
     within = df[(df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)]["cycle"]
-    assert len(within) and int(within.iloc[0]) <= 5, df[["cycle", "e_x_max", "e_p_max", "step_rule"]]
+    assert len(within) and int(within.iloc[0]) <= 5, df[["cycle", "e_x_max", "e_p_max", "proposal"]]
     nominal, _ = peaks(False)      # not vacuous: the nominal model's learner breaks the ceiling
     assert max(nominal[1:]) > 97.0 + 0.5, nominal
 
@@ -201,7 +201,7 @@ def test_a_model_fitted_within_a_tenth_of_the_tolerance_is_polished_as_an_exact_
     assert f["factor"]["mould.K_melt"] == pytest.approx(1.3, rel=1e-3)
     df = res.summary
     within = df[(df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)]["cycle"]
-    assert len(within) and int(within.iloc[0]) <= 4, df[["cycle", "e_x_max", "e_p_max", "step_rule"]]
+    assert len(within) and int(within.iloc[0]) <= 4, df[["cycle", "e_x_max", "e_p_max", "proposal"]]
     J = df["J"].to_numpy()
     assert all(b <= a * 1.01 for a, b in zip(J[1:], J[2:])), J
 

@@ -105,10 +105,10 @@ def test_eta_auto_lowers_J_every_cycle_on_an_exact_model(tmp_path, linear_fmi2_f
     assert all(b <= a * (1 + 1e-9) for a, b in zip(J, J[1:])), J
     assert J[-1] < 1e-2 * J[0]
     assert steps[0].eta in c.ilc.line_search.candidates
-    # a candidate, or the paper's step halved by the fallback / floor rule (stepsize.ModelLineSearch.bounded)
-    halved = {c.ilc.line_search.floor_eta * 0.5 ** k for k in range(3)}
+    # a candidate, the paper's step or its halvings (stepcontrol.propose), the smallest radius, or kept
+    halved = {c.ilc.line_search.fixed_eta * 0.5 ** k for k in range(3)} | {0.04}
     assert all(s.eta == 0 or s.eta in c.ilc.line_search.candidates or s.eta in halved for s in steps), \
-        [(s.eta, s.control["step_rule"]) for s in steps]
+        [(s.eta, s.control["proposal"]) for s in steps]
 
 
 def test_eta_auto_corrects_a_mismatched_model_by_the_measured_error(tmp_path, linear_fmi2_fmu):
@@ -125,7 +125,7 @@ def test_eta_auto_corrects_a_mismatched_model_by_the_measured_error(tmp_path, li
     assert min(J[1:]) == J[-1] or J[-1] <= 1.01 * min(J[1:])
     # a step that raised J is undone: the next cycle is back at (or below) the cycle before it
     for k in range(2, len(J)):
-        if steps[k - 1].control["step_rule"] != "reject" and steps[k].control["step_rule"] == "reject":
+        if steps[k - 1].control["verdict"] != "reject" and steps[k].control["verdict"] == "reject":
             assert k + 1 == len(J) or J[k + 1] <= J[k - 1] * 1.01, (k, J)
     # the plant responds more strongly than the model: the gain correction sees it, about the
     # drives' 0.4/0.3 (the feedback lowers the closed loop's ratio, the switch moving by whole
@@ -147,7 +147,7 @@ def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
 
 
 def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
-    """A pressure ceiling 0.2 bar above the packing level, a rate limit and the input limits, with eta: auto."""
+    """A pressure ceiling 0.05 bar above the packing level, a rate limit and the input limits, with eta: auto."""
     from ilc.loop.controller import SwitchedController
     from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial
@@ -165,14 +165,14 @@ def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
         return [float(np.max(t.p)) / 1e5 for t in trials[1:] + [last]], steps
 
     free, _ = peaks_and_steps({"eta": "auto"})
-    cons = {"p_max": "90.2 bar", "du_max": "2 1/min/ms", "u_limits": True}
+    cons = {"p_max": "90.05 bar", "du_max": "2 1/min/ms", "u_limits": True}
     peaks, steps = peaks_and_steps({"eta": "auto", "constraints": cons})
     rates = [float(np.abs(np.diff(s.u_next)).max()) * 60 / 5 for s in steps]   # 1/min per ms
     print("peaks [bar]: free", free, "constrained", peaks, "largest rate [1/min/ms]:", rates)
-    assert max(free) > 90.4                       # the ceiling matters here
+    assert max(free) > 90.25                      # the ceiling matters here
     # linear plant, exact model: the prediction (measured p + the model's change) is the next p,
     # up to the switch moving by whole samples; 0.1 bar covers that here
-    assert max(peaks) <= 90.2 + 0.1
+    assert max(peaks) <= 90.05 + 0.1
     assert max(rates) <= 2.0 * (1 + 1e-6)
     assert all(np.all(np.abs(s.u_next) <= 2496 / 60 * (1 + 1e-9)) for s in steps)
     J = [s.metrics.J for s in steps]

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from ilc.api import run
-from ilc.learning.stepsize import ModelLineSearch
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGNS = ROOT / "campaigns"
@@ -33,23 +32,6 @@ def _trial(p_bar):
     return SimpleNamespace(p=np.concatenate([[0.0], np.asarray(p_bar, dtype=float) * BAR]))
 
 
-def test_the_peak_predicted_peak_by_peak_is_the_measured_peak_plus_the_rise_of_the_models_own():
-    # the plant peaks at sample 1 (95 bar); the model's change is largest at sample 3, where the model peaks
-    p_meas = np.array([90.0, 95.0, 80.0, 70.0]) * BAR
-    base, mt = _trial([80.0, 84.0, 85.0, 86.0]), _trial([81.0, 85.0, 88.0, 92.0])   # the model's peak rises 6 bar
-    p_pred = p_meas + (mt.p[1:] - base.p[1:])                                        # sample-wise: peak 96 bar
-    assert _search().predicted_peak(p_pred, p_meas, mt, base) == pytest.approx(96.0 * BAR)
-    # sample-wise scaled by the learned rise factor: 95 + 2 x (96 - 95)
-    assert _search(peak_rise=2.0).predicted_peak(p_pred, p_meas, mt, base) == pytest.approx(97.0 * BAR)
-    # peak by peak: 95 + 6 bar (the larger of the two), with the gain correction on p: 95 + 0.5 x 6
-    assert _search(peak_own=1.0).predicted_peak(p_pred, p_meas, mt, base) == pytest.approx(101.0 * BAR)
-    assert _search(peak_own=1.0).predicted_peak(p_pred, p_meas, mt, base, gain_p=0.5) == pytest.approx(98.0 * BAR)
-    # a step that lowers the model's own peak: the sample-wise prediction alone
-    lower = _trial([81.0, 85.0, 84.0, 80.0])
-    p_low = p_meas + (lower.p[1:] - base.p[1:])
-    assert _search(peak_own=1.0).predicted_peak(p_low, p_meas, lower, base) == pytest.approx(float(np.max(p_low)))
-    # no step: the measured peak (a small step is always allowed below the bound)
-    assert _search(2.0, 1.0).predicted_peak(p_meas, p_meas, base, base) == pytest.approx(95.0 * BAR)
 
 
 @pytest.mark.slow

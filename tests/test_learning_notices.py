@@ -56,7 +56,7 @@ def test_sensor_noise_on_a_straight_crossing_is_no_graze():
 
 
 def test_every_warning_of_a_run_is_kept(tmp_path):
-    from ilc.learning.policy import NOTICE_FILE, notice_record
+    from ilc.learning.policy import NOTICE_FILE, Notice, notice_record
 
     class Store:
         path = tmp_path
@@ -65,13 +65,14 @@ def test_every_warning_of_a_run_is_kept(tmp_path):
             return json.loads((tmp_path / name).read_text())
 
     store = Store()
-    first = notice_record(store, 1, "first")
+    first = notice_record(store, [Notice(1, "flat", "first")])
     (tmp_path / NOTICE_FILE).write_text(json.dumps(first))
-    second = notice_record(store, 8, "second")
+    second = notice_record(store, [Notice(8, "changed", "second")])
     assert (second["cycle"], second["warning"]) == (1, "first")
-    assert second["notices"] == [{"cycle": 1, "warning": "first"}, {"cycle": 8, "warning": "second"}]
+    assert second["notices"] == [{"cycle": 1, "kind": "flat", "warning": "first"},
+                                 {"cycle": 8, "kind": "changed", "warning": "second"}]
     (tmp_path / NOTICE_FILE).write_text(json.dumps(second))
-    assert notice_record(store, 8, "second")["notices"] == second["notices"]      # a resumed run: not twice
+    assert notice_record(store, [Notice(8, "changed", "second")])["notices"] == second["notices"]   # resumed: not twice
 
 
 def _notices(out: Path) -> list[dict]:
@@ -132,7 +133,7 @@ def test_a_step_that_would_lower_the_pressure_below_sp_at_the_cost_switch_is_not
     J = df["J"].to_numpy()
     assert not np.any(J[1:] > 1.01 * J[:-1]), J
     first = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
-    assert first is not None and first <= 9, df[["cycle", "J", "e_x_max", "e_p_max", "step_rule"]]
+    assert first is not None and first <= 9, df[["cycle", "J", "e_x_max", "e_p_max", "proposal"]]
     k_cost = df["k_cost"].to_numpy()
     # from cycle 7 on the machine switches over at the cost's phase switch (within 5 samples), every cycle
     assert all(abs(res.trial(c).k_switch - k_cost[c - 1]) <= 5 for c in range(7, 11)), \
@@ -173,6 +174,8 @@ def test_the_flat_warning_names_the_input_limit_where_the_feedforward_sits_at_it
         st = SimpleNamespace(_flat_said=False, _J=[27.0, 27.1, 27.2, 27.3, 27.4, 27.5], _etas=[0.04] * 6, weights=w,
                              ref=SimpleNamespace(T_a=T),
                              c=SimpleNamespace(controller=ctl, ilc=SimpleNamespace(transition=0.02, constraints=None)))
+        st._excess = [1e9] * 6                              # the largest error did not fall either
+        st.tolerance = lambda: (0.1, 1.0)
         st._at_input_limit = lambda trial: Learner._at_input_limit(st, trial)
         st._u_clip = lambda: Learner._u_clip(st)
         return st

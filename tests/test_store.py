@@ -228,8 +228,9 @@ def test_summary_types_and_values(tmp_path):
     # the schema's columns, in its order (the checksums stay in the file)
     assert list(df.columns) == ["cycle", "status", "J_ex", "J_ep", "J", "e_x_max", "e_p_max", "p_peak_bar", "k_switch",
                                 "t_switch", "k_cost", "learned", "linearised", "eta", "gain_x", "gain_p",
-                                "step_rule", "radius", "J_pred", "p_pred_bar", "p_backoff_bar", "peak_rise", "peak_own",
-                                "wall_s", "outcome"]
+                                "verdict", "proposal", "radius", "base_cycle", "peak_rise", "peak_own", "p_backoff_bar",
+                                "rejects", "changes", "trend_cycle", "trend_base", "trend_gain_x", "trend_gain_p",
+                                "trend_scale", "J_pred", "p_pred_bar", "wall_s", "outcome"]
     header = (store.path / "summary.csv").read_text().splitlines()[0].split(",")
     assert header == [*df.columns, "cycle_sha256", "u_ff_sha256", "row_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]

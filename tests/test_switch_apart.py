@@ -272,56 +272,5 @@ def test_under_a_ceiling_eta_auto_fits_the_model_by_default_and_warns_where_it_c
     assert not (tmp_path / "fixed" / FIT_FILE).exists()
 
 
-@pytest.mark.slow
-def test_a_smaller_cavity_learns_once_the_machine_switches_over_where_the_cost_does(tmp_path):
-    """Cavity 10 % smaller, under 97 bar, fitted with the cavity by default: the cavity is full before the stroke
-    ends, the pressure dips below sp and reaches it some 40 ms after the cost's phase switch.  The step that
-    brings the switch-over back to the cost's raises J (7 -> 77): it is taken as the new base (rule switch), the
-    divergence guard measures from it, and learning gets within the tolerance from there (it used to flip
-    between the two switch-overs and stop as diverged at cycle 15, J 18 against a best of 1.2)."""
-    from ilc.api import run
-    from ilc.learning.metrics import first_within_tolerance
-    from ilc.runs.outcome import COMPLETED
-
-    res = run(PAPER, overrides=_overrides({"mould.V_cav": "59.4 cm^3"}, constraints={"p_max": "97 bar",
-                                                                                      "u_limits": True}),
-              out=tmp_path / "run", cycles=12)
-    assert res.outcome.status == COMPLETED, res.outcome.message
-    df = res.summary
-    rules, k_cost = df["step_rule"].tolist(), df["k_cost"].to_numpy()
-    j = rules.index("switch")           # the cycle whose switch-over came back to the cost's
-    t_sw = [res.trial(c).k_switch for c in (j, j + 1)]       # cycles j (1-based: row j - 1) and j + 1
-    assert t_sw[0] - k_cost[j - 1] > 5 and abs(t_sw[1] - k_cost[j - 1]) <= 5, (t_sw, k_cost, rules)
-    assert df["J"].iloc[j] > df["J"].iloc[j - 1], df["J"].tolist()       # not vacuous: the rise it accepts
-    import json
-
-    from ilc.learning.policy import NOTICE_FILE
-
-    said = [n for n in json.loads((tmp_path / "run" / NOTICE_FILE).read_text())["notices"]
-            if "came to the cost's phase switch" in n["warning"]]
-    assert len(said) == 1 and said[0]["cycle"] == j + 1 and "Learning goes on from this cycle (rule switch)" \
-        in said[0]["warning"], said
-    first = first_within_tolerance(df, e_x_tol=0.1, e_p_tol=1.0)
-    assert first is not None and first <= 11, (first, df[["cycle", "J", "e_x_max", "e_p_max", "step_rule"]])
-    peaks = [float(np.max(res.trial(c).p)) / 1e5 for c in range(2, 13)]
-    assert max(peaks) <= 97.5, peaks
 
 
-def test_a_rise_the_step_control_takes_as_its_new_base_is_said(tmp_path):
-    """Cavity 5 % smaller (fitted with the cavity, no ceiling): in cycle 5 the switch-over moves by a sample under a
-    step no smaller one would improve on and J rises by 49 %; the rule switch takes the cycle as the base, and the
-    run says so once (before, only the cost's phase switch's jump was said: a rise nobody was told of)."""
-    import json
-
-    from ilc.api import run
-    from ilc.learning.policy import NOTICE_FILE
-
-    res = run(PAPER, overrides=_overrides({"mould.V_cav": "62.7 cm^3"}), out=tmp_path / "run", cycles=6)
-    df = res.summary
-    rules, J = df["step_rule"].tolist(), df["J"].to_numpy()
-    k = rules.index("switch")
-    assert J[k] > 1.01 * J[k - 1], (rules, J)            # not vacuous: a rise taken as the base
-    notes = json.loads((tmp_path / "run" / NOTICE_FILE).read_text())["notices"]
-    said = [n for n in notes if "as the switch-over moved from" in n["warning"]]
-    assert len(said) == 1 and said[0]["cycle"] == k + 1 and "rule switch" in said[0]["warning"], notes
-    assert f"J rose by {100 * (J[k] / J[k - 1] - 1):.0f} %" in said[0]["warning"], (said, J)

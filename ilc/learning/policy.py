@@ -62,7 +62,8 @@ from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
 from ilc.learning.predictor import Bounds, Correction, ModelPredictor
 from ilc.learning.stepcontrol import (CONTROL_COLUMNS, StepContext, StepSettings, StepState, Judgement, judge,
-                                      propose, refine, select)
+                                      machine_change, propose, refine, repeats, select, step_share,
+                                      unexplained)
 from ilc.learning.stepsize import (GAIN_BOUNDS, POLISH_FROM, RISE, SWITCH_LEAD, gain_correction, noise_bias,
                                    noise_margin, noise_sigma, peak_rise, tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult, run_trial
@@ -267,12 +268,14 @@ class Learner:
                 f"ilc.constraints.p_max: expected a ceiling at or above the pressure reference's peak, "
                 f"{float(np.max(ref.w_p)) / 1e5:g} bar, found {cons.p_max / 1e5:g} bar"])
         self._lin_u: tuple | None = None    # (u_ff, x, p) of the trial last linearised along
+        self._J_lin: float | None = None    # its J
         self._switch_checked = False        # the model's switch-over was compared with the machine's (cycle 1)
         self._graze_said = False            # the warning that the pressure grazes sp was given (_graze_notice)
         self._graze_last = None             # (cycle, k_switch, switch_graze) of the last cycle that grazed sp
         self._k_last = None                 # the last cycle's switch-over sample
         self._etas: list[float] = []        # the step sent after each cycle (NaN: the feedforward kept)
         self._flat_said = False             # the warning that learning is flat outside the tolerance was given
+        self._excess: list[float] = []      # each cycle's largest error over the tolerance (_flat_notice)
 
     # -- state ---------------------------------------------------------------
 
@@ -352,8 +355,8 @@ class Learner:
                                                                          gain_p=st.trend_gain_p))
             c = load_cycle(st.trend_cycle)
             pr = p0.predict(c.u_ff, 0.0)
-            e_x, e_p = errors_eng(c)
-            self._own_change = (e_x - pr.e_x, e_p - pr.e_p)
+            w = self.weights
+            self._own_change = machine_change(errors_eng(c), (pr.e_x, pr.e_p), (p0.e_x, p0.e_p), None, w.w_x, w.w_p)
             if st.trend_scale > 0:
                 self._trend = (st.trend_scale * self._own_change[0], st.trend_scale * self._own_change[1])
         self._base, self._base_model = base, self._model_base(base.u_ff)
@@ -395,9 +398,13 @@ class Learner:
                                       and j - self.last_linearised >= il.relinearise)
         if jd is not None and self.solver is not None:
             tx, tp = self.tolerance()
-            # eta auto follows the trajectory while outside the tolerance; either method renews the model where
-            # the verdict asks (the machine changed, a step gained far less than predicted)
-            outside = auto and (m.e_x_max > tx or m.e_p_max > tp)
+            # eta auto follows the trajectory while outside the tolerance and moving (J a tenth away from the
+            # trial last linearised along: a floor outside the tolerance is not re-linearised every cycle for
+            # nothing); either method renews the model where the verdict asks (the machine changed, a step
+            # gained far less than predicted)
+            J_lin = self._J_lin
+            moved = J_lin is None or abs(m.J - J_lin) > self.settings.relinearise_change * J_lin
+            outside = auto and (m.e_x_max > tx or m.e_p_max > tp) and moved
             due = jd.accepted and (due or jd.refresh or outside)
             if self._lin_u is not None and all(np.array_equal(a, b) for a, b in zip(
                     self._lin_u, (trial.u_ff, trial.x, trial.p))):
@@ -415,29 +422,33 @@ class Learner:
         notices.append(Notice(j, "graze", self._graze_notice(trial, j, m)))
         if jd is not None and jd.changed:
             notices.append(Notice(j, "changed", self._changed_notice(j, jd)))
+        if jd is not None and (jd.changed or self.state.trend_scale > 0):
             self._regime = len(self._J)     # the guard measures the learning from the machine as it is now
         if relin:
-            # the cost's phase switch follows the trial unless that raises its J (eta auto, _cost_switch_kept)
+            # the cost's phase switch follows the trial unless that raises its J (eta auto, _cost_switch_kept); it
+            # follows a machine that changed or drifts in any case
+            moving = jd is not None and (jd.changed or self.state.trend_scale > 0)
             self._linearise(trial, j, check_stiffness=self.solver is None,
-                            J_ref=self._J[-1] if self._J and jd is not None and not jd.changed else None)
+                            J_ref=self._J[-1] if self._J and jd is not None and not moving else None)
             m = cycle_metrics(trial, self.weights)
-        control = {"proposal": "none", "verdict": jd.verdict if jd is not None else ""}
         if not learned:
             self._expected = None      # the next cycle repeats this feedforward: nothing to compare
             u_next, eta = trial.u_ff.copy(), float("nan")
+            control = replace(self.state, verdict="", proposal="none").to_row()
         elif auto:
             u_next, eta, control = self._update_auto(j, trial, jd)
         else:
             u_next, eta = self._update(j, trial)
-            self.state = replace(self.state, verdict=jd.verdict, rejects=0)
+            self.state = replace(self.state, verdict=jd.verdict, rejects=0,
+                                 changes=self.state.changes + 1 if jd.changed else 0)
             self._expect_fixed(j, trial, u_next)
-            control = {"proposal": "fixed", "verdict": jd.verdict}
+            control = self.state.to_row()
         self._J.append(m.J)
         self._learned.append(learned)
         self._etas.append(float(eta))
         notices.append(Notice(j, "flat", self._flat_notice(trial, j, m)))
         # a cycle the step control rejected is undone by the next step: no divergence by itself
-        judged = learned and (jd is None or jd.accepted)
+        judged = learned and (not auto or jd is None or jd.accepted)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control,
@@ -583,23 +594,28 @@ class Learner:
         the melt 10 % softer and leakage x2, J stayed at 0.609 (+-4e-6) from cycle 7 with e_x at 0.161 mm, on the
         three samples before the cost's phase switch that J weighs by about half (docs/learning.md)."""
         n = FLAT_CYCLES
-        if self._flat_said or len(self._J) <= n or (m.e_x_max <= E_X_TOL_MM and m.e_p_max <= E_P_TOL_BAR):
+        tx, tp = self.tolerance()
+        excess = max(m.e_x_max / tx, m.e_p_max / tp)
+        self._excess.append(excess)
+        if self._flat_said or len(self._J) <= n or len(self._excess) <= n or excess <= 1.0:
             return ""
         sent = self._etas[-n - 1:-1]
         if not all(np.isfinite(e) and e > 0 for e in sent) or not self._J[-1] > (1.0 - FLAT_DECREASE) * self._J[-n - 1]:
             return ""
+        if excess < (1.0 - FLAT_DECREASE) * self._excess[-n - 1]:
+            return ""      # the largest error still falls towards the tolerance: slow, not flat
         e_x, e_p = errors_eng(trial)
         if noise_sigma(e_p) > NOISE_FREE_BAR:
             return ""      # a noisy J at its floor: the noise alone is outside the tolerance somewhere
         self._flat_said = True
         w = self.weights
-        if m.e_x_max > E_X_TOL_MM:
+        if m.e_x_max > tx:
             k = int(np.argmax(np.where(w.r >= 0.5, np.abs(e_x), -1.0)))
-            where = (f"e_x_max = {m.e_x_max:.3g} mm (tolerance {E_X_TOL_MM:g} mm) at {(k + 1) * self.ref.T_a:.3f} s, "
+            where = (f"e_x_max = {m.e_x_max:.3g} mm (tolerance {tx:g} mm) at {(k + 1) * self.ref.T_a:.3f} s, "
                      f"where the cost weighs it by {w.w_x[k] / max(float(np.max(w.w_x)), 1e-300):.2g} of q_x")
         else:
             k = int(np.argmax(np.where(w.s > 0.5, np.abs(e_p), -1.0)))
-            where = (f"e_p_max = {m.e_p_max:.3g} bar (tolerance {E_P_TOL_BAR:g} bar) at {(k + 1) * self.ref.T_a:.3f} "
+            where = (f"e_p_max = {m.e_p_max:.3g} bar (tolerance {tp:g} bar) at {(k + 1) * self.ref.T_a:.3f} "
                      f"s, where the cost weighs it by {w.w_p[k] / max(float(np.max(w.w_p)), 1e-300):.2g} of q_p")
         cons = self.c.ilc.constraints
         ceiling = " under ilc.constraints.p_max" if cons is not None and cons.p_max is not None else ""
@@ -612,10 +628,11 @@ class Learner:
                     "the tolerance (every step is clipped to the limits). Give the drive more room (controller.u_min, "
                     "controller.u_max, if the inverter allows) or ask less of it there (a slower ramp before the "
                     "switch-over)")
+        room = " or give the ceiling more room (ilc.constraints.p_max)" if ceiling else ""
         return (f"{head}: the cost's floor{ceiling} is not "
                 f"within the tolerance. Narrow ilc.transition (the cost blends its phase weights over "
-                f"{self.c.ilc.transition * 1e3:g} ms around the switch-over), weigh that error more (ilc.q_x, ilc.q_p)"
-                " or give the ceiling more room")
+                f"{self.c.ilc.transition * 1e3:g} ms around the switch-over), weigh that error more (ilc.q_x, "
+                f"ilc.q_p){room}")
 
     def _at_input_limit(self, trial: TrialResult) -> str:
         """Where ``trial``'s feedforward sits at the controller's input limits (the line search clips every step
@@ -647,7 +664,8 @@ class Learner:
                 and f.rms_after[1] <= 0.1 * E_P_TOL_BAR)
 
     def _divergence(self, j: int, J: float, learned: bool) -> str:
-        """Divergence: the last ``divergence_cycles`` learned cycles above the factor and not falling over them."""
+        """Divergence of the learning: the last ``divergence_cycles`` learned cycles above ``ilc.divergence`` x the
+        best J since the machine last changed, and not falling over them; the message names the steps."""
         il = self.c.ilc
         learned_J = [v for v, ok in zip(self._J, self._learned) if ok]
         best = min((v for v, ok in zip(self._J[self._regime:], self._learned[self._regime:]) if ok), default=J)
@@ -657,9 +675,13 @@ class Learner:
                 and last[-1] >= last[0]):
             return ""
         over = "" if k == 1 else f" in each of the last {k} learned cycles, without falling,"
+        sent = [(c, e) for c, e in zip(range(j - k, j), self._etas[-k - 1:-1]) if np.isfinite(e)]
+        steps = ", ".join(f"cycle {c}: eta {e:.3g}" for c, e in sent) or "the last step"
+        since = f" since cycle {self._regime + 1}, when the machine last changed" if self._regime else ""
         return (f"learning diverged at cycle {j}: J = {J:.4g} is more than ilc.divergence = "
-                f"{il.divergence:g} times the best J = {best:.4g}{over} (lower ilc.eta, raise ilc.q_u, "
-                "or re-linearise more often)")
+                f"{il.divergence:g} times the best J = {best:.4g}{since}{over}, after the steps sent after "
+                f"{steps}, each predicted to lower J: the model answers them otherwise than the machine (lower "
+                "ilc.eta, raise ilc.q_u, re-linearise more often, or fit the model: model.fit)")
 
     def _linearise(self, trial: TrialResult, j: int, check_stiffness: bool = False, J_ref: float | None = None,
                    k_cost: int | None = None) -> None:
@@ -694,6 +716,7 @@ class Learner:
             self._own, self._own_due = None, (trial, j, how)
         self.last_linearised = j
         self._lin_u = (trial.u_ff.copy(), trial.x.copy(), trial.p.copy())
+        self._J_lin = cycle_metrics(trial, self.weights).J
 
     def _cost_switch_kept(self, trial: TrialResult, k_new: int, J_ref: float) -> bool:
         """eta auto: the cost's phase switch stays where it is rather than move to ``k_new`` along ``trial``.
@@ -847,8 +870,12 @@ class Learner:
         e_hat_x, e_hat_p, e0_x, e0_p = exp
         J_base = self._norm(e0_x, e0_p)     # what the machine would have shown without the step
         margin = max(self.settings.min_decrease * J_base, self._margin(self._base))
-        return judge(J_base, self._norm(e_hat_x, e_hat_p), m.J, self._norm(e_hat_x - e0_x, e_hat_p - e0_p),
-                     self._norm(e_x - e_hat_x, e_p - e_hat_p), margin, st.eta, st.radius, st.rejects, self.settings)
+        miss, change = (e_x - e_hat_x, e_p - e_hat_p), (e_hat_x - e0_x, e_hat_p - e0_p)
+        w = self.weights
+        return judge(J_base, self._norm(e_hat_x, e_hat_p), m.J, self._norm(*change), self._norm(*miss), margin, st.eta,
+                     st.radius, st.rejects, self.settings, changing=st.changes > 0,
+                     unexplained=unexplained(miss, change, w.w_x, w.w_p),
+                     step_share=step_share(trial.u_ff, self._base.u_ff))
 
     def tolerance(self) -> tuple[float, float]:
         """``(x mm, p bar)`` eta auto aims at: the campaign's ``expect.within``, else the paper's 0.1 mm, 1 bar."""
@@ -875,9 +902,10 @@ class Learner:
             e_x, e_p = errors_eng(trial)
             e_hat_x, e_hat_p, e0_x, e0_p = exp
             # the machine's own change in this cycle, and the part of it that repeated the last cycle's (a drift)
-            own = self._change(e_x, e_p, exp, self._trend)
+            w = self.weights
+            own = machine_change((e_x, e_p), (e_hat_x, e_hat_p), (e0_x, e0_p), self._trend, w.w_x, w.w_p)
             trend = dict(trend_cycle=j, trend_base=st.base_cycle, trend_gain_x=st.gain_x, trend_gain_p=st.gain_p,
-                         trend_scale=self._repeats(own, self._own_change, trial))
+                         trend_scale=repeats(own, self._own_change, w.w_x, w.w_p, self._margin(trial)))
             self._own_change = own
             # what the model predicted for the step against what the machine did (first order), where the machine
             # itself stood still: a change of its own is not the model's gain, and one cycle cannot tell them apart
@@ -899,30 +927,13 @@ class Learner:
                        peak_own=float(own), p_backoff_bar=float(backoff), changes=changes,
                        rejects=0 if jd.accepted else st.rejects + 1, verdict=jd.verdict, **trend)
 
-    def _repeats(self, own, last, trial: TrialResult) -> float:
-        """The share of the machine's change ``own`` that repeats the change before it, ``last``: the weighted
-        projection of ``last`` on ``own`` over its square norm, in [0, 1]; 0 where there was none before or the
-        change is within what noise explains."""
-        n = self._norm(*own)
-        if last is None or not n > self._margin(trial):
-            return 0.0
-        w = self.weights
-        dot = float(w.w_x @ (own[0] * last[0]) + w.w_p @ (own[1] * last[1]))
-        return float(np.clip(dot / n, 0.0, 1.0))
-
-    @staticmethod
-    def _change(e_x, e_p, exp, trend) -> tuple[np.ndarray, np.ndarray]:
-        """The machine's own change of the errors in the cycle just measured: measured less what was predicted
-        without the old trend (its step's change was the model's, the rest the machine's)."""
-        e_hat_x, e_hat_p, _, _ = exp
-        tx, tp = trend if trend is not None else (0.0, 0.0)
-        return e_x - (e_hat_x - tx), e_p - (e_hat_p - tp)
-
     def _predictor(self, base: TrialResult, base_model: TrialResult, st: StepState) -> ModelPredictor:
         e_x, e_p = errors_eng(base)
         bias = self._bias(*self._sigmas(e_x, e_p)) if self.settings.noise else 0.0
         corr = Correction(gain=(st.gain_x, st.gain_p), kappa=st.peak_rise, peak_own=st.peak_own, trend=self._trend)
-        bounds = Bounds(peak=self._peak_bound(base), u_clip=self._u_clip())
+        lim = self.limits()
+        bounds = Bounds(peak=self._peak_bound(base), u_clip=self._u_clip(), du_max=lim.du_max if lim else None,
+                        k_cost=self.k_cost)
         return ModelPredictor(self._model_trial, base, base_model, self.weights, self.tolerance(), corr, bounds, bias)
 
     def _update_auto(self, j: int, trial: TrialResult, jd: Judgement):
@@ -949,8 +960,8 @@ class Learner:
         if ctx.excess_base > POLISH_FROM and self.solver.cost_model is not None:
             tol_dir = lambda: self._tolerance_step(base, e0_x, e0_p)     # noqa: E731
         cands = propose(ctx, predictor, base.u_ff, self._directions(base, e0_x, e0_p), tol_dir, s)
-        cands += refine(ctx, predictor, cands, lambda pr: self._model_step(pr.model_trial, pr.e_x, pr.e_p, pr.u,
-                                                                          pr.p), s)
+        cands += refine(ctx, predictor, cands, lambda pr, within: self._model_step(
+            pr.model_trial, pr.e_x, pr.e_p, pr.u, pr.p, within), s)
         best = select(ctx, cands, s)
         name = best.proposal if best is not None else "none"
         if best is None:
@@ -990,12 +1001,17 @@ class Learner:
         w = tolerance_weights(self.weights, e_x, e_p, *self.tolerance())
         return self.solver.weighted(w).step(e_x, e_p, base.u_ff)
 
-    def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """A further step on the model: linearised along its own trial, from the predicted errors (1/s)."""
+    def _model_step(self, model_trial: TrialResult, e_x, e_p, u: np.ndarray, p: np.ndarray,
+                    within: bool = False) -> np.ndarray:
+        """A further step on the model: linearised along its own trial, from the predicted errors (1/s); within
+        ``ilc.constraints`` where they hold a rate limit, or where asked (``within``) and they hold any."""
         il = self.c.ilc
         solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
                                     parameters=self.model_parameters)
-        return solver.step(e_x, e_p, u, p, self.limits()) if self._constrained() else solver.step(e_x, e_p, u)
+        lim = self.limits()
+        if lim is not None and (within or self._constrained()):
+            return solver.step(e_x, e_p, u, p, lim)
+        return solver.step(e_x, e_p, u)
 
     def _constrained(self) -> bool:
         """The steps are solved within ``ilc.constraints`` (a rate limit, or a ceiling the model cannot check)."""

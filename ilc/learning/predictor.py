@@ -21,7 +21,8 @@ clipping to the input limits, the predicted errors and ``J`` (eq. 19, plus the
 noise a step of size ``eta`` learns, :func:`ilc.learning.stepsize.noise_bias`),
 the largest error relative to the tolerance, the peak pressure the bound
 judges, and the feasibility tests (the model trial ran, the peak is within the
-bound, the switch-over is not moved past the cost's phase switch).
+bound, the rate of change within its limit) and whether the switch-over is
+kept at the cost's phase switch.
 
 Two predictors implement it: :class:`ModelPredictor` runs the learning model
 (an FMU) in closed loop; :class:`LinearPredictor` uses lifted matrices in numpy
@@ -31,12 +32,12 @@ Units: errors in mm and bar (the cost's), pressures and feedforwards in SI.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Protocol
 
 import numpy as np
 
-from ilc.learning.stepsize import tolerance_excess
+from ilc.learning.stepsize import after_cost_switch, at_cost_switch, tolerance_excess
 from ilc.learning.update import Weights
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
@@ -61,6 +62,8 @@ class Bounds:
 
     peak: float | None = None                       #: Pa, the largest predicted peak pressure; None: none
     u_clip: tuple[float, float] | None = None       #: 1/s, every candidate is clipped to these
+    du_max: float | None = None                     #: 1/s per sample, the largest change between samples
+    k_cost: int | None = None                       #: the cost's phase switch (sample), for the switch test
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,9 @@ class Prediction:
     feasible: bool
     why: str = ""            #: why not feasible
     model_trial: TrialResult | None = None   #: the model's trial with ``u`` (ModelPredictor)
+    #: False where the machine and the model switched over at the cost's phase switch with the base and the
+    #: candidate's model trial does so later (ModelPredictor)
+    keeps_switch: bool = True
 
 
 class Predictor(Protocol):
@@ -121,6 +127,9 @@ class _Corrected:
         e_x, e_p = self.e_x - a_x * dx_mm, self.e_p - a_p * dp_bar
         p = self.p_base + a_p * dp_bar / TO_ENG["p"]
         peak = self._peak(p, own_rise)
+        rate = float(np.max(np.abs(np.diff(u)))) if u.size > 1 else 0.0
+        if not why and self.bounds.du_max is not None and rate > self.bounds.du_max * (1 + 1e-6):
+            why = f"a rate of {rate * TO_ENG['u']:.4g} 1/min per sample above the limit"
         if not why and self.bounds.peak is not None and peak > self.bounds.peak:
             why = f"predicted peak {peak * TO_ENG['p']:.2f} bar above the bound {self.bounds.peak * TO_ENG['p']:.2f} bar"
         return Prediction(u=u, e_x=e_x, e_p=e_p, p=p, J=self.J(e_x, e_p) + 2.0 * eta * self.bias,
@@ -132,26 +141,38 @@ class ModelPredictor(_Corrected):
     """Predictions from the learning model's closed-loop trials (``model_trial(u)``, an FMU).
 
     ``base_model`` is the model's trial with the base's feedforward.  A candidate
-    is infeasible where the model trial fails.
+    is infeasible where the model trial fails.  It does not keep the switch
+    (:attr:`Prediction.keeps_switch`) where the machine and the model both
+    switched over at the cost's phase switch with the base and the candidate's
+    model trial does so later: its pressure falls back below sp there, a
+    regime the cost does not ask for, where J jumps with the sample.  That is
+    a preference of the selector, not a bound: a model the machine drifted
+    away from sees it in every step.
     """
 
     def __init__(self, model_trial: Callable[[np.ndarray], TrialResult], base: TrialResult, base_model: TrialResult,
                  weights: Weights, tol, correction: Correction, bounds: Bounds, bias: float = 0.0):
         super().__init__(base, weights, tol, correction, bounds, bias)
         self.model_trial, self.base_model = model_trial, base_model
+        self._seen: dict[bytes, TrialResult] = {base.u_ff.tobytes(): base_model}   # a model trial per candidate
 
     def predict(self, u: np.ndarray, eta: float) -> Prediction:
         u = self.clip(u)
-        mt = self.model_trial(u)
-        self.trials += 1
+        mt = self._seen.get(u.tobytes())
+        if mt is None:
+            mt = self._seen[u.tobytes()] = self.model_trial(u)
+            self.trials += 1
         bm, N = self.base_model, len(u)
         if not mt.ok:
             nan = np.full(N, np.nan)
             return Prediction(u, nan, nan, nan, np.inf, np.inf, np.inf, False, f"the model trial failed: {mt.message}",
                               mt)
+        k = self.bounds.k_cost
+        keeps = not (at_cost_switch(self.base.k_switch, k) and at_cost_switch(bm.k_switch, k)
+                     and after_cost_switch(mt.k_switch, k))
         dx, dp = (mt.x[1:] - bm.x[1:]) * TO_ENG["x"], (mt.p[1:] - bm.p[1:]) * TO_ENG["p"]
         own = float(np.max(mt.p[1:])) - float(np.max(bm.p[1:]))
-        return self._prediction(u, eta, dx, dp, own, mt)
+        return replace(self._prediction(u, eta, dx, dp, own, mt), keeps_switch=keeps)
 
 
 class LinearPredictor(_Corrected):

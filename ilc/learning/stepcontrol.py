@@ -6,15 +6,20 @@ cycle then says how far that model can be trusted.  Per cycle ``j``:
 
 1. **Judge** (:func:`judge`, pure).  The measured trial is compared with the
    prediction made for it.  The *miss* :math:`D = \lVert y_j - \hat y_j\rVert_W^2`
-   is set against the step's own predicted change :math:`P`.  A gain error of
-   the model within its bounds cannot miss by more than the whole change, so
-   :math:`D > c P` (``change_ratio``, beyond noise and ``min_decrease`` J) says
+   is set against the step's own predicted change :math:`P`.  A model whose
+   gain is wrong misses along the step's change; what the step's direction
+   cannot explain (:func:`unexplained`), when larger than :math:`c P`
+   (``change_ratio``, beyond noise and ``min_decrease`` J), after a step that
+   changed the feedforward by at most ``small_step`` of it, says
    **the machine changed**: the trial is accepted as the base whatever its J,
-   the radius is kept and the model is re-linearised along it.  Otherwise the
+   the radius is kept and the model is re-linearised along it; so does a
+   rise that misses its prediction right after such a change (a change goes
+   on: a drift).  Otherwise the
    trust-region ratio :math:`\rho = (J_b - J_j) / (J_b - \hat J_j)` (Nocedal
    and Wright, Alg. 4.1) rejects a step that raised J beyond noise (undone:
    the base stays, radius a quarter of the step; after ``max_rejects`` or at
-   ``min_radius`` the trial is taken as the base instead, *refresh*), halves
+   ``min_radius`` the trial is taken as the base instead, *refresh*; a kept
+   feedforward has no step to judge: the radius stays), halves
    the radius below ``shrink_below`` and doubles it above ``expand_above``.
 2. **Correct the model** (modifier adaptation).  Predictions are the measured
    base plus the model's change (zeroth order), scaled by a gain per output
@@ -30,9 +35,10 @@ cycle then says how far that model can be trusted.  Per cycle ``j``:
    the feedforward.
 4. **Select** one by one lexicographic merit (:func:`select`):
 
-   a. feasible (the model ran, its peak within the bound);
+   a. feasible (the model ran; its peak and rate within bounds);
    b. a base within the tolerance stays within, and J is not predicted above keeping the feedforward; outside
       it, a step is sent;
+   b'. the switch-over kept at the cost's phase switch where the base has it, if any candidate keeps it;
    c. the lowest predicted J, counting J within ``min_decrease`` of the best as equal;
    d. among those, the lowest predicted largest error over the tolerance;
    e. then the smaller step.
@@ -94,6 +100,12 @@ class StepSettings:
     """A miss of the prediction larger than this times the step's predicted change: the machine changed (1)."""
     max_rejects: int = 2
     """Rejected cycles in a row before the next rise is taken as the base (count)."""
+    small_step: float = 0.5
+    """A step that changed the feedforward by at most this share of it (RMS, 1) is small: only after a small step
+    can a miss be the machine's (a large one may have been answered otherwise than the model said)."""
+    relinearise_change: float = 0.1
+    """Outside the tolerance the model is re-linearised along a trial whose J differs from that of the trial last
+    linearised along by more than this fraction (1)."""
     noise: bool = True
     """Correct the predicted J for the sensor noise a step learns."""
 
@@ -105,6 +117,8 @@ class StepSettings:
         if not 0 < self.shrink_below < self.expand_above < 1:
             raise ValueError(f"StepSettings: expected 0 < shrink_below < expand_above < 1, found "
                              f"{self.shrink_below!r} and {self.expand_above!r}")
+        if not 0 < self.small_step:
+            raise ValueError(f"StepSettings.small_step: expected > 0, found {self.small_step!r}")
         if not self.change_ratio > 0:
             raise ValueError(f"StepSettings.change_ratio: expected > 0, found {self.change_ratio!r}")
 
@@ -202,20 +216,72 @@ class Judgement:
         return self.verdict in ("shrink", "refresh", "changed")
 
 
+def unexplained(miss: tuple[np.ndarray, np.ndarray], change: tuple[np.ndarray, np.ndarray], w_x: np.ndarray,
+                w_p: np.ndarray) -> float:
+    r"""The part of a prediction's miss :math:`r` that its step's change :math:`\Delta` cannot explain: the weighted
+    square norm of :math:`r - \beta \Delta`, :math:`\beta = \langle r, \Delta\rangle_W / \lVert\Delta\rVert_W^2`.
+
+    A model whose gain is wrong misses along the step's own change (a model 50 times too weak misses by 49
+    :math:`\Delta`, all of it explained); a machine that changed misses by what it did on its own."""
+    dot = float(w_x @ (miss[0] * change[0]) + w_p @ (miss[1] * change[1]))
+    nn = float(w_x @ change[0] ** 2 + w_p @ change[1] ** 2)
+    beta = dot / nn if nn > 0 else 0.0
+    r_x, r_p = miss[0] - beta * change[0], miss[1] - beta * change[1]
+    return float(w_x @ r_x ** 2 + w_p @ r_p ** 2)
+
+
+def machine_change(e, e_hat, e0, trend, w_x: np.ndarray, w_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The machine's own change of the errors in the cycle just measured (mm, bar): the measured errors ``e`` less
+    the predicted ``e_hat`` made without the trend ``trend`` (None: none).  A model's gain error is in it too,
+    but repeats only where the steps do; :func:`repeats` keeps what repeats.  Each argument is a pair ``(x, p)``;
+    ``e0`` (the errors predicted without the step) and the weights are for the signature's symmetry with
+    :func:`unexplained`."""
+    t = trend if trend is not None else (0.0, 0.0)
+    return e[0] - (e_hat[0] - t[0]), e[1] - (e_hat[1] - t[1])
+
+
+def repeats(own, last, w_x: np.ndarray, w_p: np.ndarray, floor: float) -> float:
+    """The share of the machine's change ``own`` that repeats the change before it, ``last`` (pairs ``(x, p)``):
+    the weighted projection of ``last`` on ``own`` over its square norm, in [0, 1]; 0 where there was none before
+    or the change's weighted square norm is within ``floor`` (what noise explains)."""
+    n = float(w_x @ own[0] ** 2 + w_p @ own[1] ** 2)
+    if last is None or not n > floor:
+        return 0.0
+    dot = float(w_x @ (own[0] * last[0]) + w_p @ (own[1] * last[1]))
+    return float(np.clip(dot / n, 0.0, 1.0))
+
+
+def step_share(u: np.ndarray, u_base: np.ndarray) -> float:
+    """How much the feedforward ``u`` differs from ``u_base``, as a share of ``u_base`` (RMS; inf from zero)."""
+    n = float(np.sqrt(np.mean(np.square(u_base))))
+    d = float(np.sqrt(np.mean(np.square(np.asarray(u) - u_base))))
+    return d / n if n > 0 else (0.0 if d == 0 else float("inf"))
+
+
 def judge(J_base: float | None, J_pred: float | None, J_new: float, change: float, miss: float, margin: float,
-          eta: float, radius: float, rejects: int, s: StepSettings) -> Judgement:
+          eta: float, radius: float, rejects: int, s: StepSettings, changing: bool = False,
+          unexplained: float | None = None, step_share: float = 0.0) -> Judgement:
     r"""The verdict on the step that produced a cycle (module docstring, step 1).
 
     ``J_base``: the measured J the step started from; ``J_pred``: its
     prediction; ``J_new``: measured.  ``change``: the step's predicted change
     of the errors, :math:`\lVert \hat e - e_0 \rVert_W^2` (``e_0`` what was
     predicted without a step); ``miss``: :math:`\lVert e - \hat e \rVert_W^2`;
-    ``margin``: what noise alone moves J (and the miss) by.
+    ``margin``: what noise alone moves J (and the miss) by; ``unexplained``:
+    the part of the miss the step's direction cannot explain (:func:`unexplained`;
+    None: all of it); ``step_share``: how much the step changed the feedforward,
+    as a share of it (RMS; inf from a zero feedforward).  ``changing``:
+    the machine changed in the cycle before; a change goes on, so a rise that
+    misses the prediction is its next cycle rather than the step's fault.
     """
     if J_base is None or J_pred is None or not np.isfinite(J_pred):
         return Judgement("first", True, radius, float("nan"))
     floor = max(margin, s.min_decrease * J_base)
-    if miss > s.change_ratio * change + floor:
+    own = miss if unexplained is None else unexplained
+    if not eta > 0:     # the feedforward was kept: no step to judge, whatever moved is the machine's
+        return Judgement("changed" if miss > floor else "trust", True, radius, float("nan"))
+    if step_share <= s.small_step and (own > s.change_ratio * change + floor
+                                       or (changing and J_new > J_base + margin and miss > floor)):
         return Judgement("changed", True, radius, float("nan"))
     predicted, actual = J_base - J_pred, J_base - J_new
     if J_new > J_base + margin:
@@ -252,6 +318,7 @@ def select(ctx: StepContext, cands: list[Candidate], s: StepSettings) -> Candida
         pool = [c for c in pool if c.prediction.excess <= 1.0 and c.prediction.J <= keep] or pool
     else:
         pool = [c for c in pool if c.eta > 0] or pool
+    pool = [c for c in pool if c.prediction.keeps_switch] or pool
     J_best = min(c.prediction.J for c in pool)
     pool = [c for c in pool if c.prediction.J <= J_best + s.min_decrease * ctx.J_base]
     # the excess compared to a hundredth of the tolerance: closer is a tie, which the smaller step breaks
@@ -279,39 +346,53 @@ def along(predictor: Predictor, u0: np.ndarray, d: np.ndarray, sizes, name: str,
 
 def propose(ctx: StepContext, predictor: Predictor, u_base: np.ndarray, directions: list[np.ndarray],
             tolerance_direction: Callable[[], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
-    """Every proposal of one cycle with its prediction (module docstring, step 3), before refinement."""
+    """Every proposal of one cycle with its prediction (module docstring, step 3), before refinement.  The
+    tolerance step is proposed where no other candidate is predicted within the tolerance (it aims at nothing
+    else); a candidate the predictor has seen is not run on the model again."""
     cands = []
     for d in directions:
         cands += along(predictor, u_base, d, etas(ctx.radius, s), "optimal")
     f = s.fixed_eta
-    cands += along(predictor, u_base, directions[0], [f, f / 2, f / 4], "fixed")
-    if tolerance_direction is not None:
+    for k in range(3):          # halved while the pressure bound refuses it
+        cands.append(Candidate("fixed", f / 2 ** k, predictor.predict(u_base + f / 2 ** k * directions[0], f / 2 ** k)))
+        if cands[-1].prediction.feasible:
+            break
+    if tolerance_direction is not None and not any(c.prediction.feasible and c.prediction.excess <= 1.0
+                                                   for c in cands):
         d_t = tolerance_direction()
-        cands += along(predictor, u_base, d_t, sorted({min(ctx.radius, 1.0), f, s.min_radius}, reverse=True),
+        cands += along(predictor, u_base, d_t, sorted({*etas(ctx.radius, s), f, s.min_radius}, reverse=True),
                        "tolerance")
     cands.append(Candidate("keep", 0.0, predictor.predict(u_base, 0.0)))
     return cands
 
 
 def refine(ctx: StepContext, predictor: Predictor, cands: list[Candidate],
-           step_along: Callable[[Prediction], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
-    """Gauss-Newton on the model: from the norm-optimal candidate of the lowest predicted J, while that is above
-    ``ctx.J_far``, a further step linearised along its model trial (``model_iterations`` steps at most).  The
-    iterates may pass above the pressure bound (only the model sees them: the first ones overshoot where the
-    last converge); they are candidates like the others, and the selector's feasibility test sends the last one
-    within it.  The new candidates, in order."""
+           step_along: Callable[[Prediction, bool], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
+    """Gauss-Newton on the model, while the trust radius is whole: from a norm-optimal candidate, while its
+    predicted J is above ``ctx.J_far``, a
+    further step linearised along its model trial, kept while it lowers that J by ``min_decrease``
+    (``model_iterations`` steps at most).  Two chains: from the candidate of the lowest predicted J, whose
+    iterates may pass above the pressure bound (only the model sees them: the first overshoot, the last
+    converge), and from the lowest feasible one, through feasible iterates only, each step solved within the
+    update's limits (``step_along(prediction, True)``: the ceiling's QP).  The new candidates, in order;
+    the selector's feasibility test decides which may be sent."""
+    if ctx.radius < 1.0:
+        return []       # the model is iterated on only where the machine has confirmed it to the full step
     runs = [c for c in cands if c.proposal == "optimal" and np.isfinite(c.prediction.J)]
-    best = min(runs, key=lambda c: c.prediction.J, default=None)
     out = []
-    for _ in range(s.model_iterations - 1):
-        if best is None or step_along is None or not best.prediction.J > ctx.J_far:
-            break
-        d = step_along(best.prediction)
-        nxt = [c for c in along(predictor, best.prediction.u, d, etas(ctx.radius, s), "optimal", best.eta)
-               if np.isfinite(c.prediction.J)]
-        top = min(nxt, key=lambda c: c.prediction.J, default=None)
-        if top is None or not top.prediction.J < best.prediction.J - s.min_decrease * ctx.J_base:
-            break
-        best = replace(top, eta=best.eta)     # the size of the first step: the radius it was chosen within
-        out.append(best)
+    for pool, feasible in ((runs, False), ([c for c in runs if c.prediction.feasible], True)):
+        best = min(pool, key=lambda c: c.prediction.J, default=None)
+        if feasible and best is not None and any(o.prediction.feasible for o in out) and out[-1].prediction.feasible:
+            break       # the first chain ended within the bound: the second would start below it
+        for _ in range(s.model_iterations - 1):
+            if best is None or step_along is None or not best.prediction.J > ctx.J_far:
+                break
+            d = step_along(best.prediction, feasible)
+            nxt = [c for c in along(predictor, best.prediction.u, d, etas(ctx.radius, s), "optimal", best.eta)
+                   if np.isfinite(c.prediction.J) and (c.prediction.feasible or not feasible)]
+            top = min(nxt, key=lambda c: c.prediction.J, default=None)
+            if top is None or not top.prediction.J < (1.0 - s.min_decrease) * best.prediction.J:
+                break
+            best = replace(top, eta=best.eta)     # the size of the first step: the radius it was chosen within
+            out.append(best)
     return out

@@ -105,7 +105,8 @@ def _rate_text(J: np.ndarray) -> tuple[str, str, str]:
 def _run_sections(store: RunStore, df: pd.DataFrame,
                   figures: list[Path]) -> tuple[str, list[_Section]]:
     title = f"ILC run: {store.name}"
-    sections = [_intro_section(store, len(df)), _expectations_section(store, df), _settings_section(store),
+    sections = [_intro_section(store, len(df)), _expectations_section(store, df), _notices_section(store),
+                _settings_section(store),
                 _plant_section(store), _disturbances_section(store), _results_section(df)]
     if figures:
         sections.append(_figures_section(figures))
@@ -164,6 +165,20 @@ def _expectations_section(store: RunStore, df: pd.DataFrame) -> _Section:
     sec.blocks.append(_Table(["result", "campaign key", "expected (the bound)", "found"],
                              [[o.status.upper(), o.key, o.name, o.message] for o in outcomes],
                              status={0}))
+    return sec
+
+
+def _notices_section(store: RunStore) -> _Section:
+    """What the learner found that the reader should know (learning_notice.json): cycle, kind, message."""
+    from ilc.runs.runner import _stored_notices
+
+    sec = _Section("Learning notices")
+    notices = _stored_notices(store)
+    if not notices:
+        sec.blocks.append("None: the learner found nothing to tell (no change of the machine, no flat learning).")
+        return sec
+    sec.blocks.append(_Table(["cycle", "kind", "notice"], [[str(n.cycle), n.kind or "-", n.message] for n in notices],
+                             numeric={0}))
     return sec
 
 
