@@ -49,7 +49,7 @@ def _dir_bytes(d: Path) -> int:
 def engine(repeat: int) -> dict:
     from ilc.campaign import load_campaign
     from ilc.loop.controller import SwitchedController
-    from ilc.learning.linearise import linearise
+    from ilc.linear.linearise import linearise
     from ilc.loop.reference import references
     from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial

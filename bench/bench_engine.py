@@ -25,7 +25,7 @@ import numpy as np
 
 from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
-from ilc.learning.linearise import lifted_reference, linearise
+from ilc.linear.linearise import lifted_reference, linearise
 from ilc.loop.reference import references
 from ilc.plant.factory import open_plant
 from ilc.plant.model_exchange import ModelExchangePlant

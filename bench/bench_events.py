@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from ilc.campaign import load_campaign  # noqa: E402
 from ilc.loop.controller import SwitchedController  # noqa: E402
 from ilc.loop.reference import references  # noqa: E402
-from ilc.learning.linearise import linearise  # noqa: E402
+from ilc.linear.linearise import linearise  # noqa: E402
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.description import VarSpec  # noqa: E402
 from ilc.loop.trial import run_trial  # noqa: E402

@@ -43,16 +43,16 @@ sys.path.insert(0, str(ROOT))
 
 from ilc.api import run  # noqa: E402
 from ilc.campaign import load_campaign  # noqa: E402
-from ilc.learning.constrained import ConstrainedSolver, Limits  # noqa: E402
+from ilc.update.constrained import ConstrainedSolver, Limits  # noqa: E402
 from ilc.learning.fit import DEFAULT_FIT_PARAMETERS  # noqa: E402
 from ilc.learning.policy import FLAT_CYCLES, FLAT_DECREASE  # noqa: E402  (a flat cycle, as the run warns of it)
 from ilc.loop.controller import SwitchedController  # noqa: E402
-from ilc.learning.linearise import linearise  # noqa: E402
+from ilc.linear.linearise import linearise  # noqa: E402
 from ilc.learning.metrics import errors_eng, first_within_tolerance  # noqa: E402
 from ilc.loop.reference import references  # noqa: E402
 from ilc.plant.factory import open_plant  # noqa: E402
 from ilc.loop.trial import run_trial  # noqa: E402
-from ilc.learning.update import RiccatiSolver, Weights  # noqa: E402
+from ilc.update.norm_optimal import RiccatiSolver, Weights  # noqa: E402
 
 OUT = ROOT / "bench" / "results" / "learning.json"
 CAMPAIGNS = ROOT / "campaigns"
@@ -400,9 +400,31 @@ CHANGING_POINTS = {
 }
 
 
+#: SI units of the parameters the changes move, to write their end values into a campaign
+_SI = {"mould.K_melt": "Pa", "mould.Q_ref": "m^3/s", "mould.dp_ref": "Pa", "mould.n_flow": "", "mould.p_fill": "Pa",
+       "chamber.K_prime": "Pa", "ram.d": "N*s/m", "pump.V_g": "m^3", "pump.G_p": "m^5/(N*s)", "drive.K_sy": "1/(V*s)"}
+
+
+def _end_point(ov: dict) -> dict:
+    """The machine as the change leaves it at the last cycle, as a fixed machine (the model as in the run)."""
+    from ilc.runs.runner import plant_parameters
+    from ilc.runs.session import prepare
+
+    c = prepare(CAMPAIGNS / "paper.yaml", overrides=_merge(ov, {"ilc": {"cycles": CHANGING_CYCLES}}))
+    end, start = plant_parameters(c, CHANGING_CYCLES), plant_parameters(c, 1)
+    moved = {k: f"{v:.6g} {_SI[k]}".strip() for k, v in end.items() if k in _SI and v != start.get(k)}
+    model = {k: v for k, v in ov.get("model", {}).get("parameters", {}).items()}
+    return {"plant": {"parameters": {**ov.get("plant", {}).get("parameters", {}), **moved}},
+            "model": {"parameters": model}}
+
+
 def _changing_point(item) -> dict:
     name, (ov, start, kind) = item
     out = {"name": name, "kind": kind, "start": start}
+    # can the machine the change leads to be learned within the tolerance at all? eta auto on it as a fixed machine
+    end = _run_point(_end_point(ov), "auto", 15, None, None)
+    out["end_point_within"] = next((x["cycle"] for x in end["rows"] if "J" in x and x["e_x_max"] <= 0.1
+                                    and x["e_p_max"] <= 1.0), None)
     for label, eta in (("auto", "auto"), ("fixed", 0.15)):
         r = _run_point(ov, eta, CHANGING_CYCLES, None, None)
         rows = [x for x in r["rows"] if "J" in x]
@@ -444,32 +466,39 @@ def bench_changing(workers: int = 2) -> list[dict]:
 def changing_keys(rows: list[dict]) -> dict:
     """The issue's figures: runs stopped while the plant only changed, the share of cycles inside the tolerance
     after first reaching it while the plant drifts, the cycles back inside after a new lot, eta auto's cost."""
-    drift = [r for r in rows if r["kind"] == "drift"]
-    lots = [r for r in rows if r["kind"] == "lot"]
+    reach = [r for r in rows if r["end_point_within"] is not None]
+    drift = [r for r in reach if r["kind"] == "drift"]
+    lots = [r for r in reach if r["kind"] == "lot"]
     inside = [r["auto"]["inside_frac"] for r in drift if r["auto"]["inside_frac"] is not None]
     back = [r["auto"]["recovery_cycles"] for r in lots]
     return {"learning_changing_points": len(rows),
+            # the points whose end machine no method was seen to learn within the tolerance (eta auto, 15 cycles)
+            "learning_changing_unreachable": [r["name"] for r in rows if r["end_point_within"] is None],
+            "learning_changing_inside_frac_all": float(min(r["auto"]["inside_frac"] for r in rows
+                                                           if r["kind"] == "drift" and r["auto"]["inside_frac"]
+                                                           is not None)),
             "learning_changing_stops": sum(1 for r in rows if r["auto"]["stopped"]),
             "learning_changing_stops_fixed": sum(1 for r in rows if r["fixed"]["stopped"]),
             "learning_changing_inside_frac": float(min(inside)) if inside else float("nan"),
             "learning_changing_inside_frac_mean": float(np.mean(inside)) if inside else float("nan"),
-            "learning_changing_inside_frac_fixed": float(min(r["fixed"]["inside_frac"] for r in drift
-                                                             if r["fixed"]["inside_frac"] is not None)),
+            "learning_changing_inside_frac_fixed": float(min((r["fixed"]["inside_frac"] for r in drift
+                                                              if r["fixed"]["inside_frac"] is not None), default=0.0)),
             "learning_step_change_recovery_cycles": max(back) if back and None not in back else None,
-            "learning_step_change_recovery_cycles_fixed": max((r["fixed"]["recovery_cycles"] or 10 ** 6)
-                                                              for r in lots),
+            "learning_step_change_recovery_cycles_fixed": max(((r["fixed"]["recovery_cycles"] or 10 ** 6)
+                                                               for r in lots), default=None),
             "learning_changing_cost_ratio_max": float(max(r["cost_ratio"] for r in rows))}
 
 
 def changing_table(rows: list[dict]) -> str:
-    head = ("| point | eta auto: within at, inside after, back in | 0.15: within at, inside after, back in | cost |\n"
-            "|---|---|---|---|")
+    head = ("| point | end point within at | eta auto: within at, inside after, back in | 0.15: within at, inside "
+            "after, back in | cost |\n|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         a, f = r["auto"], r["fixed"]
         cell = lambda x: (f"{x['first_within']}, {_f(x['inside_frac'], '.2f')}, {x['recovery_cycles'] if r['kind'] == 'lot' else '-'}"  # noqa: E731
                           + (f" (stopped: {x['stopped'][:30]})" if x["stopped"] else ""))
-        lines.append(f"| {r['name']} | {cell(a)} | {cell(f)} | {r['cost_ratio']:.2f} |")
+        lines.append(f"| {r['name']} | {r['end_point_within'] or 'never'} | {cell(a)} | {cell(f)} | "
+                     f"{r['cost_ratio']:.2f} |")
     return "\n".join(lines)
 
 

@@ -55,9 +55,9 @@ def peak(f):
 
 
 def measure(plant, ctl, t, w_x, w_p, params, k_cost: int, repeat: int) -> dict:
-    from ilc.learning.linearise import linearise
+    from ilc.linear.linearise import linearise
     from ilc.units import TO_ENG
-    from ilc.learning.update import RiccatiSolver, Weights
+    from ilc.update.norm_optimal import RiccatiSolver, Weights
 
     N = len(t) - 1
     run = lambda: run_trial_(plant, ctl, t, w_x, w_p, params)  # noqa: E731

@@ -11,7 +11,7 @@ The lifted solver is skipped where its memory would not fit
 (:func:`ilc.memory.lifted_memory_problem`): it holds the two lifted
 matrices and H, 3 * N^2 * 8 B (6 GB at N = 16000).  At N = 16000 it used to
 die in OpenBLAS's dsyrk (a segfault); H is now formed and factorised in
-tiles (:mod:`ilc.learning.update`).
+tiles (:mod:`ilc.update.norm_optimal`).
 
 Usage::
 
@@ -35,9 +35,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices  # noqa: E402
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices  # noqa: E402
 from ilc.memory import lifted_memory_problem  # noqa: E402
-from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights  # noqa: E402
+from ilc.update.norm_optimal import LiftedSolver, RiccatiSolver, Weights  # noqa: E402
 
 SIZES = (1000, 4000, 16000)
 RICCATI_ONLY = (100_000,)

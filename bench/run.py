@@ -42,6 +42,8 @@ SUITES = {
     "learning_robust": ("bench_learning.py", lambda a: ["robustness"]),
     # the same points with model.fit (the drive, melt, oil and pump fitted to cycle 1): the learning_fit_* keys
     "learning_fit": ("bench_learning.py", lambda a: ["robustness", "--fit"]),
+    # a machine that changes: drifts and new lots, eta auto against 0.15 (a few minutes)
+    "learning_changing": ("bench_learning.py", lambda a: ["changing"]),
     # the machine in the loop: OPC UA exchange (SignAndEncrypt) and the learner between shots;
     # it writes results/machine_loop.json ("machine" in results.json is the host)
     "machine": ("bench_machine.py", lambda a: ["--repeat", str(max(10 * a.repeat, 30))]),
@@ -137,6 +139,19 @@ HEADLINE = (
      "eta auto's wall time per cycle / 0.15's, points without a ceiling"),
     ("eta_auto_cost_ratio_ceiling", "learning", "eta_auto_cost_ratio_ceiling", "",
      "the same on the points with a ceiling (0.15 solves the QP every cycle there too)"),
+    ("learning_changing_points", "learning", "learning_changing_points", "",
+     "points of bench_learning.py changing: drifts of the melt, the nozzle, the oil, the pump and the drive at "
+     "0.2-2 % a cycle from cycles 2-20, and new lots of 2-3 mould parameters at once by 10-30 %"),
+    ("learning_changing_stops", "learning", "learning_changing_stops", "runs",
+     "eta auto runs stopped while the machine only changed (learning_changing_stops_fixed: the fixed step's)"),
+    ("learning_changing_inside_frac", "learning", "learning_changing_inside_frac", "",
+     "the smallest share of cycles inside the tolerance after first reaching it while the machine drifts, over "
+     "the drifts whose end point can be learned within it (learning_changing_unreachable: those that cannot)"),
+    ("learning_step_change_recovery_cycles", "learning", "learning_step_change_recovery_cycles", "cycles",
+     "the most cycles from a new lot back inside the tolerance, over the lots whose machine can be learned within it"),
+    ("learning_cost_ratio_max", "learning", "learning_cost_ratio_max", "",
+     "eta auto's wall time per cycle over the fixed step's, the largest over the changing family and the "
+     "robustness campaigns (eta_auto_cost_ratio, _ceiling)"),
     ("machine_exchange_s_N4000", "machine_loop", "machine_exchange_s_N4000", "s",
      "one shot's OPC UA exchange with the virtual machine: 4000-sample feedforward written, handshake, "
      "recorded arrays read; SignAndEncrypt Basic256Sha256, localhost"),
@@ -177,6 +192,12 @@ TARGETS = (
      lambda v, r: v <= 0.5),
     ("eta auto <= 3 x a fixed-step cycle", "eta_auto_cost_ratio", lambda v, r: v <= 3.0),
     ("eta auto <= 5 x a fixed-step cycle with a ceiling", "eta_auto_cost_ratio_ceiling", lambda v, r: v <= 5.0),
+    ("no run stopped while the machine only changed", "learning_changing_stops", lambda v, r: v == 0),
+    ("inside the tolerance >= 90 % of the cycles while the machine drifts", "learning_changing_inside_frac",
+     lambda v, r: v >= 0.9),
+    ("back inside <= 6 cycles after a new lot", "learning_step_change_recovery_cycles",
+     lambda v, r: v is not None and v <= 6),
+    ("eta auto <= 3 x a fixed-step cycle on every point", "learning_cost_ratio_max", lambda v, r: v <= 3.0),
     ("machine_exchange_s_N4000 <= 0.01 s", "machine_exchange_s_N4000", lambda v, r: v <= 0.01),
 )
 

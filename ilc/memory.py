@@ -1,7 +1,7 @@
 """What fits in this machine's memory: the ``N x N`` matrices of the lifted path.
 
-The lifted solver (:class:`ilc.learning.update.LiftedSolver`) and the reference
-linearisation (:func:`ilc.learning.linearise.lifted_reference`) hold ``N x N``
+The lifted solver (:class:`ilc.update.norm_optimal.LiftedSolver`) and the reference
+linearisation (:func:`ilc.linear.linearise.lifted_reference`) hold ``N x N``
 float64 matrices: 2 GB each at ``N = 16000``, 27 GiB at ``N = 60000``.
 :func:`lifted_memory_problem` says, before anything is allocated, when they
 cannot fit; ``ilc validate`` (and so ``ilc run``) and the solver ask it.
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 
-#: the side of the square tiles in which :mod:`ilc.learning.update` forms and factorises H
+#: the side of the square tiles in which :mod:`ilc.update.norm_optimal` forms and factorises H
 TILE = 1024
 
 

@@ -1,7 +1,7 @@
 """The constrained norm-optimal update (sparse QP on the time-varying model).
 
 Checked against two independent answers: without constraints the Riccati
-recursion of ilc.learning.update (same minimiser of eq. 11); with constraints a dense
+recursion of ilc.update.norm_optimal (same minimiser of eq. 11); with constraints a dense
 SLSQP solve of the lifted problem on a short trial.
 """
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from ilc.learning.constrained import ConstrainedSolver, Limits
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
-from ilc.learning.update import RiccatiSolver, Weights
+from ilc.update.constrained import ConstrainedSolver, Limits
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices
+from ilc.update.norm_optimal import RiccatiSolver, Weights
 
 
 def _random_model(N, n, seed=0):
@@ -47,7 +47,7 @@ def test_unconstrained_equals_riccati_on_the_injection_unit(injection_fmu):
     """The real linearised closed loop (6 states, 1.6 s, through the switch), in mm, bar and 1/min."""
     from ilc.campaign import load_campaign
     from ilc.loop.controller import SwitchedController
-    from ilc.learning.linearise import linearise
+    from ilc.linear.linearise import linearise
     from ilc.loop.reference import references
     from ilc.learning.metrics import errors_eng
     from ilc.plant.factory import open_plant

@@ -66,7 +66,7 @@ def test_column_reference_of_a_cvode_plant_uses_the_rk4_map(injection_fmu):
     # largest entry in M_x, 2e-7 in M_p; 1e-6 of the largest entry is asked.  Through CVODE itself
     # (before) the columns were off by O(1).
     from ilc.loop.controller import SwitchedController
-    from ilc.learning.linearise import lifted_reference
+    from ilc.linear.linearise import lifted_reference
     from ilc.loop.trial import run_trial
 
     T_a, N = 1e-3, 40

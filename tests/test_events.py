@@ -14,8 +14,8 @@ from scipy.optimize import brentq
 
 from ilc.loop.controller import SwitchedController
 from ilc.errors import FmuError, LinearisationError, NonFiniteError
-from ilc.learning.lifted import lifted_matrices
-from ilc.learning.linearise import lifted_reference, linearise
+from ilc.linear.lifted import lifted_matrices
+from ilc.linear.linearise import lifted_reference, linearise
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.protocol import Integrator
 from ilc.plant.description import VarSpec

@@ -3,7 +3,7 @@
 The flow, bottom to top (a package or base module may import from its own
 layer or below): the base modules, the exporter, the plant (what an FMU is
 and how it is stepped), what a campaign says, one closed-loop trial, its
-linearisation, the update and the learning policy, a run and its storage,
+linearisation, the update along it and the learning policy, a run and its storage,
 and the faces of it all (figures and reports, sweeps, the API and the CLI).
 """
 
@@ -20,6 +20,8 @@ LAYERS = [
     ["plant"],
     ["campaign"],
     ["loop"],
+    ["linear"],             # the closed loop linearised along a trial
+    ["update"],             # the norm-optimal step along a linearisation
     ["learning"],
     ["runs", "machine"],     # machine: a plant the runner drives, and the virtual machine it simulates
     ["report"],

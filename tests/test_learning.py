@@ -244,7 +244,7 @@ def test_a_zero_or_broken_linearisation_is_a_learning_error(monkeypatch, value, 
     """rel_step: 1e-300 made the injection unit's differences vanish: 8 cycles without learning, exit 0."""
     from ilc.learning import policy as learning
     from ilc.errors import LearningError
-    from ilc.learning.lifted import TimeVaryingModel
+    from ilc.linear.lifted import TimeVaryingModel
 
     c = load_campaign(PAPER, overrides={"ilc": {"linearisation": {"rel_step": 1e-300}}})
     ref = references(c)

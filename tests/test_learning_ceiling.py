@@ -5,11 +5,10 @@ as slow (drive.T_0, drive.T_1 x 2).  With the paper's staircase (peak 96 bar)
 and ``p_max: 98 bar``, the sample-wise prediction of the first learned step
 said 96.3 bar and the plant rose to 102.1 bar (its peak rings after the
 switch, where the model's change is small).  The peak predicted peak by peak
-too (:meth:`ModelLineSearch.predicted_peak`) keeps it below the ceiling.
+too (:class:`ilc.learning.predictor.ModelPredictor`, ``peak_own``) keeps it below the ceiling.
 """
 
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,16 +21,39 @@ BAR = 1e5
 SLOW_DRIVE = {"plant": {"parameters": {"drive.T_0": "40 ms", "drive.T_1": "60 ms"}}, "model": {"parameters": {}}}
 
 
-def _search(peak_rise=1.0, peak_own=0.0):
-    s = ModelLineSearch.__new__(ModelLineSearch)    # only the peak prediction: no model, no reference
-    s.peak_rise, s.peak_own = peak_rise, peak_own
-    return s
+def _trial(p_bar, u=None):
+    """A trial of 4 samples with pressures ``p_bar`` over samples 1..4 (the rest at rest)."""
+    from ilc.loop.trial import TrialResult
+
+    z = np.zeros(5)
+    p = np.concatenate([[0.0], np.asarray(p_bar, dtype=float) * BAR])
+    u = np.zeros(4) if u is None else u
+    return TrialResult(t=np.arange(5) * 1e-3, w_x=z, w_p=z, x=z, p=p, u_ff=u, u_r=np.zeros(4), u=u, k_switch=None)
 
 
-def _trial(p_bar):
-    return SimpleNamespace(p=np.concatenate([[0.0], np.asarray(p_bar, dtype=float) * BAR]))
+def test_the_peak_is_judged_sample_by_sample_and_peak_by_peak():
+    """The sample-wise peak is the measured pressure plus the model's change, its rise scaled by kappa; peak by
+    peak (peak_own) it is the measured peak plus alpha_p times the rise of the model's own peak, and the larger of
+    the two is judged: a plant that rings after the switch-over peaks where the model's change is small."""
+    from ilc.learning.predictor import Bounds, Correction, ModelPredictor
+    from ilc.update.norm_optimal import Weights
 
+    machine = _trial([80, 95, 96, 90])                 # the measured base: peak 96 bar at sample 3
+    model_base = _trial([80, 94, 92, 88])              # the model's own with the same feedforward: peak 94
+    model_step = _trial([82, 97, 92, 88])              # after the step: +2 bar at sample 2, peak 97 (+3 bar)
+    w = Weights(q_x=1.0, q_p=0.1, q_u=1e-6, r=np.zeros(4), s=np.ones(4))
 
+    def predictor(**corr):
+        return ModelPredictor(lambda u: model_step, machine, model_base, w, (0.1, 1.0), Correction(**corr),
+                              Bounds(peak=98.0 * BAR))
+    u = np.ones(4)
+    # sample by sample: 95 + 3 = 98 at sample 2, above the measured 96: the rise of 2 bar, x kappa 1.5 = 99
+    assert predictor().predict(u, 1.0).peak == pytest.approx(98.0 * BAR)
+    got = predictor(kappa=1.5).predict(u, 1.0)
+    assert got.peak == pytest.approx(99.0 * BAR) and not got.feasible and "above the bound" in got.why
+    # peak by peak: 96 + alpha_p 2 x 3 = 102 bar, larger than the sample-wise 98
+    got = predictor(gain=(1.0, 2.0), peak_own=1.0).predict(u, 1.0)
+    assert got.peak == pytest.approx(max(96.0 + 2.0 * 3.0, 95.0 + 2.0 * 3.0) * BAR)
 
 
 @pytest.mark.slow

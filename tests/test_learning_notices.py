@@ -162,7 +162,7 @@ def test_the_flat_warning_names_the_input_limit_where_the_feedforward_sits_at_it
     samples before the switch-over, every step clipped to it), the warning says which limit, where and what to do,
     not the cost's transition; without the limit it gives the cost's advice as before."""
     from ilc.learning.policy import Learner
-    from ilc.learning.update import Weights
+    from ilc.update.norm_optimal import Weights
     from ilc.units import TO_ENG
 
     N, T = 100, 1e-3

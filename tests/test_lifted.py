@@ -1,10 +1,10 @@
-"""Tests of ilc.learning.lifted against analytic answers and independent implementations."""
+"""Tests of ilc.linear.lifted against analytic answers and independent implementations."""
 
 import numpy as np
 import pytest
 from scipy import signal
 
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices, markov_lifted
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices, markov_lifted
 
 
 def _stable(rng, n, radius):

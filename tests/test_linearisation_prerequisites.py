@@ -11,7 +11,7 @@ import yaml
 
 from ilc.campaign import load_campaign, validate_campaign
 from ilc.errors import LinearisationError
-from ilc.learning.linearise import check_prerequisites
+from ilc.linear.linearise import check_prerequisites
 from ilc.paths import ROOT
 from ilc.plant import prerequisites
 from ilc.plant.factory import open_plant
@@ -145,7 +145,7 @@ def test_the_run_time_refusal_is_validates_problem(tmp_path, case, event_fmu, ve
 
 def test_validate_and_the_run_time_check_share_each_predicate(tmp_path, monkeypatch, vendor_fmus):  # noqa: F811
     """Replace one predicate: validate and the run-time check both say what the replacement says."""
-    from ilc.learning.linearise import linearise
+    from ilc.linear.linearise import linearise
 
     def stand_in(method, caps):
         return prerequisites.Unmet(prerequisites.METHOD, f"stand-in for {method} on {caps.name}")

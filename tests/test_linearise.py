@@ -12,8 +12,8 @@ from scipy.signal import cont2discrete
 
 from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
-from ilc.learning.linearise import lifted_reference, linearise
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices
+from ilc.linear.linearise import lifted_reference, linearise
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.description import VarSpec
 from ilc.loop.reference import references
@@ -98,7 +98,7 @@ def test_fast_jacobians_reuse_the_nominal_bit_for_bit(injection_fmu):
     """The kernel takes each forward difference's unperturbed sample from the nominal states it has just
     computed (states_along): the same A, B, C, bit for bit, as computing that sample again, and the same
     as the per-sample path (sample_jacobian).  Another Z, another u, or a reset in between: computed again."""
-    from ilc.learning.linearise import _input_step, _steps, nominal_states
+    from ilc.linear.linearise import _input_step, _steps, nominal_states
 
     c, ref, ctl = _short_paper("0.3 s")
     with open_plant(c.plant, ref.T_a) as plant:

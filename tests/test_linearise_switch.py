@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from ilc.loop.controller import SwitchedController
-from ilc.learning.lifted import lifted_matrices
-from ilc.learning.linearise import lifted_reference, linearise
+from ilc.linear.lifted import lifted_matrices
+from ilc.linear.linearise import lifted_reference, linearise
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.description import VarSpec
 from ilc.loop.trial import run_trial

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ilc.learning.metrics import cycle_metrics, errors_eng, fit_rate
-from ilc.learning.update import Weights
+from ilc.update.norm_optimal import Weights
 from .test_store import synthetic_trial
 
 

@@ -1,7 +1,7 @@
-"""The learning step's one interface (ilc.learning.solve): SI in and out, the cost's scaling inside.
+"""The learning step's one interface (ilc.update.solve): SI in and out, the cost's scaling inside.
 
 Each step of :class:`LearningSolver` is compared with the raw solver
-(:mod:`ilc.learning.update`, :mod:`ilc.learning.constrained`) called by hand
+(:mod:`ilc.update.norm_optimal`, :mod:`ilc.update.constrained`) called by hand
 on inputs scaled to mm, bar and 1/min (to 1e-12: the same arithmetic), with
 an independent solver (lifted against Riccati, to 1e-8: the Cholesky solve's
 forward error at this conditioning), and the constrained step with its
@@ -11,10 +11,10 @@ limits checked in SI (the limits' scaling is right where they hold).
 import numpy as np
 import pytest
 
-from ilc.learning.constrained import ConstrainedSolver, Limits
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
-from ilc.learning.solve import LearningSolver
-from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
+from ilc.update.constrained import ConstrainedSolver, Limits
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices
+from ilc.update.solve import LearningSolver
+from ilc.update.norm_optimal import LiftedSolver, RiccatiSolver, Weights
 
 # SI -> the cost's units, written here independently of ilc.units: 1/s -> 1/min, m -> mm, Pa -> bar
 U, X, P = 60.0, 1e3, 1e-5

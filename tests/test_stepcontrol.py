@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from ilc.learning.predictor import Bounds, Correction, LinearPredictor, Prediction
-from ilc.learning.stepcontrol import (StepContext, StepSettings, StepState, Candidate, judge, propose, select, step_share, unexplained, machine_change, repeats,
+from ilc.learning.stepcontrol import (StepContext, StepSettings, StepState, Candidate, Observation, judge, propose,
+                                      select, step_share, unexplained, machine_change, repeats,
                                       STATE_COLUMNS)
-from ilc.learning.update import Weights
+from ilc.update.norm_optimal import Weights
 from ilc.loop.trial import TrialResult
 
 S = StepSettings()
@@ -32,37 +33,68 @@ def _ctx(J_base=10.0, excess=2.0, radius=1.0):
 
 # -- the judge --------------------------------------------------------------------------------------------------
 
+def _judge(J_base, J_pred, J_new, change, miss, margin, eta, radius, rejects, changes=0):
+    return judge(Observation(J_base, J_pred, J_new, change, miss, margin), StepState(eta=eta, radius=radius,
+                                                                                  rejects=rejects, changes=changes), S)
+
+
 def test_the_judge_follows_the_trust_region_ratio():
     # predicted 10 -> 2 (gain 8); measured 4: rho = 6/8 = 0.75 (not above): trust, the radius stays
-    j = judge(10.0, 2.0, 4.0, change=8.0, miss=1.0, margin=0.0, eta=1.0, radius=0.5, rejects=0, s=S)
+    j = _judge(10.0, 2.0, 4.0, change=8.0, miss=1.0, margin=0.0, eta=1.0, radius=0.5, rejects=0)
     assert (j.verdict, j.accepted, j.radius) == ("trust", True, 0.5) and j.ratio == pytest.approx(0.75)
     # measured 2.5 at the radius: rho = 0.9375 > 0.75: the radius doubles
-    j = judge(10.0, 2.0, 2.5, change=8.0, miss=0.5, margin=0.0, eta=0.5, radius=0.5, rejects=0, s=S)
+    j = _judge(10.0, 2.0, 2.5, change=8.0, miss=0.5, margin=0.0, eta=0.5, radius=0.5, rejects=0)
     assert (j.verdict, j.radius) == ("expand", 1.0)
     # measured 9: rho = 1/8 < 0.25: the radius halves (from the step's size), re-linearised
-    j = judge(10.0, 2.0, 9.0, change=8.0, miss=7.0, margin=0.0, eta=0.5, radius=1.0, rejects=0, s=S)
+    j = _judge(10.0, 2.0, 9.0, change=8.0, miss=7.0, margin=0.0, eta=0.5, radius=1.0, rejects=0)
     assert (j.verdict, j.radius, j.refresh) == ("shrink", 0.25, True)
 
 
 def test_a_rise_is_rejected_until_the_step_cannot_be_smaller():
-    j = judge(10.0, 5.0, 11.0, change=5.0, miss=4.0, margin=0.5, eta=0.8, radius=1.0, rejects=0, s=S)
+    j = _judge(10.0, 5.0, 11.0, change=5.0, miss=4.0, margin=0.5, eta=0.8, radius=1.0, rejects=0)
     assert (j.verdict, j.accepted, j.radius) == ("reject", False, pytest.approx(0.2))
     # within the noise margin a rise is no rise
-    assert judge(10.0, 5.0, 10.4, 5.0, 4.0, 0.5, 0.8, 1.0, 0, S).verdict == "shrink"
+    assert _judge(10.0, 5.0, 10.4, 5.0, 4.0, 0.5, 0.8, 1.0, 0).verdict == "shrink"
     # at the smallest radius, or after max_rejects, the trial is the base: no stall on the same trial
-    assert judge(10.0, 5.0, 11.0, 5.0, 4.0, 0.5, S.min_radius, 1.0, 0, S).verdict == "refresh"
-    j = judge(10.0, 5.0, 11.0, 5.0, 4.0, 0.5, 0.8, 1.0, S.max_rejects, S)
+    assert _judge(10.0, 5.0, 11.0, 5.0, 4.0, 0.5, S.min_radius, 1.0, 0).verdict == "refresh"
+    j = _judge(10.0, 5.0, 11.0, 5.0, 4.0, 0.5, 0.8, 1.0, S.max_rejects)
     assert (j.verdict, j.accepted) == ("refresh", True)
 
 
 def test_a_miss_larger_than_the_step_says_the_machine_changed():
     # the step was predicted to change the errors by 0.1 (weighted squares); they missed by 3: no gain error of
     # the model explains that, the machine changed: accepted whatever its J, the radius kept
-    j = judge(1.0, 0.9, 4.0, change=0.1, miss=3.0, margin=0.0, eta=0.3, radius=0.6, rejects=0, s=S)
+    j = _judge(1.0, 0.9, 4.0, change=0.1, miss=3.0, margin=0.0, eta=0.3, radius=0.6, rejects=0)
     assert (j.verdict, j.accepted, j.radius) == ("changed", True, 0.6)
     # the same miss from a step predicted to change them by 5 is the model's (a rise: rejected)
-    assert judge(1.0, 0.9, 4.0, 5.0, 3.0, 0.0, 0.3, 0.6, 0, S).verdict == "reject"
-    assert judge(None, None, 4.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0, S).verdict == "first"
+    assert _judge(1.0, 0.9, 4.0, 5.0, 3.0, 0.0, 0.3, 0.6, 0).verdict == "reject"
+    assert judge(None, StepState(), S).verdict == "first"
+
+
+def test_a_miss_after_a_large_step_or_along_the_step_is_the_models():
+    # the miss that said "changed" above, after a step that changed the feedforward by 80 %: the model's, a rise
+    obs = Observation(1.0, 0.9, 4.0, change=0.1, miss=3.0, step_share=0.8)
+    assert judge(obs, StepState(eta=0.3, radius=0.6), S).verdict == "reject"
+    # a model 50 times too weak misses by 49 times the step's change: all of it along the step, explained
+    w, d = np.ones(4), (np.array([1.0, 2.0, 0.0, -1.0]), np.zeros(4))
+    miss = (49.0 * d[0], d[1])
+    assert unexplained(miss, d, w, w) == pytest.approx(0.0, abs=1e-9)
+    assert unexplained((np.array([0.0, 0.0, 3.0, 0.0]), d[1]), d, w, w) == pytest.approx(9.0)   # orthogonal: all
+    obs = Observation(1.0, 0.9, 4.0, change=6.0, miss=49 ** 2 * 6.0, unexplained=0.0)
+    assert judge(obs, StepState(eta=0.3, radius=0.6), S).verdict == "reject"
+
+
+def test_the_trend_is_the_part_of_the_machines_change_that_repeats():
+    w, z = np.ones(3), np.zeros(3)
+    own = (np.array([1.0, 1.0, 0.0]), z)
+    assert repeats(own, None, w, w, 0.0) == 0.0                          # nothing before it
+    assert repeats(own, own, w, w, 0.0) == pytest.approx(1.0)            # the same again: a drift
+    assert repeats(own, (np.array([0.5, 0.5, 0.0]), z), w, w, 0.0) == pytest.approx(0.5)
+    assert repeats(own, (np.array([0.0, 0.0, 1.0]), z), w, w, 0.0) == 0.0   # another change: a jump, no trend
+    assert repeats(own, own, w, w, 5.0) == 0.0                           # within what noise explains
+    # measured less predicted without the trend in force
+    e, e_hat, t = (np.full(3, 2.0), z), (np.full(3, 1.5), z), (np.full(3, 0.5), z)
+    np.testing.assert_allclose(machine_change(e, e_hat, e, t, w, w)[0], np.full(3, 1.0))
 
 
 # -- the selector -----------------------------------------------------------------------------------------------
@@ -168,12 +200,12 @@ def _learn(disturbance, cycles=30, settings=S):
         e_x, e_p = (tr.w_x[1:] - tr.x[1:]) * 1e3, (tr.w_p[1:] - tr.p[1:]) * 1e-5
         norm = lambda a, b: float(w.w_x @ a ** 2 + w.w_p @ b ** 2)     # noqa: E731
         if expected is None:
-            jd = judge(None, None, 0.0, 0.0, 0.0, 0.0, st.eta, st.radius, st.rejects, settings)
+            jd = judge(None, st, settings)
         else:
             ex, ep, e0x, e0p = expected
-            jd = judge(norm(e0x, e0p), norm(ex, ep), norm(e_x, e_p), norm(ex - e0x, ep - e0p),
-                       norm(e_x - ex, e_p - ep), 1e-6, st.eta, st.radius, st.rejects, settings,
-                       changing=st.changes > 0, step_share=step_share(tr.u_ff, base.u_ff))
+            jd = judge(Observation(norm(e0x, e0p), norm(ex, ep), norm(e_x, e_p), norm(ex - e0x, ep - e0p),
+                                   norm(e_x - ex, e_p - ep), 1e-6, step_share=step_share(tr.u_ff, base.u_ff)),
+                       st, settings)
             if jd.accepted:        # the machine's own change and the part of it that repeats (a drift)
                 own = machine_change((e_x, e_p), (ex, ep), (e0x, e0p), trend, w.w_x, w.w_p)
                 share = repeats(own, last, w.w_x, w.w_p, 1e-9)
@@ -186,7 +218,7 @@ def _learn(disturbance, cycles=30, settings=S):
         pred = LinearPredictor(M_x, M_p, base, w, tol, Correction(trend=trend), Bounds())
         e0x, e0p = pred.e_x, pred.e_p
         excess.append(max(np.max(np.abs(e_x[w.r >= 0.5])) / tol[0], np.max(np.abs(e_p[w.s > 0.5])) / tol[1]))
-        from ilc.learning.stepsize import tolerance_excess
+        from ilc.learning.correction import tolerance_excess
         ctx = StepContext(J_base=norm(e0x, e0p), excess_base=tolerance_excess(w, e0x, e0p, *tol),
                           radius=st.radius, margin=1e-6, J_far=0.0)
         g = np.linalg.solve(H, M.T @ W @ np.r_[e0x, e0p]) / 60.0

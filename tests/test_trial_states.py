@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ilc.learning.linearise import nominal_states
+from ilc.linear.linearise import nominal_states
 from ilc.loop.trial import Noise, run_trial
 from ilc.plant.factory import open_plant
 from tests.test_linearise import _short_paper

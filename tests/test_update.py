@@ -1,4 +1,4 @@
-"""Tests of the norm-optimal update (ilc.learning.update) against independent solutions.
+"""Tests of the norm-optimal update (ilc.update.norm_optimal) against independent solutions.
 
 Tolerances: a Cholesky solve of H g = b is backward stable, so its relative
 forward error is at most ~ cond(H) * eps (eps = 2.2e-16).  Each comparison
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
-from ilc.learning.update import (
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices
+from ilc.update.norm_optimal import (
     LiftedSolver,
     RiccatiSolver,
     Weights,
@@ -213,7 +213,7 @@ def test_H_in_tiles_is_the_dense_product(tile, lower):
     """H is formed in tiles (dsyrk segfaults at N = 16000): the same upper triangle as
     Mx^T Qx Mx + Mp^T Qp Mp written out densely, whatever the tile, for triangular
     lifted matrices and full ones, with the zero phase weights of a hard switch."""
-    from ilc.learning.update import _gram_upper
+    from ilc.update.norm_optimal import _gram_upper
 
     rng = np.random.default_rng(tile)
     N = 150
@@ -234,7 +234,7 @@ def test_cholesky_in_tiles_is_lapacks(tile):
     """The tiled factor (dpotrf segfaults at N = 16000) equals LAPACK's on the whole matrix."""
     import scipy.linalg
 
-    from ilc.learning.update import _cho_factor_upper
+    from ilc.update.norm_optimal import _cho_factor_upper
 
     rng = np.random.default_rng(tile)
     N = 131
@@ -488,7 +488,7 @@ def test_riccati_runs_at_N_100000():
 
 def test_compiled_riccati_equals_the_python_recursion():
     """ilc/plant/kernel/riccati.c runs the same recursions in the same order: equal to rounding."""
-    from ilc.learning.update import RiccatiSolver
+    from ilc.update.norm_optimal import RiccatiSolver
 
     rng = np.random.default_rng(5)
     N, n = 300, 5
@@ -506,7 +506,7 @@ def test_compiled_riccati_equals_the_python_recursion():
 
 def test_compiled_predicted_errors_equal_the_python_simulation_and_the_lifted_matrix():
     """ilc_ltv_outputs (riccati.c) simulates e - M g as the Python loop does, and as the lifted M (column by column)."""
-    from ilc.learning.update import RiccatiSolver
+    from ilc.update.norm_optimal import RiccatiSolver
 
     rng = np.random.default_rng(7)
     N, n = 200, 4

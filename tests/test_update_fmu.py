@@ -9,14 +9,14 @@ import pytest
 
 from ilc.campaign import load_campaign
 from ilc.loop.controller import SwitchedController
-from ilc.learning.linearise import linearise
+from ilc.linear.linearise import linearise
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.description import VarSpec
 from ilc.loop.reference import references
 from ilc.learning.metrics import errors_eng
 from ilc.plant.factory import open_plant
 from ilc.loop.trial import run_trial
-from ilc.learning.update import LiftedSolver, RiccatiSolver, Weights
+from ilc.update.norm_optimal import LiftedSolver, RiccatiSolver, Weights
 
 T_A, N = 0.01, 150
 

@@ -12,7 +12,7 @@ from ilc.loop.controller import SwitchedController
 from ilc.plant.co_simulation import CoSimPlant
 from ilc.plant.factory import open_fmu
 from ilc.errors import FmuError, LinearisationError
-from ilc.learning.linearise import lifted_reference
+from ilc.linear.linearise import lifted_reference
 from ilc.plant.model_exchange import ModelExchangePlant
 from ilc.plant.description import VarSpec
 from ilc.loop.trial import run_trial

@@ -467,7 +467,7 @@ class RawLinearisation(_Raw):
     """How the time-varying linear model of eq. (2) is obtained."""
 
     method: Literal["fast", "directional", "reference"] = "fast"
-    """``fast``, ``directional`` or ``reference`` (see :mod:`ilc.learning.lifted`)."""
+    """``fast``, ``directional`` or ``reference`` (see :mod:`ilc.linear.lifted`)."""
     central: bool = False
     """Central instead of forward differences."""
     rel_step: float = Field(1e-6, gt=0, lt=1)
@@ -495,7 +495,7 @@ class RawLineSearch(_Raw):
 
 
 class RawConstraints(_Raw):
-    """Limits the learning update is optimised within (a sparse QP, :mod:`ilc.learning.constrained`)."""
+    """Limits the learning update is optimised within (a sparse QP, :mod:`ilc.update.constrained`)."""
 
     u_limits: bool = True
     """Keep the feedforward within controller.u_min .. u_max."""
@@ -629,10 +629,10 @@ class RawStore(_Raw):
 class RawWithin(_Raw):
     """Tracking within tolerances by a cycle (paper, section 5: 0.1 mm and 1 bar after the 45th cycle)."""
 
-    x: NonNegativeLength = "0.1 mm"
-    """Largest position error allowed: e_x_max (before the switch) <= x."""
-    p: NonNegativePressure = "1 bar"
-    """Largest pressure error allowed: e_p_max (after the switch) <= p."""
+    x: NonNegativeLength
+    """Largest position error allowed: e_x_max (before the switch) <= x (required: eta auto aims at it)."""
+    p: NonNegativePressure
+    """Largest pressure error allowed: e_p_max (after the switch) <= p (required: eta auto aims at it)."""
     by_cycle: int = Field(ge=1)
     """Some cycle up to this one must be within both (required)."""
 

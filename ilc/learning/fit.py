@@ -1,7 +1,7 @@
 """The learning model fitted to the machine (``model.fit``): grey-box identification from cycle 1.
 
 The step control predicts the machine by the model's change (measured
-errors less the model's predicted change, :mod:`ilc.learning.stepsize`).
+errors less the model's predicted change, :mod:`ilc.learning.correction`).
 Where the machine answers a change of the feedforward differently from the
 model (a drive twice as slow, a softer melt) no rule built on that
 prediction can hold a ceiling 1 bar above the reference: the overshoot after
@@ -46,7 +46,7 @@ import numpy as np
 
 from ilc.errors import LearningError
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
-from ilc.learning.stepsize import noise_sigma
+from ilc.learning.correction import noise_sigma
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 

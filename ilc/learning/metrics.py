@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
-from ilc.learning.update import Weights
+from ilc.update.norm_optimal import Weights
 
 #: the paper's tracking target (section 5)
 E_X_TOL_MM = 0.1

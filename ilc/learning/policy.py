@@ -15,11 +15,11 @@ judge by.  For each finished cycle ``j``, :meth:`Learner.observe`
    switch (eq. 8) follows that trial (:func:`cost_switch`; with ``eta: auto``
    only where that does not raise its J, :meth:`Learner._cost_switch_kept`);
 4. asks for the learning step ``g_j`` (eq. 13) along the linearisation
-   (:class:`~ilc.learning.solve.LearningSolver`, which evaluates the cost in
+   (:class:`~ilc.update.solve.LearningSolver`, which evaluates the cost in
    the paper's engineering scaling, where ``q_x``, ``q_p``, ``q_u`` are
    defined): unconstrained (Riccati or lifted), or, with
    ``ilc.constraints``, within the input, rate and pressure limits (a sparse
-   QP, :mod:`ilc.learning.constrained`);
+   QP, :mod:`ilc.update.constrained`);
 5. chooses the step: the paper's fixed ``u_{j+1} = u_j + eta g_j``
    (eq. 10), projected onto the input limits so that learning does not wind
    up where the inverter saturates; or, with ``eta: auto``, by the step
@@ -46,31 +46,32 @@ resumed run continues exactly as the uninterrupted one.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ilc.campaign import Campaign
-from ilc.learning.constrained import Limits
+from ilc.update.constrained import Limits
 from ilc.errors import CampaignError, LearningError, LinearisationError
-from ilc.learning.lifted import TimeVaryingModel
+from ilc.linear.lifted import TimeVaryingModel
 from ilc.learning.fit import APART_FIT_WHY, ModelFit, apart_fit, default_fit, fit_model, nominal_values
-from ilc.learning.linearise import lifted_reference, linearise
+from ilc.linear.linearise import lifted_reference, linearise
 from ilc.plant.prerequisites import reference_with_constraints
 from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
 from ilc.learning.predictor import Bounds, Correction, ModelPredictor
-from ilc.learning.stepcontrol import (CONTROL_COLUMNS, StepContext, StepSettings, StepState, Judgement, judge,
+from ilc.learning.stepcontrol import (CONTROL_COLUMNS, Observation, StepContext, StepSettings, StepState, Judgement, judge,
                                       machine_change, propose, refine, repeats, select, step_share,
                                       unexplained)
-from ilc.learning.stepsize import (GAIN_BOUNDS, POLISH_FROM, RISE, SWITCH_LEAD, gain_correction, noise_bias,
+from ilc.learning.correction import (GAIN_BOUNDS, POLISH_FROM, RISE, SWITCH_LEAD, gain_correction, noise_bias,
                                    noise_margin, noise_sigma, peak_rise, tolerance_excess, tolerance_weights)
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
 from ilc.memory import lifted_memory_problem
-from ilc.learning.solve import LearningSolver
-from ilc.learning.update import Weights
+from ilc.update.solve import LearningSolver
+from ilc.update.norm_optimal import Weights
 
 #: outlier rejection compares with the median of this many recent learned cycles
 REJECT_WINDOW = 5
@@ -79,6 +80,8 @@ REJECT_WINDOW = 5
 PEAK_TRUST = 0.5e5
 #: without a ceiling, eta auto's predicted peak may reach this factor times the reference's peak
 PEAK_ROOM = 1.10
+#: the model trials kept for the feedforwards asked for again (Learner._model_trial)
+MODEL_TRIALS_KEPT = 32
 
 
 def cost_switch(campaign: Campaign, ref: Reference, trial: TrialResult) -> int:
@@ -254,6 +257,7 @@ class Learner:
         self._trend: tuple[np.ndarray, np.ndarray] | None = None   # the machine's own change of the errors a cycle
         self._own_change: tuple[np.ndarray, np.ndarray] | None = None   # ... measured in the last judged cycle
         self._bias_trace = None     # (linearised cycle, b_x, b_p): the noise bias per unit variance
+        self._model_trials: OrderedDict = OrderedDict()     # (u, parameters) -> the model's trial, newest last
         self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
         self.weights: Weights | None = None
         self.k_cost: int | None = None
@@ -290,27 +294,10 @@ class Learner:
         (``fit_record``, ``model_fit.json``) and the switch-over check is the
         one made when that cycle ran.
         """
-        self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
-        self._learned = [bool(v) for v in history["learned"]]
-        self._etas = [float(v) for v in history["eta"]] if "eta" in history else [float("nan")] * len(self._J)
-        verdicts = list(history["verdict"]) if "verdict" in history else []
-        self._regime = max((i for i, v in enumerate(verdicts) if v == "changed"), default=0)
+        self._resume_history(history)
         lin = [int(c) for c, v in zip(history["cycle"], history["linearised"]) if v]
-        first = int(history["cycle"].iloc[0]) if len(history) else None
-        # cycle 1's trial: for the fit and the switch-over check (neither has work when the model is the machine's)
-        needed = self.fit_spec is not None or self.c.model != self.c.plant
-        trial1 = load_cycle(first) if needed and first is not None and (kept is None or first in kept) else None
-        if trial1 is not None:
-            # fitted and checked again, as on the first cycle (a run branched from a fixed eta onto eta auto never
-            # was): with the cavity, or an error; a fixed eta's warning was said then
-            if self._fit_apart(trial1, first) is None and self.fit_spec is not None:
-                self._fit(trial1, first)
-            self._check_switch(trial1, first)
-        elif fit_record is not None and first is not None:     # the same values: JSON keeps a float's every bit
-            self._use_fit(ModelFit.from_dict(fit_record))
-        elif self.fit_spec is not None and first is not None:
-            raise LearningError(f"resuming: model.fit needs cycle {first}'s trial or the run's model_fit.json, "
-                                "and the run kept neither")
+        if len(history):
+            self._resume_fit(int(history["cycle"].iloc[0]), load_cycle, kept, fit_record)
         self._switch_checked = True
         if lin:
             # the cost's phase switch in force (eta auto may have kept the one before, _cost_switch_kept)
@@ -320,6 +307,39 @@ class Learner:
             self._linearise(load_cycle(lin[-1]), lin[-1], k_cost=None if k is None or pd.isna(k) else int(k))
         if len(history) and load_feedforward is not None:
             self._resume_state(history, load_cycle, load_feedforward, kept)
+
+    def _resume_history(self, history) -> None:
+        """The per-cycle lists the guard, the outlier test and the notices judge by, from the summary; the cycle
+        the divergence guard measures from: the last one where the machine changed or drifted (as :meth:`observe`
+        set it: a ``changed`` verdict, or a trend in force from the cycle before)."""
+        self._J = [float(a + b) for a, b in zip(history["J_ex"], history["J_ep"])]
+        self._learned = [bool(v) for v in history["learned"]]
+        self._etas = [float(v) for v in history["eta"]]
+        tx, tp = self.tolerance()
+        self._excess = [max(a / tx, b / tp) for a, b in zip(history["e_x_max"], history["e_p_max"])]
+        if "verdict" not in history:
+            return
+        trend = [0.0] + [float(v) for v in history["trend_scale"]][:-1]
+        moving = [i for i, (v, t, ok) in enumerate(zip(history["verdict"], trend, self._learned))
+                  if ok and (v == "changed" or t > 0)]
+        self._regime = max(moving, default=0)
+
+    def _resume_fit(self, first: int, load_cycle, kept, fit_record: dict | None) -> None:
+        """The fit and the switch-over check of the run's first cycle, made again from its trial where it is
+        stored, else the fit the run recorded; neither has work when the model is the machine's."""
+        needed = self.fit_spec is not None or self.c.model != self.c.plant
+        trial1 = load_cycle(first) if needed and (kept is None or first in kept) else None
+        if trial1 is not None:
+            # fitted and checked again, as on the first cycle (a run branched from a fixed eta onto eta auto never
+            # was): with the cavity, or an error; a fixed eta's warning was said then
+            if self._fit_apart(trial1, first) is None and self.fit_spec is not None:
+                self._fit(trial1, first)
+            self._check_switch(trial1, first)
+        elif fit_record is not None:     # the same values: JSON keeps a float's every bit
+            self._use_fit(ModelFit.from_dict(fit_record))
+        elif self.fit_spec is not None:
+            raise LearningError(f"resuming: model.fit needs cycle {first}'s trial or the run's model_fit.json, "
+                                "and the run kept neither")
 
     def _resume_state(self, history, load_cycle, load_feedforward, kept) -> None:
         """The step control's state exactly as the last row recorded it (:meth:`StepState.from_row`), and the
@@ -386,73 +406,101 @@ class Learner:
 
     def observe(self, j: int, trial: TrialResult) -> LearningStep:
         """Measure cycle ``j``, learn from it (or not) and return the next feedforward."""
-        il = self.c.ilc
-        auto = il.eta == "auto"
+        auto = self.c.ilc.eta == "auto"
         # outlier rejection judges the cycle before it may be linearised along
-        weights = self.weights or self.weights_for(cost_switch(self.c, self.ref, trial))
-        m = cycle_metrics(trial, weights)
-        recent = [J for J, ok in zip(self._J, self._learned) if ok][-REJECT_WINDOW:]
-        learned = not (il.reject is not None and recent and m.J > il.reject * float(np.median(recent)))
+        m = cycle_metrics(trial, self.weights or self.weights_for(cost_switch(self.c, self.ref, trial)))
+        learned = not self._outlier(m)
         jd = self._judge(trial, m) if learned else None
-        due = self.solver is None or (il.relinearise > 0 and self.last_linearised is not None
-                                      and j - self.last_linearised >= il.relinearise)
-        if jd is not None and self.solver is not None:
-            tx, tp = self.tolerance()
-            # eta auto follows the trajectory while outside the tolerance and moving (J a tenth away from the
-            # trial last linearised along: a floor outside the tolerance is not re-linearised every cycle for
-            # nothing); either method renews the model where the verdict asks (the machine changed, a step
-            # gained far less than predicted)
-            J_lin = self._J_lin
-            moved = J_lin is None or abs(m.J - J_lin) > self.settings.relinearise_change * J_lin
-            outside = auto and (m.e_x_max > tx or m.e_p_max > tp) and moved
-            due = jd.accepted and (due or jd.refresh or outside)
-            if self._lin_u is not None and all(np.array_equal(a, b) for a, b in zip(
-                    self._lin_u, (trial.u_ff, trial.x, trial.p))):
-                due = False    # the same trial again (the feedforward kept, no noise): the same linearisation
-        relin = learned and due
-        # cycle 1's fit: with the cavity where the model as given switches over apart from the machine, else
-        # model.fit's (or the default one); then the switch-overs are compared on the fitted model
+        relin = learned and self._due(j, trial, m, jd)
+        if self._moving(jd):
+            self._regime = len(self._J)     # the divergence guard measures from the machine as it is now
         first = learned and not self._switch_checked
-        fitted = self._fit_apart(trial, j) if first else None
-        if fitted is None and relin and self.fit is None and self.fit_spec is not None:
-            fitted = self._fit(trial, j)
-        notices = []
-        if first:
-            notices += [Notice(j, "switch", self._check_switch(trial, j)), Notice(j, "ceiling", self._ceiling_notice(j))]
-        notices.append(Notice(j, "graze", self._graze_notice(trial, j, m)))
-        if jd is not None and jd.changed:
-            notices.append(Notice(j, "changed", self._changed_notice(j, jd)))
-        if jd is not None and (jd.changed or self.state.trend_scale > 0):
-            self._regime = len(self._J)     # the guard measures the learning from the machine as it is now
+        fitted = self._fit_first(j, trial, relin) if first else None
+        notices = self._notices_before(j, trial, m, jd, first)
         if relin:
-            # the cost's phase switch follows the trial unless that raises its J (eta auto, _cost_switch_kept); it
-            # follows a machine that changed or drifts in any case
-            moving = jd is not None and (jd.changed or self.state.trend_scale > 0)
-            self._linearise(trial, j, check_stiffness=self.solver is None,
-                            J_ref=self._J[-1] if self._J and jd is not None and not moving else None)
-            m = cycle_metrics(trial, self.weights)
-        if not learned:
-            self._expected = None      # the next cycle repeats this feedforward: nothing to compare
-            u_next, eta = trial.u_ff.copy(), float("nan")
-            control = replace(self.state, verdict="", proposal="none").to_row()
-        elif auto:
-            u_next, eta, control = self._update_auto(j, trial, jd)
-        else:
-            u_next, eta = self._update(j, trial)
-            self.state = replace(self.state, verdict=jd.verdict, rejects=0,
-                                 changes=self.state.changes + 1 if jd.changed else 0)
-            self._expect_fixed(j, trial, u_next)
-            control = self.state.to_row()
+            m = self._relinearise(j, trial, jd)
+        u_next, eta, control = self._next(j, trial, jd)
         self._J.append(m.J)
         self._learned.append(learned)
         self._etas.append(float(eta))
         notices.append(Notice(j, "flat", self._flat_notice(trial, j, m)))
         # a cycle the step control rejected is undone by the next step: no divergence by itself
-        judged = learned and (not auto or jd is None or jd.accepted)
+        judged = learned and (not auto or jd.accepted)
         return LearningStep(metrics=m, learned=learned, linearised=relin, k_cost=self.k_cost,
                             u_next=u_next, diverged=self._divergence(j, m.J, judged), eta=eta,
                             gain=self.gain if auto else (float("nan"), float("nan")), control=control,
                             fit=fitted, notices=tuple(n for n in notices if n.message))
+
+    def _fit_first(self, j: int, trial: TrialResult, relin: bool) -> ModelFit | None:
+        """Cycle 1's fit: with the cavity where the model as given switches over apart from the machine, else
+        model.fit's (or the default one); then the switch-overs are compared on the fitted model."""
+        fitted = self._fit_apart(trial, j)
+        if fitted is None and relin and self.fit is None and self.fit_spec is not None:
+            fitted = self._fit(trial, j)
+        return fitted
+
+    def _relinearise(self, j: int, trial: TrialResult, jd: Judgement | None) -> CycleMetrics:
+        """The model re-linearised along cycle ``j``; the cost's phase switch follows the trial unless that raises
+        its J (eta auto, :meth:`_cost_switch_kept`), and follows a machine that changed or drifts in any case,
+        The cycle's metrics on the weights now in force."""
+        moving = self._moving(jd)
+        self._linearise(trial, j, check_stiffness=self.solver is None,
+                        J_ref=self._J[-1] if self._J and jd is not None and not moving else None)
+        return cycle_metrics(trial, self.weights)
+
+    def _moving(self, jd: Judgement | None) -> bool:
+        """The machine changed in this cycle, or drifts (its change repeats, ``trend_scale`` > 0)."""
+        return jd is not None and (jd.changed or self.state.trend_scale > 0)
+
+    def _outlier(self, m: CycleMetrics) -> bool:
+        """``ilc.reject``: the cycle's J is above that many times the median of the last learned cycles'."""
+        il = self.c.ilc
+        recent = [J for J, ok in zip(self._J, self._learned) if ok][-REJECT_WINDOW:]
+        return il.reject is not None and bool(recent) and m.J > il.reject * float(np.median(recent))
+
+    def _due(self, j: int, trial: TrialResult, m: CycleMetrics, jd: Judgement | None) -> bool:
+        """Whether the model is re-linearised along this (learned) cycle: first, every ``ilc.relinearise``
+        cycles, where the verdict asks (the machine changed, a step gained far less than predicted), and with
+        eta auto while outside the tolerance and moving (J a ``relinearise_change`` away from the trial last
+        linearised along: a floor outside the tolerance is not re-linearised every cycle for nothing); never
+        along the same trial again, nor along a rejected one."""
+        il = self.c.ilc
+        if self.solver is None:
+            return True
+        due = il.relinearise > 0 and j - (self.last_linearised or 0) >= il.relinearise
+        tx, tp = self.tolerance()
+        outside = m.e_x_max > tx or m.e_p_max > tp
+        moved = self._J_lin is None or abs(m.J - self._J_lin) > self.settings.relinearise_change * self._J_lin
+        auto = il.eta == "auto"
+        # (a fixed eta undoes no step: its periodic renewal stands whatever the verdict)
+        due = (jd.accepted or not auto) and (due or jd.refresh or (auto and outside and moved))
+        same = self._lin_u is not None and all(np.array_equal(a, b) for a, b in zip(
+            self._lin_u, (trial.u_ff, trial.x, trial.p)))
+        return due and not same
+
+    def _notices_before(self, j: int, trial: TrialResult, m: CycleMetrics, jd: Judgement | None,
+                        first: bool) -> list[Notice]:
+        """The notices of cycle ``j`` found before its step: the first cycle's checks, a graze, a change."""
+        out = [Notice(j, "graze", self._graze_notice(trial, j, m))]
+        if first:
+            out = [Notice(j, "switch", self._check_switch(trial, j)), Notice(j, "ceiling", self._ceiling_notice(j))] \
+                + out
+        if jd is not None and jd.changed:
+            out.append(Notice(j, "changed", self._changed_notice(j, jd)))
+        return out
+
+    def _next(self, j: int, trial: TrialResult, jd: Judgement | None):
+        """``(u_next, eta, control)``: the step after cycle ``j`` (``jd`` None: not learned from)."""
+        if jd is None:
+            self._expected = None      # the next cycle repeats this feedforward: nothing to compare
+            return trial.u_ff.copy(), float("nan"), replace(self.state, verdict="", proposal="none").to_row()
+        if self.c.ilc.eta == "auto":
+            return self._update_auto(j, trial, jd)
+        u_next, eta = self._update(j, trial)
+        self.state = replace(self.state, verdict=jd.verdict, rejects=0,
+                             changes=self.state.changes + 1 if jd.changed else 0)
+        self._expect_fixed(j, trial, u_next)
+        return u_next, eta, self.state.to_row()
 
     def _changed_notice(self, j: int, jd: Judgement) -> str:
         """The notice that the machine changed, on the first cycle of a run of changes and once a drift is seen."""
@@ -483,9 +531,18 @@ class Learner:
         return fit
 
     def _model_trial(self, u_ff: np.ndarray) -> TrialResult:
-        """The model's closed-loop trial with ``u_ff`` (its parameters in force)."""
-        r = self.ref
-        return run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, u_ff, parameters=self.model_parameters)
+        """The model's closed-loop trial with ``u_ff`` (its parameters in force); the model is deterministic, so
+        the last :data:`MODEL_TRIALS_KEPT` trials are kept and a feedforward asked for again is not run again (a
+        kept feedforward proposes the same candidates cycle after cycle)."""
+        key = (u_ff.tobytes(), tuple(sorted(self.model_parameters.items())))
+        hit = self._model_trials.pop(key, None)
+        if hit is None:
+            r = self.ref
+            hit = run_trial(self.model, self.controller, r.t, r.w_x, r.w_p, u_ff, parameters=self.model_parameters)
+        self._model_trials[key] = hit
+        while len(self._model_trials) > MODEL_TRIALS_KEPT:
+            self._model_trials.popitem(last=False)
+        return hit
 
     def _fit_apart(self, trial: TrialResult, j: int) -> ModelFit | None:
         """eta auto without ``model.fit``, on the first cycle: where the model as given switches over apart from the
@@ -569,8 +626,7 @@ class Learner:
         before, k_before = (self._J[-1], self._k_last) if self._J else (None, None)
         self._k_last = trial.k_switch
         g = seen if seen is not None else (last[2] if last is not None and last[0] == j - 1 else None)
-        if g is None or before is None or trial.k_switch is None or k_before is None \
-                or not m.J > (1.0 + RISE) * before or abs(trial.k_switch - k_before) < GRAZE_LEAD:
+        if g is None or not self._jumped(before, k_before, m.J, trial.k_switch):
             return ""
         self._graze_said = True
         k, p_k, dip = g
@@ -585,6 +641,13 @@ class Learner:
                 "however small the step. Move switch.sp clear of the graze (by a bar or more) or change the injection "
                 "ramp")
 
+    @staticmethod
+    def _jumped(J_before: float | None, k_before: int | None, J: float, k: int | None) -> bool:
+        """J rose by more than :data:`RISE` as the switch-over moved by :data:`GRAZE_LEAD` samples or more."""
+        if J_before is None or k_before is None or k is None:
+            return False
+        return J > (1.0 + RISE) * J_before and abs(k - k_before) >= GRAZE_LEAD
+
     def _flat_notice(self, trial: TrialResult, j: int, m) -> str:
         """The warning, once a run, that learning is flat outside the tolerance: a step sent after each of the last
         :data:`FLAT_CYCLES` cycles and J down by less than :data:`FLAT_DECREASE` over them, on a trial without
@@ -595,28 +658,11 @@ class Learner:
         three samples before the cost's phase switch that J weighs by about half (docs/learning.md)."""
         n = FLAT_CYCLES
         tx, tp = self.tolerance()
-        excess = max(m.e_x_max / tx, m.e_p_max / tp)
-        self._excess.append(excess)
-        if self._flat_said or len(self._J) <= n or len(self._excess) <= n or excess <= 1.0:
-            return ""
-        sent = self._etas[-n - 1:-1]
-        if not all(np.isfinite(e) and e > 0 for e in sent) or not self._J[-1] > (1.0 - FLAT_DECREASE) * self._J[-n - 1]:
-            return ""
-        if excess < (1.0 - FLAT_DECREASE) * self._excess[-n - 1]:
-            return ""      # the largest error still falls towards the tolerance: slow, not flat
-        e_x, e_p = errors_eng(trial)
-        if noise_sigma(e_p) > NOISE_FREE_BAR:
-            return ""      # a noisy J at its floor: the noise alone is outside the tolerance somewhere
+        self._excess.append(max(m.e_x_max / tx, m.e_p_max / tp))
+        if self._flat_said or not self._flat() or noise_sigma(errors_eng(trial)[1]) > NOISE_FREE_BAR:
+            return ""      # (a noisy J at its floor: the noise alone is outside the tolerance somewhere)
         self._flat_said = True
-        w = self.weights
-        if m.e_x_max > tx:
-            k = int(np.argmax(np.where(w.r >= 0.5, np.abs(e_x), -1.0)))
-            where = (f"e_x_max = {m.e_x_max:.3g} mm (tolerance {tx:g} mm) at {(k + 1) * self.ref.T_a:.3f} s, "
-                     f"where the cost weighs it by {w.w_x[k] / max(float(np.max(w.w_x)), 1e-300):.2g} of q_x")
-        else:
-            k = int(np.argmax(np.where(w.s > 0.5, np.abs(e_p), -1.0)))
-            where = (f"e_p_max = {m.e_p_max:.3g} bar (tolerance {tp:g} bar) at {(k + 1) * self.ref.T_a:.3f} "
-                     f"s, where the cost weighs it by {w.w_p[k] / max(float(np.max(w.w_p)), 1e-300):.2g} of q_p")
+        where = self._worst_sample(trial, m)
         cons = self.c.ilc.constraints
         ceiling = " under ilc.constraints.p_max" if cons is not None and cons.p_max is not None else ""
         drop = 100.0 * (1.0 - self._J[-1] / self._J[-n - 1])
@@ -633,6 +679,29 @@ class Learner:
                 f"within the tolerance. Narrow ilc.transition (the cost blends its phase weights over "
                 f"{self.c.ilc.transition * 1e3:g} ms around the switch-over), weigh that error more (ilc.q_x, "
                 f"ilc.q_p){room}")
+
+    def _flat(self) -> bool:
+        """Outside the tolerance, a step after each of the last :data:`FLAT_CYCLES` cycles, and neither J nor the
+        largest error down by :data:`FLAT_DECREASE` over them (a largest error still falling is slow, not flat)."""
+        n = FLAT_CYCLES
+        if len(self._J) <= n or len(self._excess) <= n or self._excess[-1] <= 1.0:
+            return False
+        sent = all(np.isfinite(e) and e > 0 for e in self._etas[-n - 1:-1])
+        keep = 1.0 - FLAT_DECREASE
+        return sent and self._J[-1] > keep * self._J[-n - 1] and self._excess[-1] >= keep * self._excess[-n - 1]
+
+    def _worst_sample(self, trial: TrialResult, m: CycleMetrics) -> str:
+        """Where the largest error over the tolerance lies, and how much the cost weighs it there."""
+        tx, tp = self.tolerance()
+        e_x, e_p = errors_eng(trial)
+        w, T = self.weights, self.ref.T_a
+        if m.e_x_max > tx:
+            k = int(np.argmax(np.where(w.r >= 0.5, np.abs(e_x), -1.0)))
+            return (f"e_x_max = {m.e_x_max:.3g} mm (tolerance {tx:g} mm) at {(k + 1) * T:.3f} s, "
+                    f"where the cost weighs it by {w.w_x[k] / max(float(np.max(w.w_x)), 1e-300):.2g} of q_x")
+        k = int(np.argmax(np.where(w.s > 0.5, np.abs(e_p), -1.0)))
+        return (f"e_p_max = {m.e_p_max:.3g} bar (tolerance {tp:g} bar) at {(k + 1) * T:.3f} "
+                f"s, where the cost weighs it by {w.w_p[k] / max(float(np.max(w.w_p)), 1e-300):.2g} of q_p")
 
     def _at_input_limit(self, trial: TrialResult) -> str:
         """Where ``trial``'s feedforward sits at the controller's input limits (the line search clips every step
@@ -653,10 +722,8 @@ class Learner:
 
     def _model_is_plant(self) -> bool:
         """The model is the machine's own (the same FMU and parameters), or was fitted to it (``model.fit``) to within
-        a tenth of the tolerance (RMS 0.01 mm and 0.1 bar; measured noise alone stays above that): the polish then
-        judges its steps as on an exact model (:meth:`_polish`).  The other cautions of a model that is not the
-        machine (the search along the model's own trial, the first step's peak bound) stay: treated as exact there
-        too, a fitted melt +20 % model raised J by 85 % at its floor (a 0.5 step, cycle 6)."""
+        a tenth of the tolerance (RMS 0.01 mm and 0.1 bar; measured noise alone stays above that): the ceiling is
+        then held on predictions as good as the machine's (:meth:`_ceiling_notice` has nothing to warn of)."""
         if self.c.model == self.c.plant:
             return True
         f = self.fit
@@ -667,21 +734,24 @@ class Learner:
         """Divergence of the learning: the last ``divergence_cycles`` learned cycles above ``ilc.divergence`` x the
         best J since the machine last changed, and not falling over them; the message names the steps."""
         il = self.c.ilc
-        learned_J = [v for v, ok in zip(self._J, self._learned) if ok]
-        best = min((v for v, ok in zip(self._J[self._regime:], self._learned[self._regime:]) if ok), default=J)
-        k = il.divergence_cycles
-        last = learned_J[-k:]
-        if not (learned and j > 1 and len(last) == k and all(v > il.divergence * best for v in last)
-                and last[-1] >= last[0]):
+        k, best = il.divergence_cycles, self._best_since_change(J)
+        last = [v for v, ok in zip(self._J, self._learned) if ok][-k:]
+        above = len(last) == k and all(v > il.divergence * best for v in last) and last[-1] >= last[0]
+        if not (learned and j > 1 and above):
             return ""
         over = "" if k == 1 else f" in each of the last {k} learned cycles, without falling,"
-        sent = [(c, e) for c, e in zip(range(j - k, j), self._etas[-k - 1:-1]) if np.isfinite(e)]
-        steps = ", ".join(f"cycle {c}: eta {e:.3g}" for c, e in sent) or "the last step"
+        steps = ", ".join(f"cycle {c}: eta {e:.3g}" for c, e in zip(range(j - k, j), self._etas[-k - 1:-1])
+                          if np.isfinite(e)) or "the last step"
         since = f" since cycle {self._regime + 1}, when the machine last changed" if self._regime else ""
         return (f"learning diverged at cycle {j}: J = {J:.4g} is more than ilc.divergence = "
                 f"{il.divergence:g} times the best J = {best:.4g}{since}{over}, after the steps sent after "
                 f"{steps}, each predicted to lower J: the model answers them otherwise than the machine (lower "
                 "ilc.eta, raise ilc.q_u, re-linearise more often, or fit the model: model.fit)")
+
+    def _best_since_change(self, J: float) -> float:
+        """The best learned J since the machine last changed (``J`` where there is none)."""
+        r = self._regime
+        return min((v for v, ok in zip(self._J[r:], self._learned[r:]) if ok), default=J)
 
     def _linearise(self, trial: TrialResult, j: int, check_stiffness: bool = False, J_ref: float | None = None,
                    k_cost: int | None = None) -> None:
@@ -702,7 +772,7 @@ class Learner:
             problem = reference_with_constraints(il.linearisation.method, il.constraints is not None)
             if problem is not None:    # ilc validate says so too (ilc.plant.prerequisites)
                 raise CampaignError(self.c.source, [problem.message()])
-            # M_x, M_p, their scaled copies and H (see ilc.learning.update.lifted_bytes)
+            # M_x, M_p, their scaled copies and H (see ilc.update.norm_optimal.lifted_bytes)
             problem = lifted_memory_problem(self.ref.N, matrices=5)
             if problem:
                 raise LearningError(f"ilc.linearisation.method: reference: {problem}")
@@ -838,7 +908,7 @@ class Learner:
             return (np.clip(u_next, *u_lim) if u_lim else u_next), il.eta
         raise AssertionError("eta auto steps through _update_auto")
 
-    # -- eta auto: the step control (ilc.learning.stepsize) ------------------
+    # -- eta auto: the step control (ilc.learning.correction) ------------------
 
     # -- eta auto: the step control (ilc.learning.stepcontrol) ----------------
 
@@ -863,19 +933,19 @@ class Learner:
     def _judge(self, trial: TrialResult, m: CycleMetrics) -> Judgement:
         """The verdict on the step that produced ``trial`` (:func:`ilc.learning.stepcontrol.judge`): its measured
         errors against the prediction made for them, with eta auto or a fixed eta."""
-        st, exp = self.state, self._expected
-        if exp is None or self._base is None or self.weights is None:
-            return judge(None, None, m.J, 0.0, 0.0, 0.0, st.eta, st.radius, st.rejects, self.settings)
+        if self._expected is None or self._base is None or self.weights is None:
+            return judge(None, self.state, self.settings)
         e_x, e_p = errors_eng(trial)
-        e_hat_x, e_hat_p, e0_x, e0_p = exp
+        e_hat_x, e_hat_p, e0_x, e0_p = self._expected
         J_base = self._norm(e0_x, e0_p)     # what the machine would have shown without the step
-        margin = max(self.settings.min_decrease * J_base, self._margin(self._base))
         miss, change = (e_x - e_hat_x, e_p - e_hat_p), (e_hat_x - e0_x, e_hat_p - e0_p)
         w = self.weights
-        return judge(J_base, self._norm(e_hat_x, e_hat_p), m.J, self._norm(*change), self._norm(*miss), margin, st.eta,
-                     st.radius, st.rejects, self.settings, changing=st.changes > 0,
-                     unexplained=unexplained(miss, change, w.w_x, w.w_p),
-                     step_share=step_share(trial.u_ff, self._base.u_ff))
+        obs = Observation(J_base=J_base, J_pred=self._norm(e_hat_x, e_hat_p), J_new=m.J, change=self._norm(*change),
+                          miss=self._norm(*miss),
+                          margin=max(self.settings.min_decrease * J_base, self._margin(self._base)),
+                          unexplained=unexplained(miss, change, w.w_x, w.w_p),
+                          step_share=step_share(trial.u_ff, self._base.u_ff))
+        return judge(obs, self.state, self.settings)
 
     def tolerance(self) -> tuple[float, float]:
         """``(x mm, p bar)`` eta auto aims at: the campaign's ``expect.within``, else the paper's 0.1 mm, 1 bar."""

@@ -14,11 +14,11 @@ corrected by the model's change (modifier adaptation, Marchetti et al. 2016):
   :math:`y_r`), and ``d`` is the machine's own change per cycle
   (:attr:`Correction.trend`, zero unless the machine drifts);
 * first order: :math:`\alpha = (\alpha_x, \alpha_p)` scales the model's change
-  by what the last steps showed (:func:`ilc.learning.stepsize.gain_correction`).
+  by what the last steps showed (:func:`ilc.learning.correction.gain_correction`).
 
 Everything a candidate is judged by comes from here, in one place: the
 clipping to the input limits, the predicted errors and ``J`` (eq. 19, plus the
-noise a step of size ``eta`` learns, :func:`ilc.learning.stepsize.noise_bias`),
+noise a step of size ``eta`` learns, :func:`ilc.learning.correction.noise_bias`),
 the largest error relative to the tolerance, the peak pressure the bound
 judges, and the feasibility tests (the model trial ran, the peak is within the
 bound, the rate of change within its limit) and whether the switch-over is
@@ -37,8 +37,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ilc.learning.stepsize import after_cost_switch, at_cost_switch, tolerance_excess
-from ilc.learning.update import Weights
+from ilc.learning.correction import after_cost_switch, at_cost_switch, tolerance_excess
+from ilc.update.norm_optimal import Weights
 from ilc.loop.trial import TrialResult
 from ilc.units import TO_ENG
 
@@ -48,7 +48,7 @@ class Correction:
     """The model correction in force (modifier adaptation): gain on the model's change, peak factors, trend."""
 
     gain: tuple[float, float] = (1.0, 1.0)   #: (alpha_x, alpha_p): the first-order modifier
-    #: the plant's peak rise over the predicted one (>= 1, :func:`ilc.learning.stepsize.peak_rise`)
+    #: the plant's peak rise over the predicted one (>= 1, :func:`ilc.learning.correction.peak_rise`)
     kappa: float = 1.0
     #: the factor on the rise of the model's own peak, judged peak by peak too (0: sample by sample only)
     peak_own: float = 0.0

@@ -37,11 +37,12 @@ cycle then says how far that model can be trusted.  Per cycle ``j``:
 
    a. feasible (the model ran; its peak and rate within bounds);
    b. a base within the tolerance stays within, and J is not predicted above keeping the feedforward; outside
-      it, a step is sent;
-   b'. the switch-over kept at the cost's phase switch where the base has it, if any candidate keeps it;
-   c. the lowest predicted J, counting J within ``min_decrease`` of the best as equal;
-   d. among those, the lowest predicted largest error over the tolerance;
-   e. then the smaller step.
+      it a step is sent: one predicted to lower J, else the paper's fixed step (at worst the fixed one);
+   c. the switch-over kept at the cost's phase switch where the base has it, if any candidate keeps it;
+   d. the lowest predicted J (plus the noise a step of its size learns), J within ``min_decrease`` of the
+      base's, or within what sensor noise moves J by, of the best counting as equal (at a noisy floor the
+      smaller step then wins: the paper's averaging);
+   e. among those, the lowest predicted largest error over the tolerance, then the smaller step.
 
 Every number above is a field of :class:`StepSettings`; what a run records of
 the state is :meth:`StepState.to_row`, and exactly that is what a resume loads.
@@ -258,45 +259,75 @@ def step_share(u: np.ndarray, u_base: np.ndarray) -> float:
     return d / n if n > 0 else (0.0 if d == 0 else float("inf"))
 
 
-def judge(J_base: float | None, J_pred: float | None, J_new: float, change: float, miss: float, margin: float,
-          eta: float, radius: float, rejects: int, s: StepSettings, changing: bool = False,
-          unexplained: float | None = None, step_share: float = 0.0) -> Judgement:
-    r"""The verdict on the step that produced a cycle (module docstring, step 1).
+@dataclass(frozen=True)
+class Observation:
+    r"""What a measured cycle shows against the prediction made for it (the cost's weighted squares).
 
-    ``J_base``: the measured J the step started from; ``J_pred``: its
-    prediction; ``J_new``: measured.  ``change``: the step's predicted change
-    of the errors, :math:`\lVert \hat e - e_0 \rVert_W^2` (``e_0`` what was
-    predicted without a step); ``miss``: :math:`\lVert e - \hat e \rVert_W^2`;
-    ``margin``: what noise alone moves J (and the miss) by; ``unexplained``:
-    the part of the miss the step's direction cannot explain (:func:`unexplained`;
-    None: all of it); ``step_share``: how much the step changed the feedforward,
-    as a share of it (RMS; inf from a zero feedforward).  ``changing``:
-    the machine changed in the cycle before; a change goes on, so a rise that
-    misses the prediction is its next cycle rather than the step's fault.
+    ``J_base``: the J predicted without the step (the base's, plus the trend); ``J_pred``: the step's
+    prediction; ``J_new``: measured.  ``change``: the step's predicted change of the errors,
+    :math:`\lVert \hat e - e_0 \rVert_W^2`; ``miss``: :math:`\lVert e - \hat e \rVert_W^2`; ``margin``: what
+    noise alone moves J and the miss by (at least ``min_decrease`` of J, :func:`judge`); ``unexplained``: the part
+    of the miss the step's direction cannot explain (:func:`unexplained`; None: all of it); ``step_share``: how
+    much the step changed the feedforward, as a share of it (:func:`step_share`).
     """
-    if J_base is None or J_pred is None or not np.isfinite(J_pred):
-        return Judgement("first", True, radius, float("nan"))
-    floor = max(margin, s.min_decrease * J_base)
-    own = miss if unexplained is None else unexplained
-    if not eta > 0:     # the feedforward was kept: no step to judge, whatever moved is the machine's
-        return Judgement("changed" if miss > floor else "trust", True, radius, float("nan"))
-    if step_share <= s.small_step and (own > s.change_ratio * change + floor
-                                       or (changing and J_new > J_base + margin and miss > floor)):
-        return Judgement("changed", True, radius, float("nan"))
-    predicted, actual = J_base - J_pred, J_base - J_new
-    if J_new > J_base + margin:
-        if eta > s.min_radius * (1 + 1e-9) and rejects < s.max_rejects:
-            return Judgement("reject", False, max(s.min_radius, 0.25 * eta), float("nan"))
-        return Judgement("refresh", True, max(s.min_radius, 0.5 * min(radius, max(eta, s.min_radius))), float("nan"))
+
+    J_base: float
+    J_pred: float
+    J_new: float
+    change: float
+    miss: float
+    margin: float = 0.0
+    unexplained: float | None = None
+    step_share: float = 0.0
+
+    @property
+    def rose(self) -> bool:
+        """J rose beyond what noise explains, and beyond what was predicted (a step predicted to raise J, sent
+        because nothing was predicted to lower it, is judged by the rise it was not predicted to make)."""
+        return self.J_new > max(self.J_base, self.J_pred) + self.margin
+
+
+def judge(obs: Observation | None, st: StepState, s: StepSettings) -> Judgement:
+    """The verdict on the step that produced a cycle (module docstring, step 1); ``st`` is the state the step
+    was sent with (its ``eta``, ``radius``, ``rejects``; ``changes`` > 0: the machine changed the cycle before)."""
+    if obs is None or not np.isfinite(obs.J_pred):
+        return Judgement("first", True, st.radius, float("nan"))
+    floor = max(obs.margin, s.min_decrease * obs.J_base)
+    if not st.eta > 0:      # the feedforward was kept: no step to judge, whatever moved is the machine's
+        return Judgement("changed" if obs.miss > floor else "trust", True, st.radius, float("nan"))
+    if _machine_changed(obs, st, s, floor):
+        return Judgement("changed", True, st.radius, float("nan"))
+    if obs.rose:
+        if st.eta > s.min_radius * (1 + 1e-9) and st.rejects < s.max_rejects:
+            return Judgement("reject", False, max(s.min_radius, 0.25 * st.eta), float("nan"))
+        cut = 0.5 * min(st.radius, max(st.eta, s.min_radius))
+        return Judgement("refresh", True, max(s.min_radius, cut), float("nan"))
+    return _trust_region(obs, st, s, floor)
+
+
+def _machine_changed(obs: Observation, st: StepState, s: StepSettings, floor: float) -> bool:
+    """After a small step, a miss its direction cannot explain beyond ``change_ratio`` x its change, or a rise
+    that misses its prediction right after the machine changed (a change goes on)."""
+    if obs.step_share > s.small_step:
+        return False
+    own = obs.miss if obs.unexplained is None else obs.unexplained
+    return own > s.change_ratio * obs.change + floor or (st.changes > 0 and obs.rose and obs.miss > floor)
+
+
+def _trust_region(obs: Observation, st: StepState, s: StepSettings, floor: float) -> Judgement:
+    """Nocedal and Wright, Alg. 4.1: the ratio of the measured to the predicted decrease sets the radius."""
+    predicted, actual = obs.J_base - obs.J_pred, obs.J_base - obs.J_new
     ratio = actual / predicted if predicted > 0 else float("nan")
+    whole = st.radius >= 1.0
     if predicted <= floor:      # a step predicted to gain (next to) nothing: judged by the rise alone
-        grow = actual > floor and radius < 1.0
-        return Judgement("expand" if grow else "trust", True, min(1.0, 2.0 * radius) if grow else radius, ratio)
+        grow = actual > floor and not whole
+        return Judgement("expand" if grow else "trust", True, min(1.0, 2.0 * st.radius) if grow else st.radius,
+                         ratio)
     if ratio < s.shrink_below:
-        return Judgement("shrink", True, max(s.min_radius, 0.5 * min(radius, eta)), ratio)
-    if ratio > s.expand_above and eta >= 0.99 * radius and radius < 1.0:
-        return Judgement("expand", True, min(1.0, 2.0 * radius), ratio)
-    return Judgement("trust", True, radius, ratio)
+        return Judgement("shrink", True, max(s.min_radius, 0.5 * min(st.radius, st.eta)), ratio)
+    if ratio > s.expand_above and st.eta >= 0.99 * st.radius and not whole:
+        return Judgement("expand", True, min(1.0, 2.0 * st.radius), ratio)
+    return Judgement("trust", True, st.radius, ratio)
 
 
 @dataclass(frozen=True)
@@ -309,20 +340,36 @@ class Candidate:
 
 
 def select(ctx: StepContext, cands: list[Candidate], s: StepSettings) -> Candidate | None:
-    """The candidate of the lowest merit (module docstring, step 4); None where the list is empty."""
+    """The candidate of the lowest merit (module docstring, step 4); None where none is feasible."""
     pool = [c for c in cands if c.prediction.feasible]
     if not pool:
         return None
+    keep = min((c.prediction.J for c in pool if c.eta == 0), default=np.inf)
     if ctx.within:
-        keep = min((c.prediction.J for c in pool if c.eta == 0), default=np.inf)
-        pool = [c for c in pool if c.prediction.excess <= 1.0 and c.prediction.J <= keep] or pool
-    else:
-        pool = [c for c in pool if c.eta > 0] or pool
-    pool = [c for c in pool if c.prediction.keeps_switch] or pool
+        pool = _prefer(pool, lambda p: p.excess <= 1.0 and p.J <= keep)
+    else:       # a step that lowers J; where none is predicted to, the paper's step: at worst, the fixed one
+        pool = _first_of(pool, lambda c: c.eta > 0 and c.prediction.J < keep, lambda c: c.proposal == "fixed",
+                         lambda c: c.eta > 0)
+    pool = _prefer(pool, lambda p: p.keeps_switch)
     J_best = min(c.prediction.J for c in pool)
-    pool = [c for c in pool if c.prediction.J <= J_best + s.min_decrease * ctx.J_base]
+    band = max(s.min_decrease * ctx.J_base, ctx.margin)
+    pool = [c for c in pool if c.prediction.J <= J_best + band]
     # the excess compared to a hundredth of the tolerance: closer is a tie, which the smaller step breaks
     return min(pool, key=lambda c: (round(c.prediction.excess, 2), c.eta))
+
+
+def _prefer(pool: list[Candidate], good: Callable[[Prediction], bool]) -> list[Candidate]:
+    """The candidates whose prediction is ``good``, if any; else all of them."""
+    return _first_of(pool, lambda c: good(c.prediction))
+
+
+def _first_of(pool: list[Candidate], *tests: Callable[[Candidate], bool]) -> list[Candidate]:
+    """The candidates that pass the first of ``tests`` any candidate passes; else all of them."""
+    for test in tests:
+        chosen = [c for c in pool if test(c)]
+        if chosen:
+            return chosen
+    return pool
 
 
 def etas(radius: float, s: StepSettings) -> list[float]:
@@ -369,30 +416,36 @@ def propose(ctx: StepContext, predictor: Predictor, u_base: np.ndarray, directio
 def refine(ctx: StepContext, predictor: Predictor, cands: list[Candidate],
            step_along: Callable[[Prediction, bool], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
     """Gauss-Newton on the model, while the trust radius is whole: from a norm-optimal candidate, while its
-    predicted J is above ``ctx.J_far``, a
-    further step linearised along its model trial, kept while it lowers that J by ``min_decrease``
-    (``model_iterations`` steps at most).  Two chains: from the candidate of the lowest predicted J, whose
-    iterates may pass above the pressure bound (only the model sees them: the first overshoot, the last
-    converge), and from the lowest feasible one, through feasible iterates only, each step solved within the
-    update's limits (``step_along(prediction, True)``: the ceiling's QP).  The new candidates, in order;
-    the selector's feasibility test decides which may be sent."""
-    if ctx.radius < 1.0:
+    predicted J is above ``ctx.J_far``, a further step linearised along its model trial, kept while it lowers that J
+    by ``min_decrease`` (``model_iterations`` steps at most).  Two chains: from the candidate of the lowest
+    predicted J, whose iterates may pass above the pressure bound (only the model sees them: the first overshoot,
+    the last converge), and, unless the first ended within it, from the lowest feasible one, through feasible
+    iterates only, each step solved within the update's limits (``step_along(prediction, True)``: the ceiling's
+    QP).  The new candidates, in order; the selector's feasibility test decides which may be sent."""
+    if ctx.radius < 1.0 or step_along is None:
         return []       # the model is iterated on only where the machine has confirmed it to the full step
     runs = [c for c in cands if c.proposal == "optimal" and np.isfinite(c.prediction.J)]
-    out = []
-    for pool, feasible in ((runs, False), ([c for c in runs if c.prediction.feasible], True)):
-        best = min(pool, key=lambda c: c.prediction.J, default=None)
-        if feasible and best is not None and any(o.prediction.feasible for o in out) and out[-1].prediction.feasible:
-            break       # the first chain ended within the bound: the second would start below it
-        for _ in range(s.model_iterations - 1):
-            if best is None or step_along is None or not best.prediction.J > ctx.J_far:
-                break
-            d = step_along(best.prediction, feasible)
-            nxt = [c for c in along(predictor, best.prediction.u, d, etas(ctx.radius, s), "optimal", best.eta)
-                   if np.isfinite(c.prediction.J) and (c.prediction.feasible or not feasible)]
-            top = min(nxt, key=lambda c: c.prediction.J, default=None)
-            if top is None or not top.prediction.J < (1.0 - s.min_decrease) * best.prediction.J:
-                break
-            best = replace(top, eta=best.eta)     # the size of the first step: the radius it was chosen within
-            out.append(best)
+    out = _chain(ctx, predictor, min(runs, key=lambda c: c.prediction.J, default=None), step_along, False, s)
+    if not (out and out[-1].prediction.feasible):
+        feasible = [c for c in runs if c.prediction.feasible]
+        out += _chain(ctx, predictor, min(feasible, key=lambda c: c.prediction.J, default=None), step_along, True, s)
+    return out
+
+
+def _chain(ctx: StepContext, predictor: Predictor, best: Candidate | None, step_along, within: bool,
+           s: StepSettings) -> list[Candidate]:
+    """One chain of :func:`refine` from ``best``; ``within``: its iterates feasible and solved within the limits.
+    A free chain goes on for up to ``model_iterations - 1`` more steps while its last iterate is above the bound."""
+    out, n = [], s.model_iterations - 1
+    for k in range(2 * n):      # up to as many again while no iterate is within the bound (they converge to it)
+        if best is None or not best.prediction.J > ctx.J_far or (k >= n and (within or best.prediction.feasible)):
+            break
+        d = step_along(best.prediction, within)
+        nxt = [c for c in along(predictor, best.prediction.u, d, etas(ctx.radius, s), "optimal", best.eta)
+               if np.isfinite(c.prediction.J) and (c.prediction.feasible or not within)]
+        top = min(nxt, key=lambda c: c.prediction.J, default=None)
+        if top is None or not top.prediction.J < (1.0 - s.min_decrease) * best.prediction.J:
+            break
+        best = replace(top, eta=best.eta)     # the size of the first step: the radius it was chosen within
+        out.append(best)
     return out

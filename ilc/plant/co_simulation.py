@@ -139,7 +139,7 @@ class CoSimPlant(FmuPlant):
     def column_responses(self, controller, trial, modes, du: float, parameters=None) -> dict[str, np.ndarray]:
         """The closed loop's lifted matrices along ``trial``, column by column from saved FMU states.
 
-        For :func:`ilc.learning.linearise.lifted_reference` (which computes ``modes``
+        For :func:`ilc.linear.linearise.lifted_reference` (which computes ``modes``
         and the perturbation ``du``): save the FMU's state at every sample of
         the trial, then for each sample ``l`` restore it, perturb ``u_ff(l)``
         by ``du`` and step on to the end with the mode schedule fixed and the

@@ -1,7 +1,7 @@
 """What each linearisation method needs of the model FMU: one predicate per prerequisite.
 
-The run-time refusals (:func:`ilc.learning.linearise.linearise`,
-:func:`~ilc.learning.linearise.lifted_reference`, :mod:`ilc.learning.policy`)
+The run-time refusals (:func:`ilc.linear.linearise.linearise`,
+:func:`~ilc.linear.linearise.lifted_reference`, :mod:`ilc.learning.policy`)
 and ``ilc validate`` (:mod:`ilc.campaign.checks`) call the same predicates, so a
 campaign that validates is not refused after its first cycle.  Each predicate
 returns None when met, else an :class:`Unmet`: where to fix it (the FMU's key,

@@ -9,7 +9,7 @@ Two protocols, one inside the other:
   one, and ``compiled = True`` with :meth:`TrialPlant.closed_loop` if it runs a
   trial in one call;
 * :class:`Plant` -- a :class:`TrialPlant` that can also be saved, restored and
-  linearised (:mod:`ilc.learning.linearise`), and says what it is; either a
+  linearised (:mod:`ilc.linear.linearise`), and says what it is; either a
   :class:`StatePlant` (a state vector: the sample map from any state, the
   states along a trial, per-sample Jacobians, the right-hand side and its
   directional derivatives) or a :class:`ColumnPlant` (no state vector: the
@@ -110,7 +110,7 @@ class TrialPlant(Protocol):
 
 @runtime_checkable
 class Plant(TrialPlant, Protocol):
-    """A :class:`TrialPlant` that can be saved, restored and linearised (:mod:`ilc.learning.linearise`).
+    """A :class:`TrialPlant` that can be saved, restored and linearised (:mod:`ilc.linear.linearise`).
 
     Linearised either from its state (:class:`StatePlant`: per-sample
     Jacobians) or, without a state vector (:attr:`cosimulation`), column by

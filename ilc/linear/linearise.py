@@ -12,7 +12,7 @@ trial with states ``z_k`` and applied inputs ``u_k`` the sampled plant is
 with ``F_z, F_u`` the one-sample Jacobians, ``C_k = dg/dz``, ``G_k`` the
 controller's ``du_r/dy`` in its mode at ``k`` (``(-K_px, 0)`` or
 ``(0, -K_pp)``) and ``σ_k`` 1 where the limit was inactive, 0 where it
-clipped.  That is a :class:`ilc.learning.lifted.TimeVaryingModel`; its lifted
+clipped.  That is a :class:`ilc.linear.lifted.TimeVaryingModel`; its lifted
 matrices are ``M_s,x`` and ``M_s,p``.
 
 The switching instant.  The mode schedule above is the trial's: a change of
@@ -67,7 +67,7 @@ import numpy as np
 
 from ilc.errors import FmuError, LinearisationError
 from ilc.loop.controller import POSITION, PRESSURE
-from ilc.learning.lifted import TimeVaryingModel
+from ilc.linear.lifted import TimeVaryingModel
 from ilc.plant.prerequisites import unmet
 from ilc.plant.protocol import Plant
 from ilc.loop.trial import TrialResult

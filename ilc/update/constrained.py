@@ -1,11 +1,11 @@
 r"""The norm-optimal update with constraints, as a sparse quadratic programme (paper, eq. 11).
 
 The unconstrained minimiser of the next-iteration cost (eq. 11, see
-:mod:`ilc.learning.update`) clipped to the input limits afterwards is no longer the
+:mod:`ilc.update.norm_optimal`) clipped to the input limits afterwards is no longer the
 minimiser, and it knows nothing of the pressure the next trial will reach.
 Here the same cost is minimised *subject to* the limits, in the sparse
 time-varying state-space form of the linearised closed loop
-(:class:`ilc.learning.lifted.TimeVaryingModel`): the decision variables are the
+(:class:`ilc.linear.lifted.TimeVaryingModel`): the decision variables are the
 learning step :math:`g(0..N-1)` and the state change
 :math:`\delta z(1..N)` it causes, tied by the model's equations as equality
 constraints.  No ``N x N`` matrix is formed: the KKT system is banded, with
@@ -38,7 +38,7 @@ exists, and the least violating one (``QPResult.p_excess``) when the last
 trial was so far above the ceiling that no step reaches it.
 
 Without constraints the minimiser is the one of eq. (13), which
-:class:`ilc.learning.update.RiccatiSolver` computes by a Riccati recursion; the tests
+:class:`ilc.update.norm_optimal.RiccatiSolver` computes by a Riccati recursion; the tests
 check the two agree to 1e-6.  The QP is solved by Clarabel (an interior-point
 solver for sparse conic programmes, Goulart & Chen 2024), with its sparse
 LDL^T factorisation of the banded KKT matrix.
@@ -64,8 +64,8 @@ import numpy as np
 if TYPE_CHECKING:      # scipy.sparse is imported by the solver that uses it: a run without limits does not
     import scipy.sparse as sp
 
-from ilc.learning.lifted import TimeVaryingModel
-from ilc.learning.update import Weights, _check_signals, _cost
+from ilc.linear.lifted import TimeVaryingModel
+from ilc.update.norm_optimal import Weights, _check_signals, _cost
 
 __all__ = ["Limits", "QPResult", "ConstrainedSolver"]
 

@@ -25,7 +25,7 @@ from ilc.errors import LearningError
 from ilc.learning.metrics import errors_eng
 from ilc.loop.trial import TrialResult, run_trial
 from ilc.units import TO_ENG
-from ilc.learning.update import Weights
+from ilc.update.norm_optimal import Weights
 
 
 #: the bounds of the gain correction
@@ -108,9 +108,9 @@ def after_cost_switch(k_switch: int | None, k_cost: int | None) -> bool:
 RISE = 0.01
 
 
-#: the polish step's weights (:func:`tolerance_weights`): up to POLISH_FOCUS times the cost's where the error
-#: reaches the tolerance, rising from POLISH_FROM x the tolerance; the J it may add (fraction of the base's J)
-POLISH_FOCUS, POLISH_FROM, POLISH_SLACK = 30.0, 0.5, 0.005
+#: the tolerance step's weights (:func:`tolerance_weights`): up to POLISH_FOCUS times the cost's where the error
+#: reaches the tolerance, rising from POLISH_FROM x the tolerance (below it they are the cost's own)
+POLISH_FOCUS, POLISH_FROM = 30.0, 0.5
 
 
 

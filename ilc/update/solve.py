@@ -2,24 +2,24 @@
 
 :class:`LearningSolver` is the one interface the learning policy
 (:class:`ilc.learning.policy.Learner`) asks for a step.  It is built from a
-linearisation in SI (a :class:`~ilc.learning.lifted.TimeVaryingModel`, or the
+linearisation in SI (a :class:`~ilc.linear.lifted.TimeVaryingModel`, or the
 column reference's lifted matrices) and the cost's weights, and
 
 * :meth:`LearningSolver.step` takes the errors, the feedforward ``u`` (1/s)
   and the last trial's pressure ``p`` (Pa) and returns the step ``g`` (1/s):
   unconstrained (``ilc.solver``: Riccati or lifted), or, given
-  :class:`~ilc.learning.constrained.Limits` in SI, the constrained QP
-  (:mod:`ilc.learning.constrained`, built on first use and kept);
+  :class:`~ilc.update.constrained.Limits` in SI, the constrained QP
+  (:mod:`ilc.update.constrained`, built on first use and kept);
 * the errors are in the cost's units (mm, bar), as :mod:`ilc.learning.metrics`
-  measures them and the step control (:mod:`ilc.learning.stepsize`) predicts
+  measures them and the step control (:mod:`ilc.learning.correction`) predicts
   them: the weights ``q_x, q_p, q_u`` are defined there.
 
 The cost is evaluated in the paper's engineering scaling (errors in mm and
 bar, feedforward in 1/min).  :class:`CostUnits` is the one adapter between
 SI and that scaling: the model, the lifted matrices, ``u``, ``p``, the
 limits and ``g`` cross it there and nowhere else.  The solvers themselves
-(:class:`~ilc.learning.update.RiccatiSolver`, :class:`~ilc.learning.update.LiftedSolver`,
-:class:`~ilc.learning.constrained.ConstrainedSolver`) take one consistent set
+(:class:`~ilc.update.norm_optimal.RiccatiSolver`, :class:`~ilc.update.norm_optimal.LiftedSolver`,
+:class:`~ilc.update.constrained.ConstrainedSolver`) take one consistent set
 of units; :attr:`LearningSolver.cost` is the unconstrained one in the cost's
 units, for the computations that stay in them end to end (the step
 control's linear gain and noise bias: errors, steps and predictions all in
@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ilc.learning.constrained import ConstrainedSolver, Limits
-from ilc.learning.lifted import TimeVaryingModel
-from ilc.learning.update import LiftedSolver, PredictedErrors, RiccatiSolver, Weights
+from ilc.update.constrained import ConstrainedSolver, Limits
+from ilc.linear.lifted import TimeVaryingModel
+from ilc.update.norm_optimal import LiftedSolver, PredictedErrors, RiccatiSolver, Weights
 from ilc.units import TO_ENG
 
 #: the unconstrained solvers ``ilc.solver`` names

@@ -1,6 +1,6 @@
 r"""The norm-optimal ILC update (paper, eqs. 3-14).
 
-After trial ``j`` the errors of the shifted outputs (see :mod:`ilc.learning.lifted`)
+After trial ``j`` the errors of the shifted outputs (see :mod:`ilc.linear.lifted`)
 
 .. math::
 
@@ -50,7 +50,7 @@ Two solvers compute the same :math:`g`:
 
 Both take all signals in one consistent set of units; to evaluate the cost
 in the paper's engineering units (mm, bar, 1/min) build them from
-:meth:`ilc.learning.lifted.TimeVaryingModel.scaled` and pass scaled errors and inputs.
+:meth:`ilc.linear.lifted.TimeVaryingModel.scaled` and pass scaled errors and inputs.
 
 References
 ----------
@@ -66,7 +66,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ilc.learning.lifted import TimeVaryingModel, lifted_matrices
+from ilc.linear.lifted import TimeVaryingModel, lifted_matrices
 from ilc.memory import TILE, available_memory, lifted_bytes, lifted_memory_problem  # noqa: F401 (re-exported)
 
 __all__ = [
@@ -365,7 +365,7 @@ class LiftedSolver:
     ----------
     Mx, Mp : (N, N) arrays
         Lifted matrices ``u(0..N-1) -> x(1..N)``, ``-> p(1..N)``
-        (:func:`ilc.learning.lifted.lifted_matrices`).
+        (:func:`ilc.linear.lifted.lifted_matrices`).
     weights : Weights
         With ``weights.N == N``.
     """
@@ -391,7 +391,7 @@ class LiftedSolver:
     @classmethod
     def from_model(cls, model: TimeVaryingModel, weights: Weights,
                    outputs: tuple[str, str] = ("x", "p")) -> LiftedSolver:
-        """Build from a time-varying model via :func:`ilc.learning.lifted.lifted_matrices`.
+        """Build from a time-varying model via :func:`ilc.linear.lifted.lifted_matrices`.
 
         Raises :class:`~ilc.errors.LearningError` before any ``N x N``
         allocation if the matrices would not fit (:func:`lifted_memory_problem`).
