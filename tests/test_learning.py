@@ -147,7 +147,7 @@ def test_fixed_eta_is_the_paper_update(tmp_path, linear_fmi2_fmu):
 
 
 def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
-    """A pressure ceiling 0.05 bar above the packing level, a rate limit and the input limits, with eta: auto."""
+    """A pressure ceiling at the packing level, a rate limit and the input limits, with eta: auto."""
     from ilc.loop.controller import SwitchedController
     from ilc.plant.factory import open_plant
     from ilc.loop.trial import run_trial
@@ -165,14 +165,14 @@ def test_constraints_hold_in_the_next_cycle(tmp_path, linear_fmi2_fmu):
         return [float(np.max(t.p)) / 1e5 for t in trials[1:] + [last]], steps
 
     free, _ = peaks_and_steps({"eta": "auto"})
-    cons = {"p_max": "90.05 bar", "du_max": "2 1/min/ms", "u_limits": True}
+    cons = {"p_max": "90 bar", "du_max": "2 1/min/ms", "u_limits": True}
     peaks, steps = peaks_and_steps({"eta": "auto", "constraints": cons})
     rates = [float(np.abs(np.diff(s.u_next)).max()) * 60 / 5 for s in steps]   # 1/min per ms
     print("peaks [bar]: free", free, "constrained", peaks, "largest rate [1/min/ms]:", rates)
-    assert max(free) > 90.25                      # the ceiling matters here
+    assert max(free) > 90.0 + 0.1                 # the ceiling matters here
     # linear plant, exact model: the prediction (measured p + the model's change) is the next p,
     # up to the switch moving by whole samples; 0.1 bar covers that here
-    assert max(peaks) <= 90.05 + 0.1
+    assert max(peaks) <= 90.0 + 0.1
     assert max(rates) <= 2.0 * (1 + 1e-6)
     assert all(np.all(np.abs(s.u_next) <= 2496 / 60 * (1 + 1e-9)) for s in steps)
     J = [s.metrics.J for s in steps]
@@ -267,7 +267,7 @@ def test_a_zero_or_broken_linearisation_is_a_learning_error(monkeypatch, value, 
 def test_a_linearisation_that_cannot_be_done_is_reported_with_its_cause(monkeypatch, tmp_path, linear_fmi2_fmu):
     """No directional derivatives, CVODE, events: a LinearisationError, reported as such (not 'NaN ... rel_step')."""
     from ilc.errors import FmuError, LearningError, LinearisationError
-    from ilc.learning import linearise as lin
+    from ilc.linear import linearise as lin
     from ilc.learning import policy as learning
     from ilc.loop.controller import SwitchedController
     from ilc.loop.trial import run_trial

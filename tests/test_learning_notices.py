@@ -104,7 +104,7 @@ def test_a_rise_as_the_switch_over_jumps_after_a_graze_is_warned_of_once():
     crossed = _trial(np.concatenate([np.linspace(60.0, 77.1, 101), np.full(26, 78.0)]))
     assert (grazed.k_switch, crossed.k_switch) == (116, 100)
     state = SimpleNamespace(c=SimpleNamespace(switch=SimpleNamespace(sp=SP)), ref=SimpleNamespace(T_a=1e-3),
-                            _graze_said=False, _graze_last=None, _J=[], _k_last=None)
+                            _graze_said=False, _graze_last=None, _J=[], _k_last=None, _jumped=Learner._jumped)
     near = lambda J: CycleMetrics(J_ex=J, J_ep=0.0, e_x_max=0.11, e_p_max=1.2)     # noqa: E731 (within 3 x)
     assert Learner._graze_notice(state, grazed, 8, near(5.6)) == ""
     state._J.append(5.6)
@@ -174,8 +174,10 @@ def test_the_flat_warning_names_the_input_limit_where_the_feedforward_sits_at_it
         st = SimpleNamespace(_flat_said=False, _J=[27.0, 27.1, 27.2, 27.3, 27.4, 27.5], _etas=[0.04] * 6, weights=w,
                              ref=SimpleNamespace(T_a=T),
                              c=SimpleNamespace(controller=ctl, ilc=SimpleNamespace(transition=0.02, constraints=None)))
-        st._excess = [1e9] * 6                              # the largest error did not fall either
+        st._excess = [11.0] * 6                             # the largest error (1.1 mm) did not fall either
         st.tolerance = lambda: (0.1, 1.0)
+        st._flat = lambda: Learner._flat(st)
+        st._worst_sample = lambda trial, m: Learner._worst_sample(st, trial, m)
         st._at_input_limit = lambda trial: Learner._at_input_limit(st, trial)
         st._u_clip = lambda: Learner._u_clip(st)
         return st

@@ -250,7 +250,7 @@ def test_cholesky_in_tiles_is_lapacks(tile):
 
 def test_lifted_solver_in_many_tiles_is_the_same_solver(random_problem, monkeypatch):
     """The whole lifted path in 37-sample tiles (as N = 16000 runs in 1024-sample ones)."""
-    from ilc.learning import update
+    from ilc.update import norm_optimal as update
 
     _, M, w, e_x, e_p, u = random_problem
     one = LiftedSolver(M["x"], M["p"], w)
@@ -263,7 +263,7 @@ def test_lifted_solver_in_many_tiles_is_the_same_solver(random_problem, monkeypa
 
 def test_lifted_memory_is_refused_before_anything_is_allocated(monkeypatch):
     """At N = 60 000 the lifted matrices need 3 x 26.8 GiB and tiles: refused up front, with the way out."""
-    from ilc.learning import update
+    from ilc.update import norm_optimal as update
     from ilc.errors import LearningError
 
     problem = update.lifted_memory_problem(60_000, available=23 * 1024 ** 3)
