@@ -107,11 +107,16 @@ def test_the_selector_takes_the_lowest_predicted_J_among_the_feasible():
 
 
 def test_near_equal_J_the_smaller_excess_then_the_smaller_step_wins():
-    # J within min_decrease (1 %) of the base's 10 counts as equal: 3.00 and 3.05
+    # J within min_decrease (1 %) of the base's 10 counts as equal: 3.00 and 3.05; the one within the tolerance
+    # raises J above keeping (3.2) by more than a tie: it is not sent
     cands = [Candidate("optimal", 1.0, _pred(3.00, excess=1.8)), Candidate("tolerance", 1.0, _pred(3.05, 1.2)),
-             Candidate("fixed", 0.15, _pred(3.05, 1.2)), Candidate("optimal", 0.5, _pred(3.5, 0.1))]
+             Candidate("fixed", 0.15, _pred(3.05, 1.2)), Candidate("optimal", 0.5, _pred(3.5, 0.1)),
+             Candidate("keep", 0.0, _pred(3.2, 2.0))]
     best = select(_ctx(), cands, S)
     assert (best.proposal, best.eta) == ("fixed", 0.15)
+    # within a tie of keeping and within the tolerance: the tolerance comes first
+    cands[3] = Candidate("optimal", 0.5, _pred(3.25, 0.9))
+    assert select(_ctx(), cands, S).eta == 0.5
 
 
 def test_outside_the_tolerance_a_step_is_sent_and_within_it_the_tolerance_is_kept():

@@ -230,7 +230,7 @@ def test_summary_types_and_values(tmp_path):
                                 "t_switch", "k_cost", "learned", "linearised", "eta", "gain_x", "gain_p",
                                 "verdict", "proposal", "radius", "base_cycle", "peak_rise", "peak_own", "p_backoff_bar",
                                 "rejects", "changes", "trend_cycle", "trend_base", "trend_gain_x", "trend_gain_p",
-                                "trend_scale", "J_pred", "p_pred_bar", "wall_s", "outcome"]
+                                "trend_scale", "miss", "J_pred", "p_pred_bar", "wall_s", "outcome"]
     header = (store.path / "summary.csv").read_text().splitlines()[0].split(",")
     assert header == [*df.columns, "cycle_sha256", "u_ff_sha256", "row_sha256"]
     assert df["cycle"].tolist() == [1, 2, 3, 4]

@@ -257,6 +257,7 @@ class Learner:
         self._trend: tuple[np.ndarray, np.ndarray] | None = None   # the machine's own change of the errors a cycle
         self._own_change: tuple[np.ndarray, np.ndarray] | None = None   # ... measured in the last judged cycle
         self._bias_trace = None     # (linearised cycle, b_x, b_p): the noise bias per unit variance
+        self._last_miss = 0.0       # the miss of the prediction judged last (_judge)
         self._model_trials: OrderedDict = OrderedDict()     # (u, parameters) -> the model's trial, newest last
         self.gain: tuple[float, float] = (1.0, 1.0)   # eta auto: the model's gain correction (alpha_x, alpha_p)
         self.weights: Weights | None = None
@@ -485,7 +486,9 @@ class Learner:
         if first:
             out = [Notice(j, "switch", self._check_switch(trial, j)), Notice(j, "ceiling", self._ceiling_notice(j))] \
                 + out
-        if jd is not None and jd.changed:
+        if jd is not None and jd.changed and self.c.ilc.eta == "auto":
+            # (a fixed eta's prediction is the linearisation's alone: it cannot tell a change of the machine from a
+            # jump of the switch-over, so it keeps the guard from blaming the steps and says nothing)
             out.append(Notice(j, "changed", self._changed_notice(j, jd)))
         return out
 
@@ -497,7 +500,7 @@ class Learner:
         if self.c.ilc.eta == "auto":
             return self._update_auto(j, trial, jd)
         u_next, eta = self._update(j, trial)
-        self.state = replace(self.state, verdict=jd.verdict, rejects=0,
+        self.state = replace(self.state, verdict=jd.verdict, rejects=0, miss=self._last_miss,
                              changes=self.state.changes + 1 if jd.changed else 0)
         self._expect_fixed(j, trial, u_next)
         return u_next, eta, self.state.to_row()
@@ -933,6 +936,7 @@ class Learner:
     def _judge(self, trial: TrialResult, m: CycleMetrics) -> Judgement:
         """The verdict on the step that produced ``trial`` (:func:`ilc.learning.stepcontrol.judge`): its measured
         errors against the prediction made for them, with eta auto or a fixed eta."""
+        self._last_miss = 0.0
         if self._expected is None or self._base is None or self.weights is None:
             return judge(None, self.state, self.settings)
         e_x, e_p = errors_eng(trial)
@@ -940,8 +944,9 @@ class Learner:
         J_base = self._norm(e0_x, e0_p)     # what the machine would have shown without the step
         miss, change = (e_x - e_hat_x, e_p - e_hat_p), (e_hat_x - e0_x, e_hat_p - e0_p)
         w = self.weights
+        self._last_miss = self._norm(*miss)
         obs = Observation(J_base=J_base, J_pred=self._norm(e_hat_x, e_hat_p), J_new=m.J, change=self._norm(*change),
-                          miss=self._norm(*miss),
+                          miss=self._last_miss,
                           margin=max(self.settings.min_decrease * J_base, self._margin(self._base)),
                           unexplained=unexplained(miss, change, w.w_x, w.w_p),
                           step_share=step_share(trial.u_ff, self._base.u_ff))
@@ -994,6 +999,7 @@ class Learner:
             if cons is not None and cons.p_max is not None:
                 backoff = max(0.7 * st.p_backoff_bar, st.p_backoff_bar + (peak - cons.p_max) * sp)
         return replace(st, radius=jd.radius, gain_x=float(gain[0]), gain_p=float(gain[1]), peak_rise=float(kappa),
+                       miss=self._last_miss,
                        peak_own=float(own), p_backoff_bar=float(backoff), changes=changes,
                        rejects=0 if jd.accepted else st.rejects + 1, verdict=jd.verdict, **trend)
 

@@ -6,9 +6,11 @@ cycle then says how far that model can be trusted.  Per cycle ``j``:
 
 1. **Judge** (:func:`judge`, pure).  The measured trial is compared with the
    prediction made for it.  The *miss* :math:`D = \lVert y_j - \hat y_j\rVert_W^2`
-   is set against the step's own predicted change :math:`P`.  A model whose
-   gain is wrong misses along the step's change; what the step's direction
-   cannot explain (:func:`unexplained`), when larger than :math:`c P`
+   is set against the step's own predicted change :math:`P` and the miss of
+   the cycle before.  A model whose gain is wrong misses along the step's
+   change; what the step's direction cannot explain (:func:`unexplained`),
+   when larger than :math:`c` (P + the last miss) and J came out above its
+   prediction
    (``change_ratio``, beyond noise and ``min_decrease`` J), after a step that
    changed the feedforward by at most ``small_step`` of it, says
    **the machine changed**: the trial is accepted as the base whatever its J,
@@ -37,7 +39,8 @@ cycle then says how far that model can be trusted.  Per cycle ``j``:
 
    a. feasible (the model ran; its peak and rate within bounds);
    b. a base within the tolerance stays within, and J is not predicted above keeping the feedforward; outside
-      it a step is sent: one predicted to lower J, else the paper's fixed step (at worst the fixed one);
+      it a step is sent: one not predicted to raise J (beyond a tie, d.), predicted within the tolerance if
+      any is, else the paper's fixed step (at worst the fixed one);
    c. the switch-over kept at the cost's phase switch where the base has it, if any candidate keeps it;
    d. the lowest predicted J (plus the noise a step of its size learns), J within ``min_decrease`` of the
       base's, or within what sensor noise moves J by, of the best counting as equal (at a noisy floor the
@@ -150,6 +153,7 @@ class StepState:
     trend_gain_x: float = 1.0      #: the gain its prediction was made with, x
     trend_gain_p: float = 1.0      #: ... and p
     trend_scale: float = 0.0       #: the share of that cycle's change predicted to repeat (0: no trend)
+    miss: float = 0.0              #: the last judged cycle's miss of its prediction (weighted squares)
     verdict: str = ""              #: :data:`VERDICTS` of the cycle that produced this state
     proposal: str = ""             #: :data:`PROPOSALS` of the step sent
     eta: float = float("nan")      #: its size
@@ -306,12 +310,14 @@ def judge(obs: Observation | None, st: StepState, s: StepSettings) -> Judgement:
 
 
 def _machine_changed(obs: Observation, st: StepState, s: StepSettings, floor: float) -> bool:
-    """After a small step, a miss its direction cannot explain beyond ``change_ratio`` x its change, or a rise
-    that misses its prediction right after the machine changed (a change goes on)."""
-    if obs.step_share > s.small_step:
-        return False
+    """After a small step and above its prediction, a miss its direction cannot explain beyond ``change_ratio`` x
+    (its change plus the
+    miss of the cycle before: what the model gets wrong anyway), or a rise that misses its prediction right after
+    the machine changed (a change goes on)."""
+    if obs.step_share > s.small_step or not obs.J_new > obs.J_pred:
+        return False        # (a miss below the prediction is good news: the trust region judges it)
     own = obs.miss if obs.unexplained is None else obs.unexplained
-    return own > s.change_ratio * obs.change + floor or (st.changes > 0 and obs.rose and obs.miss > floor)
+    return own > s.change_ratio * (obs.change + st.miss) + floor or (st.changes > 0 and obs.rose and obs.miss > floor)
 
 
 def _trust_region(obs: Observation, st: StepState, s: StepSettings, floor: float) -> Judgement:
@@ -345,14 +351,15 @@ def select(ctx: StepContext, cands: list[Candidate], s: StepSettings) -> Candida
     if not pool:
         return None
     keep = min((c.prediction.J for c in pool if c.eta == 0), default=np.inf)
+    band = max(s.min_decrease * ctx.J_base, ctx.margin)
     if ctx.within:
         pool = _prefer(pool, lambda p: p.excess <= 1.0 and p.J <= keep)
-    else:       # a step that lowers J; where none is predicted to, the paper's step: at worst, the fixed one
-        pool = _first_of(pool, lambda c: c.eta > 0 and c.prediction.J < keep, lambda c: c.proposal == "fixed",
-                         lambda c: c.eta > 0)
+    else:       # a step not predicted to raise J (beyond a tie), within if any is; else at worst the fixed one
+        calm = lambda c: c.eta > 0 and c.prediction.J <= keep + band   # noqa: E731
+        pool = _first_of(pool, lambda c: calm(c) and c.prediction.excess <= 1.0, calm,
+                         lambda c: c.proposal == "fixed", lambda c: c.eta > 0)
     pool = _prefer(pool, lambda p: p.keeps_switch)
     J_best = min(c.prediction.J for c in pool)
-    band = max(s.min_decrease * ctx.J_base, ctx.margin)
     pool = [c for c in pool if c.prediction.J <= J_best + band]
     # the excess compared to a hundredth of the tolerance: closer is a tie, which the smaller step breaks
     return min(pool, key=lambda c: (round(c.prediction.excess, 2), c.eta))
@@ -394,8 +401,8 @@ def along(predictor: Predictor, u0: np.ndarray, d: np.ndarray, sizes, name: str,
 def propose(ctx: StepContext, predictor: Predictor, u_base: np.ndarray, directions: list[np.ndarray],
             tolerance_direction: Callable[[], np.ndarray] | None, s: StepSettings) -> list[Candidate]:
     """Every proposal of one cycle with its prediction (module docstring, step 3), before refinement.  The
-    tolerance step is proposed where no other candidate is predicted within the tolerance (it aims at nothing
-    else); a candidate the predictor has seen is not run on the model again."""
+    tolerance step is proposed where no other candidate is predicted within the tolerance without raising J
+    beyond a tie (it aims at nothing else); a candidate the predictor has seen is not run on the model again."""
     cands = []
     for d in directions:
         cands += along(predictor, u_base, d, etas(ctx.radius, s), "optimal")
@@ -404,8 +411,10 @@ def propose(ctx: StepContext, predictor: Predictor, u_base: np.ndarray, directio
         cands.append(Candidate("fixed", f / 2 ** k, predictor.predict(u_base + f / 2 ** k * directions[0], f / 2 ** k)))
         if cands[-1].prediction.feasible:
             break
+    keep = predictor.predict(u_base, 0.0).J       # (the base itself: no model trial)
+    band = max(s.min_decrease * ctx.J_base, ctx.margin)
     if tolerance_direction is not None and not any(c.prediction.feasible and c.prediction.excess <= 1.0
-                                                   for c in cands):
+                                                   and c.prediction.J <= keep + band for c in cands):
         d_t = tolerance_direction()
         cands += along(predictor, u_base, d_t, sorted({*etas(ctx.radius, s), f, s.min_radius}, reverse=True),
                        "tolerance")

@@ -87,6 +87,8 @@ COLUMNS: tuple[Column, ...] = (
     Column("trend_gain_x", "float64", "", "eta auto: the gain correction on x that cycle was predicted with"),
     Column("trend_gain_p", "float64", "", "eta auto: the gain correction on p that cycle was predicted with"),
     Column("trend_scale", "float64", "", "eta auto: the share of that cycle's change predicted to repeat (0: none)"),
+    Column("miss", "float64", "", "how far the cycle missed the prediction made for it (weighted squares, the "
+                                  "cost's units): the judge's measure of what the model gets wrong anyway"),
     Column("J_pred", "float64", "", "the J predicted for the next cycle"),
     Column("p_pred_bar", "float64", "bar", "eta auto: the peak pressure predicted for the next cycle, as the bound "
                                            "judged it (scaled by peak_rise; peak by peak too where peak_own is 1)"),
@@ -97,7 +99,7 @@ COLUMNS: tuple[Column, ...] = (
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
 #: the step control's columns (ilc.learning.stepcontrol.CONTROL_COLUMNS), filled from LearningStep.control
 CONTROL = ("verdict", "proposal", "radius", "base_cycle", "peak_rise", "peak_own", "p_backoff_bar", "rejects",
-           "changes", "trend_cycle", "trend_base", "trend_gain_x", "trend_gain_p", "trend_scale", "J_pred", "p_pred_bar")
+           "changes", "trend_cycle", "trend_base", "trend_gain_x", "trend_gain_p", "trend_scale", "miss", "J_pred", "p_pred_bar")
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 
