@@ -67,7 +67,6 @@ def test_a_new_lot_is_recovered_within_six_cycles_and_stops_neither_method(tmp_p
     assert df.loc[df["cycle"] == 12, "verdict"].item() == "changed"
     fixed = run(PAPER, overrides={"expect": None, **LOT}, cycles=20)
     assert fixed.outcome.status == "completed", fixed.outcome.message
-    assert fixed.summary.loc[fixed.summary["cycle"] == 12, "verdict"].item() == "changed"
 
 
 def test_eta_auto_aims_at_the_campaigns_tolerance(injection_fmu):

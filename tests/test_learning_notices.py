@@ -141,20 +141,18 @@ def test_a_step_that_would_lower_the_pressure_below_sp_at_the_cost_switch_is_not
 
 
 @pytest.mark.slow
-def test_the_run_warns_where_learning_is_flat_outside_the_tolerance(injection_fmu, tmp_path):
-    """Melt 10 % softer, leakage x2, under 97 bar (the model fitted by default): from cycle 7 J stays at 0.609
-    with e_x at 0.161 mm on the samples the cost's phase blend weighs by about 0.6.  The warning says so and
-    where; with ilc.transition 5 ms the same point gets within the tolerance and there is nothing to warn of."""
+def test_a_floor_the_rules_left_outside_the_tolerance_is_reached_and_nothing_is_warned(injection_fmu, tmp_path):
+    """Melt 10 % softer, leakage x2, under 97 bar (the model fitted by default): the rule-based step control stayed
+    at J 0.609 from cycle 7 with e_x at 0.161 mm and warned that learning was flat.  The one step control prefers
+    a candidate predicted within the tolerance that does not raise J beyond a tie: within by cycle 6 (measured: 5),
+    and no flat-learning warning on a run that reaches the tolerance and stays."""
     plant = {"mould.K_melt": "1.35 GPa", "pump.G_p": "1.86e-11 m^5/(N*s)"}
-    res, notes = _ceiling_point(tmp_path, "flat", plant, 13)
-    flat = [n for n in notes if "learning is flat outside the tolerance" in n["warning"]]
-    assert len(flat) == 1 and "e_x_max = 0.16" in flat[0]["warning"] and "20 ms" in flat[0]["warning"], notes
-    df = res.summary
-    assert df["e_x_max"].iloc[-1] > 0.1          # not vacuous: still outside the tolerance
-    res, notes = _ceiling_point(tmp_path, "narrow", plant, 13, ilc={"transition": "5 ms"})
+    res, notes = _ceiling_point(tmp_path, "flat", plant, 10)
     assert not [n for n in notes if "flat" in n["warning"]], notes
     df = res.summary
-    assert ((df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)).any(), df[["cycle", "e_x_max", "e_p_max"]]
+    inside = ((df["e_x_max"] <= 0.1) & (df["e_p_max"] <= 1.0)).to_numpy()
+    first = int(np.argmax(inside))
+    assert inside[first] and first + 1 <= 6 and inside[first:].all(), df[["cycle", "e_x_max", "e_p_max"]]
 
 
 def test_the_flat_warning_names_the_input_limit_where_the_feedforward_sits_at_it():
