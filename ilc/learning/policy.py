@@ -1031,9 +1031,10 @@ class Learner:
         e0_x, e0_p = predictor.e_x, predictor.e_p    # where the machine goes without a step
         ctx = StepContext(J_base=self._norm(e0_x, e0_p),
                           excess_base=tolerance_excess(self.weights, e0_x, e0_p, *self.tolerance()),
-                          radius=st.radius, margin=self._margin(base), J_far=self._J_far(base))
+                          radius=st.radius, margin=self._margin(base), J_far=self._J_far(base),
+                          quiet=self._quiet(base), noise_cost=self._noise_cost(base))
         tol_dir = None
-        if ctx.excess_base > POLISH_FROM and self.solver.cost_model is not None:
+        if ctx.quiet and ctx.excess_base > POLISH_FROM and self.solver.cost_model is not None:
             tol_dir = lambda: self._tolerance_step(base, e0_x, e0_p)     # noqa: E731
         cands = propose(ctx, predictor, base.u_ff, self._directions(base, e0_x, e0_p), tol_dir, s)
         cands += refine(ctx, predictor, cands, lambda pr, within: self._model_step(
@@ -1129,11 +1130,21 @@ class Learner:
                                 noise_bias(step, change, self.weights, 0.0, 1.0, seed=seed + 1))
         return sig_x ** 2 * self._bias_trace[1] + sig_p ** 2 * self._bias_trace[2]
 
+    def _quiet(self, base: TrialResult) -> bool:
+        """The sensor noise is well below the tolerance: 4 sigma under half of it, on both outputs."""
+        tx, tp = self.tolerance()
+        sx, sp = self._sigmas(*errors_eng(base))
+        return 4.0 * sx < 0.5 * tx and 4.0 * sp < 0.5 * tp
+
+    def _noise_cost(self, base: TrialResult) -> float:
+        """J of the sensor noise alone, sigma^2 sum w per output (noise_sigma of the base's errors)."""
+        w = self.weights
+        sx, sp = self._sigmas(*errors_eng(base))
+        return sx ** 2 * float(np.sum(w.w_x)) + sp ** 2 * float(np.sum(w.w_p))
+
     def _J_far(self, base: TrialResult) -> float:
         """Above this predicted J the model is iterated on: 1 % of J with the whole tolerance's error on every
         sample, or 10 x the cost of the noise alone."""
         w = self.weights
         tx, tp = self.tolerance()
-        sx, sp = self._sigmas(*errors_eng(base))
-        return max(0.01 * float(np.sum(w.w_x) * tx ** 2 + np.sum(w.w_p) * tp ** 2),
-                   10.0 * (sx ** 2 * float(np.sum(w.w_x)) + sp ** 2 * float(np.sum(w.w_p))))
+        return max(0.01 * float(np.sum(w.w_x) * tx ** 2 + np.sum(w.w_p) * tp ** 2), 10.0 * self._noise_cost(base))

@@ -43,9 +43,10 @@ cycle then says how far that model can be trusted.  Per cycle ``j``:
       any is, else the paper's fixed step (at worst the fixed one);
    c. the switch-over kept at the cost's phase switch where the base has it, if any candidate keeps it;
    d. the lowest predicted J (plus the noise a step of its size learns), J within ``min_decrease`` of the
-      base's, or within what sensor noise moves J by, of the best counting as equal (at a noisy floor the
+      base's, or within the J of the sensor noise alone, of the best counting as equal (at a noisy floor the
       smaller step then wins: the paper's averaging);
-   e. among those, the lowest predicted largest error over the tolerance, then the smaller step.
+   e. among those, the lowest predicted largest error over the tolerance (where the noise is quiet: else the
+      largest error is the noise's), then the smaller step.
 
 Every number above is a field of :class:`StepSettings`; what a run records of
 the state is :meth:`StepState.to_row`, and exactly that is what a resume loads.
@@ -196,6 +197,11 @@ class StepContext:
     radius: float                  #: the trust radius in force
     margin: float                  #: what noise alone moves J by
     J_far: float                   #: above this predicted J, the model is iterated on (Gauss-Newton)
+    #: the sensor noise is well below the tolerance (4 sigma under half of it): the largest error is the signal's,
+    #: not the noise's, and aiming at it means something
+    quiet: bool = True
+    #: J of the sensor noise alone (sigma^2 sum w): predictions closer than this are the noise's to tell apart
+    noise_cost: float = 0.0
 
     @property
     def within(self) -> bool:
@@ -351,18 +357,19 @@ def select(ctx: StepContext, cands: list[Candidate], s: StepSettings) -> Candida
     if not pool:
         return None
     keep = min((c.prediction.J for c in pool if c.eta == 0), default=np.inf)
-    band = max(s.min_decrease * ctx.J_base, ctx.margin)
+    band = max(s.min_decrease * ctx.J_base, ctx.noise_cost)
     if ctx.within:
         pool = _prefer(pool, lambda p: p.excess <= 1.0 and p.J <= keep)
     else:       # a step not predicted to raise J (beyond a tie), within if any is; else at worst the fixed one
         calm = lambda c: c.eta > 0 and c.prediction.J <= keep + band   # noqa: E731
-        pool = _first_of(pool, lambda c: calm(c) and c.prediction.excess <= 1.0, calm,
+        pool = _first_of(pool, lambda c: ctx.quiet and calm(c) and c.prediction.excess <= 1.0, calm,
                          lambda c: c.proposal == "fixed", lambda c: c.eta > 0)
     pool = _prefer(pool, lambda p: p.keeps_switch)
     J_best = min(c.prediction.J for c in pool)
     pool = [c for c in pool if c.prediction.J <= J_best + band]
-    # the excess compared to a hundredth of the tolerance: closer is a tie, which the smaller step breaks
-    return min(pool, key=lambda c: (round(c.prediction.excess, 2), c.eta))
+    # the excess compared to a hundredth of the tolerance: closer is a tie, which the smaller step breaks; where
+    # the largest error is the noise's, the smaller step alone (the paper's averaging)
+    return min(pool, key=lambda c: (round(c.prediction.excess, 2) if ctx.quiet else 0.0, c.eta))
 
 
 def _prefer(pool: list[Candidate], good: Callable[[Prediction], bool]) -> list[Candidate]:
@@ -412,7 +419,7 @@ def propose(ctx: StepContext, predictor: Predictor, u_base: np.ndarray, directio
         if cands[-1].prediction.feasible:
             break
     keep = predictor.predict(u_base, 0.0).J       # (the base itself: no model trial)
-    band = max(s.min_decrease * ctx.J_base, ctx.margin)
+    band = max(s.min_decrease * ctx.J_base, ctx.noise_cost)
     if tolerance_direction is not None and not any(c.prediction.feasible and c.prediction.excess <= 1.0
                                                    and c.prediction.J <= keep + band for c in cands):
         d_t = tolerance_direction()
