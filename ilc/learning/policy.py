@@ -1014,18 +1014,7 @@ class Learner:
 
     def _update_auto(self, j: int, trial: TrialResult, jd: Judgement):
         """eta auto: ``(u_next, eta, control)``: judge, correct, propose, select (:mod:`ilc.learning.stepcontrol`)."""
-        st = self._correct(j, trial, jd)
-        if st.verdict == "first" and self.c.model != self.c.plant:
-            # before the plant has shown how its peak answers a step: the gain correction's bound, peak by peak too
-            st = replace(st, peak_rise=GAIN_BOUNDS[1], peak_own=1.0)
-        if jd.accepted:
-            sent = self._sent_model
-            same = sent is not None and np.array_equal(sent.u_ff, trial.u_ff)
-            self._base, self._base_model = trial, sent if same else self._model_base(trial.u_ff)
-            st = replace(st, base_cycle=j)
-        if jd.accepted and self._own_change is not None:
-            self._trend = (st.trend_scale * self._own_change[0], st.trend_scale * self._own_change[1]) \
-                if st.trend_scale > 0 else None
+        st = self._rebase(j, trial, jd, self._correct(j, trial, jd))
         base, s = self._base, self.settings
         predictor = self._predictor(base, self._base_model, st)
         e0_x, e0_p = predictor.e_x, predictor.e_p    # where the machine goes without a step
@@ -1050,6 +1039,22 @@ class Learner:
         self.state = replace(st, proposal=name, eta=float(eta), J_pred=float(pr.J), p_pred_bar=pr.peak * TO_ENG["p"])
         self.gain = (self.state.gain_x, self.state.gain_p)
         return self._finite(pr.u.copy()), float(eta), self.state.to_row()
+
+    def _rebase(self, j: int, trial: TrialResult, jd: Judgement, st: StepState) -> StepState:
+        """An accepted trial is the base the next step starts from, with its model trial, and the trend in force;
+        before the plant has shown how its peak answers a step, a model that is not the machine's predicts the
+        peak with the gain correction's bound, and peak by peak too."""
+        if st.verdict == "first" and self.c.model != self.c.plant:
+            st = replace(st, peak_rise=GAIN_BOUNDS[1], peak_own=1.0)
+        if not jd.accepted:
+            return st
+        sent = self._sent_model
+        same = sent is not None and np.array_equal(sent.u_ff, trial.u_ff)
+        self._base, self._base_model = trial, sent if same else self._model_base(trial.u_ff)
+        if self._own_change is not None:
+            self._trend = (st.trend_scale * self._own_change[0], st.trend_scale * self._own_change[1]) \
+                if st.trend_scale > 0 else None
+        return replace(st, base_cycle=j)
 
     def _model_base(self, u: np.ndarray) -> TrialResult:
         """The model's trial with the base feedforward ``u``; a :class:`LearningError` if it fails."""
@@ -1086,9 +1091,12 @@ class Learner:
         solver = self._solver_along(model_trial, self.last_linearised or 0, rel_step=il.linearisation.rel_step,
                                     parameters=self.model_parameters)
         lim = self.limits()
-        if lim is not None and (within or self._constrained()):
+        if lim is None or not (within or self._constrained()):
+            return solver.step(e_x, e_p, u)
+        try:
             return solver.step(e_x, e_p, u, p, lim)
-        return solver.step(e_x, e_p, u)
+        except ValueError:      # the QP along a candidate's model trial has no solution: no further step there
+            return None
 
     def _constrained(self) -> bool:
         """The steps are solved within ``ilc.constraints`` (a rate limit, or a ceiling the model cannot check)."""
@@ -1111,7 +1119,10 @@ class Learner:
         if mine is not None:
             out.append(mine.step(e_x, e_p, base.u_ff))
         if lim is not None and lim.p_max is not None:
-            out.append((mine or self.solver).step(e_x, e_p, base.u_ff, base.p[1:], lim))
+            try:
+                out.append((mine or self.solver).step(e_x, e_p, base.u_ff, base.p[1:], lim))
+            except ValueError:      # no solution within the ceiling from here: the free steps, checked on the model
+                pass
         return out
 
     def _bias(self, sig_x: float, sig_p: float) -> float:

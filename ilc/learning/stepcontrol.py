@@ -457,6 +457,8 @@ def _chain(ctx: StepContext, predictor: Predictor, best: Candidate | None, step_
         if best is None or not best.prediction.J > ctx.J_far or (k >= n and (within or best.prediction.feasible)):
             break
         d = step_along(best.prediction, within)
+        if d is None:       # no step from there (a QP without a solution)
+            break
         nxt = [c for c in along(predictor, best.prediction.u, d, etas(ctx.radius, s), "optimal", best.eta)
                if np.isfinite(c.prediction.J) and (c.prediction.feasible or not within)]
         top = min(nxt, key=lambda c: c.prediction.J, default=None)
