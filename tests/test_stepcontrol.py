@@ -28,7 +28,7 @@ def _pred(J, excess=0.5, feasible=True):
 
 
 def _ctx(J_base=10.0, excess=2.0, radius=1.0):
-    return StepContext(J_base=J_base, excess_base=excess, radius=radius, margin=0.0, J_far=0.0)
+    return StepContext(J_base=J_base, excess_base=excess, radius=radius, J_far=0.0)
 
 
 # -- the judge --------------------------------------------------------------------------------------------------
@@ -225,7 +225,7 @@ def _learn(disturbance, cycles=30, settings=S):
         excess.append(max(np.max(np.abs(e_x[w.r >= 0.5])) / tol[0], np.max(np.abs(e_p[w.s > 0.5])) / tol[1]))
         from ilc.learning.correction import tolerance_excess
         ctx = StepContext(J_base=norm(e0x, e0p), excess_base=tolerance_excess(w, e0x, e0p, *tol),
-                          radius=st.radius, margin=1e-6, J_far=0.0)
+                          radius=st.radius, J_far=0.0)
         g = np.linalg.solve(H, M.T @ W @ np.r_[e0x, e0p]) / 60.0
         best = select(ctx, propose(ctx, pred, base.u_ff, [g], None, settings), settings)
         u = best.prediction.u

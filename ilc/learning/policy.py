@@ -1020,7 +1020,7 @@ class Learner:
         e0_x, e0_p = predictor.e_x, predictor.e_p    # where the machine goes without a step
         ctx = StepContext(J_base=self._norm(e0_x, e0_p),
                           excess_base=tolerance_excess(self.weights, e0_x, e0_p, *self.tolerance()),
-                          radius=st.radius, margin=self._margin(base), J_far=self._J_far(base),
+                          radius=st.radius, J_far=self._J_far(base),
                           quiet=self._quiet(base), noise_cost=self._noise_cost(base))
         tol_dir = None
         if ctx.quiet and ctx.excess_base > POLISH_FROM and self.solver.cost_model is not None:

@@ -195,7 +195,6 @@ class StepContext:
     J_base: float                  #: the base's measured J
     excess_base: float             #: its largest error over the tolerance (<= 1: within)
     radius: float                  #: the trust radius in force
-    margin: float                  #: what noise alone moves J by
     J_far: float                   #: above this predicted J, the model is iterated on (Gauss-Newton)
     #: the sensor noise is well below the tolerance (4 sigma under half of it): the largest error is the signal's,
     #: not the noise's, and aiming at it means something
