@@ -16,15 +16,10 @@ r"""The model correction's pieces for the step control (:mod:`ilc.learning.stepc
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from ilc.errors import LearningError
-from ilc.learning.metrics import errors_eng
-from ilc.loop.trial import TrialResult, run_trial
-from ilc.units import TO_ENG
 from ilc.update.norm_optimal import Weights
 
 

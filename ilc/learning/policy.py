@@ -62,7 +62,7 @@ from ilc.learning.metrics import CycleMetrics, cycle_metrics, errors_eng
 from ilc.loop.reference import Reference
 from ilc.learning.metrics import E_P_TOL_BAR, E_X_TOL_MM
 from ilc.learning.predictor import Bounds, Correction, ModelPredictor
-from ilc.learning.stepcontrol import (CONTROL_COLUMNS, Observation, StepContext, StepSettings, StepState, Judgement, judge,
+from ilc.learning.stepcontrol import (Observation, StepContext, StepSettings, StepState, Judgement, judge,
                                       machine_change, propose, refine, repeats, select, step_share,
                                       unexplained)
 from ilc.learning.correction import (GAIN_BOUNDS, POLISH_FROM, RISE, SWITCH_LEAD, gain_correction, noise_bias,
@@ -118,7 +118,7 @@ class LearningStep:
     diverged: str = ""      #: why learning diverged, "" if it did not
     eta: float = float("nan")   #: the step taken (eq. 10); NaN if not learned from; 0: eta auto kept u
     gain: tuple = (float("nan"), float("nan"))   #: eta auto: the model's gain correction on (x, p)
-    control: dict = field(default_factory=dict)  #: the step control's summary columns (:data:`CONTROL_COLUMNS`)
+    control: dict = field(default_factory=dict)  #: the step control's summary columns (:data:`ilc.learning.stepcontrol.CONTROL_COLUMNS`)
     fit: ModelFit | None = None   #: the model fitted to this cycle (``model.fit``), on the cycle it was fitted
     #: what the learner found on this cycle worth telling the user (:class:`Notice`)
     notices: tuple = ()
@@ -969,7 +969,7 @@ class Learner:
 
     def _correct(self, j: int, trial: TrialResult, jd: Judgement) -> StepState:
         """The state after judging cycle ``j``: the model correction refreshed from what the machine did."""
-        st, exp, s = self.state, self._expected, self.settings
+        st, exp = self.state, self._expected
         cons, sp = self.c.ilc.constraints, TO_ENG["p"]
         gain, trend = (st.gain_x, st.gain_p), {}
         changes = st.changes + 1 if jd.changed else 0

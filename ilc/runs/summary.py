@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping
 import numpy as np
 
 from ilc.units import TO_ENG
+from ilc.learning.stepcontrol import CONTROL_COLUMNS
 
 if TYPE_CHECKING:      # pandas is imported where a frame is built: a run's cycles do not need it
     import pandas as pd
@@ -97,9 +98,8 @@ COLUMNS: tuple[Column, ...] = (
                                     "learning_failed); empty on the others"),
 )
 BY_NAME: dict[str, Column] = {c.name: c for c in COLUMNS}
-#: the step control's columns (ilc.learning.stepcontrol.CONTROL_COLUMNS), filled from LearningStep.control
-CONTROL = ("verdict", "proposal", "radius", "base_cycle", "peak_rise", "peak_own", "p_backoff_bar", "rejects",
-           "changes", "trend_cycle", "trend_base", "trend_gain_x", "trend_gain_p", "trend_scale", "miss", "J_pred", "p_pred_bar")
+#: the step control's columns, filled from LearningStep.control: its state, written down once
+CONTROL = CONTROL_COLUMNS
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 
 
